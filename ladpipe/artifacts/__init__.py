@@ -1,0 +1,1 @@
+"""ladpipe.artifacts (being built)."""

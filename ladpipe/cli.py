@@ -1,0 +1,256 @@
+"""The ``ladpipe`` command line: one command per stage, no logic.
+
+Each command parses its arguments and calls one function of a stage package; heavy imports happen inside the
+command so ``ladpipe --help`` and the runtime start fast. A :class:`LadpipeError` becomes one line on stderr and
+exit code 1; usage errors exit 2 (typer's convention).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ladpipe import __version__
+from ladpipe.errors import LadpipeError
+
+__all__ = ["app", "main"]
+
+app = typer.Typer(
+    name="ladpipe",
+    help="Turn smart-wheelchair ROS logs into assistive policies (Learning Assistance by Demonstration).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"ladpipe {__version__}")
+        raise typer.Exit
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")
+    ] = False,
+) -> None:
+    """ladpipe: ingest, synchronise, learn, export and replay assistive policies."""
+
+
+@app.command()
+def simulate(
+    out_dir: Annotated[Path, typer.Argument(help="Folder for the logs and sessions.yaml.")],
+    minutes: Annotated[float, typer.Option(help="Minutes of driving per training session.")] = 10.0,
+    seed: Annotated[int, typer.Option(help="Random seed; the same seed gives the same messages.")] = 0,
+    fmt: Annotated[str, typer.Option("--format", help="Log format: mcap, bag or db3.")] = "mcap",
+    protocol: Annotated[str, typer.Option(help="Experiment to simulate: generalisation-2019 or one-shot-2016.")] = (
+        "generalisation-2019"
+    ),
+    policy: Annotated[
+        Path | None, typer.Option(help="Drive the test tracks with this policy artifact instead of the demonstrator.")
+    ] = None,
+    noise: Annotated[float | None, typer.Option(help="Demonstrator noise (rad/s, std); default from the config.")] = None,
+    plots: Annotated[bool, typer.Option(help="Write a PNG of each course with the driven path.")] = True,
+) -> None:
+    """Simulate the LAD experiment and write real ROS logs plus OUT_DIR/sessions.yaml."""
+    from ladpipe.sim import simulate_experiment
+
+    manifest = simulate_experiment(
+        out_dir, minutes=minutes, seed=seed, fmt=fmt, protocol=protocol, policy=policy, noise=noise, plots=plots
+    )
+    typer.echo(f"wrote {manifest}")
+
+
+@app.command()
+def inspect(
+    log: Annotated[Path, typer.Argument(help="A .mcap, .bag, .db3 file or a ROS 2 bag folder.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
+) -> None:
+    """List a log's topics, types, counts, first/last times and rates."""
+    from ladpipe.ingest import inspect_log
+
+    info = inspect_log(log)
+    if as_json:
+        typer.echo(json.dumps(info, indent=2))
+        return
+    typer.echo(f"{info['path']}  ({info['format']})")
+    for t in info["topics"]:
+        span = (t["last_ns"] - t["first_ns"]) / 1e9 if t["count"] else 0.0
+        rate = (t["count"] - 1) / span if span > 0 else 0.0
+        typer.echo(f"  {t['name']:<32} {t['type']:<40} {t['count']:>9}  {rate:8.2f} Hz")
+
+
+@app.command()
+def ingest(
+    inputs: Annotated[list[Path], typer.Argument(help="Logs, ROS 2 bag folders, or a sessions.yaml.")],
+    out: Annotated[Path, typer.Option("--out", help="Output folder: OUT/<session>/<topic-key>.parquet.")],
+    strict: Annotated[bool, typer.Option(help="Fail on a truncated log or a bad chunk instead of warning.")] = False,
+    msg_dir: Annotated[
+        list[Path] | None, typer.Option("--msg-dir", help="Folder of custom .msg files (package/msg/Name.msg).")
+    ] = None,
+    progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+) -> None:
+    """Ingest ROS logs into one Parquet file per (session, topic)."""
+    from ladpipe.ingest import ingest_inputs
+
+    results = ingest_inputs(inputs, out, strict=strict, msg_dirs=msg_dir or [], progress=progress)
+    for r in results:
+        typer.echo(f"{r.session}: {r.messages} messages, {r.topics} topics -> {r.out_dir}")
+
+
+@app.command()
+def sync(
+    ingested: Annotated[Path, typer.Option(help="Folder written by `ladpipe ingest`.")] = Path("data/ingested"),
+    out: Annotated[Path, typer.Option(help="Folder for <session>.parquet on the grid.")] = Path("data/synced"),
+    protocol: Annotated[str, typer.Option(help="Protocol name in pipelines/ or a path.")] = "generalisation-2019",
+) -> None:
+    """Merge scanners, invert readings and resample every stream onto the protocol's grid."""
+    from ladpipe.protocol import load_protocol
+    from ladpipe.sync import sync_all
+
+    paths = sync_all(ingested, out, load_protocol(protocol))
+    typer.echo(f"synced {len(paths)} sessions -> {out}")
+
+
+@app.command()
+def dataset(
+    synced: Annotated[Path, typer.Option(help="Folder written by `ladpipe sync`.")] = Path("data/synced"),
+    out: Annotated[Path, typer.Option(help="Dataset folder.")] = Path("data/dataset"),
+    protocol: Annotated[str, typer.Option(help="Protocol name in pipelines/ or a path.")] = "generalisation-2019",
+    help_weight: Annotated[float, typer.Option(help="Sample weight where the driver asked for help.")] = 1.0,
+    split: Annotated[str, typer.Option(help="course (protocol's train/test) or loco (leave one course out).")] = (
+        "course"
+    ),
+) -> None:
+    """Drop gaze failures, weight help samples and split by course into a learning-ready dataset."""
+    from ladpipe.dataset import build_dataset
+    from ladpipe.protocol import load_protocol
+
+    path = build_dataset(synced, out, load_protocol(protocol), help_weight=help_weight, split=split)
+    typer.echo(f"dataset -> {path}")
+
+
+@app.command()
+def sweep(
+    dataset_dir: Annotated[Path, typer.Option("--dataset", help="Dataset folder.")] = Path("data/dataset"),
+    out: Annotated[Path, typer.Option(help="Folder for the sweep table and per-cell results.")] = Path(
+        "reports/sweep"
+    ),
+    params: Annotated[Path, typer.Option(help="params.yaml with the sweep section.")] = Path("params.yaml"),
+    reducers: Annotated[str | None, typer.Option(help="Comma-separated reducer names (default: all).")] = None,
+    models: Annotated[str | None, typer.Option(help="Comma-separated model names (default: all).")] = None,
+    executor: Annotated[str, typer.Option(help="local (joblib) or dask.")] = "local",
+    scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address for --executor dask.")] = None,
+    jobs: Annotated[int, typer.Option(help="Cells run in parallel by the local executor.")] = 2,
+) -> None:
+    """Tune every reducer x model cell under an equal budget and score it per course split."""
+    from ladpipe.learn import run_sweep
+
+    table = run_sweep(
+        dataset_dir, out, params_path=params, reducers=reducers, models=models, executor=executor,
+        scheduler=scheduler, jobs=jobs,
+    )
+    typer.echo(f"sweep: {table}")
+
+
+@app.command()
+def train(
+    dataset_dir: Annotated[Path, typer.Option("--dataset", help="Dataset folder.")] = Path("data/dataset"),
+    out: Annotated[Path, typer.Option(help="Artifact folder.")] = Path("models/assist-policy"),
+    params: Annotated[Path, typer.Option(help="params.yaml with the policy section.")] = Path("params.yaml"),
+    sweep_dir: Annotated[Path, typer.Option(help="Sweep results, to pick the best cell.")] = Path("reports/sweep"),
+    reducer: Annotated[str | None, typer.Option(help="Reducer name (default: params or the sweep's best).")] = None,
+    model: Annotated[str | None, typer.Option(help="Model name (default: params or the sweep's best).")] = None,
+) -> None:
+    """Refit one reducer + model on all training data and export a versioned artifact."""
+    from ladpipe.artifacts import train_and_export
+
+    path = train_and_export(dataset_dir, out, params_path=params, sweep_dir=sweep_dir, reducer=reducer, model=model)
+    typer.echo(f"artifact -> {path}")
+
+
+@app.command()
+def verify(
+    artifact_dir: Annotated[Path, typer.Argument(help="Artifact folder with manifest.json.")],
+    key: Annotated[Path | None, typer.Option(help="Ed25519 public key (PEM); require a valid signature.")] = None,
+) -> None:
+    """Check an artifact's manifest and every file's sha256 (and signature with --key)."""
+    from ladpipe.runtime import verify_artifact
+
+    manifest = verify_artifact(artifact_dir, public_key=key)
+    typer.echo(f"ok: {manifest['name']} {manifest['version']} ({len(manifest['files'])} files verified)")
+
+
+@app.command()
+def sign(
+    artifact_dir: Annotated[Path, typer.Argument(help="Artifact folder with manifest.json.")],
+    key: Annotated[Path, typer.Option(help="Ed25519 private key (PEM). Created with --generate.")],
+    generate: Annotated[bool, typer.Option(help="Create the key pair (KEY and KEY.pub) if missing.")] = False,
+) -> None:
+    """Sign an artifact's manifest with the lab's ed25519 key."""
+    from ladpipe.artifacts import sign_artifact
+
+    sig = sign_artifact(artifact_dir, key, generate=generate)
+    typer.echo(f"signed -> {sig}")
+
+
+@app.command()
+def replay(
+    artifact_dir: Annotated[Path, typer.Argument(help="Artifact folder.")],
+    log: Annotated[Path, typer.Argument(help="A recorded session log.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """Run a log through the artifact as the wheelchair would, at the grid rate."""
+    from ladpipe.runtime.replay import replay_log
+
+    result = replay_log(artifact_dir, log)
+    if as_json:
+        typer.echo(json.dumps(result, indent=2))
+        return
+    for key in ("ticks", "rmse", "fallbacks", "latency_ms"):
+        typer.echo(f"{key}: {result.get(key)}")
+
+
+@app.command()
+def report(
+    out: Annotated[Path, typer.Option(help="Report folder.")] = Path("reports"),
+    params: Annotated[Path, typer.Option(help="params.yaml.")] = Path("params.yaml"),
+) -> None:
+    """Write the generalisation report (Markdown, HTML, JSON) from the stage outputs."""
+    from ladpipe.report import build_report
+
+    path = build_report(out, params_path=params)
+    typer.echo(f"report -> {path}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: run the app, mapping a LadpipeError to one line and exit 1."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except LadpipeError as err:
+        typer.echo(f"error: {err.line()}", err=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        typer.echo("error: interrupted", err=True)
+        sys.exit(130)
+    except typer.Exit as ex:
+        sys.exit(ex.exit_code)
+    except (typer.Abort, EOFError):
+        sys.exit(1)
+    except Exception as err:  # click's usage errors arrive here in non-standalone mode
+        import click
+
+        if isinstance(err, click.ClickException):
+            err.show()
+            sys.exit(err.exit_code)
+        raise
+
+
+if __name__ == "__main__":
+    main()

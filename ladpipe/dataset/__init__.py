@@ -1,0 +1,1 @@
+"""ladpipe.dataset (being built)."""

@@ -1,0 +1,1 @@
+"""ladpipe.ingest (being built)."""

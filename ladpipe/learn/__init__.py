@@ -1,0 +1,1 @@
+"""ladpipe.learn (being built)."""

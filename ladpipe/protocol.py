@@ -1,0 +1,179 @@
+"""Protocols as data: which topics play which role, the grid, features, target, filters and split.
+
+A protocol is a YAML file in ``pipelines/``. ``load_protocol`` accepts a path or a bare name (looked up in the
+project's ``pipelines/`` folder) and validates every field, collecting all problems before raising once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ladpipe.errors import ProtocolError
+
+__all__ = ["PIPELINES_DIR", "ROLES", "Protocol", "Split", "load_protocol"]
+
+PIPELINES_DIR = Path(__file__).resolve().parent.parent / "pipelines"
+
+#: Topic roles a protocol may name; ``scans`` is a list, the others one topic each.
+ROLES = ("scans", "tf_static", "gaze", "user_cmd", "assist_cmd", "help", "joint_cmd", "odom")
+#: Columns of the synced table that can be features or targets (``scan`` expands to the merged beams).
+COLUMNS = (
+    "scan", "gaze_yaw", "user_lin", "user_ang", "assist_lin", "assist_ang", "joint_lin", "joint_ang",
+    "help", "x", "y", "yaw", "min_range",
+)
+
+
+@dataclass(frozen=True)
+class Split:
+    """Which sessions train and which test, keyed by a sessions-manifest field (``course`` by default)."""
+
+    key: str = "course"
+    train: tuple[str, ...] = ("A", "B")
+    test: tuple[str, ...] = ("C",)
+    exclude_roles: tuple[str, ...] = ("practice",)
+    #: Optional lap-based split (the 2016 one-shot protocol): laps listed here override ``train``/``test``.
+    practice_laps: tuple[int, ...] = ()
+    train_laps: tuple[int, ...] = ()
+    test_laps: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """A validated protocol. ``topics`` maps a role to its topic (``scans`` to several)."""
+
+    name: str
+    version: int
+    rate_hz: float
+    clock: str
+    topics: dict[str, Any]
+    states: tuple[str, ...]
+    tolerance_ms: dict[str, float]
+    scan_beams: int
+    base_frame: str
+    features: tuple[str, ...]
+    target: tuple[str, ...]
+    bypass: dict[str, str]
+    gaze_max_age_ms: float
+    gaze_min_confidence: float
+    split: Split
+    scan_directions: int | None = None
+    source: str = ""
+    raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def period_ns(self) -> int:
+        return round(1e9 / self.rate_hz)
+
+    @property
+    def scan_topics(self) -> tuple[str, ...]:
+        return tuple(self.topics["scans"])
+
+    def topic(self, role: str) -> str:
+        value = self.topics[role]
+        return str(value)
+
+    def stream_roles(self) -> list[str]:
+        """Roles resampled onto the grid (everything but ``tf_static``), in a stable order."""
+        return [r for r in ROLES if r in self.topics and r != "tf_static"]
+
+
+def _resolve(spec: str | Path) -> Path:
+    path = Path(spec)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        return path
+    return PIPELINES_DIR / f"{spec}.yaml"
+
+
+def load_protocol(spec: str | Path) -> Protocol:
+    """Load and validate a protocol from a path or a name in ``pipelines/``."""
+    path = _resolve(spec)
+    try:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        known = sorted(p.stem for p in PIPELINES_DIR.glob("*.yaml"))
+        raise ProtocolError("protocol file not found", path=path, fix=f"known protocols: {', '.join(known)}") from err
+    except (OSError, yaml.YAMLError) as err:
+        raise ProtocolError(f"does not parse as YAML: {str(err).splitlines()[0]}", path=path,
+                            fix="fix the YAML syntax") from err
+    if not isinstance(doc, dict):
+        raise ProtocolError("a protocol must be a YAML mapping", path=path, fix="see pipelines/generalisation-2019.yaml")
+    return _validate(doc, path)
+
+
+def _validate(doc: dict[str, Any], path: Path) -> Protocol:
+    problems: list[str] = []
+    for key in ("name", "rate_hz", "topics", "features", "target"):
+        if key not in doc:
+            problems.append(f"missing '{key}'")
+    if problems:
+        raise ProtocolError("; ".join(problems), path=path, fix="see pipelines/generalisation-2019.yaml")
+    topics = doc["topics"]
+    if not isinstance(topics, dict):
+        problems.append("'topics' must map roles to topic names")
+        topics = {}
+    unknown_roles = sorted(set(topics) - set(ROLES))
+    if unknown_roles:
+        problems.append(f"unknown topic roles {unknown_roles} (known: {list(ROLES)})")
+    scans = topics.get("scans", [])
+    if isinstance(scans, str):
+        topics["scans"] = scans = [scans]
+    if not scans:
+        problems.append("'topics.scans' must list at least one LaserScan topic")
+    rate = doc["rate_hz"]
+    if not isinstance(rate, int | float) or rate <= 0:
+        problems.append(f"'rate_hz' must be a positive number, got {rate!r}")
+        rate = 1.0
+    clock = doc.get("clock", "log_time")
+    if clock not in ("log_time", "header_stamp"):
+        problems.append(f"'clock' must be log_time or header_stamp, got {clock!r}")
+    features = tuple(doc["features"] or ())
+    target = tuple([doc["target"]] if isinstance(doc["target"], str) else doc["target"] or ())
+    for name in (*features, *target):
+        if name not in COLUMNS and not name.startswith("scan"):
+            problems.append(f"unknown feature/target column {name!r} (known: {list(COLUMNS)})")
+    if not target:
+        problems.append("'target' must name at least one column")
+    states = tuple(doc.get("states", ["help"]))
+    tol = {str(k): float(v) for k, v in (doc.get("tolerance_ms") or {}).items()}
+    scan = doc.get("scan") or {}
+    filters = (doc.get("filters") or {}).get("gaze") or {}
+    split_doc = doc.get("split") or {}
+    try:
+        split = Split(
+            key=str(split_doc.get("key", "course")),
+            train=tuple(str(x) for x in split_doc.get("train", ("A", "B"))),
+            test=tuple(str(x) for x in split_doc.get("test", ("C",))),
+            exclude_roles=tuple(str(x) for x in split_doc.get("exclude_roles", ("practice",))),
+            practice_laps=tuple(int(x) for x in split_doc.get("practice_laps", ())),
+            train_laps=tuple(int(x) for x in split_doc.get("train_laps", ())),
+            test_laps=tuple(int(x) for x in split_doc.get("test_laps", ())),
+        )
+    except (TypeError, ValueError) as err:
+        problems.append(f"bad 'split': {err}")
+        split = Split()
+    if problems:
+        raise ProtocolError("; ".join(problems), path=path, fix="see pipelines/generalisation-2019.yaml")
+    return Protocol(
+        name=str(doc["name"]),
+        version=int(doc.get("version", 1)),
+        rate_hz=float(rate),
+        clock=str(clock),
+        topics=dict(topics),
+        states=states,
+        tolerance_ms=tol,
+        scan_beams=int(scan.get("beams", 360)),
+        base_frame=str(scan.get("base_frame", "base_link")),
+        features=features,
+        target=target,
+        bypass={str(k): str(v) for k, v in (doc.get("bypass") or {}).items()},
+        gaze_max_age_ms=float(filters.get("max_age_ms", 150)),
+        gaze_min_confidence=float(filters.get("min_confidence", 0.0)),
+        split=split,
+        scan_directions=scan.get("directions"),
+        source=str(path),
+        raw=doc,
+    )

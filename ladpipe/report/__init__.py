@@ -1,0 +1,1 @@
+"""ladpipe.report (being built)."""

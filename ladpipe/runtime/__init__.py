@@ -1,0 +1,1 @@
+"""The wheelchair runtime: numpy only."""

@@ -1,0 +1,1 @@
+"""ladpipe.sim (being built)."""

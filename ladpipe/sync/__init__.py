@@ -1,0 +1,1 @@
+"""ladpipe.sync (being built)."""
