@@ -230,26 +230,12 @@ def report(
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point: run the app, mapping a LadpipeError to one line and exit 1."""
+    """Entry point: run the app; a LadpipeError becomes one line on stderr and exit 1 (usage errors exit 2)."""
     try:
-        app(args=argv, standalone_mode=False)
+        app(args=argv, prog_name="ladpipe")  # standalone: click prints usage errors and exits 2
     except LadpipeError as err:
         typer.echo(f"error: {err.line()}", err=True)
         sys.exit(1)
-    except KeyboardInterrupt:
-        typer.echo("error: interrupted", err=True)
-        sys.exit(130)
-    except typer.Exit as ex:
-        sys.exit(ex.exit_code)
-    except (typer.Abort, EOFError):
-        sys.exit(1)
-    except Exception as err:  # click's usage errors arrive here in non-standalone mode
-        import click
-
-        if isinstance(err, click.ClickException):
-            err.show()
-            sys.exit(err.exit_code)
-        raise
 
 
 if __name__ == "__main__":

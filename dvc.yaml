@@ -1,0 +1,94 @@
+# The LAD pipeline: simulated (or real) logs -> Parquet -> grid -> dataset -> sweep -> policy -> report.
+# Each stage lists its own code and its params by dotted key. Run with `dvc repro`; never two at once.
+stages:
+  simulate:
+    cmd: ladpipe simulate data/raw --minutes ${simulate.minutes} --seed ${simulate.seed} --format ${simulate.format}
+      --protocol ${protocol}
+    deps:
+      - ladpipe/sim
+    params:
+      - protocol
+      - simulate.minutes
+      - simulate.seed
+      - simulate.format
+    outs:
+      - data/raw
+  ingest:
+    cmd: ladpipe ingest data/raw/sessions.yaml --out data/ingested --no-progress
+    deps:
+      - data/raw
+      - ladpipe/ingest
+    outs:
+      - data/ingested
+  sync:
+    cmd: ladpipe sync --ingested data/ingested --out data/synced --protocol ${protocol}
+    deps:
+      - data/ingested
+      - ladpipe/sync
+      - ladpipe/runtime/features.py
+      - pipelines
+    params:
+      - protocol
+    outs:
+      - data/synced
+  dataset:
+    cmd: ladpipe dataset --synced data/synced --out data/dataset --protocol ${protocol}
+      --help-weight ${dataset.help_weight} --split ${dataset.split}
+    deps:
+      - data/synced
+      - ladpipe/dataset
+      - pipelines
+    params:
+      - protocol
+      - dataset.help_weight
+      - dataset.split
+    outs:
+      - data/dataset
+  sweep:
+    cmd: ladpipe sweep --dataset data/dataset --out reports/sweep --params params.yaml
+    deps:
+      - data/dataset
+      - ladpipe/learn
+    params:
+      - sweep
+    outs:
+      - reports/sweep/cells
+      - reports/sweep/table.csv
+      - reports/sweep/table.json
+    metrics:
+      - reports/sweep/metrics.json:
+          cache: false
+  policy:
+    cmd: ladpipe train --dataset data/dataset --out models/assist-policy --params params.yaml --sweep-dir reports/sweep
+    deps:
+      - data/dataset
+      - reports/sweep/metrics.json
+      - ladpipe/learn
+      - ladpipe/artifacts
+      - ladpipe/runtime
+    params:
+      - policy
+    outs:
+      - models/assist-policy
+  report:
+    cmd: ladpipe report --out reports/site --params params.yaml
+    deps:
+      - data/raw/sessions.yaml
+      - data/dataset
+      - reports/sweep/table.json
+      - models/assist-policy
+      - ladpipe/report
+    outs:
+      - reports/site
+    metrics:
+      - reports/site/report.json:
+          cache: false
+
+artifacts:
+  assist-policy:
+    path: models/assist-policy
+    type: model
+    desc: Learned assistance policy for the smart wheelchair (ladpipe runtime artifact)
+    labels:
+      - lad
+      - wheelchair

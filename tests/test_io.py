@@ -1,0 +1,33 @@
+"""Atomic outputs: a failure inside the block leaves the old file or folder untouched."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from ladpipe.io import atomic_dir, atomic_path
+
+
+def test_atomic_path_keeps_old_on_failure(tmp_path: Path) -> None:
+    dest = tmp_path / "out.txt"
+    dest.write_text("good")
+    with pytest.raises(RuntimeError), atomic_path(dest) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("boom")
+    assert dest.read_text() == "good"
+    assert list(tmp_path.iterdir()) == [dest]
+
+
+def test_atomic_dir_swaps_on_success(tmp_path: Path) -> None:
+    dest = tmp_path / "d"
+    dest.mkdir()
+    (dest / "old").write_text("x")
+    with atomic_dir(dest) as tmp:
+        (tmp / "new").write_text("y")
+    assert sorted(p.name for p in dest.iterdir()) == ["new"]
+    with pytest.raises(RuntimeError), atomic_dir(dest) as tmp:
+        (tmp / "half").write_text("z")
+        raise RuntimeError("boom")
+    assert sorted(p.name for p in dest.iterdir()) == ["new"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]
