@@ -13,10 +13,11 @@ topics:
   help: /help_button
   joint_cmd: /cmd_vel
   odom: /odom
+remote_clock: [assist_cmd] # stamped by the demonstrator's PC: offset and drift estimated and corrected (header_stamp)
 states: [help]             # resampled nearest-previous; every other stream nearest within its tolerance
 tolerance_ms:              # how far the nearest sample may lie from a grid tick
   scans: 150
-  gaze: 150
+  gaze: 500                # an estimate further than this is "missing"; filters.gaze.max_age_ms decides "stale"
   user_cmd: 100
   assist_cmd: 100
   joint_cmd: 100

@@ -33,11 +33,12 @@ class Dataset:
     target_names: tuple[str, ...]
     n_scan: int                             # how many leading features are scan bins
     info: dict[str, Any] = field(default_factory=dict)  # info.json: protocol, rate, units, noise floor, hash
+    fold: npt.NDArray[np.int64] | None = None  # (n,) leave-one-course-out fold (index into info["split"]["folds"])
 
     def __post_init__(self) -> None:
         n = self.X.shape[0]
-        for name in ("y", "weight", "split", "session", "course", "track", "lap", "t_ns", "help"):
-            if getattr(self, name).shape[0] != n:
+        for name in ("y", "weight", "split", "session", "course", "track", "lap", "t_ns", "help", "fold"):
+            if getattr(self, name) is not None and getattr(self, name).shape[0] != n:
                 raise ValueError(f"Dataset.{name} has {getattr(self, name).shape[0]} rows, X has {n}")
         if self.X.shape[1] != len(self.feature_names):
             raise ValueError(f"X has {self.X.shape[1]} columns but {len(self.feature_names)} feature names")
@@ -55,4 +56,4 @@ class Dataset:
         cols = {name: getattr(self, name)[mask] for name in
                 ("X", "y", "weight", "split", "session", "course", "track", "lap", "t_ns", "help")}
         return Dataset(**cols, feature_names=self.feature_names, target_names=self.target_names,
-                       n_scan=self.n_scan, info=self.info)
+                       n_scan=self.n_scan, info=self.info, fold=None if self.fold is None else self.fold[mask])

@@ -1,1 +1,24 @@
-"""The wheelchair runtime: numpy only."""
+"""The wheelchair runtime: loads a verified policy artifact and predicts with numpy only.
+
+``import ladpipe.runtime`` loads numpy and nothing heavier (no torch, scikit-learn, polars or pyarrow);
+``cryptography`` is imported only to check a signature, the log readers only by :mod:`ladpipe.runtime.replay`.
+"""
+
+from ladpipe.runtime.features import ScannerGeometry
+from ladpipe.runtime.format import FORMAT_NAME, FORMAT_VERSION
+from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
+from ladpipe.runtime.policy import AssistPolicy
+from ladpipe.runtime.verify import verify_artifact
+
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "AssistPolicy",
+    "Command",
+    "Gaze",
+    "Observation",
+    "Prediction",
+    "Scan",
+    "ScannerGeometry",
+    "verify_artifact",
+]

@@ -1,12 +1,16 @@
 """The feature transform, once: scanner merge, cleaning/inversion, and the feature vector.
 
-The pipeline (``ladpipe.sync``) and the wheelchair (``ladpipe.runtime``) both call these functions, so training
+The pipeline (``ladpipe.sync``) and the wheelchair (``ladpipe.runtime``) both call these functions, so
+training
 and deployment can never disagree. numpy only.
 
 Conventions. The merged scan has ``beams`` bins around the chair's base frame; bin ``i`` covers yaw angles
-``[-pi + i*w, -pi + (i+1)*w)`` with ``w = 2*pi/beams`` (bin 0 points backwards, bin beams/2 straight ahead, angles
-counter-clockwise, REP 103). Each beam's hit point is transformed by its scanner's mount pose and binned by its
-angle seen from the base origin; a bin keeps its nearest return (range measured from the base origin). Readings
+``[-pi + i*w, -pi + (i+1)*w)`` with ``w = 2*pi/beams`` (bin 0 points backwards, bin beams/2 straight ahead,
+angles
+counter-clockwise, REP 103). Each beam's hit point is transformed by its scanner's mount pose and binned by
+its
+angle seen from the base origin; a bin keeps its nearest return (range measured from the base origin).
+Readings
 that are NaN (inside the chair's footprint), Inf (no return) or outside [range_min, range_max] are no return.
 Cleaning is the paper's: NaN becomes Inf, then every reading is inverted, so near obstacles are large and
 missing returns are 0.
@@ -14,12 +18,23 @@ missing returns are 0.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["ScannerGeometry", "bin_angles", "invert", "merge_scans"]
+__all__ = [
+    "FeatureSpec",
+    "ScannerGeometry",
+    "bin_angles",
+    "feature_matrix",
+    "feature_vector",
+    "invert",
+    "merge_scans",
+    "reduce_directions",
+]
 
 FloatArray = npt.NDArray[np.floating]
 
@@ -48,11 +63,12 @@ def bin_angles(beams: int = 360) -> npt.NDArray[np.float64]:
 
 
 def merge_scans(
-    ranges: list[FloatArray], geometry: list[ScannerGeometry], beams: int = 360
+    ranges: Sequence[FloatArray], geometry: Sequence[ScannerGeometry], beams: int = 360
 ) -> npt.NDArray[np.float32]:
     """Merge scans into ``(n, beams)`` ranges from the base origin (Inf where no bin has a return).
 
-    ``ranges[k]`` is an ``(n, n_beams_k)`` array (or one ``(n_beams_k,)`` scan) of scanner ``k``'s readings at the
+    ``ranges[k]`` is an ``(n, n_beams_k)`` array (or one ``(n_beams_k,)`` scan) of scanner ``k``'s readings
+    at the
     same ``n`` instants; ``geometry[k]`` is its layout and mount.
     """
     if len(ranges) != len(geometry) or not ranges:
@@ -85,3 +101,101 @@ def invert(ranges: FloatArray) -> npt.NDArray[np.float32]:
     r = np.where(np.isnan(r) | (r <= 0), np.float32(np.inf), r)
     with np.errstate(divide="ignore"):
         return (np.float32(1.0) / r).astype(np.float32)
+
+
+def reduce_directions(inverted: FloatArray, directions: int) -> npt.NDArray[np.float32]:
+    """Pool an inverted scan ``(..., beams)`` into ``directions`` equal sectors, keeping each sector's nearest
+    return (the largest inverted reading); ``beams`` must be a multiple of ``directions``."""
+    a = np.asarray(inverted, dtype=np.float32)
+    beams = a.shape[-1]
+    if directions <= 0 or beams % directions:
+        raise ValueError(f"{beams} beams cannot be pooled into {directions} equal directions")
+    pooled: npt.NDArray[np.float32] = a.reshape(*a.shape[:-1], directions, beams // directions).max(axis=-1)
+    return pooled
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """The ordered feature vector: ``n_scan`` scan features first (``scan_000`` ...), then named scalars.
+
+    ``beams`` is the merged scan's width; ``directions`` (optional) pools it into fewer sectors.
+    ``scalars`` are
+    column names of the synced table (``gaze_yaw``, ``user_lin``, ...), in order. Stored as a dict in the
+    dataset's
+    ``info.json`` and the model artifact's manifest, so both ends build the very same vector.
+    """
+
+    beams: int = 360
+    directions: int | None = None
+    scan: bool = True
+    scalars: tuple[str, ...] = ()
+
+    @classmethod
+    def from_features(
+        cls, features: Sequence[str], beams: int = 360, directions: int | None = None
+    ) -> FeatureSpec:
+        """From a protocol's ``features`` list (``scan`` anywhere in it: the scan block, placed first)."""
+        return cls(beams=beams, directions=directions, scan="scan" in features,
+                   scalars=tuple(f for f in features if f != "scan"))
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any]) -> FeatureSpec:
+        directions = doc.get("directions")
+        return cls(beams=int(doc.get("beams", 360)),
+                   directions=None if directions is None else int(directions),
+                   scan=bool(doc.get("scan", True)), scalars=tuple(str(s) for s in doc.get("scalars", ())))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"beams": self.beams, "directions": self.directions, "scan": self.scan,
+                "scalars": list(self.scalars), "names": list(self.names)}
+
+    @property
+    def n_scan(self) -> int:
+        if not self.scan:
+            return 0
+        return self.beams if self.directions is None else self.directions
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        width = max(3, len(str(self.n_scan - 1)))
+        return (*(f"scan_{i:0{width}d}" for i in range(self.n_scan)), *self.scalars)
+
+
+def feature_matrix(
+    inverted_scan: FloatArray | None, scalars: Mapping[str, FloatArray | float], spec: FeatureSpec
+) -> npt.NDArray[np.float64]:
+    """Assemble ``(n, d)`` features from inverted merged scans ``(n, beams)`` and scalar columns ``(n,)``."""
+    parts: list[npt.NDArray[np.float64]] = []
+    n: int | None = None
+    if spec.scan:
+        if inverted_scan is None:
+            raise ValueError("the feature spec needs a scan")
+        scan = np.atleast_2d(np.asarray(inverted_scan, dtype=np.float32))
+        if scan.shape[-1] != spec.beams:
+            raise ValueError(f"scan has {scan.shape[-1]} beams, the feature spec expects {spec.beams}")
+        if spec.directions is not None:
+            scan = reduce_directions(scan, spec.directions)
+        parts.append(scan.astype(np.float64))
+        n = scan.shape[0]
+    for name in spec.scalars:
+        if name not in scalars:
+            raise ValueError(f"feature {name!r} missing (have {sorted(scalars)})")
+        col = np.atleast_1d(np.asarray(scalars[name], dtype=np.float64))
+        if n is None:
+            n = col.shape[0]
+        if col.shape != (n,):
+            raise ValueError(f"feature {name!r} has shape {col.shape}, expected ({n},)")
+        parts.append(col[:, None])
+    if not parts:
+        raise ValueError("the feature spec is empty")
+    return np.concatenate(parts, axis=1)
+
+
+def feature_vector(
+    inverted_scan: FloatArray | None, scalars: Mapping[str, float], spec: FeatureSpec
+) -> npt.NDArray[np.float64]:
+    """One tick's ``(d,)`` features: the inverted merged scan ``(beams,)``, then the scalars, per ``spec``."""
+    scan = None if inverted_scan is None else np.asarray(inverted_scan, dtype=np.float32).reshape(1, -1)
+    values = {k: np.float64(v) for k, v in scalars.items()}
+    row: npt.NDArray[np.float64] = feature_matrix(scan, values, spec)[0]
+    return row

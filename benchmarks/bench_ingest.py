@@ -1,0 +1,226 @@
+"""Benchmark `ladpipe ingest` against rosbags and mcap_ros2, as whole processes, in one run.
+
+Generates a synthetic wheelchair log (40 Hz 360-beam LaserScan, two 50 Hz Twists, 10 Hz Bool, 30 Hz gaze:
+180 messages/s, so 648,000 in 60 minutes) as MCAP, ROS 1 .bag and ROS 2 .db3, then times each reader
+as a separate process and reports wall time, peak RSS and the ratios. A second, longer log checks that
+peak RSS does not grow with length.
+
+    .venv/bin/python benchmarks/bench_ingest.py              # 5-minute log (quick)
+    .venv/bin/python benchmarks/bench_ingest.py --minutes 60 --long-minutes 240
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import Writer as McapWriter
+from rosbags.rosbag1 import Writer as Bag1Writer
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Bag2Writer
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+
+GAZE = "std_msgs/Header header\nfloat32 yaw\nfloat32 pitch\nfloat32 confidence\nbool valid\n"
+GAZE_TYPE = "ladpipe_msgs/msg/GazeEstimate"
+STREAMS = [  # topic, type, rate (Hz)
+    ("/scan", "sensor_msgs/msg/LaserScan", 40),
+    ("/user/cmd_vel", "geometry_msgs/msg/Twist", 50),
+    ("/cmd_vel", "geometry_msgs/msg/Twist", 50),
+    ("/help_button", "std_msgs/msg/Bool", 10),
+    ("/gaze", GAZE_TYPE, 30),
+]
+T0 = 1_700_000_000_000_000_000
+PY = sys.executable
+LADPIPE = str(Path(PY).with_name("ladpipe"))
+
+
+def _store(ros1: bool) -> Typestore:
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    ts.register(get_types_from_msg(GAZE, GAZE_TYPE))
+    return ts
+
+
+def _templates(ts: Typestore, ros1: bool) -> dict[str, tuple[bytes, dict[str, int]]]:
+    """One serialised message per type and the byte offsets to patch (found by their marker values)."""
+    T = ts.types
+    V = T["geometry_msgs/msg/Vector3"]
+    kw = {"seq": 0} if ros1 else {}
+    hdr = T["std_msgs/msg/Header"](**kw, stamp=T["builtin_interfaces/msg/Time"](sec=0x5EC0, nanosec=0x5EC1),
+                                   frame_id="scanner_front_left")
+    msgs = {
+        "sensor_msgs/msg/LaserScan": T["sensor_msgs/msg/LaserScan"](
+            header=hdr, angle_min=-2.1, angle_max=2.1, angle_increment=0.0061, time_increment=0.0,
+            scan_time=0.025, range_min=0.02, range_max=5.6, ranges=np.full(360, 123.25, np.float32),
+            intensities=np.zeros(0, np.float32)),
+        "geometry_msgs/msg/Twist": T["geometry_msgs/msg/Twist"](linear=V(x=123.25, y=0.0, z=0.0),
+                                                                 angular=V(x=0.0, y=0.0, z=0.0)),
+        "std_msgs/msg/Bool": T["std_msgs/msg/Bool"](data=False),
+        GAZE_TYPE: T[GAZE_TYPE](header=hdr, yaw=123.25, pitch=0.0, confidence=1.0, valid=True),
+    }
+    out = {}
+    for typ, msg in msgs.items():
+        raw = bytes(ts.serialize_ros1(msg, typ) if ros1 else ts.serialize_cdr(msg, typ))
+        marks = {"stamp": raw.find(np.array([0x5EC0, 0x5EC1], "<u4").tobytes()),
+                 "f32": raw.find(np.float32(123.25).tobytes()), "f64": raw.find(np.float64(123.25).tobytes())}
+        out[typ] = (raw, marks)
+    return out
+
+
+def _messages(minutes: float, templates: dict[str, tuple[bytes, dict[str, int]]]):  # type: ignore[no-untyped-def]
+    """Yield (topic, type, log_time, bytes) in log-time order, one second at a time."""
+    rng = np.random.default_rng(0)
+    for second in range(int(minutes * 60)):
+        items = []
+        for topic, typ, rate in STREAMS:
+            for k in range(rate):
+                t = T0 + second * 1_000_000_000 + k * (1_000_000_000 // rate) + hash(topic) % 997
+                items.append((t, topic, typ))
+        items.sort()
+        for t, topic, typ in items:
+            raw, marks = templates[typ]
+            buf = bytearray(raw)
+            if marks["stamp"] >= 0:
+                at = marks["stamp"]
+                buf[at:at + 8] = np.array([t // 10**9, t % 10**9], dtype="<u4").tobytes()
+            if typ == "sensor_msgs/msg/LaserScan":
+                at = marks["f32"]
+                ranges = rng.random(360, dtype=np.float32) * 5.6
+                ranges[rng.random(360) < 0.1] = np.inf
+                buf[at:at + 1440] = ranges.tobytes()
+            elif typ == "geometry_msgs/msg/Twist":
+                at = marks["f64"]
+                buf[at:at + 48] = rng.normal(size=6).tobytes()
+            elif typ == "std_msgs/msg/Bool":
+                buf[4 if len(buf) > 4 else 0] = second % 7 == 0
+            else:
+                at = marks["f32"]
+                buf[at:at + 12] = rng.random(3, dtype=np.float32).tobytes()
+            yield topic, typ, t, bytes(buf)
+
+
+def write_logs(root: Path, minutes: float, formats: list[str]) -> dict[str, Path]:
+    out: dict[str, Path] = {}
+    if "mcap" in formats:
+        ts, path = _store(False), root / "log.mcap"
+        with path.open("wb") as f:
+            w = McapWriter(f)
+            w.start("ros2", "bench")
+            ids: dict[str, int] = {}
+            for topic, typ, _ in STREAMS:
+                sid = w.register_schema(typ, "ros2msg", ts.generate_msgdef(typ, ros_version=2)[0].encode())
+                ids[topic] = w.register_channel(topic, "cdr", sid)
+            for topic, _typ, t, raw in _messages(minutes, _templates(ts, False)):
+                w.add_message(ids[topic], log_time=t, data=raw, publish_time=t)
+            w.finish()
+        out["mcap"] = path
+    if "bag" in formats:
+        ts, path = _store(True), root / "log.bag"
+        with Bag1Writer(path) as w:
+            conns = {topic: w.add_connection(topic, typ, typestore=ts) for topic, typ, _ in STREAMS}
+            for topic, _typ, t, raw in _messages(minutes, _templates(ts, True)):
+                w.write(conns[topic], t, raw)
+        out["bag"] = path
+    if "db3" in formats:
+        ts, path = _store(False), root / "log_db3"
+        with Bag2Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+            conns = {topic: w.add_connection(topic, typ, typestore=ts) for topic, typ, _ in STREAMS}
+            for topic, _typ, t, raw in _messages(minutes, _templates(ts, False)):
+                w.write(conns[topic], t, raw)
+        out["db3"] = next(path.glob("*.db3"))
+    return out
+
+
+ROSBAGS = """
+import sys
+from pathlib import Path
+from rosbags.highlevel import AnyReader
+n = 0
+with AnyReader([Path(sys.argv[1])]) as r:
+    for conn, t, raw in r.messages():
+        r.deserialize(raw, conn.msgtype); n += 1
+print(n)
+"""
+MCAP_ROS2 = """
+import sys
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+n = 0
+with open(sys.argv[1], "rb") as f:
+    for _ in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+        n += 1
+print(n)
+"""
+
+
+def run(cmd: list[str]) -> tuple[float, float]:
+    """Wall seconds and peak RSS (MiB) of one child process."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    if status != 0:
+        err = proc.stderr.read().decode() if proc.stderr else ""
+        raise SystemExit(f"{cmd} failed: {err[-2000:]}")
+    return wall, usage.ru_maxrss / 1024
+
+
+def ingest_cmd(log: Path, out: Path) -> list[str]:
+    return [LADPIPE, "ingest", str(log), "--out", str(out), "--no-progress"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--minutes", type=float, default=5.0, help="length of the main log")
+    ap.add_argument("--long-minutes", type=float, default=20.0, help="length of the RSS-flatness log (0: skip)")
+    ap.add_argument("--formats", default="mcap,bag,db3")
+    ap.add_argument("--no-mcap-ros2", action="store_true", help="skip the (slow) mcap_ros2 baseline")
+    ap.add_argument("--keep", type=Path, help="write logs here and keep them (reused if present)")
+    args = ap.parse_args()
+    formats = args.formats.split(",")
+    root = args.keep or Path(tempfile.mkdtemp(prefix="bench-ingest-"))
+    root.mkdir(parents=True, exist_ok=True)
+    try:
+        t0 = time.perf_counter()
+        logs = write_logs(root, args.minutes, formats)
+        n = int(args.minutes * 60) * sum(r for *_, r in STREAMS)
+        sizes = ", ".join(f"{k} {v.stat().st_size / 2**20:.0f} MiB" for k, v in logs.items())
+        print(f"{args.minutes:g}-minute log, {n} messages ({sizes}); written in {time.perf_counter() - t0:.0f} s")
+        print(f"{'reader':<34}{'wall s':>9}{'RSS MiB':>10}{'MB/s':>8}")
+        ours: dict[str, tuple[float, float]] = {}
+        for fmt, log in logs.items():
+            size = log.stat().st_size / 1e6
+            rows = [("ladpipe ingest", ingest_cmd(log, root / f"out-{fmt}")),
+                    ("rosbags AnyReader+deserialize", [PY, "-c", ROSBAGS, str(log)])]
+            if fmt == "mcap" and not args.no_mcap_ros2:
+                rows.append(("mcap_ros2 iter_decoded_messages", [PY, "-c", MCAP_ROS2, str(log)]))
+            res = {}
+            for name, cmd in rows:
+                wall, rss = run(cmd)
+                res[name] = (wall, rss)
+                print(f"{fmt + ': ' + name:<34}{wall:>9.2f}{rss:>10.0f}{size / wall:>8.1f}")
+            ours[fmt] = res["ladpipe ingest"]
+            for name, (wall, _) in res.items():
+                if name != "ladpipe ingest":
+                    print(f"  -> ladpipe is {wall / ours[fmt][0]:.2f}x faster than {name} on {fmt}")
+        if args.long_minutes > 0 and "mcap" in logs:
+            long_root = root / "long"
+            long_root.mkdir(exist_ok=True)
+            long_log = write_logs(long_root, args.long_minutes, ["mcap"])["mcap"]
+            wall, rss = run(ingest_cmd(long_log, long_root / "out"))
+            print(f"mcap {args.long_minutes:g}-minute log: ladpipe ingest {wall:.2f} s, peak RSS {rss:.0f} MiB; "
+                  f"RSS ratio long/short = {rss / ours['mcap'][1]:.2f} (target <= 1.2)")
+    finally:
+        if args.keep is None:
+            shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

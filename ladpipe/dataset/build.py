@@ -1,0 +1,442 @@
+"""The ``dataset`` stage: synced sessions -> filtered, weighted, split samples plus validated metadata."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ladpipe.dataset.filters import GAZE_REASONS, drop_reason
+from ladpipe.dataset.layout import (
+    DATA_FILE,
+    FORMAT,
+    FORMAT_VERSION,
+    INFO_FILE,
+    QUALITY_FILE,
+    SESSIONS_FILE,
+    STATS_FILE,
+    UNITS,
+)
+from ladpipe.dataset.split import SPLIT_MODES, no_demonstrator, session_split
+from ladpipe.dataset.stats import feature_stats
+from ladpipe.errors import DataError, FormatError, UsageError
+from ladpipe.io import atomic_dir, write_json
+from ladpipe.protocol import Protocol
+from ladpipe.runtime.features import FeatureSpec, feature_matrix
+
+__all__ = ["build_dataset", "feature_spec"]
+
+SYNCED_META_KEY = b"ladpipe.synced"
+DIAGNOSTICS_SUFFIX = ".sync.json"
+KEY_COLUMNS = ("session", "course", "day", "role", "track", "lap")
+
+
+@dataclass
+class _Session:
+    name: str
+    path: Path
+    frame: pl.DataFrame
+    keys: dict[str, Any]
+    meta: dict[str, Any]
+    diagnostics: dict[str, Any] | None
+
+
+def feature_spec(protocol: Protocol) -> FeatureSpec:
+    """The protocol's features as a :class:`FeatureSpec` (scan block first, then scalars in order)."""
+    return FeatureSpec.from_features(
+        protocol.features, beams=protocol.scan_beams, directions=protocol.scan_directions
+    )
+
+
+def _read_synced(path: Path) -> _Session:
+    try:
+        table = pq.read_table(path)
+    except (OSError, pa.ArrowException) as err:
+        raise FormatError(f"cannot read synced table: {err}", path=path, fix="rerun `ladpipe sync`") from err
+    raw_meta = (table.schema.metadata or {}).get(SYNCED_META_KEY)
+    meta: dict[str, Any] = json.loads(raw_meta) if raw_meta else {}
+    diag_path = path.with_name(path.stem + DIAGNOSTICS_SUFFIX)
+    diagnostics = json.loads(diag_path.read_text(encoding="utf-8")) if diag_path.exists() else None
+    frame = pl.from_arrow(table)
+    assert isinstance(frame, pl.DataFrame)
+    keys = dict(meta.get("keys") or {})
+    if frame.height:
+        for k in KEY_COLUMNS:
+            if k in frame.columns and k not in keys:
+                keys[k] = frame.get_column(k)[0]
+    name = str(meta.get("session") or keys.get("session") or path.stem)
+    return _Session(name, path, frame, keys, meta, diagnostics)
+
+
+def _check(sess: _Session, protocol: Protocol, needed: list[str]) -> None:
+    missing = [
+        c
+        for c in needed
+        if c not in sess.frame.columns
+        or (sess.frame.height and sess.frame.get_column(c).null_count() == sess.frame.height)
+    ]
+    if missing:
+        raise DataError(
+            f"protocol {protocol.name!r} needs {', '.join(missing)} but session {sess.name!r} has no "
+            f"such stream on its grid",
+            path=sess.path,
+            fix="record the stream, or sync with the protocol that names it",
+        )
+    synced_with = sess.meta.get("protocol")
+    if synced_with is not None and synced_with != protocol.name:
+        raise DataError(
+            f"session {sess.name!r} was synced with protocol {synced_with!r}, not {protocol.name!r}",
+            path=sess.path,
+            fix=f"rerun `ladpipe sync --protocol {protocol.name}`",
+        )
+    if sess.frame.height == 0:
+        raise DataError(
+            f"session {sess.name!r} is empty (no grid ticks)",
+            path=sess.path,
+            fix="drop it from sessions.yaml or re-record it",
+        )
+
+
+def _noise_floor(rows: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """RMS of the sessions' simulated demonstrator noise (``sim.noise_std``), weighted by rows, per split."""
+    per: dict[str, float] = {}
+    out: dict[str, Any] = {"source": "sessions.yaml sim.noise_std", "unit": "rad/s", "per_session": per}
+    for split in ("train", "test"):
+        num = den = 0.0
+        for name, r in rows.items():
+            noise = (
+                (r["keys"].get("sim") or {}).get("noise_std")
+                if isinstance(r["keys"].get("sim"), dict)
+                else None
+            )
+            if noise is None or r["split"] != split:
+                continue
+            per[name] = float(noise)
+            num += float(noise) ** 2 * r["rows"]
+            den += r["rows"]
+        if den:
+            out[f"rmse_{split}"] = math.sqrt(num / den)
+    return out if per else None
+
+
+def _mean(series: pl.Series) -> float:
+    """Mean of a numeric or boolean series (0 when empty)."""
+    return float(cast(float, series.cast(pl.Float64).mean()) or 0.0)
+
+
+def _hash(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def build_dataset(synced: Path, out: Path, protocol: Protocol, *, help_weight: float, split: str) -> Path:
+    """Filter, weight and split every synced session into ``out`` (replaced whole, or not at all)."""
+    if split not in SPLIT_MODES:
+        raise UsageError(f"unknown split {split!r}", fix=f"use one of {', '.join(SPLIT_MODES)}")
+    if not math.isfinite(help_weight) or help_weight <= 0:
+        raise UsageError(
+            f"help weight must be a positive number, got {help_weight}", fix="e.g. --help-weight 2"
+        )
+    paths = (
+        sorted(p for p in synced.glob("*.parquet") if not p.name.startswith(".")) if synced.is_dir() else []
+    )
+    if not paths:
+        raise DataError("no synced sessions (*.parquet)", path=synced, fix="run `ladpipe sync` first")
+    spec = feature_spec(protocol)
+    has_gaze = "gaze" in protocol.topics
+    has_help = "help" in protocol.topics
+    needed = list(
+        dict.fromkeys(
+            [
+                *(["scan"] if spec.scan else []),
+                *spec.scalars,
+                *protocol.target,
+                *(["help"] if has_help else []),
+            ]
+        )
+    )
+    kept: list[pl.DataFrame] = []
+    quality: dict[str, Any] = {}
+    rows_info: dict[str, dict[str, Any]] = {}
+    courses: set[str] = set()
+    for path in paths:
+        sess = _read_synced(path)
+        which, why = session_split(sess.keys, protocol)
+        if which is not None and no_demonstrator(sess.keys):
+            which, why = None, "recorded without a demonstrator (demonstrator: none), so it has no target"
+        q: dict[str, Any] = {
+            "ticks": sess.frame.height,
+            "split": which,
+            "why": why,
+            "sync": _sync_summary(sess.diagnostics),
+            "sim": (sess.keys.get("sim") or None),
+        }
+        quality[sess.name] = q
+        if which is None:
+            continue
+        _check(sess, protocol, needed)
+        frame = sess.frame.with_columns(drop_reason(protocol, needed, gaze=has_gaze))
+        reasons = frame.get_column("_drop").drop_nulls().value_counts(sort=True, name="n")
+        dropped = {str(r): int(c) for r, c in reasons.sort("_drop").iter_rows()}
+        gaze_failed = sum(dropped.get(r, 0) for r in GAZE_REASONS)
+        q.update({"dropped": dropped, "gaze_failure_share": gaze_failed / frame.height if has_gaze else None})
+        if has_gaze and gaze_failed == frame.height:
+            raise DataError(
+                f"session {sess.name!r}: every gaze estimate failed ({dropped})",
+                path=sess.path,
+                fix="check the gaze tracker and filters.gaze in the protocol",
+            )
+        frame = frame.filter(pl.col("_drop").is_null()).drop("_drop")
+        if frame.height == 0:
+            raise DataError(
+                f"session {sess.name!r}: no samples left after filtering ({dropped})",
+                path=sess.path,
+                fix="check the session's streams in its .sync.json diagnostics",
+            )
+        q["rows"] = frame.height
+        q["help_share"] = _mean(frame.get_column("help")) if has_help else None
+        courses.add(str(sess.keys.get("course")))
+        rows_info[sess.name] = {"rows": frame.height, "split": which, "keys": sess.keys}
+        kept.append(frame.with_columns(pl.lit(which).alias("split")))
+    if not kept:
+        raise DataError(
+            "every session is excluded by the protocol's split",
+            path=synced,
+            fix=f"check split in {protocol.source or 'the protocol'} against sessions.yaml",
+        )
+    return _write(
+        out,
+        protocol,
+        spec,
+        kept=kept,
+        quality=quality,
+        rows_info=rows_info,
+        courses=sorted(courses),
+        help_weight=help_weight,
+        split=split,
+        synced=synced,
+    )
+
+
+def _sync_summary(diag: dict[str, Any] | None) -> dict[str, Any] | None:
+    if diag is None:
+        return None
+    topics = {
+        t: {
+            k: v.get(k)
+            for k in (
+                "rate_hz",
+                "gaps",
+                "max_gap_ns",
+                "gap_total_ns",
+                "out_of_order_log",
+                "out_of_order_stamp",
+                "duplicates",
+                "count",
+            )
+        }
+        for t, v in diag.get("topics", {}).items()
+    }
+    return {
+        "topics": topics,
+        "clock_offsets": diag.get("clock_offsets", {}),
+        "coverage": diag.get("coverage"),
+        "gaze_failure_share": diag.get("gaze_failure_share"),
+        "help_share": diag.get("help_share"),
+    }
+
+
+def _write(
+    out: Path,
+    protocol: Protocol,
+    spec: FeatureSpec,
+    *,
+    kept: list[pl.DataFrame],
+    quality: dict[str, Any],
+    rows_info: dict[str, dict[str, Any]],
+    courses: list[str],
+    help_weight: float,
+    split: str,
+    synced: Path,
+) -> Path:
+    fold_of = {c: i for i, c in enumerate(courses)}
+    frame = pl.concat(kept, how="vertical_relaxed")
+    has_help = "help" in protocol.topics
+    if has_help and not frame.get_column("help").any():
+        raise DataError(
+            "the driver never requested help in any session, so help weights cannot apply",
+            path=synced,
+            fix=f"check topics.help in {protocol.source or 'the protocol'} and the logs",
+        )
+    n_train = int((frame.get_column("split") == "train").sum())
+    if n_train in (0, frame.height):
+        missing = "train" if n_train == 0 else "test"
+        raise DataError(
+            f"the {missing} split is empty",
+            path=synced,
+            fix=f"sessions.yaml needs a {missing} course listed in the protocol's split",
+        )
+    help_col = frame.get_column("help") if has_help else pl.Series("help", [False] * frame.height)
+    frame = frame.with_columns(
+        help_col.fill_null(False).alias("help"),
+        pl.when(help_col.fill_null(False)).then(help_weight).otherwise(1.0).alias("weight"),
+        pl.col("course").cast(pl.String).replace_strict(fold_of, return_dtype=pl.Int64).alias("fold"),
+    )
+    columns = [
+        "t_ns",
+        *KEY_COLUMNS,
+        "split",
+        "fold",
+        "weight",
+        "help",
+        *(["scan"] if spec.scan else []),
+        *dict.fromkeys(c for c in (*spec.scalars, *protocol.target) if c != "help"),
+    ]
+    data = frame.select(columns)
+    X = _features(data, spec)
+    y = data.select(protocol.target).cast(pl.Float64).to_numpy()
+    y = y[:, 0] if y.shape[1] == 1 else y
+    train = (data.get_column("split") == "train").to_numpy()
+    stats = feature_stats(X[train], y[train], spec.n_scan, spec.scalars, protocol.target)
+    stats["split"] = "train"
+    sessions, lo = [], 0
+    for name, r in rows_info.items():
+        keys = r["keys"]
+        sessions.append(
+            {
+                "session": name,
+                "from_row": lo,
+                "to_row": lo + r["rows"],
+                "rows": r["rows"],
+                "split": r["split"],
+                "fold": fold_of[str(keys.get("course"))],
+                **{
+                    k: keys.get(k)
+                    for k in ("course", "day", "role", "track", "lap", "driver", "demonstrator")
+                },
+            }
+        )
+        lo += r["rows"]
+    with atomic_dir(out) as tmp:
+        pq.write_table(data.to_arrow(), tmp / DATA_FILE, compression="zstd", row_group_size=65536)
+        digest = _hash(tmp / DATA_FILE)
+        info = _info(
+            protocol,
+            spec,
+            data,
+            digest=digest,
+            help_weight=help_weight,
+            split=split,
+            courses=courses,
+            rows_info=rows_info,
+        )
+        write_json(tmp / INFO_FILE, info)
+        write_json(tmp / STATS_FILE, stats)
+        write_json(tmp / SESSIONS_FILE, {"format_version": FORMAT_VERSION, "sessions": sessions})
+        totals = {
+            "rows": data.height,
+            "rows_train": int(train.sum()),
+            "rows_test": int((~train).sum()),
+            "help_share": _mean(data.get_column("help")),
+        }
+        write_json(
+            tmp / QUALITY_FILE, {"format_version": FORMAT_VERSION, "totals": totals, "sessions": quality}
+        )
+    return out
+
+
+def _features(data: pl.DataFrame, spec: FeatureSpec) -> np.ndarray[Any, np.dtype[np.float64]]:
+    scan = None
+    if spec.scan:
+        scan = np.asarray(data.get_column("scan").to_numpy(), dtype=np.float32).reshape(
+            data.height, spec.beams
+        )
+    scalars = {c: data.get_column(c).cast(pl.Float64).to_numpy() for c in spec.scalars}
+    return feature_matrix(scan, scalars, spec)
+
+
+def _info(
+    protocol: Protocol,
+    spec: FeatureSpec,
+    data: pl.DataFrame,
+    *,
+    digest: str,
+    help_weight: float,
+    split: str,
+    courses: list[str],
+    rows_info: dict[str, dict[str, Any]],
+) -> dict[str, Any]:
+    features: list[dict[str, Any]] = []
+    if spec.scan:
+        features.append(
+            {
+                "name": "scan",
+                "shape": [spec.n_scan],
+                "dtype": "float32",
+                "unit": UNITS["scan"],
+                "columns": [0, spec.n_scan],
+                "beams": spec.beams,
+                "directions": spec.directions,
+            }
+        )
+    for i, name in enumerate(spec.scalars):
+        features.append(
+            {
+                "name": name,
+                "shape": [1],
+                "dtype": "float64",
+                "unit": UNITS.get(name, ""),
+                "columns": [spec.n_scan + i, spec.n_scan + i + 1],
+            }
+        )
+    n_train = int((data.get_column("split") == "train").sum())
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "protocol": {
+            "name": protocol.name,
+            "version": protocol.version,
+            "source": Path(protocol.source).name,
+        },
+        "rate_hz": protocol.rate_hz,
+        "clock": protocol.clock,
+        "features": features,
+        "feature_spec": spec.to_dict(),
+        "feature_names": list(spec.names),
+        "n_scan": spec.n_scan,
+        "target": [
+            {"name": t, "shape": [1], "dtype": "float64", "unit": UNITS.get(t, "")} for t in protocol.target
+        ],
+        "target_names": list(protocol.target),
+        "bypass": dict(protocol.bypass),
+        "weights": {"help": help_weight, "other": 1.0},
+        "split": {
+            "mode": split,
+            "key": protocol.split.key,
+            "train": list(protocol.split.train),
+            "test": list(protocol.split.test),
+            "folds": {str(i): c for i, c in enumerate(courses)},
+            "exclude_roles": list(protocol.split.exclude_roles),
+        },
+        "filters": {
+            "gaze": {"max_age_ms": protocol.gaze_max_age_ms, "min_confidence": protocol.gaze_min_confidence}
+        },
+        "rows": data.height,
+        "rows_train": n_train,
+        "rows_test": data.height - n_train,
+        "sessions": len(rows_info),
+        "data_file": DATA_FILE,
+        "dataset_hash": digest,
+        "noise_floor": _noise_floor(rows_info),
+    }

@@ -1,0 +1,175 @@
+"""Reading a dataset folder back, validated: format version, file hash, columns, sessions table."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ladpipe.dataset.build import _hash
+from ladpipe.dataset.layout import DATA_FILE, FORMAT, FORMAT_VERSION, INFO_FILE, SESSIONS_FILE, STATS_FILE
+from ladpipe.dataset.model import Dataset
+from ladpipe.errors import FormatError, VerificationError
+from ladpipe.runtime.features import FeatureSpec, feature_matrix
+
+__all__ = ["load_dataset", "read_json_file"]
+
+_INFO_KEYS = (
+    "format",
+    "format_version",
+    "feature_spec",
+    "feature_names",
+    "n_scan",
+    "target_names",
+    "dataset_hash",
+    "rows",
+    "split",
+)
+
+
+def read_json_file(path: Path) -> Any:
+    """Parse one JSON metadata file; a clear error when it is missing or broken."""
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise FormatError(
+            "dataset metadata file is missing", path=path, fix="rebuild with `ladpipe dataset`"
+        ) from err
+    except (OSError, json.JSONDecodeError) as err:
+        raise FormatError(
+            f"dataset metadata does not parse: {err}", path=path, fix="rebuild with `ladpipe dataset`"
+        ) from err
+
+
+def _validate_info(info: Any, path: Path) -> dict[str, Any]:
+    if not isinstance(info, dict):
+        raise FormatError("info.json is not an object", path=path, fix="rebuild with `ladpipe dataset`")
+    if info.get("format") != FORMAT:
+        raise FormatError(
+            f"not a ladpipe dataset (format {info.get('format')!r})",
+            path=path,
+            fix="point at a folder written by `ladpipe dataset`",
+        )
+    if info.get("format_version") != FORMAT_VERSION:
+        raise FormatError(
+            f"unknown dataset format version {info.get('format_version')!r} (this ladpipe reads "
+            f"version {FORMAT_VERSION})",
+            path=path,
+            fix="rebuild with this `ladpipe dataset`",
+        )
+    missing = [k for k in _INFO_KEYS if k not in info]
+    if missing:
+        raise FormatError(
+            f"info.json lacks {', '.join(missing)}", path=path, fix="rebuild with `ladpipe dataset`"
+        )
+    return info
+
+
+def load_dataset(path: Path) -> Dataset:
+    """The dataset in ``path`` as a :class:`Dataset` (X in protocol feature order, scan bins first)."""
+    info = _validate_info(read_json_file(path / INFO_FILE), path / INFO_FILE)
+    data_path = path / str(info.get("data_file", DATA_FILE))
+    if not data_path.is_file():
+        raise FormatError("dataset table is missing", path=data_path, fix="rebuild with `ladpipe dataset`")
+    if _hash(data_path) != info["dataset_hash"]:
+        raise VerificationError(
+            "dataset table does not match the hash in info.json (changed or corrupt)",
+            path=data_path,
+            fix="rebuild with `ladpipe dataset`",
+        )
+    read_json_file(path / STATS_FILE)
+    sessions = read_json_file(path / SESSIONS_FILE)
+    spec = FeatureSpec.from_dict(info["feature_spec"])
+    if list(spec.names) != list(info["feature_names"]) or spec.n_scan != info["n_scan"]:
+        raise FormatError(
+            "feature spec and feature names disagree",
+            path=path / INFO_FILE,
+            fix="rebuild with `ladpipe dataset`",
+        )
+    try:
+        frame = pl.from_arrow(pq.read_table(data_path))
+    except (OSError, pa.ArrowException) as err:
+        raise FormatError(f"cannot read dataset table: {err}", path=data_path, fix="rebuild it") from err
+    assert isinstance(frame, pl.DataFrame)
+    targets = tuple(str(t) for t in info["target_names"])
+    need = [
+        "t_ns",
+        "session",
+        "course",
+        "track",
+        "lap",
+        "split",
+        "weight",
+        "help",
+        "fold",
+        *(["scan"] if spec.scan else []),
+        *spec.scalars,
+        *targets,
+    ]
+    missing = [c for c in need if c not in frame.columns]
+    if missing or frame.height != info["rows"]:
+        raise FormatError(
+            f"dataset table lacks {missing} or has {frame.height} rows, info.json says {info['rows']}",
+            path=data_path,
+            fix="rebuild with `ladpipe dataset`",
+        )
+    _check_sessions(sessions, frame, path / SESSIONS_FILE)
+    scan = (
+        np.asarray(frame.get_column("scan").to_numpy(), dtype=np.float32).reshape(frame.height, spec.beams)
+        if spec.scan
+        else None
+    )
+    X = feature_matrix(scan, {c: frame.get_column(c).cast(pl.Float64).to_numpy() for c in spec.scalars}, spec)
+    y = frame.select(targets).cast(pl.Float64).to_numpy()
+    return Dataset(
+        X=X,
+        y=y[:, 0] if y.shape[1] == 1 else y,
+        weight=frame.get_column("weight").to_numpy().astype(np.float64),
+        split=frame.get_column("split").to_numpy().astype(np.str_),
+        session=frame.get_column("session").to_numpy().astype(np.str_),
+        course=frame.get_column("course").cast(pl.String).fill_null("").to_numpy().astype(np.str_),
+        track=frame.get_column("track").cast(pl.String).fill_null("").to_numpy().astype(np.str_),
+        lap=frame.get_column("lap").cast(pl.Int64).fill_null(-1).to_numpy().astype(np.int64),
+        t_ns=frame.get_column("t_ns").to_numpy().astype(np.int64),
+        help=frame.get_column("help").to_numpy().astype(np.bool_),
+        feature_names=spec.names,
+        target_names=targets,
+        n_scan=spec.n_scan,
+        info=info,
+        fold=frame.get_column("fold").to_numpy().astype(np.int64),
+    )
+
+
+def _check_sessions(doc: Any, frame: pl.DataFrame, path: Path) -> None:
+    rows = doc.get("sessions") if isinstance(doc, dict) else None
+    if not isinstance(rows, list):
+        raise FormatError(
+            "sessions.json has no 'sessions' list", path=path, fix="rebuild with `ladpipe dataset`"
+        )
+    session = frame.get_column("session")
+    lo = 0
+    for r in rows:
+        a, b = int(r["from_row"]), int(r["to_row"])
+        if (
+            a != lo
+            or b < a
+            or b > frame.height
+            or (b > a and set(session.slice(a, b - a).unique()) != {r["session"]})
+        ):
+            raise FormatError(
+                f"sessions table row {r.get('session')!r} [{a}, {b}) does not match the data",
+                path=path,
+                fix="rebuild with `ladpipe dataset`",
+            )
+        lo = b
+    if lo != frame.height:
+        raise FormatError(
+            f"sessions table covers {lo} of {frame.height} rows",
+            path=path,
+            fix="rebuild with `ladpipe dataset`",
+        )

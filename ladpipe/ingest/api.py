@@ -1,0 +1,102 @@
+"""The two entry points the CLI calls: :func:`inspect_log` and :func:`ingest_inputs`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ladpipe.errors import UsageError
+from ladpipe.ingest.formats import open_log, session_name, storage_files
+from ladpipe.ingest.session import SESSION_KEYS, IngestResult, ingest_source
+from ladpipe.ingest.types import normalize_type
+from ladpipe.sessions import read_sessions
+
+__all__ = ["ingest_inputs", "inspect_log"]
+
+
+def inspect_log(path: Path) -> dict[str, Any]:
+    """Topics, types, counts and first/last log times of a log, without decoding any message."""
+    source = open_log(path)
+    counts: dict[int, int] = {}
+    first: dict[int, int] = {}
+    last: dict[int, int] = {}
+    try:
+        for batch in source.batches():
+            if not len(batch):
+                continue
+            ids, inverse = np.unique(batch.conn, return_inverse=True)
+            n = np.bincount(inverse)
+            lo = np.full(len(ids), np.iinfo(np.int64).max)
+            hi = np.full(len(ids), np.iinfo(np.int64).min)
+            np.minimum.at(lo, inverse, batch.time)
+            np.maximum.at(hi, inverse, batch.time)
+            for cid, c, a, b in zip(ids.tolist(), n.tolist(), lo.tolist(), hi.tolist(), strict=True):
+                counts[cid] = counts.get(cid, 0) + c
+                first[cid] = min(first.get(cid, a), a)
+                last[cid] = max(last.get(cid, b), b)
+        topics: dict[str, dict[str, Any]] = {}
+        for cid, conn in sorted(source.connections.items()):
+            t = topics.setdefault(conn.topic, {"name": conn.topic, "type": normalize_type(conn.msgtype)
+                                               if conn.msgtype else "", "count": 0, "first_ns": None,
+                                               "last_ns": None})
+            if counts.get(cid):
+                t["count"] += counts[cid]
+                t["first_ns"] = first[cid] if t["first_ns"] is None else min(t["first_ns"], first[cid])
+                t["last_ns"] = last[cid] if t["last_ns"] is None else max(t["last_ns"], last[cid])
+        return {"path": str(path), "format": source.format, "complete": source.state.complete,
+                "warnings": list(source.state.warnings), "topics": [topics[k] for k in sorted(topics)]}
+    finally:
+        source.close()
+
+
+@dataclass(frozen=True)
+class _Job:
+    session: str
+    log: Path
+    keys: dict[str, Any]
+
+
+def _jobs(inputs: list[Path]) -> list[_Job]:
+    jobs: list[_Job] = []
+    for item in inputs:
+        if item.is_file() and item.suffix in (".yaml", ".yml"):
+            for s in read_sessions(item):
+                keys = {k: getattr(s, k) for k in SESSION_KEYS}
+                keys.update(s.extra)
+                jobs.append(_Job(s.id, s.log, keys))
+        else:
+            jobs.append(_Job(session_name(item), item, dict.fromkeys(SESSION_KEYS)))
+    seen: dict[str, Path] = {}
+    for job in jobs:
+        if job.session in seen:
+            raise UsageError(f"session {job.session!r} comes from both {seen[job.session]} and {job.log}",
+                             fix="give each log its own name or list them in a sessions.yaml with distinct ids")
+        seen[job.session] = job.log
+    return jobs
+
+
+def ingest_inputs(inputs: list[Path], out: Path, *, strict: bool, msg_dirs: list[Path],
+                  progress: bool) -> list[IngestResult]:
+    """Ingest logs, ROS 2 bag folders and sessions.yaml manifests into ``out/<session>/``.
+
+    Every input is opened (and so checked) before anything is written.
+    """
+    if not inputs:
+        raise UsageError("no input given", fix="pass a log, a ROS 2 bag folder or a sessions.yaml")
+    jobs = _jobs(inputs)
+    sources = []
+    try:
+        for job in jobs:
+            sources.append(open_log(job.log))
+        results = []
+        for job, source in zip(jobs, sources, strict=True):
+            results.append(ingest_source(source, out / job.session, session=job.session, keys=job.keys,
+                                         files=storage_files(job.log), msg_dirs=msg_dirs, strict=strict,
+                                         progress=progress))
+        return results
+    finally:
+        for source in sources:
+            source.close()

@@ -1,0 +1,41 @@
+"""Arrow types of ROS messages: scalars as columns, nested messages as structs, arrays as lists."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pyarrow as pa
+from rosbags.interfaces import Nodetype
+from rosbags.typesys.store import Typestore
+
+__all__ = ["PRIMITIVES", "arrow_type", "message_fields", "struct_type"]
+
+PRIMITIVES: dict[str, pa.DataType] = {
+    "bool": pa.bool_(), "byte": pa.int8(), "char": pa.uint8(), "int8": pa.int8(), "int16": pa.int16(),
+    "int32": pa.int32(), "int64": pa.int64(), "uint8": pa.uint8(), "uint16": pa.uint16(),
+    "uint32": pa.uint32(), "uint64": pa.uint64(), "float32": pa.float32(), "float64": pa.float64(),
+    "string": pa.string(), "wstring": pa.string(),
+}
+
+
+def message_fields(store: Typestore, typename: str) -> list[tuple[str, Any]]:
+    """The ``(name, desc)`` field list of a registered type."""
+    return list(store.fielddefs[typename][1])
+
+
+def arrow_type(store: Typestore, desc: Any) -> pa.DataType:
+    """The Arrow type of one field description (rosbags ``FieldDesc``)."""
+    node, detail = desc
+    if node == Nodetype.BASE:
+        name = detail[0]
+        if name not in PRIMITIVES:
+            raise KeyError(f"unsupported primitive {name}")
+        return PRIMITIVES[name]
+    if node == Nodetype.NAME:
+        return struct_type(store, detail)
+    return pa.list_(arrow_type(store, detail[0]))
+
+
+def struct_type(store: Typestore, typename: str) -> pa.StructType:
+    """The Arrow struct of a message type."""
+    return pa.struct([pa.field(name, arrow_type(store, desc)) for name, desc in message_fields(store, typename)])

@@ -1,0 +1,268 @@
+"""A chunk-level ROS 1 bag (v2.0) reader with flat memory: one chunk decompressed at a time.
+
+The bag's index (chunk infos) orders chunks by start time, so chunks stored out of time order still come
+out in order; the index records after each chunk locate its messages with numpy. A bag whose recorder died
+(no index, or cut mid-chunk) keeps every complete message. Index records whose ``data_len`` disagrees with
+their count (early rosbag writers) are read by count, as the C++ reader does.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+
+from ladpipe.errors import FormatError
+from ladpipe.ingest.chunks import UnknownCompression, decompress, decompress_partial, take_u32
+from ladpipe.ingest.model import Batch, Connection, SourceState
+
+__all__ = ["BagSource", "LegacyBagSource", "parse_header"]
+
+MAGIC = b"#ROSBAG V2.0\n"
+OP_MSG, OP_BAGHEADER, OP_INDEX, OP_CHUNK, OP_CHUNKINFO, OP_CONN = 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
+_U32 = struct.Struct("<I")
+
+
+def parse_header(buf: bytes | memoryview) -> dict[str, bytes]:
+    """The ``name=value`` fields of a ROS 1 record header."""
+    fields: dict[str, bytes] = {}
+    pos, n = 0, len(buf)
+    while pos + 4 <= n:
+        (ln,) = _U32.unpack_from(buf, pos)
+        item = bytes(buf[pos + 4:pos + 4 + ln])
+        pos += 4 + ln
+        key, sep, value = item.partition(b"=")
+        if sep:
+            fields[key.decode("ascii", "replace")] = value
+    return fields
+
+
+def _time(value: bytes) -> int:
+    sec, nsec = struct.unpack("<II", value[:8])
+    return sec * 1_000_000_000 + nsec
+
+
+@dataclass
+class _Chunk:
+    pos: int
+    data_off: int
+    data_len: int
+    compression: str
+    size: int
+    start_time: int = 0
+    index: list[tuple[int, int, int]] | None = None  # (conn, count, file offset of entries)
+    partial: bool = False
+
+
+class BagSource:
+    """A ROS 1 bag as batches of raw messages (see module doc)."""
+
+    format = "bag"
+
+    def __init__(self, path: Path) -> None:
+        self.path = str(path)
+        self.state = SourceState()
+        self._f: BinaryIO = path.open("rb")
+        self._size = path.stat().st_size
+        if self._f.read(13) != MAGIC:
+            self._f.close()
+            raise FormatError("not a ROS 1 bag v2.0 (bad magic)", path=path, fix="pass a .mcap, .bag or .db3 log")
+        self._conns: dict[int, Connection] = {}
+        self._chunks: list[_Chunk] = []
+        self._scan()
+
+    @property
+    def connections(self) -> dict[int, Connection]:
+        return self._conns
+
+    @property
+    def size(self) -> int:
+        return self._size
+
+    def close(self) -> None:
+        self._f.close()
+
+    def _read(self, pos: int, n: int) -> bytes:
+        self._f.seek(pos)
+        return self._f.read(n)
+
+    def _record(self, pos: int) -> tuple[dict[str, bytes], int, int, int] | None:
+        """(header, data offset, data length, end) of the record at ``pos``; None if cut off."""
+        head = self._read(pos, 4)
+        if len(head) < 4:
+            return None
+        (hl,) = _U32.unpack(head)
+        hdr = self._read(pos + 4, hl + 4)
+        if len(hdr) < hl + 4:
+            return None
+        (dl,) = _U32.unpack_from(hdr, hl)
+        data_off = pos + 8 + hl
+        return parse_header(memoryview(hdr)[:hl]), data_off, dl, data_off + dl
+
+    def _connection(self, hdr: dict[str, bytes], data: bytes) -> None:
+        cid = _U32.unpack(hdr["conn"])[0]
+        if cid in self._conns:
+            return
+        fields = parse_header(data)
+        topic = (fields.get("topic") or hdr.get("topic") or b"").decode("utf-8", "replace")
+        self._conns[cid] = Connection(cid, topic, fields.get("type", b"").decode("utf-8", "replace"), "ros1",
+                                      fields.get("message_definition", b"").decode("utf-8", "replace"), "msg")
+
+    def _scan(self) -> None:
+        first = self._record(13)
+        if first is None or first[0].get("op") != bytes([OP_BAGHEADER]):
+            raise FormatError("ROS 1 bag without a bag header record", path=self.path,
+                              fix="the file is damaged; try `rosbag reindex`")
+        hdr = first[0]
+        index_pos = struct.unpack("<Q", hdr.get("index_pos", b"\0" * 8))[0]
+        pos, limit = first[3], self._size
+        indexed = 0 < index_pos <= self._size
+        if indexed:
+            limit = index_pos
+        else:
+            self.state.warn("bag has no index (its recorder did not close it); kept every complete message")
+        infos: dict[int, int] = {}
+        while pos < limit:
+            rec = self._record(pos)
+            if rec is None or rec[3] > self._size:
+                self._cut(pos, rec)
+                break
+            fields, data_off, dl, end = rec
+            op = fields.get("op", b"\0")[0]
+            if op == OP_CHUNK:
+                comp = fields.get("compression", b"none").decode("ascii", "replace")
+                size = _U32.unpack(fields.get("size", b"\0\0\0\0"))[0]
+                self._chunks.append(_Chunk(pos, data_off, dl, comp, size, index=[]))
+            elif op == OP_INDEX:
+                count = _U32.unpack(fields["count"])[0]
+                conn = _U32.unpack(fields["conn"])[0]
+                if self._chunks and self._chunks[-1].index is not None:
+                    self._chunks[-1].index.append((conn, count, data_off))  # type: ignore[union-attr]
+                end = data_off + 12 * count  # data_len is wrong in some early bags; count is not
+            elif op == OP_CONN:
+                self._connection(fields, self._read(data_off, dl))
+            pos = end
+        if indexed:
+            pos = index_pos
+            while pos < self._size:
+                rec = self._record(pos)
+                if rec is None or rec[3] > self._size:
+                    self.state.warn(f"bag index is cut off at byte {pos} of {self._size}; every message kept")
+                    break
+                fields, data_off, dl, end = rec
+                op = fields.get("op", b"\0")[0]
+                if op == OP_CONN:
+                    self._connection(fields, self._read(data_off, dl))
+                elif op == OP_CHUNKINFO:
+                    chunk_pos = struct.unpack("<Q", fields["chunk_pos"])[0]
+                    infos[chunk_pos] = _time(fields["start_time"])
+                pos = end
+        for chunk in self._chunks:
+            chunk.start_time = infos.get(chunk.pos, 0)
+        if infos and len(infos) == len(self._chunks):
+            self._chunks.sort(key=lambda c: (c.start_time, c.pos))
+
+    def _cut(self, pos: int, rec: tuple[dict[str, bytes], int, int, int] | None) -> None:
+        if rec is not None and rec[0].get("op", b"\0")[0] == OP_CHUNK:
+            fields, data_off, _dl, _end = rec
+            comp = fields.get("compression", b"none").decode("ascii", "replace")
+            self._chunks.append(_Chunk(pos, data_off, max(0, self._size - data_off), comp, 0, partial=True))
+            what = "a chunk"
+        else:
+            what = "a record"
+        self.state.warn(f"bag is cut off inside {what} at byte {pos} of {self._size} (recorder stopped?); "
+                        "kept every complete message")
+
+    def batches(self) -> Iterator[Batch]:
+        for chunk in self._chunks:
+            raw = self._read(chunk.data_off, chunk.data_len)
+            try:
+                data = (decompress_partial(raw, chunk.compression) if chunk.partial
+                        else decompress(raw, chunk.compression, chunk.size))
+            except UnknownCompression as err:
+                raise FormatError(f"chunk at byte {chunk.pos} uses unknown compression {chunk.compression!r}",
+                                  path=self.path, fix="recompress the bag with `rosbag compress`") from err
+            except Exception as err:  # noqa: BLE001  bz2/lz4 raise their own types; the chunk is skipped
+                self.state.skipped_chunks += 1
+                self.state.warn(f"chunk at byte {chunk.pos} does not decompress ({type(err).__name__}); "
+                                "skipped its messages")
+                continue
+            batch = self._indexed(chunk, data) if chunk.index and not chunk.partial else None
+            if batch is None:
+                batch = self._walk(data)
+            batch.nbytes_read = chunk.data_len
+            yield batch.sort()
+
+    def _indexed(self, chunk: _Chunk, data: bytes) -> Batch | None:
+        assert chunk.index is not None
+        conns, times, offs = [], [], []
+        for conn, count, off in chunk.index:
+            if conn not in self._conns:
+                return None
+            entries = np.frombuffer(self._read(off, 12 * count), dtype="<u4")
+            if len(entries) != 3 * count:
+                return None
+            entries = entries.reshape(count, 3).astype(np.int64)
+            conns.append(np.full(count, conn, dtype=np.int64))
+            times.append(entries[:, 0] * 1_000_000_000 + entries[:, 1])
+            offs.append(entries[:, 2])
+        buf = np.frombuffer(data, dtype=np.uint8)
+        conn_a, time, off = np.concatenate(conns), np.concatenate(times), np.concatenate(offs)
+        if len(off) == 0:
+            return Batch(buf, conn_a, time, off, off.copy())
+        if int(off.max()) + 8 > len(buf):
+            return None
+        hl = take_u32(buf, off)
+        if int((off + 8 + hl).max()) > len(buf):
+            return None
+        length = take_u32(buf, off + 4 + hl)
+        start = off + 8 + hl
+        if int((start + length).max()) > len(buf):
+            return None
+        order = np.lexsort((off, time))
+        return Batch(buf, conn_a[order], time[order], start[order], length[order])
+
+    def _walk(self, data: bytes) -> Batch:
+        conn: list[int] = []
+        time: list[int] = []
+        start: list[int] = []
+        length: list[int] = []
+        pos, n = 0, len(data)
+        mv = memoryview(data)
+        while pos + 8 <= n:
+            (hl,) = _U32.unpack_from(data, pos)
+            if pos + 8 + hl > n:
+                break
+            (dl,) = _U32.unpack_from(data, pos + 4 + hl)
+            body = pos + 8 + hl
+            if body + dl > n:
+                break
+            fields = parse_header(mv[pos + 4:pos + 4 + hl])
+            op = fields.get("op", b"\0")[0]
+            if op == OP_MSG:
+                cid = _U32.unpack(fields["conn"])[0]
+                if cid in self._conns:
+                    conn.append(cid)
+                    time.append(_time(fields["time"]))
+                    start.append(body)
+                    length.append(dl)
+            elif op == OP_CONN:
+                self._connection(fields, bytes(mv[body:body + dl]))
+            pos = body + dl
+        return Batch(np.frombuffer(data, dtype=np.uint8), np.array(conn, dtype=np.int64),
+                     np.array(time, dtype=np.int64), np.array(start, dtype=np.int64),
+                     np.array(length, dtype=np.int64))
+
+
+class LegacyBagSource:
+    """ROS bag format 1.2 (``#ROSRECORD V1.2``): not supported, refused with a clear error."""
+
+    format = "bag-v1.2"
+
+    def __init__(self, path: Path) -> None:
+        raise FormatError("ROS bag format 1.2 (#ROSRECORD V1.2) is not supported", path=path,
+                          fix="migrate it with `rosbag fix` (ROS 1) to bag format 2.0")

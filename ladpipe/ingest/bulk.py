@@ -1,0 +1,229 @@
+"""Bulk decoding with numpy: many messages of one layout, decoded column by column over the raw bytes.
+
+Given the lengths of its strings and sequences, every ROS message has a fixed layout. :func:`plan` walks one
+message and records the offset of every leaf plus the offset and value of every length prefix; every message
+of the same size whose length prefixes hold the same values shares that layout, so each leaf becomes one
+strided numpy view over an ``(n, size)`` byte matrix. CDR alignment counts from byte 4 (after the
+encapsulation header); ROS 1 has no padding.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+from rosbags.interfaces import Nodetype
+from rosbags.typesys.store import Typestore
+
+from ladpipe.ingest.arrowtypes import PRIMITIVES, message_fields
+
+__all__ = ["Plan", "Unplannable", "decode_matrix", "plan"]
+
+DTYPES: dict[str, str] = {
+    "bool": "u1", "byte": "i1", "char": "u1", "int8": "i1", "int16": "<i2", "int32": "<i4", "int64": "<i8",
+    "uint8": "u1", "uint16": "<u2", "uint32": "<u4", "uint64": "<u8", "float32": "<f4", "float64": "<f8",
+}
+SIZES: dict[str, int] = {k: np.dtype(v).itemsize for k, v in DTYPES.items()}
+MAX_NODES = 4096
+
+
+class Unplannable(Exception):
+    """This message cannot be decoded in bulk (unsupported primitive, big-endian, malformed, too large)."""
+
+
+@dataclass(frozen=True)
+class Prim:
+    """A scalar primitive at ``off``."""
+
+    off: int
+    base: str
+
+
+@dataclass(frozen=True)
+class Arr:
+    """``count`` primitives at ``off`` (a fixed array or a sequence)."""
+
+    off: int
+    base: str
+    count: int
+
+
+@dataclass(frozen=True)
+class Str:
+    """A string's ``size`` bytes at ``off`` (without the CDR terminator)."""
+
+    off: int
+    size: int
+
+
+@dataclass(frozen=True)
+class Struct:
+    """A nested message."""
+
+    names: tuple[str, ...]
+    children: tuple[Node, ...]
+
+
+@dataclass(frozen=True)
+class Items:
+    """A list of strings or messages, one node per element."""
+
+    items: tuple[Node, ...]
+    arrow: pa.DataType
+
+
+Node = Prim | Arr | Str | Struct | Items
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The layout of one message: its root struct, total size, and the length prefixes that fix it."""
+
+    root: Struct
+    size: int
+    checks: tuple[tuple[int, int], ...]
+
+
+class _Walker:
+    """Walks one message along its definition, recording offsets."""
+
+    def __init__(self, store: Typestore, row: bytes, *, cdr: bool) -> None:
+        self.store, self.row, self.cdr = store, row, cdr
+        self.checks: list[tuple[int, int]] = []
+        self.nodes = 0
+
+    def align(self, pos: int, size: int) -> int:
+        if not self.cdr or size == 1:
+            return pos
+        return pos + (-(pos - 4) % size)
+
+    def u32(self, pos: int) -> int:
+        if pos + 4 > len(self.row):
+            raise Unplannable("message shorter than its layout")
+        value = int.from_bytes(self.row[pos:pos + 4], "little")
+        self.checks.append((pos, value))
+        return value
+
+    def string(self, pos: int) -> tuple[Str, int]:
+        pos = self.align(pos, 4)
+        n = self.u32(pos)
+        if self.cdr and n < 1:
+            raise Unplannable("CDR string without terminator")
+        pos += 4
+        if pos + n > len(self.row):
+            raise Unplannable("string runs past the message")
+        return Str(pos, n - 1 if self.cdr else n), pos + n
+
+    def field(self, desc: Any, pos: int) -> tuple[Node, int]:
+        self.nodes += 1
+        if self.nodes > MAX_NODES:
+            raise Unplannable("too many elements for a bulk layout")
+        node, detail = desc
+        if node == Nodetype.BASE:
+            name = detail[0]
+            if name == "string":
+                return self.string(pos)
+            if name not in DTYPES:
+                raise Unplannable(f"primitive {name}")
+            pos = self.align(pos, SIZES[name])
+            return Prim(pos, name), pos + SIZES[name]
+        if node == Nodetype.NAME:
+            return self.struct(detail, pos)
+        sub, count = detail
+        if node == Nodetype.SEQUENCE:
+            pos = self.align(pos, 4)
+            count = self.u32(pos)
+            pos += 4
+        if sub[0] == Nodetype.BASE and sub[1][0] in DTYPES:
+            size = SIZES[sub[1][0]]
+            if count:
+                pos = self.align(pos, size)
+            end = pos + size * count
+            if end > len(self.row):
+                raise Unplannable("array runs past the message")
+            return Arr(pos, sub[1][0], count), end
+        from ladpipe.ingest.arrowtypes import arrow_type
+
+        items: list[Node] = []
+        for _ in range(count):
+            item, pos = self.field(sub, pos)
+            items.append(item)
+        return Items(tuple(items), arrow_type(self.store, sub)), pos
+
+    def struct(self, typename: str, pos: int) -> tuple[Struct, int]:
+        names: list[str] = []
+        children: list[Node] = []
+        for name, desc in message_fields(self.store, typename):
+            child, pos = self.field(desc, pos)
+            names.append(name)
+            children.append(child)
+        return Struct(tuple(names), tuple(children)), pos
+
+
+def plan(store: Typestore, typename: str, row: bytes, *, cdr: bool) -> Plan:
+    """The layout of ``row`` (one raw message); raises :class:`Unplannable` if it has none."""
+    if cdr and (len(row) < 4 or row[0] != 0 or row[1] != 1):
+        raise Unplannable("not little-endian CDR")
+    walker = _Walker(store, row, cdr=cdr)
+    root, end = walker.struct(typename, 4 if cdr else 0)
+    slack = len(row) - end
+    if slack < 0 or slack > (3 if cdr else 0):
+        raise Unplannable("message size does not match its definition")
+    return Plan(root, len(row), tuple(walker.checks))
+
+
+def matches(p: Plan, matrix: npt.NDArray[np.uint8]) -> npt.NDArray[np.bool_]:
+    """Which rows of ``matrix`` (all ``p.size`` long) share the layout ``p``."""
+    ok = np.ones(len(matrix), dtype=bool)
+    if len(p.checks):
+        for off, value in p.checks:
+            ok &= _column(matrix, off, "<u4") == value
+    return ok
+
+
+def _column(matrix: npt.NDArray[np.uint8], off: int, dtype: str) -> npt.NDArray[Any]:
+    size = np.dtype(dtype).itemsize
+    return np.ascontiguousarray(matrix[:, off:off + size]).view(dtype).reshape(len(matrix))
+
+
+def _arrow(node: Node, matrix: npt.NDArray[np.uint8]) -> pa.Array:
+    n = len(matrix)
+    if isinstance(node, Prim):
+        values = _column(matrix, node.off, DTYPES[node.base])
+        return pa.array(values != 0 if node.base == "bool" else values, type=PRIMITIVES[node.base])
+    if isinstance(node, Arr):
+        size = SIZES[node.base] * node.count
+        flat = np.ascontiguousarray(matrix[:, node.off:node.off + size]).view(DTYPES[node.base]).reshape(-1)
+        values = pa.array(flat != 0 if node.base == "bool" else flat, type=PRIMITIVES[node.base])
+        offsets = pa.array(np.arange(n + 1, dtype=np.int32) * node.count)
+        return pa.ListArray.from_arrays(offsets, values)
+    if isinstance(node, Str):
+        data = np.ascontiguousarray(matrix[:, node.off:node.off + node.size])
+        offsets = np.arange(n + 1, dtype=np.int32) * node.size
+        arr = pa.Array.from_buffers(pa.string(), n, [None, pa.py_buffer(offsets), pa.py_buffer(data)])
+        arr.validate(full=True)
+        return arr
+    if isinstance(node, Struct):
+        children = [_arrow(c, matrix) for c in node.children]
+        return pa.StructArray.from_arrays(children, names=list(node.names))
+    count = len(node.items)
+    offsets = pa.array(np.arange(n + 1, dtype=np.int32) * count)
+    if count == 0:
+        return pa.ListArray.from_arrays(offsets, pa.array([], type=node.arrow))
+    parts = [_arrow(item, matrix) for item in node.items]
+    element_major = pa.concat_arrays(parts)
+    row_major = np.arange(n * count, dtype=np.int64).reshape(count, n).T.reshape(-1)
+    return pa.ListArray.from_arrays(offsets, element_major.take(pa.array(row_major)))
+
+
+def decode_matrix(p: Plan, matrix: npt.NDArray[np.uint8]) -> pa.StructArray:
+    """Decode an ``(n, p.size)`` byte matrix of messages sharing layout ``p`` into one struct array."""
+    try:
+        out = _arrow(p.root, matrix)
+    except pa.ArrowInvalid as err:  # invalid UTF-8 in a string field
+        raise Unplannable(str(err)) from err
+    assert isinstance(out, pa.StructArray)
+    return out

@@ -1,0 +1,135 @@
+"""Raw messages of one topic -> an Arrow table: bulk numpy layouts where they hold, rosbags elsewhere."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+from rosbags.typesys.store import Typestore
+
+from ladpipe.ingest.arrowtypes import struct_type
+from ladpipe.ingest.bulk import Plan, Unplannable, decode_matrix, matches, plan
+from ladpipe.ingest.generic import GenericDecoder
+
+__all__ = ["DecodeFailure", "TopicDecoder", "raw_schema"]
+
+TIME_FIELDS = [pa.field("log_time_ns", pa.int64(), nullable=False), pa.field("stamp_ns", pa.int64())]
+_MAX_LAYOUTS = 16
+
+
+class DecodeFailure(Exception):
+    """A message that neither path can decode with its definition."""
+
+
+def raw_schema() -> pa.Schema:
+    """The schema of a topic kept as raw bytes (its definition does not match its messages)."""
+    return pa.schema([*TIME_FIELDS, pa.field("raw", pa.binary())])
+
+
+class TopicDecoder:
+    """Decodes batches of one message type into tables with ``log_time_ns``, ``stamp_ns`` and the fields."""
+
+    def __init__(self, store: Typestore, typename: str, *, cdr: bool) -> None:
+        self.store, self.typename, self.cdr = store, typename, cdr
+        self.struct = struct_type(store, typename)
+        self.schema = pa.schema([*TIME_FIELDS, *self.struct])
+        self.raw = False
+        self._generic = GenericDecoder(store, typename, cdr=cdr)
+        self._plans: dict[int, Plan] = {}
+        header = self.struct.get_field_index("header")
+        self._stamp = header >= 0 and str(store.fielddefs[typename][1][header][1][1]) == "std_msgs/msg/Header"
+        self.bulk_rows = 0
+
+    def to_raw(self) -> None:
+        """Keep this topic's messages as raw bytes from now on."""
+        self.raw = True
+        self.schema = raw_schema()
+
+    def decode(self, data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64],
+               time: npt.NDArray[np.int64]) -> pa.Table:
+        """Decode the messages ``data`` holds back to back (``length`` each) received at ``time``."""
+        n = len(length)
+        offsets = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(length, out=offsets[1:])
+        if self.raw:
+            arr = pa.Array.from_buffers(pa.binary(), n, [None, pa.py_buffer(offsets.astype(np.int32)),
+                                                         pa.py_buffer(np.ascontiguousarray(data))])
+            return pa.Table.from_arrays([pa.array(time), pa.nulls(n, pa.int64()), arr], schema=self.schema)
+        if self.struct.num_fields == 0:
+            return pa.Table.from_arrays([pa.array(time, type=pa.int64()), pa.nulls(n, pa.int64())],
+                                        schema=self.schema)
+        values = self._decode(data, offsets, length)
+        stamp = self._stamps(values) if self._stamp else pa.nulls(n, pa.int64())
+        columns = [pa.array(time, type=pa.int64()), stamp, *values.flatten()]
+        return pa.Table.from_arrays(columns, schema=self.schema)
+
+    def _stamps(self, values: pa.StructArray) -> pa.Array:
+        stamp = values.field("header").field("stamp")
+        sec = np.asarray(stamp.field(0).to_numpy(zero_copy_only=False), dtype=np.int64)
+        nsec = np.asarray(stamp.field(1).to_numpy(zero_copy_only=False), dtype=np.int64)
+        return pa.array(sec * 1_000_000_000 + nsec, type=pa.int64())
+
+    def _decode(self, data: npt.NDArray[np.uint8], offsets: npt.NDArray[np.int64],
+                length: npt.NDArray[np.int64]) -> pa.StructArray:
+        n = len(length)
+        if n and int(length.min()) == int(length.max()):
+            size = int(length[0])
+            if size:
+                return self._uniform(data.reshape(n, size))
+        sizes, inverse = np.unique(length, return_inverse=True)
+        parts: list[tuple[npt.NDArray[np.int64], pa.StructArray]] = []
+        for k, size in enumerate(sizes.tolist()):
+            rows = np.flatnonzero(inverse == k)
+            if size == 0:
+                parts.append((rows, self._generic_rows(data, offsets, rows)))
+                continue
+            matrix = data[offsets[rows][:, None] + np.arange(size)]
+            parts.append((rows, self._uniform(matrix)))
+        return _reassemble(parts, n)
+
+    def _uniform(self, matrix: npt.NDArray[np.uint8]) -> pa.StructArray:
+        """Rows of one size: bulk layouts (several if lengths inside differ), the generic path otherwise."""
+        size = matrix.shape[1]
+        remaining = np.arange(len(matrix))
+        parts: list[tuple[npt.NDArray[np.int64], pa.StructArray]] = []
+        try:
+            while len(remaining) and len(parts) < _MAX_LAYOUTS:
+                sub = matrix if len(remaining) == len(matrix) else matrix[remaining]
+                p = self._plans.get(size)
+                ok = matches(p, sub) if p is not None else None
+                if ok is None or not ok[0]:
+                    p = plan(self.store, self.typename, sub[0].tobytes(), cdr=self.cdr)
+                    ok = matches(p, sub)
+                self._plans[size] = p
+                parts.append((remaining[ok], decode_matrix(p, sub if bool(ok.all()) else sub[ok])))
+                self.bulk_rows += int(ok.sum())
+                remaining = remaining[~ok]
+        except Unplannable:
+            pass
+        if len(remaining):
+            raws = [matrix[i].tobytes() for i in remaining.tolist()]
+            parts.append((remaining, self._generic_decode(raws)))
+        return _reassemble(parts, len(matrix))
+
+    def _generic_rows(self, data: npt.NDArray[np.uint8], offsets: npt.NDArray[np.int64],
+                      rows: npt.NDArray[np.int64]) -> pa.StructArray:
+        raws = [data[offsets[i]:offsets[i + 1]].tobytes() for i in rows.tolist()]
+        return self._generic_decode(raws)
+
+    def _generic_decode(self, raws: list[bytes]) -> pa.StructArray:
+        try:
+            return self._generic.decode(raws, self.struct)
+        except Exception as err:  # noqa: BLE001  rosbags raises many types for bytes that do not match
+            raise DecodeFailure(f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+                                ) from err
+
+
+def _reassemble(parts: list[tuple[npt.NDArray[np.int64], pa.StructArray]], n: int) -> pa.StructArray:
+    """Put decoded parts (each with its row numbers) back into row order."""
+    if len(parts) == 1 and len(parts[0][0]) == n:
+        return parts[0][1]
+    rows = np.concatenate([r for r, _ in parts])
+    merged = pa.concat_arrays([a for _, a in parts])
+    out = merged.take(pa.array(np.argsort(rows, kind="stable")))
+    assert isinstance(out, pa.StructArray)
+    return out

@@ -1,0 +1,330 @@
+"""A chunk-level MCAP reader: fast on good files, tolerant of cut-off and corrupt ones.
+
+One pass over the top-level records (seeking past chunk bodies) lists the chunks with their time ranges;
+each chunk is then decompressed once, its CRC checked, and its messages located with the message index that
+follows it (numpy over the index arrays) or, without one, by walking its records. A file cut short keeps
+every complete message; a chunk whose CRC fails is skipped; both are recorded in :class:`SourceState`.
+"""
+
+from __future__ import annotations
+
+import shutil
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+
+from ladpipe.errors import FormatError
+from ladpipe.ingest.chunks import UnknownCompression, decompress, decompress_partial, take_u64
+from ladpipe.ingest.model import Batch, Connection, SourceState
+
+__all__ = ["MAGIC", "McapSource"]
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MSGINDEX, OP_DATAEND = 0x02, 3, 4, 5, 6, 7, 0x0F
+_U8Q = struct.Struct("<BQ")
+_MSG = struct.Struct("<HIQ")
+_CHUNK = struct.Struct("<QQQII")
+_SEGMENT_MAX = 4 << 20
+_ENCODINGS = {"cdr": "cdr", "ros1": "ros1"}
+_FORMATS = {"ros2msg": "msg", "ros1msg": "msg", "ros2idl": "idl"}
+
+
+@dataclass
+class _Unit:
+    """A chunk, or a run of top-level records (``compression is None``)."""
+
+    pos: int
+    end: int
+    start_time: int = 0
+    data_off: int = 0
+    data_len: int = 0
+    usize: int = 0
+    crc: int = 0
+    compression: str | None = None
+    index_end: int = 0
+    partial: bool = False
+    has_index: bool = field(default=False)
+
+
+def _string(buf: bytes | memoryview, pos: int) -> tuple[str, int]:
+    (n,) = struct.unpack_from("<I", buf, pos)
+    return bytes(buf[pos + 4:pos + 4 + n]).decode("utf-8", "replace"), pos + 4 + n
+
+
+class McapSource:
+    """An MCAP file as batches of raw messages (see module doc)."""
+
+    format = "mcap"
+
+    def __init__(self, path: Path) -> None:
+        self.path = str(path)
+        self.state = SourceState()
+        self.cleanup: Path | None = None
+        self._schemas: dict[int, tuple[str, str, str]] = {}
+        self._channels: dict[int, Connection] = {}
+        self._pending_channels: dict[int, tuple[int, str, str]] = {}
+        self._f: BinaryIO = path.open("rb")
+        self._size = path.stat().st_size
+        if self._f.read(8) != MAGIC:
+            self._f.close()
+            raise FormatError("not an MCAP file (bad magic)", path=path, fix="pass a .mcap, .bag or .db3 log")
+        self._units: list[_Unit] = []
+        self._scan()
+
+    @property
+    def connections(self) -> dict[int, Connection]:
+        return self._channels
+
+    @property
+    def size(self) -> int:
+        return self._size
+
+    def close(self) -> None:
+        self._f.close()
+        if self.cleanup is not None:
+            shutil.rmtree(self.cleanup, ignore_errors=True)
+
+    # -- records -------------------------------------------------------------------------------------------
+    def _schema(self, body: bytes | memoryview) -> None:
+        (sid,) = struct.unpack_from("<H", body, 0)
+        name, pos = _string(body, 2)
+        enc, pos = _string(body, pos)
+        (n,) = struct.unpack_from("<I", body, pos)
+        data = bytes(body[pos + 4:pos + 4 + n]).decode("utf-8", "replace")
+        self._schemas[sid] = (name, enc, data)
+        for cid, (schema_id, topic, menc) in list(self._pending_channels.items()):
+            if schema_id == sid:
+                del self._pending_channels[cid]
+                self._add_channel(cid, schema_id, topic, menc)
+
+    def _channel(self, body: bytes | memoryview) -> None:
+        cid, schema_id = struct.unpack_from("<HH", body, 0)
+        topic, pos = _string(body, 4)
+        menc, _ = _string(body, pos)
+        if cid in self._channels:
+            return
+        if schema_id and schema_id not in self._schemas:
+            self._pending_channels[cid] = (schema_id, topic, menc)
+            return
+        self._add_channel(cid, schema_id, topic, menc)
+
+    def _add_channel(self, cid: int, schema_id: int, topic: str, menc: str) -> None:
+        name, senc, data = self._schemas.get(schema_id, ("", "", ""))
+        if menc not in _ENCODINGS:
+            self.state.warn(f"topic {topic}: message encoding {menc!r} is not ROS (cdr or ros1); skipped",
+                            incomplete=False)
+            return
+        fmt = _FORMATS.get(senc, "none")
+        if fmt == "msg" and any(line.strip() == "---" for line in data.splitlines()):
+            fmt = "srv"
+        self._channels[cid] = Connection(cid, topic, name or "", _ENCODINGS[menc],  # type: ignore[arg-type]
+                                         data, fmt)  # type: ignore[arg-type]
+
+    def _read(self, pos: int, n: int) -> bytes:
+        self._f.seek(pos)
+        return self._f.read(n)
+
+    # -- first pass ------------------------------------------------------------------------------------------
+    def _scan(self) -> None:
+        pos, size, ended = 8, self._size, False
+        segment: _Unit | None = None
+        while pos + 9 <= size:
+            op, ln = _U8Q.unpack(self._read(pos, 9))
+            end = pos + 9 + ln
+            if op != OP_MESSAGE or (segment is not None and end - segment.pos > _SEGMENT_MAX):
+                segment = None
+            if end > size:
+                self._cut(op, pos)
+                return
+            if op == OP_CHUNK:
+                self._chunk_unit(pos, end)
+            elif op == OP_MSGINDEX and self._units and self._units[-1].compression is not None:
+                self._units[-1].index_end = end
+                self._units[-1].has_index = True
+            elif op in (OP_SCHEMA, OP_CHANNEL):
+                body = self._read(pos + 9, ln)
+                (self._schema if op == OP_SCHEMA else self._channel)(body)
+            elif op == OP_MESSAGE:
+                if segment is None:
+                    segment = _Unit(pos, end)
+                    self._units.append(segment)
+                segment.end = end
+            elif op == OP_DATAEND:
+                ended = True
+                break
+            elif op == OP_FOOTER:
+                ended = True
+                break
+            pos = end
+        if not ended:
+            self.state.warn(f"log ends at byte {pos} of {size} without a DataEnd record (recorder stopped?); "
+                            "kept every complete message")
+            return
+        self._summary()
+
+    def _cut(self, op: int, pos: int) -> None:
+        what = {OP_CHUNK: "chunk", OP_MESSAGE: "message"}.get(op, f"record (opcode {op:#x})")
+        if op == OP_CHUNK and pos + 9 + 40 <= self._size:
+            self._chunk_unit(pos, self._size, partial=True)
+        self.state.warn(f"log is cut off inside a {what} at byte {pos} of {self._size} (recorder stopped?); "
+                        "kept every complete message")
+
+    def _chunk_unit(self, pos: int, end: int, *, partial: bool = False) -> None:
+        head = self._read(pos + 9, 32 + 256)
+        start_time, _end_time, usize, crc, clen = _CHUNK.unpack_from(head, 0)
+        compression = head[32:32 + clen].decode("ascii", "replace")
+        data_off = pos + 9 + 32 + clen + 8
+        (data_len,) = struct.unpack_from("<Q", self._read(data_off - 8, 8), 0)
+        if partial:
+            data_len = max(0, min(data_len, self._size - data_off))
+        self._units.append(_Unit(pos, end, start_time, data_off, data_len, usize, crc, compression,
+                                 end, partial))
+
+    def _summary(self) -> None:
+        """Check the footer and magic; pick up schemas and channels repeated in the summary."""
+        tail = self._read(self._size - 8 - 29, 37) if self._size >= 8 + 37 else b""
+        if len(tail) != 37 or tail[-8:] != MAGIC or tail[0] != OP_FOOTER:
+            self.state.warn(f"log has no footer after byte {self._size} (cut off in the summary); every "
+                            "message is present")
+            return
+        summary_start = struct.unpack_from("<Q", tail, 9)[0]
+        footer_pos = self._size - 8 - 29
+        if not summary_start or summary_start >= footer_pos:
+            return
+        buf = self._read(summary_start, footer_pos - summary_start)
+        pos = 0
+        while pos + 9 <= len(buf):
+            op, ln = _U8Q.unpack_from(buf, pos)
+            if pos + 9 + ln > len(buf):
+                break
+            if op == OP_SCHEMA:
+                self._schema(memoryview(buf)[pos + 9:pos + 9 + ln])
+            elif op == OP_CHANNEL:
+                self._channel(memoryview(buf)[pos + 9:pos + 9 + ln])
+            pos += 9 + ln
+
+    # -- messages --------------------------------------------------------------------------------------------
+    def batches(self) -> Iterator[Batch]:
+        units = self._units
+        if units and all(u.compression is not None for u in units):
+            ordered = sorted(units, key=lambda u: (u.start_time, u.pos))
+            if ordered != units:  # channels may live inside later chunks: learn them all first
+                self._collect_channels()
+            units = ordered
+        for unit in units:
+            batch = self._unit_batch(unit)
+            if batch is not None:
+                yield batch.sort()
+
+    def _collect_channels(self) -> None:
+        for unit in self._units:
+            data = self._unit_data(unit)
+            if data is not None:
+                self._walk(data, collect_only=True)
+
+    def _unit_data(self, unit: _Unit) -> bytes | None:
+        if unit.compression is None:
+            return self._read(unit.pos, unit.end - unit.pos)
+        raw = self._read(unit.data_off, unit.data_len)
+        try:
+            if unit.partial:
+                return decompress_partial(raw, unit.compression)
+            data = decompress(raw, unit.compression, unit.usize)
+        except UnknownCompression as err:
+            raise FormatError(f"chunk at byte {unit.pos} uses unknown compression {unit.compression!r}",
+                              path=self.path, fix="recompress the log with zstd or lz4 (mcap recover)") from err
+        except Exception as err:  # noqa: BLE001  zstd/lz4 raise their own types; the chunk is skipped
+            self._bad_chunk(unit, f"does not decompress ({type(err).__name__})")
+            return None
+        if unit.crc and zlib.crc32(data) != unit.crc:
+            self._bad_chunk(unit, "fails its CRC check")
+            return None
+        return data
+
+    def _bad_chunk(self, unit: _Unit, why: str) -> None:
+        self.state.skipped_chunks += 1
+        self.state.warn(f"chunk at byte {unit.pos} {why}; skipped its messages")
+
+    def _unit_batch(self, unit: _Unit) -> Batch | None:
+        data = self._unit_data(unit)
+        if data is None:
+            return None
+        read = (unit.index_end or unit.end) - unit.pos
+        if unit.has_index and not unit.partial:
+            batch = self._indexed(unit, data)
+            if batch is not None:
+                batch.nbytes_read = read
+                return batch
+        batch = self._walk(data)
+        batch.nbytes_read = read
+        return batch
+
+    def _indexed(self, unit: _Unit, data: bytes) -> Batch | None:
+        """Locate messages with the message indexes after the chunk; None if they cannot be trusted."""
+        idx = self._read(unit.end, unit.index_end - unit.end)
+        conns, times, offs = [], [], []
+        pos = 0
+        while pos + 9 <= len(idx):
+            op, ln = _U8Q.unpack_from(idx, pos)
+            if op == OP_MSGINDEX:
+                cid, nbytes = struct.unpack_from("<HI", idx, pos + 9)
+                pairs = np.frombuffer(idx, dtype="<i8", count=nbytes // 8, offset=pos + 15).reshape(-1, 2)
+                if cid not in self._channels and len(pairs):
+                    return None
+                conns.append(np.full(len(pairs), cid, dtype=np.int64))
+                times.append(pairs[:, 0])
+                offs.append(pairs[:, 1])
+            pos += 9 + ln
+        buf = np.frombuffer(data, dtype=np.uint8)
+        if not conns:
+            return Batch(buf, *(np.empty(0, np.int64) for _ in range(4)))
+        conn, time, off = np.concatenate(conns), np.concatenate(times), np.concatenate(offs)
+        if len(off) and (int(off.min()) < 0 or int(off.max()) + 31 > len(buf)):
+            return None
+        if len(off) and not bool(np.all(buf[off] == OP_MESSAGE)):
+            return None
+        reclen = take_u64(buf, off + 1)
+        start, length = off + 31, reclen - 22
+        if len(off) and (int(length.min()) < 0 or int((start + length).max()) > len(buf)):
+            return None
+        order = np.lexsort((off, time))
+        return Batch(buf, conn[order], time[order], start[order], length[order])
+
+    def _walk(self, data: bytes, *, collect_only: bool = False) -> Batch:
+        """Walk the records of a decompressed chunk (or a run of top-level records)."""
+        conn: list[int] = []
+        time: list[int] = []
+        start: list[int] = []
+        length: list[int] = []
+        pos, n = 0, len(data)
+        unpack_head, unpack_msg = _U8Q.unpack_from, _MSG.unpack_from
+        mv = memoryview(data)
+        while pos + 9 <= n:
+            op, ln = unpack_head(data, pos)
+            body, end = pos + 9, pos + 9 + ln
+            if end > n:
+                break
+            if op == OP_MESSAGE and not collect_only:
+                cid, _seq, log_time = unpack_msg(data, body)
+                conn.append(cid)
+                time.append(log_time)
+                start.append(body + 22)
+                length.append(ln - 22)
+            elif op == OP_SCHEMA:
+                self._schema(mv[body:end])
+            elif op == OP_CHANNEL:
+                self._channel(mv[body:end])
+            pos = end
+        known = self._channels
+        keep = [i for i, c in enumerate(conn) if c in known]
+        if len(keep) != len(conn):
+            conn, time = [conn[i] for i in keep], [time[i] for i in keep]
+            start, length = [start[i] for i in keep], [length[i] for i in keep]
+        return Batch(np.frombuffer(data, dtype=np.uint8), np.array(conn, dtype=np.int64),
+                     np.array(time, dtype=np.int64), np.array(start, dtype=np.int64),
+                     np.array(length, dtype=np.int64))

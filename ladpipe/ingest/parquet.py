@@ -1,0 +1,162 @@
+"""One topic's Parquet file, streamed: raw messages accumulate, decode in batches, write as row groups."""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ladpipe.ingest.decode import DecodeFailure, TopicDecoder
+
+__all__ = ["ROW_GROUP_BYTES", "ROW_GROUP_ROWS", "TopicWriter", "WriteQueue", "write_options"]
+
+ROW_GROUP_ROWS = 65_536
+ROW_GROUP_BYTES = 8 << 20
+COMPRESSION = "snappy"
+
+
+def write_options(schema: pa.Schema) -> dict[str, object]:
+    """ParquetWriter options: snappy (fast on float arrays), dictionaries for top-level strings only."""
+    strings = [f.name for f in schema if pa.types.is_string(f.type)]
+    return {"compression": COMPRESSION, "use_dictionary": strings,
+            "write_statistics": ["log_time_ns", "stamp_ns"], "store_schema": True}
+
+
+class WriteQueue:
+    """One background thread that writes row groups (pyarrow releases the GIL) while decoding goes on.
+
+    Jobs run in submission order, so every file's row groups keep their order; at most ``depth`` tables
+    wait at a time, so memory stays flat.
+    """
+
+    def __init__(self, depth: int = 2) -> None:
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="ladpipe-parquet")
+        self._pending: deque[Future[None]] = deque()
+        self._depth = depth
+
+    def submit(self, fn: Callable[..., None], *args: Any) -> None:
+        """Queue ``fn(*args)``; block while ``depth`` jobs are already waiting."""
+        while len(self._pending) >= self._depth:
+            self._pending.popleft().result()
+        self._pending.append(self._pool.submit(fn, *args))
+
+    def drain(self) -> None:
+        """Wait for every queued job (re-raising its error)."""
+        while self._pending:
+            self._pending.popleft().result()
+
+    def close(self) -> None:
+        """Drain and stop the thread."""
+        try:
+            self.drain()
+        finally:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+@dataclass
+class TopicSummary:
+    """What ingest.json records about one written topic."""
+
+    count: int
+    first_ns: int
+    last_ns: int
+
+
+class TopicWriter:
+    """Accumulates one topic's raw messages and writes them as Parquet row groups in log-time order."""
+
+    def __init__(self, path: Path, decoder: TopicDecoder, metadata: dict[str, str], topic: str,
+                 queue: WriteQueue) -> None:
+        self.path, self.decoder, self.metadata, self.topic = path, decoder, metadata, topic
+        self.queue = queue
+        self._data: list[npt.NDArray[np.uint8]] = []
+        self._len: list[npt.NDArray[np.int64]] = []
+        self._time: list[npt.NDArray[np.int64]] = []
+        self._rows = self._bytes = 0
+        self._writer: pq.ParquetWriter | None = None
+        self._written = 0
+        self._last = -(2**63)
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+        self.count = 0
+        self.unsorted = False
+        self.failure: str | None = None
+
+    def add(self, data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64],
+            time: npt.NDArray[np.int64]) -> None:
+        """Queue messages (back to back in ``data``); flush a row group when enough have gathered."""
+        self._data.append(data)
+        self._len.append(length)
+        self._time.append(time)
+        self._rows += len(length)
+        self._bytes += len(data)
+        self.count += len(length)
+        if self._rows >= ROW_GROUP_ROWS or self._bytes >= ROW_GROUP_BYTES:
+            self.flush()
+
+    def flush(self) -> None:
+        """Decode and write what is queued as one row group."""
+        if not self._rows:
+            return
+        data = self._data[0] if len(self._data) == 1 else np.concatenate(self._data)
+        length = self._len[0] if len(self._len) == 1 else np.concatenate(self._len)
+        time = self._time[0] if len(self._time) == 1 else np.concatenate(self._time)
+        self._data, self._len, self._time, self._rows, self._bytes = [], [], [], 0, 0
+        if len(time) > 1 and not bool(np.all(time[1:] >= time[:-1])):
+            data, length, time = _sorted(data, length, time)
+        if int(time[0]) < self._last:
+            self.unsorted = True
+        self._last = int(time[-1])
+        self.first_ns = int(time.min()) if self.first_ns is None else min(self.first_ns, int(time.min()))
+        self.last_ns = int(time.max()) if self.last_ns is None else max(self.last_ns, int(time.max()))
+        table = self._decode(data, length, time).replace_schema_metadata(self.metadata)
+        if self._writer is None:
+            self._writer = pq.ParquetWriter(self.path, table.schema, **write_options(table.schema))  # type: ignore[arg-type]
+        self.queue.submit(self._writer.write_table, table, len(table) + 1)
+        self._written += len(table)
+
+    def _decode(self, data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64],
+                time: npt.NDArray[np.int64]) -> pa.Table:
+        try:
+            return self.decoder.decode(data, length, time)
+        except DecodeFailure as err:
+            if self._written:
+                raise
+            self.failure = str(err)
+            self.decoder.to_raw()
+            return self.decoder.decode(data, length, time)
+
+    def close(self, extra: dict[str, str]) -> None:
+        """Flush, add ``extra`` metadata, finish the file (empty with its schema if no message came), sort."""
+        self.flush()
+        self.metadata.update(extra)
+        schema = self.decoder.schema.with_metadata(self.metadata)
+        if self._writer is None:
+            pq.write_table(schema.empty_table(), self.path, **write_options(schema))  # type: ignore[arg-type]
+            return
+        self.queue.drain()
+        self._writer.add_key_value_metadata(extra)
+        self._writer.close()
+        if self.unsorted:
+            table = pq.read_table(self.path)
+            table = table.take(pa.array(np.argsort(table["log_time_ns"].to_numpy(), kind="stable")))
+            pq.write_table(table, self.path, row_group_size=ROW_GROUP_ROWS, **write_options(table.schema))  # type: ignore[arg-type]
+
+
+def _sorted(data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64], time: npt.NDArray[np.int64]
+            ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """The queued messages reordered by log time (stable)."""
+    order = np.argsort(time, kind="stable")
+    offsets = np.zeros(len(length) + 1, dtype=np.int64)
+    np.cumsum(length, out=offsets[1:])
+    from ladpipe.ingest.chunks import gather
+
+    return gather(data, offsets[:-1][order], length[order]), length[order], time[order]

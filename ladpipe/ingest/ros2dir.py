@@ -1,0 +1,101 @@
+"""A ROS 2 bag folder: its storage files (listed in metadata.yaml, or found by suffix) read one after another.
+
+Split bags are chained in order; each file's connection ids are offset so they stay unique. metadata.yaml
+only names the files: connections, definitions and counts come from the storage files themselves.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import replace
+from pathlib import Path
+
+import yaml
+
+from ladpipe.errors import FormatError
+from ladpipe.ingest.model import Batch, Connection, LogSource, SourceState
+
+__all__ = ["Ros2Folder", "folder_files"]
+
+_STORAGE = (".db3", ".mcap", ".db3.zstd", ".mcap.zstd")
+_SHIFT = 1 << 32
+
+
+def folder_files(path: Path) -> list[Path]:
+    """The storage files of a bag folder, in order."""
+    meta = path / "metadata.yaml"
+    if meta.is_file():
+        try:
+            doc = yaml.safe_load(meta.read_text(encoding="utf-8")) or {}
+            info = doc.get("rosbag2_bagfile_information", {})
+            names = [str(n) for n in info.get("relative_file_paths", [])]
+        except (OSError, yaml.YAMLError, AttributeError) as err:
+            raise FormatError(f"cannot read metadata.yaml: {err}", path=meta, fix="check its YAML") from err
+        if names:
+            files = [path / n for n in names]
+            if info.get("compression_mode", "") == "FILE":
+                files = [f if f.exists() or f.name.endswith(".zstd") else f.with_name(f.name + ".zstd")
+                         for f in files]
+            missing = [f.name for f in files if not f.exists()]
+            if missing:
+                raise FormatError(f"storage files listed in metadata.yaml are missing: {missing}", path=path,
+                                  fix="copy the whole bag folder")
+            return files
+    files = sorted(p for p in path.iterdir() if p.is_file() and p.name.endswith(_STORAGE))
+    if not files:
+        raise FormatError("folder holds no ROS 2 storage file (.db3, .mcap, .db3.zstd)", path=path,
+                          fix="pass a ROS 2 bag folder or a log file")
+    return files
+
+
+class Ros2Folder:
+    """A ROS 2 bag folder as one source."""
+
+    def __init__(self, path: Path) -> None:
+        from ladpipe.ingest.formats import open_log
+
+        self.path = str(path)
+        self.state = SourceState()
+        self._files = folder_files(path)
+        self._sources: list[LogSource] = []
+        try:
+            for f in self._files:
+                if f.stat().st_size == 0:
+                    raise FormatError("storage file is empty", path=f, fix="copy the whole bag folder again")
+                self._sources.append(open_log(f))
+        except Exception:
+            self.close()
+            raise
+        kinds = sorted({s.format for s in self._sources})
+        self.format = "rosbag2-" + "+".join("sqlite3" if k == "db3" else k for k in kinds)
+
+    def _sync_state(self) -> None:
+        warnings = [f"{Path(s.path).name}: {w}" for s in self._sources for w in s.state.warnings]
+        self.state.warnings = warnings
+        self.state.complete = all(s.state.complete for s in self._sources)
+        self.state.skipped_chunks = sum(s.state.skipped_chunks for s in self._sources)
+
+    @property
+    def connections(self) -> dict[int, Connection]:
+        out: dict[int, Connection] = {}
+        for i, s in enumerate(self._sources):
+            for cid, conn in s.connections.items():
+                out[i * _SHIFT + cid] = replace(conn, id=i * _SHIFT + cid)
+        return out
+
+    @property
+    def size(self) -> int:
+        return sum(s.size for s in self._sources)
+
+    def batches(self) -> Iterator[Batch]:
+        self._sync_state()
+        for i, s in enumerate(self._sources):
+            for batch in s.batches():
+                batch.conn = batch.conn + i * _SHIFT
+                self._sync_state()
+                yield batch
+        self._sync_state()
+
+    def close(self) -> None:
+        for s in self._sources:
+            s.close()

@@ -1,0 +1,194 @@
+"""One log -> one session folder: ``<topic-key>.parquet`` per topic, then ``ingest.json`` (written last).
+
+The folder is built beside its destination and swapped in only when complete, so a failed or strict-mode
+ingest leaves any earlier good folder as it was.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ladpipe import __version__
+from ladpipe.errors import FormatError
+from ladpipe.ingest.chunks import gather
+from ladpipe.ingest.decode import TopicDecoder
+from ladpipe.ingest.model import Batch, Connection, LogSource
+from ladpipe.ingest.parquet import TopicWriter, WriteQueue
+from ladpipe.ingest.progress import progress_bar
+from ladpipe.ingest.types import TypeRegistry, normalize_type
+from ladpipe.io import atomic_dir, write_json
+
+__all__ = ["SCHEMA_VERSION", "IngestResult", "ingest_source", "topic_key"]
+
+SCHEMA_VERSION = 1
+SESSION_KEYS = ("course", "day", "driver", "demonstrator", "role", "track", "lap")
+
+
+@dataclass(frozen=True)
+class IngestResult:
+    """What one session's ingest wrote."""
+
+    session: str
+    messages: int
+    topics: int
+    out_dir: Path
+    complete: bool = True
+    warnings: list[str] = field(default_factory=list)
+
+
+def topic_key(topic: str) -> str:
+    """The file-name key of a topic: no leading ``/``, other ``/`` as ``__``."""
+    key = topic.lstrip("/").replace("/", "__")
+    return key or "_root"
+
+
+def sha256_files(paths: list[Path]) -> str:
+    """SHA-256 of one file, or of the (name, sha256) list of several."""
+    digests = []
+    for path in paths:
+        h = hashlib.sha256()
+        with path.open("rb") as f:
+            while block := f.read(8 << 20):
+                h.update(block)
+        digests.append((path.name, h.hexdigest()))
+    if len(digests) == 1:
+        return digests[0][1]
+    return hashlib.sha256("".join(f"{n}\0{d}\n" for n, d in digests).encode()).hexdigest()
+
+
+class _Session:
+    """The per-topic writers of one session being ingested."""
+
+    def __init__(self, source: LogSource, tmp: Path, *, msg_dirs: list[Path], base_meta: dict[str, str],
+                 queue: WriteQueue) -> None:
+        self.source, self.tmp, self.base_meta, self.queue = source, tmp, base_meta, queue
+        self.registries = {enc: TypeRegistry(msg_dirs, ros1=enc == "ros1") for enc in ("cdr", "ros1")}
+        self.writers: dict[str, TopicWriter] = {}
+        self.by_conn: dict[int, TopicWriter | None] = {}
+        self.types: dict[str, str] = {}
+        self.keys: dict[str, str] = {}
+
+    def writer(self, cid: int) -> TopicWriter | None:
+        if cid in self.by_conn:
+            return self.by_conn[cid]
+        conn = self.source.connections[cid]
+        typename = normalize_type(conn.msgtype) if conn.msgtype else ""
+        existing = self.writers.get(conn.topic)
+        if existing is not None:
+            if self.types[conn.topic] != typename:
+                self.source.state.warn(f"topic {conn.topic} also carries {typename} (first seen as "
+                                       f"{self.types[conn.topic]}); those messages are skipped", incomplete=False)
+                self.by_conn[cid] = None
+                return None
+            self.by_conn[cid] = existing
+            return existing
+        w = self._new_writer(conn)
+        self.by_conn[cid] = w
+        return w
+
+    def _new_writer(self, conn: Connection) -> TopicWriter:
+        if not conn.msgtype:
+            raise FormatError(f"topic {conn.topic} has no message type", path=self.source.path,
+                              fix="record the log with schemas (ROS 2 mcap storage writes them)")
+        registry = self.registries[conn.encoding]
+        typename = registry.add(conn, path=self.source.path)
+        decoder = TopicDecoder(registry.store, typename, cdr=conn.encoding == "cdr")
+        key = topic_key(conn.topic)
+        while key in self.keys.values():
+            key += "_"
+        self.keys[conn.topic] = key
+        self.types[conn.topic] = typename
+        meta = {**self.base_meta, "topic": conn.topic, "msgtype": typename, "encoding": conn.encoding,
+                "definition": conn.msgdef or registry.definition(typename)}
+        w = TopicWriter(self.tmp / f"{key}.parquet", decoder, meta, conn.topic, self.queue)
+        self.writers[conn.topic] = w
+        return w
+
+    def add(self, batch: Batch) -> None:
+        n = len(batch)
+        if n == 0:
+            return
+        conn = batch.conn
+        if int(conn.min()) == int(conn.max()):
+            groups = [np.arange(n)]
+        else:
+            order = np.argsort(conn, kind="stable")
+            groups = np.split(order, np.flatnonzero(np.diff(conn[order])) + 1)
+        for rows in groups:
+            w = self.writer(int(conn[rows[0]]))
+            if w is not None:
+                start, length = batch.start[rows], batch.length[rows]
+                w.add(gather(batch.buf, start, length), length, batch.time[rows])
+
+    def finish(self, sha: str) -> None:
+        """Empty topics (known connections without messages) get an empty file when their type resolves."""
+        for cid, conn in sorted(self.source.connections.items()):
+            if cid in self.by_conn or conn.topic in self.writers:
+                continue
+            try:
+                self.writer(cid)
+            except FormatError as err:
+                self.by_conn[cid] = None
+                self.source.state.warn(f"topic {conn.topic} has no messages and no usable definition "
+                                       f"({err.what}); not written", incomplete=False)
+        for w in self.writers.values():
+            w.close({"source_sha256": sha})
+            if w.failure:
+                self.source.state.warn(f"topic {w.topic}: messages do not match the definition of "
+                                       f"{self.types[w.topic]} ({w.failure}); kept as raw bytes in column "
+                                       "'raw'", incomplete=False)
+
+
+def ingest_source(source: LogSource, dest: Path, *, session: str, keys: dict[str, Any], files: list[Path],
+                  msg_dirs: list[Path], strict: bool, progress: bool) -> IngestResult:
+    """Ingest an open log into ``dest`` (the session folder), atomically."""
+    state = source.state
+    with ExitStack() as stack:
+        pool = stack.enter_context(ThreadPoolExecutor(1))
+        digest: Future[str] = pool.submit(sha256_files, files)
+        tmp = stack.enter_context(atomic_dir(dest))
+        tmp.chmod(0o755)
+        queue = WriteQueue()
+        stack.callback(queue.close)
+        base_meta = {k: "" if v is None else str(v) for k, v in keys.items()}
+        base_meta.update({"session": session, "source_path": source.path, "source_format": source.format,
+                          "ladpipe_version": __version__, "schema_version": str(SCHEMA_VERSION)})
+        run = _Session(source, tmp, msg_dirs=msg_dirs, base_meta=base_meta, queue=queue)
+        bar = stack.enter_context(progress_bar(f"ingest {session}", source.size, enabled=progress))
+        for batch in source.batches():
+            _check_strict(source, strict)
+            run.add(batch)
+            bar(batch.nbytes_read)
+        _check_strict(source, strict)
+        sha = digest.result()
+        run.finish(sha)
+        topics = {t: {"key": run.keys[t], "type": run.types[t], "count": w.count, "first_ns": w.first_ns,
+                      "last_ns": w.last_ns, "file": f"{run.keys[t]}.parquet"}
+                  for t, w in sorted(run.writers.items())}
+        doc = {"session": session, "keys": {k: v for k, v in keys.items()},
+               "source": {"path": source.path, "sha256": sha, "format": source.format},
+               "complete": state.complete, "warnings": list(state.warnings), "topics": topics,
+               "ladpipe_version": __version__, "schema_version": SCHEMA_VERSION}
+        json.dumps(doc, allow_nan=False)
+        queue.drain()
+        write_json(tmp / "ingest.json", doc)
+        (tmp / "ingest.json").chmod(0o644)
+    for text in state.warnings:
+        print(f"warning: {source.path}: {text}", file=sys.stderr)
+    messages = sum(w.count for w in run.writers.values())
+    return IngestResult(session, messages, len(run.writers), dest, state.complete, list(state.warnings))
+
+
+def _check_strict(source: LogSource, strict: bool) -> None:
+    if strict and not source.state.complete:
+        raise FormatError(source.state.warnings[-1], path=source.path,
+                          fix="drop --strict to keep every complete message")

@@ -1,0 +1,220 @@
+"""One cell of the grid: a reducer and a model, tuned on the training courses and scored per course split.
+
+The fitted cell is always ``Pipeline([("reduce", reducer), ("scale", StandardScaler()), ("model", model)])``:
+the reducer (``ladpipe.learn.reducers`` / ``autoencoder``, plain numpy fitted state), a standard scaler on
+the reduced features, and the model (``ladpipe.learn.models``). The reducer and the scaler are fitted on
+training rows only (the fold's training rows while tuning); the test course is touched only by ``predict``.
+The model may see a seeded subsample of those rows (``ModelSpec.max_train``; ``tune_max_train`` while tuning).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from sklearn.pipeline import Pipeline
+from sklearn.preprocessing import StandardScaler
+
+from ladpipe.dataset.model import Dataset
+from ladpipe.learn.autoencoder import Autoencoder
+from ladpipe.learn.cache import array_digest, code_version, digest, load_state, save_state
+from ladpipe.learn.config import SweepParams
+from ladpipe.learn.evaluate import block_bootstrap_ci, grid_rate_hz, rmse, rmse_by
+from ladpipe.learn.folds import leave_one_group_out, make_folds
+from ladpipe.learn.models import MODELS, make_model
+from ladpipe.learn.reducers import ScanReducer
+from ladpipe.learn.registry import EXPENSIVE, make_reducer
+from ladpipe.learn.space import space_doc
+from ladpipe.learn.tuning import FoldData, TuneResult, _fit, tune
+
+__all__ = ["cell_name", "evaluate_cell", "fit_cell", "fit_pipeline", "fit_reducer", "fitted_summary"]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+
+def cell_name(reducer: str, model: str) -> str:
+    """The cell's file-safe name, e.g. ``SubSamp16__GP-SE``."""
+    return f"{reducer}__{model}"
+
+
+def _target(y: FloatArray) -> FloatArray:
+    return y[:, 0] if y.ndim == 2 and y.shape[1] == 1 else y
+
+
+def _subsample(rows: IntArray, cap: int | None, seed: int) -> IntArray:
+    if cap is None or rows.size <= cap:
+        return rows
+    return np.sort(np.random.default_rng(seed).choice(rows, cap, replace=False))
+
+
+def fit_reducer(name: str, X: FloatArray, *, n_scan: int, seed: int, cache_dir: Path | None = None
+                ) -> ScanReducer:
+    """Fit reducer ``name`` on ``X``; autoencoders are cached by content under ``cache_dir``."""
+    reducer = make_reducer(name, n_scan, seed)
+    if cache_dir is None or name not in EXPENSIVE or not isinstance(reducer, Autoencoder):
+        return reducer.fit(X)
+    key = digest([array_digest(X), reducer.get_params(), code_version()])
+    path = cache_dir / "reducers" / f"{name}-{key[:24]}.npz"
+    state = load_state(path)
+    if state is not None:
+        return reducer.set_state(state)
+    reducer.fit(X)
+    save_state(path, reducer.state())
+    return reducer
+
+
+def fit_pipeline(reducer: str, model: str, hyper: Mapping[str, Any], X: FloatArray, y: FloatArray, *,
+                 w: FloatArray, n_scan: int, seed: int, cache_dir: Path | None = None) -> Pipeline:
+    """Fit reduce -> scale -> model on these (training) rows and return the fitted Pipeline."""
+    y = _target(y)
+    red = fit_reducer(reducer, X, n_scan=n_scan, seed=seed, cache_dir=cache_dir)
+    Z = red.transform(X)
+    scaler = StandardScaler().fit(Z)
+    rows = _subsample(np.arange(X.shape[0], dtype=np.int64), MODELS[model].max_train, seed)
+    n_targets = 1 if y.ndim == 1 else y.shape[1]
+    est = _fit(make_model(model, hyper, seed, n_targets), scaler.transform(Z[rows]), y[rows], w[rows])
+    return Pipeline([("reduce", red), ("scale", scaler), ("model", est)])
+
+
+def _fold_data(reducer: str, train: Dataset, y: FloatArray, folds: list[tuple[IntArray, IntArray]], *,
+               params: SweepParams, cache_dir: Path | None) -> list[FoldData]:
+    out: list[FoldData] = []
+    for i, (tr, val) in enumerate(folds):
+        red = fit_reducer(reducer, train.X[tr], n_scan=train.n_scan, seed=params.seed, cache_dir=cache_dir)
+        Z_tr = red.transform(train.X[tr])
+        scaler = StandardScaler().fit(Z_tr)
+        keep = _subsample(np.arange(tr.size, dtype=np.int64), params.tune_max_train, params.seed + i)
+        out.append(FoldData(scaler.transform(Z_tr[keep]), y[tr][keep], train.weight[tr][keep],
+                            scaler.transform(red.transform(train.X[val])), y[val]))
+    return out
+
+
+def _training_folds(train: Dataset, params: SweepParams) -> list[tuple[IntArray, IntArray]]:
+    return make_folds(params.folds, train.session, train.t_ns, params.n_folds, params.gap, params.seed)
+
+
+def tune_cell(train: Dataset, reducer: str, model: str, params: SweepParams,
+              cache_dir: Path | None = None) -> TuneResult:
+    """Tune ``model`` on ``reducer``'s features with the training courses' folds."""
+    y = _target(train.y)
+    folds = _fold_data(reducer, train, y, _training_folds(train, params), params=params, cache_dir=cache_dir)
+    return tune(model, folds, trials=params.trials, seconds=params.seconds,
+                trial_seconds=params.trial_seconds, startup_trials=params.startup_trials, seed=params.seed)
+
+
+def fit_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams | None = None, *,
+             hyper: Mapping[str, Any] | None = None, cache_dir: Path | None = None
+             ) -> tuple[Pipeline, dict[str, Any]]:
+    """Fit one named cell on all training rows (tuning first unless ``hyper`` is given).
+
+    Returns the fitted ``reduce -> scale -> model`` Pipeline and an info dict (hyper-parameters, budget,
+    times).
+    """
+    params = params or SweepParams()
+    train = dataset.subset(dataset.train_mask)
+    if train.X.shape[0] == 0:
+        raise ValueError("the dataset has no training rows")
+    info: dict[str, Any] = {"reducer": reducer, "model": model, "seed": params.seed}
+    t0 = time.perf_counter()
+    if hyper is None:
+        result = tune_cell(train, reducer, model, params, cache_dir)
+        hyper = result.params
+        info["tuning"] = _tuning_doc(result, model)
+    info["hyper"] = dict(hyper)
+    t1 = time.perf_counter()
+    pipe = fit_pipeline(reducer, model, hyper, train.X, train.y, w=train.weight, n_scan=train.n_scan,
+                        seed=params.seed, cache_dir=cache_dir)
+    info["seconds"] = {"tune": t1 - t0, "fit": time.perf_counter() - t1}
+    info["fitted"] = fitted_summary(pipe)
+    return pipe, info
+
+
+def _tuning_doc(result: TuneResult, model: str) -> dict[str, Any]:
+    spec = MODELS[model]
+    return {
+        "method": spec.tuning if spec.space else "none",
+        "space": space_doc(spec.space),
+        "cv_rmse": result.cv_rmse,
+        "trials_given": result.trials_given, "trials_run": result.trials_run,
+        "trials_complete": result.trials_complete, "trials_pruned": result.trials_pruned,
+        "seconds_given": result.seconds_given, "seconds_used": result.seconds_used,
+        "history": _jsonable(result.history),
+    }
+
+
+def _jsonable(obj: Any) -> Any:  # noqa: PLR0911  one return per JSON type
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist()) if obj.size <= 64 else f"array{list(obj.shape)}"
+    if isinstance(obj, np.generic):
+        return _jsonable(obj.item())
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if obj is None or isinstance(obj, bool | int | str):
+        return obj
+    return str(obj)
+
+
+def fitted_summary(pipe: Pipeline) -> dict[str, Any]:
+    """JSON-friendly fitted state: reduced width, the model's parameters and small fitted attributes."""
+    red, est = pipe.named_steps["reduce"], pipe.named_steps["model"]
+    attrs = {k: v for k, v in vars(est).items() if k.endswith("_") and not k.startswith("_")
+             and (np.isscalar(v) or (isinstance(v, np.ndarray) and v.size <= 64) or isinstance(v, str))}
+    if hasattr(est, "kernel_"):
+        attrs["kernel_"] = str(est.kernel_)
+    return _jsonable({"n_features_in": int(red.n_features_in_),
+                      "n_features_reduced": int(pipe.named_steps["scale"].n_features_in_),
+                      "model_params": est.get_params(deep=False), "model_attrs": attrs})
+
+
+def evaluate_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams,
+                  cache_dir: Path | None = None) -> dict[str, Any]:
+    """Tune, fit and score one cell: test RMSE (overall, per track, CI), CV RMSE, leave-one-course-out."""
+    t0 = time.perf_counter()
+    pipe, info = fit_cell(dataset, reducer, model, params, cache_dir=cache_dir)
+    t_fit = time.perf_counter()
+    test = dataset.subset(dataset.test_mask)
+    metrics: dict[str, Any] = {"cv_rmse": info["tuning"]["cv_rmse"], "n_train": int(dataset.train_mask.sum()),
+                               "n_test": int(test.X.shape[0])}
+    if test.X.shape[0]:
+        y = _target(test.y)
+        pred = np.asarray(pipe.predict(test.X), dtype=np.float64).reshape(y.shape)
+        rate = float(dataset.info.get("rate_hz") or grid_rate_hz(test.t_ns, test.session))
+        block = max(1, round(params.block_seconds * rate))
+        lo, hi = block_bootstrap_ci(y, pred, test.session, test.t_ns, block=block, resamples=params.bootstrap, seed=params.seed)
+        metrics.update({
+            "test_rmse": rmse(y, pred), "test_rmse_ci": [lo, hi],
+            "test_rmse_help": rmse(y[test.help], pred[test.help]) if test.help.any() else None,
+            "test_rmse_by_track": rmse_by(y, pred, test.track),
+            "test_rmse_by_session": rmse_by(y, pred, test.session),
+        })
+    if params.loco:
+        metrics["loco_rmse"] = _loco(dataset, reducer, model, info["hyper"], params=params, cache_dir=cache_dir)
+    info["metrics"] = metrics
+    info["seconds"]["evaluate"] = time.perf_counter() - t_fit
+    info["seconds"]["total"] = time.perf_counter() - t0
+    doc: dict[str, Any] = _jsonable(info)
+    return doc
+
+
+def _loco(dataset: Dataset, reducer: str, model: str, hyper: Mapping[str, Any], *, params: SweepParams,
+          cache_dir: Path | None) -> dict[str, float]:
+    """Leave one training course out, with the tuned hyper-parameters (the test course is never used)."""
+    train = dataset.subset(dataset.train_mask)
+    out: dict[str, float] = {}
+    for course, tr, te in leave_one_group_out(train.course):
+        pipe = fit_pipeline(reducer, model, hyper, train.X[tr], train.y[tr], w=train.weight[tr],
+                            n_scan=train.n_scan, seed=params.seed, cache_dir=cache_dir)
+        y = _target(train.y[te])
+        out[course] = rmse(y, np.asarray(pipe.predict(train.X[te]), dtype=np.float64))
+    if out:
+        out["mean"] = float(np.mean(list(out.values())))
+    return out

@@ -1,0 +1,114 @@
+"""The sweep's parameters (the ``sweep:`` section of ``params.yaml``), validated in one place.
+
+Every knob has a default, so an empty section runs the full grid. Unknown keys and bad values are collected
+and reported together.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ladpipe.errors import UsageError
+from ladpipe.learn.folds import FOLD_KINDS
+
+__all__ = ["SweepParams", "load_sweep_params"]
+
+
+@dataclass(frozen=True)
+class SweepParams:
+    """Budget, folds and evaluation settings shared by every cell (equal budget: the same for all models)."""
+
+    reducers: tuple[str, ...] | None = None   # None = every registered reducer
+    models: tuple[str, ...] | None = None
+    seed: int = 0
+    folds: str = "block"                      # block (contiguous, grouped by session) | random (paper parity)
+    n_folds: int = 5
+    gap: int = 8                              # samples left out of training either side of a validation block
+    trials: int = 12                          # Optuna TPE trials per cell
+    seconds: float = 12.0                     # tuning wall-time per cell
+    trial_seconds: float = 4.0                # a trial past this after a fold is stopped (counted as pruned)
+    tune_max_train: int = 1500                # training rows per fold while tuning (validation stays whole)
+    startup_trials: int = 4                   # TPE random start-up trials; pruning starts after them
+    baseline_reducer: str = "SubSamp16"
+    baseline_model: str = "GP-SE"
+    bootstrap: int = 500                      # block-bootstrap resamples for the test RMSE interval
+    block_seconds: float = 10.0               # bootstrap block length
+    loco: bool = True                         # leave-one-course-out over the training courses
+
+    def scaled(self, factor: float) -> SweepParams:
+        """The same settings with ``factor`` times the tuning budget (trials and seconds)."""
+        return replace(self, trials=max(1, round(self.trials * factor)), seconds=self.seconds * factor,
+                       trial_seconds=self.trial_seconds * factor)
+
+    def budget_key(self) -> dict[str, Any]:
+        """What a cell's result depends on (reducer/model lists excluded)."""
+        doc = asdict(self)
+        doc.pop("reducers")
+        doc.pop("models")
+        return doc
+
+
+def _names(value: Any, key: str, problems: list[str]) -> tuple[str, ...] | None:
+    if value is None:
+        return None
+    if isinstance(value, str):
+        return tuple(v.strip() for v in value.split(",") if v.strip())
+    if isinstance(value, list) and all(isinstance(v, str) for v in value):
+        return tuple(value)
+    problems.append(f"sweep.{key} must be null, a list of names or a comma-separated string")
+    return None
+
+
+def load_sweep_params(path: Path | None) -> SweepParams:
+    """Read ``path``'s ``sweep:`` section (defaults where absent; a missing file gives all defaults)."""
+    if path is None or not path.exists():
+        return SweepParams()
+    try:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except (OSError, yaml.YAMLError) as err:
+        raise UsageError(f"cannot read params: {str(err).splitlines()[0]}", path=path,
+                         fix="fix the YAML") from err
+    section = (doc.get("sweep") or {}) if isinstance(doc, dict) else {}
+    if not isinstance(section, dict):
+        raise UsageError("'sweep' must be a mapping", path=path, fix="see the sweep: section of params.yaml")
+    return params_from_mapping(section, path)
+
+
+def params_from_mapping(section: dict[str, Any], path: Path | None = None) -> SweepParams:
+    """Validate a ``sweep:`` mapping into :class:`SweepParams`, reporting every problem at once."""
+    known = {f.name: f for f in fields(SweepParams)}
+    problems = [f"unknown key sweep.{k}" for k in section if k not in known]
+    values: dict[str, Any] = {}
+    for key, raw in section.items():
+        if key not in known:
+            continue
+        if key in ("reducers", "models"):
+            values[key] = _names(raw, key, problems)
+            continue
+        default = getattr(SweepParams(), key)
+        kind = type(default)
+        if kind is bool:
+            ok = isinstance(raw, bool)
+        elif kind is float:
+            ok = isinstance(raw, int | float) and not isinstance(raw, bool)
+        else:
+            ok = isinstance(raw, kind) and not isinstance(raw, bool)
+        if not ok:
+            problems.append(f"sweep.{key} must be a {kind.__name__}, got {raw!r}")
+            continue
+        values[key] = float(raw) if kind is float else raw
+    params = SweepParams(**values)
+    if params.folds not in FOLD_KINDS:
+        problems.append(f"sweep.folds must be one of {', '.join(FOLD_KINDS)}, got {params.folds!r}")
+    for key in ("n_folds", "trials", "tune_max_train"):
+        if getattr(params, key) < (2 if key == "n_folds" else 1):
+            problems.append(f"sweep.{key} is too small: {getattr(params, key)}")
+    if params.seconds <= 0 or params.trial_seconds <= 0:
+        problems.append("sweep.seconds and sweep.trial_seconds must be positive")
+    if problems:
+        raise UsageError("; ".join(problems), path=path, fix="see the sweep: section of params.yaml")
+    return params

@@ -1,0 +1,291 @@
+"""Exact Gaussian-process regression with marginal-likelihood hyper-parameters, fast enough for the sweep.
+
+Why our own engine (issue 5, measured on this 2-core machine at 3,000 samples x 19 features; our figures from
+``benchmarks/bench_gp.py``, see the report for the exact table):
+
+- scikit-learn's ``GaussianProcessRegressor``: RBF 76 s, Matern 3/2 ARD 682 s (58 evaluations of 11.8 s,
+  4.45 GiB, because it materialises the n x n x d kernel gradient); ARD on 363 features does not fit in 24 GB.
+- GPyTorch (not installed; the issue's figures): CG mode 0.7 s/iteration but short of the optimum
+  (test RMSE 0.086 vs 0.076), exact mode 2.3 s/iteration.
+- This module: one objective evaluation = one Cholesky + one ``cholesky_inverse`` (about 0.5 s at n = 3,000,
+  against about 1.2 s for scikit-learn's, which solves against the identity and builds the n x n x d tensor),
+  the gradient formed in closed form and pushed through the kernel by autograd (O(n^2) memory whatever d).
+  Restarts run on a random pilot subset and the best is refined on growing nested subsets, so only a handful of
+  evaluations happen at full size.
+
+Only ``fit`` imports torch (lazily, through ``ladpipe.learn._gp_torch``); prediction is numpy.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from scipy import linalg
+from sklearn.base import BaseEstimator, RegressorMixin
+from sklearn.utils import check_random_state
+from sklearn.utils.validation import _check_sample_weight, check_is_fitted, validate_data
+
+__all__ = ["KERNELS", "GaussianProcess", "kernel_matrix", "log_marginal_likelihood"]
+
+KERNELS = ("rbf", "matern32")
+_LOG_2PI = math.log(2.0 * math.pi)
+_NOISE_FLOOR = 1e-6  # smallest noise variance, relative to the target variance: keeps Ky well conditioned
+_PILOT_GROWTH = 4  # each refinement stage has this many times the samples of the previous one
+
+
+def kernel_matrix(A: npt.ArrayLike, B: npt.ArrayLike, lengthscale: npt.ArrayLike, signal_var: float,
+                  kernel: str = "rbf") -> npt.NDArray[np.float64]:
+    """k(A, B) for the squared-exponential (``"rbf"``) or Matern 3/2 (``"matern32"``) kernel; numpy only.
+
+    ``lengthscale`` is a scalar or one value per feature (ARD). With Z = A / l, Z' = B / l and
+    D = ||Z_i - Z'_j||^2: rbf = s2 exp(-D / 2), matern32 = s2 (1 + sqrt(3 D)) exp(-sqrt(3 D)).
+    """
+    ls = np.asarray(lengthscale, dtype=np.float64)
+    Za = np.asarray(A, dtype=np.float64) / ls
+    Zb = np.asarray(B, dtype=np.float64) / ls
+    D = (Za * Za).sum(1)[:, None] + (Zb * Zb).sum(1)[None, :] - 2.0 * (Za @ Zb.T)
+    np.maximum(D, 0.0, out=D)
+    if kernel == "rbf":
+        return np.asarray(signal_var * np.exp(-0.5 * D))
+    if kernel == "matern32":
+        r = np.sqrt(3.0 * D)
+        return np.asarray(signal_var * (1.0 + r) * np.exp(-r))
+    raise ValueError(f"unknown kernel {kernel!r}; use one of {', '.join(KERNELS)}")
+
+
+def log_marginal_likelihood(X: npt.ArrayLike, y: npt.ArrayLike, lengthscale: npt.ArrayLike, signal_var: float,
+                            noise_var: float, kernel: str = "rbf", sample_weight: npt.ArrayLike | None = None,
+                            jitter: float = 0.0) -> float:
+    """log p(y | X) of a zero-mean GP, the direct formula (numpy + scipy), summed over the columns of y.
+
+    Weights are frequency weights: sample i has noise ``noise_var / w_i`` and the likelihood equals that of the
+    data with sample i repeated w_i times (for integer w), which adds
+    ``-sum_i [(w_i - 1) log(2 pi noise_var) + log w_i] / 2`` per output. ``jitter`` is added to the diagonal.
+    """
+    Xa = np.asarray(X, dtype=np.float64)
+    Y = np.asarray(y, dtype=np.float64).reshape(Xa.shape[0], -1)
+    n, k = Y.shape
+    w = np.ones(n) if sample_weight is None else np.asarray(sample_weight, dtype=np.float64)
+    Ky = kernel_matrix(Xa, Xa, lengthscale, signal_var, kernel)
+    Ky[np.diag_indices(n)] += noise_var / w + jitter
+    L = linalg.cholesky(Ky, lower=True)
+    alpha = linalg.cho_solve((L, True), Y)
+    lml = -0.5 * float((Y * alpha).sum()) - k * float(np.log(np.diag(L)).sum()) - 0.5 * n * k * _LOG_2PI
+    extra = -0.5 * k * (float((w - 1.0).sum()) * (_LOG_2PI + math.log(noise_var)) + float(np.log(w).sum()))
+    return lml + extra
+
+
+class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
+    """Exact GP regressor; hyper-parameters maximise the (sample-weighted) log marginal likelihood.
+
+    Kernel ``"rbf"`` (squared exponential) or ``"matern32"``, isotropic or ``ard`` (one lengthscale per feature),
+    plus a signal variance and a Gaussian noise variance. Sample weights act as frequency weights: sample i gets
+    noise ``noise_var_ / w_i`` (a weight of 2 counts like the sample seen twice; weight 0 drops it).
+
+    Fitting: torch float64 on the CPU, L-BFGS with strong Wolfe line search over log parameters, jitter escalated
+    on Cholesky failure. ``n_restarts`` extra random starts (seeded by ``random_state``) run on a pilot subset of
+    ``pilot_size`` samples; the best is refined on nested subsets growing fourfold and finally on all samples.
+    With ``time_budget_s`` a run stops when the budget is spent and the best point seen so far is kept (the fit
+    is then only deterministic if the budget is not reached).
+
+    Fitted state (plain numpy float64; the runtime predicts from it without this class)::
+
+        X_train_ (n, d)  alpha_ (n,) or (n, k)  L_ (n, n) lower  lengthscale_ (d,)  signal_var_  noise_var_
+        y_mean_, y_scale_ (float, or (k,) for a 2-D y)  train_noise_ (n,)  jitter_
+        log_marginal_likelihood_value_  n_features_in_  fit_time_s_  n_iter_  fit_report_
+
+    Prediction for rows x (m, d), with ``kernel_matrix`` above (``kernel`` is this estimator's parameter)::
+
+        Ks   = kernel_matrix(x, X_train_, lengthscale_, signal_var_, kernel)     # (m, n)
+        mean = Ks @ alpha_ * y_scale_ + y_mean_
+        V    = solve_triangular(L_, Ks.T, lower=True)                             # (n, m)
+        std  = sqrt(max(signal_var_ - sum(V**2, axis=0), 0)) * y_scale_          # latent f, noise excluded
+
+    ``L_`` is the Cholesky factor of ``K(X_train_, X_train_) + diag(train_noise_)``, where
+    ``train_noise_ = noise_var_ / w + jitter_``. ``signal_var_`` and ``noise_var_`` are in normalised target
+    units (multiply by ``y_scale_**2``). ``log_marginal_likelihood_value_`` is :func:`log_marginal_likelihood`
+    of the normalised targets ``(y - y_mean_) / y_scale_`` at the fitted hyper-parameters.
+
+    Parameters
+    ----------
+    kernel : "rbf" or "matern32".
+    ard : one lengthscale per feature instead of one shared.
+    lengthscale_init : starting lengthscale; None: sqrt(2 * total feature variance), the typical distance
+        between two samples (about the median pairwise distance).
+    noise_init : starting noise variance as a fraction of the target variance.
+    n_restarts : random starts in addition to the data-based one.
+    max_iter : L-BFGS iterations per run.
+    time_budget_s : wall-time budget for the optimisation (None: unbounded).
+    jitter : first diagonal jitter (relative to the signal variance) tried when a Cholesky fails.
+    random_state : seed for the restarts and the subsets.
+    normalize_y : centre and scale the targets (weighted) before fitting; else a zero-mean prior.
+    max_train_samples : keep a random subset of at most this many samples (None: all).
+    pilot_size : samples in the first, restart stage (0: all stages at full size).
+    """
+
+    def __init__(self, kernel: str = "rbf", ard: bool = False, lengthscale_init: float | None = None,
+                 noise_init: float = 0.1, n_restarts: int = 3, max_iter: int = 200,
+                 time_budget_s: float | None = None, jitter: float = 1e-8, random_state: int | None = 0,
+                 normalize_y: bool = True, max_train_samples: int | None = None, pilot_size: int = 512) -> None:
+        self.kernel = kernel
+        self.ard = ard
+        self.lengthscale_init = lengthscale_init
+        self.noise_init = noise_init
+        self.n_restarts = n_restarts
+        self.max_iter = max_iter
+        self.time_budget_s = time_budget_s
+        self.jitter = jitter
+        self.random_state = random_state
+        self.normalize_y = normalize_y
+        self.max_train_samples = max_train_samples
+        self.pilot_size = pilot_size
+
+    def __sklearn_tags__(self) -> Any:
+        tags = super().__sklearn_tags__()
+        tags.target_tags.multi_output = True
+        return tags
+
+    # -- fitting ---------------------------------------------------------------------------------------------
+
+    def fit(self, X: npt.ArrayLike, y: npt.ArrayLike, sample_weight: npt.ArrayLike | None = None
+            ) -> GaussianProcess:
+        """Fit the hyper-parameters and the posterior; returns self."""
+        t_start = time.perf_counter()
+        self._check_params()
+        Xa, ya = validate_data(self, X, y, multi_output=True, y_numeric=True, dtype=np.float64)
+        w = _check_sample_weight(sample_weight, Xa, dtype=np.float64, ensure_non_negative=True)
+        if not w.sum() > 0:
+            raise ValueError("sample_weight sums to zero: give at least one sample a positive weight")
+        rng = check_random_state(self.random_state)
+        y_2d = ya.ndim == 2
+        Y = ya.reshape(len(ya), -1).astype(np.float64)
+        keep = np.flatnonzero(w > 0)  # weight 0 = infinite noise: the sample carries no information
+        if self.max_train_samples is not None and len(keep) > self.max_train_samples:
+            keep = np.sort(rng.choice(keep, size=self.max_train_samples, replace=False))
+        Xa, Y, w = np.ascontiguousarray(Xa[keep]), Y[keep], w[keep]
+        n, d = Xa.shape
+
+        if self.normalize_y:
+            y_mean = np.average(Y, axis=0, weights=w)
+            y_scale = np.sqrt(np.average((Y - y_mean) ** 2, axis=0, weights=w))
+            y_scale[y_scale <= 1e-12 * np.maximum(np.abs(y_mean), 1.0)] = 1.0
+            s2_0 = 1.0
+        else:
+            y_mean, y_scale = np.zeros(Y.shape[1]), np.ones(Y.shape[1])
+            s2_0 = float(np.average(Y**2, axis=0, weights=w).mean()) or 1.0
+        Ys = np.ascontiguousarray((Y - y_mean) / y_scale)
+
+        starts = self._starts(Xa, w, s2_0, rng)
+        stages = self._stages(n, rng)
+        noise_floor = _NOISE_FLOOR * s2_0
+        deadline = None if self.time_budget_s is None else t_start + self.time_budget_s
+
+        from ladpipe.learn import _gp_torch  # torch only now: importing this module stays light
+
+        theta, factor, reports = _gp_torch.fit_hyperparameters(
+            Xa, Ys, w, starts, stages=stages, kernel=self.kernel, ard=self.ard, noise_floor=noise_floor,
+            jitter=self.jitter, max_iter=self.max_iter, deadline=deadline)
+
+        signal_var = float(np.exp(theta[0]))
+        lengthscale = np.exp(theta[1:-1]) * np.ones(d)
+        noise_var = float(noise_floor + np.exp(theta[-1]))
+        if factor is None:  # the final stage never ran (budget): factor here
+            factor = self._factor(Xa, Ys, w, lengthscale, signal_var, noise_var)
+
+        self.X_train_ = Xa
+        self.alpha_ = factor.alpha if y_2d else factor.alpha[:, 0]
+        self.L_ = factor.L
+        self.lengthscale_ = lengthscale
+        self.signal_var_ = signal_var
+        self.noise_var_ = noise_var
+        self.jitter_ = factor.jitter
+        self.train_noise_ = noise_var / w + factor.jitter
+        self.y_mean_: float | npt.NDArray[np.float64] = y_mean if y_2d else float(y_mean[0])
+        self.y_scale_: float | npt.NDArray[np.float64] = y_scale if y_2d else float(y_scale[0])
+        self.log_marginal_likelihood_value_ = factor.lml
+        self.n_iter_ = sum(r.iters for r in reports)
+        self.fit_report_ = [vars(r) for r in reports]
+        self.fit_time_s_ = time.perf_counter() - t_start
+        return self
+
+    def _check_params(self) -> None:
+        if self.kernel not in KERNELS:
+            raise ValueError(f"kernel={self.kernel!r} is not known; use one of {', '.join(KERNELS)}")
+        for name in ("noise_init", "jitter"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be positive")
+        if self.lengthscale_init is not None and not self.lengthscale_init > 0:
+            raise ValueError(f"lengthscale_init={self.lengthscale_init!r} must be positive or None")
+        if self.n_restarts < 0 or self.max_iter < 1 or self.pilot_size < 0:
+            raise ValueError("n_restarts and pilot_size must be >= 0 and max_iter >= 1")
+        if self.time_budget_s is not None and not self.time_budget_s > 0:
+            raise ValueError(f"time_budget_s={self.time_budget_s!r} must be positive or None")
+
+    def _starts(self, X: npt.NDArray[np.float64], w: npt.NDArray[np.float64], s2_0: float,
+                rng: np.random.RandomState) -> list[npt.NDArray[np.float64]]:
+        """Starting log parameters: the data-based one, then ``n_restarts`` random perturbations of it."""
+        if self.lengthscale_init is not None:
+            l0 = float(self.lengthscale_init)
+        else:
+            var = np.average((X - np.average(X, axis=0, weights=w)) ** 2, axis=0, weights=w)
+            l0 = math.sqrt(2.0 * float(var.sum())) or 1.0
+        n_l = X.shape[1] if self.ard else 1
+        base = np.concatenate([[math.log(s2_0)], np.full(n_l, math.log(l0)),
+                               [math.log(self.noise_init * s2_0)]])
+        spread = np.concatenate([[1.0], np.full(n_l, 1.5), [2.3]])  # half-widths in log units
+        starts = [base]
+        for _ in range(self.n_restarts):
+            starts.append(base + rng.uniform(-1.0, 1.0, size=base.size) * spread)
+        return starts
+
+    def _stages(self, n: int, rng: np.random.RandomState) -> list[npt.NDArray[np.intp]]:
+        """Nested training subsets: pilot, x4, x16, ... while under n/2, then all samples in order."""
+        sizes: list[int] = []
+        m = self.pilot_size
+        while 0 < m <= n // 2:
+            sizes.append(m)
+            m *= _PILOT_GROWTH
+        perm = rng.permutation(n) if sizes else np.arange(n)
+        return [np.sort(perm[:m]) for m in sizes] + [np.arange(n)]
+
+    def _factor(self, X: npt.NDArray[np.float64], Y: npt.NDArray[np.float64], w: npt.NDArray[np.float64],
+                lengthscale: npt.NDArray[np.float64], signal_var: float, noise_var: float) -> Any:
+        """The fitted factor in numpy (used when the budget ended before the full-size stage)."""
+        from ladpipe.learn._gp_torch import Factor
+
+        n = len(X)
+        Ky = kernel_matrix(X, X, lengthscale, signal_var, self.kernel)
+        Ky[np.diag_indices(n)] += noise_var / w
+        added, step = 0.0, self.jitter * signal_var
+        for _ in range(9):
+            try:
+                L = linalg.cholesky(Ky, lower=True, check_finite=False)
+                break
+            except linalg.LinAlgError:
+                Ky[np.diag_indices(n)] += step - added
+                added, step = step, step * 10.0
+        else:
+            raise ValueError("the kernel matrix is not positive definite even with jitter; "
+                             "try a larger jitter or noise_init")
+        alpha = linalg.cho_solve((L, True), Y, check_finite=False)
+        lml = log_marginal_likelihood(X, Y, lengthscale, signal_var, noise_var, self.kernel, w, jitter=added)
+        return Factor(L, alpha, added, lml)
+
+    # -- prediction --------------------------------------------------------------------------------------------
+
+    def predict(self, X: npt.ArrayLike, return_std: bool = False) -> Any:
+        """Posterior mean, and with ``return_std`` the posterior std of the latent function (noise excluded)."""
+        check_is_fitted(self)
+        Xa = validate_data(self, X, reset=False, dtype=np.float64)
+        Ks = kernel_matrix(Xa, self.X_train_, self.lengthscale_, self.signal_var_, self.kernel)
+        mean = Ks @ self.alpha_ * self.y_scale_ + self.y_mean_
+        if not return_std:
+            return mean
+        V = linalg.solve_triangular(self.L_, Ks.T, lower=True, check_finite=False)
+        sd = np.sqrt(np.maximum(self.signal_var_ - np.einsum("ij,ij->j", V, V), 0.0))
+        std = sd[:, None] * self.y_scale_ if self.alpha_.ndim == 2 else sd * self.y_scale_
+        return mean, std

@@ -1,0 +1,143 @@
+"""The model registry: every learning algorithm of the sweep, with its factory and declared search space.
+
+All models honour ``sample_weight`` in ``fit``. Models are plain scikit-learn estimators (or the GP engine's
+estimator from :mod:`ladpipe.learn.gp`, imported lazily), so their fitted attributes are the library's own.
+
+Names and choices (the 2019 paper's Table I columns):
+
+- ``LR``, ``Lasso``, ``Ridge``: linear regression; Lasso/Ridge ``alpha`` chosen by the sweep's cross-validation.
+- ``GP-SE``, ``GP-Matern32``, ``GP-Matern32-ARD``: hyper-parameters from the marginal likelihood, no Optuna loop.
+- ``SVR-Linear`` (scikit-learn's ``LinearSVR``), ``SVR-Gauss``, ``SVR-Poly`` (``SVR``, C bounded, iterations capped).
+- ``RandomForest``; ``GradBoost`` is scikit-learn's ``HistGradientBoostingRegressor`` (shallow trees, squared error).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from sklearn.base import BaseEstimator
+from sklearn.ensemble import HistGradientBoostingRegressor, RandomForestRegressor
+from sklearn.linear_model import Lasso, LinearRegression, Ridge
+from sklearn.multioutput import MultiOutputRegressor
+from sklearn.svm import SVR, LinearSVR
+
+from ladpipe.learn.errors import ModelUnavailableError
+from ladpipe.learn.space import Choice, Float, Int, Param
+
+__all__ = ["MODELS", "ModelSpec", "make_model"]
+
+Factory = Callable[[Mapping[str, Any], int], BaseEstimator]
+Tuning = Literal["optuna", "marginal-likelihood", "none"]
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """A named model: ``factory(params, seed)`` builds an unfitted estimator for a point of ``space``.
+
+    ``tuning`` says where hyper-parameters come from; ``max_train`` caps the rows of the final fit (None = all);
+    ``multi_output`` says whether the estimator takes a 2-D target itself (else it is wrapped per target).
+    """
+
+    name: str
+    factory: Factory
+    space: Mapping[str, Param] = field(default_factory=dict)
+    tuning: Tuning = "optuna"
+    max_train: int | None = None
+    multi_output: bool = False
+    note: str = ""
+
+
+def _lr(p: Mapping[str, Any], seed: int) -> BaseEstimator:
+    return LinearRegression()
+
+
+def _lasso(p: Mapping[str, Any], seed: int) -> BaseEstimator:
+    return Lasso(alpha=p.get("alpha", 1e-2), max_iter=5000, tol=1e-4, random_state=seed)
+
+
+def _ridge(p: Mapping[str, Any], seed: int) -> BaseEstimator:
+    return Ridge(alpha=p.get("alpha", 1.0))
+
+
+def _gp(kernel: str, ard: bool) -> Factory:
+    def factory(p: Mapping[str, Any], seed: int) -> BaseEstimator:
+        try:
+            from ladpipe.learn.gp import GaussianProcess  # lazy: the GP engine is its own module
+        except ImportError as err:
+            raise ModelUnavailableError(
+                f"GP engine not available ({err})", path="ladpipe/learn/gp.py",
+                fix="install or finish ladpipe.learn.gp.GaussianProcess; other cells are unaffected",
+            ) from err
+        est: BaseEstimator = GaussianProcess(kernel=kernel, ard=ard, random_state=seed)
+        return est
+    return factory
+
+
+_SVR_MAX_ITER = 200_000  # caps libsvm's worst trials (large C, tiny epsilon) at a few seconds
+
+
+def _svr_linear(p: Mapping[str, Any], seed: int) -> BaseEstimator:
+    return LinearSVR(C=p.get("C", 1.0), epsilon=p.get("epsilon", 0.0), loss="squared_epsilon_insensitive",
+                     dual=False, max_iter=2000, random_state=seed)
+
+
+def _svr_gauss(p: Mapping[str, Any], seed: int) -> BaseEstimator:
+    return SVR(kernel="rbf", C=p.get("C", 1.0), epsilon=p.get("epsilon", 0.1), gamma=p.get("gamma", "scale"),
+               cache_size=500, max_iter=_SVR_MAX_ITER)
+
+
+def _svr_poly(p: Mapping[str, Any], seed: int) -> BaseEstimator:
+    return SVR(kernel="poly", C=p.get("C", 1.0), epsilon=p.get("epsilon", 0.1), gamma=p.get("gamma", "scale"),
+               degree=p.get("degree", 3), coef0=p.get("coef0", 1.0), cache_size=500, max_iter=_SVR_MAX_ITER)
+
+
+def _forest(p: Mapping[str, Any], seed: int) -> BaseEstimator:
+    return RandomForestRegressor(n_estimators=p.get("n_estimators", 100), min_samples_leaf=p.get("min_samples_leaf", 1),
+                                 max_features=p.get("max_features", 1.0), n_jobs=1, random_state=seed)
+
+
+def _boost(p: Mapping[str, Any], seed: int) -> BaseEstimator:
+    return HistGradientBoostingRegressor(
+        loss="squared_error", max_iter=p.get("max_iter", 100), learning_rate=p.get("learning_rate", 0.1),
+        min_samples_leaf=p.get("min_samples_leaf", 20), max_depth=3, early_stopping=False, random_state=seed)
+
+
+_EPS = Float(1e-3, 0.3, log=True)
+
+MODELS: dict[str, ModelSpec] = {
+    spec.name: spec
+    for spec in (
+        ModelSpec("LR", _lr, tuning="none", multi_output=True),
+        ModelSpec("Lasso", _lasso, {"alpha": Float(1e-5, 1.0, log=True)}, multi_output=True),
+        ModelSpec("Ridge", _ridge, {"alpha": Float(1e-3, 1e4, log=True)}, multi_output=True),
+        ModelSpec("GP-SE", _gp("rbf", False), tuning="marginal-likelihood", max_train=3000, multi_output=True),
+        ModelSpec("GP-Matern32", _gp("matern32", False), tuning="marginal-likelihood", max_train=3000,
+                  multi_output=True),
+        ModelSpec("GP-Matern32-ARD", _gp("matern32", True), tuning="marginal-likelihood", max_train=3000,
+                  multi_output=True),
+        ModelSpec("SVR-Linear", _svr_linear, {"C": Float(1e-4, 10.0, log=True), "epsilon": Float(0.0, 0.3)},
+                  note="scikit-learn LinearSVR (primal, squared epsilon-insensitive loss)"),
+        ModelSpec("SVR-Gauss", _svr_gauss, {"C": Float(1e-2, 30.0, log=True), "epsilon": _EPS,
+                                            "gamma": Float(1e-4, 1.0, log=True)}, max_train=4000),
+        ModelSpec("SVR-Poly", _svr_poly, {"C": Float(1e-2, 10.0, log=True), "epsilon": _EPS,
+                                          "gamma": Float(1e-3, 0.3, log=True), "degree": Int(2, 3),
+                                          "coef0": Float(0.0, 1.0)}, max_train=4000),
+        ModelSpec("RandomForest", _forest, {"n_estimators": Int(20, 150, log=True),
+                                            "min_samples_leaf": Int(1, 50, log=True),
+                                            "max_features": Choice((1.0, 0.5, "sqrt"))}, multi_output=True),
+        ModelSpec("GradBoost", _boost, {"max_iter": Int(20, 300, log=True), "learning_rate": Float(0.01, 0.3, log=True),
+                                        "min_samples_leaf": Int(5, 100, log=True)},
+                  note="scikit-learn HistGradientBoostingRegressor, max_depth 3, squared error"),
+    )
+}
+
+
+def make_model(name: str, params: Mapping[str, Any], seed: int, n_targets: int = 1) -> BaseEstimator:
+    """An unfitted estimator for model ``name`` at ``params`` (wrapped per target if it is single-output)."""
+    spec = MODELS[name]
+    est = spec.factory(params, seed)
+    if n_targets > 1 and not spec.multi_output:
+        return MultiOutputRegressor(est)
+    return est

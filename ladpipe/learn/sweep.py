@@ -1,0 +1,256 @@
+"""The sweep: every reducer x model cell, cached by content, run in parallel, collected into one table.
+
+Layout of ``out/``: ``cells/<reducer>__<model>.json`` (one per cell, written as soon as the cell ends, so an
+interrupted sweep resumes where it stopped), ``table.csv`` and ``table.json`` (every requested cell),
+``metrics.json`` (DVC metrics: best cell, baseline, their RMSEs, noise floor) and ``.cache/`` (fitted
+autoencoders, keyed by their training rows). A cell is reused when its key (dataset hash, cell, sweep params,
+code version) matches; failed cells are retried.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ladpipe.dataset.model import Dataset
+from ladpipe.errors import LadpipeError, UsageError
+from ladpipe.io import atomic_path, write_json
+from ladpipe.learn.cache import code_version, dataset_digest, digest
+from ladpipe.learn.cell import _training_folds, cell_name, evaluate_cell, fit_reducer
+from ladpipe.learn.config import SweepParams, load_sweep_params
+from ladpipe.learn.evaluate import relative_improvement
+from ladpipe.learn.folds import leave_one_group_out
+from ladpipe.learn.models import MODELS
+from ladpipe.learn.registry import EXPENSIVE, REDUCERS
+
+__all__ = ["EXECUTORS", "cell_key", "run_sweep", "select_names", "sweep_dataset"]
+
+EXECUTORS = ("local", "dask")
+_CELL_ERRORS = (LadpipeError, ValueError, ArithmeticError, RuntimeError, MemoryError, np.linalg.LinAlgError)
+
+
+def select_names(spec: str | Sequence[str] | None, known: Iterable[str], kind: str) -> list[str]:
+    """Names from a comma-separated string or list (None = all), in registry order, unknown ones refused."""
+    known = list(known)
+    if spec is None:
+        return known
+    wanted = [s.strip() for s in spec.split(",")] if isinstance(spec, str) else list(spec)
+    wanted = [w for w in wanted if w]
+    bad = [w for w in wanted if w not in known]
+    if bad or not wanted:
+        raise UsageError(f"unknown {kind} name(s): {', '.join(bad) or '(none given)'}",
+                         fix=f"choose from {', '.join(known)}")
+    return [k for k in known if k in wanted]
+
+
+def cell_key(data_hash: str, reducer: str, model: str, params: SweepParams) -> str:
+    """The content key of one cell's result."""
+    return digest([data_hash, reducer, model, params.budget_key(), code_version()])
+
+
+def run_sweep(dataset_dir: Path, out: Path, *, params_path: Path, reducers: str | None, models: str | None,
+              executor: str, scheduler: str | None, jobs: int) -> Path:
+    """Load the dataset, run the requested cells and write the table; returns ``out/table.csv``."""
+    params = load_sweep_params(params_path)
+    if executor not in EXECUTORS:
+        raise UsageError(f"unknown executor {executor!r}", fix=f"use one of {', '.join(EXECUTORS)}")
+    if executor == "dask" and not scheduler:
+        raise UsageError("--executor dask needs --scheduler ADDRESS", fix="e.g. --scheduler tcp://host:8786")
+    reducer_names = select_names(reducers if reducers is not None else params.reducers, REDUCERS, "reducer")
+    model_names = select_names(models if models is not None else params.models, MODELS, "model")
+    from ladpipe.dataset import load_dataset
+
+    dataset = load_dataset(dataset_dir)
+    return sweep_dataset(dataset, out, params, reducer_names, model_names, executor=executor,
+                         scheduler=scheduler, jobs=jobs)
+
+
+def _warm_reducer(dataset: Dataset, reducer: str, params: SweepParams, cache_dir: Path) -> str:
+    """Fit (and cache) every fit of an expensive reducer the cells will ask for."""
+    from threadpoolctl import threadpool_limits
+
+    train = dataset.subset(dataset.train_mask)
+    row_sets = [tr for tr, _ in _training_folds(train, params)] + [np.arange(train.X.shape[0])]
+    if params.loco:
+        row_sets += [tr for _, tr, _ in leave_one_group_out(train.course)]
+    with threadpool_limits(1):
+        for rows in row_sets:
+            fit_reducer(reducer, train.X[rows], n_scan=train.n_scan, seed=params.seed, cache_dir=cache_dir)
+    return reducer
+
+
+def _run_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams, key: str, cells_dir: Path,
+              cache_dir: Path) -> dict[str, Any]:
+    """Evaluate one cell in a worker (one thread) and write its JSON; failures become an error record."""
+    from threadpoolctl import threadpool_limits
+
+    t0 = time.perf_counter()
+    doc: dict[str, Any] = {"cell": cell_name(reducer, model), "reducer": reducer, "model": model, "key": key}
+    try:
+        with threadpool_limits(1):
+            doc.update(evaluate_cell(dataset, reducer, model, params, cache_dir))
+        doc["status"] = "ok"
+    except _CELL_ERRORS as err:
+        line = err.line() if isinstance(err, LadpipeError) else f"{type(err).__name__}: {err}"
+        doc.update({"status": "error", "error": line, "seconds": {"total": time.perf_counter() - t0}})
+    write_json(cells_dir / f"{doc['cell']}.json", doc)
+    return doc
+
+
+def _read_cell(path: Path) -> dict[str, Any] | None:
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
+def _parallel(tasks: list[Any], jobs: int, executor: str, scheduler: str | None) -> Iterator[Any]:
+    """Run joblib ``delayed`` tasks: in-process for one job, loky processes locally, or a Dask cluster."""
+    if not tasks:
+        return iter(())
+    if executor == "local" and jobs <= 1:
+        return (fn(*args, **kwargs) for fn, args, kwargs in tasks)
+    from joblib import Parallel, parallel_config
+
+    if executor == "dask":
+        try:
+            from distributed import Client
+        except ImportError as err:
+            raise UsageError("--executor dask needs dask.distributed", fix="pip install 'ladpipe[dask]'") from err
+        try:
+            client = Client(scheduler, timeout=30)
+        except (OSError, TimeoutError) as err:
+            raise UsageError(f"cannot reach the Dask scheduler {scheduler}: {err}",
+                             fix="start `dask scheduler` and workers, or check the address") from err
+
+        def run() -> Iterator[Any]:
+            try:
+                with parallel_config(backend="dask"):
+                    yield from Parallel(return_as="generator_unordered")(tasks)
+            finally:
+                client.close()
+        return run()
+    return iter(Parallel(n_jobs=jobs, return_as="generator_unordered")(tasks))
+
+
+def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Sequence[str], models: Sequence[str],
+                  *, executor: str = "local", scheduler: str | None = None, jobs: int = 2,
+                  progress: bool = True) -> Path:
+    """Run (or reuse) every ``reducers x models`` cell on ``dataset`` and write the results under ``out``."""
+    from joblib import delayed
+    from tqdm import tqdm
+
+    if not dataset.train_mask.any():
+        raise UsageError("the dataset has no training rows", fix="check the protocol's split")
+    cells_dir, cache_dir = out / "cells", out / ".cache"
+    cells_dir.mkdir(parents=True, exist_ok=True)
+    data_hash = dataset_digest(dataset)
+    todo: list[tuple[str, str, str]] = []
+    for r in reducers:
+        for m in models:
+            key = cell_key(data_hash, r, m, params)
+            old = _read_cell(cells_dir / f"{cell_name(r, m)}.json")
+            if old is None or old.get("key") != key or old.get("status") != "ok":
+                todo.append((r, m, key))
+    warm = sorted({r for r, _, _ in todo if r in EXPENSIVE})
+    run_started = time.perf_counter()
+    bar = tqdm(total=len(todo) + len(warm), desc="sweep", unit="cell", disable=not progress or None,
+               file=sys.stderr)
+    tasks = [delayed(_warm_reducer)(dataset, r, params, cache_dir) for r in warm]
+    for _ in _parallel(tasks, jobs, executor, scheduler):
+        bar.update(1)
+    tasks = [delayed(_run_cell)(dataset, r, m, params, key, cells_dir, cache_dir) for r, m, key in todo]
+    for doc in _parallel(tasks, jobs, executor, scheduler):
+        bar.set_postfix_str(f"{doc['cell']} {doc['status']}")
+        bar.update(1)
+    bar.close()
+    docs = [d for r in reducers for m in models if (d := _read_cell(cells_dir / f"{cell_name(r, m)}.json"))]
+    return write_tables(out, docs, dataset, params, ran=len(todo), seconds=time.perf_counter() - run_started)
+
+
+def _test_rmse(doc: dict[str, Any]) -> float:
+    value = (doc.get("metrics") or {}).get("test_rmse")
+    return float(value) if isinstance(value, int | float) else float("nan")
+
+
+def _row(doc: dict[str, Any], base: float, fullscan: dict[str, float], tracks: list[str]) -> dict[str, Any]:
+    metrics = doc.get("metrics") or {}
+    tuning = doc.get("tuning") or {}
+    ci = metrics.get("test_rmse_ci") or [None, None]
+    value = _test_rmse(doc)
+    row: dict[str, Any] = {
+        "cell": doc["cell"], "reducer": doc["reducer"], "model": doc["model"], "status": doc.get("status"),
+        "test_rmse": value if np.isfinite(value) else None, "test_rmse_ci_low": ci[0], "test_rmse_ci_high": ci[1],
+        "test_rmse_help": metrics.get("test_rmse_help"),
+        **{f"test_rmse_{t}": (metrics.get("test_rmse_by_track") or {}).get(t) for t in tracks},
+        "cv_rmse": metrics.get("cv_rmse"), "loco_rmse": (metrics.get("loco_rmse") or {}).get("mean"),
+        "rel_baseline": relative_improvement(value, base),
+        "rel_fullscan": relative_improvement(value, fullscan.get(doc["model"], float("nan"))),
+        "trials_run": tuning.get("trials_run"), "trials_given": tuning.get("trials_given"),
+        "tune_seconds_used": tuning.get("seconds_used"), "tune_seconds_given": tuning.get("seconds_given"),
+        "seconds_total": (doc.get("seconds") or {}).get("total"),
+        "hyper": json.dumps(doc.get("hyper") or {}, sort_keys=True), "error": doc.get("error", ""),
+    }
+    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in row.items()}
+
+
+def _summary(doc: dict[str, Any] | None) -> dict[str, Any] | None:
+    if doc is None:
+        return None
+    m = doc.get("metrics") or {}
+    return {"cell": doc["cell"], "reducer": doc["reducer"], "model": doc["model"], "test_rmse": m.get("test_rmse"),
+            "cv_rmse": m.get("cv_rmse"), "test_rmse_ci": m.get("test_rmse_ci")}
+
+
+def write_tables(out: Path, docs: list[dict[str, Any]], dataset: Dataset, params: SweepParams, *, ran: int,
+                 seconds: float) -> Path:
+    """Write ``table.csv``, ``table.json`` and ``metrics.json`` from the cell records; returns the CSV path."""
+    ok = [d for d in docs if d.get("status") == "ok" and np.isfinite(_test_rmse(d))]
+    by_cell = {d["cell"]: d for d in ok}
+    baseline = by_cell.get(cell_name(params.baseline_reducer, params.baseline_model))
+    base = _test_rmse(baseline) if baseline else float("nan")
+    fullscan = {d["model"]: _test_rmse(d) for d in ok if d["reducer"] == "FullScan"}
+    tracks = sorted({t for d in ok for t in ((d.get("metrics") or {}).get("test_rmse_by_track") or {})})
+    rows = [_row(d, base, fullscan, tracks) for d in docs]
+    best = min(ok, key=_test_rmse, default=None)
+    best_cv = min((d for d in ok if isinstance((d.get("metrics") or {}).get("cv_rmse"), int | float)),
+                  key=lambda d: float(d["metrics"]["cv_rmse"]), default=None)
+    floor = dataset.info.get("noise_floor") if isinstance(dataset.info.get("noise_floor"), dict) else None
+    floor_rmse = floor.get("rmse_test") if floor else None
+    metrics = {
+        "best": _summary(best), "best_by_cv": _summary(best_cv), "baseline": _summary(baseline),
+        "best_vs_baseline": relative_improvement(_test_rmse(best), base) if best else None,
+        "noise_floor_rmse": floor_rmse,
+        "best_over_floor": (_test_rmse(best) / floor_rmse) if best and floor_rmse else None,
+        "cells": len(docs), "cells_ok": len(ok), "cells_failed": len(docs) - len(ok),
+    }
+    meta = {"params": params.budget_key(), "dataset_hash": dataset_digest(dataset), "code_version": code_version(),
+            "models": {name: {"tuning": spec.tuning, "max_train": spec.max_train, "note": spec.note}
+                       for name, spec in MODELS.items()},
+            "ran_this_time": ran, "seconds_this_time": seconds, "metrics": metrics}
+    write_json(out / "table.json", _clean({"meta": meta, "rows": rows}))
+    write_json(out / "metrics.json", _clean(metrics))
+    csv_path = out / "table.csv"
+    with atomic_path(csv_path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["cell"], lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+    return csv_path
+
+
+def _clean(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj

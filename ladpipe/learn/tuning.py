@@ -1,0 +1,137 @@
+"""Equal-budget hyper-parameter tuning: seeded Optuna TPE over a model's declared space, scored by fold RMSE.
+
+Every model gets the same ``trials`` and ``seconds``. A trial fits the model fold by fold on pre-reduced, pre-scaled
+features (training rows subsampled to ``tune_max_train``, validation rows whole) and reports the pooled RMSE so
+far after each fold, so the median pruner stops hopeless trials early; a trial that passes ``trial_seconds`` is
+stopped too. Models tuned by the marginal likelihood (GPs) or with nothing to tune get one cross-validated trial.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ladpipe.learn.models import MODELS, make_model
+from ladpipe.learn.space import sample
+
+__all__ = ["FoldData", "TuneResult", "cross_validate", "tune"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class FoldData:
+    """One fold's model inputs, already reduced and scaled with parts fitted on the fold's training rows."""
+
+    Z_train: FloatArray
+    y_train: FloatArray
+    w_train: FloatArray
+    Z_val: FloatArray
+    y_val: FloatArray
+
+
+@dataclass
+class TuneResult:
+    """The chosen point and what the search cost."""
+
+    params: dict[str, Any]
+    cv_rmse: float
+    trials_given: int
+    trials_run: int
+    trials_complete: int
+    trials_pruned: int
+    seconds_given: float
+    seconds_used: float
+    history: list[dict[str, Any]] = field(default_factory=list)
+
+
+class _TrialStop(Exception):
+    """Raised inside a CV run to stop a trial early (pruned or out of time)."""
+
+
+def _fit(est: Any, Z: FloatArray, y: FloatArray, w: FloatArray) -> Any:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # convergence warnings: the iteration caps are deliberate
+        return est.fit(Z, y if y.ndim == 1 or y.shape[1] > 1 else y[:, 0], sample_weight=w)
+
+
+def _predict(est: Any, Z: FloatArray, like: FloatArray) -> FloatArray:
+    pred = np.asarray(est.predict(Z), dtype=np.float64)
+    return pred.reshape(like.shape)
+
+
+def cross_validate(model: str, params: Mapping[str, Any], folds: Sequence[FoldData], seed: int,
+                   report: Any = None, deadline: float | None = None) -> float:
+    """Pooled validation RMSE over ``folds``; ``report(step, rmse)`` may raise to stop early."""
+    sq = 0.0
+    count = 0
+    for i, fold in enumerate(folds):
+        n_targets = 1 if fold.y_train.ndim == 1 else fold.y_train.shape[1]
+        est = _fit(make_model(model, params, seed, n_targets), fold.Z_train, fold.y_train, fold.w_train)
+        err = _predict(est, fold.Z_val, fold.y_val) - fold.y_val
+        sq += float(np.sum(err**2))
+        count += err.size
+        rmse = float(np.sqrt(sq / count))
+        if not np.isfinite(rmse):
+            raise _TrialStop("non-finite predictions")
+        if report is not None:
+            report(i, rmse)
+        if deadline is not None and i + 1 < len(folds) and time.perf_counter() > deadline:
+            raise _TrialStop("trial time cap")
+    return float(np.sqrt(sq / count))
+
+
+def tune(model: str, folds: Sequence[FoldData], *, trials: int, seconds: float, trial_seconds: float,
+         startup_trials: int, seed: int) -> TuneResult:
+    """Search ``model``'s space under the budget; return the best point and its CV RMSE."""
+    spec = MODELS[model]
+    t0 = time.perf_counter()
+    if spec.tuning != "optuna" or not spec.space:
+        rmse = cross_validate(model, {}, folds, seed)
+        used = time.perf_counter() - t0
+        return TuneResult({}, rmse, trials, 1, 1, 0, seconds, used, [{"params": {}, "rmse": rmse, "state": "complete"}])
+
+    import optuna  # lazy: optuna's import is slow and only tuning needs it
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=startup_trials)
+    pruner = optuna.pruners.MedianPruner(n_startup_trials=startup_trials, n_warmup_steps=0)
+    study = optuna.create_study(direction="minimize", sampler=sampler, pruner=pruner)
+    history: list[dict[str, Any]] = []
+
+    def objective(trial: optuna.Trial) -> float:
+        point = sample(trial, spec.space)
+        started = time.perf_counter()
+
+        def report(step: int, rmse: float) -> None:
+            trial.report(rmse, step)
+            if trial.should_prune():
+                raise _TrialStop("pruned")
+
+        try:
+            rmse = cross_validate(model, point, folds, seed, report, started + trial_seconds)
+        except _TrialStop as stop:
+            history.append({"params": point, "state": str(stop), "seconds": time.perf_counter() - started})
+            raise optuna.TrialPruned(str(stop)) from None
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as err:
+            history.append({"params": point, "state": f"failed: {err}", "seconds": time.perf_counter() - started})
+            raise optuna.TrialPruned(f"failed: {err}") from None
+        history.append({"params": point, "rmse": rmse, "state": "complete", "seconds": time.perf_counter() - started})
+        return rmse
+
+    study.optimize(objective, n_trials=trials, timeout=seconds, catch=())
+    used = time.perf_counter() - t0
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    pruned = sum(1 for t in study.trials if t.state == optuna.trial.TrialState.PRUNED)
+    if complete:
+        best = min(complete, key=lambda t: float(t.value if t.value is not None else np.inf))
+        params, rmse = dict(best.params), float(best.value if best.value is not None else np.nan)
+    else:  # nothing finished inside the budget: the declared defaults, scored once
+        params, rmse = {}, cross_validate(model, {}, folds, seed)
+    return TuneResult(params, rmse, trials, len(study.trials), len(complete), pruned, seconds, used, history)

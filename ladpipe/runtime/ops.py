@@ -1,0 +1,376 @@
+"""The policy's computation as a few numpy operations, rebuilt from the manifest's ``pipeline`` and its arrays.
+
+Transform steps map features ``(n, d)`` to ``(n, d')``: ``take`` (keep columns: FullScan, SubSamp, NoScan),
+``scan_encoder`` (PCA and autoencoders over the leading scan columns, the scalars passed through) and
+``standardize``. Heads map features to outputs ``(n, k)``: ``linear``, ``kernel`` (SVR), ``gp`` (mean and,
+where exported, the predictive standard deviation) and ``trees`` (random forests and gradient boosting as flat
+node arrays). Each op checks its arrays' shapes when it is built, so a bad artifact fails at load, not mid-drive.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ladpipe.errors import VerificationError
+
+__all__ = ["Head", "Program", "Step", "build_program", "sigmoid"]
+
+F64 = npt.NDArray[np.float64]
+Arrays = Mapping[str, npt.NDArray[Any]]
+
+
+def sigmoid(z: F64) -> F64:
+    """The logistic function, written as the learner's encoder writes it (bit-identical results)."""
+    out: F64 = 0.5 * (1.0 + np.tanh(0.5 * z))
+    return out
+
+
+_ACTIVATIONS: dict[str, Callable[[F64], F64]] = {
+    "identity": lambda z: z,
+    "sigmoid": sigmoid,
+    "tanh": np.tanh,
+    "relu": lambda z: np.maximum(z, 0.0),
+}
+
+
+class Step:
+    """A transform ``(n, d_in) -> (n, d_out)``."""
+
+    n_in: int
+    n_out: int
+
+    def __call__(self, X: F64) -> F64:
+        raise NotImplementedError
+
+
+class Head:
+    """A model ``(n, d) -> (n, k)`` mean and optional ``(n, k)`` standard deviation."""
+
+    n_in: int
+    n_out: int
+    has_std: bool = False
+
+    def __call__(self, X: F64, with_std: bool) -> tuple[F64, F64 | None]:
+        raise NotImplementedError
+
+
+def _bad(what: str) -> VerificationError:
+    return VerificationError(what, fix="re-export the artifact with `ladpipe train`")
+
+
+def _get(arrays: Arrays, key: str, ndim: int, dtype: str = "f") -> npt.NDArray[Any]:
+    if key not in arrays:
+        raise _bad(f"array {key!r} missing")
+    a = arrays[key]
+    if a.ndim != ndim or a.dtype.kind not in dtype:
+        raise _bad(f"array {key!r} has shape {a.shape} dtype {a.dtype}, expected {ndim}-d of kind {dtype!r}")
+    return a
+
+
+class Take(Step):
+    """Keep the listed columns."""
+
+    def __init__(self, spec: Mapping[str, Any], arrays: Arrays) -> None:
+        self.columns = _get(arrays, "columns", 1, "iu").astype(np.intp)
+        self.n_in = int(spec["n_in"])
+        self.n_out = int(self.columns.shape[0])
+        if self.columns.size and (self.columns.min() < 0 or self.columns.max() >= self.n_in):
+            raise _bad("take: column index out of range")
+
+    def __call__(self, X: F64) -> F64:
+        return X[:, self.columns]
+
+
+class ScanEncoder(Step):
+    """``h = act((scan - shift) / divide @ W + b)`` layer by layer over the first ``n_scan`` columns."""
+
+    def __init__(self, spec: Mapping[str, Any], arrays: Arrays) -> None:
+        self.n_in = int(spec["n_in"])
+        self.n_scan = int(spec["n_scan"])
+        self.shift = _get(arrays, "shift", 1) if "shift" in arrays else None
+        self.divide = float(_get(arrays, "divide", 0)) if "divide" in arrays else None
+        acts = list(spec["activations"])
+        self.layers: list[tuple[F64, F64 | None, Callable[[F64], F64]]] = []
+        width = self.n_scan
+        for i, name in enumerate(acts):
+            if name not in _ACTIVATIONS:
+                raise _bad(f"scan_encoder: unknown activation {name!r}")
+            W = _get(arrays, f"W{i}", 2)
+            b = _get(arrays, f"b{i}", 1) if f"b{i}" in arrays else None
+            if W.shape[0] != width or (b is not None and b.shape != (W.shape[1],)):
+                raise _bad(f"scan_encoder: layer {i} has shape {W.shape}, expected ({width}, ...)")
+            self.layers.append((W, b, _ACTIVATIONS[name]))
+            width = W.shape[1]
+        if self.shift is not None and self.shift.shape != (self.n_scan,):
+            raise _bad("scan_encoder: shift does not match n_scan")
+        self.n_out = width + self.n_in - self.n_scan
+
+    def __call__(self, X: F64) -> F64:
+        h = X[:, : self.n_scan]
+        if self.shift is not None:
+            h = h - self.shift
+        if self.divide is not None:
+            h = h / self.divide
+        for W, b, act in self.layers:
+            z = h @ W
+            h = act(z if b is None else z + b)
+        return np.hstack([h, X[:, self.n_scan :]])
+
+
+class Standardize(Step):
+    """``(X - mean) / scale``."""
+
+    def __init__(self, spec: Mapping[str, Any], arrays: Arrays) -> None:
+        self.mean = _get(arrays, "mean", 1) if "mean" in arrays else None
+        self.scale = _get(arrays, "scale", 1) if "scale" in arrays else None
+        self.n_in = self.n_out = int(spec["n_in"])
+        for a in (self.mean, self.scale):
+            if a is not None and a.shape != (self.n_in,):
+                raise _bad("standardize: mean/scale do not match the feature count")
+
+    def __call__(self, X: F64) -> F64:
+        if self.mean is not None:
+            X = X - self.mean
+        if self.scale is not None:
+            X = X / self.scale
+        return X
+
+
+class Linear(Head):
+    """``X @ coef.T + intercept``."""
+
+    def __init__(self, spec: Mapping[str, Any], arrays: Arrays) -> None:
+        self.coef = _get(arrays, "coef", 2)
+        self.intercept = _get(arrays, "intercept", 1)
+        self.n_out, self.n_in = self.coef.shape
+        if self.intercept.shape != (self.n_out,):
+            raise _bad("linear: intercept does not match coef")
+
+    def __call__(self, X: F64, with_std: bool) -> tuple[F64, F64 | None]:
+        return X @ self.coef.T + self.intercept, None
+
+
+def _kernel_fn(name: str, gamma: float, coef0: float, degree: float) -> Callable[[F64, F64], F64]:
+    if name == "linear":
+        return lambda X, S: X @ S.T
+    if name == "rbf":
+        def rbf(X: F64, S: F64) -> F64:
+            d2 = (X**2).sum(1)[:, None] - 2.0 * (X @ S.T) + (S**2).sum(1)[None, :]
+            return np.exp(-gamma * np.maximum(d2, 0.0))
+        return rbf
+    if name == "poly":
+        return lambda X, S: (gamma * (X @ S.T) + coef0) ** degree
+    if name == "sigmoid":
+        return lambda X, S: np.tanh(gamma * (X @ S.T) + coef0)
+    raise _bad(f"kernel: unknown kernel {name!r}")
+
+
+class KernelExpansion(Head):
+    """``sum_i dual_i K(x, support_i) + intercept`` (SVR)."""
+
+    def __init__(self, spec: Mapping[str, Any], arrays: Arrays) -> None:
+        self.support = _get(arrays, "support", 2)
+        self.dual = _get(arrays, "dual", 2)
+        self.intercept = _get(arrays, "intercept", 1)
+        self.n_in = self.support.shape[1]
+        self.n_out = self.dual.shape[1]
+        if self.dual.shape[0] != self.support.shape[0] or self.intercept.shape != (self.n_out,):
+            raise _bad("kernel: dual/intercept do not match the support vectors")
+        self.k = _kernel_fn(str(spec["kernel"]), float(spec.get("gamma", 1.0)), float(spec.get("coef0", 0.0)),
+                            float(spec.get("degree", 3)))
+
+    def __call__(self, X: F64, with_std: bool) -> tuple[F64, F64 | None]:
+        return self.k(X, self.support) @ self.dual + self.intercept, None
+
+
+def _stationary(name: str) -> Callable[[F64], F64]:
+    def matern12(d: F64) -> F64:
+        return np.exp(-d)
+
+    def matern32(d: F64) -> F64:
+        s = d * np.sqrt(3.0)
+        return (1.0 + s) * np.exp(-s)
+
+    def matern52(d: F64) -> F64:
+        s = d * np.sqrt(5.0)
+        return (1.0 + s + s**2 / 3.0) * np.exp(-s)
+
+    def rbf(d: F64) -> F64:
+        return np.exp(-0.5 * d**2)
+
+    table = {"matern12": matern12, "matern32": matern32, "matern52": matern52, "rbf": rbf}
+    if name not in table:
+        raise _bad(f"gp: unknown kernel {name!r} (known: {sorted(table)})")
+    return table[name]
+
+
+class GaussianProcess(Head):
+    """``signal_var * k(|x - x_i| / lengthscale) @ alpha`` rescaled; std from row blocks of ``L^-1``."""
+
+    def __init__(self, spec: Mapping[str, Any], arrays: Arrays) -> None:
+        self.X_train = _get(arrays, "X_train", 2)
+        self.alpha = _get(arrays, "alpha", 2)
+        ls = _get(arrays, "lengthscale", 1)
+        self.y_mean = _get(arrays, "y_mean", 1)
+        self.y_scale = _get(arrays, "y_scale", 1)
+        self.signal_var = float(spec["signal_var"])
+        self.prior_var = self.signal_var + float(spec.get("std_noise_var", 0.0))
+        self.kernel = _stationary(str(spec["kernel"]))
+        self.kernel_name = str(spec["kernel"])
+        n, self.n_in = self.X_train.shape
+        self.n_out = self.alpha.shape[1]
+        if self.alpha.shape[0] != n or ls.shape not in ((1,), (self.n_in,)):
+            raise _bad("gp: alpha/lengthscale do not match X_train")
+        if self.y_mean.shape != (self.n_out,) or self.y_scale.shape != (self.n_out,):
+            raise _bad("gp: y_mean/y_scale do not match alpha")
+        self.lengthscale = ls
+        self.X_scaled = self.X_train / ls
+        self.expanded = spec.get("distance", "direct") == "expanded"
+        self.sq_norms = (self.X_scaled * self.X_scaled).sum(1)
+        self.blocks: list[F64] = []
+        for i in range(int(spec.get("std_blocks", 0))):
+            block = _get(arrays, f"linv_{i:03d}", 2)
+            self.blocks.append(block)
+        if self.blocks and sum(b.shape[0] for b in self.blocks) != n:
+            raise _bad("gp: the L^-1 blocks do not cover the training set")
+        self.has_std = bool(self.blocks)
+        self.chunk = max(1, 2_000_000 // max(1, n * self.n_in))
+
+    def kernel_sq(self, d2: F64) -> F64:
+        """``signal_var * k`` from squared scaled distances, in the learner's operation order."""
+        if self.kernel_name == "rbf":
+            return self.signal_var * np.exp(-0.5 * d2)
+        if self.kernel_name == "matern32":
+            r = np.sqrt(3.0 * d2)
+            return self.signal_var * (1.0 + r) * np.exp(-r)
+        return self.signal_var * self.kernel(np.sqrt(d2))
+
+    def __call__(self, X: F64, with_std: bool) -> tuple[F64, F64 | None]:
+        if X.shape[0] > self.chunk:  # bound the (rows, n_train, d) difference tensor
+            parts = [self(X[i : i + self.chunk], with_std) for i in range(0, X.shape[0], self.chunk)]
+            std = None if parts[0][1] is None else np.vstack([p[1] for p in parts if p[1] is not None])
+            return np.vstack([p[0] for p in parts]), std
+        Xs = X / self.lengthscale
+        if self.expanded:  # |a|^2 + |b|^2 - 2ab, as ladpipe.learn.gp.kernel_matrix computes it
+            d2 = np.maximum((Xs * Xs).sum(1)[:, None] + self.sq_norms[None, :] - 2.0 * (Xs @ self.X_scaled.T), 0.0)
+        else:  # the direct difference, as scipy's cdist computes it
+            d2 = ((Xs[:, None, :] - self.X_scaled[None, :, :]) ** 2).sum(-1)
+        K = self.kernel_sq(d2)
+        mean = (K @ self.alpha) * self.y_scale + self.y_mean
+        if not (with_std and self.has_std):
+            return mean, None
+        quad = np.zeros(X.shape[0])
+        for B in self.blocks:
+            v = K[:, : B.shape[1]] @ B.T
+            quad += (v * v).sum(1)
+        var = np.maximum(self.prior_var - quad, 0.0)
+        return mean, np.sqrt(var)[:, None] * self.y_scale
+
+
+class Trees(Head):
+    """Tree ensembles as flat node arrays; leaves point to themselves so a fixed number of steps reaches them."""
+
+    def __init__(self, spec: Mapping[str, Any], arrays: Arrays) -> None:
+        self.feature = _get(arrays, "feature", 1, "iu").astype(np.intp)
+        self.threshold = _get(arrays, "threshold", 1)
+        self.left = _get(arrays, "left", 1, "iu").astype(np.intp)
+        self.right = _get(arrays, "right", 1, "iu").astype(np.intp)
+        self.missing_left = _get(arrays, "missing_left", 1, "bui").astype(bool)
+        self.value = _get(arrays, "value", 2)
+        self.roots = _get(arrays, "roots", 1, "iu").astype(np.intp)
+        self.base = _get(arrays, "base", 1)
+        n_nodes = self.feature.shape[0]
+        for name in ("threshold", "left", "right", "missing_left"):
+            if getattr(self, name).shape != (n_nodes,):
+                raise _bad(f"trees: {name} has the wrong length")
+        if self.value.shape[0] != n_nodes or self.base.shape != (self.value.shape[1],):
+            raise _bad("trees: value/base do not match the nodes")
+        for idx in (self.left, self.right, self.roots):
+            if idx.size and (idx.min() < 0 or idx.max() >= n_nodes):
+                raise _bad("trees: node index out of range")
+        self.n_in = int(spec["n_in"])
+        if self.feature.size and self.feature.max() >= self.n_in:
+            raise _bad("trees: feature index out of range")
+        self.n_out = self.value.shape[1]
+        self.depth = int(spec["max_depth"])
+        self.combine = str(spec["combine"])
+        if self.combine not in ("mean", "sum"):
+            raise _bad(f"trees: unknown combine {self.combine!r}")
+        self.scale = float(spec.get("scale", 1.0))
+        self.float32 = spec.get("input_dtype") == "float32"
+
+    def __call__(self, X: F64, with_std: bool) -> tuple[F64, F64 | None]:
+        Xc = X.astype(np.float32).astype(np.float64) if self.float32 else X
+        n = Xc.shape[0]
+        node = np.broadcast_to(self.roots, (n, self.roots.shape[0])).copy()
+        rows = np.arange(n)[:, None]
+        for _ in range(self.depth):
+            x = Xc[rows, self.feature[node]]
+            go_left = np.where(np.isnan(x), self.missing_left[node], x <= self.threshold[node])
+            node = np.where(go_left, self.left[node], self.right[node])
+        leaf = self.value[node]  # (n, T, k)
+        total = leaf.mean(axis=1) if self.combine == "mean" else leaf.sum(axis=1)
+        return self.base + self.scale * total, None
+
+
+STEPS: dict[str, type[Step]] = {"take": Take, "scan_encoder": ScanEncoder, "standardize": Standardize}
+HEADS: dict[str, type[Head]] = {"linear": Linear, "kernel": KernelExpansion, "gp": GaussianProcess,
+                                "trees": Trees}
+
+
+@dataclass(frozen=True)
+class Program:
+    """The steps then the heads; ``run`` maps features ``(n, d)`` to outputs and std ``(n, k)``."""
+
+    steps: tuple[Step, ...]
+    heads: tuple[Head, ...]
+    n_in: int
+    n_out: int
+
+    @property
+    def has_std(self) -> bool:
+        return any(h.has_std for h in self.heads)
+
+    def run(self, X: F64, with_std: bool = True) -> tuple[F64, F64 | None]:
+        """Outputs ``(n, k)`` and, where a head has one, the standard deviation ``(n, k)`` (NaN elsewhere)."""
+        Z = np.asarray(X, dtype=np.float64)
+        for step in self.steps:
+            Z = step(Z)
+        means: list[F64] = []
+        stds: list[F64] = []
+        for head in self.heads:
+            m, s = head(Z, with_std)
+            means.append(m)
+            stds.append(np.full_like(m, np.nan) if s is None else s)
+        mean = np.hstack(means)
+        return mean, (np.hstack(stds) if with_std and self.has_std else None)
+
+
+def build_program(pipeline: Mapping[str, Any], arrays: Mapping[str, Arrays]) -> Program:
+    """Build the program from the manifest's ``pipeline`` and the loaded arrays of each file."""
+    steps: list[Step] = []
+    heads: list[Head] = []
+    width = int(pipeline["n_features_in"])
+    n_in = width
+    for kind, table, out in (("steps", STEPS, steps), ("heads", HEADS, heads)):
+        for spec in pipeline[kind]:
+            op = spec.get("op")
+            if op not in table:
+                raise _bad(f"unknown {kind[:-1]} op {op!r} (known: {sorted(table)})")
+            built = table[op](spec, arrays[spec["file"]])
+            if built.n_in != width:
+                raise _bad(f"{op} expects {built.n_in} features but receives {width}")
+            out.append(built)  # type: ignore[arg-type]
+            if kind == "steps":
+                width = built.n_out
+    if not heads:
+        raise _bad("the pipeline has no model head")
+    n_out = sum(h.n_out for h in heads)
+    if n_out != int(pipeline["n_outputs"]):
+        raise _bad(f"the heads give {n_out} outputs, the manifest says {pipeline['n_outputs']}")
+    return Program(tuple(steps), tuple(heads), n_in, n_out)

@@ -1,0 +1,190 @@
+"""``AssistPolicy``: load a verified artifact and turn raw observations into a safe assistance command.
+
+Safety rules: the artifact is verified before any array is parsed; every input is checked (present, finite,
+fresh, the right shape, gaze trusted) and any failure passes the driver's command through with the reason; the
+policy's outputs are clamped to the manifest's limits. Without a usable driver command the chair is told to stop.
+"""
+
+from __future__ import annotations
+
+import math
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ladpipe.errors import VerificationError
+from ladpipe.runtime.features import FeatureSpec, ScannerGeometry, feature_vector, invert, merge_scans
+from ladpipe.runtime.observation import Command, Observation, Prediction
+from ladpipe.runtime.ops import Program, build_program
+from ladpipe.runtime.verify import verify_artifact
+
+__all__ = ["AssistPolicy", "load_arrays"]
+
+_NUMERIC_KINDS = "biuf"
+#: Command component each target drives; anything else is reported but not sent.
+_COMPONENT = {"assist_lin": "linear", "assist_ang": "angular"}
+
+
+def load_arrays(path: Path) -> dict[str, npt.NDArray[Any]]:
+    """Every array of a verified ``.npz``, refusing object arrays (``allow_pickle=False``)."""
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {key: npz[key] for key in npz.files}
+    except (OSError, ValueError, zipfile.BadZipFile) as err:
+        raise VerificationError(f"cannot load arrays: {err}", path=path,
+                                fix="re-export the artifact with `ladpipe train`") from err
+    for key, a in arrays.items():
+        if a.dtype.kind not in _NUMERIC_KINDS:
+            raise VerificationError(f"array {key!r} has dtype {a.dtype}, only numbers are allowed", path=path,
+                                    fix="re-export the artifact with `ladpipe train`")
+    return arrays
+
+
+def geometry_from_dict(doc: Mapping[str, Any]) -> ScannerGeometry:
+    """A :class:`ScannerGeometry` from a manifest's scanner entry."""
+    return ScannerGeometry(**{name: (int(doc[name]) if name == "n_beams" else float(doc[name]))
+                              for name in ScannerGeometry.__dataclass_fields__})
+
+
+class AssistPolicy:
+    """A loaded, verified policy. Build it with :meth:`load`."""
+
+    def __init__(self, manifest: dict[str, Any], program: Program, path: Path) -> None:
+        self.manifest = manifest
+        self.program = program
+        self.path = path
+        feats = manifest["features"]
+        self.spec = FeatureSpec.from_dict(feats["spec"])
+        self.scanners = [geometry_from_dict(s) for s in feats.get("scanners", [])]
+        if self.spec.scan and not self.scanners:
+            raise VerificationError("the feature spec needs a scan but the manifest lists no scanners", path=path,
+                                    fix="re-export the artifact with `ladpipe train`")
+        ages = feats.get("max_age_ms", {})
+        self.max_age_ns = {k: int(float(v) * 1e6) for k, v in ages.items()}
+        self.gaze_min_confidence = float(feats.get("gaze_min_confidence", 0.0))
+        self.targets: list[str] = list(manifest["target"]["names"])
+        self.bypass: dict[str, str] = dict(manifest["target"].get("bypass", {}))
+        limits = manifest.get("limits", {})
+        self.lo = np.array([float(limits.get(t, [-math.inf, math.inf])[0]) for t in self.targets])
+        self.hi = np.array([float(limits.get(t, [-math.inf, math.inf])[1]) for t in self.targets])
+        self.with_std = True
+
+    @classmethod
+    def load(cls, path: str | Path, *, public_key: str | Path | None = None, with_std: bool = True) -> AssistPolicy:
+        """Verify ``path`` (hashes, format, paths, signature when ``public_key`` is given), then load it."""
+        root = Path(path)
+        manifest = verify_artifact(root, public_key=public_key)
+        arrays = {entry["path"]: load_arrays(root / entry["path"]) for entry in manifest["files"]}
+        try:
+            program = build_program(manifest["pipeline"], arrays)
+        except (KeyError, TypeError, ValueError) as err:
+            raise VerificationError(f"the manifest's pipeline is malformed: {err!r}", path=root,
+                                    fix="re-export the artifact with `ladpipe train`") from err
+        policy = cls(manifest, program, root)
+        policy.with_std = with_std
+        return policy
+
+    @property
+    def name(self) -> str:
+        return str(self.manifest["name"])
+
+    @property
+    def version(self) -> str:
+        return str(self.manifest["version"])
+
+    def predict_features(self, X: npt.ArrayLike) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]:
+        """Raw outputs ``(n, k)`` (unclamped) and std for feature rows ``(n, d)`` in the manifest's order."""
+        return self.program.run(np.atleast_2d(np.asarray(X, dtype=np.float64)), with_std=self.with_std)
+
+    def features(self, obs: Observation) -> npt.NDArray[np.float64] | str:
+        """The feature vector for ``obs``, or the reason it cannot be built."""
+        inverted = None
+        if self.spec.scan:
+            scan_or_reason = self._scan(obs)
+            if isinstance(scan_or_reason, str):
+                return scan_or_reason
+            inverted = scan_or_reason
+        scalars: dict[str, float] = {}
+        for name in self.spec.scalars:
+            value = self._scalar(name, obs)
+            if isinstance(value, str):
+                return value
+            scalars[name] = value
+        x = feature_vector(inverted, scalars, self.spec)
+        if not np.all(np.isfinite(x)):
+            return "a feature is not finite"
+        return x
+
+    def predict(self, obs: Observation) -> Prediction:
+        """The assistance command for one tick (see the module's safety rules)."""
+        user = obs.user
+        if user is None or not (math.isfinite(user.linear) and math.isfinite(user.angular)):
+            return Prediction(0.0, 0.0, {}, None, "driver command missing or not finite: stop")
+        if self._stale(obs, "user_cmd", user.stamp_ns):
+            return Prediction(0.0, 0.0, {}, None, "driver command stale: stop")
+        x = self.features(obs)
+        if isinstance(x, str):
+            return self._passthrough(user, x)
+        mean, std = self.program.run(x[None, :], with_std=self.with_std)
+        out = mean[0]
+        if not np.all(np.isfinite(out)):
+            return self._passthrough(user, "the model's output is not finite")
+        clipped = np.clip(out, self.lo, self.hi)
+        targets = {t: float(v) for t, v in zip(self.targets, clipped, strict=True)}
+        stds = None if std is None else {t: float(s) for t, s in zip(self.targets, std[0], strict=True)
+                                         if math.isfinite(float(s))}
+        command = {"linear": user.linear, "angular": user.angular}
+        for target, value in targets.items():
+            if target in _COMPONENT:
+                command[_COMPONENT[target]] = value
+        return Prediction(command["linear"], command["angular"], targets, stds or None, None,
+                          clamped=bool(np.any(clipped != out)))
+
+    def _passthrough(self, user: Command, reason: str) -> Prediction:
+        return Prediction(user.linear, user.angular, {}, None, reason)
+
+    def _stale(self, obs: Observation, role: str, stamp_ns: int | None) -> bool:
+        limit = self.max_age_ns.get(role)
+        return limit is not None and obs.t_ns is not None and stamp_ns is not None and obs.t_ns - stamp_ns > limit
+
+    def _scan(self, obs: Observation) -> npt.NDArray[np.float32] | str:
+        if len(obs.scans) != len(self.scanners):
+            return f"{len(obs.scans)} scans given, the policy needs {len(self.scanners)}"
+        ranges: list[npt.NDArray[np.float64]] = []
+        geoms: list[ScannerGeometry] = []
+        for i, (scan, default) in enumerate(zip(obs.scans, self.scanners, strict=True)):
+            if scan is None:
+                return f"scan {i} missing"
+            if self._stale(obs, "scans", scan.stamp_ns):
+                return f"scan {i} stale"
+            geom = scan.geometry or default
+            r = np.asarray(scan.ranges, dtype=np.float64)
+            if r.shape != (geom.n_beams,):
+                return f"scan {i} has shape {r.shape}, expected ({geom.n_beams},)"
+            ranges.append(r)
+            geoms.append(geom)
+        return invert(merge_scans(ranges, geoms, beams=self.spec.beams))
+
+    def _scalar(self, name: str, obs: Observation) -> float | str:
+        if name == "gaze_yaw":
+            gaze = obs.gaze
+            if gaze is None:
+                return "gaze missing"
+            if not gaze.valid or not math.isfinite(gaze.yaw):
+                return "gaze not valid"
+            if not gaze.confidence >= self.gaze_min_confidence:
+                return f"gaze confidence {gaze.confidence:.2f} below {self.gaze_min_confidence:.2f}"
+            if self._stale(obs, "gaze", gaze.stamp_ns):
+                return "gaze stale"
+            return float(gaze.yaw)
+        if name in ("user_lin", "user_ang"):
+            assert obs.user is not None
+            return float(obs.user.linear if name == "user_lin" else obs.user.angular)
+        value = obs.extra.get(name)
+        if value is None or not math.isfinite(value):
+            return f"feature {name} missing"
+        return float(value)

@@ -1,0 +1,160 @@
+"""Verify an artifact folder before anything in it is parsed.
+
+Checks, in order: the manifest is a small regular file; its signature (when a public key is given) over the raw
+bytes; the format name and version; every listed path stays inside the folder and is an allowed data file; no
+unlisted file or link is present; every file's size and sha256; the content hash. Only then may arrays be loaded.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+from ladpipe.errors import VerificationError
+from ladpipe.runtime.format import (
+    ALLOWED_SUFFIXES,
+    FORMAT_NAME,
+    MANIFEST,
+    MAX_MANIFEST_BYTES,
+    SIGNATURE,
+    SUPPORTED_VERSIONS,
+    content_hash,
+    sha256_file,
+)
+from ladpipe.runtime.signature import verify_signature
+
+__all__ = ["verify_artifact"]
+
+_FIX = "fetch the artifact again (dvc artifacts get / dvc pull) or re-export it with `ladpipe train`"
+
+
+def verify_artifact(artifact_dir: str | Path, public_key: str | Path | None = None) -> dict[str, Any]:
+    """Verify ``artifact_dir`` and return its manifest; raise :class:`VerificationError` on any problem."""
+    root = Path(artifact_dir)
+    manifest_path = root / MANIFEST
+    raw = _read_manifest_bytes(root, manifest_path)
+    if public_key is not None:
+        verify_signature(raw, root / SIGNATURE, Path(public_key))
+    manifest = _parse(raw, manifest_path)
+    _check_format(manifest, manifest_path)
+    listed = _check_listing(manifest, manifest_path)
+    problems = _unlisted(root, listed)
+    problems += _check_files(root, manifest["files"])
+    if not problems and manifest.get("content_hash") != content_hash(manifest):
+        problems.append(f"content hash {manifest.get('content_hash')} does not match the manifest's content")
+    if problems:
+        more = f" (+{len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise VerificationError(f"{problems[0]}{more}", path=root, fix=_FIX)
+    return manifest
+
+
+def _read_manifest_bytes(root: Path, manifest_path: Path) -> bytes:
+    if not root.is_dir():
+        raise VerificationError("not an artifact folder", path=root, fix="pass the folder holding manifest.json")
+    if manifest_path.is_symlink() or not manifest_path.is_file():
+        raise VerificationError("manifest.json is missing or not a regular file", path=manifest_path, fix=_FIX)
+    size = manifest_path.stat().st_size
+    if size > MAX_MANIFEST_BYTES:
+        raise VerificationError(f"manifest.json is {size} bytes, more than {MAX_MANIFEST_BYTES}",
+                                path=manifest_path, fix=_FIX)
+    return manifest_path.read_bytes()
+
+
+def _parse(raw: bytes, manifest_path: Path) -> dict[str, Any]:
+    try:
+        doc = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise VerificationError(f"manifest.json is not valid JSON: {err}", path=manifest_path, fix=_FIX) from err
+    if not isinstance(doc, dict):
+        raise VerificationError("manifest.json must hold a JSON object", path=manifest_path, fix=_FIX)
+    return doc
+
+
+def _check_format(manifest: dict[str, Any], manifest_path: Path) -> None:
+    if manifest.get("format") != FORMAT_NAME:
+        raise VerificationError(f"format is {manifest.get('format')!r}, not {FORMAT_NAME!r}", path=manifest_path,
+                                fix="this is not a ladpipe policy artifact")
+    version = manifest.get("format_version")
+    if version not in SUPPORTED_VERSIONS:
+        supported = ", ".join(str(v) for v in sorted(SUPPORTED_VERSIONS))
+        raise VerificationError(f"unknown format version {version!r} (this runtime reads {supported})",
+                                path=manifest_path, fix="install the ladpipe runtime that wrote it, or re-export")
+
+
+def safe_relpath(path: object) -> str | None:
+    """Why ``path`` is not a safe relative POSIX path inside the folder, or ``None`` when it is."""
+    if not isinstance(path, str) or not path:
+        return f"file path {path!r} is not a non-empty string"
+    pure = PurePosixPath(path)
+    if "\\" in path or "\x00" in path or pure.is_absolute() or path.startswith("~"):
+        return f"file path {path!r} is absolute or not a POSIX path"
+    if any(part in ("..", ".", "") for part in path.split("/")):
+        return f"file path {path!r} leaves the artifact folder or is not normalised"
+    if pure.suffix not in ALLOWED_SUFFIXES:
+        return f"file {path!r} is not an allowed data file ({', '.join(ALLOWED_SUFFIXES)} only)"
+    return None
+
+
+def _check_listing(manifest: dict[str, Any], manifest_path: Path) -> set[str]:
+    files = manifest.get("files")
+    if not isinstance(files, list) or not files:
+        raise VerificationError("manifest lists no files", path=manifest_path, fix=_FIX)
+    problems: list[str] = []
+    listed: set[str] = set()
+    for entry in files:
+        if not isinstance(entry, dict) or not {"path", "sha256", "size"} <= set(entry):
+            problems.append(f"file entry {entry!r} needs path, sha256 and size")
+            continue
+        why = safe_relpath(entry["path"])
+        if why is None and entry["path"] in (MANIFEST, SIGNATURE):
+            why = f"file path {entry['path']!r} is reserved"
+        if why is None and entry["path"] in listed:
+            why = f"file {entry['path']!r} is listed twice"
+        if why is not None:
+            problems.append(why)
+        else:
+            listed.add(entry["path"])
+    if problems:
+        raise VerificationError("; ".join(problems), path=manifest_path, fix=_FIX)
+    return listed
+
+
+def _unlisted(root: Path, listed: set[str]) -> list[str]:
+    allowed_dirs = {str(PurePosixPath(p).parent) for p in listed} | {"."}
+    problems: list[str] = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        rel_dir = Path(dirpath).relative_to(root).as_posix()
+        for name in sorted(dirnames):
+            rel = f"{rel_dir}/{name}" if rel_dir != "." else name
+            if Path(dirpath, name).is_symlink() or not any(d == rel or d.startswith(rel + "/") for d in allowed_dirs):
+                problems.append(f"unlisted folder or link {rel!r} in the artifact")
+        dirnames[:] = [d for d in dirnames if not Path(dirpath, d).is_symlink()]
+        for name in sorted(filenames):
+            rel = f"{rel_dir}/{name}" if rel_dir != "." else name
+            if rel in (MANIFEST, SIGNATURE) and not Path(dirpath, name).is_symlink():
+                continue
+            if rel not in listed:
+                problems.append(f"unlisted file {rel!r} in the artifact (only the manifest's files may be present)")
+            elif Path(dirpath, name).is_symlink():
+                problems.append(f"file {rel!r} is a link, not a regular file")
+    return problems
+
+
+def _check_files(root: Path, files: list[dict[str, Any]]) -> list[str]:
+    problems: list[str] = []
+    for entry in files:
+        path = root / entry["path"]
+        if path.is_symlink() or not path.is_file():
+            problems.append(f"listed file {entry['path']!r} is missing")
+            continue
+        size = path.stat().st_size
+        if size != entry["size"]:
+            problems.append(f"file {entry['path']!r} is {size} bytes, the manifest says {entry['size']}")
+            continue
+        digest = sha256_file(path)
+        if digest != entry["sha256"]:
+            problems.append(f"file {entry['path']!r} has sha256 {digest[:12]}..., the manifest says "
+                            f"{str(entry['sha256'])[:12]}...")
+    return problems

@@ -1,0 +1,167 @@
+"""Reading the ingest stage's output: ``<session>/ingest.json`` and one Parquet file per topic.
+
+This is the adapter between the raw per-topic tables (message fields as nested structs) and the flat
+streams the
+resampler works on. Field paths are dotted (``twist.angular.z``); a flattened column of the same name
+(``twist.angular.z`` or ``twist_angular_z``) is accepted too.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+import pyarrow.parquet as pq
+
+from ladpipe.errors import DataError, FormatError
+from ladpipe.protocol import Protocol
+
+__all__ = ["IngestedSession", "find_sessions", "read_fields", "topic_key"]
+
+INGEST_JSON = "ingest.json"
+
+
+def topic_key(topic: str) -> str:
+    """The ingest file stem of a topic: leading ``/`` dropped, other ``/`` as ``__``."""
+    return topic.lstrip("/").replace("/", "__")
+
+
+@dataclass(frozen=True)
+class IngestedSession:
+    """One ingested session folder: its keys (from sessions.yaml) and topic table."""
+
+    name: str
+    folder: Path
+    keys: dict[str, Any]
+    topics: dict[str, dict[str, Any]]
+    doc: dict[str, Any]
+
+    @classmethod
+    def read(cls, folder: Path) -> IngestedSession:
+        path = folder / INGEST_JSON
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as err:
+            raise FormatError(
+                f"cannot read ingest summary: {err}", path=path, fix="rerun `ladpipe ingest` for this session"
+            ) from err
+        if not isinstance(doc, dict) or not isinstance(doc.get("topics", {}), dict):
+            raise FormatError(
+                "ingest summary is not an object with a 'topics' map",
+                path=path,
+                fix="rerun `ladpipe ingest` for this session",
+            )
+        keys = dict(doc.get("keys") or {})
+        name = str(doc.get("session") or keys.get("session") or folder.name)
+        return cls(name=name, folder=folder, keys=keys, topics=dict(doc.get("topics") or {}), doc=doc)
+
+    def has_file(self, topic: str) -> bool:
+        """Whether the default file of ``topic`` exists (whether or not ingest.json lists it)."""
+        return (self.folder / f"{topic_key(topic)}.parquet").exists()
+
+    def topic_file(self, topic: str, protocol: Protocol) -> Path:
+        """The Parquet file of ``topic``; a clear error naming protocol and session when it is not there."""
+        entry = self.topics.get(topic)
+        if entry is not None and entry.get("file"):
+            path = Path(str(entry["file"]))
+            path = path if path.is_absolute() else self.folder / path
+        else:
+            path = self.folder / f"{topic_key(topic)}.parquet"
+        if entry is None and not path.exists():
+            have = ", ".join(sorted(self.topics)) or "none"
+            raise DataError(
+                f"protocol {protocol.name!r} needs topic {topic} but session {self.name!r} has no such "
+                f"stream (topics: {have})",
+                path=self.folder / INGEST_JSON,
+                fix=f"record {topic}, or edit 'topics' in {protocol.source or 'the protocol'}",
+            )
+        if not path.exists():
+            raise DataError(
+                f"session {self.name!r}: topic {topic} is listed but its file is missing",
+                path=path,
+                fix="rerun `ladpipe ingest` for this session",
+            )
+        return path
+
+
+def find_sessions(root: Path) -> list[IngestedSession]:
+    """Every session folder under ``root`` (one with an ``ingest.json``), sorted by name."""
+    if not root.is_dir():
+        raise DataError("ingested folder not found", path=root, fix="run `ladpipe ingest ... --out` first")
+    sessions = [IngestedSession.read(p.parent) for p in sorted(root.glob(f"*/{INGEST_JSON}"))]
+    if not sessions:
+        raise DataError(
+            "no ingested sessions (no */ingest.json)", path=root, fix="run `ladpipe ingest` first"
+        )
+    return sessions
+
+
+def _field(schema: pl.Schema, path: str) -> pl.Expr | None:
+    """An expression for dotted ``path`` in a frame with ``schema``: nested struct fields or a flat column."""
+    for flat in (path, path.replace(".", "_")):
+        if flat in schema:
+            return pl.col(flat)
+    head, *rest = path.split(".")
+    if head not in schema:
+        return None
+    expr = pl.col(head)
+    dtype: Any = schema[head]
+    for part in rest:
+        if not isinstance(dtype, pl.Struct):
+            return None
+        fields = {f.name: f.dtype for f in dtype.fields}
+        if part not in fields:
+            return None
+        expr = expr.struct.field(part)
+        dtype = fields[part]
+    return expr
+
+
+def read_fields(
+    path: Path, fields: dict[str, tuple[str, ...]], *, session: str, required: tuple[str, ...] = ()
+) -> pl.DataFrame:
+    """Read ``log_time_ns``, ``stamp_ns`` and named fields; each field tries its candidate paths in order.
+
+    Fields in ``required`` must resolve; others come back as null columns when absent.
+    """
+    try:
+        lazy = pl.scan_parquet(path)
+        schema = lazy.collect_schema()
+    except (OSError, pl.exceptions.PolarsError) as err:
+        raise FormatError(
+            f"cannot read topic table: {err}", path=path, fix="rerun `ladpipe ingest` for this session"
+        ) from err
+    if "log_time_ns" not in schema:
+        raise FormatError("topic table lacks 'log_time_ns'", path=path, fix="rerun `ladpipe ingest`")
+    exprs: list[pl.Expr] = [pl.col("log_time_ns").cast(pl.Int64)]
+    exprs.append(
+        pl.col("stamp_ns").cast(pl.Int64)
+        if "stamp_ns" in schema
+        else pl.lit(None, dtype=pl.Int64).alias("stamp_ns")
+    )
+    missing: list[str] = []
+    for name, candidates in fields.items():
+        expr = next((e for e in (_field(schema, c) for c in candidates) if e is not None), None)
+        if expr is None:
+            if name in required:
+                missing.append(f"{name} ({' or '.join(candidates)})")
+            expr = pl.lit(None)
+        exprs.append(expr.alias(name))
+    if missing:
+        raise DataError(
+            f"session {session!r}: topic table lacks field(s) {', '.join(missing)}",
+            path=path,
+            fix="check the protocol maps this topic to the right role",
+        )
+    try:
+        return lazy.select(exprs).collect()
+    except pl.exceptions.PolarsError as err:
+        raise FormatError(f"cannot read topic table: {err}", path=path, fix="rerun `ladpipe ingest`") from err
+
+
+def parquet_rows(path: Path) -> int:
+    """Row count from the Parquet footer."""
+    return int(pq.ParquetFile(path).metadata.num_rows)

@@ -1,0 +1,86 @@
+"""Resampling streams onto the grid with polars ``join_asof``: the pure core of ``ladpipe sync``.
+
+A stream is a frame with an int64 ``t_ns`` column (one clock, nanoseconds) and value columns. ``nearest``
+takes the
+sample nearest each tick within a tolerance; ``previous`` takes the latest sample at or before the tick, no
+older
+than a tolerance (for states such as the help button). Both keep the signed age ``tick - sample time``
+(positive:
+the sample is older than the tick) and leave nulls where no sample qualifies. Inputs need not be sorted:
+rows are
+ordered by time (ties by their values) first, so shuffling a stream's rows never changes the result.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import polars as pl
+
+__all__ = ["live_window", "make_grid", "nearest", "order_stream", "previous"]
+
+
+def order_stream(stream: pl.DataFrame, on: str = "t_ns") -> pl.DataFrame:
+    """``stream`` sorted by time, ties broken by every other column; a no-op for sorted, tie-free streams."""
+    t = stream.get_column(on)
+    if t.null_count():
+        stream = stream.filter(pl.col(on).is_not_null())
+        t = stream.get_column(on)
+    if t.is_sorted() and (t.len() < 2 or t.diff().min() != 0):
+        return stream.with_columns(pl.col(on).set_sorted())
+    keys = [on, *(c for c, d in stream.schema.items() if c != on and not isinstance(d, pl.List | pl.Array))]
+    return stream.sort(keys, nulls_last=True, maintain_order=True).with_columns(pl.col(on).set_sorted())
+
+
+def live_window(streams: Sequence[pl.DataFrame], on: str = "t_ns") -> tuple[int, int] | None:
+    """``(start, end)`` in which every stream has samples: latest first sample to earliest last sample."""
+    starts, ends = [], []
+    for s in streams:
+        t = s.get_column(on).drop_nulls()
+        if t.len() == 0:
+            return None
+        starts.append(int(t.min()))  # type: ignore[arg-type]
+        ends.append(int(t.max()))  # type: ignore[arg-type]
+    start, end = max(starts), min(ends)
+    return (start, end) if start <= end else None
+
+
+def make_grid(start_ns: int, end_ns: int, period_ns: int) -> pl.DataFrame:
+    """Ticks at whole multiples of ``period_ns`` inside ``[start_ns, end_ns]`` (deterministic across
+    sessions)."""
+    if period_ns <= 0:
+        raise ValueError(f"grid period must be positive, got {period_ns} ns")
+    first = -(-start_ns // period_ns) * period_ns  # exact integer ceiling
+    n = (end_ns - first) // period_ns + 1 if end_ns >= first else 0
+    return pl.DataFrame(
+        {"t_ns": pl.int_range(0, n, eager=True, dtype=pl.Int64) * period_ns + first}
+    ).with_columns(pl.col("t_ns").set_sorted())
+
+
+def _asof(
+    grid: pl.DataFrame, stream: pl.DataFrame, name: str, tolerance_ns: int, strategy: str
+) -> pl.DataFrame:
+    ts = f"_t_{name}"
+    right = order_stream(stream).rename({"t_ns": ts})
+    joined = grid.join_asof(
+        right,
+        left_on="t_ns",
+        right_on=ts,
+        strategy=strategy,  # type: ignore[arg-type]
+        tolerance=tolerance_ns,
+        check_sortedness=False,
+    )
+    age = (pl.col("t_ns") - pl.col(ts)).alias(f"age_{name}_ns")
+    return joined.with_columns(age).drop(ts)
+
+
+def nearest(grid: pl.DataFrame, stream: pl.DataFrame, name: str, tolerance_ns: int) -> pl.DataFrame:
+    """Grid joined with the nearest sample of ``stream`` within ``tolerance_ns`` (nulls beyond), plus its
+    age."""
+    return _asof(grid, stream, name, tolerance_ns, "nearest")
+
+
+def previous(grid: pl.DataFrame, stream: pl.DataFrame, name: str, tolerance_ns: int) -> pl.DataFrame:
+    """Grid joined with the latest sample at or before each tick, at most ``tolerance_ns`` old, plus its
+    age."""
+    return _asof(grid, stream, name, tolerance_ns, "backward")

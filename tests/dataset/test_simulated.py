@@ -1,0 +1,76 @@
+"""On simulated sessions (simulator -> ingest -> sync -> dataset): scan geometry and shares against sim truth."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import pytest
+import yaml
+
+from ladpipe.dataset import build_dataset, load_dataset
+from ladpipe.protocol import PIPELINES_DIR, load_protocol
+from ladpipe.runtime.features import bin_angles
+from ladpipe.sync import sync_all
+
+sim = pytest.importorskip("ladpipe.sim")
+ingest = pytest.importorskip("ladpipe.ingest")
+if not hasattr(sim, "simulate_experiment") or not hasattr(ingest, "ingest_inputs"):
+    pytest.skip("simulator or ingest not available yet", allow_module_level=True)
+
+SESSIONS = ["train-A", "train-B"]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    root = tmp_path_factory.mktemp("sim")
+    manifest = sim.simulate_experiment(root / "raw", minutes=0.5, seed=3, plots=False, sessions=SESSIONS)
+    ingest.ingest_inputs([manifest], root / "ingested", strict=True, msg_dirs=[], progress=False)
+    # a protocol that tests on B, so two short sessions make a whole dataset
+    doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text())
+    doc["split"] = {"key": "course", "train": ["A"], "test": ["B"], "exclude_roles": ["practice"]}
+    (root / "proto.yaml").write_text(yaml.safe_dump(doc))
+    protocol = load_protocol(root / "proto.yaml")
+    sync_all(root / "ingested", root / "synced", protocol)
+    out = build_dataset(root / "synced", root / "dataset", protocol, help_weight=2.0, split="course")
+    truth = {s["id"]: s["sim"] for s in yaml.safe_load(manifest.read_text())["sessions"]}
+    return {"root": root, "dataset": out, "truth": truth}
+
+
+@pytest.mark.parametrize("session", SESSIONS)
+def test_merged_scan_agrees_with_ground_truth(run: dict[str, Any], session: str) -> None:
+    df = pl.read_parquet(run["root"] / "synced" / f"{session}.parquet")
+    course = sim.load_course(str(df["course"][0]))
+    scan = np.stack(df["scan"].to_numpy()).astype(np.float64)
+    x, y, yaw = (df[k].to_numpy()[:, None, None] for k in ("x", "y", "yaw"))
+    width = 2 * np.pi / 360
+    rays = yaw + bin_angles(360)[None, :, None] + np.linspace(-width / 2, width / 2, 9)[None, None, :]
+    truth = course.ray_cast(x, y, rays).min(axis=2)  # nearest obstacle anywhere in each bin
+    seen = (scan > 0) & (truth < 5.0)
+    assert seen.sum() > 0.5 * (truth < 5.0).sum()
+    err = np.abs(1.0 / scan[seen] - truth[seen])
+    assert np.median(err) < 0.04
+    assert np.percentile(err, 90) < 0.15
+
+
+def test_dataset_gaze_and_help_shares_match_the_simulator(run: dict[str, Any]) -> None:
+    quality = json.loads((run["dataset"] / "quality.json").read_text())
+    for session in SESSIONS:
+        q, truth = quality["sessions"][session], run["truth"][session]
+        assert q["gaze_failure_share"] == pytest.approx(truth["gaze_failure_share"], abs=0.04)
+        assert q["sync"]["help_share"] == pytest.approx(truth["help_share"], abs=0.03)
+    ds = load_dataset(run["dataset"])
+    assert set(ds.split) == {"train", "test"}
+    assert ds.info["noise_floor"]["rmse_train"] == pytest.approx(run["truth"]["train-A"]["noise_std"])
+
+
+def test_remote_clock_offset_matches_the_simulator(run: dict[str, Any]) -> None:
+    diag = json.loads((run["root"] / "synced" / "train-A.sync.json").read_text())
+    fit = diag["clock_offsets"]["/assist/cmd_vel"]
+    truth = run["truth"]["train-A"]
+    assert fit["clock_drift_ppm"] == pytest.approx(truth["clock_drift_ppm"], abs=1.0)
+    expected = (truth["clock_offset_s"] - truth["assist_latency_s"]) * 1e9
+    assert fit["clock_offset_ns"] == pytest.approx(expected, abs=2e6)

@@ -1,0 +1,99 @@
+"""Write logs with rosbags/mcap writers, ingest them, compare every value with rosbags' deserialisation."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+import pytest
+from rosbags.typesys.store import Typestore
+
+from ladpipe.ingest import ingest_inputs, inspect_log, topic_key
+from .logs import Message, messages, same, store, to_py, write_bag, write_mcap, write_rosbag2
+
+N = 45
+
+
+def _reread(ts: Typestore, msg: Any, typ: str, *, ros1: bool) -> Any:
+    """What rosbags deserialises from the bytes the writer stored."""
+    if ros1:
+        return ts.deserialize_ros1(ts.serialize_ros1(msg, typ), typ)
+    return ts.deserialize_cdr(ts.serialize_cdr(msg, typ), typ)
+
+
+def _check(out: Path, session: str, msgs: list[Message], ts: Typestore, *, ros1: bool = False) -> None:
+    doc = json.loads((out / session / "ingest.json").read_text())
+    assert doc["complete"] is True and doc["warnings"] == []
+    by_topic: dict[str, list[Message]] = {}
+    for m in msgs:
+        by_topic.setdefault(m[0], []).append(m)
+    assert set(doc["topics"]) == set(by_topic)
+    for topic, expected in by_topic.items():
+        info = doc["topics"][topic]
+        assert info["count"] == len(expected)
+        assert info["first_ns"] == expected[0][2] and info["last_ns"] == expected[-1][2]
+        table = pq.read_table(out / session / f"{topic_key(topic)}.parquet")
+        assert table.num_rows == len(expected)
+        rows = table.to_pylist()
+        for row, (_, _typ, t, msg) in zip(rows, expected, strict=True):
+            assert row.pop("log_time_ns") == t
+            stamp = row.pop("stamp_ns")
+            ref: dict[str, Any] = to_py(_reread(ts, msg, _typ, ros1=ros1))
+            if "header" in ref:
+                assert stamp == ref["header"]["stamp"]["sec"] * 10**9 + ref["header"]["stamp"]["nanosec"]
+            else:
+                assert stamp is None
+            diffs = list(same(row, ref))
+            assert not diffs, f"{topic}: {diffs[:5]}"
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+@pytest.mark.parametrize("layout", ["chunked", "unchunked", "noindex", "nosummary"])
+def test_mcap_roundtrip(tmp_path: Path, compression: str, layout: str) -> None:
+    if layout == "unchunked" and compression != "none":
+        pytest.skip("compression applies to chunks only")
+    ts = store()
+    msgs = messages(ts, N)
+    log = write_mcap(tmp_path / "s.mcap", ts, msgs, compression=compression, chunked=layout != "unchunked",
+                     index=layout != "noindex", summary=layout != "nosummary")
+    ingest_inputs([log], tmp_path / "out", strict=True, msg_dirs=[], progress=False)
+    _check(tmp_path / "out", "s", msgs, ts)
+
+
+@pytest.mark.parametrize("compression", ["none", "bz2", "lz4"])
+def test_bag_roundtrip(tmp_path: Path, compression: str) -> None:
+    ts = store(ros1=True)
+    msgs = messages(ts, N)
+    log = write_bag(tmp_path / "s.bag", ts, msgs, compression=compression)
+    ingest_inputs([log], tmp_path / "out", strict=True, msg_dirs=[], progress=False)
+    _check(tmp_path / "out", "s", msgs, ts, ros1=True)
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_rosbag2_roundtrip(tmp_path: Path, storage: str) -> None:
+    ts = store()
+    msgs = messages(ts, N)
+    log = write_rosbag2(tmp_path / "s", ts, msgs, storage=storage)
+    ingest_inputs([log], tmp_path / "out", strict=True, msg_dirs=[], progress=False)
+    _check(tmp_path / "out", "s", msgs, ts)
+
+
+def test_inspect_counts(tmp_path: Path) -> None:
+    ts = store()
+    msgs = messages(ts, 12)
+    info = inspect_log(write_mcap(tmp_path / "s.mcap", ts, msgs))
+    assert info["format"] == "mcap"
+    counts = {t["name"]: t["count"] for t in info["topics"]}
+    assert counts == {topic: sum(1 for m in msgs if m[0] == topic) for topic in counts}
+    assert {t["name"]: t["type"] for t in info["topics"]}["/gaze"] == "ladpipe_msgs/msg/GazeEstimate"
+
+
+def test_deterministic_bytes(tmp_path: Path) -> None:
+    ts = store()
+    log = write_mcap(tmp_path / "s.mcap", ts, messages(ts, 20))
+    for out in ("a", "b"):
+        ingest_inputs([log], tmp_path / out, strict=False, msg_dirs=[], progress=False)
+    for f in sorted((tmp_path / "a" / "s").iterdir()):
+        assert f.read_bytes() == (tmp_path / "b" / "s" / f.name).read_bytes(), f.name

@@ -1,0 +1,36 @@
+"""A small exported policy (SubSamp16 + Ridge on the synthetic problem) for the runtime tests."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sklearn.linear_model import Ridge
+from sklearn.pipeline import Pipeline
+from sklearn.preprocessing import StandardScaler
+
+from ladpipe.artifacts.example import example_meta, example_problem
+from ladpipe.artifacts.export import export_policy
+from ladpipe.learn.reducers import SubSample
+
+
+@pytest.fixture(scope="session")
+def problem() -> dict[str, Any]:
+    return example_problem(200, seed=3)
+
+
+@pytest.fixture(scope="session")
+def built_policy(problem: dict[str, Any], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    pipe = Pipeline([("reduce", SubSample(n_bins=16, n_scan=360)), ("scale", StandardScaler()),
+                     ("model", Ridge(alpha=1.0))]).fit(problem["X"], problem["y"][:, 0])
+    out = tmp_path_factory.mktemp("built") / "assist-policy"
+    return export_policy(pipe, out, meta=example_meta("SubSamp16", "Ridge", 200, limits=(-0.5, 0.5)),
+                         probe=problem["X"][:8])
+
+
+@pytest.fixture
+def policy_dir(built_policy: Path, tmp_path: Path) -> Path:
+    """A fresh copy each test may tamper with."""
+    return Path(shutil.copytree(built_policy, tmp_path / "assist-policy"))

@@ -1,0 +1,184 @@
+"""``sync_all`` on hand-built ingested sessions: values, ages, grid, scan geometry, clocks, errors,
+atomicity."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+import yaml
+from ingested_fixture import SCANNERS, T0_NS, SessionSpec, ang_assist, ang_user, box_range, write_session
+
+from ladpipe.errors import DataError
+from ladpipe.protocol import PIPELINES_DIR, Protocol, load_protocol
+from ladpipe.runtime.features import bin_angles
+from ladpipe.sync import sync_all
+
+PROTOCOL = load_protocol("generalisation-2019")
+
+
+def _protocol(tmp_path: Path, **changes: object) -> Protocol:
+    doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text())
+    doc.update(changes)
+    path = tmp_path / "proto.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return load_protocol(path)
+
+
+@pytest.fixture
+def synced(tmp_path: Path) -> pl.DataFrame:
+    write_session(tmp_path / "ing", SessionSpec(name="s1", seconds=10.0))
+    (path,) = sync_all(tmp_path / "ing", tmp_path / "out", PROTOCOL)
+    return pl.read_parquet(path)
+
+
+def test_columns_and_grid(synced: pl.DataFrame) -> None:
+    for col in (
+        "t_ns",
+        "session",
+        "course",
+        "scan",
+        "gaze_yaw",
+        "gaze_ok",
+        "user_lin",
+        "user_ang",
+        "assist_lin",
+        "assist_ang",
+        "help",
+        "joint_lin",
+        "joint_ang",
+        "x",
+        "y",
+        "yaw",
+        "age_scans_ns",
+        "age_help_ns",
+    ):
+        assert col in synced.columns
+    t = synced["t_ns"].to_numpy()
+    assert np.all(np.diff(t) == 250_000_000)
+    # live window starts at the latest first sample: scan_back, stamped +39 ms, received 2 ms later
+    first = T0_NS + 41_000_000
+    assert t[0] == -(-first // 250_000_000) * 250_000_000
+    assert synced["scan"].dtype == pl.Array(pl.Float32, 360)
+    assert synced["session"].unique().to_list() == ["s1"]
+
+
+def test_values_are_the_nearest_samples(synced: pl.DataFrame) -> None:
+    t = synced["t_ns"].to_numpy()
+    # user cmd at 50 Hz, stamped T0 + 2 ms + k*20 ms, received 2 ms later -> sample log time for each tick
+    age = synced["age_user_cmd_ns"].to_numpy()
+    sample = t - age
+    assert np.all(np.abs(age) <= 10_000_000)
+    np.testing.assert_allclose(synced["user_ang"].to_numpy(), ang_user(sample - 2_000_000))
+    np.testing.assert_allclose(
+        synced["assist_ang"].to_numpy(), ang_assist(t - synced["age_assist_cmd_ns"].to_numpy() - 2_000_000)
+    )
+    assert synced["user_lin"].unique().to_list() == [0.5]
+
+
+def test_help_is_nearest_previous(synced: pl.DataFrame) -> None:
+    age = synced["age_help_ns"].to_numpy()
+    assert np.all(age >= 0) and np.all(age < 100_000_000)
+    sample_stamp = synced["t_ns"].to_numpy() - age - 2_000_000
+    expected = ((sample_stamp - T0_NS) // 2_000_000_000) % 3 == 0
+    np.testing.assert_array_equal(synced["help"].to_numpy(), expected)
+
+
+def test_merged_scan_matches_the_room(synced: pl.DataFrame) -> None:
+    scan = np.asarray(synced["scan"].to_numpy()[0], dtype=np.float64)
+    truth = box_range(0.0, 0.0, bin_angles(360))
+    hit = scan > 0
+    assert hit.mean() > 0.95
+    err = np.abs(1.0 / scan[hit] - truth[hit])
+    assert np.median(err) < 0.01
+    assert np.percentile(err, 99) < 0.08
+    assert synced["min_range"][0] == pytest.approx(float((1.0 / scan[hit]).min()), rel=1e-6)
+
+
+def test_gaze_failures_are_flagged(tmp_path: Path) -> None:
+    bad = lambda t: ((t - T0_NS) // 1_000_000_000) % 2 == 0  # noqa: E731
+    write_session(tmp_path / "ing", SessionSpec(seconds=10.0, gaze_bad=bad))
+    (path,) = sync_all(tmp_path / "ing", tmp_path / "out", PROTOCOL)
+    df = pl.read_parquet(path)
+    sample = df["t_ns"].to_numpy() - df["age_gaze_ns"].to_numpy() - 2_000_000
+    np.testing.assert_array_equal(df["gaze_ok"].to_numpy(), ~bad(sample))
+    diag = json.loads((tmp_path / "out" / "s1.sync.json").read_text())
+    assert diag["gaze_failure_share"] == pytest.approx(float(bad(sample).mean()), abs=1e-6)
+
+
+def test_header_stamp_clock_estimates_and_corrects_the_remote_offset(tmp_path: Path) -> None:
+    offset, drift = 3_700_000_000, 40e-6
+    write_session(tmp_path / "ing", SessionSpec(seconds=30.0, remote_offset_ns=offset, remote_drift=drift))
+    (path,) = sync_all(tmp_path / "ing", tmp_path / "out", _protocol(tmp_path, clock="header_stamp"))
+    diag = json.loads((tmp_path / "out" / "s1.sync.json").read_text())
+    fit = diag["clock_offsets"]["/assist/cmd_vel"]
+    assert fit["drift_ppm"] == pytest.approx(-drift * 1e6, abs=0.5)
+    assert fit["offset_ns"] == pytest.approx(-offset + 2_000_000, abs=1_000_000)
+    df = pl.read_parquet(path)
+    # once corrected, the assist sample nearest each tick is the one the demonstrator sent then
+    sample = df["t_ns"].to_numpy() - df["age_assist_cmd_ns"].to_numpy()
+    assert np.abs(df["age_assist_cmd_ns"].to_numpy()).max() <= 12_000_000
+    np.testing.assert_allclose(df["assist_ang"].to_numpy(), ang_assist(sample), atol=0.03)
+
+
+def test_same_inputs_same_bytes(tmp_path: Path) -> None:
+    write_session(tmp_path / "ing", SessionSpec(seconds=5.0))
+    (a,) = sync_all(tmp_path / "ing", tmp_path / "o1", PROTOCOL)
+    (b,) = sync_all(tmp_path / "ing", tmp_path / "o2", PROTOCOL)
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_missing_stream_names_protocol_and_session_and_keeps_earlier_output(tmp_path: Path) -> None:
+    write_session(tmp_path / "ing", SessionSpec(name="good", seconds=5.0))
+    sync_all(tmp_path / "ing", tmp_path / "out", PROTOCOL)
+    before = (tmp_path / "out" / "good.parquet").read_bytes()
+    write_session(tmp_path / "ing", SessionSpec(name="nogaze", seconds=5.0, omit=("/gaze",)))
+    with pytest.raises(DataError, match=r"generalisation-2019.*/gaze.*nogaze"):
+        sync_all(tmp_path / "ing", tmp_path / "out", PROTOCOL)
+    assert (tmp_path / "out" / "good.parquet").read_bytes() == before
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["good.parquet", "good.sync.json"]
+
+
+def test_empty_topic_and_no_overlap_are_clear_errors(tmp_path: Path) -> None:
+    write_session(
+        tmp_path / "ing", SessionSpec(name="e", seconds=5.0, gaze_drop=lambda t: np.ones(t.shape, bool))
+    )
+    with pytest.raises(DataError, match="/gaze has no messages"):
+        sync_all(tmp_path / "ing", tmp_path / "out", PROTOCOL)
+    shutil.rmtree(tmp_path / "ing")
+    with pytest.raises(DataError, match="no ingested sessions"):
+        (tmp_path / "ing").mkdir()
+        sync_all(tmp_path / "ing", tmp_path / "out", PROTOCOL)
+
+
+def test_missing_scanner_mount_is_a_clear_error(tmp_path: Path) -> None:
+    write_session(tmp_path / "ing", SessionSpec(seconds=5.0))
+    proto = _protocol(tmp_path, scan={"beams": 360, "base_frame": "chassis"})
+    with pytest.raises(DataError, match=r"no static transform from 'chassis' to scanner frame"):
+        sync_all(tmp_path / "ing", tmp_path / "out", proto)
+
+
+def test_scanner_mounts_come_from_tf(tmp_path: Path) -> None:
+    """A mount moved in /tf_static moves where the wall shows up: the merge really uses the transforms."""
+    write_session(tmp_path / "ing", SessionSpec(seconds=3.0))
+    path = tmp_path / "ing" / "s1" / "tf_static.parquet"
+    table = pq.read_table(path)
+    rows = table.column("transforms").to_pylist()
+    for tf in rows[0]:
+        tf["transform"]["translation"]["x"] += 0.5  # every scanner half a metre further forward
+    i = table.schema.get_field_index("transforms")
+    pq.write_table(
+        table.set_column(i, "transforms", pa.array(rows, table.schema.field("transforms").type)), path
+    )
+    (out,) = sync_all(tmp_path / "ing", tmp_path / "out", PROTOCOL)
+    scan = np.asarray(pl.read_parquet(out)["scan"].to_numpy()[0], dtype=np.float64)
+    ahead = 1.0 / scan[180]
+    assert ahead == pytest.approx(box_range(0.0, 0.0, np.array([0.0]))[0] + 0.5, abs=0.05)
+    assert len(SCANNERS) == 3 and math.isfinite(ahead)
