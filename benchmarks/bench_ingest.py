@@ -53,23 +53,38 @@ def _templates(ts: Typestore, ros1: bool) -> dict[str, tuple[bytes, dict[str, in
     T = ts.types
     V = T["geometry_msgs/msg/Vector3"]
     kw = {"seq": 0} if ros1 else {}
-    hdr = T["std_msgs/msg/Header"](**kw, stamp=T["builtin_interfaces/msg/Time"](sec=0x5EC0, nanosec=0x5EC1),
-                                   frame_id="scanner_front_left")
+    hdr = T["std_msgs/msg/Header"](
+        **kw,
+        stamp=T["builtin_interfaces/msg/Time"](sec=0x5EC0, nanosec=0x5EC1),
+        frame_id="scanner_front_left",
+    )
     msgs = {
         "sensor_msgs/msg/LaserScan": T["sensor_msgs/msg/LaserScan"](
-            header=hdr, angle_min=-2.1, angle_max=2.1, angle_increment=0.0061, time_increment=0.0,
-            scan_time=0.025, range_min=0.02, range_max=5.6, ranges=np.full(360, 123.25, np.float32),
-            intensities=np.zeros(0, np.float32)),
-        "geometry_msgs/msg/Twist": T["geometry_msgs/msg/Twist"](linear=V(x=123.25, y=0.0, z=0.0),
-                                                                 angular=V(x=0.0, y=0.0, z=0.0)),
+            header=hdr,
+            angle_min=-2.1,
+            angle_max=2.1,
+            angle_increment=0.0061,
+            time_increment=0.0,
+            scan_time=0.025,
+            range_min=0.02,
+            range_max=5.6,
+            ranges=np.full(360, 123.25, np.float32),
+            intensities=np.zeros(0, np.float32),
+        ),
+        "geometry_msgs/msg/Twist": T["geometry_msgs/msg/Twist"](
+            linear=V(x=123.25, y=0.0, z=0.0), angular=V(x=0.0, y=0.0, z=0.0)
+        ),
         "std_msgs/msg/Bool": T["std_msgs/msg/Bool"](data=False),
         GAZE_TYPE: T[GAZE_TYPE](header=hdr, yaw=123.25, pitch=0.0, confidence=1.0, valid=True),
     }
     out = {}
     for typ, msg in msgs.items():
         raw = bytes(ts.serialize_ros1(msg, typ) if ros1 else ts.serialize_cdr(msg, typ))
-        marks = {"stamp": raw.find(np.array([0x5EC0, 0x5EC1], "<u4").tobytes()),
-                 "f32": raw.find(np.float32(123.25).tobytes()), "f64": raw.find(np.float64(123.25).tobytes())}
+        marks = {
+            "stamp": raw.find(np.array([0x5EC0, 0x5EC1], "<u4").tobytes()),
+            "f32": raw.find(np.float32(123.25).tobytes()),
+            "f64": raw.find(np.float64(123.25).tobytes()),
+        }
         out[typ] = (raw, marks)
     return out
 
@@ -89,20 +104,20 @@ def _messages(minutes: float, templates: dict[str, tuple[bytes, dict[str, int]]]
             buf = bytearray(raw)
             if marks["stamp"] >= 0:
                 at = marks["stamp"]
-                buf[at:at + 8] = np.array([t // 10**9, t % 10**9], dtype="<u4").tobytes()
+                buf[at : at + 8] = np.array([t // 10**9, t % 10**9], dtype="<u4").tobytes()
             if typ == "sensor_msgs/msg/LaserScan":
                 at = marks["f32"]
                 ranges = rng.random(360, dtype=np.float32) * 5.6
                 ranges[rng.random(360) < 0.1] = np.inf
-                buf[at:at + 1440] = ranges.tobytes()
+                buf[at : at + 1440] = ranges.tobytes()
             elif typ == "geometry_msgs/msg/Twist":
                 at = marks["f64"]
-                buf[at:at + 48] = rng.normal(size=6).tobytes()
+                buf[at : at + 48] = rng.normal(size=6).tobytes()
             elif typ == "std_msgs/msg/Bool":
                 buf[4 if len(buf) > 4 else 0] = second % 7 == 0
             else:
                 at = marks["f32"]
-                buf[at:at + 12] = rng.random(3, dtype=np.float32).tobytes()
+                buf[at : at + 12] = rng.random(3, dtype=np.float32).tobytes()
             yield topic, typ, t, bytes(buf)
 
 
@@ -179,7 +194,9 @@ def ingest_cmd(log: Path, out: Path) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=5.0, help="length of the main log")
-    ap.add_argument("--long-minutes", type=float, default=20.0, help="length of the RSS-flatness log (0: skip)")
+    ap.add_argument(
+        "--long-minutes", type=float, default=20.0, help="length of the RSS-flatness log (0: skip)"
+    )
     ap.add_argument("--formats", default="mcap,bag,db3")
     ap.add_argument("--no-mcap-ros2", action="store_true", help="skip the (slow) mcap_ros2 baseline")
     ap.add_argument("--keep", type=Path, help="write logs here and keep them (reused if present)")
@@ -192,13 +209,18 @@ def main() -> None:
         logs = write_logs(root, args.minutes, formats)
         n = int(args.minutes * 60) * sum(r for *_, r in STREAMS)
         sizes = ", ".join(f"{k} {v.stat().st_size / 2**20:.0f} MiB" for k, v in logs.items())
-        print(f"{args.minutes:g}-minute log, {n} messages ({sizes}); written in {time.perf_counter() - t0:.0f} s")
+        print(
+            f"{args.minutes:g}-minute log, {n} messages ({sizes}); "
+            f"written in {time.perf_counter() - t0:.0f} s"
+        )
         print(f"{'reader':<34}{'wall s':>9}{'RSS MiB':>10}{'MB/s':>8}")
         ours: dict[str, tuple[float, float]] = {}
         for fmt, log in logs.items():
             size = log.stat().st_size / 1e6
-            rows = [("ladpipe ingest", ingest_cmd(log, root / f"out-{fmt}")),
-                    ("rosbags AnyReader+deserialize", [PY, "-c", ROSBAGS, str(log)])]
+            rows = [
+                ("ladpipe ingest", ingest_cmd(log, root / f"out-{fmt}")),
+                ("rosbags AnyReader+deserialize", [PY, "-c", ROSBAGS, str(log)]),
+            ]
             if fmt == "mcap" and not args.no_mcap_ros2:
                 rows.append(("mcap_ros2 iter_decoded_messages", [PY, "-c", MCAP_ROS2, str(log)]))
             res = {}
@@ -215,8 +237,11 @@ def main() -> None:
             long_root.mkdir(exist_ok=True)
             long_log = write_logs(long_root, args.long_minutes, ["mcap"])["mcap"]
             wall, rss = run(ingest_cmd(long_log, long_root / "out"))
-            print(f"mcap {args.long_minutes:g}-minute log: ladpipe ingest {wall:.2f} s, peak RSS {rss:.0f} MiB; "
-                  f"RSS ratio long/short = {rss / ours['mcap'][1]:.2f} (target <= 1.2)")
+            print(
+                f"mcap {args.long_minutes:g}-minute log: ladpipe ingest {wall:.2f} s, "
+                f"peak RSS {rss:.0f} MiB; "
+                f"RSS ratio long/short = {rss / ours['mcap'][1]:.2f} (target <= 1.2)"
+            )
     finally:
         if args.keep is None:
             shutil.rmtree(root, ignore_errors=True)

@@ -1,8 +1,9 @@
 """Benchmark: simulating and writing one training session vs only serialising the same messages.
 
-Run: ``.venv/bin/python benchmarks/bench_sim.py [--quick] [--minutes M]``. Prints the wall time of the simulation
-(physics, sensors, people), of writing the MCAP log, and the baseline: CDR-serialising the very same messages
-without simulating or writing. The target is 10 simulated minutes in at most 30 s on one core.
+Run: ``.venv/bin/python benchmarks/bench_sim.py [--quick] [--minutes M]``.
+Prints the wall time of the simulation (physics, sensors, people), of writing the MCAP log, and the
+baseline: building and CDR-serialising the very same messages without simulating or writing.
+The target is 10 simulated minutes in at most 30 s on one core.
 """
 
 from __future__ import annotations
@@ -24,8 +25,16 @@ def main() -> None:
     args = ap.parse_args()
     minutes = args.minutes or (2.0 if args.quick else 10.0)
     cfg = SimConfig()
-    spec = SessionSpec(id="bench", course="A", duration_s=60 * minutes, goals=None, help_allowed=True,
-                       start_ns=cfg.clock.start_ns, seed=0, index=1)
+    spec = SessionSpec(
+        id="bench",
+        course="A",
+        duration_s=60 * minutes,
+        goals=None,
+        help_allowed=True,
+        start_ns=cfg.clock.start_ns,
+        seed=0,
+        index=1,
+    )
     course = load_course("A")
     t0 = time.perf_counter()
     trace = run_session(spec, course, cfg)
@@ -47,7 +56,9 @@ def main() -> None:
     print(f"simulated {minutes:g} min on course A: {n} messages, {size / 1e6:.1f} MB MCAP")
     print(f"  simulate          {t_sim:7.2f} s")
     print(f"  write MCAP        {t_write:7.2f} s")
-    print(f"  total             {total:7.2f} s  ({total / minutes * 10:.1f} s per 10 simulated min; target <= 30)")
+    print(
+        f"  total             {total:7.2f} s  ({total / minutes * 10:.1f} s per 10 simulated min, target 30)"
+    )
     print(f"  baseline: build + serialise the same messages only {t_base:7.2f} s")
     print(f"  ratio total / baseline {total / t_base:5.2f}x")
 

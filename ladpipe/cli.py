@@ -57,12 +57,17 @@ def simulate(
     ] = None,
     noise: Annotated[float | None, typer.Option(help="Demonstrator noise (rad/s, std); default from the config.")] = None,
     plots: Annotated[bool, typer.Option(help="Write a PNG of each course with the driven path.")] = True,
+    repeats: Annotated[
+        int | None, typer.Option(help="Runs of each test track per condition (default 1; 3 with --policy).")
+    ] = None,
+    tests_only: Annotated[bool, typer.Option(help="Simulate only the test tracks (no practice/training).")] = False,
 ) -> None:
     """Simulate the LAD experiment and write real ROS logs plus OUT_DIR/sessions.yaml."""
     from ladpipe.sim import simulate_experiment
 
     manifest = simulate_experiment(
-        out_dir, minutes=minutes, seed=seed, fmt=fmt, protocol=protocol, policy=policy, noise=noise, plots=plots
+        out_dir, minutes=minutes, seed=seed, fmt=fmt, protocol=protocol, policy=policy, noise=noise, plots=plots,
+        repeats=repeats, tests_only=tests_only,
     )
     typer.echo(f"wrote {manifest}")
 

@@ -14,6 +14,13 @@ from typing import Any
 __all__ = ["atomic_dir", "atomic_path", "write_json"]
 
 
+def _default_mode() -> int:
+    """0666 less the process umask: the mode a plain ``open(..., "w")`` would give."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 @contextlib.contextmanager
 def atomic_path(dest: Path) -> Iterator[Path]:
     """Yield a temporary path beside ``dest``; rename it over ``dest`` only if the block succeeds."""
@@ -23,6 +30,7 @@ def atomic_path(dest: Path) -> Iterator[Path]:
     tmp = Path(tmp_name)
     try:
         yield tmp
+        tmp.chmod(_default_mode())  # mkstemp makes 0600; outputs are ordinary files
         tmp.replace(dest)
     finally:
         tmp.unlink(missing_ok=True)
@@ -35,6 +43,7 @@ def atomic_dir(dest: Path) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent))
     try:
         yield tmp
+        tmp.chmod(_default_mode() | 0o111)  # mkdtemp makes 0700
         old = dest.with_name(f".{dest.name}.old")
         if old.exists():
             shutil.rmtree(old)

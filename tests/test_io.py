@@ -31,3 +31,12 @@ def test_atomic_dir_swaps_on_success(tmp_path: Path) -> None:
         raise RuntimeError("boom")
     assert sorted(p.name for p in dest.iterdir()) == ["new"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]
+
+
+def test_atomic_outputs_have_ordinary_modes(tmp_path: Path) -> None:
+    with atomic_path(tmp_path / "f") as tmp:
+        tmp.write_text("x")
+    with atomic_dir(tmp_path / "d") as tmp:
+        (tmp / "g").write_text("y")
+    assert (tmp_path / "f").stat().st_mode & 0o644 == 0o644
+    assert (tmp_path / "d").stat().st_mode & 0o755 == 0o755

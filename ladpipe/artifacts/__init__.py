@@ -26,9 +26,15 @@ __all__ = [
     "train_and_export",
 ]
 
-_HOME = {"export_policy": "export", "release_tag": "release", "tag_release": "release",
-         "generate_keypair": "signing", "sign_artifact": "signing", "policy_meta": "train",
-         "train_and_export": "train"}
+_HOME = {
+    "export_policy": "export",
+    "release_tag": "release",
+    "tag_release": "release",
+    "generate_keypair": "signing",
+    "sign_artifact": "signing",
+    "policy_meta": "train",
+    "train_and_export": "train",
+}
 
 
 def __getattr__(name: str) -> Any:

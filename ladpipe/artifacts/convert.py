@@ -1,9 +1,12 @@
 """Fitted estimators to the runtime's numpy ops: each family becomes an op spec plus plain arrays.
 
 A converter takes a fitted estimator and the number of features it receives, and returns a list of
-``(spec, arrays)`` pairs (a transform may vanish; a multi-output wrapper gives one head per output). Supported:
-ladpipe's reducers (FullScan, SubSample, NoScan, ScanPCA, Autoencoder) and GP, scikit-learn's StandardScaler and
-PCA, linear models, SVR, Gaussian processes, decision trees, random forests / extra trees, gradient boosting and
+``(spec, arrays)`` pairs (a transform may vanish; a multi-output wrapper gives one head per output).
+Supported:
+ladpipe's reducers (FullScan, SubSample, NoScan, ScanPCA, Autoencoder) and GP, scikit-learn's StandardScaler
+and
+PCA, linear models, SVR, Gaussian processes, decision trees, random forests / extra trees, gradient boosting
+and
 histogram gradient boosting, and MultiOutputRegressor. Anything else is refused by name.
 """
 
@@ -34,31 +37,50 @@ def _name(est: object) -> str:
 
 
 def _refuse(est: object, what: str = "cannot be exported") -> UsageError:
-    return UsageError(f"{_name(est)} {what}", fix="use a reducer/model family listed in ladpipe.artifacts.convert")
+    return UsageError(
+        f"{_name(est)} {what}", fix="use a reducer/model family listed in ladpipe.artifacts.convert"
+    )
 
 
-# ----------------------------------------------------------------------------------------------------- transforms
-def convert_transform(est: Any, n_in: int) -> list[Converted]:
+# ----------------------------------------------------------------------------------------------------- transf
+def convert_transform(est: Any, n_in: int) -> list[Converted]:  # noqa: PLR0911  one return per family
     """Specs for one fitted transformer receiving ``n_in`` features."""
     if est is None or (isinstance(est, str) and est == "passthrough"):
         return []
     cls = type(est).__name__
     if hasattr(est, "indices_") and hasattr(est, "n_scan_"):  # FullScan, SubSample, NoScan
         n_scan = int(est.n_scan_)
-        cols = np.concatenate([np.asarray(est.indices_, dtype=np.int64), np.arange(n_scan, n_in, dtype=np.int64)])
+        cols = np.concatenate(
+            [np.asarray(est.indices_, dtype=np.int64), np.arange(n_scan, n_in, dtype=np.int64)]
+        )
         if np.array_equal(cols, np.arange(n_in)):
             return []
         return [({"op": "take", "n_in": n_in, "estimator": _name(est)}, {"columns": cols})]
-    if hasattr(est, "weights_") and hasattr(est, "biases_") and hasattr(est, "scale_") and hasattr(est, "n_scan_"):
+    if (
+        hasattr(est, "weights_")
+        and hasattr(est, "biases_")
+        and hasattr(est, "scale_")
+        and hasattr(est, "n_scan_")
+    ):
         arrays: dict[str, npt.NDArray[Any]] = {"divide": np.asarray(float(est.scale_))}
         for i, (W, b) in enumerate(zip(est.weights_, est.biases_, strict=True)):
             arrays[f"W{i}"], arrays[f"b{i}"] = _f64(W), _f64(b)
-        spec = {"op": "scan_encoder", "n_in": n_in, "n_scan": int(est.n_scan_),
-                "activations": ["sigmoid"] * len(est.weights_), "estimator": _name(est)}
+        spec = {
+            "op": "scan_encoder",
+            "n_in": n_in,
+            "n_scan": int(est.n_scan_),
+            "activations": ["sigmoid"] * len(est.weights_),
+            "estimator": _name(est),
+        }
         return [(spec, arrays)]
     if hasattr(est, "components_") and hasattr(est, "mean_") and hasattr(est, "n_scan_"):  # ScanPCA
-        spec = {"op": "scan_encoder", "n_in": n_in, "n_scan": int(est.n_scan_), "activations": ["identity"],
-                "estimator": _name(est)}
+        spec = {
+            "op": "scan_encoder",
+            "n_in": n_in,
+            "n_scan": int(est.n_scan_),
+            "activations": ["identity"],
+            "estimator": _name(est),
+        }
         return [(spec, {"shift": _f64(est.mean_), "W0": _f64(np.asarray(est.components_).T)})]
     if cls == "StandardScaler":
         arrays = {}
@@ -71,13 +93,18 @@ def convert_transform(est: Any, n_in: int) -> list[Converted]:
         W = np.asarray(est.components_).T
         if est.whiten:
             W = W / np.sqrt(est.explained_variance_)
-        spec = {"op": "scan_encoder", "n_in": n_in, "n_scan": n_in, "activations": ["identity"],
-                "estimator": _name(est)}
+        spec = {
+            "op": "scan_encoder",
+            "n_in": n_in,
+            "n_scan": n_in,
+            "activations": ["identity"],
+            "estimator": _name(est),
+        }
         return [(spec, {"shift": _f64(est.mean_), "W0": _f64(W)})]
     raise _refuse(est)
 
 
-# --------------------------------------------------------------------------------------------------------- models
+# --------------------------------------------------------------------------------------------------------- mo
 def _linear(est: Any, n_in: int) -> list[Converted]:
     coef = np.atleast_2d(_f64(est.coef_))
     intercept = np.broadcast_to(np.atleast_1d(_f64(est.intercept_)), (coef.shape[0],)).copy()
@@ -88,24 +115,35 @@ def _svr(est: Any, n_in: int) -> list[Converted]:
     kernel = est.kernel
     if not isinstance(kernel, str) or kernel == "precomputed":
         raise _refuse(est, f"with kernel {kernel!r} cannot be exported")
-    spec = {"op": "kernel", "kernel": kernel, "gamma": float(est._gamma), "coef0": float(est.coef0),
-            "degree": float(est.degree), "estimator": _name(est)}
-    arrays = {"support": _f64(est.support_vectors_), "dual": _f64(est.dual_coef_).T.copy(),
-              "intercept": np.atleast_1d(_f64(est.intercept_))}
+    spec = {
+        "op": "kernel",
+        "kernel": kernel,
+        "gamma": float(est._gamma),
+        "coef0": float(est.coef0),
+        "degree": float(est.degree),
+        "estimator": _name(est),
+    }
+    arrays = {
+        "support": _f64(est.support_vectors_),
+        "dual": _f64(est.dual_coef_).T.copy(),
+        "intercept": np.atleast_1d(_f64(est.intercept_)),
+    }
     return [(spec, arrays)]
 
 
 def _linv_blocks(L: F64) -> dict[str, F64]:
-    from scipy.linalg import solve_triangular
+    from scipy.linalg import solve_triangular  # noqa: PLC0415
 
     n = L.shape[0]
     Linv = solve_triangular(L, np.eye(n), lower=True)
-    return {f"linv_{i:03d}": np.ascontiguousarray(Linv[start : start + GP_BLOCK_ROWS, : start + GP_BLOCK_ROWS])
-            for i, start in enumerate(range(0, n, GP_BLOCK_ROWS))}
+    return {
+        f"linv_{i:03d}": np.ascontiguousarray(Linv[start : start + GP_BLOCK_ROWS, : start + GP_BLOCK_ROWS])
+        for i, start in enumerate(range(0, n, GP_BLOCK_ROWS))
+    }
 
 
 def _sk_gp_kernel(kernel: Any) -> tuple[str, F64, float, float]:
-    from sklearn.gaussian_process import kernels as K
+    from sklearn.gaussian_process import kernels as K  # noqa: N812, PLC0415
 
     noise = 0.0
     if isinstance(kernel, K.Sum):
@@ -139,14 +177,23 @@ def _sk_gp(est: Any, n_in: int) -> list[Converted]:
     alpha = _f64(est.alpha_).reshape(est.X_train_.shape[0], -1)
     k = alpha.shape[1]
     arrays: dict[str, npt.NDArray[Any]] = {
-        "X_train": _f64(est.X_train_), "alpha": alpha, "lengthscale": ls,
+        "X_train": _f64(est.X_train_),
+        "alpha": alpha,
+        "lengthscale": ls,
         "y_mean": np.broadcast_to(np.atleast_1d(_f64(est._y_train_mean)), (k,)).copy(),
         "y_scale": np.broadcast_to(np.atleast_1d(_f64(est._y_train_std)), (k,)).copy(),
     }
     blocks = _linv_blocks(_f64(est.L_))
     arrays.update(blocks)
-    spec = {"op": "gp", "kernel": name, "signal_var": signal, "noise_var": noise, "std_noise_var": noise,
-            "std_blocks": len(blocks), "estimator": _name(est)}
+    spec = {
+        "op": "gp",
+        "kernel": name,
+        "signal_var": signal,
+        "noise_var": noise,
+        "std_noise_var": noise,
+        "std_blocks": len(blocks),
+        "estimator": _name(est),
+    }
     return [(spec, arrays)]
 
 
@@ -154,24 +201,37 @@ def _ladpipe_gp(est: Any, n_in: int) -> list[Converted]:
     alpha = _f64(est.alpha_).reshape(est.X_train_.shape[0], -1)
     k = alpha.shape[1]
     kernel = str(getattr(est, "kernel_name_", getattr(est, "kernel", "matern32"))).lower().replace("_", "")
-    kernel = {"matern": "matern32", "se": "rbf", "sqexp": "rbf", "squaredexponential": "rbf"}.get(kernel, kernel)
+    kernel = {"matern": "matern32", "se": "rbf", "sqexp": "rbf", "squaredexponential": "rbf"}.get(
+        kernel, kernel
+    )
     noise = float(est.noise_var_)
     arrays: dict[str, npt.NDArray[Any]] = {
-        "X_train": _f64(est.X_train_), "alpha": alpha, "lengthscale": np.atleast_1d(_f64(est.lengthscale_)),
+        "X_train": _f64(est.X_train_),
+        "alpha": alpha,
+        "lengthscale": np.atleast_1d(_f64(est.lengthscale_)),
         "y_mean": np.broadcast_to(np.atleast_1d(_f64(est.y_mean_)), (k,)).copy(),
         "y_scale": np.broadcast_to(np.atleast_1d(_f64(est.y_scale_)), (k,)).copy(),
     }
     blocks = _linv_blocks(_f64(est.L_))
     arrays.update(blocks)
     # ladpipe's GP reports the latent function's std (noise excluded) and uses the expanded distance.
-    spec = {"op": "gp", "kernel": kernel, "signal_var": float(est.signal_var_), "noise_var": noise,
-            "std_noise_var": 0.0, "std_blocks": len(blocks), "distance": "expanded", "estimator": _name(est)}
+    spec = {
+        "op": "gp",
+        "kernel": kernel,
+        "signal_var": float(est.signal_var_),
+        "noise_var": noise,
+        "std_noise_var": 0.0,
+        "std_blocks": len(blocks),
+        "distance": "expanded",
+        "estimator": _name(est),
+    }
     return [(spec, arrays)]
 
 
 def _flatten_sk_trees(trees: list[Any], n_out: int) -> tuple[dict[str, npt.NDArray[Any]], int]:
-    parts: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in
-                                                ("feature", "threshold", "left", "right", "missing_left", "value")}
+    parts: dict[str, list[npt.NDArray[Any]]] = {
+        k: [] for k in ("feature", "threshold", "left", "right", "missing_left", "value")
+    }
     roots: list[int] = []
     offset = 0
     depth = 0
@@ -202,8 +262,15 @@ def _forest(est: Any, n_in: int) -> list[Converted]:
     n_out = int(getattr(est, "n_outputs_", 1))
     arrays, depth = _flatten_sk_trees(trees, n_out)
     arrays["base"] = np.zeros(n_out)
-    spec = {"op": "trees", "n_in": n_in, "combine": "mean", "scale": 1.0, "max_depth": depth,
-            "input_dtype": "float32", "estimator": _name(est)}
+    spec = {
+        "op": "trees",
+        "n_in": n_in,
+        "combine": "mean",
+        "scale": 1.0,
+        "max_depth": depth,
+        "input_dtype": "float32",
+        "estimator": _name(est),
+    }
     return [(spec, arrays)]
 
 
@@ -216,14 +283,22 @@ def _gboost(est: Any, n_in: int) -> list[Converted]:
     else:
         base = np.atleast_1d(_f64(est.init_.predict(np.zeros((1, n_in))))).reshape(1)
     arrays["base"] = base
-    spec = {"op": "trees", "n_in": n_in, "combine": "sum", "scale": float(est.learning_rate), "max_depth": depth,
-            "input_dtype": "float32", "estimator": _name(est)}
+    spec = {
+        "op": "trees",
+        "n_in": n_in,
+        "combine": "sum",
+        "scale": float(est.learning_rate),
+        "max_depth": depth,
+        "input_dtype": "float32",
+        "estimator": _name(est),
+    }
     return [(spec, arrays)]
 
 
 def _hist_gboost(est: Any, n_in: int) -> list[Converted]:
-    parts: dict[str, list[npt.NDArray[Any]]] = {k: [] for k in
-                                                ("feature", "threshold", "left", "right", "missing_left", "value")}
+    parts: dict[str, list[npt.NDArray[Any]]] = {
+        k: [] for k in ("feature", "threshold", "left", "right", "missing_left", "value")
+    }
     roots: list[int] = []
     offset = 0
     depth = 0
@@ -248,8 +323,15 @@ def _hist_gboost(est: Any, n_in: int) -> list[Converted]:
     arrays = {k: np.ascontiguousarray(np.concatenate(v)) for k, v in parts.items()}
     arrays["roots"] = np.asarray(roots, dtype=np.int64)
     arrays["base"] = np.atleast_1d(_f64(est._baseline_prediction)).reshape(1)
-    spec = {"op": "trees", "n_in": n_in, "combine": "sum", "scale": 1.0, "max_depth": depth,
-            "input_dtype": "float64", "estimator": _name(est)}
+    spec = {
+        "op": "trees",
+        "n_in": n_in,
+        "combine": "sum",
+        "scale": 1.0,
+        "max_depth": depth,
+        "input_dtype": "float64",
+        "estimator": _name(est),
+    }
     return [(spec, arrays)]
 
 
@@ -258,10 +340,13 @@ def _multi(est: Any, n_in: int) -> list[Converted]:
 
 
 _MODELS: dict[str, Callable[[Any, int], list[Converted]]] = {
-    "SVR": _svr, "NuSVR": _svr,
+    "SVR": _svr,
+    "NuSVR": _svr,
     "GaussianProcessRegressor": _sk_gp,
-    "DecisionTreeRegressor": _forest, "ExtraTreeRegressor": _forest,
-    "RandomForestRegressor": _forest, "ExtraTreesRegressor": _forest,
+    "DecisionTreeRegressor": _forest,
+    "ExtraTreeRegressor": _forest,
+    "RandomForestRegressor": _forest,
+    "ExtraTreesRegressor": _forest,
     "GradientBoostingRegressor": _gboost,
     "HistGradientBoostingRegressor": _hist_gboost,
     "MultiOutputRegressor": _multi,

@@ -1,7 +1,8 @@
 """Write a fitted pipeline as a policy artifact: ``.npz`` arrays plus ``manifest.json``, atomically.
 
 Before the folder replaces an old one, the exporter loads it back with the runtime (verification included) and
-checks the runtime's predictions against the in-memory pipeline's on probe rows, so an artifact that would drive
+checks the runtime's predictions against the in-memory pipeline's on probe rows, so an artifact that would
+drive
 differently from what was evaluated is never written.
 """
 
@@ -56,26 +57,52 @@ def export_policy(
                 fname = f"{kind[:-1]}{i}-{spec['op']}.npz"
                 write_npz(tmp / fname, arrays)
                 specs[kind].append({**spec, "file": fname})
-        files = sorted(({"path": p.name, "sha256": sha256_file(p), "size": p.stat().st_size}
-                        for p in tmp.glob("*.npz")), key=lambda f: str(f["path"]))
+        files = sorted(
+            ({"path": p.name, "sha256": sha256_file(p), "size": p.stat().st_size} for p in tmp.glob("*.npz")),
+            key=lambda f: str(f["path"]),
+        )
         expected = np.asarray(pipeline.predict(probe), dtype=np.float64).reshape(probe.shape[0], -1)
         manifest: dict[str, Any] = {
             "format": FORMAT_NAME,
             "format_version": FORMAT_VERSION,
-            **{k: meta[k] for k in ("name", "version", "created", "git", "protocol", "features", "target",
-                                    "limits", "dataset", "split", "metrics", "libraries")},
-            "pipeline": {"reducer": meta["reducer"], "model": meta["model"], "n_features_in": n_in,
-                         "n_outputs": int(expected.shape[1]), **specs},
+            **{
+                k: meta[k]
+                for k in (
+                    "name",
+                    "version",
+                    "created",
+                    "git",
+                    "protocol",
+                    "features",
+                    "target",
+                    "limits",
+                    "dataset",
+                    "split",
+                    "metrics",
+                    "libraries",
+                )
+            },
+            "pipeline": {
+                "reducer": meta["reducer"],
+                "model": meta["model"],
+                "n_features_in": n_in,
+                "n_outputs": int(expected.shape[1]),
+                **specs,
+            },
             "files": files,
         }
         manifest["content_hash"] = content_hash(manifest)
         validate_manifest(manifest)
-        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False) + "\n",
-                                    encoding="utf-8")
+        (tmp / MANIFEST).write_text(
+            json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False) + "\n", encoding="utf-8"
+        )
         policy = AssistPolicy.load(tmp)
         got, _ = policy.predict_features(probe)
         err = parity_error(expected, got)
         if not err <= PARITY_RTOL:
-            raise DataError(f"the exported policy differs from the fitted pipeline by {err:.2e} (relative)",
-                            path=out, fix="this is an exporter bug for this model family; report it")
+            raise DataError(
+                f"the exported policy differs from the fitted pipeline by {err:.2e} (relative)",
+                path=out,
+                fix="this is an exporter bug for this model family; report it",
+            )
     return out

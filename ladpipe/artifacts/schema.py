@@ -1,7 +1,8 @@
 """Validate a manifest against ``schemas/artifact-manifest.schema.json``.
 
 A small validator for the JSON Schema subset the schema uses (type, const, enum, required, properties,
-additionalProperties, items, minItems/maxItems, minimum/exclusiveMinimum, pattern, local ``$ref``); it collects
+additionalProperties, items, minItems/maxItems, minimum/exclusiveMinimum, pattern, local ``$ref``); it
+collects
 every problem with its JSON path, so one run shows them all.
 """
 
@@ -19,8 +20,13 @@ __all__ = ["MANIFEST_SCHEMA", "schema_problems", "validate_manifest"]
 MANIFEST_SCHEMA = Path(__file__).resolve().parents[2] / "schemas" / "artifact-manifest.schema.json"
 
 _TYPES: dict[str, tuple[type, ...]] = {
-    "object": (dict,), "array": (list,), "string": (str,), "boolean": (bool,), "null": (type(None),),
-    "integer": (int,), "number": (int, float),
+    "object": (dict,),
+    "array": (list,),
+    "string": (str,),
+    "boolean": (bool,),
+    "null": (type(None),),
+    "integer": (int,),
+    "number": (int, float),
 }
 
 
@@ -79,5 +85,8 @@ def validate_manifest(manifest: dict[str, Any], schema_path: Path = MANIFEST_SCH
     schema = json.loads(schema_path.read_text(encoding="utf-8"))
     problems = schema_problems(manifest, schema, schema)
     if problems:
-        raise FormatError(f"manifest breaks its schema: {'; '.join(problems[:8])}", path=schema_path,
-                          fix="this is a bug in the exporter; report it with the manifest")
+        raise FormatError(
+            f"manifest breaks its schema: {'; '.join(problems[:8])}",
+            path=schema_path,
+            fix="this is a bug in the exporter; report it with the manifest",
+        )

@@ -15,17 +15,22 @@ __all__ = ["generate_keypair", "sign_artifact"]
 
 
 def generate_keypair(key: Path) -> Path:
-    """Write a new private key ``key`` (PEM, mode 0600) and its public key ``key.pub``; returns the public path."""
-    from cryptography.hazmat.primitives import serialization
-    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+    """Write a new private key ``key`` (PEM, mode 0600) and its public key ``key.pub``; returns the public
+    path."""
+    from cryptography.hazmat.primitives import serialization  # noqa: PLC0415
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey  # noqa: PLC0415
 
     if key.exists():
-        raise UsageError("the key already exists", path=key, fix="drop --generate to use it, or pick a new path")
+        raise UsageError(
+            "the key already exists", path=key, fix="drop --generate to use it, or pick a new path"
+        )
     private = Ed25519PrivateKey.generate()
-    pem = private.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                serialization.NoEncryption())
-    pub = private.public_key().public_bytes(serialization.Encoding.PEM,
-                                            serialization.PublicFormat.SubjectPublicKeyInfo)
+    pem = private.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
+    pub = private.public_key().public_bytes(
+        serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
+    )
     key.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(key) as tmp:
         tmp.write_bytes(pem)
@@ -37,9 +42,10 @@ def generate_keypair(key: Path) -> Path:
 
 
 def sign_artifact(artifact_dir: Path, key: Path, *, generate: bool = False) -> Path:
-    """Verify ``artifact_dir``, then write ``manifest.json.sig`` signed with private key ``key``; returns it."""
-    from cryptography.hazmat.primitives import serialization
-    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+    """Verify ``artifact_dir``, then write ``manifest.json.sig`` signed with private key ``key``; returns
+    it."""
+    from cryptography.hazmat.primitives import serialization  # noqa: PLC0415
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey  # noqa: PLC0415
 
     if generate and not key.exists():
         generate_keypair(key)
@@ -47,8 +53,11 @@ def sign_artifact(artifact_dir: Path, key: Path, *, generate: bool = False) -> P
     try:
         private = serialization.load_pem_private_key(key.read_bytes(), password=None)
     except (OSError, ValueError, TypeError) as err:
-        raise UsageError(f"cannot read the private key: {err}", path=key,
-                         fix="create one with `ladpipe sign ARTIFACT --key KEY --generate`") from err
+        raise UsageError(
+            f"cannot read the private key: {err}",
+            path=key,
+            fix="create one with `ladpipe sign ARTIFACT --key KEY --generate`",
+        ) from err
     if not isinstance(private, Ed25519PrivateKey):
         raise UsageError("the private key is not an ed25519 key", path=key, fix="create one with --generate")
     signature = private.sign((artifact_dir / MANIFEST).read_bytes())

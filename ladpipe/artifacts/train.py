@@ -42,8 +42,13 @@ class PolicyParams:
             problems.append(f"policy.name {self.name!r} must be lower-case letters, digits and dashes")
         if not _SEMVER.match(self.version):
             problems.append(f"policy.version {self.version!r} is not a semantic version (X.Y.Z)")
-        if self.limits is not None and not (isinstance(self.limits, dict) and all(
-                isinstance(v, list) and len(v) == 2 and float(v[0]) < float(v[1]) for v in self.limits.values())):
+        if self.limits is not None and not (
+            isinstance(self.limits, dict)
+            and all(
+                isinstance(v, list) and len(v) == 2 and float(v[0]) < float(v[1])
+                for v in self.limits.values()
+            )
+        ):
             problems.append("policy.limits must map a target to [low, high] with low < high")
         if problems:
             raise UsageError("; ".join(problems), path=path, fix="fix the policy: section of params.yaml")
@@ -56,41 +61,61 @@ def load_policy_params(path: Path) -> tuple[PolicyParams, str]:
     try:
         doc = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
     except (OSError, yaml.YAMLError) as err:
-        raise UsageError(f"cannot read params: {str(err).splitlines()[0]}", path=path, fix="fix the YAML") from err
+        raise UsageError(
+            f"cannot read params: {str(err).splitlines()[0]}", path=path, fix="fix the YAML"
+        ) from err
     section = doc.get("policy") or {}
     if not isinstance(section, dict):
-        raise UsageError("'policy' must be a mapping", path=path, fix="see the policy: section of params.yaml")
+        raise UsageError(
+            "'policy' must be a mapping", path=path, fix="see the policy: section of params.yaml"
+        )
     return PolicyParams(section, path), str(doc.get("protocol", "generalisation-2019"))
 
 
 def default_scanners(topics: list[str]) -> list[dict[str, Any]]:
     """The simulator's scanner layout and mounts, for datasets that do not record their own geometry."""
-    from ladpipe.sim.config import ScannerConfig
+    from ladpipe.sim.config import ScannerConfig  # noqa: PLC0415
 
     cfg = ScannerConfig()
     fov = np.deg2rad(cfg.fov_deg)
     out = []
     for topic, (name, x, y, yaw) in zip(topics, cfg.mounts, strict=False):
-        g = ScannerGeometry(angle_min=float(-fov / 2), angle_increment=float(np.deg2rad(cfg.increment_deg)),
-                            n_beams=cfg.n_beams, range_min=cfg.range_min, range_max=cfg.range_max,
-                            mount_x=x, mount_y=y, mount_yaw=yaw)
+        g = ScannerGeometry(
+            angle_min=float(-fov / 2),
+            angle_increment=float(np.deg2rad(cfg.increment_deg)),
+            n_beams=cfg.n_beams,
+            range_min=cfg.range_min,
+            range_max=cfg.range_max,
+            mount_x=x,
+            mount_y=y,
+            mount_yaw=yaw,
+        )
         out.append({"topic": topic, "frame_id": f"scanner_{name}", **vars(g)})
     return out
 
 
-def _pick_cell(reducer: str | None, model: str | None, pp: PolicyParams, sweep_dir: Path) -> tuple[str, str, str]:
+def _pick_cell(
+    reducer: str | None, model: str | None, pp: PolicyParams, sweep_dir: Path
+) -> tuple[str, str, str]:
     if reducer and model:
         return reducer, model, "arguments"
     r = reducer or pp.reducer
     m = model or pp.model
     if r and m:
-        return str(r), str(m), "params.yaml policy section" if not (reducer or model) else "arguments + params"
+        return (
+            str(r),
+            str(m),
+            "params.yaml policy section" if not (reducer or model) else "arguments + params",
+        )
     path = sweep_dir / "metrics.json"
     try:
         best = json.loads(path.read_text(encoding="utf-8")).get("best") or {}
     except (OSError, json.JSONDecodeError) as err:
-        raise UsageError("no cell chosen and no sweep result to pick the best from", path=path,
-                         fix="run `ladpipe sweep`, or pass --reducer and --model, or set policy.reducer/model") from err
+        raise UsageError(
+            "no cell chosen and no sweep result to pick the best from",
+            path=path,
+            fix="run `ladpipe sweep`, or pass --reducer and --model, or set policy.reducer/model",
+        ) from err
     if not best.get("reducer") or not best.get("model"):
         raise UsageError("the sweep has no best cell", path=path, fix="pass --reducer and --model")
     return str(r or best["reducer"]), str(m or best["model"]), f"sweep best ({path})"
@@ -117,16 +142,25 @@ def _metrics(pipe: Any, ds: Any) -> dict[str, Any]:
     per_course: dict[str, Any] = {}
     for course in sorted(set(ds.course.tolist())):
         m = ds.course == course
-        entry: dict[str, Any] = {"split": str(ds.split[m][0]), "n": int(m.sum()), "rmse": _rmse(y[m], pred[m])}
+        entry: dict[str, Any] = {
+            "split": str(ds.split[m][0]),
+            "n": int(m.sum()),
+            "rmse": _rmse(y[m], pred[m]),
+        }
         if ds.help[m].any():
             entry["rmse_help"] = _rmse(y[m & ds.help], pred[m & ds.help])
         tracks = sorted({t for t in ds.track[m].tolist() if t})
         if tracks:
-            entry["rmse_by_track"] = {t: _rmse(y[m & (ds.track == t)], pred[m & (ds.track == t)]) for t in tracks}
+            entry["rmse_by_track"] = {
+                t: _rmse(y[m & (ds.track == t)], pred[m & (ds.track == t)]) for t in tracks
+            }
         per_course[course] = entry
     test = ds.test_mask
-    return {"per_course": per_course, "train_rmse": _rmse(y[~test], pred[~test]),
-            "test_rmse": _rmse(y[test], pred[test]) if test.any() else None}
+    return {
+        "per_course": per_course,
+        "train_rmse": _rmse(y[~test], pred[~test]),
+        "test_rmse": _rmse(y[test], pred[test]) if test.any() else None,
+    }
 
 
 def policy_meta(
@@ -153,16 +187,23 @@ def policy_meta(
         "version": version,
         "created": created_utc(source_time, here),
         "git": git_info(here),
-        "protocol": {"name": protocol.name, "version": protocol.version, "rate_hz": protocol.rate_hz,
-                     "clock": protocol.clock, "topics": dict(protocol.topics)},
+        "protocol": {
+            "name": protocol.name,
+            "version": protocol.version,
+            "rate_hz": protocol.rate_hz,
+            "clock": protocol.clock,
+            "topics": dict(protocol.topics),
+        },
         "features": {
             "spec": spec.to_dict(),
             "n_features": len(spec.names),
             "transform": "ladpipe.runtime.features: merge_scans -> invert -> feature_vector",
             "scanners": scanners if spec.scan else [],
-            "max_age_ms": {"scans": float(tol.get("scans", 150.0)),
-                           "gaze": float(protocol.gaze_max_age_ms),
-                           "user_cmd": float(tol.get("user_cmd", 100.0))},
+            "max_age_ms": {
+                "scans": float(tol.get("scans", 150.0)),
+                "gaze": float(protocol.gaze_max_age_ms),
+                "user_cmd": float(tol.get("user_cmd", 100.0)),
+            },
             "gaze_min_confidence": float(protocol.gaze_min_confidence),
         },
         "target": {"names": list(protocol.target), "bypass": dict(protocol.bypass)},
@@ -198,38 +239,60 @@ def train_and_export(
     model: str | None = None,
 ) -> Path:
     """Refit the chosen cell on all training rows and write the artifact to ``out``; returns ``out``."""
-    from ladpipe.dataset import load_dataset
-    from ladpipe.learn import MODELS, REDUCERS, fit_cell, load_sweep_params
-    from ladpipe.protocol import load_protocol
+    from ladpipe.dataset import load_dataset  # noqa: PLC0415
+    from ladpipe.learn import MODELS, REDUCERS, fit_cell, load_sweep_params  # noqa: PLC0415
+    from ladpipe.protocol import load_protocol  # noqa: PLC0415
 
     pp, protocol_name = load_policy_params(params_path)
     red_name, model_name, chosen_by = _pick_cell(reducer, model, pp, sweep_dir)
     unknown = [n for n, table in ((red_name, REDUCERS), (model_name, MODELS)) if n not in table]
     if unknown:
-        raise UsageError(f"unknown reducer/model {unknown}", path=params_path,
-                         fix=f"reducers: {', '.join(REDUCERS)}; models: {', '.join(MODELS)}")
+        raise UsageError(
+            f"unknown reducer/model {unknown}",
+            path=params_path,
+            fix=f"reducers: {', '.join(REDUCERS)}; models: {', '.join(MODELS)}",
+        )
     ds = load_dataset(dataset_dir)
     protocol = load_protocol(pp.protocol or str(ds.info.get("protocol", {}).get("name", protocol_name)))
     hyper = pp.hyper if pp.hyper is not None else _sweep_hyper(sweep_dir, red_name, model_name)
     pipe, info = fit_cell(ds, red_name, model_name, load_sweep_params(params_path), hyper=hyper)
     spec = FeatureSpec.from_dict(ds.info["feature_spec"])
     train_y = ds.y[ds.train_mask].reshape(int(ds.train_mask.sum()), -1)
-    limits = pp.limits or {t: [float(train_y[:, i].min()), float(train_y[:, i].max())]
-                           for i, t in enumerate(ds.target_names)}
+    limits = pp.limits or {
+        t: [float(train_y[:, i].min()), float(train_y[:, i].max())] for i, t in enumerate(ds.target_names)
+    }
     scanners = ds.info.get("scanners") or default_scanners(list(protocol.scan_topics))
     red_est = pipe.named_steps["reduce"]
     model_est = pipe.named_steps["model"]
     meta = policy_meta(
-        name=pp.name, version=pp.version, protocol=protocol, spec=spec, scanners=_jsonable(scanners),
+        name=pp.name,
+        version=pp.version,
+        protocol=protocol,
+        spec=spec,
+        scanners=_jsonable(scanners),
         limits={k: [float(v[0]), float(v[1])] for k, v in limits.items()},
-        reducer={"name": red_name, "class": type(red_est).__name__, "params": _jsonable(red_est.get_params())},
-        model={"name": model_name, "class": type(model_est).__name__, "params": _jsonable(model_est.get_params()),
-               "hyper": _jsonable(info.get("hyper", {})), "chosen_by": chosen_by,
-               "fitted": _jsonable(info.get("fitted", {}))},
-        dataset={"hash": ds.info.get("dataset_hash"), "n_train": int(ds.train_mask.sum()),
-                 "n_test": int(ds.test_mask.sum()), "path": str(dataset_dir),
-                 "scanners_source": "dataset" if ds.info.get("scanners") else "simulator default"},
-        split=_jsonable(ds.info.get("split", {})), metrics=_jsonable(_metrics(pipe, ds)),
+        reducer={
+            "name": red_name,
+            "class": type(red_est).__name__,
+            "params": _jsonable(red_est.get_params()),
+        },
+        model={
+            "name": model_name,
+            "class": type(model_est).__name__,
+            "params": _jsonable(model_est.get_params()),
+            "hyper": _jsonable(info.get("hyper", {})),
+            "chosen_by": chosen_by,
+            "fitted": _jsonable(info.get("fitted", {})),
+        },
+        dataset={
+            "hash": ds.info.get("dataset_hash"),
+            "n_train": int(ds.train_mask.sum()),
+            "n_test": int(ds.test_mask.sum()),
+            "path": str(dataset_dir),
+            "scanners_source": "dataset" if ds.info.get("scanners") else "simulator default",
+        },
+        split=_jsonable(ds.info.get("split", {})),
+        metrics=_jsonable(_metrics(pipe, ds)),
         source_time=ds.info.get("created"),
     )
     rng = np.random.default_rng(0)

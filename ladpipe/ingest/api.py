@@ -39,15 +39,27 @@ def inspect_log(path: Path) -> dict[str, Any]:
                 last[cid] = max(last.get(cid, b), b)
         topics: dict[str, dict[str, Any]] = {}
         for cid, conn in sorted(source.connections.items()):
-            t = topics.setdefault(conn.topic, {"name": conn.topic, "type": normalize_type(conn.msgtype)
-                                               if conn.msgtype else "", "count": 0, "first_ns": None,
-                                               "last_ns": None})
+            t = topics.setdefault(
+                conn.topic,
+                {
+                    "name": conn.topic,
+                    "type": normalize_type(conn.msgtype) if conn.msgtype else "",
+                    "count": 0,
+                    "first_ns": None,
+                    "last_ns": None,
+                },
+            )
             if counts.get(cid):
                 t["count"] += counts[cid]
                 t["first_ns"] = first[cid] if t["first_ns"] is None else min(t["first_ns"], first[cid])
                 t["last_ns"] = last[cid] if t["last_ns"] is None else max(t["last_ns"], last[cid])
-        return {"path": str(path), "format": source.format, "complete": source.state.complete,
-                "warnings": list(source.state.warnings), "topics": [topics[k] for k in sorted(topics)]}
+        return {
+            "path": str(path),
+            "format": source.format,
+            "complete": source.state.complete,
+            "warnings": list(source.state.warnings),
+            "topics": [topics[k] for k in sorted(topics)],
+        }
     finally:
         source.close()
 
@@ -72,14 +84,17 @@ def _jobs(inputs: list[Path]) -> list[_Job]:
     seen: dict[str, Path] = {}
     for job in jobs:
         if job.session in seen:
-            raise UsageError(f"session {job.session!r} comes from both {seen[job.session]} and {job.log}",
-                             fix="give each log its own name or list them in a sessions.yaml with distinct ids")
+            raise UsageError(
+                f"session {job.session!r} comes from both {seen[job.session]} and {job.log}",
+                fix="give each log its own name or list them in a sessions.yaml with distinct ids",
+            )
         seen[job.session] = job.log
     return jobs
 
 
-def ingest_inputs(inputs: list[Path], out: Path, *, strict: bool, msg_dirs: list[Path],
-                  progress: bool) -> list[IngestResult]:
+def ingest_inputs(
+    inputs: list[Path], out: Path, *, strict: bool, msg_dirs: list[Path], progress: bool
+) -> list[IngestResult]:
     """Ingest logs, ROS 2 bag folders and sessions.yaml manifests into ``out/<session>/``.
 
     Every input is opened (and so checked) before anything is written.
@@ -93,9 +108,18 @@ def ingest_inputs(inputs: list[Path], out: Path, *, strict: bool, msg_dirs: list
             sources.append(open_log(job.log))
         results = []
         for job, source in zip(jobs, sources, strict=True):
-            results.append(ingest_source(source, out / job.session, session=job.session, keys=job.keys,
-                                         files=storage_files(job.log), msg_dirs=msg_dirs, strict=strict,
-                                         progress=progress))
+            results.append(
+                ingest_source(
+                    source,
+                    out / job.session,
+                    session=job.session,
+                    keys=job.keys,
+                    files=storage_files(job.log),
+                    msg_dirs=msg_dirs,
+                    strict=strict,
+                    progress=progress,
+                )
+            )
         return results
     finally:
         for source in sources:

@@ -8,13 +8,24 @@ import pyarrow as pa
 from rosbags.interfaces import Nodetype
 from rosbags.typesys.store import Typestore
 
-__all__ = ["PRIMITIVES", "arrow_type", "message_fields", "struct_type"]
+__all__ = ["PRIMITIVES", "arrow_type", "message_fields", "schema_json", "struct_type"]
 
 PRIMITIVES: dict[str, pa.DataType] = {
-    "bool": pa.bool_(), "byte": pa.int8(), "char": pa.uint8(), "int8": pa.int8(), "int16": pa.int16(),
-    "int32": pa.int32(), "int64": pa.int64(), "uint8": pa.uint8(), "uint16": pa.uint16(),
-    "uint32": pa.uint32(), "uint64": pa.uint64(), "float32": pa.float32(), "float64": pa.float64(),
-    "string": pa.string(), "wstring": pa.string(),
+    "bool": pa.bool_(),
+    "byte": pa.int8(),
+    "char": pa.uint8(),
+    "int8": pa.int8(),
+    "int16": pa.int16(),
+    "int32": pa.int32(),
+    "int64": pa.int64(),
+    "uint8": pa.uint8(),
+    "uint16": pa.uint16(),
+    "uint32": pa.uint32(),
+    "uint64": pa.uint64(),
+    "float32": pa.float32(),
+    "float64": pa.float64(),
+    "string": pa.string(),
+    "wstring": pa.string(),
 }
 
 
@@ -38,4 +49,23 @@ def arrow_type(store: Typestore, desc: Any) -> pa.DataType:
 
 def struct_type(store: Typestore, typename: str) -> pa.StructType:
     """The Arrow struct of a message type."""
-    return pa.struct([pa.field(name, arrow_type(store, desc)) for name, desc in message_fields(store, typename)])
+    return pa.struct(
+        [pa.field(name, arrow_type(store, desc)) for name, desc in message_fields(store, typename)]
+    )
+
+
+def _type_json(t: pa.DataType) -> Any:
+    if pa.types.is_struct(t):
+        return {"struct": [{"name": f.name, "type": _type_json(f.type)} for f in t]}
+    if pa.types.is_list(t):
+        return {"list": _type_json(t.value_type)}
+    return str(t)
+
+
+def schema_json(schema: pa.Schema, *, msgtype: str, version: int) -> dict[str, Any]:
+    """A raw topic table's schema as JSON (what ``schemas/raw/<type>.json`` holds)."""
+    return {
+        "msgtype": msgtype,
+        "schema_version": version,
+        "columns": [{"name": f.name, "type": _type_json(f.type), "nullable": f.nullable} for f in schema],
+    }

@@ -15,9 +15,10 @@ from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
+import numpy.typing as npt
 
 from ladpipe.errors import FormatError
-from ladpipe.ingest.chunks import UnknownCompression, decompress, decompress_partial, take_u32
+from ladpipe.ingest.chunks import UnknownCompressionError, decompress, decompress_partial, take_u32
 from ladpipe.ingest.model import Batch, Connection, SourceState
 
 __all__ = ["BagSource", "LegacyBagSource", "parse_header"]
@@ -33,7 +34,7 @@ def parse_header(buf: bytes | memoryview) -> dict[str, bytes]:
     pos, n = 0, len(buf)
     while pos + 4 <= n:
         (ln,) = _U32.unpack_from(buf, pos)
-        item = bytes(buf[pos + 4:pos + 4 + ln])
+        item = bytes(buf[pos + 4 : pos + 4 + ln])
         pos += 4 + ln
         key, sep, value = item.partition(b"=")
         if sep:
@@ -43,7 +44,7 @@ def parse_header(buf: bytes | memoryview) -> dict[str, bytes]:
 
 def _time(value: bytes) -> int:
     sec, nsec = struct.unpack("<II", value[:8])
-    return sec * 1_000_000_000 + nsec
+    return int(sec) * 1_000_000_000 + int(nsec)
 
 
 @dataclass
@@ -70,7 +71,9 @@ class BagSource:
         self._size = path.stat().st_size
         if self._f.read(13) != MAGIC:
             self._f.close()
-            raise FormatError("not a ROS 1 bag v2.0 (bad magic)", path=path, fix="pass a .mcap, .bag or .db3 log")
+            raise FormatError(
+                "not a ROS 1 bag v2.0 (bad magic)", path=path, fix="pass a .mcap, .bag or .db3 log"
+            )
         self._conns: dict[int, Connection] = {}
         self._chunks: list[_Chunk] = []
         self._scan()
@@ -109,14 +112,23 @@ class BagSource:
             return
         fields = parse_header(data)
         topic = (fields.get("topic") or hdr.get("topic") or b"").decode("utf-8", "replace")
-        self._conns[cid] = Connection(cid, topic, fields.get("type", b"").decode("utf-8", "replace"), "ros1",
-                                      fields.get("message_definition", b"").decode("utf-8", "replace"), "msg")
+        self._conns[cid] = Connection(
+            cid,
+            topic,
+            fields.get("type", b"").decode("utf-8", "replace"),
+            "ros1",
+            fields.get("message_definition", b"").decode("utf-8", "replace"),
+            "msg",
+        )
 
     def _scan(self) -> None:
         first = self._record(13)
         if first is None or first[0].get("op") != bytes([OP_BAGHEADER]):
-            raise FormatError("ROS 1 bag without a bag header record", path=self.path,
-                              fix="the file is damaged; try `rosbag reindex`")
+            raise FormatError(
+                "ROS 1 bag without a bag header record",
+                path=self.path,
+                fix="the file is damaged; try `rosbag reindex`",
+            )
         hdr = first[0]
         index_pos = struct.unpack("<Q", hdr.get("index_pos", b"\0" * 8))[0]
         pos, limit = first[3], self._size
@@ -174,22 +186,32 @@ class BagSource:
             what = "a chunk"
         else:
             what = "a record"
-        self.state.warn(f"bag is cut off inside {what} at byte {pos} of {self._size} (recorder stopped?); "
-                        "kept every complete message")
+        self.state.warn(
+            f"bag is cut off inside {what} at byte {pos} of {self._size} (recorder stopped?); "
+            "kept every complete message"
+        )
 
     def batches(self) -> Iterator[Batch]:
         for chunk in self._chunks:
             raw = self._read(chunk.data_off, chunk.data_len)
             try:
-                data = (decompress_partial(raw, chunk.compression) if chunk.partial
-                        else decompress(raw, chunk.compression, chunk.size))
-            except UnknownCompression as err:
-                raise FormatError(f"chunk at byte {chunk.pos} uses unknown compression {chunk.compression!r}",
-                                  path=self.path, fix="recompress the bag with `rosbag compress`") from err
-            except Exception as err:  # noqa: BLE001  bz2/lz4 raise their own types; the chunk is skipped
+                data = (
+                    decompress_partial(raw, chunk.compression)
+                    if chunk.partial
+                    else decompress(raw, chunk.compression, chunk.size)
+                )
+            except UnknownCompressionError as err:
+                raise FormatError(
+                    f"chunk at byte {chunk.pos} uses unknown compression {chunk.compression!r}",
+                    path=self.path,
+                    fix="recompress the bag with `rosbag compress`",
+                ) from err
+            except Exception as err:
                 self.state.skipped_chunks += 1
-                self.state.warn(f"chunk at byte {chunk.pos} does not decompress ({type(err).__name__}); "
-                                "skipped its messages")
+                self.state.warn(
+                    f"chunk at byte {chunk.pos} does not decompress ({type(err).__name__}); "
+                    "skipped its messages"
+                )
                 continue
             batch = self._indexed(chunk, data) if chunk.index and not chunk.partial else None
             if batch is None:
@@ -197,13 +219,15 @@ class BagSource:
             batch.nbytes_read = chunk.data_len
             yield batch.sort()
 
-    def _indexed(self, chunk: _Chunk, data: bytes) -> Batch | None:
+    def _indexed(self, chunk: _Chunk, data: bytes) -> Batch | None:  # noqa: PLR0911  one exit per bad index
         assert chunk.index is not None
-        conns, times, offs = [], [], []
-        for conn, count, off in chunk.index:
+        conns: list[npt.NDArray[np.int64]] = []
+        times: list[npt.NDArray[np.int64]] = []
+        offs: list[npt.NDArray[np.int64]] = []
+        for conn, count, pos in chunk.index:
             if conn not in self._conns:
                 return None
-            entries = np.frombuffer(self._read(off, 12 * count), dtype="<u4")
+            entries = np.frombuffer(self._read(pos, 12 * count), dtype="<u4")
             if len(entries) != 3 * count:
                 return None
             entries = entries.reshape(count, 3).astype(np.int64)
@@ -241,7 +265,7 @@ class BagSource:
             body = pos + 8 + hl
             if body + dl > n:
                 break
-            fields = parse_header(mv[pos + 4:pos + 4 + hl])
+            fields = parse_header(mv[pos + 4 : pos + 4 + hl])
             op = fields.get("op", b"\0")[0]
             if op == OP_MSG:
                 cid = _U32.unpack(fields["conn"])[0]
@@ -251,11 +275,15 @@ class BagSource:
                     start.append(body)
                     length.append(dl)
             elif op == OP_CONN:
-                self._connection(fields, bytes(mv[body:body + dl]))
+                self._connection(fields, bytes(mv[body : body + dl]))
             pos = body + dl
-        return Batch(np.frombuffer(data, dtype=np.uint8), np.array(conn, dtype=np.int64),
-                     np.array(time, dtype=np.int64), np.array(start, dtype=np.int64),
-                     np.array(length, dtype=np.int64))
+        return Batch(
+            np.frombuffer(data, dtype=np.uint8),
+            np.array(conn, dtype=np.int64),
+            np.array(time, dtype=np.int64),
+            np.array(start, dtype=np.int64),
+            np.array(length, dtype=np.int64),
+        )
 
 
 class LegacyBagSource:
@@ -264,5 +292,8 @@ class LegacyBagSource:
     format = "bag-v1.2"
 
     def __init__(self, path: Path) -> None:
-        raise FormatError("ROS bag format 1.2 (#ROSRECORD V1.2) is not supported", path=path,
-                          fix="migrate it with `rosbag fix` (ROS 1) to bag format 2.0")
+        raise FormatError(
+            "ROS bag format 1.2 (#ROSRECORD V1.2) is not supported",
+            path=path,
+            fix="migrate it with `rosbag fix` (ROS 1) to bag format 2.0",
+        )

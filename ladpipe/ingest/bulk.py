@@ -18,19 +18,30 @@ import pyarrow as pa
 from rosbags.interfaces import Nodetype
 from rosbags.typesys.store import Typestore
 
-from ladpipe.ingest.arrowtypes import PRIMITIVES, message_fields
+from ladpipe.ingest.arrowtypes import PRIMITIVES, arrow_type, message_fields
 
-__all__ = ["Plan", "Unplannable", "decode_matrix", "plan"]
+__all__ = ["Plan", "UnplannableError", "decode_matrix", "plan"]
 
 DTYPES: dict[str, str] = {
-    "bool": "u1", "byte": "i1", "char": "u1", "int8": "i1", "int16": "<i2", "int32": "<i4", "int64": "<i8",
-    "uint8": "u1", "uint16": "<u2", "uint32": "<u4", "uint64": "<u8", "float32": "<f4", "float64": "<f8",
+    "bool": "u1",
+    "byte": "i1",
+    "char": "u1",
+    "int8": "i1",
+    "int16": "<i2",
+    "int32": "<i4",
+    "int64": "<i8",
+    "uint8": "u1",
+    "uint16": "<u2",
+    "uint32": "<u4",
+    "uint64": "<u8",
+    "float32": "<f4",
+    "float64": "<f8",
 }
 SIZES: dict[str, int] = {k: np.dtype(v).itemsize for k, v in DTYPES.items()}
 MAX_NODES = 4096
 
 
-class Unplannable(Exception):
+class UnplannableError(Exception):
     """This message cannot be decoded in bulk (unsupported primitive, big-endian, malformed, too large)."""
 
 
@@ -102,8 +113,8 @@ class _Walker:
 
     def u32(self, pos: int) -> int:
         if pos + 4 > len(self.row):
-            raise Unplannable("message shorter than its layout")
-        value = int.from_bytes(self.row[pos:pos + 4], "little")
+            raise UnplannableError("message shorter than its layout")
+        value = int.from_bytes(self.row[pos : pos + 4], "little")
         self.checks.append((pos, value))
         return value
 
@@ -111,23 +122,23 @@ class _Walker:
         pos = self.align(pos, 4)
         n = self.u32(pos)
         if self.cdr and n < 1:
-            raise Unplannable("CDR string without terminator")
+            raise UnplannableError("CDR string without terminator")
         pos += 4
         if pos + n > len(self.row):
-            raise Unplannable("string runs past the message")
+            raise UnplannableError("string runs past the message")
         return Str(pos, n - 1 if self.cdr else n), pos + n
 
     def field(self, desc: Any, pos: int) -> tuple[Node, int]:
         self.nodes += 1
         if self.nodes > MAX_NODES:
-            raise Unplannable("too many elements for a bulk layout")
+            raise UnplannableError("too many elements for a bulk layout")
         node, detail = desc
         if node == Nodetype.BASE:
             name = detail[0]
             if name == "string":
                 return self.string(pos)
             if name not in DTYPES:
-                raise Unplannable(f"primitive {name}")
+                raise UnplannableError(f"primitive {name}")
             pos = self.align(pos, SIZES[name])
             return Prim(pos, name), pos + SIZES[name]
         if node == Nodetype.NAME:
@@ -143,10 +154,8 @@ class _Walker:
                 pos = self.align(pos, size)
             end = pos + size * count
             if end > len(self.row):
-                raise Unplannable("array runs past the message")
+                raise UnplannableError("array runs past the message")
             return Arr(pos, sub[1][0], count), end
-        from ladpipe.ingest.arrowtypes import arrow_type
-
         items: list[Node] = []
         for _ in range(count):
             item, pos = self.field(sub, pos)
@@ -164,14 +173,14 @@ class _Walker:
 
 
 def plan(store: Typestore, typename: str, row: bytes, *, cdr: bool) -> Plan:
-    """The layout of ``row`` (one raw message); raises :class:`Unplannable` if it has none."""
+    """The layout of ``row`` (one raw message); raises :class:`UnplannableError` if it has none."""
     if cdr and (len(row) < 4 or row[0] != 0 or row[1] != 1):
-        raise Unplannable("not little-endian CDR")
+        raise UnplannableError("not little-endian CDR")
     walker = _Walker(store, row, cdr=cdr)
     root, end = walker.struct(typename, 4 if cdr else 0)
     slack = len(row) - end
     if slack < 0 or slack > (3 if cdr else 0):
-        raise Unplannable("message size does not match its definition")
+        raise UnplannableError("message size does not match its definition")
     return Plan(root, len(row), tuple(walker.checks))
 
 
@@ -186,7 +195,7 @@ def matches(p: Plan, matrix: npt.NDArray[np.uint8]) -> npt.NDArray[np.bool_]:
 
 def _column(matrix: npt.NDArray[np.uint8], off: int, dtype: str) -> npt.NDArray[Any]:
     size = np.dtype(dtype).itemsize
-    return np.ascontiguousarray(matrix[:, off:off + size]).view(dtype).reshape(len(matrix))
+    return np.ascontiguousarray(matrix[:, off : off + size]).view(dtype).reshape(len(matrix))
 
 
 def _arrow(node: Node, matrix: npt.NDArray[np.uint8]) -> pa.Array:
@@ -196,12 +205,12 @@ def _arrow(node: Node, matrix: npt.NDArray[np.uint8]) -> pa.Array:
         return pa.array(values != 0 if node.base == "bool" else values, type=PRIMITIVES[node.base])
     if isinstance(node, Arr):
         size = SIZES[node.base] * node.count
-        flat = np.ascontiguousarray(matrix[:, node.off:node.off + size]).view(DTYPES[node.base]).reshape(-1)
+        flat = np.ascontiguousarray(matrix[:, node.off : node.off + size]).view(DTYPES[node.base]).reshape(-1)
         values = pa.array(flat != 0 if node.base == "bool" else flat, type=PRIMITIVES[node.base])
         offsets = pa.array(np.arange(n + 1, dtype=np.int32) * node.count)
         return pa.ListArray.from_arrays(offsets, values)
     if isinstance(node, Str):
-        data = np.ascontiguousarray(matrix[:, node.off:node.off + node.size])
+        data = np.ascontiguousarray(matrix[:, node.off : node.off + node.size])
         offsets = np.arange(n + 1, dtype=np.int32) * node.size
         arr = pa.Array.from_buffers(pa.string(), n, [None, pa.py_buffer(offsets), pa.py_buffer(data)])
         arr.validate(full=True)
@@ -224,6 +233,6 @@ def decode_matrix(p: Plan, matrix: npt.NDArray[np.uint8]) -> pa.StructArray:
     try:
         out = _arrow(p.root, matrix)
     except pa.ArrowInvalid as err:  # invalid UTF-8 in a string field
-        raise Unplannable(str(err)) from err
+        raise UnplannableError(str(err)) from err
     assert isinstance(out, pa.StructArray)
     return out

@@ -12,7 +12,7 @@ import zstandard
 __all__ = ["decompress", "decompress_partial", "gather", "take_u32", "take_u64"]
 
 
-class UnknownCompression(Exception):
+class UnknownCompressionError(Exception):
     """A chunk compression this reader does not know."""
 
 
@@ -26,7 +26,7 @@ def decompress(data: bytes | memoryview, compression: str, size: int) -> bytes:
         return bytes(lz4.frame.decompress(data))
     if compression == "bz2":
         return bz2.decompress(data)
-    raise UnknownCompression(compression)
+    raise UnknownCompressionError(compression)
 
 
 def decompress_partial(data: bytes | memoryview, compression: str) -> bytes:
@@ -42,13 +42,14 @@ def decompress_partial(data: bytes | memoryview, compression: str) -> bytes:
             return bytes(bz2.BZ2Decompressor().decompress(data))
     except (zstandard.ZstdError, RuntimeError, OSError, EOFError, ValueError):
         return b""
-    raise UnknownCompression(compression)
+    raise UnknownCompressionError(compression)
 
 
 def take_u32(buf: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
     """Little-endian uint32 at each position of ``buf``."""
     b = buf[pos[:, None] + np.arange(4)].astype(np.int64)
-    return b[:, 0] | (b[:, 1] << 8) | (b[:, 2] << 16) | (b[:, 3] << 24)
+    out: npt.NDArray[np.int64] = b[:, 0] | (b[:, 1] << 8) | (b[:, 2] << 16) | (b[:, 3] << 24)
+    return out
 
 
 def take_u64(buf: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
@@ -56,15 +57,17 @@ def take_u64(buf: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64]) -> npt.NDAr
     return np.ascontiguousarray(buf[pos[:, None] + np.arange(8)]).view("<i8").reshape(len(pos))
 
 
-def gather(buf: npt.NDArray[np.uint8], start: npt.NDArray[np.int64],
-           length: npt.NDArray[np.int64]) -> npt.NDArray[np.uint8]:
+def gather(
+    buf: npt.NDArray[np.uint8], start: npt.NDArray[np.int64], length: npt.NDArray[np.int64]
+) -> npt.NDArray[np.uint8]:
     """The messages ``buf[start[i]:start[i] + length[i]]`` concatenated into one contiguous array."""
     n = len(start)
     if n == 0:
         return np.empty(0, dtype=np.uint8)
     first = int(length[0])
     if first < 256 and bool(np.all(length == first)):
-        return buf[start[:, None] + np.arange(first)].reshape(-1)
-    mv = memoryview(buf)
-    joined = b"".join([mv[s:s + n_] for s, n_ in zip(start.tolist(), length.tolist(), strict=True)])
+        out: npt.NDArray[np.uint8] = buf[start[:, None] + np.arange(first)].reshape(-1)
+        return out
+    mv = memoryview(buf.data)
+    joined = b"".join([mv[s : s + n_] for s, n_ in zip(start.tolist(), length.tolist(), strict=True)])
     return np.frombuffer(joined, dtype=np.uint8)

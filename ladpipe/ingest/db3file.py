@@ -41,20 +41,25 @@ def open_storage(path: Path) -> LogSource:
             magic = f.read(16)
     except (zstandard.ZstdError, OSError) as err:
         shutil.rmtree(tmpdir, ignore_errors=True)
-        raise FormatError(f"zstd-compressed file does not decompress: {err}", path=path,
-                          fix="the file is damaged; re-copy it") from err
+        raise FormatError(
+            f"zstd-compressed file does not decompress: {err}",
+            path=path,
+            fix="the file is damaged; re-copy it",
+        ) from err
     source: LogSource
     if magic.startswith(SQLITE_MAGIC):
         source = Db3Source(inner, shown=path, cleanup=tmpdir)
     elif magic.startswith(b"\x89MCAP"):
-        from ladpipe.ingest.mcapfile import McapSource
+        from ladpipe.ingest.mcapfile import McapSource  # noqa: PLC0415  circular / load on demand
 
         source = McapSource(inner)
         source.path = str(path)
         source.cleanup = tmpdir
     else:
         shutil.rmtree(tmpdir, ignore_errors=True)
-        raise FormatError("zstd file holds neither sqlite3 nor MCAP", path=path, fix="pass a ROS 2 storage file")
+        raise FormatError(
+            "zstd file holds neither sqlite3 nor MCAP", path=path, fix="pass a ROS 2 storage file"
+        )
     return source
 
 
@@ -72,12 +77,18 @@ class Db3Source:
             self._db = sqlite3.connect(f"file:{path}?mode=ro&immutable=1", uri=True)
             tables = {r[0] for r in self._db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
         except sqlite3.Error as err:
-            raise FormatError(f"cannot open sqlite3 storage: {err}", path=self.path,
-                              fix="the file is damaged or not a ROS 2 bag") from err
+            raise FormatError(
+                f"cannot open sqlite3 storage: {err}",
+                path=self.path,
+                fix="the file is damaged or not a ROS 2 bag",
+            ) from err
         if not {"topics", "messages"} <= tables:
             self._db.close()
-            raise FormatError("sqlite3 file without topics/messages tables: not a ROS 2 bag", path=self.path,
-                              fix="pass a ROS 2 .db3 storage file")
+            raise FormatError(
+                "sqlite3 file without topics/messages tables: not a ROS 2 bag",
+                path=self.path,
+                fix="pass a ROS 2 .db3 storage file",
+            )
         self._conns = self._connections("message_definitions" in tables)
         indexes = self._db.execute("SELECT sql FROM sqlite_master WHERE type='index' AND tbl_name='messages'")
         self._ordered = any("timestamp" in (row[0] or "") for row in indexes)
@@ -88,16 +99,22 @@ class Db3Source:
         defs: dict[str, tuple[str, str]] = {}
         if has_defs:
             for typ, enc, text in self._db.execute(
-                    "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"):
+                "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"
+            ):
                 defs[typ] = (enc, text or "")
         conns: dict[int, Connection] = {}
         for cid, name, typ, ser in self._db.execute(f"SELECT id, name, type, {fmt} FROM topics ORDER BY id"):
             if ser != "cdr":
                 if ser in _NON_ROS:
-                    self.state.warn(f"topic {name}: serialization {ser!r} is not ROS; skipped", incomplete=False)
+                    self.state.warn(
+                        f"topic {name}: serialization {ser!r} is not ROS; skipped", incomplete=False
+                    )
                     continue
-                raise FormatError(f"topic {name}: serialization format {ser!r} is not supported", path=self.path,
-                                  fix="ladpipe reads ROS 2 CDR (and ROS 1) messages; re-record with rmw cdr")
+                raise FormatError(
+                    f"topic {name}: serialization format {ser!r} is not supported",
+                    path=self.path,
+                    fix="ladpipe reads ROS 2 CDR (and ROS 1) messages; re-record with rmw cdr",
+                )
             enc, text = defs.get(typ, ("", ""))
             kind = {"ros2msg": "msg", "ros2idl": "idl"}.get(enc, "none")
             if kind == "msg" and any(line.strip() == "---" for line in text.splitlines()):
@@ -131,8 +148,7 @@ class Db3Source:
                 np.cumsum(length[:-1], out=start[1:])
                 keep = np.isin(conn, np.fromiter(self._conns, dtype=np.int64))
                 buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
-                batch = Batch(buf, conn[keep], time[keep], start[keep], length[keep],
-                              int(length.sum()))
+                batch = Batch(buf, conn[keep], time[keep], start[keep], length[keep], int(length.sum()))
                 yield batch.sort()
         except sqlite3.DatabaseError as err:
             self.state.warn(f"sqlite3 storage is damaged after some messages ({err}); kept what was read")

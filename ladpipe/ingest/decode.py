@@ -8,16 +8,16 @@ import pyarrow as pa
 from rosbags.typesys.store import Typestore
 
 from ladpipe.ingest.arrowtypes import struct_type
-from ladpipe.ingest.bulk import Plan, Unplannable, decode_matrix, matches, plan
+from ladpipe.ingest.bulk import Plan, UnplannableError, decode_matrix, matches, plan
 from ladpipe.ingest.generic import GenericDecoder
 
-__all__ = ["DecodeFailure", "TopicDecoder", "raw_schema"]
+__all__ = ["DecodeFailureError", "TopicDecoder", "raw_schema"]
 
 TIME_FIELDS = [pa.field("log_time_ns", pa.int64(), nullable=False), pa.field("stamp_ns", pa.int64())]
 _MAX_LAYOUTS = 16
 
 
-class DecodeFailure(Exception):
+class DecodeFailureError(Exception):
     """A message that neither path can decode with its definition."""
 
 
@@ -45,19 +45,24 @@ class TopicDecoder:
         self.raw = True
         self.schema = raw_schema()
 
-    def decode(self, data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64],
-               time: npt.NDArray[np.int64]) -> pa.Table:
+    def decode(
+        self, data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64], time: npt.NDArray[np.int64]
+    ) -> pa.Table:
         """Decode the messages ``data`` holds back to back (``length`` each) received at ``time``."""
         n = len(length)
         offsets = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(length, out=offsets[1:])
         if self.raw:
-            arr = pa.Array.from_buffers(pa.binary(), n, [None, pa.py_buffer(offsets.astype(np.int32)),
-                                                         pa.py_buffer(np.ascontiguousarray(data))])
+            arr = pa.Array.from_buffers(
+                pa.binary(),
+                n,
+                [None, pa.py_buffer(offsets.astype(np.int32)), pa.py_buffer(np.ascontiguousarray(data))],
+            )
             return pa.Table.from_arrays([pa.array(time), pa.nulls(n, pa.int64()), arr], schema=self.schema)
         if self.struct.num_fields == 0:
-            return pa.Table.from_arrays([pa.array(time, type=pa.int64()), pa.nulls(n, pa.int64())],
-                                        schema=self.schema)
+            return pa.Table.from_arrays(
+                [pa.array(time, type=pa.int64()), pa.nulls(n, pa.int64())], schema=self.schema
+            )
         values = self._decode(data, offsets, length)
         stamp = self._stamps(values) if self._stamp else pa.nulls(n, pa.int64())
         columns = [pa.array(time, type=pa.int64()), stamp, *values.flatten()]
@@ -69,8 +74,9 @@ class TopicDecoder:
         nsec = np.asarray(stamp.field(1).to_numpy(zero_copy_only=False), dtype=np.int64)
         return pa.array(sec * 1_000_000_000 + nsec, type=pa.int64())
 
-    def _decode(self, data: npt.NDArray[np.uint8], offsets: npt.NDArray[np.int64],
-                length: npt.NDArray[np.int64]) -> pa.StructArray:
+    def _decode(
+        self, data: npt.NDArray[np.uint8], offsets: npt.NDArray[np.int64], length: npt.NDArray[np.int64]
+    ) -> pa.StructArray:
         n = len(length)
         if n and int(length.min()) == int(length.max()):
             size = int(length[0])
@@ -95,33 +101,37 @@ class TopicDecoder:
         try:
             while len(remaining) and len(parts) < _MAX_LAYOUTS:
                 sub = matrix if len(remaining) == len(matrix) else matrix[remaining]
-                p = self._plans.get(size)
-                ok = matches(p, sub) if p is not None else None
-                if ok is None or not ok[0]:
+                cached = self._plans.get(size)
+                ok = matches(cached, sub) if cached is not None else None
+                if cached is not None and ok is not None and ok[0]:
+                    p = cached
+                else:
                     p = plan(self.store, self.typename, sub[0].tobytes(), cdr=self.cdr)
                     ok = matches(p, sub)
                 self._plans[size] = p
                 parts.append((remaining[ok], decode_matrix(p, sub if bool(ok.all()) else sub[ok])))
                 self.bulk_rows += int(ok.sum())
                 remaining = remaining[~ok]
-        except Unplannable:
+        except UnplannableError:
             pass
         if len(remaining):
             raws = [matrix[i].tobytes() for i in remaining.tolist()]
             parts.append((remaining, self._generic_decode(raws)))
         return _reassemble(parts, len(matrix))
 
-    def _generic_rows(self, data: npt.NDArray[np.uint8], offsets: npt.NDArray[np.int64],
-                      rows: npt.NDArray[np.int64]) -> pa.StructArray:
-        raws = [data[offsets[i]:offsets[i + 1]].tobytes() for i in rows.tolist()]
+    def _generic_rows(
+        self, data: npt.NDArray[np.uint8], offsets: npt.NDArray[np.int64], rows: npt.NDArray[np.int64]
+    ) -> pa.StructArray:
+        raws = [data[offsets[i] : offsets[i + 1]].tobytes() for i in rows.tolist()]
         return self._generic_decode(raws)
 
     def _generic_decode(self, raws: list[bytes]) -> pa.StructArray:
         try:
             return self._generic.decode(raws, self.struct)
-        except Exception as err:  # noqa: BLE001  rosbags raises many types for bytes that do not match
-            raise DecodeFailure(f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
-                                ) from err
+        except Exception as err:
+            raise DecodeFailureError(
+                f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+            ) from err
 
 
 def _reassemble(parts: list[tuple[npt.NDArray[np.int64], pa.StructArray]], n: int) -> pa.StructArray:

@@ -50,8 +50,10 @@ class GenericDecoder:
     def _struct(self, typename: str) -> Convert:
         if typename in self._cache:
             return self._cache[typename]
-        fields = [(name, normalize_fieldname(name), self._field(desc))
-                  for name, desc in message_fields(self.store, typename)]
+        fields = [
+            (name, normalize_fieldname(name), self._field(desc))
+            for name, desc in message_fields(self.store, typename)
+        ]
 
         def convert(msg: Any) -> dict[str, Any]:
             return {name: conv(getattr(msg, attr)) for name, attr, conv in fields}

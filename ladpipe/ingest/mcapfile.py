@@ -19,7 +19,7 @@ from typing import BinaryIO
 import numpy as np
 
 from ladpipe.errors import FormatError
-from ladpipe.ingest.chunks import UnknownCompression, decompress, decompress_partial, take_u64
+from ladpipe.ingest.chunks import UnknownCompressionError, decompress, decompress_partial, take_u64
 from ladpipe.ingest.model import Batch, Connection, SourceState
 
 __all__ = ["MAGIC", "McapSource"]
@@ -31,6 +31,7 @@ _MSG = struct.Struct("<HIQ")
 _CHUNK = struct.Struct("<QQQII")
 _SEGMENT_MAX = 4 << 20
 _ENCODINGS = {"cdr": "cdr", "ros1": "ros1"}
+_NON_ROS = ("json", "protobuf", "flatbuffer", "cbor", "msgpack")
 _FORMATS = {"ros2msg": "msg", "ros1msg": "msg", "ros2idl": "idl"}
 
 
@@ -53,7 +54,7 @@ class _Unit:
 
 def _string(buf: bytes | memoryview, pos: int) -> tuple[str, int]:
     (n,) = struct.unpack_from("<I", buf, pos)
-    return bytes(buf[pos + 4:pos + 4 + n]).decode("utf-8", "replace"), pos + 4 + n
+    return bytes(buf[pos + 4 : pos + 4 + n]).decode("utf-8", "replace"), pos + 4 + n
 
 
 class McapSource:
@@ -61,8 +62,9 @@ class McapSource:
 
     format = "mcap"
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, *, all_channels: bool = False) -> None:
         self.path = str(path)
+        self._all = all_channels
         self.state = SourceState()
         self.cleanup: Path | None = None
         self._schemas: dict[int, tuple[str, str, str]] = {}
@@ -73,6 +75,13 @@ class McapSource:
         if self._f.read(8) != MAGIC:
             self._f.close()
             raise FormatError("not an MCAP file (bad magic)", path=path, fix="pass a .mcap, .bag or .db3 log")
+        if self._size < 8 + 9:
+            self._f.close()
+            raise FormatError(
+                "MCAP file holds nothing after its magic",
+                path=path,
+                fix="the recorder stopped before writing anything; record again",
+            )
         self._units: list[_Unit] = []
         self._scan()
 
@@ -95,7 +104,7 @@ class McapSource:
         name, pos = _string(body, 2)
         enc, pos = _string(body, pos)
         (n,) = struct.unpack_from("<I", body, pos)
-        data = bytes(body[pos + 4:pos + 4 + n]).decode("utf-8", "replace")
+        data = bytes(body[pos + 4 : pos + 4 + n]).decode("utf-8", "replace")
         self._schemas[sid] = (name, enc, data)
         for cid, (schema_id, topic, menc) in list(self._pending_channels.items()):
             if schema_id == sid:
@@ -115,15 +124,30 @@ class McapSource:
 
     def _add_channel(self, cid: int, schema_id: int, topic: str, menc: str) -> None:
         name, senc, data = self._schemas.get(schema_id, ("", "", ""))
-        if menc not in _ENCODINGS:
-            self.state.warn(f"topic {topic}: message encoding {menc!r} is not ROS (cdr or ros1); skipped",
-                            incomplete=False)
+        if menc not in _ENCODINGS and not self._all:
+            if menc not in _NON_ROS:
+                raise FormatError(
+                    f"topic {topic}: message encoding {menc!r} is not supported",
+                    path=self.path,
+                    fix="ladpipe reads ROS 2 CDR and ROS 1 messages; re-record with rmw cdr",
+                )
+            self.state.warn(
+                f"topic {topic}: message encoding {menc!r} is not ROS (cdr or ros1); skipped",
+                incomplete=False,
+            )
             return
         fmt = _FORMATS.get(senc, "none")
         if fmt == "msg" and any(line.strip() == "---" for line in data.splitlines()):
             fmt = "srv"
-        self._channels[cid] = Connection(cid, topic, name or "", _ENCODINGS[menc],  # type: ignore[arg-type]
-                                         data, fmt)  # type: ignore[arg-type]
+        self._channels[cid] = Connection(
+            cid,
+            topic,
+            name or "",
+            _ENCODINGS.get(menc, "cdr"),  # type: ignore[arg-type]
+            data,
+            fmt,  # type: ignore[arg-type]
+            menc,
+        )
 
     def _read(self, pos: int, n: int) -> bytes:
         self._f.seek(pos)
@@ -154,16 +178,15 @@ class McapSource:
                     segment = _Unit(pos, end)
                     self._units.append(segment)
                 segment.end = end
-            elif op == OP_DATAEND:
-                ended = True
-                break
-            elif op == OP_FOOTER:
+            elif op in (OP_DATAEND, OP_FOOTER):
                 ended = True
                 break
             pos = end
         if not ended:
-            self.state.warn(f"log ends at byte {pos} of {size} without a DataEnd record (recorder stopped?); "
-                            "kept every complete message")
+            self.state.warn(
+                f"log ends at byte {pos} of {size} without a DataEnd record (recorder stopped?); "
+                "kept every complete message"
+            )
             return
         self._summary()
 
@@ -171,26 +194,31 @@ class McapSource:
         what = {OP_CHUNK: "chunk", OP_MESSAGE: "message"}.get(op, f"record (opcode {op:#x})")
         if op == OP_CHUNK and pos + 9 + 40 <= self._size:
             self._chunk_unit(pos, self._size, partial=True)
-        self.state.warn(f"log is cut off inside a {what} at byte {pos} of {self._size} (recorder stopped?); "
-                        "kept every complete message")
+        self.state.warn(
+            f"log is cut off inside a {what} at byte {pos} of {self._size} (recorder stopped?); "
+            "kept every complete message"
+        )
 
     def _chunk_unit(self, pos: int, end: int, *, partial: bool = False) -> None:
         head = self._read(pos + 9, 32 + 256)
         start_time, _end_time, usize, crc, clen = _CHUNK.unpack_from(head, 0)
-        compression = head[32:32 + clen].decode("ascii", "replace")
+        compression = head[32 : 32 + clen].decode("ascii", "replace")
         data_off = pos + 9 + 32 + clen + 8
         (data_len,) = struct.unpack_from("<Q", self._read(data_off - 8, 8), 0)
         if partial:
             data_len = max(0, min(data_len, self._size - data_off))
-        self._units.append(_Unit(pos, end, start_time, data_off, data_len, usize, crc, compression,
-                                 end, partial))
+        self._units.append(
+            _Unit(pos, end, start_time, data_off, data_len, usize, crc, compression, end, partial)
+        )
 
     def _summary(self) -> None:
         """Check the footer and magic; pick up schemas and channels repeated in the summary."""
         tail = self._read(self._size - 8 - 29, 37) if self._size >= 8 + 37 else b""
         if len(tail) != 37 or tail[-8:] != MAGIC or tail[0] != OP_FOOTER:
-            self.state.warn(f"log has no footer after byte {self._size} (cut off in the summary); every "
-                            "message is present")
+            self.state.warn(
+                f"log has no footer after byte {self._size} (cut off in the summary); every "
+                "message is present"
+            )
             return
         summary_start = struct.unpack_from("<Q", tail, 9)[0]
         footer_pos = self._size - 8 - 29
@@ -203,9 +231,9 @@ class McapSource:
             if pos + 9 + ln > len(buf):
                 break
             if op == OP_SCHEMA:
-                self._schema(memoryview(buf)[pos + 9:pos + 9 + ln])
+                self._schema(memoryview(buf)[pos + 9 : pos + 9 + ln])
             elif op == OP_CHANNEL:
-                self._channel(memoryview(buf)[pos + 9:pos + 9 + ln])
+                self._channel(memoryview(buf)[pos + 9 : pos + 9 + ln])
             pos += 9 + ln
 
     # -- messages --------------------------------------------------------------------------------------------
@@ -235,10 +263,13 @@ class McapSource:
             if unit.partial:
                 return decompress_partial(raw, unit.compression)
             data = decompress(raw, unit.compression, unit.usize)
-        except UnknownCompression as err:
-            raise FormatError(f"chunk at byte {unit.pos} uses unknown compression {unit.compression!r}",
-                              path=self.path, fix="recompress the log with zstd or lz4 (mcap recover)") from err
-        except Exception as err:  # noqa: BLE001  zstd/lz4 raise their own types; the chunk is skipped
+        except UnknownCompressionError as err:
+            raise FormatError(
+                f"chunk at byte {unit.pos} uses unknown compression {unit.compression!r}",
+                path=self.path,
+                fix="recompress the log with zstd or lz4 (mcap recover)",
+            ) from err
+        except Exception as err:
             self._bad_chunk(unit, f"does not decompress ({type(err).__name__})")
             return None
         if unit.crc and zlib.crc32(data) != unit.crc:
@@ -282,7 +313,8 @@ class McapSource:
             pos += 9 + ln
         buf = np.frombuffer(data, dtype=np.uint8)
         if not conns:
-            return Batch(buf, *(np.empty(0, np.int64) for _ in range(4)))
+            empty = np.empty(0, np.int64)
+            return Batch(buf, empty, empty, empty, empty)
         conn, time, off = np.concatenate(conns), np.concatenate(times), np.concatenate(offs)
         if len(off) and (int(off.min()) < 0 or int(off.max()) + 31 > len(buf)):
             return None
@@ -325,6 +357,10 @@ class McapSource:
         if len(keep) != len(conn):
             conn, time = [conn[i] for i in keep], [time[i] for i in keep]
             start, length = [start[i] for i in keep], [length[i] for i in keep]
-        return Batch(np.frombuffer(data, dtype=np.uint8), np.array(conn, dtype=np.int64),
-                     np.array(time, dtype=np.int64), np.array(start, dtype=np.int64),
-                     np.array(length, dtype=np.int64))
+        return Batch(
+            np.frombuffer(data, dtype=np.uint8),
+            np.array(conn, dtype=np.int64),
+            np.array(time, dtype=np.int64),
+            np.array(start, dtype=np.int64),
+            np.array(length, dtype=np.int64),
+        )

@@ -24,6 +24,7 @@ class Connection:
     encoding: Encoding
     msgdef: str = ""
     msgdef_format: Literal["msg", "idl", "srv", "none"] = "none"
+    raw_encoding: str = ""
 
 
 @dataclass
@@ -45,8 +46,14 @@ class Batch:
         if len(self.time) < 2 or bool(np.all(self.time[1:] >= self.time[:-1])):
             return self
         order = np.argsort(self.time, kind="stable")
-        return Batch(self.buf, self.conn[order], self.time[order], self.start[order], self.length[order],
-                     self.nbytes_read)
+        return Batch(
+            self.buf,
+            self.conn[order],
+            self.time[order],
+            self.start[order],
+            self.length[order],
+            self.nbytes_read,
+        )
 
 
 @dataclass

@@ -14,7 +14,8 @@ import numpy.typing as npt
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ladpipe.ingest.decode import DecodeFailure, TopicDecoder
+from ladpipe.ingest.chunks import gather
+from ladpipe.ingest.decode import DecodeFailureError, TopicDecoder
 
 __all__ = ["ROW_GROUP_BYTES", "ROW_GROUP_ROWS", "TopicWriter", "WriteQueue", "write_options"]
 
@@ -24,10 +25,18 @@ COMPRESSION = "snappy"
 
 
 def write_options(schema: pa.Schema) -> dict[str, object]:
-    """ParquetWriter options: snappy (fast on float arrays), dictionaries for top-level strings only."""
+    """ParquetWriter options: snappy (fast on float arrays), dictionaries for top-level strings only.
+
+    The file's key-value metadata is written once, at close (``store_schema`` off, so readers see exactly
+    the provenance keys, and the source hash computed alongside can join them).
+    """
     strings = [f.name for f in schema if pa.types.is_string(f.type)]
-    return {"compression": COMPRESSION, "use_dictionary": strings,
-            "write_statistics": ["log_time_ns", "stamp_ns"], "store_schema": True}
+    return {
+        "compression": COMPRESSION,
+        "use_dictionary": strings,
+        "write_statistics": ["log_time_ns", "stamp_ns"],
+        "store_schema": False,
+    }
 
 
 class WriteQueue:
@@ -73,8 +82,9 @@ class TopicSummary:
 class TopicWriter:
     """Accumulates one topic's raw messages and writes them as Parquet row groups in log-time order."""
 
-    def __init__(self, path: Path, decoder: TopicDecoder, metadata: dict[str, str], topic: str,
-                 queue: WriteQueue) -> None:
+    def __init__(
+        self, path: Path, decoder: TopicDecoder, metadata: dict[str, str], topic: str, queue: WriteQueue
+    ) -> None:
         self.path, self.decoder, self.metadata, self.topic = path, decoder, metadata, topic
         self.queue = queue
         self._data: list[npt.NDArray[np.uint8]] = []
@@ -90,8 +100,9 @@ class TopicWriter:
         self.unsorted = False
         self.failure: str | None = None
 
-    def add(self, data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64],
-            time: npt.NDArray[np.int64]) -> None:
+    def add(
+        self, data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64], time: npt.NDArray[np.int64]
+    ) -> None:
         """Queue messages (back to back in ``data``); flush a row group when enough have gathered."""
         self._data.append(data)
         self._len.append(length)
@@ -117,17 +128,18 @@ class TopicWriter:
         self._last = int(time[-1])
         self.first_ns = int(time.min()) if self.first_ns is None else min(self.first_ns, int(time.min()))
         self.last_ns = int(time.max()) if self.last_ns is None else max(self.last_ns, int(time.max()))
-        table = self._decode(data, length, time).replace_schema_metadata(self.metadata)
+        table = self._decode(data, length, time)
         if self._writer is None:
             self._writer = pq.ParquetWriter(self.path, table.schema, **write_options(table.schema))  # type: ignore[arg-type]
         self.queue.submit(self._writer.write_table, table, len(table) + 1)
         self._written += len(table)
 
-    def _decode(self, data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64],
-                time: npt.NDArray[np.int64]) -> pa.Table:
+    def _decode(
+        self, data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64], time: npt.NDArray[np.int64]
+    ) -> pa.Table:
         try:
             return self.decoder.decode(data, length, time)
-        except DecodeFailure as err:
+        except DecodeFailureError as err:
             if self._written:
                 raise
             self.failure = str(err)
@@ -135,28 +147,29 @@ class TopicWriter:
             return self.decoder.decode(data, length, time)
 
     def close(self, extra: dict[str, str]) -> None:
-        """Flush, add ``extra`` metadata, finish the file (empty with its schema if no message came), sort."""
+        """Flush, finish the file (empty with its schema if no message came) with its metadata, sort."""
         self.flush()
         self.metadata.update(extra)
-        schema = self.decoder.schema.with_metadata(self.metadata)
         if self._writer is None:
-            pq.write_table(schema.empty_table(), self.path, **write_options(schema))  # type: ignore[arg-type]
-            return
+            self._writer = pq.ParquetWriter(
+                self.path, self.decoder.schema, **write_options(self.decoder.schema)
+            )  # type: ignore[arg-type]
         self.queue.drain()
-        self._writer.add_key_value_metadata(extra)
+        self._writer.add_key_value_metadata(self.metadata)
         self._writer.close()
         if self.unsorted:
             table = pq.read_table(self.path)
             table = table.take(pa.array(np.argsort(table["log_time_ns"].to_numpy(), kind="stable")))
-            pq.write_table(table, self.path, row_group_size=ROW_GROUP_ROWS, **write_options(table.schema))  # type: ignore[arg-type]
+            with pq.ParquetWriter(self.path, table.schema, **write_options(table.schema)) as w:  # type: ignore[arg-type]
+                w.write_table(table, row_group_size=ROW_GROUP_ROWS)
+                w.add_key_value_metadata(self.metadata)
 
 
-def _sorted(data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64], time: npt.NDArray[np.int64]
-            ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+def _sorted(
+    data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64], time: npt.NDArray[np.int64]
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64], npt.NDArray[np.int64]]:
     """The queued messages reordered by log time (stable)."""
     order = np.argsort(time, kind="stable")
     offsets = np.zeros(len(length) + 1, dtype=np.int64)
     np.cumsum(length, out=offsets[1:])
-    from ladpipe.ingest.chunks import gather
-
     return gather(data, offsets[:-1][order], length[order]), length[order], time[order]

@@ -34,17 +34,25 @@ def folder_files(path: Path) -> list[Path]:
         if names:
             files = [path / n for n in names]
             if info.get("compression_mode", "") == "FILE":
-                files = [f if f.exists() or f.name.endswith(".zstd") else f.with_name(f.name + ".zstd")
-                         for f in files]
+                files = [
+                    f if f.exists() or f.name.endswith(".zstd") else f.with_name(f.name + ".zstd")
+                    for f in files
+                ]
             missing = [f.name for f in files if not f.exists()]
             if missing:
-                raise FormatError(f"storage files listed in metadata.yaml are missing: {missing}", path=path,
-                                  fix="copy the whole bag folder")
+                raise FormatError(
+                    f"storage files listed in metadata.yaml are missing: {missing}",
+                    path=path,
+                    fix="copy the whole bag folder",
+                )
             return files
     files = sorted(p for p in path.iterdir() if p.is_file() and p.name.endswith(_STORAGE))
     if not files:
-        raise FormatError("folder holds no ROS 2 storage file (.db3, .mcap, .db3.zstd)", path=path,
-                          fix="pass a ROS 2 bag folder or a log file")
+        raise FormatError(
+            "folder holds no ROS 2 storage file (.db3, .mcap, .db3.zstd)",
+            path=path,
+            fix="pass a ROS 2 bag folder or a log file",
+        )
     return files
 
 
@@ -52,7 +60,7 @@ class Ros2Folder:
     """A ROS 2 bag folder as one source."""
 
     def __init__(self, path: Path) -> None:
-        from ladpipe.ingest.formats import open_log
+        from ladpipe.ingest.formats import open_log  # noqa: PLC0415  circular / load on demand
 
         self.path = str(path)
         self.state = SourceState()

@@ -68,8 +68,15 @@ def sha256_files(paths: list[Path]) -> str:
 class _Session:
     """The per-topic writers of one session being ingested."""
 
-    def __init__(self, source: LogSource, tmp: Path, *, msg_dirs: list[Path], base_meta: dict[str, str],
-                 queue: WriteQueue) -> None:
+    def __init__(
+        self,
+        source: LogSource,
+        tmp: Path,
+        *,
+        msg_dirs: list[Path],
+        base_meta: dict[str, str],
+        queue: WriteQueue,
+    ) -> None:
         self.source, self.tmp, self.base_meta, self.queue = source, tmp, base_meta, queue
         self.registries = {enc: TypeRegistry(msg_dirs, ros1=enc == "ros1") for enc in ("cdr", "ros1")}
         self.writers: dict[str, TopicWriter] = {}
@@ -85,8 +92,11 @@ class _Session:
         existing = self.writers.get(conn.topic)
         if existing is not None:
             if self.types[conn.topic] != typename:
-                self.source.state.warn(f"topic {conn.topic} also carries {typename} (first seen as "
-                                       f"{self.types[conn.topic]}); those messages are skipped", incomplete=False)
+                self.source.state.warn(
+                    f"topic {conn.topic} also carries {typename} (first seen as "
+                    f"{self.types[conn.topic]}); those messages are skipped",
+                    incomplete=False,
+                )
                 self.by_conn[cid] = None
                 return None
             self.by_conn[cid] = existing
@@ -97,8 +107,11 @@ class _Session:
 
     def _new_writer(self, conn: Connection) -> TopicWriter:
         if not conn.msgtype:
-            raise FormatError(f"topic {conn.topic} has no message type", path=self.source.path,
-                              fix="record the log with schemas (ROS 2 mcap storage writes them)")
+            raise FormatError(
+                f"topic {conn.topic} has no message type",
+                path=self.source.path,
+                fix="record the log with schemas (ROS 2 mcap storage writes them)",
+            )
         registry = self.registries[conn.encoding]
         typename = registry.add(conn, path=self.source.path)
         decoder = TopicDecoder(registry.store, typename, cdr=conn.encoding == "cdr")
@@ -107,8 +120,13 @@ class _Session:
             key += "_"
         self.keys[conn.topic] = key
         self.types[conn.topic] = typename
-        meta = {**self.base_meta, "topic": conn.topic, "msgtype": typename, "encoding": conn.encoding,
-                "definition": conn.msgdef or registry.definition(typename)}
+        meta = {
+            **self.base_meta,
+            "topic": conn.topic,
+            "msgtype": normalize_type(conn.msgtype),
+            "encoding": conn.encoding,
+            "definition": conn.msgdef or registry.definition(typename),
+        }
         w = TopicWriter(self.tmp / f"{key}.parquet", decoder, meta, conn.topic, self.queue)
         self.writers[conn.topic] = w
         return w
@@ -138,18 +156,32 @@ class _Session:
                 self.writer(cid)
             except FormatError as err:
                 self.by_conn[cid] = None
-                self.source.state.warn(f"topic {conn.topic} has no messages and no usable definition "
-                                       f"({err.what}); not written", incomplete=False)
+                self.source.state.warn(
+                    f"topic {conn.topic} has no messages and no usable definition ({err.what}); not written",
+                    incomplete=False,
+                )
         for w in self.writers.values():
             w.close({"source_sha256": sha})
             if w.failure:
-                self.source.state.warn(f"topic {w.topic}: messages do not match the definition of "
-                                       f"{self.types[w.topic]} ({w.failure}); kept as raw bytes in column "
-                                       "'raw'", incomplete=False)
+                self.source.state.warn(
+                    f"topic {w.topic}: messages do not match the definition of "
+                    f"{self.types[w.topic]} ({w.failure}); kept as raw bytes in column "
+                    "'raw'",
+                    incomplete=False,
+                )
 
 
-def ingest_source(source: LogSource, dest: Path, *, session: str, keys: dict[str, Any], files: list[Path],
-                  msg_dirs: list[Path], strict: bool, progress: bool) -> IngestResult:
+def ingest_source(
+    source: LogSource,
+    dest: Path,
+    *,
+    session: str,
+    keys: dict[str, Any],
+    files: list[Path],
+    msg_dirs: list[Path],
+    strict: bool,
+    progress: bool,
+) -> IngestResult:
     """Ingest an open log into ``dest`` (the session folder), atomically."""
     state = source.state
     with ExitStack() as stack:
@@ -160,8 +192,15 @@ def ingest_source(source: LogSource, dest: Path, *, session: str, keys: dict[str
         queue = WriteQueue()
         stack.callback(queue.close)
         base_meta = {k: "" if v is None else str(v) for k, v in keys.items()}
-        base_meta.update({"session": session, "source_path": source.path, "source_format": source.format,
-                          "ladpipe_version": __version__, "schema_version": str(SCHEMA_VERSION)})
+        base_meta.update(
+            {
+                "session": session,
+                "source_path": source.path,
+                "source_format": source.format,
+                "ladpipe_version": __version__,
+                "schema_version": str(SCHEMA_VERSION),
+            }
+        )
         run = _Session(source, tmp, msg_dirs=msg_dirs, base_meta=base_meta, queue=queue)
         bar = stack.enter_context(progress_bar(f"ingest {session}", source.size, enabled=progress))
         for batch in source.batches():
@@ -171,13 +210,27 @@ def ingest_source(source: LogSource, dest: Path, *, session: str, keys: dict[str
         _check_strict(source, strict)
         sha = digest.result()
         run.finish(sha)
-        topics = {t: {"key": run.keys[t], "type": run.types[t], "count": w.count, "first_ns": w.first_ns,
-                      "last_ns": w.last_ns, "file": f"{run.keys[t]}.parquet"}
-                  for t, w in sorted(run.writers.items())}
-        doc = {"session": session, "keys": {k: v for k, v in keys.items()},
-               "source": {"path": source.path, "sha256": sha, "format": source.format},
-               "complete": state.complete, "warnings": list(state.warnings), "topics": topics,
-               "ladpipe_version": __version__, "schema_version": SCHEMA_VERSION}
+        topics = {
+            t: {
+                "key": run.keys[t],
+                "type": run.types[t],
+                "count": w.count,
+                "first_ns": w.first_ns,
+                "last_ns": w.last_ns,
+                "file": f"{run.keys[t]}.parquet",
+            }
+            for t, w in sorted(run.writers.items())
+        }
+        doc = {
+            "session": session,
+            "keys": dict(keys),
+            "source": {"path": source.path, "sha256": sha, "format": source.format},
+            "complete": state.complete,
+            "warnings": list(state.warnings),
+            "topics": topics,
+            "ladpipe_version": __version__,
+            "schema_version": SCHEMA_VERSION,
+        }
         json.dumps(doc, allow_nan=False)
         queue.drain()
         write_json(tmp / "ingest.json", doc)
@@ -190,5 +243,6 @@ def ingest_source(source: LogSource, dest: Path, *, session: str, keys: dict[str
 
 def _check_strict(source: LogSource, strict: bool) -> None:
     if strict and not source.state.complete:
-        raise FormatError(source.state.warnings[-1], path=source.path,
-                          fix="drop --strict to keep every complete message")
+        raise FormatError(
+            source.state.warnings[-1], path=source.path, fix="drop --strict to keep every complete message"
+        )

@@ -12,6 +12,7 @@ from pathlib import Path, PurePosixPath
 from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.base import TypesysError
+from rosbags.typesys.msg import normalize_msgtype
 from rosbags.typesys.store import Typestore
 
 from ladpipe.errors import FormatError, UsageError
@@ -31,15 +32,31 @@ def normalize_type(name: str) -> str:
     return str(path.parent / "msg" / path.name)
 
 
-def _srv_to_msg(text: str) -> str:
-    """Service-event schemas hold ``.srv`` text (request ``---`` response): keep the first part as a msg.
+SERVICE_EVENT_INFO = (
+    "uint8 event_type\nbuiltin_interfaces/Time stamp\nuint8[16] client_gid\nint64 sequence_number\n"
+)
 
-    rosbag2 stores the *event* definition's sections separated by ``=====`` blocks; a bare ``---`` line can
-    only appear in the top section, which rosbag2 writes as the service text. The event type's own fields
-    come from the later ``MSG:`` sections when present, so the top section is replaced by a reference-free
-    placeholder only when nothing else defines the type.
+
+def _srv_types(name: str, text: str) -> tuple[str, Typesdict]:
+    """A service-event type (``pkg/srv/X_Event``) from ``.srv`` text: request ``---`` response.
+
+    rosbag2 stores only the service's text as the schema; the event wraps it as ``info`` (ServiceEventInfo)
+    plus ``request[<=1]`` and ``response[<=1]``. Returns the rosbags name of the event type and its types.
     """
-    return "\n".join(line for line in text.splitlines() if line.strip() != "---")
+    base = name.removesuffix("_Event")
+    body = _SEP.split(text)[0]
+    lines = [ln for ln in body.splitlines() if not ln.startswith("MSG: ")]
+    cut = next((i for i, ln in enumerate(lines) if ln.strip() == "---"), len(lines))
+    request, response = "\n".join(lines[:cut]) + "\n", "\n".join(lines[cut + 1 :]) + "\n"
+    typs: Typesdict = {}
+    typs.update(get_types_from_msg(SERVICE_EVENT_INFO, "service_msgs/msg/ServiceEventInfo"))  # type: ignore[arg-type]
+    typs.update(get_types_from_msg(request, f"{base}_Request"))  # type: ignore[arg-type]
+    typs.update(get_types_from_msg(response, f"{base}_Response"))  # type: ignore[arg-type]
+    event = (
+        f"service_msgs/ServiceEventInfo info\n{base}_Request[<=1] request\n{base}_Response[<=1] response\n"
+    )
+    typs.update(get_types_from_msg(event, name))  # type: ignore[arg-type]
+    return normalize_msgtype(name), typs
 
 
 def _parse_msgdef(conn: Connection) -> Typesdict:
@@ -49,16 +66,14 @@ def _parse_msgdef(conn: Connection) -> Typesdict:
     if conn.msgdef_format == "idl":
         if text.startswith("=" * 80 + "\nIDL: ") or text.startswith("IDL: "):
             typs: Typesdict = {}
-            for part in _SEP.split(text):
-                part = part.strip()
+            for section in _SEP.split(text):
+                part = section.strip()
                 if part.startswith("IDL: "):
                     part = part.split("\n", 1)[1] if "\n" in part else ""
                 if part:
                     typs.update(get_types_from_idl(part))  # type: ignore[arg-type]
             return typs
         return get_types_from_idl(text)  # type: ignore[return-value]
-    if conn.msgdef_format == "srv" or "\n---" in text or text.startswith("---"):
-        text = _srv_to_msg(text)
     return get_types_from_msg(text, name)  # type: ignore[return-value]
 
 
@@ -67,15 +82,22 @@ def _load_msg_dirs(dirs: list[Path]) -> Typesdict:
     typs: Typesdict = {}
     for root in dirs:
         if not root.is_dir():
-            raise UsageError("--msg-dir is not a folder", path=root, fix="pass a folder holding pkg/msg/*.msg")
+            raise UsageError(
+                "--msg-dir is not a folder", path=root, fix="pass a folder holding pkg/msg/*.msg"
+            )
         for file in sorted(root.rglob("*.msg")):
             pkg = file.parent.parent.name if file.parent.name == "msg" else file.parent.name
             try:
-                typs.update(get_types_from_msg(file.read_text(encoding="utf-8"),  # type: ignore[arg-type]
-                                               f"{pkg}/msg/{file.stem}"))
+                typs.update(
+                    get_types_from_msg(
+                        file.read_text(encoding="utf-8"),  # type: ignore[arg-type]
+                        f"{pkg}/msg/{file.stem}",
+                    )
+                )
             except (OSError, UnicodeDecodeError, TypesysError) as err:
-                raise UsageError(f"cannot parse message definition: {err}", path=file,
-                                 fix="check the .msg syntax") from err
+                raise UsageError(
+                    f"cannot parse message definition: {err}", path=file, fix="check the .msg syntax"
+                ) from err
     return typs
 
 
@@ -113,16 +135,24 @@ class TypeRegistry:
     def add(self, conn: Connection, *, path: str) -> str:
         """Make ``conn``'s type and everything it refers to known; return the normalised type name."""
         name = normalize_type(conn.msgtype)
+        if "/srv/" in name or "/action/" in name:
+            name = normalize_msgtype(name)  # rosbags' spelling: pkg/srv/msg/X_Event
         if name in self.store.fielddefs:
             return name
         new: Typesdict = {}
         if conn.msgdef.strip() and conn.msgdef_format != "none":
             try:
-                new = _parse_msgdef(conn)
+                if conn.msgdef_format == "srv":
+                    name, new = _srv_types(normalize_type(conn.msgtype), conn.msgdef)
+                else:
+                    new = _parse_msgdef(conn)
             except (TypesysError, ValueError, IndexError, KeyError) as err:
-                raise FormatError(f"topic {conn.topic}: cannot parse the definition of {conn.msgtype}: "
-                                  f"{str(err).splitlines()[0][:120]}", path=path,
-                                  fix="pass the type's .msg files with --msg-dir") from err
+                raise FormatError(
+                    f"topic {conn.topic}: cannot parse the definition of {conn.msgtype}: "
+                    f"{str(err).splitlines()[0][:120]}",
+                    path=path,
+                    fix="pass the type's .msg files with --msg-dir",
+                ) from err
         for key, value in new.items():
             self._typs.setdefault(key, value)
         self._close(name, path=path, topic=conn.topic)
@@ -137,18 +167,24 @@ class TypeRegistry:
                 continue
             fdef = self._typs.get(typ) or self._user.get(typ)
             if fdef is None:
-                fdef = self._default.fielddefs.get(typ)
+                fdef = self._default.fielddefs.get(typ)  # type: ignore[assignment]
             if fdef is None:
-                raise FormatError(f"topic {topic}: no definition for message type {typ}", path=path,
-                                  fix="pass the folder with its .msg files as --msg-dir (pkg/msg/Name.msg)")
+                raise FormatError(
+                    f"topic {topic}: no definition for message type {typ}",
+                    path=path,
+                    fix="pass the folder with its .msg files as --msg-dir (pkg/msg/Name.msg)",
+                )
             need[typ] = fdef
             todo.extend(_refs(fdef[1]))
         if need:
             try:
                 self.store.register(need)  # type: ignore[arg-type]
             except TypesysError as err:
-                raise FormatError(f"topic {topic}: conflicting definitions of {name}: {err}", path=path,
-                                  fix="record the log with one version of each message type") from err
+                raise FormatError(
+                    f"topic {topic}: conflicting definitions of {name}: {err}",
+                    path=path,
+                    fix="record the log with one version of each message type",
+                ) from err
             self._registered.update(need)
 
     def definition(self, name: str) -> str:

@@ -12,7 +12,7 @@ fresh 72 MB temporaries (page faults) and cost another 0.5 to 1 s. In-place LAPA
 buffers copies nothing.
 
 One evaluation = one Cholesky + one inverse from it (about n^3 flops) + O(n^2 d) for the kernel. The gradient
-with respect to the covariance, ``G = d loss / d Ky = (k Ky^-1 - alpha alpha^T) / (2 sw)``, is formed in closed
+with respect to the covariance, ``G = d loss / d Ky = (k Ky^-1 - alpha alpha^T) / (2 n)``, is formed in closed
 form; with ``M = G * dK/dD`` (elementwise, D the squared scaled distances) every hyper-parameter gradient is a
 trace against G or M. For ARD, D comes from Z = X / l and ``d loss / d Z = 4 (diag(M 1) Z - M Z)``: O(n^2 d) flops,
 O(n d) memory, never an n x n x d tensor.
@@ -34,7 +34,7 @@ __all__ = ["Factor", "StageReport", "fit_hyperparameters"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _JITTER_TRIES = 8  # jitter, 10 x jitter, ... before a point is declared infeasible
-_BLOCK = 512  # rows per block when mirroring a triangle
+_BLOCK = 128  # rows per block when mirroring a triangle (small: the diagonal blocks go through triu temporaries)
 
 
 class _OutOfTime(Exception):
@@ -66,7 +66,7 @@ class StageReport:
 
 
 class _Objective:
-    """Negative log marginal likelihood per unit weight, with its gradient, on one training subset."""
+    """Negative log marginal likelihood per sample, with its gradient, on one training subset."""
 
     def __init__(self, X: npt.NDArray[np.float64], Y: npt.NDArray[np.float64], w: npt.NDArray[np.float64], *,
                  kernel: str, ard: bool, noise_floor: float, jitter: float, deadline: float | None) -> None:
@@ -79,10 +79,6 @@ class _Objective:
         self.jitter = jitter
         self.deadline = deadline
         self.n, self.k = Y.shape
-        self.sw = float(w.sum())
-        # Repeating a sample w times adds this many observations of log(2 pi noise), see gp.py.
-        self.extra_obs = float(w.sum()) - self.n
-        self.log_w_sum = float(np.log(w).sum())
         n = self.n
         self.D = np.empty((n, n))  # D; for matern32 then 1 + sqrt(3 D)
         self.K = np.empty((n, n))  # K, then M
@@ -154,19 +150,17 @@ class _Objective:
         alpha, _ = lapack.dpotrs(c, self.Y, lower=1)
         lml = (-0.5 * float((self.Y * alpha).sum()) - self.k * float(np.log(np.diagonal(c)).sum())
                - 0.5 * self.n * self.k * _LOG_2PI)
-        extra = -0.5 * self.k * (self.extra_obs * (_LOG_2PI + math.log(noise)) + self.log_w_sum)
-        loss = -(lml + extra) / self.sw
+        loss = -lml / self.n
         if loss < self.best_loss and self.keep_factor:
-            self.best_factor = Factor(np.ascontiguousarray(np.tril(c)), np.ascontiguousarray(alpha), added,
-                                      lml + extra)
+            self.best_factor = Factor(np.ascontiguousarray(np.tril(c)), np.ascontiguousarray(alpha), added, lml)
         lapack.dpotri(c, lower=1, overwrite_c=1)  # Ky^-1: lower of the Fortran view = upper of C
         G = self.C
         _mirror_upper(G)
-        G *= 0.5 * self.k / self.sw
-        for j in range(self.k):  # G -= alpha alpha^T / (2 sw), in place (G symmetric: its transpose is G)
-            blas.dger(-0.5 / self.sw, alpha[:, j], alpha[:, j], a=G.T, overwrite_a=1)
+        G *= 0.5 * self.k / self.n
+        for j in range(self.k):  # G -= alpha alpha^T / (2 n), in place (G symmetric: its transpose is G)
+            blas.dger(-0.5 / self.n, alpha[:, j], alpha[:, j], a=G.T, overwrite_a=1)
         g_s2 = float(np.vdot(G, self.K)) / s2
-        g_noise = float((np.diagonal(G) / self.w).sum()) + 0.5 * self.k * self.extra_obs / (noise * self.sw)
+        g_noise = float((np.diagonal(G) / self.w).sum())
         M = self.K
         M *= G  # M = G * dK/dD
         if self.kernel == "rbf":
@@ -219,8 +213,8 @@ def _run(objective: _Objective, theta0: npt.NDArray[np.float64], max_iter: int, 
          tolerance_change: float, memory: dict[str, object] | None) -> tuple[int, bool, dict[str, object]]:
     """One L-BFGS (strong Wolfe) run from theta0; returns (iterations, out_of_time, curvature memory).
 
-    ``memory`` (from a run on a smaller subset) seeds the inverse-Hessian approximation: the loss is per unit
-    weight, so its curvature barely changes with the subset size, and the first step is then a quasi-Newton step
+    ``memory`` (from a run on a smaller subset) seeds the inverse-Hessian approximation: the loss is per
+    sample, so its curvature barely changes with the subset size, and the first step is then a quasi-Newton step
     instead of a short steepest-descent probe. At n = 3,000 (RBF, 19 features) this cut the full-size evaluations
     from 14 to {carried}. It uses ``torch.optim.LBFGS``'s state keys (stable since torch 1.x); zero ``d`` makes the
     first memory update a no-op, so the seeded pairs are used unchanged.

@@ -34,7 +34,8 @@ __all__ = ["KERNELS", "GaussianProcess", "kernel_matrix", "log_marginal_likeliho
 KERNELS = ("rbf", "matern32")
 _LOG_2PI = math.log(2.0 * math.pi)
 _NOISE_FLOOR = 1e-6  # smallest noise variance, relative to the target variance: keeps Ky well conditioned
-_PILOT_GROWTH = 4  # each refinement stage has this many times the samples of the previous one
+_PILOT_GROWTH = 3  # each refinement stage has this many times the samples of the previous one
+_LAST_STAGE = 0.6  # a stage must have at most this share of the samples, else the next one is the full set
 
 
 def kernel_matrix(A: npt.ArrayLike, B: npt.ArrayLike, lengthscale: npt.ArrayLike, signal_var: float,
@@ -62,9 +63,8 @@ def log_marginal_likelihood(X: npt.ArrayLike, y: npt.ArrayLike, lengthscale: npt
                             jitter: float = 0.0) -> float:
     """log p(y | X) of a zero-mean GP, the direct formula (numpy + scipy), summed over the columns of y.
 
-    Weights are frequency weights: sample i has noise ``noise_var / w_i`` and the likelihood equals that of the
-    data with sample i repeated w_i times (for integer w), which adds
-    ``-sum_i [(w_i - 1) log(2 pi noise_var) + log w_i] / 2`` per output. ``jitter`` is added to the diagonal.
+    Sample i has noise variance ``noise_var / w_i``; ``jitter`` is added to the diagonal:
+    ``-y^T Ky^-1 y / 2 - log|Ky| / 2 - n log(2 pi) / 2`` with ``Ky = K + diag(noise_var / w) + jitter I``.
     """
     Xa = np.asarray(X, dtype=np.float64)
     Y = np.asarray(y, dtype=np.float64).reshape(Xa.shape[0], -1)
@@ -74,21 +74,20 @@ def log_marginal_likelihood(X: npt.ArrayLike, y: npt.ArrayLike, lengthscale: npt
     Ky[np.diag_indices(n)] += noise_var / w + jitter
     L = linalg.cholesky(Ky, lower=True)
     alpha = linalg.cho_solve((L, True), Y)
-    lml = -0.5 * float((Y * alpha).sum()) - k * float(np.log(np.diag(L)).sum()) - 0.5 * n * k * _LOG_2PI
-    extra = -0.5 * k * (float((w - 1.0).sum()) * (_LOG_2PI + math.log(noise_var)) + float(np.log(w).sum()))
-    return lml + extra
+    return -0.5 * float((Y * alpha).sum()) - k * float(np.log(np.diag(L)).sum()) - 0.5 * n * k * _LOG_2PI
 
 
 class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     """Exact GP regressor; hyper-parameters maximise the (sample-weighted) log marginal likelihood.
 
     Kernel ``"rbf"`` (squared exponential) or ``"matern32"``, isotropic or ``ard`` (one lengthscale per feature),
-    plus a signal variance and a Gaussian noise variance. Sample weights act as frequency weights: sample i gets
-    noise ``noise_var_ / w_i`` (a weight of 2 counts like the sample seen twice; weight 0 drops it).
+    plus a signal variance and a Gaussian noise variance. Sample weights are noise precisions: sample i gets noise
+    ``noise_var_ / w_i`` (weight 0 drops it). They are not frequency weights: repeating a sample makes K singular
+    and the likelihood unbounded as the noise goes to zero, so weights > 1 cannot mean "seen w times" here.
 
     Fitting: torch float64 on the CPU, L-BFGS with strong Wolfe line search over log parameters, jitter escalated
     on Cholesky failure. ``n_restarts`` extra random starts (seeded by ``random_state``) run on a pilot subset of
-    ``pilot_size`` samples; the best is refined on nested subsets growing fourfold and finally on all samples.
+    ``pilot_size`` samples; the best is refined on nested subsets growing threefold and finally on all samples.
     With ``time_budget_s`` a run stops when the budget is spent and the best point seen so far is kept (the fit
     is then only deterministic if the budget is not reached).
 
@@ -243,12 +242,12 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         return starts
 
     def _stages(self, n: int, rng: np.random.RandomState) -> list[npt.NDArray[np.intp]]:
-        """Nested training subsets: pilot, x4, x16, ... while under n/2, then all samples in order."""
+        """Nested training subsets: pilot, x3, x9, ... while at most 0.6 n, then all samples in order."""
         sizes: list[int] = []
         m = self.pilot_size
-        while 0 < m <= n // 2:
+        while 0 < m <= _LAST_STAGE * n:
             sizes.append(m)
-            m *= _PILOT_GROWTH
+            m = int(m * _PILOT_GROWTH)
         perm = rng.permutation(n) if sizes else np.arange(n)
         return [np.sort(perm[:m]) for m in sizes] + [np.arange(n)]
 

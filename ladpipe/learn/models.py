@@ -101,7 +101,8 @@ def _forest(p: Mapping[str, Any], seed: int) -> BaseEstimator:
 def _boost(p: Mapping[str, Any], seed: int) -> BaseEstimator:
     return HistGradientBoostingRegressor(
         loss="squared_error", max_iter=p.get("max_iter", 100), learning_rate=p.get("learning_rate", 0.1),
-        min_samples_leaf=p.get("min_samples_leaf", 20), max_depth=3, early_stopping=False, random_state=seed)
+        min_samples_leaf=p.get("min_samples_leaf", 20), max_depth=3, max_bins=64, early_stopping=False,
+        random_state=seed)
 
 
 _EPS = Float(1e-3, 0.3, log=True)
@@ -127,9 +128,9 @@ MODELS: dict[str, ModelSpec] = {
         ModelSpec("RandomForest", _forest, {"n_estimators": Int(20, 150, log=True),
                                             "min_samples_leaf": Int(1, 50, log=True),
                                             "max_features": Choice((1.0, 0.5, "sqrt"))}, multi_output=True),
-        ModelSpec("GradBoost", _boost, {"max_iter": Int(20, 300, log=True), "learning_rate": Float(0.01, 0.3, log=True),
+        ModelSpec("GradBoost", _boost, {"max_iter": Int(20, 200, log=True), "learning_rate": Float(0.01, 0.3, log=True),
                                         "min_samples_leaf": Int(5, 100, log=True)},
-                  note="scikit-learn HistGradientBoostingRegressor, max_depth 3, squared error"),
+                  note="scikit-learn HistGradientBoostingRegressor, max_depth 3, 64 bins, squared error"),
     )
 }
 

@@ -1,6 +1,7 @@
 """The artifact format on disk: names, versions and the canonical hashing both ends agree on.
 
-An artifact is a folder with ``manifest.json`` (what it is, and every data file's sha256 and size), the data files
+An artifact is a folder with ``manifest.json`` (what it is, and every data file's sha256 and size), the data
+files
 it lists (``.npz`` arrays only, loaded with ``allow_pickle=False``) and, optionally, ``manifest.json.sig`` (an
 ed25519 signature over the manifest's bytes). Nothing else may be in the folder.
 """
@@ -39,11 +40,14 @@ CONTENT_KEYS = ("format", "format_version", "features", "target", "limits", "pip
 
 def canonical_json(obj: Any) -> bytes:
     """Sorted keys, no whitespace, UTF-8: the bytes that hashes and signatures are taken over."""
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode()
+    return json.dumps(
+        obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False
+    ).encode()
 
 
 def content_hash(manifest: dict[str, Any]) -> str:
-    """``sha256:<hex>`` over the behaviour-defining part of a manifest (not its name, version, dates or metrics)."""
+    """``sha256:<hex>`` over the behaviour-defining part of a manifest (not its name, version, dates or
+    metrics)."""
     body = {key: manifest.get(key) for key in CONTENT_KEYS}
     return "sha256:" + hashlib.sha256(canonical_json(body)).hexdigest()
 

@@ -1,5 +1,6 @@
 """Read a recorded session message by message in log-time order, for replay. Readers are imported lazily:
-``mcap`` + ``mcap-ros2-support`` for ``.mcap`` (the default), ``rosbags`` for ``.bag``, ``.db3`` and bag folders."""
+``mcap`` + ``mcap-ros2-support`` for ``.mcap`` (the default), ``rosbags`` for ``.bag``, ``.db3`` and bag
+folders."""
 
 from __future__ import annotations
 
@@ -14,24 +15,31 @@ __all__ = ["iter_messages"]
 
 def _iter_mcap(path: Path, topics: list[str]) -> Iterator[tuple[str, int, Any]]:
     try:
-        from mcap.exceptions import McapError
-        from mcap.reader import make_reader
-        from mcap_ros2.decoder import DecoderFactory
+        from mcap.exceptions import McapError  # noqa: PLC0415
+        from mcap.reader import make_reader  # noqa: PLC0415
+        from mcap_ros2.decoder import DecoderFactory  # noqa: PLC0415
     except ImportError as err:  # pragma: no cover - depends on the install
-        raise FormatError("reading .mcap needs mcap and mcap-ros2-support", path=path,
-                          fix="pip install 'ladpipe[replay]' (mcap, mcap-ros2-support)") from err
+        raise FormatError(
+            "reading .mcap needs mcap and mcap-ros2-support",
+            path=path,
+            fix="pip install 'ladpipe[replay]' (mcap, mcap-ros2-support)",
+        ) from err
     try:
         with path.open("rb") as fh:
             reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-            for _, channel, message, decoded in reader.iter_decoded_messages(topics=topics, log_time_order=True):
+            for _, channel, message, decoded in reader.iter_decoded_messages(
+                topics=topics, log_time_order=True
+            ):
                 yield channel.topic, int(message.log_time), decoded
     except (McapError, ValueError, EOFError) as err:
-        raise FormatError(f"cannot read the log: {err}", path=path, fix="check the file is a complete .mcap") from err
+        raise FormatError(
+            f"cannot read the log: {err}", path=path, fix="check the file is a complete .mcap"
+        ) from err
 
 
 def _iter_rosbags(path: Path, topics: list[str]) -> Iterator[tuple[str, int, Any]]:
     try:
-        from rosbags.highlevel import AnyReader
+        from rosbags.highlevel import AnyReader  # noqa: PLC0415
     except ImportError as err:  # pragma: no cover - depends on the install
         raise FormatError("reading ROS bags needs rosbags", path=path, fix="pip install rosbags") from err
     bag = path.parent if path.suffix == ".db3" else path

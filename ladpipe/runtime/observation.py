@@ -1,4 +1,5 @@
-"""What the chair hands the policy at a tick, and what it gets back. Times are nanoseconds on the chair's clock."""
+"""What the chair hands the policy at a tick, and what it gets back. Times are nanoseconds on the chair's
+clock."""
 
 from __future__ import annotations
 
@@ -15,7 +16,8 @@ __all__ = ["Command", "Gaze", "Observation", "Prediction", "Scan"]
 
 @dataclass(frozen=True)
 class Scan:
-    """One LaserScan's ranges (m, NaN/Inf as the driver reports them), when it arrived, and optionally its layout
+    """One LaserScan's ranges (m, NaN/Inf as the driver reports them), when it arrived, and optionally its
+    layout
     and mount (the manifest's geometry for this scanner is used when ``geometry`` is ``None``)."""
 
     ranges: npt.ArrayLike
@@ -45,7 +47,8 @@ class Command:
 @dataclass(frozen=True)
 class Observation:
     """Everything at one tick. ``scans`` follow the manifest's scanner order; ``extra`` holds any other scalar
-    feature the protocol names. ``t_ns`` is now; with it, inputs older than the manifest's limits are stale."""
+    feature the protocol names. ``t_ns`` is now; with it, inputs older than the manifest's limits are
+    stale."""
 
     scans: Sequence[Scan | None]
     gaze: Gaze | None
@@ -57,7 +60,8 @@ class Observation:
 @dataclass(frozen=True)
 class Prediction:
     """The command to send. ``fallback`` says why the driver's command was passed through (``None`` when the
-    policy's own prediction is used); ``std`` is the GP's predictive standard deviation per target, where known."""
+    policy's own prediction is used); ``std`` is the GP's predictive standard deviation per target, where
+    known."""
 
     linear: float
     angular: float

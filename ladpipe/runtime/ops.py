@@ -1,10 +1,12 @@
-"""The policy's computation as a few numpy operations, rebuilt from the manifest's ``pipeline`` and its arrays.
+"""The policy's computation as a few numpy operations, rebuilt from the manifest's ``pipeline`` and its
+arrays.
 
 Transform steps map features ``(n, d)`` to ``(n, d')``: ``take`` (keep columns: FullScan, SubSamp, NoScan),
 ``scan_encoder`` (PCA and autoencoders over the leading scan columns, the scalars passed through) and
 ``standardize``. Heads map features to outputs ``(n, k)``: ``linear``, ``kernel`` (SVR), ``gp`` (mean and,
 where exported, the predictive standard deviation) and ``trees`` (random forests and gradient boosting as flat
-node arrays). Each op checks its arrays' shapes when it is built, so a bad artifact fails at load, not mid-drive.
+node arrays). Each op checks its arrays' shapes when it is built, so a bad artifact fails at load, not
+mid-drive.
 """
 
 from __future__ import annotations
@@ -44,6 +46,9 @@ class Step:
     n_in: int
     n_out: int
 
+    def __init__(self, spec: Mapping[str, Any], arrays: Arrays) -> None:
+        raise NotImplementedError
+
     def __call__(self, X: F64) -> F64:
         raise NotImplementedError
 
@@ -54,6 +59,9 @@ class Head:
     n_in: int
     n_out: int
     has_std: bool = False
+
+    def __init__(self, spec: Mapping[str, Any], arrays: Arrays) -> None:
+        raise NotImplementedError
 
     def __call__(self, X: F64, with_std: bool) -> tuple[F64, F64 | None]:
         raise NotImplementedError
@@ -159,9 +167,12 @@ def _kernel_fn(name: str, gamma: float, coef0: float, degree: float) -> Callable
     if name == "linear":
         return lambda X, S: X @ S.T
     if name == "rbf":
+
         def rbf(X: F64, S: F64) -> F64:
             d2 = (X**2).sum(1)[:, None] - 2.0 * (X @ S.T) + (S**2).sum(1)[None, :]
-            return np.exp(-gamma * np.maximum(d2, 0.0))
+            out: F64 = np.exp(-gamma * np.maximum(d2, 0.0))
+            return out
+
         return rbf
     if name == "poly":
         return lambda X, S: (gamma * (X @ S.T) + coef0) ** degree
@@ -181,8 +192,12 @@ class KernelExpansion(Head):
         self.n_out = self.dual.shape[1]
         if self.dual.shape[0] != self.support.shape[0] or self.intercept.shape != (self.n_out,):
             raise _bad("kernel: dual/intercept do not match the support vectors")
-        self.k = _kernel_fn(str(spec["kernel"]), float(spec.get("gamma", 1.0)), float(spec.get("coef0", 0.0)),
-                            float(spec.get("degree", 3)))
+        self.k = _kernel_fn(
+            str(spec["kernel"]),
+            float(spec.get("gamma", 1.0)),
+            float(spec.get("coef0", 0.0)),
+            float(spec.get("degree", 3)),
+        )
 
     def __call__(self, X: F64, with_std: bool) -> tuple[F64, F64 | None]:
         return self.k(X, self.support) @ self.dual + self.intercept, None
@@ -194,11 +209,13 @@ def _stationary(name: str) -> Callable[[F64], F64]:
 
     def matern32(d: F64) -> F64:
         s = d * np.sqrt(3.0)
-        return (1.0 + s) * np.exp(-s)
+        out: F64 = (1.0 + s) * np.exp(-s)
+        return out
 
     def matern52(d: F64) -> F64:
         s = d * np.sqrt(5.0)
-        return (1.0 + s + s**2 / 3.0) * np.exp(-s)
+        out: F64 = (1.0 + s + s**2 / 3.0) * np.exp(-s)
+        return out
 
     def rbf(d: F64) -> F64:
         return np.exp(-0.5 * d**2)
@@ -257,7 +274,9 @@ class GaussianProcess(Head):
             return np.vstack([p[0] for p in parts]), std
         Xs = X / self.lengthscale
         if self.expanded:  # |a|^2 + |b|^2 - 2ab, as ladpipe.learn.gp.kernel_matrix computes it
-            d2 = np.maximum((Xs * Xs).sum(1)[:, None] + self.sq_norms[None, :] - 2.0 * (Xs @ self.X_scaled.T), 0.0)
+            d2 = np.maximum(
+                (Xs * Xs).sum(1)[:, None] + self.sq_norms[None, :] - 2.0 * (Xs @ self.X_scaled.T), 0.0
+            )
         else:  # the direct difference, as scipy's cdist computes it
             d2 = ((Xs[:, None, :] - self.X_scaled[None, :, :]) ** 2).sum(-1)
         K = self.kernel_sq(d2)
@@ -265,15 +284,20 @@ class GaussianProcess(Head):
         if not (with_std and self.has_std):
             return mean, None
         quad = np.zeros(X.shape[0])
-        for B in self.blocks:
-            v = K[:, : B.shape[1]] @ B.T
-            quad += (v * v).sum(1)
+        for B in self.blocks:  # v = L^-1 k*, one row block at a time (gemv for one tick)
+            if K.shape[0] == 1:
+                v1 = B @ K[0, : B.shape[1]]
+                quad[0] += float(v1 @ v1)
+            else:
+                v = K[:, : B.shape[1]] @ B.T
+                quad += (v * v).sum(1)
         var = np.maximum(self.prior_var - quad, 0.0)
         return mean, np.sqrt(var)[:, None] * self.y_scale
 
 
 class Trees(Head):
-    """Tree ensembles as flat node arrays; leaves point to themselves so a fixed number of steps reaches them."""
+    """Tree ensembles as flat node arrays; leaves point to themselves so a fixed number of steps reaches
+    them."""
 
     def __init__(self, spec: Mapping[str, Any], arrays: Arrays) -> None:
         self.feature = _get(arrays, "feature", 1, "iu").astype(np.intp)
@@ -319,8 +343,12 @@ class Trees(Head):
 
 
 STEPS: dict[str, type[Step]] = {"take": Take, "scan_encoder": ScanEncoder, "standardize": Standardize}
-HEADS: dict[str, type[Head]] = {"linear": Linear, "kernel": KernelExpansion, "gp": GaussianProcess,
-                                "trees": Trees}
+HEADS: dict[str, type[Head]] = {
+    "linear": Linear,
+    "kernel": KernelExpansion,
+    "gp": GaussianProcess,
+    "trees": Trees,
+}
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,8 @@
 
 Safety rules: the artifact is verified before any array is parsed; every input is checked (present, finite,
 fresh, the right shape, gaze trusted) and any failure passes the driver's command through with the reason; the
-policy's outputs are clamped to the manifest's limits. Without a usable driver command the chair is told to stop.
+policy's outputs are clamped to the manifest's limits. Without a usable driver command the chair is told to
+stop.
 """
 
 from __future__ import annotations
@@ -35,19 +36,24 @@ def load_arrays(path: Path) -> dict[str, npt.NDArray[Any]]:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {key: npz[key] for key in npz.files}
     except (OSError, ValueError, zipfile.BadZipFile) as err:
-        raise VerificationError(f"cannot load arrays: {err}", path=path,
-                                fix="re-export the artifact with `ladpipe train`") from err
+        raise VerificationError(
+            f"cannot load arrays: {err}", path=path, fix="re-export the artifact with `ladpipe train`"
+        ) from err
     for key, a in arrays.items():
         if a.dtype.kind not in _NUMERIC_KINDS:
-            raise VerificationError(f"array {key!r} has dtype {a.dtype}, only numbers are allowed", path=path,
-                                    fix="re-export the artifact with `ladpipe train`")
+            raise VerificationError(
+                f"array {key!r} has dtype {a.dtype}, only numbers are allowed",
+                path=path,
+                fix="re-export the artifact with `ladpipe train`",
+            )
     return arrays
 
 
 def geometry_from_dict(doc: Mapping[str, Any]) -> ScannerGeometry:
     """A :class:`ScannerGeometry` from a manifest's scanner entry."""
-    return ScannerGeometry(**{name: (int(doc[name]) if name == "n_beams" else float(doc[name]))
-                              for name in ScannerGeometry.__dataclass_fields__})
+    f = {name: float(doc[name]) for name in ("angle_min", "angle_increment", "range_min", "range_max",
+                                             "mount_x", "mount_y", "mount_yaw")}
+    return ScannerGeometry(n_beams=int(doc["n_beams"]), **f)
 
 
 class AssistPolicy:
@@ -61,8 +67,11 @@ class AssistPolicy:
         self.spec = FeatureSpec.from_dict(feats["spec"])
         self.scanners = [geometry_from_dict(s) for s in feats.get("scanners", [])]
         if self.spec.scan and not self.scanners:
-            raise VerificationError("the feature spec needs a scan but the manifest lists no scanners", path=path,
-                                    fix="re-export the artifact with `ladpipe train`")
+            raise VerificationError(
+                "the feature spec needs a scan but the manifest lists no scanners",
+                path=path,
+                fix="re-export the artifact with `ladpipe train`",
+            )
         ages = feats.get("max_age_ms", {})
         self.max_age_ns = {k: int(float(v) * 1e6) for k, v in ages.items()}
         self.gaze_min_confidence = float(feats.get("gaze_min_confidence", 0.0))
@@ -74,7 +83,9 @@ class AssistPolicy:
         self.with_std = True
 
     @classmethod
-    def load(cls, path: str | Path, *, public_key: str | Path | None = None, with_std: bool = True) -> AssistPolicy:
+    def load(
+        cls, path: str | Path, *, public_key: str | Path | None = None, with_std: bool = True
+    ) -> AssistPolicy:
         """Verify ``path`` (hashes, format, paths, signature when ``public_key`` is given), then load it."""
         root = Path(path)
         manifest = verify_artifact(root, public_key=public_key)
@@ -82,8 +93,11 @@ class AssistPolicy:
         try:
             program = build_program(manifest["pipeline"], arrays)
         except (KeyError, TypeError, ValueError) as err:
-            raise VerificationError(f"the manifest's pipeline is malformed: {err!r}", path=root,
-                                    fix="re-export the artifact with `ladpipe train`") from err
+            raise VerificationError(
+                f"the manifest's pipeline is malformed: {err!r}",
+                path=root,
+                fix="re-export the artifact with `ladpipe train`",
+            ) from err
         policy = cls(manifest, program, root)
         policy.with_std = with_std
         return policy
@@ -96,7 +110,9 @@ class AssistPolicy:
     def version(self) -> str:
         return str(self.manifest["version"])
 
-    def predict_features(self, X: npt.ArrayLike) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]:
+    def predict_features(
+        self, X: npt.ArrayLike
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]:
         """Raw outputs ``(n, k)`` (unclamped) and std for feature rows ``(n, d)`` in the manifest's order."""
         return self.program.run(np.atleast_2d(np.asarray(X, dtype=np.float64)), with_std=self.with_std)
 
@@ -135,21 +151,35 @@ class AssistPolicy:
             return self._passthrough(user, "the model's output is not finite")
         clipped = np.clip(out, self.lo, self.hi)
         targets = {t: float(v) for t, v in zip(self.targets, clipped, strict=True)}
-        stds = None if std is None else {t: float(s) for t, s in zip(self.targets, std[0], strict=True)
-                                         if math.isfinite(float(s))}
+        stds = (
+            None
+            if std is None
+            else {t: float(s) for t, s in zip(self.targets, std[0], strict=True) if math.isfinite(float(s))}
+        )
         command = {"linear": user.linear, "angular": user.angular}
         for target, value in targets.items():
             if target in _COMPONENT:
                 command[_COMPONENT[target]] = value
-        return Prediction(command["linear"], command["angular"], targets, stds or None, None,
-                          clamped=bool(np.any(clipped != out)))
+        return Prediction(
+            command["linear"],
+            command["angular"],
+            targets,
+            stds or None,
+            None,
+            clamped=bool(np.any(clipped != out)),
+        )
 
     def _passthrough(self, user: Command, reason: str) -> Prediction:
         return Prediction(user.linear, user.angular, {}, None, reason)
 
     def _stale(self, obs: Observation, role: str, stamp_ns: int | None) -> bool:
         limit = self.max_age_ns.get(role)
-        return limit is not None and obs.t_ns is not None and stamp_ns is not None and obs.t_ns - stamp_ns > limit
+        return (
+            limit is not None
+            and obs.t_ns is not None
+            and stamp_ns is not None
+            and obs.t_ns - stamp_ns > limit
+        )
 
     def _scan(self, obs: Observation) -> npt.NDArray[np.float32] | str:
         if len(obs.scans) != len(self.scanners):
@@ -169,7 +199,7 @@ class AssistPolicy:
             geoms.append(geom)
         return invert(merge_scans(ranges, geoms, beams=self.spec.beams))
 
-    def _scalar(self, name: str, obs: Observation) -> float | str:
+    def _scalar(self, name: str, obs: Observation) -> float | str:  # noqa: PLR0911  one reason per check
         if name == "gaze_yaw":
             gaze = obs.gaze
             if gaze is None:

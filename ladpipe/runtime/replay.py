@@ -1,7 +1,9 @@
-"""``ladpipe replay``: run a recorded session through a policy tick by tick at the grid rate, as the chair would.
+"""``ladpipe replay``: run a recorded session through a policy tick by tick at the grid rate, as the chair
+would.
 
 At each tick the policy sees the latest message received on each stream (nothing from the future), with ages
-measured on the log clock. Ticks start once every scanner and the joystick have spoken. Scanner layouts come from
+measured on the log clock. Ticks start once every scanner and the joystick have spoken. Scanner layouts come
+from
 the scans themselves and their mounts from ``/tf_static`` (the manifest's geometry where the log lacks them).
 """
 
@@ -29,7 +31,9 @@ def _stamp_yaw(q: Any) -> float:
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
-def _mount(tf: dict[str, tuple[str, float, float, float]], frame: str, base: str) -> tuple[float, float, float]:
+def _mount(
+    tf: dict[str, tuple[str, float, float, float]], frame: str, base: str
+) -> tuple[float, float, float]:
     """Compose 2-D poses from ``frame`` up to ``base``; raise KeyError when the chain is broken."""
     x, y, yaw = 0.0, 0.0, 0.0
     seen = 0
@@ -49,11 +53,19 @@ class _State:
 
     def __init__(self, policy: AssistPolicy) -> None:
         topics = policy.manifest["protocol"].get("topics", {})
-        self.scan_topics: list[str] = list(topics.get("scans", [s["topic"] for s in
-                                                              policy.manifest["features"]["scanners"]]))
-        self.roles = {topics.get(r, d): r for r, d in (("gaze", "/gaze"), ("user_cmd", "/user/cmd_vel"),
-                                                       ("assist_cmd", "/assist/cmd_vel"), ("help", "/help_button"),
-                                                       ("tf_static", "/tf_static"))}
+        self.scan_topics: list[str] = list(
+            topics.get("scans", [s["topic"] for s in policy.manifest["features"]["scanners"]])
+        )
+        self.roles = {
+            topics.get(r, d): r
+            for r, d in (
+                ("gaze", "/gaze"),
+                ("user_cmd", "/user/cmd_vel"),
+                ("assist_cmd", "/assist/cmd_vel"),
+                ("help", "/help_button"),
+                ("tf_static", "/tf_static"),
+            )
+        }
         self.base = "base_link"
         self.tf: dict[str, tuple[str, float, float, float]] = {}
         self.latest: dict[str, tuple[int, Any]] = {}
@@ -89,9 +101,15 @@ class _State:
                     return None
                 mx, my, myaw = fallback.mount_x, fallback.mount_y, fallback.mount_yaw
             self.geometry[topic] = ScannerGeometry(
-                angle_min=float(msg.angle_min), angle_increment=float(msg.angle_increment),
-                n_beams=len(msg.ranges), range_min=float(msg.range_min), range_max=float(msg.range_max),
-                mount_x=mx, mount_y=my, mount_yaw=myaw)
+                angle_min=float(msg.angle_min),
+                angle_increment=float(msg.angle_increment),
+                n_beams=len(msg.ranges),
+                range_min=float(msg.range_min),
+                range_max=float(msg.range_max),
+                mount_x=mx,
+                mount_y=my,
+                mount_yaw=myaw,
+            )
         return self.geometry[topic]
 
     def observation(self, t_ns: int) -> Observation:
@@ -157,37 +175,70 @@ def replay_log(artifact_dir: Path, log: Path, *, public_key: Path | None = None)
     return _summary(policy, preds, latency_ns, demo, helps)
 
 
-def _summary(policy: AssistPolicy, preds: list[Prediction], latency_ns: list[int],
-             demo: list[tuple[float, float] | None], helps: list[bool]) -> dict[str, Any]:
+def _summary(
+    policy: AssistPolicy,
+    preds: list[Prediction],
+    latency_ns: list[int],
+    demo: list[tuple[float, float] | None],
+    helps: list[bool],
+) -> dict[str, Any]:
     reasons = Counter(p.fallback for p in preds if p.fallback is not None)
     angular = np.array([p.angular for p in preds]) if preds else np.zeros(0)
+    assisted = np.array([p.angular for p in preds if p.assisted])
     rmse: dict[str, Any] = {}
     for target, index in (("assist_lin", 0), ("assist_ang", 1)):
         if target not in policy.targets:
             continue
         sent = [p.as_array()[index] for p, d in zip(preds, demo, strict=True) if d is not None]
         ref = [d[index] for d in demo if d is not None]
-        on = [(p.as_array()[index], d[index]) for p, d in zip(preds, demo, strict=True)
-              if d is not None and p.assisted]
-        hp = [(p.as_array()[index], d[index]) for p, d, h in zip(preds, demo, helps, strict=True)
-              if d is not None and h]
-        rmse[target] = {"all": _rmse(sent, ref), "n": len(ref),
-                        "assisted": _rmse([a for a, _ in on], [b for _, b in on]), "n_assisted": len(on),
-                        "help": _rmse([a for a, _ in hp], [b for _, b in hp]), "n_help": len(hp)}
+        on = [
+            (p.as_array()[index], d[index])
+            for p, d in zip(preds, demo, strict=True)
+            if d is not None and p.assisted
+        ]
+        hp = [
+            (p.as_array()[index], d[index])
+            for p, d, h in zip(preds, demo, helps, strict=True)
+            if d is not None and h
+        ]
+        rmse[target] = {
+            "all": _rmse(sent, ref),
+            "n": len(ref),
+            "assisted": _rmse([a for a, _ in on], [b for _, b in on]),
+            "n_assisted": len(on),
+            "help": _rmse([a for a, _ in hp], [b for _, b in hp]),
+            "n_help": len(hp),
+        }
     lat = np.asarray(latency_ns, dtype=np.float64) / 1e6
-    latency = ({f"p{q}": float(np.percentile(lat, q)) for q in (50, 90, 99)} | {"max": float(lat.max())}
-               if lat.size else {})
+    latency = (
+        {f"p{q}": float(np.percentile(lat, q)) for q in (50, 90, 99)} | {"max": float(lat.max())}
+        if lat.size
+        else {}
+    )
     stds = [s for p in preds if p.std for s in p.std.values()]
     return {
-        "artifact": {"name": policy.name, "version": policy.version,
-                     "content_hash": policy.manifest["content_hash"]},
+        "artifact": {
+            "name": policy.name,
+            "version": policy.version,
+            "content_hash": policy.manifest["content_hash"],
+        },
         "ticks": len(preds),
         "assisted": sum(p.assisted for p in preds),
         "clamped": sum(p.clamped for p in preds),
         "fallbacks": dict(sorted(reasons.items())),
-        "predictions": ({"angular_mean": float(angular.mean()), "angular_min": float(angular.min()),
-                         "angular_max": float(angular.max()),
-                         "std_mean": float(np.mean(stds)) if stds else None} if preds else {}),
+        "predictions": (
+            {
+                "angular_mean": float(angular.mean()),
+                "angular_min": float(angular.min()),
+                "angular_max": float(angular.max()),
+                "assisted_angular_range": (
+                    [float(assisted.min()), float(assisted.max())] if assisted.size else None
+                ),
+                "std_mean": float(np.mean(stds)) if stds else None,
+            }
+            if preds
+            else {}
+        ),
         "rmse": rmse or None,
         "latency_ms": latency,
     }

@@ -1,8 +1,10 @@
 """Verify an artifact folder before anything in it is parsed.
 
-Checks, in order: the manifest is a small regular file; its signature (when a public key is given) over the raw
+Checks, in order: the manifest is a small regular file; its signature (when a public key is given) over the
+raw
 bytes; the format name and version; every listed path stays inside the folder and is an allowed data file; no
-unlisted file or link is present; every file's size and sha256; the content hash. Only then may arrays be loaded.
+unlisted file or link is present; every file's size and sha256; the content hash. Only then may arrays be
+loaded.
 """
 
 from __future__ import annotations
@@ -52,13 +54,18 @@ def verify_artifact(artifact_dir: str | Path, public_key: str | Path | None = No
 
 def _read_manifest_bytes(root: Path, manifest_path: Path) -> bytes:
     if not root.is_dir():
-        raise VerificationError("not an artifact folder", path=root, fix="pass the folder holding manifest.json")
+        raise VerificationError(
+            "not an artifact folder", path=root, fix="pass the folder holding manifest.json"
+        )
     if manifest_path.is_symlink() or not manifest_path.is_file():
-        raise VerificationError("manifest.json is missing or not a regular file", path=manifest_path, fix=_FIX)
+        raise VerificationError(
+            "manifest.json is missing or not a regular file", path=manifest_path, fix=_FIX
+        )
     size = manifest_path.stat().st_size
     if size > MAX_MANIFEST_BYTES:
-        raise VerificationError(f"manifest.json is {size} bytes, more than {MAX_MANIFEST_BYTES}",
-                                path=manifest_path, fix=_FIX)
+        raise VerificationError(
+            f"manifest.json is {size} bytes, more than {MAX_MANIFEST_BYTES}", path=manifest_path, fix=_FIX
+        )
     return manifest_path.read_bytes()
 
 
@@ -66,7 +73,9 @@ def _parse(raw: bytes, manifest_path: Path) -> dict[str, Any]:
     try:
         doc = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise VerificationError(f"manifest.json is not valid JSON: {err}", path=manifest_path, fix=_FIX) from err
+        raise VerificationError(
+            f"manifest.json is not valid JSON: {err}", path=manifest_path, fix=_FIX
+        ) from err
     if not isinstance(doc, dict):
         raise VerificationError("manifest.json must hold a JSON object", path=manifest_path, fix=_FIX)
     return doc
@@ -74,13 +83,19 @@ def _parse(raw: bytes, manifest_path: Path) -> dict[str, Any]:
 
 def _check_format(manifest: dict[str, Any], manifest_path: Path) -> None:
     if manifest.get("format") != FORMAT_NAME:
-        raise VerificationError(f"format is {manifest.get('format')!r}, not {FORMAT_NAME!r}", path=manifest_path,
-                                fix="this is not a ladpipe policy artifact")
+        raise VerificationError(
+            f"format is {manifest.get('format')!r}, not {FORMAT_NAME!r}",
+            path=manifest_path,
+            fix="this is not a ladpipe policy artifact",
+        )
     version = manifest.get("format_version")
     if version not in SUPPORTED_VERSIONS:
         supported = ", ".join(str(v) for v in sorted(SUPPORTED_VERSIONS))
-        raise VerificationError(f"unknown format version {version!r} (this runtime reads {supported})",
-                                path=manifest_path, fix="install the ladpipe runtime that wrote it, or re-export")
+        raise VerificationError(
+            f"unknown format version {version!r} (this runtime reads {supported})",
+            path=manifest_path,
+            fix="install the ladpipe runtime that wrote it, or re-export",
+        )
 
 
 def safe_relpath(path: object) -> str | None:
@@ -128,7 +143,9 @@ def _unlisted(root: Path, listed: set[str]) -> list[str]:
         rel_dir = Path(dirpath).relative_to(root).as_posix()
         for name in sorted(dirnames):
             rel = f"{rel_dir}/{name}" if rel_dir != "." else name
-            if Path(dirpath, name).is_symlink() or not any(d == rel or d.startswith(rel + "/") for d in allowed_dirs):
+            if Path(dirpath, name).is_symlink() or not any(
+                d == rel or d.startswith(rel + "/") for d in allowed_dirs
+            ):
                 problems.append(f"unlisted folder or link {rel!r} in the artifact")
         dirnames[:] = [d for d in dirnames if not Path(dirpath, d).is_symlink()]
         for name in sorted(filenames):
@@ -136,7 +153,9 @@ def _unlisted(root: Path, listed: set[str]) -> list[str]:
             if rel in (MANIFEST, SIGNATURE) and not Path(dirpath, name).is_symlink():
                 continue
             if rel not in listed:
-                problems.append(f"unlisted file {rel!r} in the artifact (only the manifest's files may be present)")
+                problems.append(
+                    f"unlisted file {rel!r} in the artifact (only the manifest's files may be present)"
+                )
             elif Path(dirpath, name).is_symlink():
                 problems.append(f"file {rel!r} is a link, not a regular file")
     return problems
@@ -155,6 +174,8 @@ def _check_files(root: Path, files: list[dict[str, Any]]) -> list[str]:
             continue
         digest = sha256_file(path)
         if digest != entry["sha256"]:
-            problems.append(f"file {entry['path']!r} has sha256 {digest[:12]}..., the manifest says "
-                            f"{str(entry['sha256'])[:12]}...")
+            problems.append(
+                f"file {entry['path']!r} has sha256 {digest[:12]}..., the manifest says "
+                f"{str(entry['sha256'])[:12]}..."
+            )
     return problems

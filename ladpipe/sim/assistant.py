@@ -34,7 +34,16 @@ import numpy.typing as npt
 from ladpipe.runtime.features import ScannerGeometry, bin_angles, invert, merge_scans
 from ladpipe.sim.config import DemonstratorConfig
 
-__all__ = ["Assistant", "Demonstrator", "Observation", "avoid_term", "demonstrator_function"]
+__all__ = [
+    "Assistant",
+    "ChairView",
+    "Demonstrator",
+    "Observation",
+    "OnboardAssistant",
+    "OnboardCommand",
+    "avoid_term",
+    "demonstrator_function",
+]
 
 F64 = npt.NDArray[np.float64]
 
@@ -60,6 +69,49 @@ class Assistant(Protocol):
     delay: float
 
     def command(self, observation: Observation) -> tuple[float, float]: ...
+
+
+@dataclass(frozen=True)
+class ChairView:
+    """What the chair's own sensors hold at a grid tick ``t_ns`` (chair clock): the latest message received
+    on each stream by then, with its log time.
+
+    ``scans``: per scanner ``(log_ns, ranges)`` as published (float32, NaN/Inf kept) or ``None`` before the
+    first; ``gaze``: ``(log_ns, yaw, valid, confidence)`` of the latest estimate (even an invalid one) or
+    ``None``; ``user``: ``(log_ns, lin, ang)`` of the latest joystick command or ``None``.
+    """
+
+    t_ns: int
+    scans: tuple[tuple[int, npt.NDArray[np.float32]] | None, ...]
+    gaze: tuple[int, float, bool, float] | None
+    user: tuple[int, float, float] | None
+
+
+@dataclass(frozen=True)
+class OnboardCommand:
+    """An on-board assistant's answer at a tick.
+
+    ``lin``/``ang``: what drives the chair on that axis while help is pressed, ``None`` for the driver's
+    live command (a bypassed axis, or a fallback); ``published``: the ``(lin, ang)`` the assistant sends (the
+    ``/policy/cmd_vel`` message); ``fallback``: why the driver's command was passed through, else ``None``.
+    """
+
+    lin: float | None
+    ang: float | None
+    published: tuple[float, float]
+    fallback: str | None = None
+    clamped: bool = False
+
+
+class OnboardAssistant(Protocol):
+    """An assistant that runs on the chair at a grid rate (a learned policy): see ``ladpipe.sim.policy``."""
+
+    #: Grid rate (Hz): one :meth:`tick` per period, on the absolute chair-clock grid.
+    rate_hz: float
+    #: Time from a tick to its command being sent and applied (s).
+    latency_s: float
+
+    def tick(self, view: ChairView) -> OnboardCommand: ...
 
 
 def demonstrator_function(

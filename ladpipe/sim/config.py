@@ -19,6 +19,7 @@ __all__ = [
     "DemonstratorConfig",
     "DriverConfig",
     "GazeConfig",
+    "PolicyConfig",
     "RatesConfig",
     "ScannerConfig",
     "SessionPlanConfig",
@@ -167,6 +168,18 @@ class SessionPlanConfig:
 
 
 @dataclass(frozen=True)
+class PolicyConfig:
+    """A learned policy driving the test tracks through ``ladpipe.runtime`` (``simulate --policy``)."""
+
+    #: Tick to command applied (s): the runtime's per-tick budget on the chair (p99 <= 2 ms, issue 6).
+    latency_s: float = 0.002
+    #: Grid rate (Hz); ``None``: the artifact's protocol rate (4 Hz for generalisation-2019).
+    rate_hz: float | None = None
+    #: Repetitions of each test track per condition with ``--policy`` when ``--repeats`` is not given.
+    repeats: int = 3
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """All simulator constants."""
 
@@ -178,6 +191,7 @@ class SimConfig:
     demonstrator: DemonstratorConfig = field(default_factory=DemonstratorConfig)
     clock: ClockConfig = field(default_factory=ClockConfig)
     plan: SessionPlanConfig = field(default_factory=SessionPlanConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (for metadata and reports)."""

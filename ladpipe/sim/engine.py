@@ -6,6 +6,14 @@ clock
 ``physics / scan`` steps at the step's pose, their stamps staggered by ``scan_stagger`` (unsynchronised
 drivers); gaze frames fall between steps at camera rate.
 
+An on-board assistant (a learned policy through ``ladpipe.runtime``, see :class:`OnboardAssistant`) ticks at
+its grid rate on what the chair's own sensors received by the tick (scans and gaze by log time, the joystick),
+publishes on ``/policy/cmd_vel`` (chair clock) ``latency_s`` after the tick, and while help is pressed its
+command replaces the driver's on the axes it drives, held between ticks, through the same safety layer.
+
+The truth also counts safety stops (the safety layer halting a moving command, rising edges) and collisions
+(the physics refusing a move into a wall, rising edges).
+
 Clocks. Log time is the chair's clock. Chair-local messages are stamped at acquisition (scans, odometry, gaze
 at
 capture; gaze is logged ``gaze_latency`` later). The demonstrator's messages carry the remote PC's clock,
@@ -22,7 +30,14 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ladpipe.sim.assistant import Assistant, Demonstrator, Observation
+from ladpipe.sim.assistant import (
+    Assistant,
+    ChairView,
+    Demonstrator,
+    Observation,
+    OnboardAssistant,
+    OnboardCommand,
+)
 from ladpipe.sim.config import SimConfig
 from ladpipe.sim.course import Course
 from ladpipe.sim.driver import Driver
@@ -50,6 +65,8 @@ class SessionSpec:
     start_ns: int
     seed: int
     index: int
+    #: Repetition of the same session with fresh noise (0: the original; its random streams are unchanged).
+    repeat: int = 0
 
 
 @dataclass
@@ -79,6 +96,10 @@ class Trace:
     twist: F64  #: (N, 2) measured v, w (odometry)
     reached: list[tuple[int, int]]
     truth: dict[str, Any] = field(default_factory=dict)
+    #: The on-board policy's published commands (``/policy/cmd_vel``): log time, stamp (its tick), (K, 2).
+    policy_log: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    policy_stamp: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    policy_cmd: F64 = field(default_factory=lambda: np.zeros((0, 2)))
 
 
 def _goal_iter(spec: SessionSpec, course: Course, rng: np.random.Generator) -> Iterator[int]:
@@ -93,11 +114,23 @@ def _goal_iter(spec: SessionSpec, course: Course, rng: np.random.Generator) -> I
         yield g
 
 
+def _seed_entropy(spec: SessionSpec) -> list[int]:
+    return [spec.seed, spec.index] if spec.repeat == 0 else [spec.seed, spec.index, spec.repeat]
+
+
 def run_session(
-    spec: SessionSpec, course: Course, cfg: SimConfig, *, assistant: Assistant | None = None
+    spec: SessionSpec,
+    course: Course,
+    cfg: SimConfig,
+    *,
+    assistant: Assistant | None = None,
+    onboard: OnboardAssistant | None = None,
 ) -> Trace:
-    """Simulate one session; ``assistant`` defaults to the demonstrator (``None`` and no help: absent)."""
-    ss = np.random.SeedSequence([spec.seed, spec.index])
+    """Simulate one session; ``assistant`` defaults to the demonstrator (``None`` and no help: absent).
+
+    With ``onboard`` (help allowed) the on-board policy assists instead and no demonstrator is present.
+    """
+    ss = np.random.SeedSequence(_seed_entropy(spec))
     r_goal, r_drv, r_scan, r_gaze, r_dem, r_clock, r_odom = (np.random.default_rng(s) for s in ss.spawn(7))
     rates, ch = cfg.rates, cfg.chair
     dt = 1.0 / rates.physics
@@ -106,7 +139,7 @@ def run_session(
     scanners = ScannerArray(cfg.scanner, ch)
     planner = Planner(course, ch, cfg.driver)
     driver = Driver(cfg.driver, ch, planner, _goal_iter(spec, course, r_goal), spec.help_allowed, r_drv, dt)
-    present = spec.help_allowed
+    present = spec.help_allowed and onboard is None
     if present and assistant is None:
         assistant = Demonstrator(cfg.demonstrator, scanners.geometries(), rates.physics, r_dem)
     offset_ns = int(r_clock.uniform(-cfg.clock.offset_range_s, cfg.clock.offset_range_s) * 1e9)
@@ -155,6 +188,20 @@ def run_session(
     x, y, yaw = course.start
     v = w = 0.0
     last_k = n_steps
+    # On-board policy: grid ticks on the chair clock, its own view pointers, the command in force.
+    p_period = round(1e9 / onboard.rate_hz) if onboard is not None else 0
+    p_lat = round(onboard.latency_s * 1e9) if onboard is not None else 0
+    p_next = -(-spec.start_ns // p_period) * p_period if onboard is not None else 0
+    p_scan = [0] * n_sc
+    p_gaze = 0
+    p_log: list[int] = []
+    p_stamp: list[int] = []
+    p_cmd: list[tuple[float, float]] = []
+    held: OnboardCommand | None = None
+    p_reasons: dict[str, int] = {}
+    p_help_ticks = p_clamped = 0
+    stops = contacts = 0
+    was_stopped = was_contact = False
 
     for k in range(n_steps):
         t_rel_ns = k * dt_ns
@@ -217,9 +264,45 @@ def run_session(
             a_stamp.append(t_ns + offset_ns + round(drift * t_rel_ns))
             while a_ptr + 1 < len(a_log) and a_log[a_ptr + 1] <= t_ns:
                 a_ptr += 1
+        # On-board policy: every tick whose command is due by now, on what had arrived by the tick.
+        while onboard is not None and p_next + p_lat <= t_ns:
+            for j in range(n_sc):
+                while p_scan[j] < len(scan_ns[j]) and scan_ns[j][p_scan[j]] <= p_next:
+                    p_scan[j] += 1
+            while p_gaze < len(g_stamp) and g_stamp[p_gaze] + gaze_lat_ns <= p_next:
+                p_gaze += 1
+            ku = (p_next - spec.start_ns) // dt_ns
+            gi = p_gaze - 1
+            view = ChairView(
+                t_ns=p_next,
+                scans=tuple(
+                    (scan_ns[j][p_scan[j] - 1], scan_ranges[j][p_scan[j] - 1]) if p_scan[j] > 0 else None
+                    for j in range(n_sc)
+                ),
+                gaze=(g_stamp[gi] + gaze_lat_ns, g_yaw[gi], g_valid[gi], g_conf[gi]) if gi >= 0 else None,
+                user=(int(step_ns[ku]), float(user[ku, 0]), float(user[ku, 1])) if ku >= 0 else None,
+            )
+            held = onboard.tick(view)
+            p_log.append(p_next + p_lat)
+            p_stamp.append(p_next)
+            p_cmd.append(held.published)
+            if out.help:
+                p_help_ticks += 1
+                p_clamped += held.clamped
+                if held.fallback is not None:
+                    p_reasons[held.fallback] = p_reasons.get(held.fallback, 0) + 1
+            p_next += p_period
         # Joint command through the safety layer.
-        lin_c, ang_c = a_cmd[a_ptr] if out.help and a_ptr >= 0 else (out.lin, out.ang)
+        if held is not None and out.help:
+            lin_c = out.lin if held.lin is None else held.lin
+            ang_c = out.ang if held.ang is None else held.ang
+        else:
+            lin_c, ang_c = a_cmd[a_ptr] if out.help and a_ptr >= 0 else (out.lin, out.ang)
+        moving = lin_c != 0.0
         lin_c, ang_c = safe_command(lin_c, ang_c, clear, ch)
+        stopped = moving and lin_c == 0.0
+        stops += stopped and not was_stopped
+        was_stopped = stopped
         joint[k] = (lin_c, ang_c)
         # Physics: acceleration limits, integration, and no passing through walls.
         v += max(-ch.lin_accel * dt, min(ch.lin_accel * dt, lin_c - v))
@@ -230,14 +313,18 @@ def run_session(
         mid = yaw + 0.5 * w * dt
         nx, ny = x + v * math.cos(mid) * dt, y + v * math.sin(mid) * dt
         nyaw = (nyaw + math.pi) % (2 * math.pi) - math.pi
+        contact = True
         if not course.footprint_collides(nx, ny, nyaw, ch.front, ch.back, ch.half_width):
             x, y, yaw = nx, ny, nyaw
+            contact = False
         elif not course.footprint_collides(x, y, nyaw, ch.front, ch.back, ch.half_width):
             yaw, v = nyaw, 0.0
         elif not course.footprint_collides(nx, ny, yaw, ch.front, ch.back, ch.half_width):
             x, y, w = nx, ny, 0.0
         else:
             v = w = 0.0
+        contacts += contact and not was_contact
+        was_contact = contact
         twist[k] = (
             v + float(r_odom.normal(0.0, ch.odom_lin_std)),
             w + float(r_odom.normal(0.0, ch.odom_ang_std)),
@@ -275,6 +362,9 @@ def run_session(
         pose=pose[:n],
         twist=twist[:n],
         reached=[(spec.start_ns + round(t * 1e9), g) for t, g in driver.reached],
+        policy_log=np.asarray(p_log, dtype=np.int64),
+        policy_stamp=np.asarray(p_stamp, dtype=np.int64),
+        policy_cmd=np.asarray(p_cmd, dtype=np.float64).reshape(-1, 2),
     )
     duration = n * dt
     trace.truth = {
@@ -293,5 +383,19 @@ def run_session(
         "goals": [g for _, g in driver.reached] if spec.goals is None else list(spec.goals),
         "goals_reached": len(driver.reached),
         "finished": spec.goals is not None and driver.goal is None,
+        "repeat": spec.repeat,
+        "safety_stops": stops,
+        "collisions": contacts,
     }
+    trace.truth["completion_s"] = duration if trace.truth["finished"] else None
+    if onboard is not None:
+        trace.truth.update(
+            policy_ticks=len(p_log),
+            policy_help_ticks=p_help_ticks,
+            fallbacks=sum(p_reasons.values()),
+            fallback_reasons=dict(sorted(p_reasons.items())),
+            clamped=p_clamped,
+            policy_rate_hz=onboard.rate_hz,
+            policy_latency_s=onboard.latency_s,
+        )
     return trace

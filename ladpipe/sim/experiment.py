@@ -1,4 +1,12 @@
-"""The experiment (Table II design): which sessions to simulate, and writing logs, PNGs and sessions.yaml."""
+"""The experiment (Table II design): which sessions to simulate, and writing logs, PNGs and sessions.yaml.
+
+The default plan is practice on A, training on A and B, then both tracks of C with the demonstrator's help
+and without (``test-C-track1-help`` ...). ``repeats`` > 1 drives every test session again with fresh noise
+(``...-r2``, ``...-r3``: same driver, course and goals; the original sessions are unchanged), and ``policy``
+adds ``test-C-<track>-policy[-rN]`` sessions in which the learned policy assists through ``ladpipe.runtime``.
+A policy session shares its random streams with the no-help session of the same track and repeat, so a
+policy that never changes the driver's command reproduces the no-help run exactly.
+"""
 
 from __future__ import annotations
 
@@ -15,12 +23,16 @@ from ladpipe.sim.config import SimConfig
 from ladpipe.sim.course import load_course
 from ladpipe.sim.engine import SessionSpec, Trace, run_session
 from ladpipe.sim.plot import plot_session
+from ladpipe.sim.policy import PolicyAssistant, artifact_info
 from ladpipe.sim.ros import iter_messages, topics_for
+from ladpipe.sim.scanner import ScannerArray
 from ladpipe.sim.writers import FORMATS, log_name, write_log
 
-__all__ = ["PROTOCOLS", "plan_sessions", "simulate_experiment"]
+__all__ = ["CONDITIONS", "PROTOCOLS", "PlannedSession", "plan_sessions", "simulate_experiment"]
 
 PROTOCOLS = ("generalisation-2019", "one-shot-2016")
+#: Who helps in a session: nobody, the (simulated) human demonstrator, or the learned policy.
+CONDITIONS = ("nohelp", "demonstrator", "policy")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,10 +41,36 @@ class PlannedSession:
     role: str
     track: str | None
     lap: int | None
+    condition: str = "demonstrator"
 
 
-def plan_sessions(minutes: float, seed: int, cfg: SimConfig) -> list[PlannedSession]:
-    """Practice on A, ``minutes`` on A and on B, then both tracks of C with and without help."""
+def plan_sessions(
+    minutes: float, seed: int, cfg: SimConfig, *, repeats: int = 1, policy: bool = False
+) -> list[PlannedSession]:
+    """Practice on A, ``minutes`` on A and on B, both tracks of C with and without help, then the repeats
+    and the policy sessions (see the module docstring)."""
+    base = _base_plan(minutes, seed, cfg)
+    tests = [p for p in base if p.role == "test"]
+    extra: list[PlannedSession] = []
+    for r in range(1, repeats):
+        for p in tests:
+            spec = dataclasses.replace(p.spec, id=f"{p.spec.id}-r{r + 1}", repeat=r)
+            extra.append(dataclasses.replace(p, spec=spec, lap=2 * r + (p.lap or 0)))
+    if policy:
+        nohelp = {p.track: p for p in tests if p.condition == "nohelp"}
+        for r in range(repeats):
+            for track, p in nohelp.items():
+                sid = f"test-C-{track}-policy" + (f"-r{r + 1}" if r else "")
+                spec = dataclasses.replace(p.spec, id=sid, help_allowed=True, repeat=r)
+                extra.append(PlannedSession(spec, "test", track, 2 * repeats + r + 1, "policy"))
+    t_ns = base[-1].spec.start_ns + round((base[-1].spec.duration_s + cfg.clock.session_gap_s) * 1e9)
+    for i, p in enumerate(extra):
+        extra[i] = dataclasses.replace(p, spec=dataclasses.replace(p.spec, start_ns=t_ns))
+        t_ns += round((p.spec.duration_s + cfg.clock.session_gap_s) * 1e9)
+    return [*base, *extra]
+
+
+def _base_plan(minutes: float, seed: int, cfg: SimConfig) -> list[PlannedSession]:
     plan = cfg.plan
     course_c = load_course("C")
     practice_s = 60.0 * min(plan.practice_max_min, plan.practice_fraction * minutes)
@@ -58,13 +96,20 @@ def plan_sessions(minutes: float, seed: int, cfg: SimConfig) -> list[PlannedSess
             seed=seed,
             index=i,
         )
-        out.append(PlannedSession(spec, role, track_, lap_))
+        condition = "demonstrator" if helped else "nohelp"
+        out.append(PlannedSession(spec, role, track_, lap_, condition))
         t_ns += round((dur + cfg.clock.session_gap_s) * 1e9)
     return out
 
 
 def _check_args(  # noqa: PLR0917 (mirrors simulate_experiment)
-    out_dir: Path, minutes: float, fmt: str, protocol: str, policy: Path | None, noise: float | None
+    out_dir: Path,
+    minutes: float,
+    fmt: str,
+    protocol: str,
+    policy: Path | None,
+    noise: float | None,
+    repeats: int | None,
 ) -> None:
     if fmt not in FORMATS:
         raise UsageError(f"unknown log format {fmt!r}", fix=f"use --format {' | '.join(FORMATS)}")
@@ -78,11 +123,15 @@ def _check_args(  # noqa: PLR0917 (mirrors simulate_experiment)
         )
     if protocol not in PROTOCOLS:
         raise UsageError(f"unknown protocol {protocol!r}", fix=f"use one of {', '.join(PROTOCOLS)}")
-    if policy is not None:
+    if repeats is not None and not (isinstance(repeats, int) and repeats >= 1):
         raise UsageError(
-            "driving the test tracks with a learned policy is not supported yet",
+            f"--repeats must be a positive whole number, got {repeats!r}", fix="e.g. --repeats 3"
+        )
+    if policy is not None and not Path(policy).is_dir():
+        raise UsageError(
+            "no policy artifact folder here",
             path=policy,
-            fix="leave out --policy; the demonstrator assists",
+            fix="pass the folder with manifest.json (e.g. models/assist-policy)",
         )
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -100,6 +149,8 @@ def _check_args(  # noqa: PLR0917 (mirrors simulate_experiment)
 def _metadata(sid: str, course: str, truth: dict[str, Any]) -> dict[str, str]:
     meta = {k: json.dumps(v) for k, v in sorted(truth.items())}
     meta.update(session=sid, course=course, truth=json.dumps(truth, sort_keys=True))
+    if "policy" in truth:
+        meta.update({f"policy_{k}": str(v) for k, v in truth["policy"].items()})
     return meta
 
 
@@ -115,20 +166,33 @@ def simulate_experiment(
     plots: bool = True,
     config: SimConfig | None = None,
     sessions: list[str] | None = None,
+    repeats: int | None = None,
+    tests_only: bool = False,
 ) -> Path:
     """Simulate the experiment into ``out_dir``: one log per session, a PNG each, and ``sessions.yaml``.
 
-    ``config`` overrides the simulator constants; ``sessions`` restricts the run to those session ids (tests).
-    Returns the path of ``sessions.yaml``.
+    ``policy``: an artifact folder; adds the policy sessions (the policy assists through ``ladpipe.runtime``).
+    ``repeats``: runs of each test session per condition (default 1, or ``config.policy.repeats`` with a
+    policy). ``tests_only``: only the test sessions (identical to those of the full run). ``config`` overrides
+    the simulator constants; ``sessions`` restricts the run to those session ids (tests). Returns the path of
+    ``sessions.yaml``.
     """
     out_dir = Path(out_dir)
-    _check_args(out_dir, minutes, fmt, protocol, policy, noise)
+    _check_args(out_dir, minutes, fmt, protocol, policy, noise, repeats)
     cfg = config or SimConfig()
     if noise is not None:
         cfg = dataclasses.replace(
             cfg, demonstrator=dataclasses.replace(cfg.demonstrator, noise_std=float(noise))
         )
-    planned = plan_sessions(minutes, seed, cfg)
+    n_rep = repeats if repeats is not None else (cfg.policy.repeats if policy is not None else 1)
+    planned = plan_sessions(minutes, seed, cfg, repeats=n_rep, policy=policy is not None)
+    if tests_only:
+        planned = [p for p in planned if p.role == "test"]
+    onboard: PolicyAssistant | None = None
+    if policy is not None:
+        scanners = ScannerArray(cfg.scanner, cfg.chair)
+        topics = [f"/scan_{name}" for name in scanners.names]
+        onboard = PolicyAssistant.load(Path(policy), topics, scanners.geometries(), cfg.policy)
     if sessions is not None:
         unknown = sorted(set(sessions) - {p.spec.id for p in planned})
         if unknown:
@@ -137,9 +201,12 @@ def simulate_experiment(
     manifest: list[Session] = []
     for p in planned:
         course = load_course(p.spec.course)
-        trace: Trace = run_session(p.spec, course, cfg)
+        driven_by = onboard if p.condition == "policy" else None
+        trace: Trace = run_session(p.spec, course, cfg, onboard=driven_by)
         log = out_dir / log_name(p.spec.id, fmt)
-        truth = dict(trace.truth, course=p.spec.course, format=fmt)
+        truth = dict(trace.truth, course=p.spec.course, format=fmt, condition=p.condition)
+        if driven_by is not None:
+            truth["policy"] = artifact_info(driven_by.policy)
         write_log(
             log, fmt, topics_for(trace), iter_messages(trace, cfg), _metadata(p.spec.id, p.spec.course, truth)
         )
@@ -152,7 +219,7 @@ def simulate_experiment(
                 course=p.spec.course,
                 day=cfg.plan.day,
                 driver=cfg.plan.driver,
-                demonstrator=cfg.plan.demonstrator if p.spec.help_allowed else "none",
+                demonstrator={"nohelp": "none", "policy": "policy"}.get(p.condition, cfg.plan.demonstrator),
                 role=p.role,
                 track=p.track,
                 lap=p.lap,

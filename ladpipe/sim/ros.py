@@ -22,7 +22,16 @@ from rosbags.typesys.store import Typestore
 from ladpipe.sim.config import SimConfig
 from ladpipe.sim.engine import Trace
 
-__all__ = ["GAZE_MSG", "GAZE_TYPE", "TOPICS", "Topic", "iter_messages", "ros1_typestore", "ros2_typestore"]
+__all__ = [
+    "GAZE_MSG",
+    "GAZE_TYPE",
+    "POLICY_TOPIC",
+    "TOPICS",
+    "Topic",
+    "iter_messages",
+    "ros1_typestore",
+    "ros2_typestore",
+]
 
 GAZE_TYPE = "ladpipe_msgs/msg/GazeEstimate"
 GAZE_MSG = Path(__file__).resolve().parent / "msg" / "ladpipe_msgs" / "msg" / "GazeEstimate.msg"
@@ -48,6 +57,9 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/cmd_vel", "geometry_msgs/msg/Twist"),
     Topic("/odom", "nav_msgs/msg/Odometry"),
 )
+#: The on-board policy's commands (``simulate --policy``): TwistStamped, stamped with its tick (chair clock),
+#: logged when sent; one per grid tick.
+POLICY_TOPIC = Topic("/policy/cmd_vel", "geometry_msgs/msg/TwistStamped")
 
 
 def _with_gaze(store: Typestore) -> Typestore:
@@ -190,6 +202,17 @@ def _assist(tr: Trace, b: _Builder) -> Iterator[tuple[int, str, Any]]:
         )
 
 
+def _policy(tr: Trace, b: _Builder) -> Iterator[tuple[int, str, Any]]:
+    for log, st, (lin, ang) in zip(
+        tr.policy_log.tolist(), tr.policy_stamp.tolist(), tr.policy_cmd.tolist(), strict=True
+    ):
+        yield (
+            log,
+            POLICY_TOPIC.name,
+            b.TwistStamped(header=b.header(st, "base_link"), twist=b.twist(lin, ang)),
+        )
+
+
 def _help(tr: Trace, b: _Builder) -> Iterator[tuple[int, str, Any]]:
     for t, v in zip(tr.help_ns.tolist(), tr.help_val.tolist(), strict=True):
         yield t, "/help_button", b.Bool(data=v)
@@ -213,8 +236,10 @@ def _odom(tr: Trace, b: _Builder) -> Iterator[tuple[int, str, Any]]:
 
 
 def topics_for(tr: Trace) -> list[Topic]:
-    """The topics this trace publishes (no /assist/cmd_vel when the demonstrator was absent)."""
-    return [t for t in TOPICS if t.name != "/assist/cmd_vel" or tr.assist_log.size]
+    """The topics this trace publishes (no /assist/cmd_vel when the demonstrator was absent, /policy/cmd_vel
+    only when a policy drove)."""
+    out = [t for t in TOPICS if t.name != "/assist/cmd_vel" or tr.assist_log.size]
+    return [*out, POLICY_TOPIC] if tr.policy_log.size else out
 
 
 def iter_messages(tr: Trace, cfg: SimConfig) -> Iterator[tuple[int, str, Any]]:
@@ -233,6 +258,7 @@ def iter_messages(tr: Trace, cfg: SimConfig) -> Iterator[tuple[int, str, Any]]:
         _help(tr, b),
         _twists(steps, tr.joint, "/cmd_vel", b),
         _odom(tr, b),
+        _policy(tr, b),
     ]
-    order = {t.name: i for i, t in enumerate(TOPICS)}
+    order = {t.name: i for i, t in enumerate((*TOPICS, POLICY_TOPIC))}
     yield from heapq.merge(*streams, key=lambda m: (m[0], order[m[1]]))

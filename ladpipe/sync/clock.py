@@ -44,9 +44,11 @@ class ClockFit:
         return stamp_ns + np.rint(shift).astype(np.int64)
 
     def to_dict(self) -> dict[str, Any]:
+        """As the stamping clock against the log clock: ``stamp - log`` at ``t0`` (fastest delivery included)
+        and the stamping clock's drift."""
         return {
-            "offset_ns": round(self.offset_ns),
-            "drift_ppm": round(self.drift * 1e6, 3),
+            "clock_offset_ns": round(-self.offset_ns),
+            "clock_drift_ppm": round(-self.drift * 1e6, 3),
             "median_delay_ns": round(self.median_delay_ns),
             "residual_std_ns": round(self.residual_std_ns),
             "t0_ns": self.t0_ns,

@@ -14,22 +14,43 @@ ordered by time (ties by their values) first, so shuffling a stream's rows never
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import polars as pl
 
-__all__ = ["live_window", "make_grid", "nearest", "order_stream", "previous"]
+__all__ = ["Resampling", "live_window", "make_grid", "nearest", "order_stream", "previous", "resample_all"]
+
+
+@dataclass(frozen=True)
+class Resampling:
+    """One stream to put on the grid: its frame, the name of its age column, tolerance, and whether it is a
+    state (nearest-previous) rather than continuous (nearest)."""
+
+    name: str
+    frame: pl.DataFrame
+    tolerance_ns: int
+    state: bool = False
+
+
+def _tie_broken(stream: pl.DataFrame, on: str) -> pl.DataFrame:
+    """Sorted by time, equal times ordered by every other (non-list) column: one order for any row order."""
+    keys = [on, *(c for c, d in stream.schema.items() if c != on and not isinstance(d, pl.List | pl.Array))]
+    return stream.sort(keys, nulls_last=True, maintain_order=True).with_columns(pl.col(on).set_sorted())
 
 
 def order_stream(stream: pl.DataFrame, on: str = "t_ns") -> pl.DataFrame:
-    """``stream`` sorted by time, ties broken by every other column; a no-op for sorted, tie-free streams."""
+    """``stream`` without null times, sorted by time (ties broken by value); a no-op for a sorted stream.
+
+    A sorted stream keeps its row order among equal times; :func:`nearest` and :func:`previous` re-break ties
+    by value only where a tied time is actually chosen, which keeps the common case at one sortedness scan.
+    """
     t = stream.get_column(on)
     if t.null_count():
         stream = stream.filter(pl.col(on).is_not_null())
         t = stream.get_column(on)
-    if t.is_sorted() and (t.len() < 2 or t.diff().min() != 0):
+    if t.is_sorted():
         return stream.with_columns(pl.col(on).set_sorted())
-    keys = [on, *(c for c, d in stream.schema.items() if c != on and not isinstance(d, pl.List | pl.Array))]
-    return stream.sort(keys, nulls_last=True, maintain_order=True).with_columns(pl.col(on).set_sorted())
+    return _tie_broken(stream, on)
 
 
 def live_window(streams: Sequence[pl.DataFrame], on: str = "t_ns") -> tuple[int, int] | None:
@@ -60,18 +81,34 @@ def make_grid(start_ns: int, end_ns: int, period_ns: int) -> pl.DataFrame:
 def _asof(
     grid: pl.DataFrame, stream: pl.DataFrame, name: str, tolerance_ns: int, strategy: str
 ) -> pl.DataFrame:
-    ts = f"_t_{name}"
-    right = order_stream(stream).rename({"t_ns": ts})
-    joined = grid.join_asof(
-        right,
-        left_on="t_ns",
-        right_on=ts,
+    right = order_stream(stream)
+    joined = _join(grid, right, tolerance_ns, strategy)
+    # polars picks the last of equal times, so a tie can only be with the row before the chosen one
+    if joined.select((pl.col("_t") == pl.col("_t_before")).any()).item():
+        joined = _join(grid, _tie_broken(right, "t_ns"), tolerance_ns, strategy)
+    age = (pl.col("t_ns") - pl.col("_t")).alias(f"age_{name}_ns")
+    return joined.with_columns(age).drop("_t", "_t_before")
+
+
+def _join(grid: pl.DataFrame, right: pl.DataFrame, tolerance_ns: int, strategy: str) -> pl.DataFrame:
+    """The bare ``join_asof`` plus the chosen sample's time (``_t``) and the time of the row before it."""
+    t = pl.col("t_ns")
+    return grid.join_asof(
+        right.with_columns(t.alias("_t"), t.shift(1).alias("_t_before")),
+        on="t_ns",
         strategy=strategy,  # type: ignore[arg-type]
         tolerance=tolerance_ns,
         check_sortedness=False,
     )
-    age = (pl.col("t_ns") - pl.col(ts)).alias(f"age_{name}_ns")
-    return joined.with_columns(age).drop(ts)
+
+
+def resample_all(grid: pl.DataFrame, streams: Sequence[Resampling]) -> pl.DataFrame:
+    """Every stream onto ``grid`` side by side: each joined on the bare grid, then stacked horizontally."""
+    parts = [grid]
+    for r in streams:
+        step = previous if r.state else nearest
+        parts.append(step(grid, r.frame, r.name, r.tolerance_ns).drop("t_ns"))
+    return pl.concat(parts, how="horizontal")
 
 
 def nearest(grid: pl.DataFrame, stream: pl.DataFrame, name: str, tolerance_ns: int) -> pl.DataFrame:

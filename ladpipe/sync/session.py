@@ -19,7 +19,7 @@ from ladpipe.runtime.features import ScannerGeometry, invert, merge_scans
 from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock
 from ladpipe.sync.diagnostics import topic_quality
 from ladpipe.sync.ingested import IngestedSession, read_fields
-from ladpipe.sync.resample import live_window, make_grid, nearest, previous
+from ladpipe.sync.resample import Resampling, live_window, make_grid, nearest, resample_all
 from ladpipe.sync.schema import AGE_ROLES, KEY_COLUMNS, synced_schema
 from ladpipe.sync.streams import ROLE_FIELDS, SCAN_FIELDS
 from ladpipe.sync.tf import mount_poses, read_tf_static
@@ -93,7 +93,7 @@ def _timed(
 
 
 def demonstrator_roles(protocol: Protocol) -> tuple[str, ...]:
-    """Roles published by the demonstrator (``demonstrator_roles`` in the protocol; default ``assist_cmd``)."""
+    """Roles the demonstrator publishes (protocol key ``demonstrator_roles``; default ``assist_cmd``)."""
     value = protocol.raw.get("demonstrator_roles", ["assist_cmd"])
     return tuple([value] if isinstance(value, str) else value)
 
@@ -281,14 +281,18 @@ def sync_session(sess: IngestedSession, protocol: Protocol) -> SyncResult:
     columns["min_range"] = pa.array(
         np.where(present, min_range, np.nan), pa.float32(), mask=~present | ~np.isfinite(min_range)
     )
-    joined = grid
+    joined = resample_all(
+        grid,
+        [
+            Resampling(s.role, s.frame, _tolerance_ns(protocol, s.role), state=s.role in protocol.states)
+            for s in streams
+            if s.role != "scans"
+        ],
+    )
     coverage: dict[str, float] = {"scans": float(present.mean())}
     for s in streams:
-        if s.role == "scans":
-            continue
-        step = previous if s.role in protocol.states else nearest
-        joined = step(joined, s.frame, s.role, _tolerance_ns(protocol, s.role))
-        coverage[s.role] = float(np.mean(joined.get_column(f"age_{s.role}_ns").is_not_null().to_numpy()))
+        if s.role != "scans":
+            coverage[s.role] = float(np.mean(joined.get_column(f"age_{s.role}_ns").is_not_null().to_numpy()))
     if "odom" in protocol.topics:
         joined = joined.with_columns(
             pl.arctan2(

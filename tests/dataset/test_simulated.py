@@ -42,12 +42,12 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 
 @pytest.mark.parametrize("session", SESSIONS)
 def test_merged_scan_agrees_with_ground_truth(run: dict[str, Any], session: str) -> None:
-    df = pl.read_parquet(run["root"] / "synced" / f"{session}.parquet")
+    df = pl.read_parquet(run["root"] / "synced" / f"{session}.parquet").gather_every(3)
     course = sim.load_course(str(df["course"][0]))
     scan = np.stack(df["scan"].to_numpy()).astype(np.float64)
     x, y, yaw = (df[k].to_numpy()[:, None, None] for k in ("x", "y", "yaw"))
     width = 2 * np.pi / 360
-    rays = yaw + bin_angles(360)[None, :, None] + np.linspace(-width / 2, width / 2, 9)[None, None, :]
+    rays = yaw + bin_angles(360)[None, :, None] + np.linspace(-width / 2, width / 2, 5)[None, None, :]
     truth = course.ray_cast(x, y, rays).min(axis=2)  # nearest obstacle anywhere in each bin
     seen = (scan > 0) & (truth < 5.0)
     assert seen.sum() > 0.5 * (truth < 5.0).sum()

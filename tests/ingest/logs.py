@@ -27,7 +27,9 @@ def store(ros1: bool = False) -> Typestore:
     ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     ts.register(get_types_from_msg(GAZE, GAZE_TYPE))
     if "tf2_msgs/msg/TFMessage" not in ts.fielddefs:
-        ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+        ts.register(
+            get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage")
+        )
     return ts
 
 
@@ -48,31 +50,86 @@ def messages(ts: Typestore, n: int, seed: int = 0) -> list[Message]:
     for i in range(n):
         t = 1_700_000_000_000_000_000 + i * 20_000_000
         beams = 360 if i % 9 else 359
-        out.append(("/scan", "sensor_msgs/msg/LaserScan", t, T["sensor_msgs/msg/LaserScan"](
-            header=header(t - 3, "scanner_front_left" if i % 5 else "l"), angle_min=-2.0, angle_max=2.0,
-            angle_increment=0.011, time_increment=0.0, scan_time=0.1, range_min=0.02, range_max=5.6,
-            ranges=np.where(rng.random(beams) < 0.1, np.inf, rng.random(beams) * 5).astype(np.float32),
-            intensities=np.zeros(0 if i % 4 else 3, np.float32))))
+        out.append(
+            (
+                "/scan",
+                "sensor_msgs/msg/LaserScan",
+                t,
+                T["sensor_msgs/msg/LaserScan"](
+                    header=header(t - 3, "scanner_front_left" if i % 5 else "l"),
+                    angle_min=-2.0,
+                    angle_max=2.0,
+                    angle_increment=0.011,
+                    time_increment=0.0,
+                    scan_time=0.1,
+                    range_min=0.02,
+                    range_max=5.6,
+                    ranges=np.where(rng.random(beams) < 0.1, np.inf, rng.random(beams) * 5).astype(
+                        np.float32
+                    ),
+                    intensities=np.zeros(0 if i % 4 else 3, np.float32),
+                ),
+            )
+        )
         out.append(("/user/cmd_vel", "geometry_msgs/msg/Twist", t + 1, twist(float(rng.normal()))))
-        out.append(("/assist/cmd_vel", "geometry_msgs/msg/TwistStamped", t + 2, T["geometry_msgs/msg/TwistStamped"](
-            header=header(t - 7, "base_link"), twist=twist(float(i)))))
-        out.append(("/help_button", "std_msgs/msg/Bool", t + 3, T["std_msgs/msg/Bool"](data=bool(i % 3 == 0))))
-        out.append(("/gaze", GAZE_TYPE, t + 4, T[GAZE_TYPE](
-            header=header(t, "eye"), yaw=float(rng.normal()), pitch=math.nan if i % 6 == 0 else 0.25,
-            confidence=float(rng.random()), valid=i % 4 != 0)))
-        out.append(("/odom", "nav_msgs/msg/Odometry", t + 5, T["nav_msgs/msg/Odometry"](
-            header=header(t, "odom"), child_frame_id="base_link",
-            pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=T["geometry_msgs/msg/Pose"](
-                position=T["geometry_msgs/msg/Point"](x=float(i), y=2.0, z=0.0),
-                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.1, w=0.99)),
-                covariance=rng.random(36)),
-            twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist(0.5), covariance=np.zeros(36)))))
+        out.append(
+            (
+                "/assist/cmd_vel",
+                "geometry_msgs/msg/TwistStamped",
+                t + 2,
+                T["geometry_msgs/msg/TwistStamped"](header=header(t - 7, "base_link"), twist=twist(float(i))),
+            )
+        )
+        out.append(
+            ("/help_button", "std_msgs/msg/Bool", t + 3, T["std_msgs/msg/Bool"](data=bool(i % 3 == 0)))
+        )
+        out.append(
+            (
+                "/gaze",
+                GAZE_TYPE,
+                t + 4,
+                T[GAZE_TYPE](
+                    header=header(t, "eye"),
+                    yaw=float(rng.normal()),
+                    pitch=math.nan if i % 6 == 0 else 0.25,
+                    confidence=float(rng.random()),
+                    valid=i % 4 != 0,
+                ),
+            )
+        )
+        out.append(
+            (
+                "/odom",
+                "nav_msgs/msg/Odometry",
+                t + 5,
+                T["nav_msgs/msg/Odometry"](
+                    header=header(t, "odom"),
+                    child_frame_id="base_link",
+                    pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                        pose=T["geometry_msgs/msg/Pose"](
+                            position=T["geometry_msgs/msg/Point"](x=float(i), y=2.0, z=0.0),
+                            orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.1, w=0.99),
+                        ),
+                        covariance=rng.random(36),
+                    ),
+                    twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                        twist=twist(0.5), covariance=np.zeros(36)
+                    ),
+                ),
+            )
+        )
         if i % 10 == 0:
-            tfs = [T["geometry_msgs/msg/TransformStamped"](
-                header=header(t, "base_link"), child_frame_id="s" * (k + 1), transform=T["geometry_msgs/msg/Transform"](
-                    translation=V(x=float(k), y=0.5, z=0.0),
-                    rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)))
-                for k in range(i % 3)]
+            tfs = [
+                T["geometry_msgs/msg/TransformStamped"](
+                    header=header(t, "base_link"),
+                    child_frame_id="s" * (k + 1),
+                    transform=T["geometry_msgs/msg/Transform"](
+                        translation=V(x=float(k), y=0.5, z=0.0),
+                        rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+                    ),
+                )
+                for k in range(i % 3)
+            ]
             out.append(("/tf", "tf2_msgs/msg/TFMessage", t + 6, T["tf2_msgs/msg/TFMessage"](transforms=tfs)))
     return out
 
@@ -81,14 +138,32 @@ def _ros2_def(ts: Typestore, typ: str) -> str:
     return ts.generate_msgdef(typ, ros_version=2)[0]
 
 
-def write_mcap(path: Path, ts: Typestore, msgs: list[Message], *, compression: str = "zstd",
-               chunked: bool = True, index: bool = True, summary: bool = True, chunk_size: int = 64 << 10) -> Path:
-    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[compression]
+def write_mcap(
+    path: Path,
+    ts: Typestore,
+    msgs: list[Message],
+    *,
+    compression: str = "zstd",
+    chunked: bool = True,
+    index: bool = True,
+    summary: bool = True,
+    chunk_size: int = 64 << 10,
+) -> Path:
+    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[
+        compression
+    ]
     with path.open("wb") as f:
-        w = McapWriter(f, compression=comp, use_chunking=chunked, chunk_size=chunk_size,
-                       index_types=IndexType.ALL if index else IndexType.NONE,
-                       use_summary_offsets=summary, repeat_channels=summary, repeat_schemas=summary,
-                       use_statistics=summary)
+        w = McapWriter(
+            f,
+            compression=comp,
+            use_chunking=chunked,
+            chunk_size=chunk_size,
+            index_types=IndexType.ALL if index else IndexType.NONE,
+            use_summary_offsets=summary,
+            repeat_channels=summary,
+            repeat_schemas=summary,
+            use_statistics=summary,
+        )
         w.start("ros2", "ladpipe-test")
         ids: dict[str, int] = {}
         for topic, typ, t, msg in msgs:
@@ -128,9 +203,13 @@ def write_rosbag2(path: Path, ts: Typestore, msgs: list[Message], *, storage: st
 def to_py(value: Any) -> Any:
     """A rosbags message as plain Python (dataclass -> dict, ndarray -> list): the reference."""
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name.rstrip("_") if f.name.endswith("_") and f.name[:-1] in ("from", "class") else f.name:
-                to_py(getattr(value, f.name)) for f in dataclasses.fields(value)
-                if f.name != "__msgtype__"}
+        return {
+            f.name.rstrip("_")
+            if f.name.endswith("_") and f.name[:-1] in ("from", "class")
+            else f.name: to_py(getattr(value, f.name))
+            for f in dataclasses.fields(value)
+            if f.name != "__msgtype__"
+        }
     if isinstance(value, np.ndarray):
         return [to_py(v) for v in value.tolist()]
     if isinstance(value, list):

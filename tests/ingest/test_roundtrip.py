@@ -11,6 +11,7 @@ import pytest
 from rosbags.typesys.store import Typestore
 
 from ladpipe.ingest import ingest_inputs, inspect_log, topic_key
+
 from .logs import Message, messages, same, store, to_py, write_bag, write_mcap, write_rosbag2
 
 N = 45
@@ -56,8 +57,15 @@ def test_mcap_roundtrip(tmp_path: Path, compression: str, layout: str) -> None:
         pytest.skip("compression applies to chunks only")
     ts = store()
     msgs = messages(ts, N)
-    log = write_mcap(tmp_path / "s.mcap", ts, msgs, compression=compression, chunked=layout != "unchunked",
-                     index=layout != "noindex", summary=layout != "nosummary")
+    log = write_mcap(
+        tmp_path / "s.mcap",
+        ts,
+        msgs,
+        compression=compression,
+        chunked=layout != "unchunked",
+        index=layout != "noindex",
+        summary=layout != "nosummary",
+    )
     ingest_inputs([log], tmp_path / "out", strict=True, msg_dirs=[], progress=False)
     _check(tmp_path / "out", "s", msgs, ts)
 

@@ -23,11 +23,17 @@ def problem() -> dict[str, Any]:
 
 @pytest.fixture(scope="session")
 def built_policy(problem: dict[str, Any], tmp_path_factory: pytest.TempPathFactory) -> Path:
-    pipe = Pipeline([("reduce", SubSample(n_bins=16, n_scan=360)), ("scale", StandardScaler()),
-                     ("model", Ridge(alpha=1.0))]).fit(problem["X"], problem["y"][:, 0])
+    pipe = Pipeline(
+        [
+            ("reduce", SubSample(n_bins=16, n_scan=360)),
+            ("scale", StandardScaler()),
+            ("model", Ridge(alpha=1.0)),
+        ]
+    ).fit(problem["X"], problem["y"][:, 0])
     out = tmp_path_factory.mktemp("built") / "assist-policy"
-    return export_policy(pipe, out, meta=example_meta("SubSamp16", "Ridge", 200, limits=(-0.5, 0.5)),
-                         probe=problem["X"][:8])
+    return export_policy(
+        pipe, out, meta=example_meta("SubSamp16", "Ridge", 200, limits=(-0.5, 0.5)), probe=problem["X"][:8]
+    )
 
 
 @pytest.fixture

@@ -18,18 +18,23 @@ T = 10_000_000_000
 
 
 def test_import_loads_no_heavy_library() -> None:
-    code = ("import sys, ladpipe.runtime, ladpipe.runtime.replay; "
-            "heavy = [m for m in ('torch', 'sklearn', 'polars', 'pyarrow', 'scipy', 'mcap', 'rosbags') "
-            "if m in sys.modules]; print(heavy); sys.exit(1 if heavy else 0)")
+    code = (
+        "import sys, ladpipe.runtime, ladpipe.runtime.replay; "
+        "heavy = [m for m in ('torch', 'sklearn', 'polars', 'pyarrow', 'scipy', 'mcap', 'rosbags') "
+        "if m in sys.modules]; print(heavy); sys.exit(1 if heavy else 0)"
+    )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert done.returncode == 0, done.stdout + done.stderr
 
 
 def _obs(problem: dict[str, Any], i: int, **changes: Any) -> Observation:
     scans = [Scan(r[i], stamp_ns=T - 50_000_000) for r in problem["ranges"]]
-    obs = Observation(scans=scans, gaze=Gaze(float(problem["gaze"][i]), True, 0.9, T - 20_000_000),
-                      user=Command(float(problem["user_lin"][i]), float(problem["user_ang"][i]), T - 10_000_000),
-                      t_ns=T)
+    obs = Observation(
+        scans=scans,
+        gaze=Gaze(float(problem["gaze"][i]), True, 0.9, T - 20_000_000),
+        user=Command(float(problem["user_lin"][i]), float(problem["user_ang"][i]), T - 10_000_000),
+        t_ns=T,
+    )
     return dataclasses.replace(obs, **changes)
 
 
@@ -47,18 +52,22 @@ def test_raw_observation_matches_the_feature_matrix(built_policy: Path, problem:
         assert pred.clamped == (abs(raw[i, 0]) > 0.5)
 
 
-@pytest.mark.parametrize(("change", "reason"), [
-    ({"gaze": None}, "gaze missing"),
-    ({"gaze": Gaze(float("nan"), True, 0.9, T)}, "gaze not valid"),
-    ({"gaze": Gaze(0.1, False, 0.9, T)}, "gaze not valid"),
-    ({"gaze": Gaze(0.1, True, 0.1, T)}, "gaze confidence"),
-    ({"gaze": Gaze(0.1, True, 0.9, T - 400_000_000)}, "gaze stale"),
-    ({"scans": [None, None, None]}, "scan 0 missing"),
-    ({"scans": [Scan(np.ones(10))] * 3}, "scan 0 has shape"),
-    ({"scans": []}, "0 scans given"),
-])
-def test_bad_inputs_pass_the_driver_through(built_policy: Path, problem: dict[str, Any], change: dict[str, Any],
-                                            reason: str) -> None:
+@pytest.mark.parametrize(
+    ("change", "reason"),
+    [
+        ({"gaze": None}, "gaze missing"),
+        ({"gaze": Gaze(float("nan"), True, 0.9, T)}, "gaze not valid"),
+        ({"gaze": Gaze(0.1, False, 0.9, T)}, "gaze not valid"),
+        ({"gaze": Gaze(0.1, True, 0.1, T)}, "gaze confidence"),
+        ({"gaze": Gaze(0.1, True, 0.9, T - 400_000_000)}, "gaze stale"),
+        ({"scans": [None, None, None]}, "scan 0 missing"),
+        ({"scans": [Scan(np.ones(10))] * 3}, "scan 0 has shape"),
+        ({"scans": []}, "0 scans given"),
+    ],
+)
+def test_bad_inputs_pass_the_driver_through(
+    built_policy: Path, problem: dict[str, Any], change: dict[str, Any], reason: str
+) -> None:
     policy = AssistPolicy.load(built_policy)
     pred = policy.predict(_obs(problem, 0, **change))
     assert pred.fallback is not None and reason in pred.fallback
@@ -74,8 +83,9 @@ def test_stale_scan_passes_through(built_policy: Path, problem: dict[str, Any]) 
 
 
 @pytest.mark.parametrize("user", [None, Command(float("nan"), 0.0), Command(0.3, 0.1, T - 10**9)])
-def test_no_usable_driver_command_means_stop(built_policy: Path, problem: dict[str, Any],
-                                             user: Command | None) -> None:
+def test_no_usable_driver_command_means_stop(
+    built_policy: Path, problem: dict[str, Any], user: Command | None
+) -> None:
     pred = AssistPolicy.load(built_policy).predict(_obs(problem, 0, user=user))
     assert (pred.linear, pred.angular) == (0.0, 0.0)
     assert pred.fallback is not None and "stop" in pred.fallback

@@ -45,31 +45,35 @@ def test_swapped_files_are_refused(policy_dir: Path) -> None:
     da, db = a.read_bytes(), b.read_bytes()
     a.write_bytes(db)
     b.write_bytes(da)
-    with pytest.raises(VerificationError, match="is .* bytes, the manifest says|has sha256"):
+    with pytest.raises(VerificationError, match=r"is .* bytes, the manifest says|has sha256"):
         verify_artifact(policy_dir)
 
 
 def test_extra_pickle_file_is_refused(policy_dir: Path) -> None:
     (policy_dir / "model.pkl").write_bytes(b"\x80\x04K\x01.")
-    with pytest.raises(VerificationError, match="unlisted file 'model.pkl'"):
+    with pytest.raises(VerificationError, match=r"unlisted file 'model.pkl'"):
         AssistPolicy.load(policy_dir)
 
 
 def test_listed_pickle_with_right_hash_is_still_refused(policy_dir: Path) -> None:
-    import hashlib
+    import hashlib  # noqa: PLC0415
 
     payload = b"\x80\x04K\x01."
     (policy_dir / "model.pkl").write_bytes(payload)
-    _rewrite(policy_dir, lambda m: m["files"].append(
-        {"path": "model.pkl", "sha256": hashlib.sha256(payload).hexdigest(), "size": len(payload)}))
-    with pytest.raises(VerificationError, match="not an allowed data file"):
+    _rewrite(
+        policy_dir,
+        lambda m: m["files"].append(
+            {"path": "model.pkl", "sha256": hashlib.sha256(payload).hexdigest(), "size": len(payload)}
+        ),
+    )
+    with pytest.raises(VerificationError, match=r"not an allowed data file"):
         verify_artifact(policy_dir)
 
 
 @pytest.mark.parametrize("bad", ["../escape.npz", "/etc/passwd.npz", "sub/../../x.npz", "a\\b.npz"])
 def test_path_leaving_the_folder_is_refused(policy_dir: Path, bad: str) -> None:
     _rewrite(policy_dir, lambda m: m["files"].__setitem__(0, {**m["files"][0], "path": bad}))
-    with pytest.raises(VerificationError, match="leaves the artifact folder|absolute or not a POSIX path"):
+    with pytest.raises(VerificationError, match=r"leaves the artifact folder|absolute or not a POSIX path"):
         verify_artifact(policy_dir)
 
 
@@ -81,7 +85,7 @@ def test_unknown_format_version_is_refused(policy_dir: Path) -> None:
 
 def test_edited_manifest_content_is_refused(policy_dir: Path) -> None:
     _rewrite(policy_dir, lambda m: m["limits"].__setitem__("assist_ang", [-9.0, 9.0]))
-    with pytest.raises(VerificationError, match="content hash"):
+    with pytest.raises(VerificationError, match=r"content hash"):
         verify_artifact(policy_dir)
 
 
@@ -91,12 +95,12 @@ def test_symlink_is_refused(policy_dir: Path, tmp_path: Path) -> None:
     outside.write_bytes(target.read_bytes())
     target.unlink()
     target.symlink_to(outside)
-    with pytest.raises(VerificationError, match="is a link|is missing"):
+    with pytest.raises(VerificationError, match=r"is a link|is missing"):
         verify_artifact(policy_dir)
 
 
 def test_object_array_is_refused_even_with_a_matching_hash(policy_dir: Path) -> None:
-    import hashlib
+    import hashlib  # noqa: PLC0415
 
     target = _first_npz(policy_dir)
     np.savez(target, columns=np.array([object()], dtype=object))  # needs pickle to load
@@ -109,7 +113,7 @@ def test_object_array_is_refused_even_with_a_matching_hash(policy_dir: Path) -> 
         m["content_hash"] = content_hash(m)
 
     _rewrite(policy_dir, fix)
-    with pytest.raises(VerificationError, match="cannot load arrays|only numbers"):
+    with pytest.raises(VerificationError, match=r"cannot load arrays|only numbers"):
         AssistPolicy.load(policy_dir)
 
 
@@ -120,17 +124,17 @@ def test_signature_round_trip_and_bad_signature(policy_dir: Path, tmp_path: Path
     assert verify_artifact(policy_dir, public_key=pub)["name"] == "assist-policy"
     other = tmp_path / "other.key"
     generate_keypair(other)
-    with pytest.raises(VerificationError, match="bad signature"):
+    with pytest.raises(VerificationError, match=r"bad signature"):
         verify_artifact(policy_dir, public_key=tmp_path / "other.key.pub")
     _rewrite(policy_dir, lambda m: m.__setitem__("version", "9.9.9"))  # signed bytes changed
-    with pytest.raises(VerificationError, match="bad signature"):
+    with pytest.raises(VerificationError, match=r"bad signature"):
         AssistPolicy.load(policy_dir, public_key=pub)
 
 
 def test_unsigned_artifact_is_refused_when_a_key_is_required(policy_dir: Path, tmp_path: Path) -> None:
     key = tmp_path / "lab.key"
     generate_keypair(key)
-    with pytest.raises(VerificationError, match="not signed"):
+    with pytest.raises(VerificationError, match=r"not signed"):
         verify_artifact(policy_dir, public_key=tmp_path / "lab.key.pub")
 
 
@@ -147,7 +151,9 @@ def test_cli_verify_prints_one_line(policy_dir: Path, capsys: pytest.CaptureFixt
     assert err.startswith("error: ") and "unlisted file 'evil.pkl'" in err and "\n" not in err
 
 
-def test_cli_sign_then_verify_with_key(policy_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_sign_then_verify_with_key(
+    policy_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     key = tmp_path / "k.pem"
     with pytest.raises(SystemExit) as signed:
         main(["sign", str(policy_dir), "--key", str(key), "--generate"])

@@ -119,8 +119,8 @@ def test_header_stamp_clock_estimates_and_corrects_the_remote_offset(tmp_path: P
     (path,) = sync_all(tmp_path / "ing", tmp_path / "out", _protocol(tmp_path, clock="header_stamp"))
     diag = json.loads((tmp_path / "out" / "s1.sync.json").read_text())
     fit = diag["clock_offsets"]["/assist/cmd_vel"]
-    assert fit["drift_ppm"] == pytest.approx(-drift * 1e6, abs=0.5)
-    assert fit["offset_ns"] == pytest.approx(-offset + 2_000_000, abs=1_000_000)
+    assert fit["clock_drift_ppm"] == pytest.approx(drift * 1e6, abs=0.5)
+    assert fit["clock_offset_ns"] == pytest.approx(offset - 2_000_000, abs=1_000_000)
     df = pl.read_parquet(path)
     # once corrected, the assist sample nearest each tick is the one the demonstrator sent then
     sample = df["t_ns"].to_numpy() - df["age_assist_cmd_ns"].to_numpy()

@@ -1,0 +1,167 @@
+"""Benchmark: ladpipe's resampling onto the grid against the bare polars ``join_asof`` of the same inputs.
+
+Synthetic streams at the simulator's contract rates (3 scans at 10 Hz as row indices, gaze 30 Hz, three twists
+and
+odometry at 50 Hz, help 10 Hz: 270 messages/s) over one long recording. Both sides get the same sorted frames;
+the baseline is one ``join_asof`` per stream with the same strategy and tolerance and nothing else; ladpipe's
+side
+is ``ladpipe.sync.resample`` as ``sync_session`` uses it (sortedness and tie checks, ages, the help state
+join)
+plus the gaze verdict and the odometry yaw. Memory: peak resident memory above the inputs, sampled every 5 ms.
+
+    .venv/bin/python benchmarks/bench_sync.py            # 67 h = 65.1 M input rows (the issue's ~65 M)
+    .venv/bin/python benchmarks/bench_sync.py --quick    # 3 h, a few seconds
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import os
+import threading
+import time
+from pathlib import Path
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from ladpipe.sync.resample import Resampling, make_grid, order_stream, resample_all
+
+PERIOD_NS = 250_000_000
+#: (name, rate Hz, value columns, strategy, tolerance ms)
+STREAMS = (
+    ("scan0", 10, ("_idx",), "nearest", 150),
+    ("scan1", 10, ("_idx",), "nearest", 150),
+    ("scan2", 10, ("_idx",), "nearest", 150),
+    ("gaze", 30, ("gaze_yaw", "gaze_confidence", "gaze_valid"), "nearest", 500),
+    ("user_cmd", 50, ("user_lin", "user_ang"), "nearest", 100),
+    ("assist_cmd", 50, ("assist_lin", "assist_ang"), "nearest", 100),
+    ("help", 10, ("help",), "backward", 1000),
+    ("joint_cmd", 50, ("joint_lin", "joint_ang"), "nearest", 100),
+    ("odom", 50, ("x", "y", "_qx", "_qy", "_qz", "_qw"), "nearest", 100),
+)
+
+
+def _rss() -> int:
+    with Path("/proc/self/statm").open() as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def _measure(fn: Callable[[], Any]) -> tuple[float, int]:
+    """Wall time and peak RSS above the starting RSS while ``fn`` runs (its result dropped afterwards)."""
+    gc.collect()
+    base, peak, stop = _rss(), [0], threading.Event()
+
+    def sample() -> None:
+        while not stop.is_set():
+            peak[0] = max(peak[0], _rss())
+            time.sleep(0.005)
+
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    t0 = time.perf_counter()
+    out = fn()
+    dt = time.perf_counter() - t0
+    stop.set()
+    th.join()
+    peak[0] = max(peak[0], _rss())
+    del out
+    gc.collect()
+    return dt, peak[0] - base
+
+
+def make_streams(hours: float, seed: int = 0) -> dict[str, pl.DataFrame]:
+    rng = np.random.default_rng(seed)
+    span = round(hours * 3600e9)
+    out: dict[str, pl.DataFrame] = {}
+    for k, (name, rate, cols, _, _) in enumerate(STREAMS):
+        n = int(hours * 3600 * rate)
+        jitter = rng.integers(0, 2_000_000, n)
+        t = np.arange(n, dtype=np.int64) * (span // n) + 1_000_000 * k + jitter
+        t.sort()
+        data: dict[str, Any] = {"t_ns": t}
+        for c in cols:
+            if c == "_idx":
+                data[f"{name}_idx"] = np.arange(n, dtype=np.int64)
+            elif c in ("gaze_valid", "help"):
+                data[c] = rng.random(n) < 0.8
+            else:
+                data[c] = rng.standard_normal(n)
+        out[name] = pl.DataFrame(data).with_columns(pl.col("t_ns").set_sorted())
+    return out
+
+
+def bare(grid: pl.DataFrame, streams: dict[str, pl.DataFrame]) -> list[pl.DataFrame]:
+    return [
+        grid.join_asof(
+            streams[name],
+            on="t_ns",
+            strategy=strat,
+            tolerance=tol * 1_000_000,  # type: ignore[arg-type]
+            check_sortedness=False,
+        )
+        for name, _, _, strat, tol in STREAMS
+    ]
+
+
+def ladpipe_resample(grid: pl.DataFrame, streams: dict[str, pl.DataFrame]) -> pl.DataFrame:
+    joined = resample_all(
+        grid,
+        [
+            Resampling(name, streams[name], tol * 1_000_000, state=strat == "backward")
+            for name, _, _, strat, tol in STREAMS
+        ],
+    )
+    gaze_ok = (
+        pl.col("age_gaze_ns").is_not_null()
+        & pl.col("gaze_yaw").is_finite()
+        & pl.col("gaze_valid")
+        & (pl.col("age_gaze_ns").abs() <= 150_000_000)
+        & (pl.col("gaze_confidence") >= 0.5)
+    )
+    yaw = pl.arctan2(
+        2.0 * (pl.col("_qw") * pl.col("_qz") + pl.col("_qx") * pl.col("_qy")),
+        1.0 - 2.0 * (pl.col("_qy") ** 2 + pl.col("_qz") ** 2),
+    )
+    return joined.with_columns(gaze_ok.fill_null(False).alias("gaze_ok"), yaw.alias("yaw"))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--hours", type=float, default=67.0)
+    ap.add_argument("--quick", action="store_true", help="3 hours")
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    hours = 3.0 if args.quick else args.hours
+    t0 = time.perf_counter()
+    streams = make_streams(hours)
+    rows = sum(s.height for s in streams.values())
+    start = max(int(s["t_ns"][0]) for s in streams.values())
+    end = min(int(s["t_ns"][-1]) for s in streams.values())
+    grid = make_grid(start, end, PERIOD_NS)
+    in_mib = sum(s.estimated_size() for s in streams.values()) / 2**20
+    print(
+        f"inputs: {hours:g} h, {rows / 1e6:.1f} M rows ({in_mib:.0f} MiB), grid {grid.height} ticks, "
+        f"built in {time.perf_counter() - t0:.1f} s; polars {pl.__version__}, threads {pl.thread_pool_size()}"
+    )
+    # the sortedness check runs once per stream in sync_session (order_stream); time it inside ladpipe's side
+    results: dict[str, list[tuple[float, int]]] = {"bare": [], "ladpipe": []}
+    for _ in range(args.repeats):
+        results["bare"].append(_measure(lambda: bare(grid, streams)))
+        results["ladpipe"].append(_measure(lambda: ladpipe_resample(grid, streams)))
+    best = {k: min(v) for k, v in results.items()}
+    mem = {k: max(m for _, m in v) for k, v in results.items()}
+    for k in ("bare", "ladpipe"):
+        print(
+            f"{k:>8}: best {best[k][0]:.3f} s of {args.repeats}, peak +{mem[k] / 2**20:.0f} MiB above inputs"
+        )
+    ratio = best["ladpipe"][0] / best["bare"][0]
+    print(f"ratio ladpipe / bare join_asof: {ratio:.2f}x (target <= 1.5x)")
+    check = _measure(lambda: [order_stream(s) for s in streams.values()])
+    print(f"(of which sortedness/tie checks alone: {check[0]:.3f} s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,393 @@
+"""The generalisation report: does the learned help generalise to an unseen course, and which cell makes it so.
+
+``build_report`` reads what the stages wrote (paths from ``params.yaml``'s ``report`` section, defaults below),
+assembles a :class:`~ladpipe.report.document.Document` of tables and figures, and writes ``report.md``,
+``report.html`` (self-contained), ``report.json`` (DVC metrics) and ``plots/*.csv`` (DVC plots) into ``out``,
+atomically as one folder. A missing input removes its section with a line that says why, never the whole report.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import yaml
+
+from ladpipe import __version__
+from ladpipe.errors import DataError
+from ladpipe.io import atomic_dir
+from ladpipe.report.document import Document, Heading, Image, Paragraph, Table, render_html, render_markdown
+from ladpipe.report.figures import TrackTrace, plot_completion, plot_paths, plot_tracks
+
+__all__ = ["ReportInputs", "build_report", "completion_rows", "grid_table"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ReportInputs:
+    """Where the stage outputs lie (all relative to the working directory unless absolute)."""
+
+    sessions: Path = Path("data/raw/sessions.yaml")
+    ingested: Path = Path("data/ingested")
+    synced: Path = Path("data/synced")
+    dataset: Path = Path("data/dataset")
+    sweep: Path = Path("reports/sweep")
+    artifact: Path = Path("models/assist-policy")
+    params: Path = Path("params.yaml")
+
+    @classmethod
+    def from_params(cls, params_path: Path) -> ReportInputs:
+        doc = _read_yaml(params_path) if params_path.exists() else {}
+        section = doc.get("report") or {}
+        return cls(**{k: Path(v) for k, v in section.items() if k in cls.__dataclass_fields__}, params=params_path)
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError) as err:
+        raise DataError(f"cannot read: {str(err).splitlines()[0]}", path=path, fix="check the file") from err
+    return doc if isinstance(doc, dict) else {}
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as err:
+        raise DataError(f"not valid JSON: {err}", path=path, fix="rerun the stage that writes it") from err
+
+
+def _fmt(value: Any, digits: int = 4) -> str:
+    if value is None or (isinstance(value, float) and not np.isfinite(value)):
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def _pct(value: Any) -> str:
+    return "–" if value is None or not np.isfinite(float(value)) else f"{100 * float(value):+.1f} %"
+
+
+# ---------------------------------------------------------------------------------------------------- Table I
+
+
+def grid_table(rows: Sequence[Mapping[str, Any]], metric: str, best: str | None, baseline: str | None) -> Table:
+    """Reducer x model grid of ``metric`` with row and column means; best in bold, baseline marked †."""
+    reducers = list(dict.fromkeys(str(r["reducer"]) for r in rows))
+    models = list(dict.fromkeys(str(r["model"]) for r in rows))
+    value = {(str(r["reducer"]), str(r["model"])): r.get(metric) for r in rows}
+    body: list[list[str]] = []
+    for red in reducers:
+        cells, vals = [red], []
+        for mod in models:
+            v = value.get((red, mod))
+            name = f"{red}__{mod}"
+            text = _fmt(v)
+            if v is not None:
+                vals.append(float(v))
+            if name == best:
+                text = f"**{text}**"
+            if name == baseline:
+                text = f"{text} †"
+            cells.append(text)
+        cells.append(_fmt(float(np.mean(vals)) if vals else None))
+        body.append(cells)
+    col_means = []
+    for mod in models:
+        vals = [float(v) for (r, m), v in value.items() if m == mod and v is not None]
+        col_means.append(_fmt(float(np.mean(vals)) if vals else None))
+    body.append(["mean", *col_means, ""])
+    return Table(header=["reducer \\ model", *models, "mean"], rows=body)
+
+
+def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any]) -> dict[str, Any] | None:
+    table = _read_json(inputs.sweep / "table.json")
+    if not table:
+        doc.add(Heading("Generalisation (Table I)"), Paragraph(f"No sweep results at {inputs.sweep}: run `ladpipe sweep`."))
+        return None
+    rows = [r for r in table["rows"] if r.get("status") == "ok"]
+    failed = [r for r in table["rows"] if r.get("status") != "ok"]
+    metrics = table["meta"].get("metrics") or {}
+    best = (metrics.get("best") or {}).get("cell")
+    baseline = (metrics.get("baseline") or {}).get("cell")
+    floor = metrics.get("noise_floor_rmse")
+    summary.update({"best_cell": best, "baseline_cell": baseline,
+                    "best_test_rmse": (metrics.get("best") or {}).get("test_rmse"),
+                    "baseline_test_rmse": (metrics.get("baseline") or {}).get("test_rmse"),
+                    "best_vs_baseline": metrics.get("best_vs_baseline"), "noise_floor_rmse": floor,
+                    "cells_ok": len(rows), "cells_failed": len(failed)})
+    doc.add(Heading("Generalisation to the unseen course (Table I)"))
+    lines = [f"{len(rows)} cells scored on the unseen test course"
+             + (f", {len(failed)} failed (listed below)" if failed else "") + "."]
+    if best:
+        lines.append(f"Best cell: **{best}** (test RMSE {_fmt(summary['best_test_rmse'])}); baseline {baseline} "
+                     f"(test RMSE {_fmt(summary['baseline_test_rmse'])}): relative improvement "
+                     f"{_pct(metrics.get('best_vs_baseline'))}.")
+    if floor:
+        lines.append(f"Noise floor (the demonstrator's own noise on the test course): RMSE {_fmt(floor)}; the best "
+                     f"cell is {_fmt(metrics.get('best_over_floor'), 2)} x the floor.")
+    full = [r for r in rows if r["reducer"] == "FullScan" and r.get("test_rmse") is not None]
+    reduced = [r for r in rows if r["reducer"] not in ("FullScan",) and r.get("rel_fullscan") is not None]
+    if full and reduced:
+        wins = sum(1 for r in reduced if float(r["rel_fullscan"]) > 0)
+        lines.append(f"Reduced scans beat FullScan with the same model in {wins} of {len(reduced)} cells.")
+    doc.add(Paragraph(" ".join(lines)))
+    doc.add(Paragraph("Budgets: every model had the same tuning budget per cell (trials and seconds, see "
+                      "`reports/sweep/table.csv` columns trials_given / tune_seconds_given and what each used); "
+                      "GP hyper-parameters come from the marginal likelihood. Folds: "
+                      f"{table['meta'].get('params', {}).get('folds', 'blocked by session')}."))
+    g = grid_table(rows, "test_rmse", best, baseline)
+    doc.add(Table(g.header, g.rows, caption="Test RMSE on the unseen course (rad/s). Bold: best; †: baseline."))
+    for metric, caption in (("cv_rmse", "Cross-validation RMSE on the training courses"),
+                            ("loco_rmse", "Leave-one-course-out RMSE (mean over held-out training courses)")):
+        if any(r.get(metric) is not None for r in rows):
+            g = grid_table(rows, metric, None, None)
+            doc.add(Table(g.header, g.rows, caption=caption))
+    top = sorted(rows, key=lambda r: float(r["test_rmse"]))[:15]
+    tracks = sorted(k for k in (rows[0] if rows else {}) if k.startswith("test_rmse_track"))
+    doc.add(Table(
+        header=["cell", "test RMSE", "95 % CI", *[t.removeprefix("test_rmse_") for t in tracks], "CV RMSE",
+                "vs baseline", "vs FullScan", "trials used/given", "tuning s used/given"],
+        rows=[[r["cell"], _fmt(r["test_rmse"]), f"{_fmt(r.get('test_rmse_ci_low'))}–{_fmt(r.get('test_rmse_ci_high'))}",
+               *[_fmt(r.get(t)) for t in tracks], _fmt(r.get("cv_rmse")), _pct(r.get("rel_baseline")),
+               _pct(r.get("rel_fullscan")), f"{_fmt(r.get('trials_run'))}/{_fmt(r.get('trials_given'))}",
+               f"{_fmt(r.get('tune_seconds_used'), 0)}/{_fmt(r.get('tune_seconds_given'), 0)}"] for r in top],
+        caption="The 15 best cells with block-bootstrap confidence intervals and relative improvements."))
+    if failed:
+        doc.add(Table(["cell", "error"], [[r["cell"], str(r.get("error", ""))[:200]] for r in failed],
+                      caption="Cells that failed"))
+    return {"rows": rows, "best": best, "baseline": baseline}
+
+
+# ---------------------------------------------------------------------------------------------------- Figures
+
+
+def _test_predictions(inputs: ReportInputs, cell: str) -> FloatArray | None:
+    path = inputs.sweep / "cells" / f"{cell}.pred.npz"
+    if not path.exists():
+        return None
+    with np.load(path, allow_pickle=False) as z:
+        return np.asarray(z["pred"], dtype=np.float64)
+
+
+def _figure_sections(doc: Document, inputs: ReportInputs, out: Path, sweep: dict[str, Any] | None,
+                     plots: dict[str, list[dict[str, Any]]]) -> None:
+    from ladpipe.dataset import load_dataset
+
+    if not (inputs.dataset / "info.json").exists():
+        doc.add(Heading("Predictions over time (Figure 3)"), Paragraph(f"No dataset at {inputs.dataset}."))
+        return
+    data = load_dataset(inputs.dataset)
+    test = data.subset(data.test_mask)
+    y = test.y if test.y.ndim == 1 else test.y[:, 0]
+    preds: dict[str, FloatArray] = {}
+    if sweep:
+        for label, cell in (("best", sweep["best"]), ("baseline", sweep["baseline"])):
+            p = _test_predictions(inputs, cell) if cell else None
+            if p is not None and p.shape[0] == y.shape[0]:
+                preds[f"{label}: {cell}"] = p if p.ndim == 1 else p[:, 0]
+    doc.add(Heading("Predicted against demonstrated assistance (Figure 3)"))
+    traces = []
+    for track in sorted(set(test.track.tolist())):
+        m = test.track == track
+        # the session with the demonstrator present on this track (the no-help runs have no target)
+        sessions = sorted(set(test.session[m].tolist()))
+        m &= test.session == sessions[0]
+        order = np.argsort(test.t_ns[m], kind="stable")
+        t = (test.t_ns[m][order] - test.t_ns[m].min()) / 1e9
+        trace = TrackTrace(track or "?", t, y[m][order], {k: v[m][order] for k, v in preds.items()})
+        traces.append(trace)
+        plots[f"track_{track or 'x'}"] = [
+            {"t_s": round(float(ti), 3), "demonstrated": float(d), **{k.split(":")[0]: float(v[i]) for k, v in
+                                                                      trace.predicted.items()}}
+            for i, (ti, d) in enumerate(zip(trace.t_s, trace.demonstrated, strict=True))]
+    if traces:
+        img = plot_tracks(traces, out / "fig3_tracks.png")
+        doc.add(Image(img, "Demonstrated (black) and predicted assistance on each test track of the unseen course."))
+    if not preds:
+        doc.add(Paragraph("Predictions of the best and baseline cells were not found in the sweep folder."))
+    _paths_section(doc, inputs, out, data, preds)
+
+
+def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, preds: dict[str, FloatArray]) -> None:
+    import polars as pl
+
+    try:
+        from ladpipe.sim import load_course
+    except ImportError:
+        return
+    doc.add(Heading("Where assistance happens (Figure 6)"))
+    for course in sorted(set(data.course.tolist())):
+        m = data.course == course
+        sessions = sorted(set(data.session[m].tolist()))
+        frames = []
+        for s in sessions:
+            path = inputs.synced / f"{s}.parquet"
+            if path.exists():
+                frames.append(pl.read_parquet(path, columns=["t_ns", "x", "y"]).with_columns(session=pl.lit(s)))
+        if not frames:
+            continue
+        poses = pl.concat(frames)
+        keys = pl.DataFrame({"session": data.session[m], "t_ns": data.t_ns[m],
+                             "demo": (data.y[m] if data.y.ndim == 1 else data.y[m][:, 0])})
+        joined = keys.join(poses, on=["session", "t_ns"], how="left")
+        predicted = None
+        best = next((v for k, v in preds.items() if k.startswith("best")), None)
+        if best is not None and data.split[m][0] == "test":
+            predicted = best[np.isin(np.flatnonzero(data.test_mask), np.flatnonzero(m))]
+        try:
+            geometry = load_course(course)
+        except Exception:  # a real course has no simulator map: draw the paths alone
+            polygons: list[FloatArray] = []
+        else:
+            polygons = [np.asarray(p) for p in geometry.polygons]
+        xs = joined["x"].to_numpy()
+        ys = joined["y"].to_numpy()
+        paths = [(poses.filter(pl.col("session") == s)["x"].to_numpy(), poses.filter(pl.col("session") == s)["y"]
+                  .to_numpy()) for s in sessions]
+        img = plot_paths(polygons, paths, (xs, ys), joined["demo"].to_numpy(), predicted,
+                         out / f"fig6_course_{course}.png", f"course {course}")
+        doc.add(Image(img, f"Course {course}: driven paths, coloured by demonstrated"
+                      + (" and predicted (best cell)" if predicted is not None else "") + " |assistance|."))
+
+
+# ---------------------------------------------------------------------------------------------------- Table II
+
+
+def completion_rows(sessions_doc: Mapping[str, Any]) -> list[tuple[str, dict[str, list[float]]]]:
+    """Track completion times per condition from the sessions manifest's simulator truth."""
+    out: dict[str, dict[str, list[float]]] = {}
+    for s in sessions_doc.get("sessions", []):
+        if s.get("role") != "test" or not s.get("track"):
+            continue
+        sim = s.get("sim") or {}
+        t = sim.get("completion_s", sim.get("duration_s", sim.get("duration")))
+        if t is None or not sim.get("finished", True):
+            continue
+        cond = "policy" if s.get("demonstrator") == "policy" else ("human help" if sim.get("help_allowed")
+                                                                    else "no help")
+        out.setdefault(str(s["track"]), {}).setdefault(cond, []).append(float(t))
+    return sorted(out.items())
+
+
+def _table2_section(doc: Document, inputs: ReportInputs, out: Path, summary: dict[str, Any]) -> None:
+    doc.add(Heading("Track completion times (Table II)"))
+    if not inputs.sessions.exists():
+        doc.add(Paragraph(f"No sessions manifest at {inputs.sessions}."))
+        return
+    rows = completion_rows(_read_yaml(inputs.sessions))
+    if not rows:
+        doc.add(Paragraph("No finished test tracks with recorded completion times."))
+        return
+    conds = [c for c in ("no help", "human help", "policy") if any(c in d for _, d in rows)]
+    body = []
+    for track, d in rows:
+        base = float(np.mean(d["no help"])) if "no help" in d else None
+        cells = [track]
+        for c in conds:
+            v = d.get(c)
+            if not v:
+                cells.append("–")
+                continue
+            mean, std = float(np.mean(v)), float(np.std(v))
+            text = f"{mean:.1f} s" + (f" ± {std:.1f} (n={len(v)})" if len(v) > 1 else "")
+            if base and c != "no help":
+                text += f" ({100 * (base - mean) / base:+.1f} %)"
+                summary[f"completion_improvement_{c.replace(' ', '_')}_{track}"] = (base - mean) / base
+            cells.append(text)
+        body.append(cells)
+    doc.add(Table(["track", *conds], body, caption="Completion time on the unseen course; in brackets the "
+                  "reduction against driving without help."))
+    img = plot_completion([(t, {c: float(np.mean(v)) for c, v in d.items()}) for t, d in rows], out / "table2.png")
+    doc.add(Image(img, "Track completion times per condition."))
+
+
+# ---------------------------------------------------------------------------------------------------- quality, provenance
+
+
+def _quality_section(doc: Document, inputs: ReportInputs) -> None:
+    q = _read_json(inputs.dataset / "quality.json")
+    doc.add(Heading("Data quality"))
+    if not q:
+        doc.add(Paragraph(f"No quality summary at {inputs.dataset}/quality.json."))
+        return
+    sessions = q.get("sessions") or {}
+    keys: list[str] = []
+    for s in sessions.values():
+        for k, v in s.items():
+            if isinstance(v, int | float | str | bool) and k not in keys:
+                keys.append(k)
+    doc.add(Table(["session", *keys], [[name, *[_fmt(s.get(k), 3) for k in keys]] for name, s in sessions.items()],
+                  caption="Per session: samples, drops and why, shares (from the dataset stage)."))
+    totals = q.get("totals") or {}
+    if totals:
+        doc.add(Paragraph("Totals: " + ", ".join(f"{k} = {_fmt(v, 3)}" for k, v in totals.items()
+                                                 if not isinstance(v, dict | list))))
+
+
+def _git_revision() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _provenance_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any]) -> None:
+    doc.add(Heading("Provenance"))
+    rows = []
+    if inputs.ingested.is_dir():
+        for ij in sorted(inputs.ingested.glob("*/ingest.json")):
+            info = _read_json(ij) or {}
+            src = info.get("source") or {}
+            rows.append([str(info.get("session", ij.parent.name)), Path(str(src.get("path", "?"))).name,
+                         str(src.get("format", "?")), str(src.get("sha256", "?"))[:16],
+                         "yes" if info.get("complete", True) else "**no**"])
+    if rows:
+        doc.add(Table(["session", "log", "format", "sha256 (first 16)", "complete"], rows, caption="Logs"))
+    manifest = _read_json(inputs.artifact / "manifest.json") or {}
+    params = _read_yaml(inputs.params) if inputs.params.exists() else {}
+    revision = _git_revision()
+    facts = [["protocol", str(params.get("protocol", "?"))], ["code revision", revision],
+             ["ladpipe version", __version__],
+             ["artifact", f"{manifest.get('name', '–')} {manifest.get('version', '')}".strip()],
+             ["artifact content hash", str(manifest.get("content_hash", "–"))],
+             ["dataset hash", str(manifest.get("dataset_hash", "–"))]]
+    doc.add(Table(["what", "value"], facts))
+    doc.add(Paragraph("Parameters (params.yaml): `" + json.dumps(params, sort_keys=True) + "`"))
+    summary.update({"code_revision": revision, "artifact_version": manifest.get("version")})
+
+
+def build_report(out: Path, *, params_path: Path = Path("params.yaml"), inputs: ReportInputs | None = None) -> Path:
+    """Write the report folder ``out`` (report.md, report.html, report.json, figures, plots/); returns the HTML."""
+    inputs = inputs or ReportInputs.from_params(params_path)
+    summary: dict[str, Any] = {"ladpipe_version": __version__}
+    plots: dict[str, list[dict[str, Any]]] = {}
+    with atomic_dir(out) as tmp:
+        doc = Document("ladpipe generalisation report")
+        doc.add(Paragraph("Learning Assistance by Demonstration: a model trained on some obstacle courses is scored "
+                          "on a course it has never seen (Schettino & Demiris 2019, Table I), and the help it gives "
+                          "is compared with human help (Table II)."))
+        sweep = _sweep_section(doc, inputs, summary)
+        _figure_sections(doc, inputs, tmp, sweep, plots)
+        _table2_section(doc, inputs, tmp, summary)
+        _quality_section(doc, inputs)
+        _provenance_section(doc, inputs, summary)
+        (tmp / "report.md").write_text(render_markdown(doc, tmp), encoding="utf-8")
+        (tmp / "report.html").write_text(render_html(doc), encoding="utf-8")
+        (tmp / "plots").mkdir()
+        for name, rows in plots.items():
+            (tmp / "plots" / f"{name}.json").write_text(json.dumps(rows, indent=1) + "\n", encoding="utf-8")
+        (tmp / "report.json").write_text(json.dumps({k: v for k, v in summary.items() if v is not None}, indent=2,
+                                                    sort_keys=True) + "\n", encoding="utf-8")
+    return out / "report.html"

@@ -1,0 +1,173 @@
+"""The GP engine: learns known functions, honours weights, is deterministic, and keeps the sklearn contract."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+from scipy import linalg
+from sklearn.utils.estimator_checks import parametrize_with_checks
+
+from ladpipe.learn.gp import GaussianProcess, kernel_matrix, log_marginal_likelihood
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def _smooth(n: int, d: int = 3, noise: float = 0.05, seed: int = 0) -> tuple[FloatArray, FloatArray]:
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-2.0, 2.0, size=(n, d))
+    y = np.sin(1.5 * X[:, 0]) + 0.5 * X[:, 1] + noise * rng.normal(size=n)
+    return X, y
+
+
+@pytest.mark.parametrize("kernel", ["rbf", "matern32"])
+@pytest.mark.parametrize("ard", [False, True])
+def test_learns_a_known_function(kernel: str, ard: bool) -> None:
+    X, y = _smooth(150)
+    Xt, _ = _smooth(200, seed=1)
+    truth = np.sin(1.5 * Xt[:, 0]) + 0.5 * Xt[:, 1]
+    gp = GaussianProcess(kernel=kernel, ard=ard, n_restarts=1).fit(X, y)
+    rmse = float(np.sqrt(np.mean((gp.predict(Xt) - truth) ** 2)))
+    assert rmse < 0.1, rmse  # the target's range is about 4
+    assert 0.3 * 0.05**2 < gp.noise_var_ * gp.y_scale_**2 < 3.0 * 0.05**2  # finds the noise level
+
+
+def test_lml_matches_the_direct_formula_and_beats_the_start() -> None:
+    X, y = _smooth(80)
+    w = np.random.default_rng(3).uniform(0.5, 2.0, size=80)
+    gp = GaussianProcess(kernel="matern32", n_restarts=0).fit(X, y, sample_weight=w)
+    ys = (y - gp.y_mean_) / gp.y_scale_
+    direct = log_marginal_likelihood(X, ys, gp.lengthscale_, gp.signal_var_, gp.noise_var_, "matern32", w,
+                                     jitter=gp.jitter_)
+    assert gp.log_marginal_likelihood_value_ == pytest.approx(direct, rel=1e-9, abs=1e-8)
+    start = log_marginal_likelihood(X, ys, np.sqrt(2 * X.var(0).sum()), 1.0, 0.1, "matern32", w)
+    assert gp.log_marginal_likelihood_value_ > start + 1.0
+    # the optimum: nudging any hyper-parameter lowers the likelihood
+    for dl, ds, dn in [(1.05, 1, 1), (0.95, 1, 1), (1, 1.1, 1), (1, 0.9, 1), (1, 1, 1.1), (1, 1, 0.9)]:
+        nudged = log_marginal_likelihood(X, ys, gp.lengthscale_ * dl, gp.signal_var_ * ds, gp.noise_var_ * dn,
+                                         "matern32", w)
+        assert nudged < gp.log_marginal_likelihood_value_ + 1e-6
+
+
+def test_frequency_weights_equal_repeated_samples() -> None:
+    X, y = _smooth(40)
+    w = np.random.default_rng(1).integers(0, 4, size=40)
+    rep = GaussianProcess(n_restarts=1).fit(np.repeat(X, w, axis=0), np.repeat(y, w))
+    wtd = GaussianProcess(n_restarts=1).fit(X, y, sample_weight=w)
+    assert wtd.X_train_.shape[0] == int((w > 0).sum())  # weight 0 drops the sample
+    assert wtd.log_marginal_likelihood_value_ == pytest.approx(rep.log_marginal_likelihood_value_, rel=1e-6)
+    np.testing.assert_allclose(wtd.predict(X), rep.predict(X), rtol=1e-5, atol=1e-6)
+
+
+def test_downweighted_outliers_are_ignored() -> None:
+    X, y = _smooth(120, d=1, noise=0.02)
+    bad = np.arange(0, 120, 10)
+    y_bad = y.copy()
+    y_bad[bad] += 3.0
+    w = np.ones(120)
+    w[bad] = 1e-4
+    truth = np.sin(1.5 * X[:, 0])
+    plain = GaussianProcess(n_restarts=0).fit(X, y_bad)
+    weighted = GaussianProcess(n_restarts=0).fit(X, y_bad, sample_weight=w)
+    err_plain = np.abs(plain.predict(X[bad]) - truth[bad]).mean()
+    err_weighted = np.abs(weighted.predict(X[bad]) - truth[bad]).mean()
+    assert err_weighted < 0.1 < err_plain
+
+
+def test_restarts_are_deterministic_for_a_seed() -> None:
+    X, y = _smooth(60)
+    a = GaussianProcess(n_restarts=3, random_state=7).fit(X, y)
+    b = GaussianProcess(n_restarts=3, random_state=7).fit(X, y)
+    np.testing.assert_array_equal(a.alpha_, b.alpha_)
+    np.testing.assert_array_equal(a.lengthscale_, b.lengthscale_)
+    assert a.fit_report_[0]["run_losses"] == b.fit_report_[0]["run_losses"]
+    assert len(a.fit_report_[0]["run_losses"]) == 4
+
+
+def test_pilot_stages_reach_the_full_optimum() -> None:
+    X, y = _smooth(400)
+    staged = GaussianProcess(pilot_size=60, n_restarts=2).fit(X, y)
+    assert [r["n"] for r in staged.fit_report_] == [60, 180, 400]
+    direct = GaussianProcess(pilot_size=0, n_restarts=0).fit(X, y)
+    assert staged.log_marginal_likelihood_value_ >= direct.log_marginal_likelihood_value_ - 1e-3
+
+
+def test_ard_finds_irrelevant_dimensions() -> None:
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(150, 4))
+    y = np.sin(1.5 * X[:, 0]) + np.cos(X[:, 1]) + 0.05 * rng.normal(size=150)
+    gp = GaussianProcess(kernel="matern32", ard=True, n_restarts=1).fit(X, y)
+    relevant, irrelevant = gp.lengthscale_[:2], gp.lengthscale_[2:]
+    assert irrelevant.min() > 5.0 * relevant.max(), gp.lengthscale_
+
+
+def test_std_small_near_data_large_far_away() -> None:
+    X, y = _smooth(100, d=2)
+    gp = GaussianProcess().fit(X, y)
+    _, near = gp.predict(X[:10], return_std=True)
+    _, far = gp.predict(X[:10] + 50.0, return_std=True)
+    prior_sd = np.sqrt(gp.signal_var_) * gp.y_scale_
+    assert near.max() < 0.2 * prior_sd
+    np.testing.assert_allclose(far, prior_sd, rtol=1e-6)
+
+
+def test_prediction_follows_the_documented_numpy_formula() -> None:
+    X, y = _smooth(70)
+    gp = GaussianProcess(kernel="matern32", ard=True).fit(X, y)
+    x = X[:5] + 0.1
+    Ks = kernel_matrix(x, gp.X_train_, gp.lengthscale_, gp.signal_var_, "matern32")
+    mean = Ks @ gp.alpha_ * gp.y_scale_ + gp.y_mean_
+    V = linalg.solve_triangular(gp.L_, Ks.T, lower=True)
+    std = np.sqrt(np.maximum(gp.signal_var_ - (V**2).sum(0), 0.0)) * gp.y_scale_
+    got_mean, got_std = gp.predict(x, return_std=True)
+    np.testing.assert_allclose(got_mean, mean, rtol=1e-12)
+    np.testing.assert_allclose(got_std, std, rtol=1e-10)
+    Ky = kernel_matrix(gp.X_train_, gp.X_train_, gp.lengthscale_, gp.signal_var_, "matern32")
+    np.testing.assert_allclose(gp.L_ @ gp.L_.T, Ky + np.diag(gp.train_noise_), atol=1e-10)
+    for name in ("X_train_", "alpha_", "L_", "lengthscale_"):
+        assert getattr(gp, name).dtype == np.float64
+
+
+def test_multi_output_shares_hyperparameters() -> None:
+    X, y = _smooth(100)
+    Y = np.column_stack([y, -2.0 * y + 1.0])
+    gp = GaussianProcess().fit(X, Y)
+    assert gp.alpha_.shape == (100, 2)
+    mean, std = gp.predict(X[:7], return_std=True)
+    assert mean.shape == std.shape == (7, 2)
+    np.testing.assert_allclose(mean[:, 1], -2.0 * mean[:, 0] + 1.0, rtol=1e-6, atol=1e-8)
+    single = GaussianProcess().fit(X, y)
+    np.testing.assert_allclose(mean[:, 0], single.predict(X[:7]), rtol=1e-4, atol=1e-4)
+
+
+def test_time_budget_keeps_the_best_point_so_far() -> None:
+    X, y = _smooth(300)
+    gp = GaussianProcess(n_restarts=50, time_budget_s=0.3, pilot_size=100).fit(X, y)
+    assert gp.fit_report_[0]["out_of_time"]
+    assert gp.fit_report_[0]["runs"] < 51
+    assert gp.fit_time_s_ < 5.0
+    assert gp.alpha_.shape == (300,)  # the full-size posterior exists even when the budget ended early
+    assert np.sqrt(np.mean((gp.predict(X) - y) ** 2)) < 0.2
+
+
+def test_bad_parameters_are_refused() -> None:
+    X, y = _smooth(20)
+    with pytest.raises(ValueError, match="kernel"):
+        GaussianProcess(kernel="cubic").fit(X, y)
+    with pytest.raises(ValueError, match="sample_weight"):
+        GaussianProcess().fit(X, y, sample_weight=np.zeros(20))
+
+
+def test_importing_the_module_does_not_import_torch() -> None:
+    code = "import sys, ladpipe.learn.gp; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+@parametrize_with_checks([GaussianProcess(n_restarts=1, max_iter=50),
+                          GaussianProcess(kernel="matern32", ard=True, n_restarts=0, max_iter=50)])
+def test_sklearn_contract(estimator: GaussianProcess, check: object) -> None:
+    check(estimator)  # type: ignore[operator]

@@ -1,0 +1,57 @@
+"""Exact tests of the report's tables and documents on hand-built inputs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ladpipe.report import Document, completion_rows, grid_table, render_html, render_markdown
+from ladpipe.report.document import Heading, Image, Paragraph, Table
+from ladpipe.report.figures import plot_completion
+
+ROWS = [
+    {"reducer": "FullScan", "model": "Ridge", "test_rmse": 0.30},
+    {"reducer": "FullScan", "model": "GP-SE", "test_rmse": 0.20},
+    {"reducer": "SubSamp16", "model": "Ridge", "test_rmse": 0.10},
+    {"reducer": "SubSamp16", "model": "GP-SE", "test_rmse": None},
+]
+
+
+def test_grid_table_means_and_marks() -> None:
+    t = grid_table(ROWS, "test_rmse", best="SubSamp16__Ridge", baseline="FullScan__GP-SE")
+    assert t.header == ["reducer \\ model", "Ridge", "GP-SE", "mean"]
+    assert t.rows[0] == ["FullScan", "0.3000", "0.2000 †", "0.2500"]
+    assert t.rows[1] == ["SubSamp16", "**0.1000**", "–", "0.1000"]
+    assert t.rows[2] == ["mean", "0.2000", "0.2000", ""]
+
+
+def test_completion_rows_by_condition() -> None:
+    doc = {"sessions": [
+        {"role": "test", "track": "track1", "demonstrator": "none", "sim": {"duration_s": 100.0, "help_allowed": False}},
+        {"role": "test", "track": "track1", "demonstrator": "D1", "sim": {"duration_s": 80.0, "help_allowed": True}},
+        {"role": "test", "track": "track1", "demonstrator": "policy", "sim": {"duration_s": 90.0, "help_allowed": True}},
+        {"role": "test", "track": "track1", "demonstrator": "policy", "sim": {"duration_s": 92.0, "help_allowed": True}},
+        {"role": "test", "track": "track2", "demonstrator": "none", "sim": {"duration_s": 50.0, "finished": False}},
+        {"role": "train", "sim": {"duration_s": 600.0}},
+    ]}
+    assert completion_rows(doc) == [("track1", {"no help": [100.0], "human help": [80.0], "policy": [90.0, 92.0]})]
+
+
+def test_markdown_and_html_render_every_block(tmp_path: Path) -> None:
+    img = plot_completion([("track1", {"no help": 100.0, "human help": 80.0})], tmp_path / "t2.png")
+    doc = Document("T")
+    doc.add(Heading("H"), Paragraph("a **b** <c>"), Table(["x", "y|z"], [["1", "2"]], caption="cap"),
+            Image(img, "fig"))
+    md = render_markdown(doc, tmp_path)
+    assert "| x | y\\|z |" in md and "![fig](t2.png)" in md and "## H" in md
+    page = render_html(doc)
+    assert "<b>b</b> &lt;c&gt;" in page
+    assert page.count("<table>") == 1 and 'src="data:image/png;base64,' in page
+    assert img.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_figures_are_deterministic(tmp_path: Path) -> None:
+    a = plot_completion([("t", {"no help": float(np.pi)})], tmp_path / "a.png").read_bytes()
+    b = plot_completion([("t", {"no help": float(np.pi)})], tmp_path / "b.png").read_bytes()
+    assert a == b
