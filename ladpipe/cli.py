@@ -49,25 +49,38 @@ def simulate(
     minutes: Annotated[float, typer.Option(help="Minutes of driving per training session.")] = 10.0,
     seed: Annotated[int, typer.Option(help="Random seed; the same seed gives the same messages.")] = 0,
     fmt: Annotated[str, typer.Option("--format", help="Log format: mcap, bag or db3.")] = "mcap",
-    protocol: Annotated[str, typer.Option(help="Experiment to simulate: generalisation-2019 or one-shot-2016.")] = (
-        "generalisation-2019"
-    ),
+    protocol: Annotated[
+        str, typer.Option(help="Experiment to simulate: generalisation-2019 or one-shot-2016.")
+    ] = ("generalisation-2019"),
     policy: Annotated[
-        Path | None, typer.Option(help="Drive the test tracks with this policy artifact instead of the demonstrator.")
+        Path | None,
+        typer.Option(help="Drive the test tracks with this policy artifact instead of the demonstrator."),
     ] = None,
-    noise: Annotated[float | None, typer.Option(help="Demonstrator noise (rad/s, std); default from the config.")] = None,
+    noise: Annotated[
+        float | None, typer.Option(help="Demonstrator noise (rad/s, std); default from the config.")
+    ] = None,
     plots: Annotated[bool, typer.Option(help="Write a PNG of each course with the driven path.")] = True,
     repeats: Annotated[
         int | None, typer.Option(help="Runs of each test track per condition (default 1; 3 with --policy).")
     ] = None,
-    tests_only: Annotated[bool, typer.Option(help="Simulate only the test tracks (no practice/training).")] = False,
+    tests_only: Annotated[
+        bool, typer.Option(help="Simulate only the test tracks (no practice/training).")
+    ] = False,
 ) -> None:
     """Simulate the LAD experiment and write real ROS logs plus OUT_DIR/sessions.yaml."""
     from ladpipe.sim import simulate_experiment
 
     manifest = simulate_experiment(
-        out_dir, minutes=minutes, seed=seed, fmt=fmt, protocol=protocol, policy=policy, noise=noise, plots=plots,
-        repeats=repeats, tests_only=tests_only,
+        out_dir,
+        minutes=minutes,
+        seed=seed,
+        fmt=fmt,
+        protocol=protocol,
+        policy=policy,
+        noise=noise,
+        plots=plots,
+        repeats=repeats,
+        tests_only=tests_only,
     )
     typer.echo(f"wrote {manifest}")
 
@@ -95,9 +108,12 @@ def inspect(
 def ingest(
     inputs: Annotated[list[Path], typer.Argument(help="Logs, ROS 2 bag folders, or a sessions.yaml.")],
     out: Annotated[Path, typer.Option("--out", help="Output folder: OUT/<session>/<topic-key>.parquet.")],
-    strict: Annotated[bool, typer.Option(help="Fail on a truncated log or a bad chunk instead of warning.")] = False,
+    strict: Annotated[
+        bool, typer.Option(help="Fail on a truncated log or a bad chunk instead of warning.")
+    ] = False,
     msg_dir: Annotated[
-        list[Path] | None, typer.Option("--msg-dir", help="Folder of custom .msg files (package/msg/Name.msg).")
+        list[Path] | None,
+        typer.Option("--msg-dir", help="Folder of custom .msg files (package/msg/Name.msg)."),
     ] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
@@ -111,9 +127,15 @@ def ingest(
 
 @app.command()
 def sync(
-    ingested: Annotated[Path, typer.Option(help="Folder written by `ladpipe ingest`.")] = Path("data/ingested"),
-    out: Annotated[Path, typer.Option(help="Folder for <session>.parquet on the grid.")] = Path("data/synced"),
-    protocol: Annotated[str, typer.Option(help="Protocol name in pipelines/ or a path.")] = "generalisation-2019",
+    ingested: Annotated[Path, typer.Option(help="Folder written by `ladpipe ingest`.")] = Path(
+        "data/ingested"
+    ),
+    out: Annotated[Path, typer.Option(help="Folder for <session>.parquet on the grid.")] = Path(
+        "data/synced"
+    ),
+    protocol: Annotated[
+        str, typer.Option(help="Protocol name in pipelines/ or a path.")
+    ] = "generalisation-2019",
 ) -> None:
     """Merge scanners, invert readings and resample every stream onto the protocol's grid."""
     from ladpipe.protocol import load_protocol
@@ -127,11 +149,13 @@ def sync(
 def dataset(
     synced: Annotated[Path, typer.Option(help="Folder written by `ladpipe sync`.")] = Path("data/synced"),
     out: Annotated[Path, typer.Option(help="Dataset folder.")] = Path("data/dataset"),
-    protocol: Annotated[str, typer.Option(help="Protocol name in pipelines/ or a path.")] = "generalisation-2019",
+    protocol: Annotated[
+        str, typer.Option(help="Protocol name in pipelines/ or a path.")
+    ] = "generalisation-2019",
     help_weight: Annotated[float, typer.Option(help="Sample weight where the driver asked for help.")] = 1.0,
-    split: Annotated[str, typer.Option(help="course (protocol's train/test) or loco (leave one course out).")] = (
-        "course"
-    ),
+    split: Annotated[
+        str, typer.Option(help="course (protocol's train/test) or loco (leave one course out).")
+    ] = ("course"),
 ) -> None:
     """Drop gaze failures, weight help samples and split by course into a learning-ready dataset."""
     from ladpipe.dataset import build_dataset
@@ -148,7 +172,9 @@ def sweep(
         "reports/sweep"
     ),
     params: Annotated[Path, typer.Option(help="params.yaml with the sweep section.")] = Path("params.yaml"),
-    reducers: Annotated[str | None, typer.Option(help="Comma-separated reducer names (default: all).")] = None,
+    reducers: Annotated[
+        str | None, typer.Option(help="Comma-separated reducer names (default: all).")
+    ] = None,
     models: Annotated[str | None, typer.Option(help="Comma-separated model names (default: all).")] = None,
     executor: Annotated[str, typer.Option(help="local (joblib) or dask.")] = "local",
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address for --executor dask.")] = None,
@@ -158,8 +184,14 @@ def sweep(
     from ladpipe.learn import run_sweep
 
     table = run_sweep(
-        dataset_dir, out, params_path=params, reducers=reducers, models=models, executor=executor,
-        scheduler=scheduler, jobs=jobs,
+        dataset_dir,
+        out,
+        params_path=params,
+        reducers=reducers,
+        models=models,
+        executor=executor,
+        scheduler=scheduler,
+        jobs=jobs,
     )
     typer.echo(f"sweep: {table}")
 
@@ -169,21 +201,31 @@ def train(
     dataset_dir: Annotated[Path, typer.Option("--dataset", help="Dataset folder.")] = Path("data/dataset"),
     out: Annotated[Path, typer.Option(help="Artifact folder.")] = Path("models/assist-policy"),
     params: Annotated[Path, typer.Option(help="params.yaml with the policy section.")] = Path("params.yaml"),
-    sweep_dir: Annotated[Path, typer.Option(help="Sweep results, to pick the best cell.")] = Path("reports/sweep"),
-    reducer: Annotated[str | None, typer.Option(help="Reducer name (default: params or the sweep's best).")] = None,
-    model: Annotated[str | None, typer.Option(help="Model name (default: params or the sweep's best).")] = None,
+    sweep_dir: Annotated[Path, typer.Option(help="Sweep results, to pick the best cell.")] = Path(
+        "reports/sweep"
+    ),
+    reducer: Annotated[
+        str | None, typer.Option(help="Reducer name (default: params or the sweep's best).")
+    ] = None,
+    model: Annotated[
+        str | None, typer.Option(help="Model name (default: params or the sweep's best).")
+    ] = None,
 ) -> None:
     """Refit one reducer + model on all training data and export a versioned artifact."""
     from ladpipe.artifacts import train_and_export
 
-    path = train_and_export(dataset_dir, out, params_path=params, sweep_dir=sweep_dir, reducer=reducer, model=model)
+    path = train_and_export(
+        dataset_dir, out, params_path=params, sweep_dir=sweep_dir, reducer=reducer, model=model
+    )
     typer.echo(f"artifact -> {path}")
 
 
 @app.command()
 def verify(
     artifact_dir: Annotated[Path, typer.Argument(help="Artifact folder with manifest.json.")],
-    key: Annotated[Path | None, typer.Option(help="Ed25519 public key (PEM); require a valid signature.")] = None,
+    key: Annotated[
+        Path | None, typer.Option(help="Ed25519 public key (PEM); require a valid signature.")
+    ] = None,
 ) -> None:
     """Check an artifact's manifest and every file's sha256 (and signature with --key)."""
     from ladpipe.runtime import verify_artifact

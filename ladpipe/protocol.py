@@ -22,8 +22,19 @@ PIPELINES_DIR = Path(__file__).resolve().parent.parent / "pipelines"
 ROLES = ("scans", "tf_static", "gaze", "user_cmd", "assist_cmd", "help", "joint_cmd", "odom")
 #: Columns of the synced table that can be features or targets (``scan`` expands to the merged beams).
 COLUMNS = (
-    "scan", "gaze_yaw", "user_lin", "user_ang", "assist_lin", "assist_ang", "joint_lin", "joint_ang",
-    "help", "x", "y", "yaw", "min_range",
+    "scan",
+    "gaze_yaw",
+    "user_lin",
+    "user_ang",
+    "assist_lin",
+    "assist_ang",
+    "joint_lin",
+    "joint_ang",
+    "help",
+    "x",
+    "y",
+    "yaw",
+    "min_range",
 )
 
 
@@ -95,12 +106,17 @@ def load_protocol(spec: str | Path) -> Protocol:
         doc = yaml.safe_load(path.read_text(encoding="utf-8"))
     except FileNotFoundError as err:
         known = sorted(p.stem for p in PIPELINES_DIR.glob("*.yaml"))
-        raise ProtocolError("protocol file not found", path=path, fix=f"known protocols: {', '.join(known)}") from err
+        raise ProtocolError(
+            "protocol file not found", path=path, fix=f"known protocols: {', '.join(known)}"
+        ) from err
     except (OSError, yaml.YAMLError) as err:
-        raise ProtocolError(f"does not parse as YAML: {str(err).splitlines()[0]}", path=path,
-                            fix="fix the YAML syntax") from err
+        raise ProtocolError(
+            f"does not parse as YAML: {str(err).splitlines()[0]}", path=path, fix="fix the YAML syntax"
+        ) from err
     if not isinstance(doc, dict):
-        raise ProtocolError("a protocol must be a YAML mapping", path=path, fix="see pipelines/generalisation-2019.yaml")
+        raise ProtocolError(
+            "a protocol must be a YAML mapping", path=path, fix="see pipelines/generalisation-2019.yaml"
+        )
     return _validate(doc, path)
 
 

@@ -39,15 +39,25 @@ class Session:
     def keys(self) -> dict[str, Any]:
         """The session keys carried into every downstream table."""
         return {
-            "session": self.id, "course": self.course, "day": self.day, "driver": self.driver,
-            "demonstrator": self.demonstrator, "role": self.role, "track": self.track, "lap": self.lap,
+            "session": self.id,
+            "course": self.course,
+            "day": self.day,
+            "driver": self.driver,
+            "demonstrator": self.demonstrator,
+            "role": self.role,
+            "track": self.track,
+            "lap": self.lap,
         }
 
     def to_yaml(self, root: Path) -> dict[str, Any]:
         doc: dict[str, Any] = {
-            "id": self.id, "log": self.log.relative_to(root).as_posix() if self.log.is_absolute() else
-            self.log.as_posix(), "course": self.course, "day": self.day, "driver": self.driver,
-            "demonstrator": self.demonstrator, "role": self.role,
+            "id": self.id,
+            "log": self.log.relative_to(root).as_posix() if self.log.is_absolute() else self.log.as_posix(),
+            "course": self.course,
+            "day": self.day,
+            "driver": self.driver,
+            "demonstrator": self.demonstrator,
+            "role": self.role,
         }
         if self.track is not None:
             doc["track"] = self.track
@@ -62,12 +72,18 @@ def read_sessions(path: Path) -> list[Session]:
     try:
         doc = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError) as err:
-        raise DataError(f"cannot read sessions manifest: {str(err).splitlines()[0]}", path=path,
-                        fix="check the path and YAML syntax") from err
+        raise DataError(
+            f"cannot read sessions manifest: {str(err).splitlines()[0]}",
+            path=path,
+            fix="check the path and YAML syntax",
+        ) from err
     entries = doc.get("sessions", doc) if isinstance(doc, dict) else doc
     if not isinstance(entries, list) or not entries:
-        raise DataError("a sessions manifest must be a non-empty list of sessions", path=path,
-                        fix="see README: sessions.yaml")
+        raise DataError(
+            "a sessions manifest must be a non-empty list of sessions",
+            path=path,
+            fix="see README: sessions.yaml",
+        )
     problems: list[str] = []
     sessions: list[Session] = []
     seen: set[str] = set()
@@ -85,12 +101,20 @@ def read_sessions(path: Path) -> list[Session]:
             problems.append(f"session id {entry['id']!r} appears twice")
         seen.add(str(entry["id"]))
         extra = {k: v for k, v in entry.items() if k not in (*REQUIRED, "track", "lap")}
-        sessions.append(Session(
-            id=str(entry["id"]), log=(path.parent / str(entry["log"])), course=str(entry["course"]),
-            day=int(entry["day"]), driver=str(entry["driver"]), demonstrator=str(entry["demonstrator"]),
-            role=str(entry["role"]), track=None if entry.get("track") is None else str(entry["track"]),
-            lap=None if entry.get("lap") is None else int(entry["lap"]), extra=extra,
-        ))
+        sessions.append(
+            Session(
+                id=str(entry["id"]),
+                log=(path.parent / str(entry["log"])),
+                course=str(entry["course"]),
+                day=int(entry["day"]),
+                driver=str(entry["driver"]),
+                demonstrator=str(entry["demonstrator"]),
+                role=str(entry["role"]),
+                track=None if entry.get("track") is None else str(entry["track"]),
+                lap=None if entry.get("lap") is None else int(entry["lap"]),
+                extra=extra,
+            )
+        )
     if problems:
         raise DataError("; ".join(problems), path=path, fix="each session needs " + ", ".join(REQUIRED))
     return sessions

@@ -14,7 +14,9 @@ from ladpipe.errors import DataError, LadpipeError
 
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "ladpipe.cli", *args], capture_output=True, text=True, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "ladpipe.cli", *args], capture_output=True, text=True, check=False
+    )
 
 
 def test_version() -> None:
@@ -31,7 +33,9 @@ def test_error_line_names_file_what_and_fix() -> None:
 
 
 def test_ladpipe_error_is_one_line_and_exit_1(tmp_path: Path) -> None:
-    proc = run("sync", "--ingested", str(tmp_path), "--out", str(tmp_path / "o"), "--protocol", "no-such-protocol")
+    proc = run(
+        "sync", "--ingested", str(tmp_path), "--out", str(tmp_path / "o"), "--protocol", "no-such-protocol"
+    )
     assert proc.returncode == 1
     assert proc.stderr.startswith("error: ")
     assert "no-such-protocol" in proc.stderr

@@ -29,13 +29,15 @@ def test_every_shipped_protocol_loads(path: Path) -> None:
 def test_unparseable_protocol(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: [unclosed\n")
-    with pytest.raises(ProtocolError, match="bad.yaml: does not parse"):
+    with pytest.raises(ProtocolError, match=r"bad\.yaml: does not parse"):
         load_protocol(bad)
 
 
 def test_protocol_problems_are_collected(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
-    bad.write_text("name: x\nrate_hz: -1\ntopics: {scans: [], wheels: /w}\nfeatures: [scan, colour]\ntarget: []\n")
+    bad.write_text(
+        "name: x\nrate_hz: -1\ntopics: {scans: [], wheels: /w}\nfeatures: [scan, colour]\ntarget: []\n"
+    )
     with pytest.raises(ProtocolError) as exc:
         load_protocol(bad)
     msg = str(exc.value)

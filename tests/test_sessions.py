@@ -12,7 +12,16 @@ from ladpipe.sessions import Session, read_sessions, write_sessions
 
 def test_round_trip(tmp_path: Path) -> None:
     sessions = [
-        Session("train-A", tmp_path / "train-A.mcap", "A", 1, "d1", "a1", "train", extra={"sim": {"noise_std": 0.05}}),
+        Session(
+            "train-A",
+            tmp_path / "train-A.mcap",
+            "A",
+            1,
+            "d1",
+            "a1",
+            "train",
+            extra={"sim": {"noise_std": 0.05}},
+        ),
         Session("test-C-track1", tmp_path / "t.mcap", "C", 1, "d1", "a1", "test", track="1", lap=None),
     ]
     path = tmp_path / "sessions.yaml"
@@ -24,8 +33,10 @@ def test_round_trip(tmp_path: Path) -> None:
 
 def test_bad_entries_collected(tmp_path: Path) -> None:
     path = tmp_path / "sessions.yaml"
-    path.write_text("sessions:\n- {id: a, log: a.mcap, course: A, day: 1, driver: d, demonstrator: x, role: exam}\n"
-                    "- {id: a, log: b.mcap}\n")
+    path.write_text(
+        "sessions:\n- {id: a, log: a.mcap, course: A, day: 1, driver: d, demonstrator: x, role: exam}\n"
+        "- {id: a, log: b.mcap}\n"
+    )
     with pytest.raises(DataError) as exc:
         read_sessions(path)
     assert "exam" in str(exc.value) and "lacks" in str(exc.value) and "sessions.yaml" in str(exc.value)

@@ -12,7 +12,7 @@ SPLIT_MODES = ("course", "loco")
 
 
 def no_demonstrator(keys: dict[str, Any]) -> bool:
-    """The session was driven without a demonstrator (sessions.yaml ``demonstrator: none``): it has no target."""
+    """Driven without a demonstrator (sessions.yaml ``demonstrator: none``): the session has no target."""
     return str(keys.get("demonstrator", "")).strip().lower() in ("none", "null", "-")
 
 

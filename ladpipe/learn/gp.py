@@ -28,6 +28,7 @@ from scipy import linalg
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import _check_sample_weight, check_is_fitted, validate_data
+from threadpoolctl import threadpool_limits
 
 __all__ = ["KERNELS", "GaussianProcess", "kernel_matrix", "log_marginal_likelihood"]
 
@@ -124,12 +125,16 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     normalize_y : centre and scale the targets (weighted) before fitting; else a zero-mean prior.
     max_train_samples : keep a random subset of at most this many samples (None: all).
     pilot_size : samples in the first, restart stage (0: all stages at full size).
+    n_threads : BLAS/LAPACK threads while fitting (threadpoolctl); None leaves the process setting. Default 1:
+        the sweep runs cells in parallel, and on this shared 2-core machine OpenBLAS with 2 threads made a
+        fit on 80 samples 7x slower (0.67 s against 0.097 s) and an evaluation at 3,000 up to 10x slower.
     """
 
     def __init__(self, kernel: str = "rbf", ard: bool = False, lengthscale_init: float | None = None,
                  noise_init: float = 0.1, n_restarts: int = 3, max_iter: int = 200,
                  time_budget_s: float | None = None, jitter: float = 1e-8, random_state: int | None = 0,
-                 normalize_y: bool = True, max_train_samples: int | None = None, pilot_size: int = 512) -> None:
+                 normalize_y: bool = True, max_train_samples: int | None = None, pilot_size: int = 512,
+                 n_threads: int | None = 1) -> None:
         self.kernel = kernel
         self.ard = ard
         self.lengthscale_init = lengthscale_init
@@ -142,6 +147,7 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         self.normalize_y = normalize_y
         self.max_train_samples = max_train_samples
         self.pilot_size = pilot_size
+        self.n_threads = n_threads
 
     def __sklearn_tags__(self) -> Any:
         tags = super().__sklearn_tags__()
@@ -185,15 +191,15 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
 
         from ladpipe.learn import _gp_torch  # torch only now: importing this module stays light
 
-        theta, factor, reports = _gp_torch.fit_hyperparameters(
-            Xa, Ys, w, starts, stages=stages, kernel=self.kernel, ard=self.ard, noise_floor=noise_floor,
-            jitter=self.jitter, max_iter=self.max_iter, deadline=deadline)
-
-        signal_var = float(np.exp(theta[0]))
-        lengthscale = np.exp(theta[1:-1]) * np.ones(d)
-        noise_var = float(noise_floor + np.exp(theta[-1]))
-        if factor is None:  # the final stage never ran (budget): factor here
-            factor = self._factor(Xa, Ys, w, lengthscale, signal_var, noise_var)
+        with threadpool_limits(limits=self.n_threads):
+            theta, factor, reports = _gp_torch.fit_hyperparameters(
+                Xa, Ys, w, starts, stages=stages, kernel=self.kernel, ard=self.ard, noise_floor=noise_floor,
+                jitter=self.jitter, max_iter=self.max_iter, deadline=deadline)
+            signal_var = float(np.exp(theta[0]))
+            lengthscale = np.exp(theta[1:-1]) * np.ones(d)
+            noise_var = float(noise_floor + np.exp(theta[-1]))
+            if factor is None:  # the final stage never ran (budget): factor here
+                factor = self._factor(Xa, Ys, w, lengthscale, signal_var, noise_var)
 
         self.X_train_ = Xa
         self.alpha_ = factor.alpha if y_2d else factor.alpha[:, 0]
@@ -221,6 +227,8 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
             raise ValueError(f"lengthscale_init={self.lengthscale_init!r} must be positive or None")
         if self.n_restarts < 0 or self.max_iter < 1 or self.pilot_size < 0:
             raise ValueError("n_restarts and pilot_size must be >= 0 and max_iter >= 1")
+        if self.n_threads is not None and self.n_threads < 1:
+            raise ValueError(f"n_threads={self.n_threads!r} must be >= 1 or None")
         if self.time_budget_s is not None and not self.time_budget_s > 0:
             raise ValueError(f"time_budget_s={self.time_budget_s!r} must be positive or None")
 

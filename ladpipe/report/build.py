@@ -46,7 +46,9 @@ class ReportInputs:
     def from_params(cls, params_path: Path) -> ReportInputs:
         doc = _read_yaml(params_path) if params_path.exists() else {}
         section = doc.get("report") or {}
-        return cls(**{k: Path(v) for k, v in section.items() if k in cls.__dataclass_fields__}, params=params_path)
+        return cls(
+            **{k: Path(v) for k, v in section.items() if k in cls.__dataclass_fields__}, params=params_path
+        )
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
@@ -81,7 +83,9 @@ def _pct(value: Any) -> str:
 # ---------------------------------------------------------------------------------------------------- Table I
 
 
-def grid_table(rows: Sequence[Mapping[str, Any]], metric: str, best: str | None, baseline: str | None) -> Table:
+def grid_table(
+    rows: Sequence[Mapping[str, Any]], metric: str, best: str | None, baseline: str | None
+) -> Table:
     """Reducer x model grid of ``metric`` with row and column means; best in bold, baseline marked †."""
     reducers = list(dict.fromkeys(str(r["reducer"]) for r in rows))
     models = list(dict.fromkeys(str(r["model"]) for r in rows))
@@ -113,7 +117,10 @@ def grid_table(rows: Sequence[Mapping[str, Any]], metric: str, best: str | None,
 def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any]) -> dict[str, Any] | None:
     table = _read_json(inputs.sweep / "table.json")
     if not table:
-        doc.add(Heading("Generalisation (Table I)"), Paragraph(f"No sweep results at {inputs.sweep}: run `ladpipe sweep`."))
+        doc.add(
+            Heading("Generalisation (Table I)"),
+            Paragraph(f"No sweep results at {inputs.sweep}: run `ladpipe sweep`."),
+        )
         return None
     rows = [r for r in table["rows"] if r.get("status") == "ok"]
     failed = [r for r in table["rows"] if r.get("status") != "ok"]
@@ -121,51 +128,100 @@ def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any])
     best = (metrics.get("best") or {}).get("cell")
     baseline = (metrics.get("baseline") or {}).get("cell")
     floor = metrics.get("noise_floor_rmse")
-    summary.update({"best_cell": best, "baseline_cell": baseline,
-                    "best_test_rmse": (metrics.get("best") or {}).get("test_rmse"),
-                    "baseline_test_rmse": (metrics.get("baseline") or {}).get("test_rmse"),
-                    "best_vs_baseline": metrics.get("best_vs_baseline"), "noise_floor_rmse": floor,
-                    "cells_ok": len(rows), "cells_failed": len(failed)})
+    summary.update(
+        {
+            "best_cell": best,
+            "baseline_cell": baseline,
+            "best_test_rmse": (metrics.get("best") or {}).get("test_rmse"),
+            "baseline_test_rmse": (metrics.get("baseline") or {}).get("test_rmse"),
+            "best_vs_baseline": metrics.get("best_vs_baseline"),
+            "noise_floor_rmse": floor,
+            "cells_ok": len(rows),
+            "cells_failed": len(failed),
+        }
+    )
     doc.add(Heading("Generalisation to the unseen course (Table I)"))
-    lines = [f"{len(rows)} cells scored on the unseen test course"
-             + (f", {len(failed)} failed (listed below)" if failed else "") + "."]
+    lines = [
+        f"{len(rows)} cells scored on the unseen test course"
+        + (f", {len(failed)} failed (listed below)" if failed else "")
+        + "."
+    ]
     if best:
-        lines.append(f"Best cell: **{best}** (test RMSE {_fmt(summary['best_test_rmse'])}); baseline {baseline} "
-                     f"(test RMSE {_fmt(summary['baseline_test_rmse'])}): relative improvement "
-                     f"{_pct(metrics.get('best_vs_baseline'))}.")
+        lines.append(
+            f"Best cell: **{best}** (test RMSE {_fmt(summary['best_test_rmse'])}); baseline {baseline} "
+            f"(test RMSE {_fmt(summary['baseline_test_rmse'])}): relative improvement "
+            f"{_pct(metrics.get('best_vs_baseline'))}."
+        )
     if floor:
-        lines.append(f"Noise floor (the demonstrator's own noise on the test course): RMSE {_fmt(floor)}; the best "
-                     f"cell is {_fmt(metrics.get('best_over_floor'), 2)} x the floor.")
+        lines.append(
+            f"Noise floor (the demonstrator's own noise on the test course): RMSE {_fmt(floor)}; the best "
+            f"cell is {_fmt(metrics.get('best_over_floor'), 2)} x the floor."
+        )
     full = [r for r in rows if r["reducer"] == "FullScan" and r.get("test_rmse") is not None]
     reduced = [r for r in rows if r["reducer"] not in ("FullScan",) and r.get("rel_fullscan") is not None]
     if full and reduced:
         wins = sum(1 for r in reduced if float(r["rel_fullscan"]) > 0)
         lines.append(f"Reduced scans beat FullScan with the same model in {wins} of {len(reduced)} cells.")
     doc.add(Paragraph(" ".join(lines)))
-    doc.add(Paragraph("Budgets: every model had the same tuning budget per cell (trials and seconds, see "
-                      "`reports/sweep/table.csv` columns trials_given / tune_seconds_given and what each used); "
-                      "GP hyper-parameters come from the marginal likelihood. Folds: "
-                      f"{table['meta'].get('params', {}).get('folds', 'blocked by session')}."))
+    doc.add(
+        Paragraph(
+            "Budgets: every model had the same tuning budget per cell (trials and seconds, see "
+            "`reports/sweep/table.csv` columns trials_given / tune_seconds_given and what each used); "
+            "GP hyper-parameters come from the marginal likelihood. Folds: "
+            f"{table['meta'].get('params', {}).get('folds', 'blocked by session')}."
+        )
+    )
     g = grid_table(rows, "test_rmse", best, baseline)
-    doc.add(Table(g.header, g.rows, caption="Test RMSE on the unseen course (rad/s). Bold: best; †: baseline."))
-    for metric, caption in (("cv_rmse", "Cross-validation RMSE on the training courses"),
-                            ("loco_rmse", "Leave-one-course-out RMSE (mean over held-out training courses)")):
+    doc.add(
+        Table(g.header, g.rows, caption="Test RMSE on the unseen course (rad/s). Bold: best; †: baseline.")
+    )
+    for metric, caption in (
+        ("cv_rmse", "Cross-validation RMSE on the training courses"),
+        ("loco_rmse", "Leave-one-course-out RMSE (mean over held-out training courses)"),
+    ):
         if any(r.get(metric) is not None for r in rows):
             g = grid_table(rows, metric, None, None)
             doc.add(Table(g.header, g.rows, caption=caption))
     top = sorted(rows, key=lambda r: float(r["test_rmse"]))[:15]
     tracks = sorted(k for k in (rows[0] if rows else {}) if k.startswith("test_rmse_track"))
-    doc.add(Table(
-        header=["cell", "test RMSE", "95 % CI", *[t.removeprefix("test_rmse_") for t in tracks], "CV RMSE",
-                "vs baseline", "vs FullScan", "trials used/given", "tuning s used/given"],
-        rows=[[r["cell"], _fmt(r["test_rmse"]), f"{_fmt(r.get('test_rmse_ci_low'))}–{_fmt(r.get('test_rmse_ci_high'))}",
-               *[_fmt(r.get(t)) for t in tracks], _fmt(r.get("cv_rmse")), _pct(r.get("rel_baseline")),
-               _pct(r.get("rel_fullscan")), f"{_fmt(r.get('trials_run'))}/{_fmt(r.get('trials_given'))}",
-               f"{_fmt(r.get('tune_seconds_used'), 0)}/{_fmt(r.get('tune_seconds_given'), 0)}"] for r in top],
-        caption="The 15 best cells with block-bootstrap confidence intervals and relative improvements."))
+    doc.add(
+        Table(
+            header=[
+                "cell",
+                "test RMSE",
+                "95 % CI",
+                *[t.removeprefix("test_rmse_") for t in tracks],
+                "CV RMSE",
+                "vs baseline",
+                "vs FullScan",
+                "trials used/given",
+                "tuning s used/given",
+            ],
+            rows=[
+                [
+                    r["cell"],
+                    _fmt(r["test_rmse"]),
+                    f"{_fmt(r.get('test_rmse_ci_low'))}–{_fmt(r.get('test_rmse_ci_high'))}",
+                    *[_fmt(r.get(t)) for t in tracks],
+                    _fmt(r.get("cv_rmse")),
+                    _pct(r.get("rel_baseline")),
+                    _pct(r.get("rel_fullscan")),
+                    f"{_fmt(r.get('trials_run'))}/{_fmt(r.get('trials_given'))}",
+                    f"{_fmt(r.get('tune_seconds_used'), 0)}/{_fmt(r.get('tune_seconds_given'), 0)}",
+                ]
+                for r in top
+            ],
+            caption="The 15 best cells with block-bootstrap confidence intervals and relative improvements.",
+        )
+    )
     if failed:
-        doc.add(Table(["cell", "error"], [[r["cell"], str(r.get("error", ""))[:200]] for r in failed],
-                      caption="Cells that failed"))
+        doc.add(
+            Table(
+                ["cell", "error"],
+                [[r["cell"], str(r.get("error", ""))[:200]] for r in failed],
+                caption="Cells that failed",
+            )
+        )
     return {"rows": rows, "best": best, "baseline": baseline}
 
 
@@ -180,8 +236,13 @@ def _test_predictions(inputs: ReportInputs, cell: str) -> FloatArray | None:
         return np.asarray(z["pred"], dtype=np.float64)
 
 
-def _figure_sections(doc: Document, inputs: ReportInputs, out: Path, sweep: dict[str, Any] | None,
-                     plots: dict[str, list[dict[str, Any]]]) -> None:
+def _figure_sections(
+    doc: Document,
+    inputs: ReportInputs,
+    out: Path,
+    sweep: dict[str, Any] | None,
+    plots: dict[str, list[dict[str, Any]]],
+) -> None:
     from ladpipe.dataset import load_dataset
 
     if not (inputs.dataset / "info.json").exists():
@@ -208,18 +269,28 @@ def _figure_sections(doc: Document, inputs: ReportInputs, out: Path, sweep: dict
         trace = TrackTrace(track or "?", t, y[m][order], {k: v[m][order] for k, v in preds.items()})
         traces.append(trace)
         plots[f"track_{track or 'x'}"] = [
-            {"t_s": round(float(ti), 3), "demonstrated": float(d), **{k.split(":")[0]: float(v[i]) for k, v in
-                                                                      trace.predicted.items()}}
-            for i, (ti, d) in enumerate(zip(trace.t_s, trace.demonstrated, strict=True))]
+            {
+                "t_s": round(float(ti), 3),
+                "demonstrated": float(d),
+                **{k.split(":")[0]: float(v[i]) for k, v in trace.predicted.items()},
+            }
+            for i, (ti, d) in enumerate(zip(trace.t_s, trace.demonstrated, strict=True))
+        ]
     if traces:
         img = plot_tracks(traces, out / "fig3_tracks.png")
-        doc.add(Image(img, "Demonstrated (black) and predicted assistance on each test track of the unseen course."))
+        doc.add(
+            Image(
+                img, "Demonstrated (black) and predicted assistance on each test track of the unseen course."
+            )
+        )
     if not preds:
         doc.add(Paragraph("Predictions of the best and baseline cells were not found in the sweep folder."))
     _paths_section(doc, inputs, out, data, preds)
 
 
-def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, preds: dict[str, FloatArray]) -> None:
+def _paths_section(
+    doc: Document, inputs: ReportInputs, out: Path, data: Any, preds: dict[str, FloatArray]
+) -> None:
     import polars as pl
 
     try:
@@ -234,12 +305,19 @@ def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, pr
         for s in sessions:
             path = inputs.synced / f"{s}.parquet"
             if path.exists():
-                frames.append(pl.read_parquet(path, columns=["t_ns", "x", "y"]).with_columns(session=pl.lit(s)))
+                frames.append(
+                    pl.read_parquet(path, columns=["t_ns", "x", "y"]).with_columns(session=pl.lit(s))
+                )
         if not frames:
             continue
         poses = pl.concat(frames)
-        keys = pl.DataFrame({"session": data.session[m], "t_ns": data.t_ns[m],
-                             "demo": (data.y[m] if data.y.ndim == 1 else data.y[m][:, 0])})
+        keys = pl.DataFrame(
+            {
+                "session": data.session[m],
+                "t_ns": data.t_ns[m],
+                "demo": (data.y[m] if data.y.ndim == 1 else data.y[m][:, 0]),
+            }
+        )
         joined = keys.join(poses, on=["session", "t_ns"], how="left")
         predicted = None
         best = next((v for k, v in preds.items() if k.startswith("best")), None)
@@ -253,12 +331,30 @@ def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, pr
             polygons = [np.asarray(p) for p in geometry.polygons]
         xs = joined["x"].to_numpy()
         ys = joined["y"].to_numpy()
-        paths = [(poses.filter(pl.col("session") == s)["x"].to_numpy(), poses.filter(pl.col("session") == s)["y"]
-                  .to_numpy()) for s in sessions]
-        img = plot_paths(polygons, paths, (xs, ys), joined["demo"].to_numpy(), predicted,
-                         out / f"fig6_course_{course}.png", f"course {course}")
-        doc.add(Image(img, f"Course {course}: driven paths, coloured by demonstrated"
-                      + (" and predicted (best cell)" if predicted is not None else "") + " |assistance|."))
+        paths = [
+            (
+                poses.filter(pl.col("session") == s)["x"].to_numpy(),
+                poses.filter(pl.col("session") == s)["y"].to_numpy(),
+            )
+            for s in sessions
+        ]
+        img = plot_paths(
+            polygons=polygons,
+            paths=paths,
+            points=(xs, ys),
+            demonstrated=joined["demo"].to_numpy(),
+            predicted=predicted,
+            path=out / f"fig6_course_{course}.png",
+            title=f"course {course}",
+        )
+        doc.add(
+            Image(
+                img,
+                f"Course {course}: driven paths, coloured by demonstrated"
+                + (" and predicted (best cell)" if predicted is not None else "")
+                + " |assistance|.",
+            )
+        )
 
 
 # ---------------------------------------------------------------------------------------------------- Table II
@@ -274,8 +370,11 @@ def completion_rows(sessions_doc: Mapping[str, Any]) -> list[tuple[str, dict[str
         t = sim.get("completion_s", sim.get("duration_s", sim.get("duration")))
         if t is None or not sim.get("finished", True):
             continue
-        cond = "policy" if s.get("demonstrator") == "policy" else ("human help" if sim.get("help_allowed")
-                                                                    else "no help")
+        cond = (
+            "policy"
+            if s.get("demonstrator") == "policy"
+            else ("human help" if sim.get("help_allowed") else "no help")
+        )
         out.setdefault(str(s["track"]), {}).setdefault(cond, []).append(float(t))
     return sorted(out.items())
 
@@ -306,13 +405,21 @@ def _table2_section(doc: Document, inputs: ReportInputs, out: Path, summary: dic
                 summary[f"completion_improvement_{c.replace(' ', '_')}_{track}"] = (base - mean) / base
             cells.append(text)
         body.append(cells)
-    doc.add(Table(["track", *conds], body, caption="Completion time on the unseen course; in brackets the "
-                  "reduction against driving without help."))
-    img = plot_completion([(t, {c: float(np.mean(v)) for c, v in d.items()}) for t, d in rows], out / "table2.png")
+    doc.add(
+        Table(
+            ["track", *conds],
+            body,
+            caption="Completion time on the unseen course; in brackets the "
+            "reduction against driving without help.",
+        )
+    )
+    img = plot_completion(
+        [(t, {c: float(np.mean(v)) for c, v in d.items()}) for t, d in rows], out / "table2.png"
+    )
     doc.add(Image(img, "Track completion times per condition."))
 
 
-# ---------------------------------------------------------------------------------------------------- quality, provenance
+# ------------------------------------------------------------ quality, provenance
 
 
 def _quality_section(doc: Document, inputs: ReportInputs) -> None:
@@ -327,18 +434,30 @@ def _quality_section(doc: Document, inputs: ReportInputs) -> None:
         for k, v in s.items():
             if isinstance(v, int | float | str | bool) and k not in keys:
                 keys.append(k)
-    doc.add(Table(["session", *keys], [[name, *[_fmt(s.get(k), 3) for k in keys]] for name, s in sessions.items()],
-                  caption="Per session: samples, drops and why, shares (from the dataset stage)."))
+    doc.add(
+        Table(
+            ["session", *keys],
+            [[name, *[_fmt(s.get(k), 3) for k in keys]] for name, s in sessions.items()],
+            caption="Per session: samples, drops and why, shares (from the dataset stage).",
+        )
+    )
     totals = q.get("totals") or {}
     if totals:
-        doc.add(Paragraph("Totals: " + ", ".join(f"{k} = {_fmt(v, 3)}" for k, v in totals.items()
-                                                 if not isinstance(v, dict | list))))
+        doc.add(
+            Paragraph(
+                "Totals: "
+                + ", ".join(
+                    f"{k} = {_fmt(v, 3)}" for k, v in totals.items() if not isinstance(v, dict | list)
+                )
+            )
+        )
 
 
 def _git_revision() -> str:
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              timeout=10).stdout.strip()
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=10
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 
@@ -350,34 +469,49 @@ def _provenance_section(doc: Document, inputs: ReportInputs, summary: dict[str, 
         for ij in sorted(inputs.ingested.glob("*/ingest.json")):
             info = _read_json(ij) or {}
             src = info.get("source") or {}
-            rows.append([str(info.get("session", ij.parent.name)), Path(str(src.get("path", "?"))).name,
-                         str(src.get("format", "?")), str(src.get("sha256", "?"))[:16],
-                         "yes" if info.get("complete", True) else "**no**"])
+            rows.append(
+                [
+                    str(info.get("session", ij.parent.name)),
+                    Path(str(src.get("path", "?"))).name,
+                    str(src.get("format", "?")),
+                    str(src.get("sha256", "?"))[:16],
+                    "yes" if info.get("complete", True) else "**no**",
+                ]
+            )
     if rows:
         doc.add(Table(["session", "log", "format", "sha256 (first 16)", "complete"], rows, caption="Logs"))
     manifest = _read_json(inputs.artifact / "manifest.json") or {}
     params = _read_yaml(inputs.params) if inputs.params.exists() else {}
     revision = _git_revision()
-    facts = [["protocol", str(params.get("protocol", "?"))], ["code revision", revision],
-             ["ladpipe version", __version__],
-             ["artifact", f"{manifest.get('name', '–')} {manifest.get('version', '')}".strip()],
-             ["artifact content hash", str(manifest.get("content_hash", "–"))],
-             ["dataset hash", str(manifest.get("dataset_hash", "–"))]]
+    facts = [
+        ["protocol", str(params.get("protocol", "?"))],
+        ["code revision", revision],
+        ["ladpipe version", __version__],
+        ["artifact", f"{manifest.get('name', '–')} {manifest.get('version', '')}".strip()],
+        ["artifact content hash", str(manifest.get("content_hash", "–"))],
+        ["dataset hash", str(manifest.get("dataset_hash", "–"))],
+    ]
     doc.add(Table(["what", "value"], facts))
     doc.add(Paragraph("Parameters (params.yaml): `" + json.dumps(params, sort_keys=True) + "`"))
     summary.update({"code_revision": revision, "artifact_version": manifest.get("version")})
 
 
-def build_report(out: Path, *, params_path: Path = Path("params.yaml"), inputs: ReportInputs | None = None) -> Path:
+def build_report(
+    out: Path, *, params_path: Path = Path("params.yaml"), inputs: ReportInputs | None = None
+) -> Path:
     """Write the report folder ``out`` (report.md, report.html, report.json, figures, plots/); returns the HTML."""
     inputs = inputs or ReportInputs.from_params(params_path)
     summary: dict[str, Any] = {"ladpipe_version": __version__}
     plots: dict[str, list[dict[str, Any]]] = {}
     with atomic_dir(out) as tmp:
         doc = Document("ladpipe generalisation report")
-        doc.add(Paragraph("Learning Assistance by Demonstration: a model trained on some obstacle courses is scored "
-                          "on a course it has never seen (Schettino & Demiris 2019, Table I), and the help it gives "
-                          "is compared with human help (Table II)."))
+        doc.add(
+            Paragraph(
+                "Learning Assistance by Demonstration: a model trained on some obstacle courses is scored "
+                "on a course it has never seen (Schettino & Demiris 2019, Table I), and the help it gives "
+                "is compared with human help (Table II)."
+            )
+        )
         sweep = _sweep_section(doc, inputs, summary)
         _figure_sections(doc, inputs, tmp, sweep, plots)
         _table2_section(doc, inputs, tmp, summary)
@@ -388,6 +522,8 @@ def build_report(out: Path, *, params_path: Path = Path("params.yaml"), inputs: 
         (tmp / "plots").mkdir()
         for name, rows in plots.items():
             (tmp / "plots" / f"{name}.json").write_text(json.dumps(rows, indent=1) + "\n", encoding="utf-8")
-        (tmp / "report.json").write_text(json.dumps({k: v for k, v in summary.items() if v is not None}, indent=2,
-                                                    sort_keys=True) + "\n", encoding="utf-8")
+        (tmp / "report.json").write_text(
+            json.dumps({k: v for k, v in summary.items() if v is not None}, indent=2, sort_keys=True) + "\n",
+            encoding="utf-8",
+        )
     return out / "report.html"

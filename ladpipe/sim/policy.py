@@ -12,6 +12,7 @@ driver's live command; otherwise the predicted targets on their axes (``assist_a
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -21,10 +22,16 @@ from ladpipe.runtime import Observation as RuntimeObservation
 from ladpipe.sim.assistant import ChairView, OnboardCommand
 from ladpipe.sim.config import PolicyConfig
 
-__all__ = ["PolicyAssistant", "artifact_info"]
+__all__ = ["PolicyAssistant", "artifact_info", "reason_kind"]
 
 #: The command axis each target drives.
 _AXIS = {"assist_lin": "lin", "assist_ang": "ang"}
+
+
+def reason_kind(reason: str) -> str:
+    """A fallback reason without its numbers (``gaze confidence 0.41 below 0.50`` -> ``gaze confidence # below
+    #``), so reasons can be counted by kind."""
+    return re.sub(r"-?\d+(\.\d+)?", "#", reason)
 
 
 def artifact_info(policy: AssistPolicy) -> dict[str, Any]:

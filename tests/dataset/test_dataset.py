@@ -1,4 +1,4 @@
-"""``build_dataset`` / ``load_dataset`` over synced hand-built sessions: filters, weights, splits, metadata, errors."""
+"""``build_dataset`` / ``load_dataset`` on hand-built sessions: filters, weights, splits, metadata, errors."""
 
 from __future__ import annotations
 
@@ -6,7 +6,10 @@ import json
 from pathlib import Path
 
 import numpy as np
+import shutil
+
 import polars as pl
+import pyarrow.parquet as pq
 import pytest
 from ingested_fixture import T0_NS, SessionSpec, write_session
 
@@ -27,10 +30,18 @@ def _synced(root: Path, *extra: SessionSpec) -> Path:
     specs = [
         SessionSpec(name="practice", course="A", role="practice", seconds=6.0),
         SessionSpec(name="train-A", course="A", seconds=12.0, sim={"noise_std": 0.1}),
-        SessionSpec(name="train-B", course="B", seconds=12.0, gaze_bad=_bad_every_4th_second,
-                    sim={"noise_std": 0.1}),
-        SessionSpec(name="test-C", course="C", role="test", track="1", seconds=8.0, sim={"noise_std": 0.2},
-                    help_on=lambda t: np.zeros(t.shape, bool)),
+        SessionSpec(
+            name="train-B", course="B", seconds=12.0, gaze_bad=_bad_every_4th_second, sim={"noise_std": 0.1}
+        ),
+        SessionSpec(
+            name="test-C",
+            course="C",
+            role="test",
+            track="1",
+            seconds=8.0,
+            sim={"noise_std": 0.2},
+            help_on=lambda t: np.zeros(t.shape, bool),
+        ),
         *extra,
     ]
     for spec in specs:
@@ -114,7 +125,7 @@ def test_info_and_sessions_table(built: Path) -> None:
     sessions = json.loads((built / "sessions.json").read_text())["sessions"]
     ds = load_dataset(built)
     for s in sessions:
-        assert set(ds.session[s["from_row"]:s["to_row"]]) == {s["session"]}
+        assert set(ds.session[s["from_row"] : s["to_row"]]) == {s["session"]}
         assert s["course"] == ds.course[s["from_row"]]
     assert sessions[-1]["to_row"] == ds.X.shape[0]
 
@@ -136,8 +147,6 @@ def test_loco_records_folds(built: Path, tmp_path: Path) -> None:
 
 
 def test_load_refuses_other_format_versions_and_tampering(built: Path, tmp_path: Path) -> None:
-    import shutil
-
     copy = tmp_path / "copy"
     shutil.copytree(built, copy)
     info = json.loads((copy / "info.json").read_text())
@@ -161,15 +170,19 @@ def _expect_error_keeps_output(tmp_path: Path, synced: Path, err: type[LadpipeEr
 
 
 def test_all_gaze_failed_is_an_error(tmp_path: Path) -> None:
-    synced = _synced(tmp_path / "bad", SessionSpec(name="train-Z", course="B", seconds=4.0,
-                                                   gaze_bad=lambda t: np.ones(t.shape, bool)))
+    synced = _synced(
+        tmp_path / "bad",
+        SessionSpec(name="train-Z", course="B", seconds=4.0, gaze_bad=lambda t: np.ones(t.shape, bool)),
+    )
     _expect_error_keeps_output(tmp_path, synced, DataError, "train-Z.*every gaze estimate failed")
 
 
 def test_no_help_ever_requested_is_an_error(tmp_path: Path) -> None:
     never = lambda t: np.zeros(t.shape, bool)  # noqa: E731
-    for spec in (SessionSpec(name="a", course="A", seconds=4.0, help_on=never),
-                 SessionSpec(name="c", course="C", role="test", seconds=4.0, help_on=never)):
+    for spec in (
+        SessionSpec(name="a", course="A", seconds=4.0, help_on=never),
+        SessionSpec(name="c", course="C", role="test", seconds=4.0, help_on=never),
+    ):
         write_session(tmp_path / "nohelp" / "ing", spec)
     sync_all(tmp_path / "nohelp" / "ing", tmp_path / "nohelp" / "synced", PROTOCOL)
     _expect_error_keeps_output(tmp_path, tmp_path / "nohelp" / "synced", DataError, "never requested help")
@@ -178,8 +191,6 @@ def test_no_help_ever_requested_is_an_error(tmp_path: Path) -> None:
 def test_empty_session_is_an_error(tmp_path: Path) -> None:
     synced = _synced(tmp_path / "empty")
     df = pl.read_parquet(synced / "train-A.parquet")
-    import pyarrow.parquet as pq
-
     table = pq.read_table(synced / "train-A.parquet")
     pq.write_table(table.slice(0, 0), synced / "train-A.parquet")
     assert df.height > 0
@@ -202,12 +213,23 @@ def test_bad_arguments(built: Path, tmp_path: Path) -> None:
         build_dataset(tmp_path / "nothing", tmp_path / "x", PROTOCOL, help_weight=1.0, split="course")
 
 
-def test_cli_protocol_that_does_not_parse(built: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_protocol_that_does_not_parse(
+    built: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: [unclosed\n")
     with pytest.raises(SystemExit) as exit_info:
-        main(["dataset", "--synced", str(built.parent / "synced"), "--out", str(tmp_path / "x"),
-              "--protocol", str(bad)])
+        main(
+            [
+                "dataset",
+                "--synced",
+                str(built.parent / "synced"),
+                "--out",
+                str(tmp_path / "x"),
+                "--protocol",
+                str(bad),
+            ]
+        )
     assert exit_info.value.code == 1
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "bad.yaml" in err and len(err.strip().splitlines()) == 1

@@ -1,9 +1,8 @@
-"""On simulated sessions (simulator -> ingest -> sync -> dataset): scan geometry and shares against sim truth."""
+"""Simulated sessions (simulate -> ingest -> sync -> dataset): scan geometry and shares against sim truth."""
 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Any
 
 import numpy as np

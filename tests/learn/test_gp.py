@@ -52,14 +52,15 @@ def test_lml_matches_the_direct_formula_and_beats_the_start() -> None:
         assert nudged < gp.log_marginal_likelihood_value_ + 1e-6
 
 
-def test_frequency_weights_equal_repeated_samples() -> None:
-    X, y = _smooth(40)
-    w = np.random.default_rng(1).integers(0, 4, size=40)
-    rep = GaussianProcess(n_restarts=1).fit(np.repeat(X, w, axis=0), np.repeat(y, w))
-    wtd = GaussianProcess(n_restarts=1).fit(X, y, sample_weight=w)
-    assert wtd.X_train_.shape[0] == int((w > 0).sum())  # weight 0 drops the sample
-    assert wtd.log_marginal_likelihood_value_ == pytest.approx(rep.log_marginal_likelihood_value_, rel=1e-6)
-    np.testing.assert_allclose(wtd.predict(X), rep.predict(X), rtol=1e-5, atol=1e-6)
+def test_weights_are_noise_precisions() -> None:
+    X, y = _smooth(60)
+    w = np.random.default_rng(1).integers(0, 4, size=60).astype(float)
+    one = GaussianProcess(n_restarts=1).fit(X, y, sample_weight=w)
+    four = GaussianProcess(n_restarts=1).fit(X, y, sample_weight=4.0 * w)  # same Ky at 4 x the noise
+    assert one.X_train_.shape[0] == int((w > 0).sum())  # weight 0 drops the sample
+    assert four.noise_var_ == pytest.approx(4.0 * one.noise_var_, rel=1e-3)
+    np.testing.assert_allclose(four.predict(X), one.predict(X), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(one.train_noise_, one.noise_var_ / w[w > 0] + one.jitter_)
 
 
 def test_downweighted_outliers_are_ignored() -> None:

@@ -27,22 +27,55 @@ def test_grid_table_means_and_marks() -> None:
 
 
 def test_completion_rows_by_condition() -> None:
-    doc = {"sessions": [
-        {"role": "test", "track": "track1", "demonstrator": "none", "sim": {"duration_s": 100.0, "help_allowed": False}},
-        {"role": "test", "track": "track1", "demonstrator": "D1", "sim": {"duration_s": 80.0, "help_allowed": True}},
-        {"role": "test", "track": "track1", "demonstrator": "policy", "sim": {"duration_s": 90.0, "help_allowed": True}},
-        {"role": "test", "track": "track1", "demonstrator": "policy", "sim": {"duration_s": 92.0, "help_allowed": True}},
-        {"role": "test", "track": "track2", "demonstrator": "none", "sim": {"duration_s": 50.0, "finished": False}},
-        {"role": "train", "sim": {"duration_s": 600.0}},
-    ]}
-    assert completion_rows(doc) == [("track1", {"no help": [100.0], "human help": [80.0], "policy": [90.0, 92.0]})]
+    doc = {
+        "sessions": [
+            {
+                "role": "test",
+                "track": "track1",
+                "demonstrator": "none",
+                "sim": {"duration_s": 100.0, "help_allowed": False},
+            },
+            {
+                "role": "test",
+                "track": "track1",
+                "demonstrator": "D1",
+                "sim": {"duration_s": 80.0, "help_allowed": True},
+            },
+            {
+                "role": "test",
+                "track": "track1",
+                "demonstrator": "policy",
+                "sim": {"duration_s": 90.0, "help_allowed": True},
+            },
+            {
+                "role": "test",
+                "track": "track1",
+                "demonstrator": "policy",
+                "sim": {"duration_s": 92.0, "help_allowed": True},
+            },
+            {
+                "role": "test",
+                "track": "track2",
+                "demonstrator": "none",
+                "sim": {"duration_s": 50.0, "finished": False},
+            },
+            {"role": "train", "sim": {"duration_s": 600.0}},
+        ]
+    }
+    assert completion_rows(doc) == [
+        ("track1", {"no help": [100.0], "human help": [80.0], "policy": [90.0, 92.0]})
+    ]
 
 
 def test_markdown_and_html_render_every_block(tmp_path: Path) -> None:
     img = plot_completion([("track1", {"no help": 100.0, "human help": 80.0})], tmp_path / "t2.png")
     doc = Document("T")
-    doc.add(Heading("H"), Paragraph("a **b** <c>"), Table(["x", "y|z"], [["1", "2"]], caption="cap"),
-            Image(img, "fig"))
+    doc.add(
+        Heading("H"),
+        Paragraph("a **b** <c>"),
+        Table(["x", "y|z"], [["1", "2"]], caption="cap"),
+        Image(img, "fig"),
+    )
     md = render_markdown(doc, tmp_path)
     assert "| x | y\\|z |" in md and "![fig](t2.png)" in md and "## H" in md
     page = render_html(doc)
