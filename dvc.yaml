@@ -71,7 +71,7 @@ stages:
     outs:
       - models/assist-policy
   report:
-    cmd: ladpipe report --out reports/site --params params.yaml
+    cmd: ladpipe report --out reports/site --params params.yaml --metrics reports/report.json
     deps:
       - data/raw/sessions.yaml
       - data/dataset
@@ -81,8 +81,18 @@ stages:
     outs:
       - reports/site
     metrics:
-      - reports/site/report.json:
+      - reports/report.json:
           cache: false
+
+plots:
+  - reports/site/plots/track_track1.json:
+      x: t_s
+      y: [demonstrated, best, baseline]
+      title: "Test track 1: demonstrated vs predicted assistance (Figure 3)"
+  - reports/site/plots/track_track2.json:
+      x: t_s
+      y: [demonstrated, best, baseline]
+      title: "Test track 2: demonstrated vs predicted assistance (Figure 3)"
 
 artifacts:
   assist-policy:

@@ -11,10 +11,23 @@ dataset:
   help_weight: 2.0       # sample weight where the driver asked for help (others 1)
   split: course          # course (protocol train/test) | loco (leave one course out)
 
-sweep:                   # owned by ladpipe.learn (see its docs)
-  reducers: null         # null = all; or a list of names
-  models: null
+sweep:                   # owned by ladpipe.learn (ladpipe/learn/config.py documents every key)
+  reducers: null         # null = all 14; or a list of names (ladpipe.learn.REDUCERS)
+  models: null           # null = all 11; or a list of names (ladpipe.learn.MODELS)
   seed: 0
+  folds: block           # block (contiguous per session, leak-free) | random (the 2019 paper's shuffled K-fold)
+  n_folds: 5
+  gap: 8                 # samples (2 s at 4 Hz) left out of training either side of a validation block
+  trials: 12             # equal budget: Optuna TPE trials per cell, the same for every model
+  seconds: 12.0          # equal budget: tuning wall time per cell
+  trial_seconds: 4.0     # a trial past this (checked after each fold) is stopped and counted as pruned
+  tune_max_train: 1500   # training rows per fold while tuning (validation folds stay whole)
+  startup_trials: 4      # random TPE start-up trials; median pruning starts after them
+  baseline_reducer: SubSamp16   # the earlier work's combination, for the relative improvement
+  baseline_model: GP-SE
+  bootstrap: 500         # block-bootstrap resamples for the test RMSE interval
+  block_seconds: 10.0    # bootstrap block length
+  loco: true             # also leave one training course out
 
 policy:                  # owned by ladpipe.artifacts
   name: assist-policy

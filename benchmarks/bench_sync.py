@@ -1,13 +1,12 @@
 """Benchmark: ladpipe's resampling onto the grid against the bare polars ``join_asof`` of the same inputs.
 
-Synthetic streams at the simulator's contract rates (3 scans at 10 Hz as row indices, gaze 30 Hz, three twists
-and
-odometry at 50 Hz, help 10 Hz: 270 messages/s) over one long recording. Both sides get the same sorted frames;
-the baseline is one ``join_asof`` per stream with the same strategy and tolerance and nothing else; ladpipe's
-side
-is ``ladpipe.sync.resample`` as ``sync_session`` uses it (sortedness and tie checks, ages, the help state
-join)
-plus the gaze verdict and the odometry yaw. Memory: peak resident memory above the inputs, sampled every 5 ms.
+Synthetic streams at the simulator's contract rates (3 scans at 10 Hz as row indices, gaze 30 Hz, three twists and
+odometry at 50 Hz, help 10 Hz: 270 messages/s) over one long recording. Both sides get the same sorted rows (the
+same buffers); the baseline's frames carry polars' sorted flag and get one ``join_asof`` per stream with the same
+strategy and tolerance and nothing else. ladpipe's frames carry no flag, as ``sync_session`` builds them, and go
+through ``ladpipe.sync.resample`` as ``sync_session`` uses it (order and tie checks, ages, the help state join)
+plus the gaze verdict and the odometry yaw. Repeats alternate bare and ladpipe; the best of each is compared.
+Memory: peak resident memory above the inputs, sampled every 5 ms, worst of the repeats.
 
     .venv/bin/python benchmarks/bench_sync.py            # 67 h = 65.1 M input rows (the issue's ~65 M)
     .venv/bin/python benchmarks/bench_sync.py --quick    # 3 h, a few seconds
@@ -73,6 +72,7 @@ def _measure(fn: Callable[[], Any]) -> tuple[float, int]:
 
 
 def make_streams(hours: float, seed: int = 0) -> dict[str, pl.DataFrame]:
+    """Sorted synthetic streams, without polars' sorted flag (as ``sync_session`` builds them)."""
     rng = np.random.default_rng(seed)
     span = round(hours * 3600e9)
     out: dict[str, pl.DataFrame] = {}
@@ -89,7 +89,7 @@ def make_streams(hours: float, seed: int = 0) -> dict[str, pl.DataFrame]:
                 data[c] = rng.random(n) < 0.8
             else:
                 data[c] = rng.standard_normal(n)
-        out[name] = pl.DataFrame(data).with_columns(pl.col("t_ns").set_sorted())
+        out[name] = pl.DataFrame(data)
     return out
 
 
@@ -137,6 +137,7 @@ def main() -> None:
     hours = 3.0 if args.quick else args.hours
     t0 = time.perf_counter()
     streams = make_streams(hours)
+    flagged = {k: s.with_columns(pl.col("t_ns").set_sorted()) for k, s in streams.items()}  # shares buffers
     rows = sum(s.height for s in streams.values())
     start = max(int(s["t_ns"][0]) for s in streams.values())
     end = min(int(s["t_ns"][-1]) for s in streams.values())
@@ -146,10 +147,9 @@ def main() -> None:
         f"inputs: {hours:g} h, {rows / 1e6:.1f} M rows ({in_mib:.0f} MiB), grid {grid.height} ticks, "
         f"built in {time.perf_counter() - t0:.1f} s; polars {pl.__version__}, threads {pl.thread_pool_size()}"
     )
-    # the sortedness check runs once per stream in sync_session (order_stream); time it inside ladpipe's side
     results: dict[str, list[tuple[float, int]]] = {"bare": [], "ladpipe": []}
     for _ in range(args.repeats):
-        results["bare"].append(_measure(lambda: bare(grid, streams)))
+        results["bare"].append(_measure(lambda: bare(grid, flagged)))
         results["ladpipe"].append(_measure(lambda: ladpipe_resample(grid, streams)))
     best = {k: min(v) for k, v in results.items()}
     mem = {k: max(m for _, m in v) for k, v in results.items()}
@@ -159,8 +159,8 @@ def main() -> None:
         )
     ratio = best["ladpipe"][0] / best["bare"][0]
     print(f"ratio ladpipe / bare join_asof: {ratio:.2f}x (target <= 1.5x)")
-    check = _measure(lambda: [order_stream(s) for s in streams.values()])
-    print(f"(of which sortedness/tie checks alone: {check[0]:.3f} s)")
+    check = min(_measure(lambda: [order_stream(s) for s in streams.values()])[0] for _ in range(args.repeats))
+    print(f"(of which the order and tie checks alone: best {check:.3f} s)")
 
 
 if __name__ == "__main__":

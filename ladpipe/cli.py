@@ -19,6 +19,11 @@ from ladpipe.errors import LadpipeError
 
 __all__ = ["app", "main"]
 
+#: Modules of the `pipeline` extra; the wheelchair's base install has only the runtime, verify and replay.
+PIPELINE_MODULES = frozenset({
+    "pyarrow", "polars", "scipy", "sklearn", "torch", "optuna", "matplotlib", "dvc", "yaml", "jsonschema", "tqdm",
+})
+
 app = typer.Typer(
     name="ladpipe",
     help="Turn smart-wheelchair ROS logs into assistive policies (Learning Assistance by Demonstration).",
@@ -266,13 +271,16 @@ def replay(
 
 @app.command()
 def report(
-    out: Annotated[Path, typer.Option(help="Report folder.")] = Path("reports"),
+    out: Annotated[Path, typer.Option(help="Report folder.")] = Path("reports/site"),
     params: Annotated[Path, typer.Option(help="params.yaml.")] = Path("params.yaml"),
+    metrics: Annotated[
+        Path | None, typer.Option(help="Where to write the report's JSON metrics (default OUT/report.json).")
+    ] = None,
 ) -> None:
     """Write the generalisation report (Markdown, HTML, JSON) from the stage outputs."""
     from ladpipe.report import build_report
 
-    path = build_report(out, params_path=params)
+    path = build_report(out, params_path=params, metrics_path=metrics)
     typer.echo(f"report -> {path}")
 
 
@@ -282,6 +290,12 @@ def main(argv: list[str] | None = None) -> None:
         app(args=argv, prog_name="ladpipe")  # standalone: click prints usage errors and exits 2
     except LadpipeError as err:
         typer.echo(f"error: {err.line()}", err=True)
+        sys.exit(1)
+    except ModuleNotFoundError as err:
+        if (err.name or "").split(".")[0] not in PIPELINE_MODULES:
+            raise
+        typer.echo(f"error: this command needs the lab's pipeline install ({err.name} is missing) "
+                   "(pip install 'ladpipe[pipeline]')", err=True)
         sys.exit(1)
 
 

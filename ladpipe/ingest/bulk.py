@@ -18,7 +18,7 @@ import pyarrow as pa
 from rosbags.interfaces import Nodetype
 from rosbags.typesys.store import Typestore
 
-from ladpipe.ingest.arrowtypes import PRIMITIVES, arrow_type, message_fields
+from ladpipe.ingest.arrowtypes import PRIMITIVES, arrow_type, message_fields, struct_type
 
 __all__ = ["Plan", "UnplannableError", "decode_matrix", "plan"]
 
@@ -96,6 +96,7 @@ class Plan:
     root: Struct
     size: int
     checks: tuple[tuple[int, int], ...]
+    arrow: pa.StructType
 
 
 class _Walker:
@@ -181,57 +182,84 @@ def plan(store: Typestore, typename: str, row: bytes, *, cdr: bool) -> Plan:
     slack = len(row) - end
     if slack < 0 or slack > (3 if cdr else 0):
         raise UnplannableError("message size does not match its definition")
-    return Plan(root, len(row), tuple(walker.checks))
+    return Plan(root, len(row), tuple(walker.checks), struct_type(store, typename))
 
 
 def matches(p: Plan, matrix: npt.NDArray[np.uint8]) -> npt.NDArray[np.bool_]:
     """Which rows of ``matrix`` (all ``p.size`` long) share the layout ``p``."""
     ok = np.ones(len(matrix), dtype=bool)
-    if len(p.checks):
-        for off, value in p.checks:
-            ok &= _column(matrix, off, "<u4") == value
+    for off, value in p.checks:
+        ok &= _column(matrix, off, "<u4") == value
     return ok
 
 
 def _column(matrix: npt.NDArray[np.uint8], off: int, dtype: str) -> npt.NDArray[Any]:
+    """One scalar per row at byte ``off``: a strided view, copied once (numpy copes with misalignment)."""
     size = np.dtype(dtype).itemsize
-    return np.ascontiguousarray(matrix[:, off : off + size]).view(dtype).reshape(len(matrix))
+    view: npt.NDArray[Any] = matrix[:, off : off + size].view(dtype).reshape(len(matrix))
+    return view.copy()
 
 
-def _arrow(node: Node, matrix: npt.NDArray[np.uint8]) -> pa.Array:
-    n = len(matrix)
-    if isinstance(node, Prim):
-        values = _column(matrix, node.off, DTYPES[node.base])
-        return pa.array(values != 0 if node.base == "bool" else values, type=PRIMITIVES[node.base])
-    if isinstance(node, Arr):
-        size = SIZES[node.base] * node.count
-        flat = np.ascontiguousarray(matrix[:, node.off : node.off + size]).view(DTYPES[node.base]).reshape(-1)
-        values = pa.array(flat != 0 if node.base == "bool" else flat, type=PRIMITIVES[node.base])
-        offsets = pa.array(np.arange(n + 1, dtype=np.int32) * node.count)
-        return pa.ListArray.from_arrays(offsets, values)
-    if isinstance(node, Str):
-        data = np.ascontiguousarray(matrix[:, node.off : node.off + node.size])
-        offsets = np.arange(n + 1, dtype=np.int32) * node.size
-        arr = pa.Array.from_buffers(pa.string(), n, [None, pa.py_buffer(offsets), pa.py_buffer(data)])
+def _offsets(sizes: list[int], n: int) -> npt.NDArray[np.int32]:
+    """List offsets for ``n`` rows whose elements, in row-major order, are ``sizes`` long each."""
+    if len(set(sizes)) <= 1:
+        return np.arange(n * len(sizes) + 1, dtype=np.int32) * (sizes[0] if sizes else 0)
+    out = np.zeros(n * len(sizes) + 1, dtype=np.int64)
+    np.cumsum(np.tile(np.asarray(sizes, dtype=np.int64), n), out=out[1:])
+    if int(out[-1]) >= 2**31:
+        raise UnplannableError("list too long for 32-bit offsets")
+    return out.astype(np.int32)
+
+
+def _values(nodes: list[Node], matrix: npt.NDArray[np.uint8], arrow: pa.DataType) -> pa.Array:
+    """Decode like-typed nodes (the same field of each list element) into one array, row-major.
+
+    For ``n`` rows and ``k`` nodes the result has ``n * k`` entries: row 0's nodes in order, then row 1's.
+    Only numpy gathers and Arrow buffers: no Arrow compute kernels.
+    """
+    n, k = len(matrix), len(nodes)
+    if k == 0 or n == 0:
+        return pa.array([], type=arrow)
+    head = nodes[0]
+    if isinstance(head, Prim):
+        dtype = DTYPES[head.base]
+        cols = [_column(matrix, node.off, dtype) for node in nodes]  # type: ignore[union-attr]
+        flat = cols[0] if k == 1 else np.stack(cols, axis=1).reshape(-1)
+        return pa.array(flat != 0 if head.base == "bool" else flat, type=PRIMITIVES[head.base])
+    if isinstance(head, Arr):
+        dtype, item = DTYPES[head.base], SIZES[head.base]
+        arrs: list[Arr] = nodes  # type: ignore[assignment]
+        blocks = [matrix[:, a.off : a.off + item * a.count] for a in arrs]
+        data = np.ascontiguousarray(blocks[0] if k == 1 else np.concatenate(blocks, axis=1))
+        flat = data.view(dtype).reshape(-1)
+        values = pa.array(flat != 0 if head.base == "bool" else flat, type=PRIMITIVES[head.base])
+        return pa.ListArray.from_arrays(pa.array(_offsets([a.count for a in arrs], n)), values)
+    if isinstance(head, Str):
+        strs: list[Str] = nodes  # type: ignore[assignment]
+        blocks = [matrix[:, s.off : s.off + s.size] for s in strs]
+        data = np.ascontiguousarray(blocks[0] if k == 1 else np.concatenate(blocks, axis=1))
+        offsets = _offsets([s.size for s in strs], n)
+        arr = pa.Array.from_buffers(pa.string(), n * k, [None, pa.py_buffer(offsets), pa.py_buffer(data)])
         arr.validate(full=True)
         return arr
-    if isinstance(node, Struct):
-        children = [_arrow(c, matrix) for c in node.children]
-        return pa.StructArray.from_arrays(children, names=list(node.names))
-    count = len(node.items)
-    offsets = pa.array(np.arange(n + 1, dtype=np.int32) * count)
-    if count == 0:
-        return pa.ListArray.from_arrays(offsets, pa.array([], type=node.arrow))
-    parts = [_arrow(item, matrix) for item in node.items]
-    element_major = pa.concat_arrays(parts)
-    row_major = np.arange(n * count, dtype=np.int64).reshape(count, n).T.reshape(-1)
-    return pa.ListArray.from_arrays(offsets, element_major.take(pa.array(row_major)))
+    if isinstance(head, Struct):
+        assert isinstance(arrow, pa.StructType)
+        structs: list[Struct] = nodes  # type: ignore[assignment]
+        children = [
+            _values([s.children[i] for s in structs], matrix, arrow.field(i).type)
+            for i in range(len(head.names))
+        ]
+        return pa.StructArray.from_arrays(children, fields=list(arrow))
+    lists: list[Items] = nodes  # type: ignore[assignment]
+    inner = [item for lst in lists for item in lst.items]
+    offsets = _offsets([len(lst.items) for lst in lists], n)
+    return pa.ListArray.from_arrays(pa.array(offsets), _values(inner, matrix, head.arrow))
 
 
 def decode_matrix(p: Plan, matrix: npt.NDArray[np.uint8]) -> pa.StructArray:
     """Decode an ``(n, p.size)`` byte matrix of messages sharing layout ``p`` into one struct array."""
     try:
-        out = _arrow(p.root, matrix)
+        out = _values([p.root], matrix, p.arrow)
     except pa.ArrowInvalid as err:  # invalid UTF-8 in a string field
         raise UnplannableError(str(err)) from err
     assert isinstance(out, pa.StructArray)

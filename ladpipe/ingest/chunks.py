@@ -3,17 +3,45 @@
 from __future__ import annotations
 
 import bz2
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import TypeVar
 
 import lz4.frame
 import numpy as np
 import numpy.typing as npt
 import zstandard
+from numpy.lib.stride_tricks import sliding_window_view
 
-__all__ = ["decompress", "decompress_partial", "gather", "take_u32", "take_u64"]
+__all__ = ["decompress", "decompress_partial", "gather", "prefetch", "rows", "take_u32", "take_u64"]
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 
 class UnknownCompressionError(Exception):
     """A chunk compression this reader does not know."""
+
+
+def prefetch(fn: Callable[[T], R], items: Iterable[T], depth: int = 2) -> Iterator[R]:
+    """``map(fn, items)`` with up to ``depth`` calls running ahead on one background thread.
+
+    For reading and decompressing chunks (file reads, zstd, lz4, bz2 and crc32 release the GIL) while the
+    caller decodes the previous one. Results come in order; an error is raised where its result would be.
+    """
+    pool = ThreadPoolExecutor(1, thread_name_prefix="ladpipe-read")
+    pending: deque[Future[R]] = deque()
+    source = iter(items)
+    try:
+        for item in source:
+            pending.append(pool.submit(fn, item))
+            if len(pending) > depth:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def decompress(data: bytes | memoryview, compression: str, size: int) -> bytes:
@@ -45,16 +73,22 @@ def decompress_partial(data: bytes | memoryview, compression: str) -> bytes:
     raise UnknownCompressionError(compression)
 
 
+def rows(buf: npt.NDArray[np.uint8], start: npt.NDArray[np.int64], size: int) -> npt.NDArray[np.uint8]:
+    """The ``(len(start), size)`` matrix of ``buf[s:s + size]`` for each start (one row copy each)."""
+    if size == 0 or len(start) == 0:
+        return np.zeros((len(start), size), dtype=np.uint8)
+    out: npt.NDArray[np.uint8] = sliding_window_view(buf, size)[start]
+    return out
+
+
 def take_u32(buf: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
     """Little-endian uint32 at each position of ``buf``."""
-    b = buf[pos[:, None] + np.arange(4)].astype(np.int64)
-    out: npt.NDArray[np.int64] = b[:, 0] | (b[:, 1] << 8) | (b[:, 2] << 16) | (b[:, 3] << 24)
-    return out
+    return rows(buf, pos, 4).view("<u4").reshape(len(pos)).astype(np.int64)
 
 
 def take_u64(buf: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
     """Little-endian uint64 (as int64) at each position of ``buf``."""
-    return np.ascontiguousarray(buf[pos[:, None] + np.arange(8)]).view("<i8").reshape(len(pos))
+    return rows(buf, pos, 8).view("<i8").reshape(len(pos))
 
 
 def gather(
@@ -65,9 +99,8 @@ def gather(
     if n == 0:
         return np.empty(0, dtype=np.uint8)
     first = int(length[0])
-    if first < 256 and bool(np.all(length == first)):
-        out: npt.NDArray[np.uint8] = buf[start[:, None] + np.arange(first)].reshape(-1)
-        return out
+    if bool(np.all(length == first)):
+        return rows(buf, start, first).reshape(-1)
     mv = memoryview(buf.data)
     joined = b"".join([mv[s : s + n_] for s, n_ in zip(start.tolist(), length.tolist(), strict=True)])
     return np.frombuffer(joined, dtype=np.uint8)

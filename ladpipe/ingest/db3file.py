@@ -50,7 +50,7 @@ def open_storage(path: Path) -> LogSource:
     if magic.startswith(SQLITE_MAGIC):
         source = Db3Source(inner, shown=path, cleanup=tmpdir)
     elif magic.startswith(b"\x89MCAP"):
-        from ladpipe.ingest.mcapfile import McapSource  # noqa: PLC0415  circular / load on demand
+        from ladpipe.ingest.mcapfile import McapSource
 
         source = McapSource(inner)
         source.path = str(path)

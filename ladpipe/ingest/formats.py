@@ -39,7 +39,7 @@ def _magic(path: Path) -> bytes:
 def storage_files(path: Path) -> list[Path]:
     """The files whose bytes make up the log at ``path`` (for its sha256)."""
     if path.is_dir():
-        from ladpipe.ingest.ros2dir import folder_files  # noqa: PLC0415  circular / load on demand
+        from ladpipe.ingest.ros2dir import folder_files
 
         return folder_files(path)
     return [path]
@@ -50,26 +50,26 @@ def open_log(path: Path) -> LogSource:
     if not path.exists():
         raise FormatError("no such file or folder", path=path, fix="check the path")
     if path.is_dir():
-        from ladpipe.ingest.ros2dir import Ros2Folder  # noqa: PLC0415  circular / load on demand
+        from ladpipe.ingest.ros2dir import Ros2Folder
 
         return Ros2Folder(path)
     magic = _magic(path)
     if not magic:
         raise FormatError("file is empty", path=path, fix=FIX)
     if magic.startswith(b"\x89MCAP"):
-        from ladpipe.ingest.mcapfile import McapSource  # noqa: PLC0415  circular / load on demand
+        from ladpipe.ingest.mcapfile import McapSource
 
         return McapSource(path)
     if magic.startswith(BAG_MAGIC):
-        from ladpipe.ingest.bagfile import BagSource  # noqa: PLC0415  circular / load on demand
+        from ladpipe.ingest.bagfile import BagSource
 
         return BagSource(path)
     if magic.startswith(LEGACY_MAGIC):
-        from ladpipe.ingest.bagfile import LegacyBagSource  # noqa: PLC0415  circular / load on demand
+        from ladpipe.ingest.bagfile import LegacyBagSource
 
         return LegacyBagSource(path)  # type: ignore[return-value]  # its constructor always raises
     if magic.startswith(SQLITE_MAGIC) or magic.startswith(ZSTD_MAGIC):
-        from ladpipe.ingest.db3file import open_storage  # noqa: PLC0415  circular / load on demand
+        from ladpipe.ingest.db3file import open_storage
 
         return open_storage(path)
     raise FormatError("not a ROS log (neither MCAP, ROS 1 bag nor ROS 2 sqlite3)", path=path, fix=FIX)

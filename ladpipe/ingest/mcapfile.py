@@ -8,6 +8,7 @@ every complete message; a chunk whose CRC fails is skipped; both are recorded in
 
 from __future__ import annotations
 
+import os
 import shutil
 import struct
 import zlib
@@ -19,7 +20,13 @@ from typing import BinaryIO
 import numpy as np
 
 from ladpipe.errors import FormatError
-from ladpipe.ingest.chunks import UnknownCompressionError, decompress, decompress_partial, take_u64
+from ladpipe.ingest.chunks import (
+    UnknownCompressionError,
+    decompress,
+    decompress_partial,
+    prefetch,
+    take_u64,
+)
 from ladpipe.ingest.model import Batch, Connection, SourceState
 
 __all__ = ["MAGIC", "McapSource"]
@@ -50,6 +57,17 @@ class _Unit:
     index_end: int = 0
     partial: bool = False
     has_index: bool = field(default=False)
+
+
+@dataclass
+class _Loaded:
+    """A unit as read by the prefetch thread: its bytes (None if unusable, and why) and its index records."""
+
+    unit: _Unit
+    data: bytes | None
+    index: bytes
+    error: str | None = None
+    unknown: bool = False
 
 
 def _string(buf: bytes | memoryview, pos: int) -> tuple[str, int]:
@@ -150,8 +168,13 @@ class McapSource:
         )
 
     def _read(self, pos: int, n: int) -> bytes:
+        """``n`` bytes at ``pos``, buffered (the first pass reads many small records)."""
         self._f.seek(pos)
         return self._f.read(n)
+
+    def _pread(self, pos: int, n: int) -> bytes:
+        """``n`` bytes at ``pos`` (fewer at the end of the file); thread-safe (no shared file position)."""
+        return os.pread(self._f.fileno(), n, pos)
 
     # -- first pass ------------------------------------------------------------------------------------------
     def _scan(self) -> None:
@@ -244,50 +267,60 @@ class McapSource:
             if ordered != units:  # channels may live inside later chunks: learn them all first
                 self._collect_channels()
             units = ordered
-        for unit in units:
-            batch = self._unit_batch(unit)
+        for loaded in prefetch(self._load, units):
+            batch = self._unit_batch(loaded)
             if batch is not None:
                 yield batch.sort()
 
     def _collect_channels(self) -> None:
-        for unit in self._units:
-            data = self._unit_data(unit)
+        for loaded in prefetch(self._load, self._units):
+            data = self._unit_data(loaded)
             if data is not None:
                 self._walk(data, collect_only=True)
 
-    def _unit_data(self, unit: _Unit) -> bytes | None:
+    def _load(self, unit: _Unit) -> _Loaded:
+        """Read and decompress one unit, check its CRC (on the prefetch thread: no state changes here)."""
+        index = self._pread(unit.end, unit.index_end - unit.end) if unit.has_index else b""
         if unit.compression is None:
-            return self._read(unit.pos, unit.end - unit.pos)
-        raw = self._read(unit.data_off, unit.data_len)
+            return _Loaded(unit, self._pread(unit.pos, unit.end - unit.pos), index)
+        raw = self._pread(unit.data_off, unit.data_len)
         try:
             if unit.partial:
-                return decompress_partial(raw, unit.compression)
+                return _Loaded(unit, decompress_partial(raw, unit.compression), index)
             data = decompress(raw, unit.compression, unit.usize)
-        except UnknownCompressionError as err:
+        except UnknownCompressionError:
+            return _Loaded(unit, None, index, unknown=True)
+        except Exception as err:
+            return _Loaded(unit, None, index, f"does not decompress ({type(err).__name__})")
+        if unit.crc and zlib.crc32(data) != unit.crc:
+            return _Loaded(unit, None, index, "fails its CRC check")
+        return _Loaded(unit, data, index)
+
+    def _unit_data(self, loaded: _Loaded) -> bytes | None:
+        """The unit's bytes, or None (recorded as a skipped chunk) if they cannot be used."""
+        unit = loaded.unit
+        if loaded.unknown:
             raise FormatError(
                 f"chunk at byte {unit.pos} uses unknown compression {unit.compression!r}",
                 path=self.path,
                 fix="recompress the log with zstd or lz4 (mcap recover)",
-            ) from err
-        except Exception as err:
-            self._bad_chunk(unit, f"does not decompress ({type(err).__name__})")
-            return None
-        if unit.crc and zlib.crc32(data) != unit.crc:
-            self._bad_chunk(unit, "fails its CRC check")
-            return None
-        return data
+            )
+        if loaded.error is not None:
+            self._bad_chunk(unit, loaded.error)
+        return loaded.data
 
     def _bad_chunk(self, unit: _Unit, why: str) -> None:
         self.state.skipped_chunks += 1
         self.state.warn(f"chunk at byte {unit.pos} {why}; skipped its messages")
 
-    def _unit_batch(self, unit: _Unit) -> Batch | None:
-        data = self._unit_data(unit)
+    def _unit_batch(self, loaded: _Loaded) -> Batch | None:
+        data = self._unit_data(loaded)
         if data is None:
             return None
+        unit = loaded.unit
         read = (unit.index_end or unit.end) - unit.pos
         if unit.has_index and not unit.partial:
-            batch = self._indexed(unit, data)
+            batch = self._indexed(loaded.index, data)
             if batch is not None:
                 batch.nbytes_read = read
                 return batch
@@ -295,9 +328,8 @@ class McapSource:
         batch.nbytes_read = read
         return batch
 
-    def _indexed(self, unit: _Unit, data: bytes) -> Batch | None:
+    def _indexed(self, idx: bytes, data: bytes) -> Batch | None:
         """Locate messages with the message indexes after the chunk; None if they cannot be trusted."""
-        idx = self._read(unit.end, unit.index_end - unit.end)
         conns, times, offs = [], [], []
         pos = 0
         while pos + 9 <= len(idx):

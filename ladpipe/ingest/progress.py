@@ -17,8 +17,8 @@ def progress_bar(label: str, total: int, *, enabled: bool) -> Iterator[Callable[
     if not enabled or total < MIN_BYTES or not sys.stderr.isatty():
         yield lambda _n: None
         return
-    from rich.console import Console  # noqa: PLC0415  circular / load on demand
-    from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn  # noqa: PLC0415  circular / load on demand
+    from rich.console import Console
+    from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
 
     columns = (TextColumn("{task.description}"), BarColumn(), DownloadColumn(), TimeRemainingColumn())
     with Progress(*columns, console=Console(stderr=True), transient=True) as bar:

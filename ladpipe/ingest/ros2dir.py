@@ -60,7 +60,7 @@ class Ros2Folder:
     """A ROS 2 bag folder as one source."""
 
     def __init__(self, path: Path) -> None:
-        from ladpipe.ingest.formats import open_log  # noqa: PLC0415  circular / load on demand
+        from ladpipe.ingest.formats import open_log
 
         self.path = str(path)
         self.state = SourceState()

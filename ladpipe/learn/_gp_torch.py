@@ -37,7 +37,7 @@ _JITTER_TRIES = 8  # jitter, 10 x jitter, ... before a point is declared infeasi
 _BLOCK = 128  # rows per block when mirroring a triangle (small: the diagonal blocks go through triu temporaries)
 
 
-class _OutOfTime(Exception):
+class _OutOfTimeError(Exception):
     """Raised inside the L-BFGS closure once the time budget is spent."""
 
 
@@ -129,9 +129,9 @@ class _Objective:
         return None
 
     def __call__(self, theta: torch.Tensor) -> float:
-        """Loss at theta; sets ``theta.grad``. Raises :class:`_OutOfTime` past the deadline."""
+        """Loss at theta; sets ``theta.grad``. Raises :class:`_OutOfTimeError` past the deadline."""
         if self.deadline is not None and self.evals > 0 and time.perf_counter() > self.deadline:
-            raise _OutOfTime
+            raise _OutOfTimeError
         self.evals += 1
         theta.grad = None
         s2_t = torch.exp(theta[0])
@@ -150,7 +150,7 @@ class _Objective:
         alpha, _ = lapack.dpotrs(c, self.Y, lower=1)
         lml = (-0.5 * float((self.Y * alpha).sum()) - self.k * float(np.log(np.diagonal(c)).sum())
                - 0.5 * self.n * self.k * _LOG_2PI)
-        loss = -lml / self.n
+        loss = float(-lml / self.n)
         if loss < self.best_loss and self.keep_factor:
             self.best_factor = Factor(np.ascontiguousarray(np.tril(c)), np.ascontiguousarray(alpha), added, lml)
         lapack.dpotri(c, lower=1, overwrite_c=1)  # Ky^-1: lower of the Fortran view = upper of C
@@ -209,7 +209,7 @@ def _mirror_upper(A: npt.NDArray[np.float64]) -> None:
 _MEMORY_KEYS = ("old_dirs", "old_stps", "ro", "H_diag")
 
 
-def _run(objective: _Objective, theta0: npt.NDArray[np.float64], max_iter: int, tolerance_grad: float,
+def _run(objective: _Objective, theta0: npt.NDArray[np.float64], *, max_iter: int, tolerance_grad: float,
          tolerance_change: float, memory: dict[str, object] | None) -> tuple[int, bool, dict[str, object]]:
     """One L-BFGS (strong Wolfe) run from theta0; returns (iterations, out_of_time, curvature memory).
 
@@ -234,7 +234,7 @@ def _run(objective: _Objective, theta0: npt.NDArray[np.float64], max_iter: int, 
     out_of_time = False
     try:
         opt.step(closure)  # type: ignore[no-untyped-call]
-    except _OutOfTime:
+    except _OutOfTimeError:
         out_of_time = True
     state = opt.state[theta]
     iters = int(state.get("n_iter", 0)) - (1 if memory is not None else 0)
@@ -270,9 +270,11 @@ def fit_hyperparameters(
         best_run_loss, best_memory = math.inf, memory
         for theta0 in run_starts:
             objective.run_best = math.inf
-            iters, out_of_time, run_memory = _run(objective, theta0, max_iter,
-                                                  tolerance_grad=1e-6 if final else 1e-7,
-                                                  tolerance_change=1e-10, memory=memory)
+            # The loss is per sample: stop when an iteration gains under 0.01 nats (full size; 0.001 before).
+            iters, out_of_time, run_memory = _run(objective, theta0, max_iter=max_iter,
+                                                  tolerance_grad=1e-4 if final else 1e-6,
+                                                  tolerance_change=(1e-2 if final else 1e-3) / len(idx),
+                                                  memory=memory)
             if objective.run_best < best_run_loss:
                 best_run_loss, best_memory = objective.run_best, run_memory or None
             report.runs += 1

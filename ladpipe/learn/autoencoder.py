@@ -77,7 +77,7 @@ class Autoencoder(ScanReducer):
         self._train(data, sizes)
 
     def _train(self, data: FloatArray, sizes: list[int]) -> None:
-        import torch  # noqa: PLC0415  lazy: only fitting an autoencoder needs torch
+        import torch  # lazy: only fitting an autoencoder needs torch
 
         threads = torch.get_num_threads()
         torch.set_num_threads(1)

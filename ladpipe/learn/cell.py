@@ -69,13 +69,19 @@ def fit_reducer(name: str, X: FloatArray, *, n_scan: int, seed: int, cache_dir: 
 
 
 def fit_pipeline(reducer: str, model: str, hyper: Mapping[str, Any], X: FloatArray, y: FloatArray, *,
-                 w: FloatArray, n_scan: int, seed: int, cache_dir: Path | None = None) -> Pipeline:
-    """Fit reduce -> scale -> model on these (training) rows and return the fitted Pipeline."""
+                 w: FloatArray, n_scan: int, seed: int, cache_dir: Path | None = None,
+                 max_train: int | None = None) -> Pipeline:
+    """Fit reduce -> scale -> model on these (training) rows and return the fitted Pipeline.
+
+    The model sees at most ``max_train`` (or the model's own ``max_train``) seeded random rows; the reducer and
+    the scaler see them all.
+    """
     y = _target(y)
     red = fit_reducer(reducer, X, n_scan=n_scan, seed=seed, cache_dir=cache_dir)
     Z = red.transform(X)
     scaler = StandardScaler().fit(Z)
-    rows = _subsample(np.arange(X.shape[0], dtype=np.int64), MODELS[model].max_train, seed)
+    caps = [c for c in (MODELS[model].max_train, max_train) if c is not None]
+    rows = _subsample(np.arange(X.shape[0], dtype=np.int64), min(caps) if caps else None, seed)
     n_targets = 1 if y.ndim == 1 else y.shape[1]
     est = _fit(make_model(model, hyper, seed, n_targets), scaler.transform(Z[rows]), y[rows], w[rows])
     return Pipeline([("reduce", red), ("scale", scaler), ("model", est)])
@@ -95,7 +101,8 @@ def _fold_data(reducer: str, train: Dataset, y: FloatArray, folds: list[tuple[In
 
 
 def _training_folds(train: Dataset, params: SweepParams) -> list[tuple[IntArray, IntArray]]:
-    return make_folds(params.folds, train.session, train.t_ns, params.n_folds, params.gap, params.seed)
+    return make_folds(params.folds, train.session, train.t_ns, k=params.n_folds, gap=params.gap,
+                      seed=params.seed)
 
 
 def tune_cell(train: Dataset, reducer: str, model: str, params: SweepParams,
@@ -170,9 +177,10 @@ def fitted_summary(pipe: Pipeline) -> dict[str, Any]:
              and (np.isscalar(v) or (isinstance(v, np.ndarray) and v.size <= 64) or isinstance(v, str))}
     if hasattr(est, "kernel_"):
         attrs["kernel_"] = str(est.kernel_)
-    return _jsonable({"n_features_in": int(red.n_features_in_),
-                      "n_features_reduced": int(pipe.named_steps["scale"].n_features_in_),
-                      "model_params": est.get_params(deep=False), "model_attrs": attrs})
+    doc: dict[str, Any] = _jsonable({"n_features_in": int(red.n_features_in_),
+                                     "n_features_reduced": int(pipe.named_steps["scale"].n_features_in_),
+                                     "model_params": est.get_params(deep=False), "model_attrs": attrs})
+    return doc
 
 
 def evaluate_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams,
@@ -189,7 +197,8 @@ def evaluate_cell(dataset: Dataset, reducer: str, model: str, params: SweepParam
         pred = np.asarray(pipe.predict(test.X), dtype=np.float64).reshape(y.shape)
         rate = float(dataset.info.get("rate_hz") or grid_rate_hz(test.t_ns, test.session))
         block = max(1, round(params.block_seconds * rate))
-        lo, hi = block_bootstrap_ci(y, pred, test.session, test.t_ns, block=block, resamples=params.bootstrap, seed=params.seed)
+        lo, hi = block_bootstrap_ci(y, pred, test.session, test.t_ns, block=block,
+                                    resamples=params.bootstrap, seed=params.seed)
         metrics.update({
             "test_rmse": rmse(y, pred), "test_rmse_ci": [lo, hi],
             "test_rmse_help": rmse(y[test.help], pred[test.help]) if test.help.any() else None,
@@ -207,12 +216,16 @@ def evaluate_cell(dataset: Dataset, reducer: str, model: str, params: SweepParam
 
 def _loco(dataset: Dataset, reducer: str, model: str, hyper: Mapping[str, Any], *, params: SweepParams,
           cache_dir: Path | None) -> dict[str, float]:
-    """Leave one training course out, with the tuned hyper-parameters (the test course is never used)."""
+    """Leave one training course out, with the tuned hyper-parameters (the test course is never used).
+
+    Models here train on at most ``tune_max_train`` rows, as in tuning: a generalisation check, not the policy.
+    """
     train = dataset.subset(dataset.train_mask)
     out: dict[str, float] = {}
     for course, tr, te in leave_one_group_out(train.course):
         pipe = fit_pipeline(reducer, model, hyper, train.X[tr], train.y[tr], w=train.weight[tr],
-                            n_scan=train.n_scan, seed=params.seed, cache_dir=cache_dir)
+                            n_scan=train.n_scan, seed=params.seed, cache_dir=cache_dir,
+                            max_train=params.tune_max_train)
         y = _target(train.y[te])
         out[course] = rmse(y, np.asarray(pipe.predict(train.X[te]), dtype=np.float64))
     if out:

@@ -58,7 +58,7 @@ def random_folds(n: int, k: int = 5, seed: int = 0) -> list[Fold]:
             for i, p in enumerate(parts) if p.size]
 
 
-def make_folds(kind: str, session: npt.NDArray[np.str_], t_ns: npt.NDArray[np.int64], k: int, gap: int,
+def make_folds(kind: str, session: npt.NDArray[np.str_], t_ns: npt.NDArray[np.int64], *, k: int, gap: int,
                seed: int) -> list[Fold]:
     """Folds of ``kind`` (``block`` or ``random``)."""
     if kind == "block":

@@ -30,13 +30,19 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import _check_sample_weight, check_is_fitted, validate_data
 from threadpoolctl import threadpool_limits
 
-__all__ = ["KERNELS", "GaussianProcess", "kernel_matrix", "log_marginal_likelihood"]
+__all__ = ["KERNELS", "SKLEARN_EXPECTED_FAILURES", "GaussianProcess", "kernel_matrix", "log_marginal_likelihood"]
 
 KERNELS = ("rbf", "matern32")
 _LOG_2PI = math.log(2.0 * math.pi)
+
+# For ``check_estimator(..., expected_failed_checks=...)`` / ``parametrize_with_checks``, with the reason.
+SKLEARN_EXPECTED_FAILURES = {
+    "check_sample_weight_equivalence_on_dense_data":
+        "weights are noise precisions (noise / w), not frequency weights: repeated samples make K singular and "
+        "the marginal likelihood unbounded as the noise goes to zero, so the fits cannot agree",
+}
 _NOISE_FLOOR = 1e-6  # smallest noise variance, relative to the target variance: keeps Ky well conditioned
-_PILOT_GROWTH = 3  # each refinement stage has this many times the samples of the previous one
-_LAST_STAGE = 0.6  # a stage must have at most this share of the samples, else the next one is the full set
+_STAGE_GROWTH = 2  # each refinement stage has this many times the samples of the previous one
 
 
 def kernel_matrix(A: npt.ArrayLike, B: npt.ArrayLike, lengthscale: npt.ArrayLike, signal_var: float,
@@ -60,7 +66,7 @@ def kernel_matrix(A: npt.ArrayLike, B: npt.ArrayLike, lengthscale: npt.ArrayLike
 
 
 def log_marginal_likelihood(X: npt.ArrayLike, y: npt.ArrayLike, lengthscale: npt.ArrayLike, signal_var: float,
-                            noise_var: float, kernel: str = "rbf", sample_weight: npt.ArrayLike | None = None,
+                            noise_var: float, *, kernel: str = "rbf", sample_weight: npt.ArrayLike | None = None,
                             jitter: float = 0.0) -> float:
     """log p(y | X) of a zero-mean GP, the direct formula (numpy + scipy), summed over the columns of y.
 
@@ -88,7 +94,8 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
 
     Fitting: torch float64 on the CPU, L-BFGS with strong Wolfe line search over log parameters, jitter escalated
     on Cholesky failure. ``n_restarts`` extra random starts (seeded by ``random_state``) run on a pilot subset of
-    ``pilot_size`` samples; the best is refined on nested subsets growing threefold and finally on all samples.
+    the smallest of nested random subsets (n/2, n/4, ... down to ``pilot_size``); the best is refined on each
+    larger subset in turn and finally on all samples.
     With ``time_budget_s`` a run stops when the budget is spent and the best point seen so far is kept (the fit
     is then only deterministic if the budget is not reached).
 
@@ -124,16 +131,16 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     random_state : seed for the restarts and the subsets.
     normalize_y : centre and scale the targets (weighted) before fitting; else a zero-mean prior.
     max_train_samples : keep a random subset of at most this many samples (None: all).
-    pilot_size : samples in the first, restart stage (0: all stages at full size).
+    pilot_size : smallest subset for the restart stage (0: everything at full size).
     n_threads : BLAS/LAPACK threads while fitting (threadpoolctl); None leaves the process setting. Default 1:
         the sweep runs cells in parallel, and on this shared 2-core machine OpenBLAS with 2 threads made a
         fit on 80 samples 7x slower (0.67 s against 0.097 s) and an evaluation at 3,000 up to 10x slower.
     """
 
-    def __init__(self, kernel: str = "rbf", ard: bool = False, lengthscale_init: float | None = None,
+    def __init__(self, *, kernel: str = "rbf", ard: bool = False, lengthscale_init: float | None = None,
                  noise_init: float = 0.1, n_restarts: int = 3, max_iter: int = 200,
                  time_budget_s: float | None = None, jitter: float = 1e-8, random_state: int | None = 0,
-                 normalize_y: bool = True, max_train_samples: int | None = None, pilot_size: int = 512,
+                 normalize_y: bool = True, max_train_samples: int | None = None, pilot_size: int = 256,
                  n_threads: int | None = 1) -> None:
         self.kernel = kernel
         self.ard = ard
@@ -199,7 +206,8 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
             lengthscale = np.exp(theta[1:-1]) * np.ones(d)
             noise_var = float(noise_floor + np.exp(theta[-1]))
             if factor is None:  # the final stage never ran (budget): factor here
-                factor = self._factor(Xa, Ys, w, lengthscale, signal_var, noise_var)
+                factor = self._factor(Xa, Ys, w, lengthscale=lengthscale, signal_var=signal_var,
+                                      noise_var=noise_var)
 
         self.X_train_ = Xa
         self.alpha_ = factor.alpha if y_2d else factor.alpha[:, 0]
@@ -250,16 +258,21 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         return starts
 
     def _stages(self, n: int, rng: np.random.RandomState) -> list[npt.NDArray[np.intp]]:
-        """Nested training subsets: pilot, x3, x9, ... while at most 0.6 n, then all samples in order."""
+        """Nested training subsets, halving from n/2 while at least ``pilot_size``, then all samples in order.
+
+        Measured at n = 3,000 (RBF, 19 features, one thread): restarts on 512 then 1,536 then all took 5
+        full-size evaluations and 10.4 s CPU; halving (375, 750, 1,500, all) brings the start closer to the
+        full-size optimum for the same cost per stage.
+        """
         sizes: list[int] = []
-        m = self.pilot_size
-        while 0 < m <= _LAST_STAGE * n:
-            sizes.append(m)
-            m = int(m * _PILOT_GROWTH)
+        m = n // _STAGE_GROWTH
+        while self.pilot_size > 0 and m >= self.pilot_size:
+            sizes.insert(0, m)
+            m //= _STAGE_GROWTH
         perm = rng.permutation(n) if sizes else np.arange(n)
         return [np.sort(perm[:m]) for m in sizes] + [np.arange(n)]
 
-    def _factor(self, X: npt.NDArray[np.float64], Y: npt.NDArray[np.float64], w: npt.NDArray[np.float64],
+    def _factor(self, X: npt.NDArray[np.float64], Y: npt.NDArray[np.float64], w: npt.NDArray[np.float64], *,
                 lengthscale: npt.NDArray[np.float64], signal_var: float, noise_var: float) -> Any:
         """The fitted factor in numpy (used when the budget ended before the full-size stage)."""
         from ladpipe.learn._gp_torch import Factor
@@ -279,7 +292,8 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
             raise ValueError("the kernel matrix is not positive definite even with jitter; "
                              "try a larger jitter or noise_init")
         alpha = linalg.cho_solve((L, True), Y, check_finite=False)
-        lml = log_marginal_likelihood(X, Y, lengthscale, signal_var, noise_var, self.kernel, w, jitter=added)
+        lml = log_marginal_likelihood(X, Y, lengthscale, signal_var, noise_var, kernel=self.kernel,
+                                      sample_weight=w, jitter=added)
         return Factor(L, alpha, added, lml)
 
     # -- prediction --------------------------------------------------------------------------------------------

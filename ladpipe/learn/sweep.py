@@ -29,6 +29,7 @@ from ladpipe.learn.evaluate import relative_improvement
 from ladpipe.learn.folds import leave_one_group_out
 from ladpipe.learn.models import MODELS
 from ladpipe.learn.registry import EXPENSIVE, REDUCERS
+from ladpipe.learn.threads import single_thread
 
 __all__ = ["EXECUTORS", "cell_key", "run_sweep", "select_names", "sweep_dataset"]
 
@@ -74,27 +75,23 @@ def run_sweep(dataset_dir: Path, out: Path, *, params_path: Path, reducers: str 
 
 def _warm_reducer(dataset: Dataset, reducer: str, params: SweepParams, cache_dir: Path) -> str:
     """Fit (and cache) every fit of an expensive reducer the cells will ask for."""
-    from threadpoolctl import threadpool_limits
-
     train = dataset.subset(dataset.train_mask)
     row_sets = [tr for tr, _ in _training_folds(train, params)] + [np.arange(train.X.shape[0])]
     if params.loco:
         row_sets += [tr for _, tr, _ in leave_one_group_out(train.course)]
-    with threadpool_limits(1):
+    with single_thread():
         for rows in row_sets:
             fit_reducer(reducer, train.X[rows], n_scan=train.n_scan, seed=params.seed, cache_dir=cache_dir)
     return reducer
 
 
-def _run_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams, key: str, cells_dir: Path,
+def _run_cell(dataset: Dataset, reducer: str, model: str, *, params: SweepParams, key: str, cells_dir: Path,
               cache_dir: Path) -> dict[str, Any]:
     """Evaluate one cell in a worker (one thread) and write its JSON; failures become an error record."""
-    from threadpoolctl import threadpool_limits
-
     t0 = time.perf_counter()
     doc: dict[str, Any] = {"cell": cell_name(reducer, model), "reducer": reducer, "model": model, "key": key}
     try:
-        with threadpool_limits(1):
+        with single_thread():
             doc.update(evaluate_cell(dataset, reducer, model, params, cache_dir))
         doc["status"] = "ok"
     except _CELL_ERRORS as err:
@@ -126,7 +123,7 @@ def _parallel(tasks: list[Any], jobs: int, executor: str, scheduler: str | None)
         except ImportError as err:
             raise UsageError("--executor dask needs dask.distributed", fix="pip install 'ladpipe[dask]'") from err
         try:
-            client = Client(scheduler, timeout=30)
+            client = Client(scheduler, timeout=30)  # type: ignore[no-untyped-call]
         except (OSError, TimeoutError) as err:
             raise UsageError(f"cannot reach the Dask scheduler {scheduler}: {err}",
                              fix="start `dask scheduler` and workers, or check the address") from err
@@ -136,7 +133,7 @@ def _parallel(tasks: list[Any], jobs: int, executor: str, scheduler: str | None)
                 with parallel_config(backend="dask"):
                     yield from Parallel(return_as="generator_unordered")(tasks)
             finally:
-                client.close()
+                client.close()  # type: ignore[no-untyped-call]
         return run()
     return iter(Parallel(n_jobs=jobs, return_as="generator_unordered")(tasks))
 
@@ -167,7 +164,8 @@ def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Se
     tasks = [delayed(_warm_reducer)(dataset, r, params, cache_dir) for r in warm]
     for _ in _parallel(tasks, jobs, executor, scheduler):
         bar.update(1)
-    tasks = [delayed(_run_cell)(dataset, r, m, params, key, cells_dir, cache_dir) for r, m, key in todo]
+    tasks = [delayed(_run_cell)(dataset, r, m, params=params, key=key, cells_dir=cells_dir,
+                                       cache_dir=cache_dir) for r, m, key in todo]
     for doc in _parallel(tasks, jobs, executor, scheduler):
         bar.set_postfix_str(f"{doc['cell']} {doc['status']}")
         bar.update(1)

@@ -45,13 +45,13 @@ class TuneResult:
     trials_given: int
     trials_run: int
     trials_complete: int
-    trials_pruned: int
+    trials_pruned: int  # stopped by the median pruner, the per-trial time cap, or a numerical failure
     seconds_given: float
     seconds_used: float
     history: list[dict[str, Any]] = field(default_factory=list)
 
 
-class _TrialStop(Exception):
+class _TrialStopError(Exception):
     """Raised inside a CV run to stop a trial early (pruned or out of time)."""
 
 
@@ -66,7 +66,7 @@ def _predict(est: Any, Z: FloatArray, like: FloatArray) -> FloatArray:
     return pred.reshape(like.shape)
 
 
-def cross_validate(model: str, params: Mapping[str, Any], folds: Sequence[FoldData], seed: int,
+def cross_validate(model: str, params: Mapping[str, Any], folds: Sequence[FoldData], *, seed: int,
                    report: Any = None, deadline: float | None = None) -> float:
     """Pooled validation RMSE over ``folds``; ``report(step, rmse)`` may raise to stop early."""
     sq = 0.0
@@ -79,11 +79,11 @@ def cross_validate(model: str, params: Mapping[str, Any], folds: Sequence[FoldDa
         count += err.size
         rmse = float(np.sqrt(sq / count))
         if not np.isfinite(rmse):
-            raise _TrialStop("non-finite predictions")
+            raise _TrialStopError("non-finite predictions")
         if report is not None:
             report(i, rmse)
         if deadline is not None and i + 1 < len(folds) and time.perf_counter() > deadline:
-            raise _TrialStop("trial time cap")
+            raise _TrialStopError("trial time cap")
     return float(np.sqrt(sq / count))
 
 
@@ -93,7 +93,7 @@ def tune(model: str, folds: Sequence[FoldData], *, trials: int, seconds: float, 
     spec = MODELS[model]
     t0 = time.perf_counter()
     if spec.tuning != "optuna" or not spec.space:
-        rmse = cross_validate(model, {}, folds, seed)
+        rmse = cross_validate(model, {}, folds, seed=seed)
         used = time.perf_counter() - t0
         return TuneResult({}, rmse, trials, 1, 1, 0, seconds, used, [{"params": {}, "rmse": rmse, "state": "complete"}])
 
@@ -112,11 +112,11 @@ def tune(model: str, folds: Sequence[FoldData], *, trials: int, seconds: float, 
         def report(step: int, rmse: float) -> None:
             trial.report(rmse, step)
             if trial.should_prune():
-                raise _TrialStop("pruned")
+                raise _TrialStopError("pruned")
 
         try:
-            rmse = cross_validate(model, point, folds, seed, report, started + trial_seconds)
-        except _TrialStop as stop:
+            rmse = cross_validate(model, point, folds, seed=seed, report=report, deadline=started + trial_seconds)
+        except _TrialStopError as stop:
             history.append({"params": point, "state": str(stop), "seconds": time.perf_counter() - started})
             raise optuna.TrialPruned(str(stop)) from None
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as err:
@@ -132,6 +132,11 @@ def tune(model: str, folds: Sequence[FoldData], *, trials: int, seconds: float, 
     if complete:
         best = min(complete, key=lambda t: float(t.value if t.value is not None else np.inf))
         params, rmse = dict(best.params), float(best.value if best.value is not None else np.nan)
-    else:  # nothing finished inside the budget: the declared defaults, scored once
-        params, rmse = {}, cross_validate(model, {}, folds, seed)
+    else:  # nothing finished inside the budget: the best partial score (fewer folds), not a new fit
+        partial = [t for t in study.trials if t.intermediate_values]
+        if partial:
+            best = min(partial, key=lambda t: t.intermediate_values[max(t.intermediate_values)])
+            params, rmse = dict(best.params), float(best.intermediate_values[max(best.intermediate_values)])
+        else:
+            params, rmse = {}, cross_validate(model, {}, folds, seed=seed)
     return TuneResult(params, rmse, trials, len(study.trials), len(complete), pruned, seconds, used, history)

@@ -21,7 +21,7 @@ import yaml
 
 from ladpipe import __version__
 from ladpipe.errors import DataError
-from ladpipe.io import atomic_dir
+from ladpipe.io import atomic_dir, atomic_path
 from ladpipe.report.document import Document, Heading, Image, Paragraph, Table, render_html, render_markdown
 from ladpipe.report.figures import TrackTrace, plot_completion, plot_paths, plot_tracks
 
@@ -497,9 +497,14 @@ def _provenance_section(doc: Document, inputs: ReportInputs, summary: dict[str, 
 
 
 def build_report(
-    out: Path, *, params_path: Path = Path("params.yaml"), inputs: ReportInputs | None = None
+    out: Path,
+    *,
+    params_path: Path = Path("params.yaml"),
+    inputs: ReportInputs | None = None,
+    metrics_path: Path | None = None,
 ) -> Path:
-    """Write the report folder ``out`` (report.md, report.html, report.json, figures, plots/); returns the HTML."""
+    """Write the report folder ``out`` (report.md, report.html, figures, plots/) and its JSON metrics
+    (``metrics_path``, default ``out/report.json``); returns the HTML page's path."""
     inputs = inputs or ReportInputs.from_params(params_path)
     summary: dict[str, Any] = {"ladpipe_version": __version__}
     plots: dict[str, list[dict[str, Any]]] = {}
@@ -522,8 +527,13 @@ def build_report(
         (tmp / "plots").mkdir()
         for name, rows in plots.items():
             (tmp / "plots" / f"{name}.json").write_text(json.dumps(rows, indent=1) + "\n", encoding="utf-8")
-        (tmp / "report.json").write_text(
-            json.dumps({k: v for k, v in summary.items() if v is not None}, indent=2, sort_keys=True) + "\n",
-            encoding="utf-8",
-        )
+        if metrics_path is None:
+            (tmp / "report.json").write_text(_metrics_json(summary), encoding="utf-8")
+    if metrics_path is not None:
+        with atomic_path(metrics_path) as tmp_metrics:
+            tmp_metrics.write_text(_metrics_json(summary), encoding="utf-8")
     return out / "report.html"
+
+
+def _metrics_json(summary: dict[str, Any]) -> str:
+    return json.dumps({k: v for k, v in summary.items() if v is not None}, indent=2, sort_keys=True) + "\n"

@@ -148,9 +148,7 @@ def avoid_term(scan_inv: npt.ArrayLike, cfg: DemonstratorConfig) -> F64:
     return np.asarray(-(near * near) @ weight, dtype=np.float64)
 
 
-def _combine(
-    avoid: F64 | float, gaze_yaw: F64 | float, user_ang: F64 | float, cfg: DemonstratorConfig
-) -> F64 | float:
+def _combine(avoid: F64 | float, gaze_yaw: F64 | float, user_ang: F64 | float, cfg: DemonstratorConfig) -> F64 | float:
     """The rest of ``f`` (works on arrays and on plain floats)."""
     unatt = np.where(np.less(user_ang, 0.0), np.divide(user_ang, cfg.right_gain), user_ang)
     finite = np.isfinite(gaze_yaw)
@@ -196,9 +194,7 @@ class Demonstrator:
         return self._cache_avoid
 
     def command(self, observation: Observation) -> tuple[float, float]:
-        f = float(
-            _combine(self.avoid(observation.scans), observation.gaze_yaw, observation.user_ang, self.cfg)
-        )
+        f = float(_combine(self.avoid(observation.scans), observation.gaze_yaw, observation.user_ang, self.cfg))
         if self._innov > 0:
             self._noise = self._a * self._noise + float(self.rng.normal(0.0, self._innov))
         return observation.user_lin, f + self._noise

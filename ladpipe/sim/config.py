@@ -19,10 +19,12 @@ __all__ = [
     "DemonstratorConfig",
     "DriverConfig",
     "GazeConfig",
+    "OneShotConfig",
     "PolicyConfig",
     "RatesConfig",
     "ScannerConfig",
     "SessionPlanConfig",
+    "SharedControlConfig",
     "SimConfig",
 ]
 
@@ -57,9 +59,7 @@ class ScannerConfig:
     range_std: float = 0.012  #: Gaussian range noise (m)
     resolution: float = 0.001  #: ranges are quantised to this step (m)
     dropout_prob: float = 0.002  #: chance that a valid return reads Inf (specular surfaces)
-    sweep_time: float = (
-        0.025  #: time for one 360 deg mirror turn (s); LaserScan.time_increment = this / (360 / step)
-    )
+    sweep_time: float = 0.025  #: time for one 360 deg mirror turn (s); LaserScan.time_increment = this / (360 / step)
     #: (name, x, y, yaw) mount poses in base_link: front corners and back centre.
     mounts: tuple[tuple[str, float, float, float], ...] = (
         ("front_left", 0.50, 0.29, 0.7854),
@@ -122,9 +122,7 @@ class GazeConfig:
     fail_share: float = 0.10  #: target share of time in failure
     fail_min: float = 0.5  #: failure duration range (s)
     fail_max: float = 3.0
-    fail_missing_prob: float = (
-        0.5  #: a failure is missing messages with this probability, else valid=false/NaN
-    )
+    fail_missing_prob: float = 0.5  #: a failure is missing messages with this probability, else valid=false/NaN
     confidence_mean: float = 0.85
 
 
@@ -180,6 +178,49 @@ class PolicyConfig:
 
 
 @dataclass(frozen=True)
+class SharedControlConfig:
+    """The 2016 haptic negotiation model (paper section III-B, Fig. 2) and the hands on the two devices.
+
+    Per axis (linear, angular) the user's and the assistant's interaction points (HIP 1, 2) are tied to the
+    negotiated point (NIP) by spring-dampers (``kp``, ``kd_hn``), the NIP to the origin by (``kp``, ``kd_no``);
+    each hand pulls its device towards where its owner wants it (``hand_k``, ``hand_d``); a released hand
+    (the assistant not intervening) only rests on it (``released_d``). Positions are in velocity units (a
+    device held alone at ``v`` commands ``v``; see ``ladpipe.sim.shared``). Masses and hands are not in the
+    paper: ours are assumptions.
+    """
+
+    kp: float = 15.0  #: K_p,hn = K_p,no (kg/s^2), as the paper gives
+    kd_hn: float = 0.25  #: K_d,hn (kg/s), HIP <-> NIP
+    kd_no: float = 0.2  #: K_d,no (kg/s), NIP <-> origin
+    nip_mass: float = 0.05  #: virtual mass of the NIP (kg; assumption)
+    device_mass: float = 0.3  #: device handle plus hand (kg; assumption)
+    hand_k: float = 60.0  #: a holding hand's stiffness (N/m)
+    hand_d: float = 3.0  #: ... and damping (kg/s)
+    released_d: float = 2.0  #: a resting, released hand's damping (kg/s)
+
+
+@dataclass(frozen=True)
+class OneShotConfig:
+    """The 2016 one-shot experiment (``simulate --protocol one-shot-2016``): laps and the assistant."""
+
+    laps: int = 12  #: lap 1 practice, lap 2 the one-shot demonstration, laps 3..12 estimation trials
+    lap_timeout_s: float = 120.0  #: a lap ends after this even if unfinished (s)
+    course: str = "lab"
+    rate: float = 20.0  #: physics, command, odometry and scan rate (Hz): the paper's 20 Hz
+    driver_cruise: float = 0.45  #: the subject's preferred speed: new to the haptic joystick (m/s)
+    near_range: float = 0.7  #: she intervenes when the merged scan's nearest return is closer than this (m) ...
+    slow_share: float = 0.5  #: ... or the driver goes slower than this share of ``pace`` ...
+    slow_for: float = 0.8  #: ... for this long (s)
+    pace: float = 0.6  #: the pace she pushes for (m/s)
+    hold: float = 1.0  #: she intervenes for at least this long (s)
+    k_avoid: float = 1.2  #: her steering away from obstacles (rad/s per unit of ``avoid``)
+    slow_near: float = 0.3  #: her linear command near obstacles (m/s)
+    noise_std: float = 0.03  #: her command noise (AR(1), both axes)
+    noise_tau: float = 0.2  #: its correlation time (s)
+    delay: float = 0.25  #: her reaction delay (s)
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """All simulator constants."""
 
@@ -192,6 +233,8 @@ class SimConfig:
     clock: ClockConfig = field(default_factory=ClockConfig)
     plan: SessionPlanConfig = field(default_factory=SessionPlanConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
+    shared: SharedControlConfig = field(default_factory=SharedControlConfig)
+    one_shot: OneShotConfig = field(default_factory=OneShotConfig)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (for metadata and reports)."""

@@ -54,9 +54,7 @@ class Course:
     def _paths(self) -> tuple[MplPath, ...]:
         return tuple(MplPath(p) for p in self.polygons)
 
-    def ray_cast(
-        self, x: npt.ArrayLike, y: npt.ArrayLike, angles: npt.ArrayLike, segments: F64 | None = None
-    ) -> F64:
+    def ray_cast(self, x: npt.ArrayLike, y: npt.ArrayLike, angles: npt.ArrayLike, segments: F64 | None = None) -> F64:
         """Exact distance from each origin along each world angle to the first polygon edge (Inf if none).
 
         ``x``, ``y`` and ``angles`` broadcast to one shape (e.g. one origin and many angles, or one origin per
@@ -184,9 +182,7 @@ class Course:
             return False
         c, s = np.cos(yaw), np.sin(yaw)
         local = np.array([[front, half_width], [back, half_width], [back, -half_width], [front, -half_width]])
-        corners = np.column_stack(
-            [x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1]]
-        )
+        corners = np.column_stack([x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1]])
         if self.inside(corners).any():
             return True
         seg = self.segments_near(x, y, reach + 0.05)
@@ -238,9 +234,7 @@ def load_course(name: str) -> Course:
     path = Path(name) if name.endswith(".json") else COURSES_DIR / f"{name}.json"
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
-        polys = tuple(
-            _ccw(np.asarray(p, dtype=np.float64)) for p in (*doc.get("walls", []), *doc.get("obstacles", []))
-        )
+        polys = tuple(_ccw(np.asarray(p, dtype=np.float64)) for p in (*doc.get("walls", []), *doc.get("obstacles", [])))
         return Course(
             name=str(doc["name"]),
             description=str(doc.get("description", "")),
@@ -251,9 +245,7 @@ def load_course(name: str) -> Course:
             tracks={str(k): tuple(int(g) for g in v) for k, v in (doc.get("tracks") or {}).items()},
         )
     except FileNotFoundError as err:
-        raise UsageError(
-            "no such course", path=path, fix=f"known courses: {', '.join(course_names())}"
-        ) from err
+        raise UsageError("no such course", path=path, fix=f"known courses: {', '.join(course_names())}") from err
     except (OSError, ValueError, KeyError, TypeError, IndexError) as err:
         raise UsageError(
             f"bad course file: {err}", path=path, fix="see ladpipe/sim/courses/A.json for the format"

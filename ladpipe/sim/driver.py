@@ -120,9 +120,7 @@ class Driver:
         v_user = v_int + cfg.tremor_lin * math.sin(2.0 * math.pi * cfg.tremor_hz * t + self._phase + 1.3)
         v_user = max(-self.chair.max_lin, min(self.chair.max_lin, v_user))
         w_user = max(-self.chair.max_ang, min(self.chair.max_ang, w_user))
-        return DriverOutput(
-            v_user, w_user, self._help_button(t, w_int, near_clearance), w_int, lx, ly, goal, False
-        )
+        return DriverOutput(v_user, w_user, self._help_button(t, w_int, near_clearance), w_int, lx, ly, goal, False)
 
     def _help_button(self, t: float, w_int: float, near: float) -> bool:
         cfg = self.cfg

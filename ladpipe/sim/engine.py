@@ -45,6 +45,7 @@ from ladpipe.sim.gaze import gaze_sample, make_failures
 from ladpipe.sim.planner import Planner
 from ladpipe.sim.safety import Clearance, clearance, safe_command
 from ladpipe.sim.scanner import ScannerArray
+from ladpipe.sim.shared import HapticNegotiation
 
 __all__ = ["SessionSpec", "Trace", "run_session"]
 
@@ -100,6 +101,10 @@ class Trace:
     policy_log: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     policy_stamp: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     policy_cmd: F64 = field(default_factory=lambda: np.zeros((0, 2)))
+    #: Per policy tick: why the runtime fell back ("" when its prediction was used).
+    policy_fallback: list[str] = field(default_factory=list)
+    #: Topics this session does not publish (the 2016 chair has no gaze estimator and no help button).
+    omit: tuple[str, ...] = ()
 
 
 def _goal_iter(spec: SessionSpec, course: Course, rng: np.random.Generator) -> Iterator[int]:
@@ -125,10 +130,14 @@ def run_session(
     *,
     assistant: Assistant | None = None,
     onboard: OnboardAssistant | None = None,
+    negotiation: HapticNegotiation | None = None,
 ) -> Trace:
     """Simulate one session; ``assistant`` defaults to the demonstrator (``None`` and no help: absent).
 
     With ``onboard`` (help allowed) the on-board policy assists instead and no demonstrator is present.
+    With ``negotiation`` (the 2016 shared control) ``assistant`` is always present and there is no help
+    button: the devices' positions are logged and the negotiated point drives the chair (NaN from the
+    assistant: her hand released).
     """
     ss = np.random.SeedSequence(_seed_entropy(spec))
     r_goal, r_drv, r_scan, r_gaze, r_dem, r_clock, r_odom = (np.random.default_rng(s) for s in ss.spawn(7))
@@ -139,7 +148,7 @@ def run_session(
     scanners = ScannerArray(cfg.scanner, ch)
     planner = Planner(course, ch, cfg.driver)
     driver = Driver(cfg.driver, ch, planner, _goal_iter(spec, course, r_goal), spec.help_allowed, r_drv, dt)
-    present = spec.help_allowed and onboard is None
+    present = (spec.help_allowed or negotiation is not None) and onboard is None
     if present and assistant is None:
         assistant = Demonstrator(cfg.demonstrator, scanners.geometries(), rates.physics, r_dem)
     offset_ns = int(r_clock.uniform(-cfg.clock.offset_range_s, cfg.clock.offset_range_s) * 1e9)
@@ -197,10 +206,13 @@ def run_session(
     p_log: list[int] = []
     p_stamp: list[int] = []
     p_cmd: list[tuple[float, float]] = []
+    p_fb: list[str] = []
     held: OnboardCommand | None = None
     p_reasons: dict[str, int] = {}
     p_help_ticks = p_clamped = 0
     stops = contacts = 0
+    hips = np.zeros((n_steps, 2)) if negotiation is not None else np.zeros((0, 2))
+    engaged = 0
     was_stopped = was_contact = False
 
     for k in range(n_steps):
@@ -251,9 +263,7 @@ def run_session(
             ku = (cutoff - spec.start_ns) // dt_ns
             u_lin, u_ang = (float(user[ku, 0]), float(user[ku, 1])) if ku >= 0 else (0.0, 0.0)
             obs = Observation(
-                scans=tuple(
-                    scan_ranges[j][scan_ptr[j] - 1] if scan_ptr[j] > 0 else None for j in range(n_sc)
-                ),
+                scans=tuple(scan_ranges[j][scan_ptr[j] - 1] if scan_ptr[j] > 0 else None for j in range(n_sc)),
                 gaze_yaw=gaze,
                 user_lin=u_lin,
                 user_ang=u_ang,
@@ -286,6 +296,7 @@ def run_session(
             p_log.append(p_next + p_lat)
             p_stamp.append(p_next)
             p_cmd.append(held.published)
+            p_fb.append(held.fallback or "")
             if out.help:
                 p_help_ticks += 1
                 p_clamped += held.clamped
@@ -293,7 +304,13 @@ def run_session(
                     p_reasons[held.fallback] = p_reasons.get(held.fallback, 0) + 1
             p_next += p_period
         # Joint command through the safety layer.
-        if held is not None and out.help:
+        if negotiation is not None:
+            target = a_cmd[a_ptr] if a_ptr >= 0 else (math.nan, math.nan)
+            free = math.isnan(target[0])
+            engaged += not free
+            hip_u, hips[k], (lin_c, ang_c) = negotiation.step((out.lin, out.ang), None if free else target)
+            user[k] = hip_u
+        elif held is not None and out.help:
             lin_c = out.lin if held.lin is None else held.lin
             ang_c = out.ang if held.ang is None else held.ang
         else:
@@ -357,7 +374,7 @@ def run_session(
         help_val=helpv[helpk],
         assist_log=a_log_arr,
         assist_stamp=np.asarray(a_stamp, dtype=np.int64),
-        assist=np.asarray(a_cmd, dtype=np.float64).reshape(-1, 2),
+        assist=hips[:n] if negotiation is not None else np.asarray(a_cmd, dtype=np.float64).reshape(-1, 2),
         joint=joint[:n],
         pose=pose[:n],
         twist=twist[:n],
@@ -365,6 +382,7 @@ def run_session(
         policy_log=np.asarray(p_log, dtype=np.int64),
         policy_stamp=np.asarray(p_stamp, dtype=np.int64),
         policy_cmd=np.asarray(p_cmd, dtype=np.float64).reshape(-1, 2),
+        policy_fallback=p_fb,
     )
     duration = n * dt
     trace.truth = {
@@ -387,6 +405,8 @@ def run_session(
         "safety_stops": stops,
         "collisions": contacts,
     }
+    if negotiation is not None:
+        trace.truth.update(shared_control="haptic-negotiation", assist_engaged_share=engaged / n if n else 0.0)
     trace.truth["completion_s"] = duration if trace.truth["finished"] else None
     if onboard is not None:
         trace.truth.update(

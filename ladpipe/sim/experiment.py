@@ -22,6 +22,7 @@ from ladpipe.sessions import Session, write_sessions
 from ladpipe.sim.config import SimConfig
 from ladpipe.sim.course import load_course
 from ladpipe.sim.engine import SessionSpec, Trace, run_session
+from ladpipe.sim.one_shot import lap_role, one_shot_config, plan_laps, run_lap
 from ladpipe.sim.plot import plot_session
 from ladpipe.sim.policy import PolicyAssistant, artifact_info
 from ladpipe.sim.ros import iter_messages, topics_for
@@ -117,16 +118,14 @@ def _check_args(  # noqa: PLR0917 (mirrors simulate_experiment)
         raise UsageError(f"--minutes must be a positive number, got {minutes!r}", fix="e.g. --minutes 10")
     if noise is not None and not (math.isfinite(noise) and noise >= 0):
         raise UsageError(f"--noise must be a non-negative number, got {noise!r}", fix="e.g. --noise 0.05")
-    if protocol == "one-shot-2016":
+    if protocol == "one-shot-2016" and policy is not None:
         raise UsageError(
-            "the one-shot-2016 experiment is not simulated yet", fix="use --protocol generalisation-2019"
+            "--policy drives the generalisation-2019 test tracks only", fix="leave out --policy for one-shot-2016"
         )
     if protocol not in PROTOCOLS:
         raise UsageError(f"unknown protocol {protocol!r}", fix=f"use one of {', '.join(PROTOCOLS)}")
     if repeats is not None and not (isinstance(repeats, int) and repeats >= 1):
-        raise UsageError(
-            f"--repeats must be a positive whole number, got {repeats!r}", fix="e.g. --repeats 3"
-        )
+        raise UsageError(f"--repeats must be a positive whole number, got {repeats!r}", fix="e.g. --repeats 3")
     if policy is not None and not Path(policy).is_dir():
         raise UsageError(
             "no policy artifact folder here",
@@ -171,6 +170,8 @@ def simulate_experiment(
 ) -> Path:
     """Simulate the experiment into ``out_dir``: one log per session, a PNG each, and ``sessions.yaml``.
 
+    ``protocol``: ``generalisation-2019`` (the default plan) or ``one-shot-2016`` (12 laps under shared
+    control, see ``ladpipe.sim.one_shot``; ``minutes`` and ``repeats`` do not apply).
     ``policy``: an artifact folder; adds the policy sessions (the policy assists through ``ladpipe.runtime``).
     ``repeats``: runs of each test session per condition (default 1, or ``config.policy.repeats`` with a
     policy). ``tests_only``: only the test sessions (identical to those of the full run). ``config`` overrides
@@ -181,11 +182,14 @@ def simulate_experiment(
     _check_args(out_dir, minutes, fmt, protocol, policy, noise, repeats)
     cfg = config or SimConfig()
     if noise is not None:
-        cfg = dataclasses.replace(
-            cfg, demonstrator=dataclasses.replace(cfg.demonstrator, noise_std=float(noise))
-        )
+        cfg = dataclasses.replace(cfg, demonstrator=dataclasses.replace(cfg.demonstrator, noise_std=float(noise)))
     n_rep = repeats if repeats is not None else (cfg.policy.repeats if policy is not None else 1)
-    planned = plan_sessions(minutes, seed, cfg, repeats=n_rep, policy=policy is not None)
+    one_shot = protocol == "one-shot-2016"
+    if one_shot:
+        cfg = one_shot_config(cfg)
+        planned = [PlannedSession(s, lap_role(s.index + 1), "loop", s.index + 1) for s in plan_laps(seed, cfg)]
+    else:
+        planned = plan_sessions(minutes, seed, cfg, repeats=n_rep, policy=policy is not None)
     if tests_only:
         planned = [p for p in planned if p.role == "test"]
     onboard: PolicyAssistant | None = None
@@ -202,14 +206,12 @@ def simulate_experiment(
     for p in planned:
         course = load_course(p.spec.course)
         driven_by = onboard if p.condition == "policy" else None
-        trace: Trace = run_session(p.spec, course, cfg, onboard=driven_by)
+        trace: Trace = run_lap(p.spec, cfg) if one_shot else run_session(p.spec, course, cfg, onboard=driven_by)
         log = out_dir / log_name(p.spec.id, fmt)
         truth = dict(trace.truth, course=p.spec.course, format=fmt, condition=p.condition)
         if driven_by is not None:
             truth["policy"] = artifact_info(driven_by.policy)
-        write_log(
-            log, fmt, topics_for(trace), iter_messages(trace, cfg), _metadata(p.spec.id, p.spec.course, truth)
-        )
+        write_log(log, fmt, topics_for(trace), iter_messages(trace, cfg), _metadata(p.spec.id, p.spec.course, truth))
         if plots:
             plot_session(trace, course, out_dir / f"{p.spec.id}.png")
         manifest.append(

@@ -36,9 +36,13 @@ def plot_session(trace: Trace, course: Course, dest: Path) -> Path:
     ax.set_ylim(y0 - 0.5, y1 + 0.5)
     ax.set_aspect("equal")
     t = trace.truth
+    share = (
+        f"help {100 * t['help_share']:.0f} %"
+        if t.get("help_share") is not None
+        else f"assistant engaged {100 * t.get('assist_engaged_share', 0.0):.0f} %"
+    )
     ax.set_title(
-        f"{trace.spec.id} (course {course.name}): {t['duration_s']:.0f} s, "
-        f"help {100 * t['help_share']:.0f} %, {t['goals_reached']} goals",
+        f"{trace.spec.id} (course {course.name}): {t['duration_s']:.0f} s, {share}, {t['goals_reached']} goals",
         fontsize=10,
     )
     ax.set_xlabel("x (m)")

@@ -94,9 +94,10 @@ class PolicyAssistant:
         pred = self.policy.predict(self.observation(view))
         published = (float(pred.linear), float(pred.angular))
         if pred.fallback is not None:
+            reason = reason_kind(pred.fallback)
             if view.user is None:  # the runtime's answer without a driver command: stop
-                return OnboardCommand(0.0, 0.0, published, pred.fallback, pred.clamped)
-            return OnboardCommand(None, None, published, pred.fallback, pred.clamped)
+                return OnboardCommand(0.0, 0.0, published, reason, pred.clamped)
+            return OnboardCommand(None, None, published, reason, pred.clamped)
         return OnboardCommand(
             published[0] if "lin" in self.drives else None,
             published[1] if "ang" in self.drives else None,

@@ -25,6 +25,7 @@ from ladpipe.sim.engine import Trace
 __all__ = [
     "GAZE_MSG",
     "GAZE_TYPE",
+    "POLICY_FALLBACK_TOPIC",
     "POLICY_TOPIC",
     "TOPICS",
     "Topic",
@@ -60,6 +61,8 @@ TOPICS: tuple[Topic, ...] = (
 #: The on-board policy's commands (``simulate --policy``): TwistStamped, stamped with its tick (chair clock),
 #: logged when sent; one per grid tick.
 POLICY_TOPIC = Topic("/policy/cmd_vel", "geometry_msgs/msg/TwistStamped")
+#: Alongside each ``/policy/cmd_vel``: why the runtime fell back to the driver's command ("" when it did not).
+POLICY_FALLBACK_TOPIC = Topic("/policy/fallback", "std_msgs/msg/String")
 
 
 def _with_gaze(store: Typestore) -> Typestore:
@@ -78,9 +81,7 @@ def ros1_typestore() -> Typestore:
     """ROS 1 Noetic types plus the gaze type, for ROS 1 message definitions and md5 sums."""
     store = _with_gaze(get_typestore(Stores.ROS1_NOETIC))
     if "tf2_msgs/msg/TFMessage" not in store.fielddefs:  # noetic's store ships without tf2_msgs
-        store.register(
-            get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage")
-        )
+        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
     return store
 
 
@@ -102,6 +103,7 @@ class _Builder:
         self.Odometry = t["nav_msgs/msg/Odometry"]
         self.LaserScan = t["sensor_msgs/msg/LaserScan"]
         self.Bool = t["std_msgs/msg/Bool"]
+        self.String = t["std_msgs/msg/String"]
         self.Transform = t["geometry_msgs/msg/Transform"]
         self.TransformStamped = t["geometry_msgs/msg/TransformStamped"]
         self.TFMessage = t["tf2_msgs/msg/TFMessage"]
@@ -111,9 +113,7 @@ class _Builder:
         self.twist_cov = np.diag([1e-4, 1e-4, 1e6, 1e6, 1e6, 1e-4]).ravel().astype(np.float64)
 
     def header(self, ns: int, frame: str) -> Any:
-        return self.Header(
-            stamp=self.Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=frame
-        )
+        return self.Header(stamp=self.Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=frame)
 
     def quat(self, yaw: float) -> Any:
         return self.Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
@@ -184,17 +184,13 @@ def _gaze(tr: Trace, b: _Builder) -> Iterator[tuple[int, str, Any]]:
         )
 
 
-def _twists(
-    ns: list[int], cmds: np.ndarray[Any, Any], topic: str, b: _Builder
-) -> Iterator[tuple[int, str, Any]]:
+def _twists(ns: list[int], cmds: np.ndarray[Any, Any], topic: str, b: _Builder) -> Iterator[tuple[int, str, Any]]:
     for t, (lin, ang) in zip(ns, cmds.tolist(), strict=True):
         yield t, topic, b.twist(lin, ang)
 
 
 def _assist(tr: Trace, b: _Builder) -> Iterator[tuple[int, str, Any]]:
-    for log, st, (lin, ang) in zip(
-        tr.assist_log.tolist(), tr.assist_stamp.tolist(), tr.assist.tolist(), strict=True
-    ):
+    for log, st, (lin, ang) in zip(tr.assist_log.tolist(), tr.assist_stamp.tolist(), tr.assist.tolist(), strict=True):
         yield (
             log,
             "/assist/cmd_vel",
@@ -213,6 +209,11 @@ def _policy(tr: Trace, b: _Builder) -> Iterator[tuple[int, str, Any]]:
         )
 
 
+def _policy_fallback(tr: Trace, b: _Builder) -> Iterator[tuple[int, str, Any]]:
+    for log, reason in zip(tr.policy_log.tolist(), tr.policy_fallback, strict=True):
+        yield log, POLICY_FALLBACK_TOPIC.name, b.String(data=reason)
+
+
 def _help(tr: Trace, b: _Builder) -> Iterator[tuple[int, str, Any]]:
     for t, v in zip(tr.help_ns.tolist(), tr.help_val.tolist(), strict=True):
         yield t, "/help_button", b.Bool(data=v)
@@ -220,9 +221,7 @@ def _help(tr: Trace, b: _Builder) -> Iterator[tuple[int, str, Any]]:
 
 def _odom(tr: Trace, b: _Builder) -> Iterator[tuple[int, str, Any]]:
     for t, (x, y, yaw), (v, w) in zip(tr.step_ns.tolist(), tr.pose.tolist(), tr.twist.tolist(), strict=True):
-        pose = b.PoseCov(
-            pose=b.Pose(position=b.Point(x=x, y=y, z=0.0), orientation=b.quat(yaw)), covariance=b.pose_cov
-        )
+        pose = b.PoseCov(pose=b.Pose(position=b.Point(x=x, y=y, z=0.0), orientation=b.quat(yaw)), covariance=b.pose_cov)
         yield (
             t,
             "/odom",
@@ -237,9 +236,9 @@ def _odom(tr: Trace, b: _Builder) -> Iterator[tuple[int, str, Any]]:
 
 def topics_for(tr: Trace) -> list[Topic]:
     """The topics this trace publishes (no /assist/cmd_vel when the demonstrator was absent, /policy/cmd_vel
-    only when a policy drove)."""
-    out = [t for t in TOPICS if t.name != "/assist/cmd_vel" or tr.assist_log.size]
-    return [*out, POLICY_TOPIC] if tr.policy_log.size else out
+    and /policy/fallback only when a policy drove)."""
+    out = [t for t in TOPICS if (t.name != "/assist/cmd_vel" or tr.assist_log.size) and t.name not in tr.omit]
+    return [*out, POLICY_TOPIC, POLICY_FALLBACK_TOPIC] if tr.policy_log.size else out
 
 
 def iter_messages(tr: Trace, cfg: SimConfig) -> Iterator[tuple[int, str, Any]]:
@@ -252,13 +251,14 @@ def iter_messages(tr: Trace, cfg: SimConfig) -> Iterator[tuple[int, str, Any]]:
     streams: list[Iterator[tuple[int, str, Any]]] = [
         _tf_static(tr, cfg, b),
         *(_scans(tr, cfg, b, j) for j in range(len(cfg.scanner.mounts))),
-        _gaze(tr, b),
+        *([] if "/gaze" in tr.omit else [_gaze(tr, b)]),
         _twists(steps, tr.user, "/user/cmd_vel", b),
         _assist(tr, b),
-        _help(tr, b),
+        *([] if "/help_button" in tr.omit else [_help(tr, b)]),
         _twists(steps, tr.joint, "/cmd_vel", b),
         _odom(tr, b),
         _policy(tr, b),
+        _policy_fallback(tr, b),
     ]
-    order = {t.name: i for i, t in enumerate((*TOPICS, POLICY_TOPIC))}
+    order = {t.name: i for i, t in enumerate((*TOPICS, POLICY_TOPIC, POLICY_FALLBACK_TOPIC))}
     yield from heapq.merge(*streams, key=lambda m: (m[0], order[m[1]]))

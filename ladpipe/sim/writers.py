@@ -41,9 +41,7 @@ def log_name(session: str, fmt: str) -> str:
     return {"mcap": f"{session}.mcap", "bag": f"{session}.bag", "db3": session}[fmt]
 
 
-def write_log(
-    dest: Path, fmt: str, topics: list[Topic], records: Iterable[Record], metadata: dict[str, str]
-) -> Path:
+def write_log(dest: Path, fmt: str, topics: list[Topic], records: Iterable[Record], metadata: dict[str, str]) -> Path:
     """Write ``records`` to ``dest`` in ``fmt``; returns ``dest``."""
     if fmt == "mcap":
         with atomic_path(dest) as tmp:
@@ -78,9 +76,7 @@ def _write_mcap(path: Path, topics: list[Topic], records: Iterable[Record], meta
         seq: dict[str, int] = dict.fromkeys(channels, 0)
         for log_ns, topic, msg in records:
             data = store.serialize_cdr(msg, types[topic])
-            w.add_message(
-                channels[topic], log_time=log_ns, data=bytes(data), publish_time=log_ns, sequence=seq[topic]
-            )
+            w.add_message(channels[topic], log_time=log_ns, data=bytes(data), publish_time=log_ns, sequence=seq[topic])
             seq[topic] += 1
         w.add_metadata("ladpipe.sim", metadata)
         w.finish()  # type: ignore[no-untyped-call]
@@ -108,9 +104,7 @@ def _write_bag1(path: Path, topics: list[Topic], records: Iterable[Record]) -> N
             w.write(conns[topic], log_ns, store2.cdr_to_ros1(store2.serialize_cdr(msg, typ), typ))
 
 
-def _write_db3_atomic(
-    dest: Path, topics: list[Topic], records: Iterable[Record], metadata: dict[str, str]
-) -> None:
+def _write_db3_atomic(dest: Path, topics: list[Topic], records: Iterable[Record], metadata: dict[str, str]) -> None:
     dest.parent.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent))
     try:

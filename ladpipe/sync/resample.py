@@ -1,14 +1,12 @@
 """Resampling streams onto the grid with polars ``join_asof``: the pure core of ``ladpipe sync``.
 
-A stream is a frame with an int64 ``t_ns`` column (one clock, nanoseconds) and value columns. ``nearest``
-takes the
-sample nearest each tick within a tolerance; ``previous`` takes the latest sample at or before the tick, no
-older
-than a tolerance (for states such as the help button). Both keep the signed age ``tick - sample time``
-(positive:
-the sample is older than the tick) and leave nulls where no sample qualifies. Inputs need not be sorted:
-rows are
-ordered by time (ties by their values) first, so shuffling a stream's rows never changes the result.
+A stream is a frame with an int64 ``t_ns`` column (one clock, nanoseconds) and value columns. ``nearest`` takes the
+sample nearest each tick within a tolerance; ``previous`` takes the latest sample at or before the tick, no older
+than a tolerance (for states such as the help button). Both keep the signed age ``tick - sample time`` (positive:
+the sample is older than the tick) and leave nulls where no sample qualifies. Inputs need not be sorted: rows with
+equal times are ordered by their values wherever that can change the result, so shuffling a stream's rows never
+changes the result. A sorted stream with distinct times (the usual case) costs one comparison pass on top of the
+bare join.
 """
 
 from __future__ import annotations
@@ -16,6 +14,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
 import polars as pl
 
 __all__ = ["Resampling", "live_window", "make_grid", "nearest", "order_stream", "previous", "resample_all"]
@@ -32,25 +32,53 @@ class Resampling:
     state: bool = False
 
 
+#: Times compared per chunk by the strict-order check.
+_CHUNK = 1 << 16
+
 def _tie_broken(stream: pl.DataFrame, on: str) -> pl.DataFrame:
     """Sorted by time, equal times ordered by every other (non-list) column: one order for any row order."""
     keys = [on, *(c for c, d in stream.schema.items() if c != on and not isinstance(d, pl.List | pl.Array))]
     return stream.sort(keys, nulls_last=True, maintain_order=True).with_columns(pl.col(on).set_sorted())
 
 
-def order_stream(stream: pl.DataFrame, on: str = "t_ns") -> pl.DataFrame:
-    """``stream`` without null times, sorted by time (ties broken by value); a no-op for a sorted stream.
+def _strictly_increasing(t: npt.NDArray[np.int64]) -> bool:
+    """Every time later than the one before: one comparison pass in cache-sized chunks (no stream-sized
+    temporary)."""
+    buf = np.empty(min(_CHUNK, max(t.size - 1, 0)), dtype=bool)
+    for lo in range(0, t.size - 1, _CHUNK):
+        hi = min(lo + _CHUNK, t.size - 1)
+        part = buf[: hi - lo]
+        np.greater(t[lo + 1 : hi + 1], t[lo:hi], out=part)
+        if not part.all():
+            return False
+    return True
 
-    A sorted stream keeps its row order among equal times; :func:`nearest` and :func:`previous` re-break ties
-    by value only where a tied time is actually chosen, which keeps the common case at one sortedness scan.
+
+def _ordered(stream: pl.DataFrame, on: str = "t_ns") -> tuple[pl.DataFrame, bool]:
+    """``stream`` without null times and sorted by time, and whether its row order is already canonical.
+
+    Canonical means a function of the rows alone, whatever order they came in: true when times strictly
+    increase (no ties to order) or after a value tie-break sort; false only for a sorted stream with equal
+    times, whose tied rows keep their input order (:func:`_asof` checks whether such a tie is ever chosen).
     """
     t = stream.get_column(on)
     if t.null_count():
         stream = stream.filter(pl.col(on).is_not_null())
         t = stream.get_column(on)
+    if _strictly_increasing(t.to_numpy()):
+        return stream.with_columns(pl.col(on).set_sorted()), True
     if t.is_sorted():
-        return stream.with_columns(pl.col(on).set_sorted())
-    return _tie_broken(stream, on)
+        return stream.with_columns(pl.col(on).set_sorted()), False
+    return _tie_broken(stream, on), True
+
+
+def order_stream(stream: pl.DataFrame, on: str = "t_ns") -> pl.DataFrame:
+    """``stream`` without null times, sorted by time; a no-op (bar the sorted flag) for a sorted stream.
+
+    A sorted stream keeps its row order among equal times; :func:`nearest` and :func:`previous` re-break ties
+    by value only where a tied time is actually chosen.
+    """
+    return _ordered(stream, on)[0]
 
 
 def live_window(streams: Sequence[pl.DataFrame], on: str = "t_ns") -> tuple[int, int] | None:
@@ -81,20 +109,25 @@ def make_grid(start_ns: int, end_ns: int, period_ns: int) -> pl.DataFrame:
 def _asof(
     grid: pl.DataFrame, stream: pl.DataFrame, name: str, tolerance_ns: int, strategy: str
 ) -> pl.DataFrame:
-    right = order_stream(stream)
+    right, canonical = _ordered(stream)
     joined = _join(grid, right, tolerance_ns, strategy)
-    # polars picks the last of equal times, so a tie can only be with the row before the chosen one
-    if joined.select((pl.col("_t") == pl.col("_t_before")).any()).item():
+    if not canonical and _chosen_tie(right.get_column("t_ns"), joined.get_column("_t")):
         joined = _join(grid, _tie_broken(right, "t_ns"), tolerance_ns, strategy)
     age = (pl.col("t_ns") - pl.col("_t")).alias(f"age_{name}_ns")
-    return joined.with_columns(age).drop("_t", "_t_before")
+    return joined.with_columns(age).drop("_t")
+
+
+def _chosen_tie(t: pl.Series, chosen: pl.Series) -> bool:
+    """Whether any chosen sample time is shared by two or more rows of the sorted times ``t``."""
+    tv = t.to_numpy()
+    shared = tv[1:][tv[1:] == tv[:-1]]
+    return bool(shared.size) and bool(np.isin(chosen.drop_nulls().to_numpy(), shared).any())
 
 
 def _join(grid: pl.DataFrame, right: pl.DataFrame, tolerance_ns: int, strategy: str) -> pl.DataFrame:
-    """The bare ``join_asof`` plus the chosen sample's time (``_t``) and the time of the row before it."""
-    t = pl.col("t_ns")
+    """The bare ``join_asof`` plus the chosen sample's time ``_t`` (a zero-copy alias of the key)."""
     return grid.join_asof(
-        right.with_columns(t.alias("_t"), t.shift(1).alias("_t_before")),
+        right.with_columns(pl.col("t_ns").alias("_t")),
         on="t_ns",
         strategy=strategy,  # type: ignore[arg-type]
         tolerance=tolerance_ns,

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
-import shutil
-
 import polars as pl
 import pyarrow.parquet as pq
 import pytest

@@ -25,7 +25,8 @@ def make_dataset(n_per_session: int = 120, n_scan: int = 12, seed: int = 0,
         phase = rng.uniform(0, 2 * np.pi)
         t = np.arange(n_per_session)
         angles = np.linspace(0, 2 * np.pi, n_scan, endpoint=False)
-        scan = 1.0 + 0.5 * np.sin(angles[None, :] + phase + 0.05 * t[:, None]) + 0.05 * rng.normal(size=(t.size, n_scan))
+        wave = np.sin(angles[None, :] + phase + 0.05 * t[:, None])
+        scan = 1.0 + 0.5 * wave + 0.05 * rng.normal(size=(t.size, n_scan))
         scalars = rng.normal(size=(t.size, 2))
         parts["X"].append(np.hstack([scan, scalars]))
         parts["split"].append(np.full(t.size, split))
@@ -43,7 +44,7 @@ def make_dataset(n_per_session: int = 120, n_scan: int = 12, seed: int = 0,
         session=np.concatenate(parts["session"]), course=np.concatenate(parts["course"]),
         track=np.concatenate(parts["track"]), lap=np.full(n, -1, dtype=np.int64),
         t_ns=np.concatenate(parts["t_ns"]), help=help_,
-        feature_names=tuple(f"scan_{i:03d}" for i in range(n_scan)) + ("gaze_yaw", "user_ang"),
+        feature_names=(*(f"scan_{i:03d}" for i in range(n_scan)), "gaze_yaw", "user_ang"),
         target_names=("assist_ang",), n_scan=n_scan, info={"rate_hz": 4.0, "noise_floor": {"rmse_test": noise}},
     )
 

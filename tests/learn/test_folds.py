@@ -37,7 +37,7 @@ def test_block_folds_never_share_a_block(sizes: list[int], k: int, gap: int) -> 
 def test_block_folds_follow_time_not_row_order() -> None:
     session = np.array(["a"] * 10)
     t = np.arange(10, dtype=np.int64)[::-1].copy()
-    train, val = block_folds(session, t, k=2)[0]
+    _, val = block_folds(session, t, k=2)[0]
     assert set(val) == set(range(5, 10))  # the earliest times are the last rows
 
 
@@ -51,7 +51,7 @@ def test_random_folds_partition() -> None:
 def test_make_folds_rejects_unknown_kind() -> None:
     session, t = _rows([10])
     with pytest.raises(ValueError, match="unknown fold kind"):
-        make_folds("nope", session, t, 5, 0, 0)
+        make_folds("nope", session, t, k=5, gap=0, seed=0)
 
 
 def test_leave_one_group_out() -> None:

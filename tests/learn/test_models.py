@@ -15,15 +15,21 @@ GP = [name for name, spec in MODELS.items() if spec.tuning == "marginal-likeliho
 
 def _gp_available() -> bool:
     try:
-        import ladpipe.learn.gp  # noqa: F401, PLC0415
+        import ladpipe.learn.gp  # noqa: F401
     except ImportError:
         return False
     return True
 
 
 def _expected_failures(est: object) -> dict[str, str]:
-    if type(est).__name__ == "Ridge":  # scikit-learn lists the same exception for its own Ridge
+    """The exceptions scikit-learn itself lists for these estimators (sklearn/utils/_test_common)."""
+    name = type(est).__name__
+    if name == "Ridge":
         return {"check_non_transformer_estimators_n_iter": "direct solvers set n_iter_ = None"}
+    if name in ("SVR", "RandomForestRegressor"):
+        why = "weights are not equivalent to repeated rows (libsvm rescales C; bootstrap draws rows)"
+        return {"check_sample_weight_equivalence_on_dense_data": why,
+                "check_sample_weight_equivalence_on_sparse_data": why}
     return {}
 
 

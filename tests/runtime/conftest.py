@@ -40,3 +40,15 @@ def built_policy(problem: dict[str, Any], tmp_path_factory: pytest.TempPathFacto
 def policy_dir(built_policy: Path, tmp_path: Path) -> Path:
     """A fresh copy each test may tamper with."""
     return Path(shutil.copytree(built_policy, tmp_path / "assist-policy"))
+
+
+@pytest.fixture(scope="session")
+def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    sim = pytest.importorskip("ladpipe.sim")
+    if not hasattr(sim, "simulate_experiment"):
+        pytest.skip("ladpipe.sim.simulate_experiment is not there yet")
+    out = tmp_path_factory.mktemp("sim")
+    sim.simulate_experiment(
+        out, minutes=0.2, seed=1, fmt="mcap", plots=False, sessions=["test-C-track2-help"]
+    )
+    return next(out.glob("test-C-track2-help.*"))

@@ -12,18 +12,6 @@ from ladpipe.errors import FormatError
 from ladpipe.runtime.replay import replay_log
 
 
-@pytest.fixture(scope="session")
-def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    sim = pytest.importorskip("ladpipe.sim")
-    if not hasattr(sim, "simulate_experiment"):
-        pytest.skip("ladpipe.sim.simulate_experiment is not there yet")
-    out = tmp_path_factory.mktemp("sim")
-    sim.simulate_experiment(
-        out, minutes=0.2, seed=1, fmt="mcap", plots=False, sessions=["test-C-track2-help"]
-    )
-    return next(out.glob("test-C-track2-help.*"))
-
-
 def test_replay_reports_ticks_rmse_fallbacks_and_latency(built_policy: Path, sim_log: Path) -> None:
     result = replay_log(built_policy, sim_log)
     assert result["ticks"] > 20

@@ -21,7 +21,8 @@ CFG = SimConfig()
         (["--format", "rosbag3"], "unknown log format"),
         (["--minutes", "-1"], "--minutes must be a positive"),
         (["--minutes", "0"], "--minutes must be a positive"),
-        (["--protocol", "one-shot-2016"], "not simulated yet"),
+        (["--protocol", "one-shot-2016", "--policy", "."], "generalisation-2019 test tracks only"),
+        (["--repeats", "0"], "--repeats must be"),
         (["--noise", "-0.1"], "--noise must be"),
     ],
 )
@@ -46,9 +47,9 @@ def test_unwritable_folder_one_line_exit_1(tmp_path: Path, capsys: pytest.Captur
 
 
 def test_three_different_courses_with_reachable_goals() -> None:
-    assert course_names() == ["A", "B", "C"]
+    assert course_names() == ["A", "B", "C", "lab"]
     segs = {n: load_course(n).segments.shape[0] for n in course_names()}
-    assert len(set(segs.values())) == 3
+    assert len(set(segs.values())) == 4
     c = load_course("C")
     assert sorted(c.tracks) == ["track1", "track2"]
     assert all(len(t) == 10 and set(t) <= set(c.goals) for t in c.tracks.values())

@@ -84,11 +84,7 @@ def test_f_turns_away_from_obstacles_and_undoes_the_disability() -> None:
     free = np.zeros(360)
     left = free.copy()
     left[200:240] = 1 / 0.6  # obstacle ahead-left
-    assert (
-        demonstrator_function(left, math.nan, 0.0)[0]
-        < 0
-        < demonstrator_function(left[::-1], math.nan, 0.0)[0]
-    )
+    assert demonstrator_function(left, math.nan, 0.0)[0] < 0 < demonstrator_function(left[::-1], math.nan, 0.0)[0]
     right_turn = demonstrator_function(free, math.nan, -0.1)[0]
     left_turn = demonstrator_function(free, math.nan, 0.1)[0]
     assert -right_turn > 2 * left_turn > 0

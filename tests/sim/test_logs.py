@@ -111,9 +111,7 @@ def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path: Path, sim_dir: Pa
 
 @pytest.mark.parametrize("fmt", ["bag", "db3"])
 def test_other_formats_hold_the_same_messages(tmp_path: Path, fmt: str) -> None:
-    simulate_experiment(
-        tmp_path / "m", minutes=0.5, seed=1, config=SHORT, sessions=["practice-A"], plots=False
-    )
+    simulate_experiment(tmp_path / "m", minutes=0.5, seed=1, config=SHORT, sessions=["practice-A"], plots=False)
     simulate_experiment(
         tmp_path / fmt, minutes=0.5, seed=1, fmt=fmt, config=SHORT, sessions=["practice-A"], plots=False
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import polars as pl
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -125,3 +126,54 @@ def test_grid_is_strictly_increasing_at_the_rate(start: int, span: int, period: 
         assert grid[0] % period == 0
     assert np.all(np.diff(grid) == period)
     assert grid.size == (start + span) // period - (-(-start // period)) + 1
+
+
+def test_strict_order_check_sees_a_tie_at_every_position_and_chunk_edge(monkeypatch: pytest.MonkeyPatch) -> None:
+    from ladpipe.sync import resample
+
+    for chunk in (1, 2, 3, 7, 1 << 16):
+        monkeypatch.setattr(resample, "_CHUNK", chunk)
+        base = np.arange(0, 200, 10, dtype=np.int64)
+        assert resample._strictly_increasing(base)
+        assert resample._strictly_increasing(base[:1]) and resample._strictly_increasing(base[:0])
+        for k in range(1, base.size):
+            tied = base.copy()
+            tied[k] = tied[k - 1]
+            assert not resample._strictly_increasing(tied), (chunk, k)
+            back = base.copy()
+            back[k] = back[k - 1] - 1
+            assert not resample._strictly_increasing(back), (chunk, k)
+
+
+def test_a_chosen_tie_in_a_sorted_stream_is_broken_by_value() -> None:
+    grid = make_grid(100, 300, 100)
+    a = _stream([100, 200, 200, 300], [1.0, 5.0, 2.0, 3.0])
+    b = _stream([100, 200, 200, 300], [1.0, 2.0, 5.0, 3.0])
+    for fn in (nearest, previous):
+        out_a, out_b = fn(grid, a, "v", 10), fn(grid, b, "v", 10)
+        assert out_a.equals(out_b)
+        assert out_a["v"][1] in (2.0, 5.0) and out_a["age_v_ns"].to_list() == [0, 0, 0]
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.tuples(st.integers(0, 600), st.integers(-3, 3)), min_size=1, max_size=60), st.integers(0, 99)
+)
+def test_reordering_ties_within_a_sorted_stream_changes_nothing(rows: list[tuple[int, int]], seed: int) -> None:
+    """Both inputs are sorted by time (the fast path), differing only in the order of rows with equal times."""
+    rng = np.random.default_rng(seed)
+    ordered = sorted(rows, key=lambda r: r[0])
+    jiggled = sorted(rows, key=lambda r: (r[0], rng.random()))
+
+    def frame(rs: list[tuple[int, int]]) -> pl.DataFrame:
+        return pl.DataFrame(
+            {"t_ns": [r[0] for r in rs], "v": [float(r[1]) for r in rs]},
+            schema={"t_ns": pl.Int64, "v": pl.Float64},
+        )
+
+    grid = make_grid(0, 600, 30)
+    shuffled = frame(rows).sample(fraction=1.0, shuffle=True, seed=seed)
+    for fn in (nearest, previous):
+        want = fn(grid, frame(ordered), "v", 40)
+        assert want.equals(fn(grid, frame(jiggled), "v", 40))
+        assert want.equals(fn(grid, shuffled, "v", 40))

@@ -182,3 +182,10 @@ def test_scanner_mounts_come_from_tf(tmp_path: Path) -> None:
     ahead = 1.0 / scan[180]
     assert ahead == pytest.approx(box_range(0.0, 0.0, np.array([0.0]))[0] + 0.5, abs=0.05)
     assert len(SCANNERS) == 3 and math.isfinite(ahead)
+
+
+def test_schema_file_matches_the_written_table(synced: pl.DataFrame) -> None:
+    from ladpipe.sync.schema import synced_schema
+
+    doc = json.loads((Path(__file__).resolve().parents[2] / "schemas" / "synced.schema.json").read_text())
+    assert [c["name"] for c in doc["columns"]] == synced_schema().names == synced.columns

@@ -1,0 +1,123 @@
+"""Benchmark the sweep: the full 154-cell grid within 30 minutes on 2 cores, and the budget check.
+
+Builds the default simulated dataset once (``ladpipe simulate/ingest/sync/dataset`` into ``--work``), runs the grid
+with the ``sweep:`` budget of ``params.yaml`` (the same for every cell), then reruns the best and the baseline cell
+with ten times the budget and reports how far the 1x RMSE is from the 10x RMSE (target: within 2 %).
+
+    .venv/bin/python benchmarks/bench_sweep.py            # full grid (about 30 min on 2 cores)
+    .venv/bin/python benchmarks/bench_sweep.py --quick    # 4 reducers x 4 models, 3-minute data
+    .venv/bin/python benchmarks/bench_sweep.py --dataset data/dataset   # an existing dataset
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from ladpipe.dataset import load_dataset  # noqa: E402
+from ladpipe.learn.cell import cell_name  # noqa: E402
+from ladpipe.learn.config import load_sweep_params  # noqa: E402
+from ladpipe.learn.models import MODELS  # noqa: E402
+from ladpipe.learn.registry import REDUCERS  # noqa: E402
+from ladpipe.learn.sweep import sweep_dataset  # noqa: E402
+
+QUICK_REDUCERS = ["FullScan", "SubSamp16", "PCA90", "Autoenc16"]
+QUICK_MODELS = ["LR", "Ridge", "GP-SE", "GradBoost"]
+TARGET_S = 30 * 60
+
+
+def _ladpipe(*args: str) -> None:
+    cmd = [str(ROOT / ".venv" / "bin" / "ladpipe"), *args]
+    print("$", " ".join(cmd), flush=True)
+    subprocess.run(cmd, check=True, cwd=ROOT)
+
+
+def build_dataset(work: Path, minutes: float) -> Path:
+    """The default simulated dataset (reused when already built for these minutes)."""
+    ds = work / f"dataset-{minutes:g}min"
+    if (ds / "info.json").exists():
+        return ds
+    raw, ing, syn = work / "raw", work / "ingested", work / "synced"
+    for p in (raw, ing, syn):
+        shutil.rmtree(p, ignore_errors=True)
+    _ladpipe("simulate", str(raw), "--minutes", str(minutes), "--no-plots")
+    _ladpipe("ingest", str(raw / "sessions.yaml"), "--out", str(ing), "--no-progress")
+    _ladpipe("sync", "--ingested", str(ing), "--out", str(syn))
+    _ladpipe("dataset", "--synced", str(syn), "--out", str(ds), "--help-weight", "2")
+    return ds
+
+
+def _rmse(out: Path, cell: str) -> float | None:
+    doc = json.loads((out / "cells" / f"{cell}.json").read_text())
+    value = (doc.get("metrics") or {}).get("test_rmse")
+    return float(value) if value is not None else None
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="a few cells on 3-minute sessions")
+    ap.add_argument("--dataset", type=Path, help="use this dataset folder instead of simulating one")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/ladpipe-bench-sweep"), help="scratch folder")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--factor", type=float, default=10.0, help="budget multiplier of the check")
+    ap.add_argument("--fresh", action="store_true", help="ignore cached cells (time the whole grid)")
+    args = ap.parse_args()
+
+    ds_dir = args.dataset or build_dataset(args.work, 3.0 if args.quick else 10.0)
+    dataset = load_dataset(ds_dir)
+    params = load_sweep_params(ROOT / "params.yaml")
+    reducers = QUICK_REDUCERS if args.quick else list(REDUCERS)
+    models = QUICK_MODELS if args.quick else list(MODELS)
+    out = args.work / ("sweep-quick" if args.quick else "sweep")
+    if args.fresh:
+        shutil.rmtree(out, ignore_errors=True)
+    print(f"dataset {ds_dir}: {int(dataset.train_mask.sum())} train rows, {int(dataset.test_mask.sum())} test rows, "
+          f"{dataset.X.shape[1]} features; {len(reducers)} x {len(models)} cells, jobs={args.jobs}")
+    print(f"budget per cell: {params.trials} trials, {params.seconds:g} s tuning, {params.trial_seconds:g} s per "
+          f"trial, tuning on <= {params.tune_max_train} rows per fold, folds={params.folds}")
+    t0 = time.perf_counter()
+    sweep_dataset(dataset, out, params, reducers, models, jobs=args.jobs)
+    grid_s = time.perf_counter() - t0
+    metrics = json.loads((out / "metrics.json").read_text())
+    meta = json.loads((out / "table.json").read_text())["meta"]
+
+    checks = {}
+    big = params.scaled(args.factor)
+    for role in ("best", "baseline"):
+        cell = metrics.get(role)
+        if not cell:
+            continue
+        big_out = args.work / f"sweep-x{args.factor:g}"
+        sweep_dataset(dataset, big_out, big, [cell["reducer"]], [cell["model"]], jobs=1, progress=False)
+        name = cell_name(cell["reducer"], cell["model"])
+        small, large = _rmse(out, name), _rmse(big_out, name)
+        gap = (small - large) / large if small is not None and large else None
+        checks[role] = {"cell": name, "rmse_1x": small, f"rmse_{args.factor:g}x": large, "gap": gap,
+                        "within_2pct": gap is not None and gap <= 0.02}
+
+    report = {
+        "dataset": str(ds_dir), "cells": len(reducers) * len(models), "cells_ran": meta["ran_this_time"],
+        "grid_seconds": grid_s, "target_seconds": TARGET_S if not args.quick else None,
+        "time_ratio_to_target": grid_s / TARGET_S, "budget": params.budget_key(), "metrics": metrics,
+        "budget_check": checks,
+    }
+    (args.work / ("bench-quick.json" if args.quick else "bench.json")).write_text(json.dumps(report, indent=2))
+    print(f"\ngrid: {meta['ran_this_time']} cells run in {grid_s / 60:.1f} min "
+          f"({grid_s / TARGET_S:.2f} x the 30-min target; {meta['ran_this_time'] and grid_s / meta['ran_this_time']:.1f}"
+          f" s per cell)")
+    for role, c in checks.items():
+        print(f"{role:>8}: {c['cell']}: 1x {c['rmse_1x']}, {args.factor:g}x {c[f'rmse_{args.factor:g}x']}, "
+              f"1x worse by {100 * (c['gap'] or 0):.2f} % -> {'ok' if c['within_2pct'] else 'FAIL'}")
+    print(f"best {metrics.get('best')}, noise floor {metrics.get('noise_floor_rmse')}")
+
+
+if __name__ == "__main__":
+    main()

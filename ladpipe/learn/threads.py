@@ -1,0 +1,37 @@
+"""One thread per cell: native thread pools (BLAS, OpenMP, torch) limited, including those loaded later.
+
+``threadpoolctl`` only limits libraries that are already loaded, and scikit-learn's OpenMP runtime loads lazily
+(the first histogram gradient boosting fit). Unlimited OpenMP on a busy 2-core machine spins: one fit measured
+42 s against 3.4 s with one thread. So the environment variables are set too, and the OpenMP helpers imported
+before the limit is applied.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+
+__all__ = ["single_thread"]
+
+_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def single_thread() -> Iterator[None]:
+    """Run the block with every native thread pool at one thread."""
+    from threadpoolctl import threadpool_limits
+
+    import sklearn.ensemble._hist_gradient_boosting.gradient_boosting  # noqa: F401  loads the OpenMP runtime
+
+    old = {k: os.environ.get(k) for k in _ENV}
+    os.environ.update(dict.fromkeys(_ENV, "1"))
+    try:
+        with threadpool_limits(1):
+            yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v

@@ -1,0 +1,182 @@
+"""`dvc repro` from a clean copy of the repository: every stage runs, every output matches its schema, a second
+run does nothing, a model parameter reruns only what depends on it, and the report renders in a real browser."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+from ladpipe.ingest.arrowtypes import schema_json
+
+REPO = Path(__file__).resolve().parents[2]
+SCHEMAS = REPO / "schemas"
+ARTIFACTS = REPO / "tests" / "artifacts"  # kept by CI as test artifacts (git-ignored)
+STAGES = ("simulate", "ingest", "sync", "dataset", "sweep", "policy", "report")
+SMALL = {
+    "simulate": {"minutes": 0.5},
+    # the paper's best family and the baseline cell (GP-SE on SubSamp16) with a cheap linear model
+    "sweep": {"reducers": ["SubSamp16", "PCA90"], "models": ["Ridge", "GP-SE"], "trials": 3, "seconds": 4.0,
+              "bootstrap": 50},
+}
+
+pytestmark = pytest.mark.slow
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    env.pop("DVC_NO_ANALYTICS", None)
+    env["DVC_NO_ANALYTICS"] = "1"
+    return env
+
+
+def _run(cmd: list[str], cwd: Path, timeout: float = 1500) -> subprocess.CompletedProcess[str]:
+    proc = subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=timeout, check=False)
+    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+    return proc
+
+
+def _merge(base: dict[str, Any], change: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in change.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+@pytest.fixture(scope="module")
+def clone(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    """A fresh git repository holding the working tree's files, with small params, after one `dvc repro`."""
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    work = tmp_path_factory.mktemp("clone")
+    listed = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=REPO, capture_output=True,
+                            check=True).stdout.decode().split("\0")
+    for rel in filter(None, listed):
+        src = REPO / rel
+        if src.is_file():
+            (work / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, work / rel)
+    params = yaml.safe_load((work / "params.yaml").read_text())
+    (work / "params.yaml").write_text(yaml.safe_dump(_merge(params, SMALL), sort_keys=False))
+    for cmd in (["git", "init", "-q"], ["git", "add", "-A"],
+                ["git", "-c", "user.name=ci", "-c", "user.email=ci@localhost", "commit", "-qm", "clone"]):
+        _run(cmd, work)
+    log = _run(["dvc", "repro"], work)
+    return work, log.stdout + log.stderr
+
+
+def test_every_stage_ran(clone: tuple[Path, str]) -> None:
+    work, log = clone
+    for stage in STAGES:
+        assert f"Running stage '{stage}'" in log
+    lock = yaml.safe_load((work / "dvc.lock").read_text())
+    assert set(lock["stages"]) == set(STAGES)
+
+
+def _columns_match(parquet: Path, schema_file: Path) -> None:
+    expected = json.loads(schema_file.read_text())["columns"]
+    # Parquet names a list's child "element" on the way back; Arrow writes "item": the same type
+    text = json.dumps(schema_json(pq.read_schema(parquet), msgtype="", version=0)["columns"])
+    actual = json.loads(text.replace("<element: ", "<item: "))
+    assert [c["name"] for c in actual] == [c["name"] for c in expected], parquet
+    assert actual == expected, f"{parquet} does not match {schema_file.name}"
+
+
+def test_outputs_match_their_schemas(clone: tuple[Path, str]) -> None:
+    work, _ = clone
+    jsonschema.validate(yaml.safe_load((work / "data/raw/sessions.yaml").read_text()),
+                        json.loads((SCHEMAS / "sessions.schema.json").read_text()))
+    checked = 0
+    for ingest_json in sorted((work / "data/ingested").glob("*/ingest.json")):
+        info = json.loads(ingest_json.read_text())
+        for topic in info["topics"].values():
+            schema = SCHEMAS / "raw" / f"{topic['type'].replace('/', '__')}.json"
+            if schema.exists():
+                _columns_match(ingest_json.parent / topic["file"], schema)
+                checked += 1
+    assert checked >= 7 * 8
+    synced = sorted((work / "data/synced").glob("*.parquet"))
+    assert synced
+    for path in synced:
+        _columns_match(path, SCHEMAS / "synced.schema.json")
+        jsonschema.validate(json.loads(path.with_suffix(".sync.json").read_text()),
+                            json.loads((SCHEMAS / "synced-diagnostics.schema.json").read_text()))
+    jsonschema.validate(json.loads((work / "data/dataset/info.json").read_text()),
+                        json.loads((SCHEMAS / "dataset.schema.json").read_text()))
+    jsonschema.validate(json.loads((work / "models/assist-policy/manifest.json").read_text()),
+                        json.loads((SCHEMAS / "artifact-manifest.schema.json").read_text()))
+    table = json.loads((work / "reports/sweep/table.json").read_text())
+    assert {r["cell"] for r in table["rows"]} == {f"{r}__{m}" for r in SMALL["sweep"]["reducers"]
+                                                  for m in SMALL["sweep"]["models"]}
+    assert all(r["status"] == "ok" for r in table["rows"])
+    report = json.loads((work / "reports/report.json").read_text())
+    assert report["best_cell"] in {r["cell"] for r in table["rows"]}
+    assert report["baseline_cell"] == "SubSamp16__GP-SE"
+
+
+def test_policy_verifies_and_replays(clone: tuple[Path, str]) -> None:
+    work, _ = clone
+    _run(["ladpipe", "verify", "models/assist-policy"], work)
+    out = _run(["ladpipe", "replay", "models/assist-policy", "data/raw/test-C-track1-help.mcap", "--json"], work)
+    result = json.loads(out.stdout)
+    assert result["ticks"] > 100
+    assert result["rmse"]
+
+
+def test_second_repro_does_nothing(clone: tuple[Path, str]) -> None:
+    work, _ = clone
+    t0 = time.perf_counter()
+    log = _run(["dvc", "repro"], work)
+    assert "Running stage" not in log.stdout
+    assert time.perf_counter() - t0 < 60
+
+
+def test_model_parameter_reruns_only_dependents(clone: tuple[Path, str]) -> None:
+    work, _ = clone
+    _run(["dvc", "repro"], work)  # order-independent: start from an up-to-date workspace
+    params = yaml.safe_load((work / "params.yaml").read_text())
+    params["policy"]["model"] = "Ridge"
+    params["policy"]["reducer"] = "PCA90"
+    (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    log = _run(["dvc", "repro"], work).stdout
+    ran = {s for s in STAGES if f"Running stage '{s}'" in log}
+    assert ran == {"policy", "report"}, log
+    manifest = json.loads((work / "models/assist-policy/manifest.json").read_text())
+    assert "Ridge" in json.dumps(manifest["model"])
+
+
+def test_report_renders_in_chromium(clone: tuple[Path, str], tmp_path: Path) -> None:
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        pytest.skip("chromium is not installed (.ci/run installs Debian's package)")
+    work, _ = clone
+    page = tmp_path / "page.html"
+    html = (work / "reports/site/report.html").read_text()
+    probe = ("<script>window.addEventListener('load',()=>{const i=[...document.images];"
+             "document.title='images '+i.length+' loaded '+i.filter(x=>x.complete&&x.naturalWidth>0).length+"
+             "' tables '+document.querySelectorAll('table').length;});</script>")
+    page.write_text(html.replace("</body>", probe + "</body>"))
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={tmp_path / 'profile'}", "--virtual-time-budget=5000"]
+    dom = subprocess.run([browser, *flags, "--dump-dom", page.as_uri()], capture_output=True, text=True,
+                         timeout=120, check=False).stdout
+    title = dom.split("<title>")[1].split("</title>")[0]
+    words = title.split()
+    assert words[0] == "images" and int(words[1]) >= 4 and words[1] == words[3] and int(words[5]) >= 3, title
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    shot = ARTIFACTS / "report.png"
+    subprocess.run([browser, *flags, "--window-size=1200,2400", f"--screenshot={shot}",
+                    (work / "reports/site/report.html").as_uri()], capture_output=True, timeout=120, check=False)
+    assert shot.exists() and shot.stat().st_size > 10_000

@@ -1,0 +1,41 @@
+"""The sweep: section of params.yaml."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from ladpipe.errors import UsageError
+from ladpipe.learn.config import SweepParams, load_sweep_params
+
+
+def test_defaults_without_a_file(tmp_path: Path) -> None:
+    assert load_sweep_params(tmp_path / "missing.yaml") == SweepParams()
+
+
+def test_reads_the_section(tmp_path: Path) -> None:
+    p = tmp_path / "params.yaml"
+    p.write_text("sweep:\n  reducers: [FullScan, NoScan]\n  models: LR,Ridge\n  trials: 7\n  seconds: 3\n")
+    params = load_sweep_params(p)
+    assert params.reducers == ("FullScan", "NoScan") and params.models == ("LR", "Ridge")
+    assert params.trials == 7 and params.seconds == 3.0
+
+
+def test_collects_every_problem(tmp_path: Path) -> None:
+    p = tmp_path / "params.yaml"
+    p.write_text("sweep:\n  trials: many\n  folds: shuffled\n  colour: red\n")
+    with pytest.raises(UsageError) as err:
+        load_sweep_params(p)
+    text = str(err.value)
+    assert "sweep.trials" in text and "sweep.folds" in text and "sweep.colour" in text and str(p) in text
+
+
+def test_scaled_budget() -> None:
+    big = SweepParams(trials=10, seconds=5.0).scaled(10)
+    assert big.trials == 100 and big.seconds == 50.0
+
+
+def test_project_params_yaml_parses() -> None:
+    root = Path(__file__).resolve().parents[2]
+    assert isinstance(load_sweep_params(root / "params.yaml"), SweepParams)

@@ -1,0 +1,147 @@
+"""The sweep end to end on a tiny Dataset: tables, caching, no leakage, failing cells, fit_cell."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import pytest
+from sklearn.pipeline import Pipeline
+from sklearn.preprocessing import StandardScaler
+
+import ladpipe.learn.cell as cell_module
+from ladpipe.dataset.model import Dataset
+from ladpipe.errors import UsageError
+from ladpipe.learn.cell import fit_cell
+from ladpipe.learn.config import SweepParams
+from ladpipe.learn.errors import ModelUnavailableError
+from ladpipe.learn.models import MODELS, ModelSpec
+from ladpipe.learn.reducers import FullScan
+from ladpipe.learn.registry import REDUCERS
+from ladpipe.learn.sweep import select_names, sweep_dataset
+
+from .conftest import make_dataset
+
+FAST = SweepParams(trials=3, seconds=30.0, trial_seconds=30.0, bootstrap=50, startup_trials=2,
+                   baseline_reducer="SubSamp4", baseline_model="LR")
+
+
+def _sweep(ds: Dataset, out: Path, reducers: list[str], models: list[str], params: SweepParams = FAST) -> Path:
+    return sweep_dataset(ds, out, params, reducers, models, jobs=1, progress=False)
+
+
+def test_sweep_writes_table_cells_and_metrics(tmp_path: Path, dataset: Dataset) -> None:
+    table = _sweep(dataset, tmp_path, ["FullScan", "SubSamp4", "PCA90"], ["LR", "Ridge"])
+    rows = json.loads((tmp_path / "table.json").read_text())["rows"]
+    assert len(rows) == 6 and all(r["status"] == "ok" for r in rows)
+    assert table.read_text().count("\n") == 7
+    cell = json.loads((tmp_path / "cells" / "PCA90__Ridge.json").read_text())
+    assert cell["tuning"]["trials_given"] == 3 and 1 <= cell["tuning"]["trials_run"] <= 3
+    assert set(cell["metrics"]["test_rmse_by_track"]) == {"track1", "track2"}
+    assert set(cell["metrics"]["loco_rmse"]) == {"A", "B", "mean"}
+    lo, hi = cell["metrics"]["test_rmse_ci"]
+    assert lo <= cell["metrics"]["test_rmse"] <= hi
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["baseline"]["cell"] == "SubSamp4__LR"
+    assert metrics["best"]["test_rmse"] == min(r["test_rmse"] for r in rows)
+    assert metrics["noise_floor_rmse"] == pytest.approx(0.05)
+    full = {r["model"]: r["test_rmse"] for r in rows if r["reducer"] == "FullScan"}
+    for r in rows:
+        assert r["rel_fullscan"] == pytest.approx((full[r["model"]] - r["test_rmse"]) / full[r["model"]])
+
+
+def test_rerun_reuses_cells_and_redoes_what_changed(tmp_path: Path, dataset: Dataset) -> None:
+    _sweep(dataset, tmp_path, ["SubSamp4"], ["LR", "Ridge"])
+    path = tmp_path / "cells" / "SubSamp4__Ridge.json"
+    first = path.read_text()
+    path.touch()
+    mtime = path.stat().st_mtime_ns
+    _sweep(dataset, tmp_path, ["SubSamp4"], ["LR", "Ridge"])
+    meta = json.loads((tmp_path / "table.json").read_text())["meta"]
+    assert meta["ran_this_time"] == 0 and path.stat().st_mtime_ns == mtime
+    _sweep(dataset, tmp_path, ["SubSamp4"], ["LR", "Ridge"], params=SweepParams(**{**FAST.__dict__, "trials": 4}))
+    assert json.loads((tmp_path / "table.json").read_text())["meta"]["ran_this_time"] == 2
+    assert path.read_text() != first
+
+
+def test_interrupted_cells_are_redone(tmp_path: Path, dataset: Dataset) -> None:
+    _sweep(dataset, tmp_path, ["SubSamp4"], ["LR", "Ridge"])
+    (tmp_path / "cells" / "SubSamp4__LR.json").unlink()
+    _sweep(dataset, tmp_path, ["SubSamp4"], ["LR", "Ridge"])
+    assert json.loads((tmp_path / "table.json").read_text())["meta"]["ran_this_time"] == 1
+
+
+def test_sweep_is_deterministic(tmp_path: Path, dataset: Dataset) -> None:
+    a = _sweep(dataset, tmp_path / "a", ["PCA75"], ["Lasso"])
+    b = _sweep(dataset, tmp_path / "b", ["PCA75"], ["Lasso"])
+    ra, rb = (json.loads((p.parent / "table.json").read_text())["rows"][0] for p in (a, b))
+    assert ra["test_rmse"] == rb["test_rmse"] and ra["hyper"] == rb["hyper"]
+
+
+MARK = 1e6  # only test-course rows carry it
+
+
+class _SpyReducer(FullScan):
+    seen_max: ClassVar[list[float]] = []
+
+    def fit(self, X: Any, y: object = None) -> _SpyReducer:
+        _SpyReducer.seen_max.append(float(np.max(X)))
+        super().fit(X, y)
+        return self
+
+
+class _SpyScaler(StandardScaler):
+    seen_max: ClassVar[list[float]] = []
+
+    def fit(self, X: Any, y: object = None, sample_weight: object = None) -> _SpyScaler:
+        _SpyScaler.seen_max.append(float(np.max(X)))
+        super().fit(X, y, sample_weight)
+        return self
+
+
+def test_no_reducer_or_scaler_ever_sees_the_test_course(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    ds = make_dataset()
+    X = ds.X.copy()
+    X[ds.test_mask, 0] = MARK
+    ds = Dataset(**{**ds.__dict__, "X": X})
+    monkeypatch.setitem(REDUCERS, "Spy", lambda n_scan, seed: _SpyReducer(n_scan=n_scan))
+    monkeypatch.setattr(cell_module, "StandardScaler", _SpyScaler)
+    _SpyReducer.seen_max.clear()
+    _SpyScaler.seen_max.clear()
+    _sweep(ds, tmp_path, ["Spy"], ["Ridge"])
+    assert json.loads((tmp_path / "table.json").read_text())["rows"][0]["status"] == "ok"
+    n_fits = 5 + 1 + 2  # CV folds, the final fit, leave-one-course-out
+    assert len(_SpyReducer.seen_max) == n_fits and len(_SpyScaler.seen_max) == n_fits
+    assert max(_SpyReducer.seen_max + _SpyScaler.seen_max) < MARK / 10
+
+
+def test_an_unavailable_model_fails_its_cell_not_the_sweep(tmp_path: Path, dataset: Dataset,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    def broken(p: Any, seed: int) -> Any:
+        raise ModelUnavailableError("GP engine not available (test)", path="ladpipe/learn/gp.py")
+
+    monkeypatch.setitem(MODELS, "GP-SE", ModelSpec("GP-SE", broken, tuning="marginal-likelihood"))
+    _sweep(dataset, tmp_path, ["SubSamp4"], ["GP-SE", "LR"])
+    rows = {r["model"]: r for r in json.loads((tmp_path / "table.json").read_text())["rows"]}
+    assert rows["LR"]["status"] == "ok"
+    assert rows["GP-SE"]["status"] == "error" and "GP engine not available" in rows["GP-SE"]["error"]
+
+
+def test_fit_cell_returns_the_documented_pipeline(dataset: Dataset) -> None:
+    pipe, info = fit_cell(dataset, "PCA90", "Ridge", FAST)
+    assert isinstance(pipe, Pipeline) and [n for n, _ in pipe.steps] == ["reduce", "scale", "model"]
+    assert "alpha" in info["hyper"] and info["tuning"]["trials_given"] == 3
+    pred = pipe.predict(dataset.X[dataset.test_mask])
+    assert pred.shape == (int(dataset.test_mask.sum()),)
+    fixed, info2 = fit_cell(dataset, "PCA90", "Ridge", FAST, hyper=info["hyper"])
+    np.testing.assert_allclose(fixed.predict(dataset.X), pipe.predict(dataset.X))
+    assert "tuning" not in info2
+
+
+def test_select_names() -> None:
+    assert select_names(None, ["a", "b"], "model") == ["a", "b"]
+    assert select_names("b, a", ["a", "b"], "model") == ["a", "b"]
+    with pytest.raises(UsageError, match="unknown model name"):
+        select_names("c", ["a", "b"], "model")
