@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -17,3 +19,52 @@ def realdata() -> Path:
     if not REALDATA.is_dir():
         pytest.skip(f"{REALDATA} is absent (third-party recordings live beside the repo, never in it)")
     return REALDATA
+
+
+@pytest.fixture(scope="session")
+def problem() -> dict[str, Any]:
+    from ladpipe.artifacts.example import example_problem
+
+    return example_problem(200, seed=3)
+
+
+@pytest.fixture(scope="session")
+def built_policy(problem: dict[str, Any], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small exported policy (SubSamp16 + Ridge on the synthetic problem)."""
+    from sklearn.linear_model import Ridge
+    from sklearn.pipeline import Pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    from ladpipe.artifacts.example import example_meta
+    from ladpipe.artifacts.export import export_policy
+    from ladpipe.learn.reducers import SubSample
+
+    pipe = Pipeline(
+        [
+            ("reduce", SubSample(n_bins=16, n_scan=360)),
+            ("scale", StandardScaler()),
+            ("model", Ridge(alpha=1.0)),
+        ]
+    ).fit(problem["X"], problem["y"][:, 0])
+    out = tmp_path_factory.mktemp("built") / "assist-policy"
+    return export_policy(
+        pipe, out, meta=example_meta("SubSamp16", "Ridge", 200, limits=(-0.5, 0.5)), probe=problem["X"][:8]
+    )
+
+
+@pytest.fixture
+def policy_dir(built_policy: Path, tmp_path: Path) -> Path:
+    """A fresh copy each test may tamper with."""
+    return Path(shutil.copytree(built_policy, tmp_path / "assist-policy"))
+
+
+@pytest.fixture(scope="session")
+def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    sim = pytest.importorskip("ladpipe.sim")
+    if not hasattr(sim, "simulate_experiment"):
+        pytest.skip("ladpipe.sim.simulate_experiment is not there yet")
+    out = tmp_path_factory.mktemp("sim")
+    sim.simulate_experiment(
+        out, minutes=0.2, seed=1, fmt="mcap", plots=False, sessions=["test-C-track2-help"]
+    )
+    return next(out.glob("test-C-track2-help.*"))

@@ -270,10 +270,10 @@ def fit_hyperparameters(
         best_run_loss, best_memory = math.inf, memory
         for theta0 in run_starts:
             objective.run_best = math.inf
-            # The loss is per sample: stop when an iteration gains under 0.01 nats (full size; 0.001 before).
+            # The loss is per sample: stop when an iteration gains under 0.003 nats (full size; 0.001 before).
             iters, out_of_time, run_memory = _run(objective, theta0, max_iter=max_iter,
                                                   tolerance_grad=1e-4 if final else 1e-6,
-                                                  tolerance_change=(1e-2 if final else 1e-3) / len(idx),
+                                                  tolerance_change=(3e-3 if final else 1e-3) / len(idx),
                                                   memory=memory)
             if objective.run_best < best_run_loss:
                 best_run_loss, best_memory = objective.run_best, run_memory or None

@@ -8,7 +8,8 @@ Names and choices (the 2019 paper's Table I columns):
 - ``LR``, ``Lasso``, ``Ridge``: linear regression; Lasso/Ridge ``alpha`` chosen by the sweep's cross-validation.
 - ``GP-SE``, ``GP-Matern32``, ``GP-Matern32-ARD``: hyper-parameters from the marginal likelihood, no Optuna loop.
 - ``SVR-Linear`` (scikit-learn's ``LinearSVR``), ``SVR-Gauss``, ``SVR-Poly`` (``SVR``, C bounded, iterations capped).
-- ``RandomForest``; ``GradBoost`` is scikit-learn's ``HistGradientBoostingRegressor`` (shallow trees, squared error).
+- ``RandomForest``; ``GradBoost``: scikit-learn's histogram gradient boosting (shallow trees, squared error) on
+  unweighted quantile bins (:mod:`ladpipe.learn.boosting`).
 """
 
 from __future__ import annotations
@@ -18,11 +19,12 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from sklearn.base import BaseEstimator
-from sklearn.ensemble import HistGradientBoostingRegressor, RandomForestRegressor
+from sklearn.ensemble import RandomForestRegressor
 from sklearn.linear_model import Lasso, LinearRegression, Ridge
 from sklearn.multioutput import MultiOutputRegressor
 from sklearn.svm import SVR, LinearSVR
 
+from ladpipe.learn.boosting import BinnedGradientBoosting
 from ladpipe.learn.errors import ModelUnavailableError
 from ladpipe.learn.space import Choice, Float, Int, Param
 
@@ -99,10 +101,9 @@ def _forest(p: Mapping[str, Any], seed: int) -> BaseEstimator:
 
 
 def _boost(p: Mapping[str, Any], seed: int) -> BaseEstimator:
-    return HistGradientBoostingRegressor(
-        loss="squared_error", max_iter=p.get("max_iter", 100), learning_rate=p.get("learning_rate", 0.1),
-        min_samples_leaf=p.get("min_samples_leaf", 20), max_depth=3, max_bins=64, early_stopping=False,
-        random_state=seed)
+    return BinnedGradientBoosting(max_iter=p.get("max_iter", 100), learning_rate=p.get("learning_rate", 0.1),
+                                  min_samples_leaf=p.get("min_samples_leaf", 20), max_depth=3, max_bins=64,
+                                  random_state=seed)
 
 
 _EPS = Float(1e-3, 0.3, log=True)
@@ -130,7 +131,8 @@ MODELS: dict[str, ModelSpec] = {
                                             "max_features": Choice((1.0, 0.5, "sqrt"))}, multi_output=True),
         ModelSpec("GradBoost", _boost, {"max_iter": Int(20, 200, log=True), "learning_rate": Float(0.01, 0.3, log=True),
                                         "min_samples_leaf": Int(5, 100, log=True)},
-                  note="scikit-learn HistGradientBoostingRegressor, max_depth 3, 64 bins, squared error"),
+                  note="scikit-learn HistGradientBoostingRegressor on unweighted quantile bins (ladpipe.learn.boosting), "
+                       "max_depth 3, 64 bins, squared error"),
     )
 }
 

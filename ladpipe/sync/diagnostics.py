@@ -31,14 +31,16 @@ def topic_quality(log_ns: npt.NDArray[np.int64], stamp_ns: npt.NDArray[np.int64]
     }
     if n == 0:
         return out
-    t = np.sort(log_ns)
+    stored = np.diff(log_ns)
+    out["out_of_order_log"] = int(np.count_nonzero(stored < 0))
+    # rows as stored are usually in log order already: then they are their own sorted times
+    t, dt = (log_ns, stored) if not out["out_of_order_log"] else (np.sort(log_ns), None)
     out["first_ns"], out["last_ns"] = int(t[0]), int(t[-1])
-    out["out_of_order_log"] = int(np.count_nonzero(np.diff(log_ns) < 0))
     if stamp_ns is not None and stamp_ns.size == n:
         out["out_of_order_stamp"] = int(np.count_nonzero(np.diff(stamp_ns) < 0))
     if n < 2:
         return out
-    dt = np.diff(t)
+    dt = np.diff(t) if dt is None else dt
     span = int(t[-1] - t[0])
     out["rate_hz"] = round((n - 1) / (span / 1e9), 4) if span > 0 else 0.0
     med = float(np.median(dt))

@@ -30,6 +30,8 @@ class Resampling:
     frame: pl.DataFrame
     tolerance_ns: int
     state: bool = False
+    #: The caller has already established that the frame's times strictly increase (see :func:`nearest`).
+    strictly_increasing: bool = False
 
 
 #: Times compared per chunk by the strict-order check.
@@ -107,9 +109,14 @@ def make_grid(start_ns: int, end_ns: int, period_ns: int) -> pl.DataFrame:
 
 
 def _asof(
-    grid: pl.DataFrame, stream: pl.DataFrame, name: str, tolerance_ns: int, strategy: str
+    grid: pl.DataFrame, stream: pl.DataFrame, name: str, tolerance_ns: int, strategy: str, *, known: bool
 ) -> pl.DataFrame:
-    right, canonical = _ordered(stream)
+    if known:  # proven by the caller: no order pass (the null count is metadata)
+        if stream.get_column("t_ns").null_count():
+            stream = stream.filter(pl.col("t_ns").is_not_null())
+        right, canonical = stream.with_columns(pl.col("t_ns").set_sorted()), True
+    else:
+        right, canonical = _ordered(stream)
     joined = _join(grid, right, tolerance_ns, strategy)
     if not canonical and _chosen_tie(right.get_column("t_ns"), joined.get_column("_t")):
         joined = _join(grid, _tie_broken(right, "t_ns"), tolerance_ns, strategy)
@@ -140,17 +147,28 @@ def resample_all(grid: pl.DataFrame, streams: Sequence[Resampling]) -> pl.DataFr
     parts = [grid]
     for r in streams:
         step = previous if r.state else nearest
-        parts.append(step(grid, r.frame, r.name, r.tolerance_ns).drop("t_ns"))
+        parts.append(
+            step(grid, r.frame, r.name, r.tolerance_ns, strictly_increasing=r.strictly_increasing).drop("t_ns")
+        )
     return pl.concat(parts, how="horizontal")
 
 
-def nearest(grid: pl.DataFrame, stream: pl.DataFrame, name: str, tolerance_ns: int) -> pl.DataFrame:
-    """Grid joined with the nearest sample of ``stream`` within ``tolerance_ns`` (nulls beyond), plus its
-    age."""
-    return _asof(grid, stream, name, tolerance_ns, "nearest")
+def nearest(
+    grid: pl.DataFrame, stream: pl.DataFrame, name: str, tolerance_ns: int, *, strictly_increasing: bool = False
+) -> pl.DataFrame:
+    """Grid joined with the nearest sample of ``stream`` within ``tolerance_ns`` (nulls beyond), plus its age.
+
+    ``strictly_increasing=True`` skips the order pass: only for a stream whose non-null times the caller has
+    already proven to strictly increase (``sync_session`` knows it from the per-topic quality pass).
+    """
+    return _asof(grid, stream, name, tolerance_ns, "nearest", known=strictly_increasing)
 
 
-def previous(grid: pl.DataFrame, stream: pl.DataFrame, name: str, tolerance_ns: int) -> pl.DataFrame:
-    """Grid joined with the latest sample at or before each tick, at most ``tolerance_ns`` old, plus its
-    age."""
-    return _asof(grid, stream, name, tolerance_ns, "backward")
+def previous(
+    grid: pl.DataFrame, stream: pl.DataFrame, name: str, tolerance_ns: int, *, strictly_increasing: bool = False
+) -> pl.DataFrame:
+    """Grid joined with the latest sample at or before each tick, at most ``tolerance_ns`` old, plus its age.
+
+    ``strictly_increasing`` as for :func:`nearest`.
+    """
+    return _asof(grid, stream, name, tolerance_ns, "backward", known=strictly_increasing)

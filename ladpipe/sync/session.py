@@ -48,6 +48,8 @@ class _Stream:
     frame: pl.DataFrame  # t_ns (chosen clock) + value columns (+ _idx for scans)
     quality: dict[str, Any]
     clock: dict[str, Any]
+    #: Times proven strictly increasing by the quality pass (log clock, none out of order, no duplicates).
+    strict: bool = False
 
 
 def _tolerance_ns(protocol: Protocol, role: str) -> int:
@@ -144,7 +146,8 @@ def _load(sess: IngestedSession, protocol: Protocol) -> tuple[list[_Stream], dic
                 frame = frame.select("t_ns", pl.int_range(0, pl.len(), dtype=pl.Int64).alias("_idx"))
             else:
                 frame = frame.select("t_ns", *spec.columns)
-            streams.append(_Stream(role, topic, path, frame, quality, clock))
+            strict = clock["used"] == "log_time" and not quality["out_of_order_log"] and not quality["duplicates"]
+            streams.append(_Stream(role, topic, path, frame, quality, clock, strict))
     if frames:
         tf_path = sess.topic_file(protocol.topic("tf_static"), protocol)
         poses = mount_poses(
@@ -211,7 +214,7 @@ def _merged_scans(
     tol = _tolerance_ns(protocol, "scans")
     idx_cols, ages = [], []
     for k, s in enumerate(scans):
-        j = nearest(grid, s.frame, f"s{k}", tol)
+        j = nearest(grid, s.frame, f"s{k}", tol, strictly_increasing=s.strict)
         idx_cols.append(j.get_column("_idx"))
         ages.append(j.get_column(f"age_s{k}_ns"))
     present = np.ones(grid.height, dtype=bool)
@@ -284,7 +287,13 @@ def sync_session(sess: IngestedSession, protocol: Protocol) -> SyncResult:
     joined = resample_all(
         grid,
         [
-            Resampling(s.role, s.frame, _tolerance_ns(protocol, s.role), state=s.role in protocol.states)
+            Resampling(
+                s.role,
+                s.frame,
+                _tolerance_ns(protocol, s.role),
+                state=s.role in protocol.states,
+                strictly_increasing=s.strict,
+            )
             for s in streams
             if s.role != "scans"
         ],

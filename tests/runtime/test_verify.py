@@ -56,7 +56,7 @@ def test_extra_pickle_file_is_refused(policy_dir: Path) -> None:
 
 
 def test_listed_pickle_with_right_hash_is_still_refused(policy_dir: Path) -> None:
-    import hashlib  # noqa: PLC0415
+    import hashlib
 
     payload = b"\x80\x04K\x01."
     (policy_dir / "model.pkl").write_bytes(payload)
@@ -100,7 +100,7 @@ def test_symlink_is_refused(policy_dir: Path, tmp_path: Path) -> None:
 
 
 def test_object_array_is_refused_even_with_a_matching_hash(policy_dir: Path) -> None:
-    import hashlib  # noqa: PLC0415
+    import hashlib
 
     target = _first_npz(policy_dir)
     np.savez(target, columns=np.array([object()], dtype=object))  # needs pickle to load
