@@ -9,6 +9,7 @@ encapsulation header); ROS 1 has no padding.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -185,19 +186,29 @@ def plan(store: Typestore, typename: str, row: bytes, *, cdr: bool) -> Plan:
     return Plan(root, len(row), tuple(walker.checks), struct_type(store, typename))
 
 
+Segments = Sequence[npt.NDArray[np.uint8]]
+
+
 def matches(p: Plan, matrix: npt.NDArray[np.uint8]) -> npt.NDArray[np.bool_]:
     """Which rows of ``matrix`` (all ``p.size`` long) share the layout ``p``."""
     ok = np.ones(len(matrix), dtype=bool)
     for off, value in p.checks:
-        ok &= _column(matrix, off, "<u4") == value
+        ok &= _column([matrix], off, "<u4") == value
     return ok
 
 
-def _column(matrix: npt.NDArray[np.uint8], off: int, dtype: str) -> npt.NDArray[Any]:
-    """One scalar per row at byte ``off``: a strided view, copied once (numpy copes with misalignment)."""
-    size = np.dtype(dtype).itemsize
-    view: npt.NDArray[Any] = matrix[:, off : off + size].view(dtype).reshape(len(matrix))
-    return view.copy()
+def _field(segs: Segments, off: int, size: int) -> npt.NDArray[np.uint8]:
+    """Bytes ``off:off + size`` of every row of the segments (a view for one segment, else one copy)."""
+    if len(segs) == 1:
+        return segs[0][:, off : off + size]
+    return np.concatenate([m[:, off : off + size] for m in segs])
+
+
+def _column(segs: Segments, off: int, dtype: str) -> npt.NDArray[Any]:
+    """One scalar per row at byte ``off``, copied once from strided rows (numpy copes with misalignment)."""
+    block = _field(segs, off, np.dtype(dtype).itemsize)
+    view: npt.NDArray[Any] = block.view(dtype).reshape(len(block))
+    return view.copy() if len(segs) == 1 else view
 
 
 def _offsets(sizes: list[int], n: int) -> npt.NDArray[np.int32]:
@@ -211,32 +222,33 @@ def _offsets(sizes: list[int], n: int) -> npt.NDArray[np.int32]:
     return out.astype(np.int32)
 
 
-def _values(nodes: list[Node], matrix: npt.NDArray[np.uint8], arrow: pa.DataType) -> pa.Array:
+def _values(nodes: list[Node], segs: Segments, arrow: pa.DataType) -> pa.Array:
     """Decode like-typed nodes (the same field of each list element) into one array, row-major.
 
-    For ``n`` rows and ``k`` nodes the result has ``n * k`` entries: row 0's nodes in order, then row 1's.
-    Only numpy gathers and Arrow buffers: no Arrow compute kernels.
+    ``segs`` are row matrices decoded as one (rows of the first, then the next). For ``n`` rows and ``k``
+    nodes the result has ``n * k`` entries: row 0's nodes in order, then row 1's. Only numpy copies and
+    Arrow buffers: no Arrow compute kernels.
     """
-    n, k = len(matrix), len(nodes)
+    n, k = sum(len(m) for m in segs), len(nodes)
     if k == 0 or n == 0:
         return pa.array([], type=arrow)
     head = nodes[0]
     if isinstance(head, Prim):
         dtype = DTYPES[head.base]
-        cols = [_column(matrix, node.off, dtype) for node in nodes]  # type: ignore[union-attr]
+        cols = [_column(segs, node.off, dtype) for node in nodes]  # type: ignore[union-attr]
         flat = cols[0] if k == 1 else np.stack(cols, axis=1).reshape(-1)
         return pa.array(flat != 0 if head.base == "bool" else flat, type=PRIMITIVES[head.base])
     if isinstance(head, Arr):
         dtype, item = DTYPES[head.base], SIZES[head.base]
         arrs: list[Arr] = nodes  # type: ignore[assignment]
-        blocks = [matrix[:, a.off : a.off + item * a.count] for a in arrs]
+        blocks = [_field(segs, a.off, item * a.count) for a in arrs]
         data = np.ascontiguousarray(blocks[0] if k == 1 else np.concatenate(blocks, axis=1))
         flat = data.view(dtype).reshape(-1)
         values = pa.array(flat != 0 if head.base == "bool" else flat, type=PRIMITIVES[head.base])
         return pa.ListArray.from_arrays(pa.array(_offsets([a.count for a in arrs], n)), values)
     if isinstance(head, Str):
         strs: list[Str] = nodes  # type: ignore[assignment]
-        blocks = [matrix[:, s.off : s.off + s.size] for s in strs]
+        blocks = [_field(segs, s.off, s.size) for s in strs]
         data = np.ascontiguousarray(blocks[0] if k == 1 else np.concatenate(blocks, axis=1))
         offsets = _offsets([s.size for s in strs], n)
         arr = pa.Array.from_buffers(pa.string(), n * k, [None, pa.py_buffer(offsets), pa.py_buffer(data)])
@@ -246,20 +258,24 @@ def _values(nodes: list[Node], matrix: npt.NDArray[np.uint8], arrow: pa.DataType
         assert isinstance(arrow, pa.StructType)
         structs: list[Struct] = nodes  # type: ignore[assignment]
         children = [
-            _values([s.children[i] for s in structs], matrix, arrow.field(i).type)
+            _values([s.children[i] for s in structs], segs, arrow.field(i).type)
             for i in range(len(head.names))
         ]
         return pa.StructArray.from_arrays(children, fields=list(arrow))
     lists: list[Items] = nodes  # type: ignore[assignment]
     inner = [item for lst in lists for item in lst.items]
     offsets = _offsets([len(lst.items) for lst in lists], n)
-    return pa.ListArray.from_arrays(pa.array(offsets), _values(inner, matrix, head.arrow))
+    return pa.ListArray.from_arrays(pa.array(offsets), _values(inner, segs, head.arrow))
 
 
-def decode_matrix(p: Plan, matrix: npt.NDArray[np.uint8]) -> pa.StructArray:
-    """Decode an ``(n, p.size)`` byte matrix of messages sharing layout ``p`` into one struct array."""
+def decode_matrix(p: Plan, matrix: npt.NDArray[np.uint8] | Segments) -> pa.StructArray:
+    """Decode messages sharing layout ``p`` into one struct array.
+
+    ``matrix`` is an ``(n, p.size)`` byte matrix, or a list of them decoded as one (no concatenation first).
+    """
+    segs = [matrix] if isinstance(matrix, np.ndarray) else matrix
     try:
-        out = _values([p.root], matrix, p.arrow)
+        out = _values([p.root], segs, p.arrow)
     except pa.ArrowInvalid as err:  # invalid UTF-8 in a string field
         raise UnplannableError(str(err)) from err
     assert isinstance(out, pa.StructArray)

@@ -63,8 +63,34 @@ class TopicDecoder:
             return pa.Table.from_arrays(
                 [pa.array(time, type=pa.int64()), pa.nulls(n, pa.int64())], schema=self.schema
             )
-        values = self._decode(data, offsets, length)
-        stamp = self._stamps(values) if self._stamp else pa.nulls(n, pa.int64())
+        return self._table(self._decode(data, offsets, length), time)
+
+    def decode_rows(self, segs: list[npt.NDArray[np.uint8]], time: npt.NDArray[np.int64]) -> pa.Table:
+        """Decode messages of one size given as ``(n_i, size)`` row matrices, in order.
+
+        When every row fits the layout already planned for that size, the columns are gathered straight
+        from the matrices (no concatenation first); otherwise this is :meth:`decode` on the joined rows.
+        """
+        size = segs[0].shape[1]
+        cached = self._plans.get(size)
+        if (
+            not self.raw
+            and self.struct.num_fields
+            and cached is not None
+            and all(bool(matches(cached, m).all()) for m in segs)
+        ):
+            try:
+                values = decode_matrix(cached, segs)
+            except UnplannableError:
+                pass
+            else:
+                self.bulk_rows += len(values)
+                return self._table(values, time)
+        data = segs[0].reshape(-1) if len(segs) == 1 else np.concatenate([m.reshape(-1) for m in segs])
+        return self.decode(data, np.full(len(time), size, dtype=np.int64), time)
+
+    def _table(self, values: pa.StructArray, time: npt.NDArray[np.int64]) -> pa.Table:
+        stamp = self._stamps(values) if self._stamp else pa.nulls(len(values), pa.int64())
         columns = [pa.array(time, type=pa.int64()), stamp, *values.flatten()]
         return pa.Table.from_arrays(columns, schema=self.schema)
 

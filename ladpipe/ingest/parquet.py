@@ -117,22 +117,41 @@ class TopicWriter:
         """Decode and write what is queued as one row group."""
         if not self._rows:
             return
-        data = self._data[0] if len(self._data) == 1 else np.concatenate(self._data)
-        length = self._len[0] if len(self._len) == 1 else np.concatenate(self._len)
+        datas, lengths = self._data, self._len
         time = self._time[0] if len(self._time) == 1 else np.concatenate(self._time)
         self._data, self._len, self._time, self._rows, self._bytes = [], [], [], 0, 0
-        if len(time) > 1 and not bool(np.all(time[1:] >= time[:-1])):
-            data, length, time = _sorted(data, length, time)
-        if int(time[0]) < self._last:
-            self.unsorted = True
-        self._last = int(time[-1])
-        self.first_ns = int(time.min()) if self.first_ns is None else min(self.first_ns, int(time.min()))
-        self.last_ns = int(time.max()) if self.last_ns is None else max(self.last_ns, int(time.max()))
-        table = self._decode(data, length, time)
+        in_order = len(time) < 2 or bool(np.all(time[1:] >= time[:-1]))
+        if int(time[0]) < self._last or not in_order:
+            self.unsorted = self.unsorted or int(time.min()) < self._last
+        size = _uniform_size(lengths)
+        if in_order and size:
+            table = self._decode_rows([d.reshape(-1, size) for d in datas], time)
+        else:
+            data = datas[0] if len(datas) == 1 else np.concatenate(datas)
+            length = lengths[0] if len(lengths) == 1 else np.concatenate(lengths)
+            if not in_order:
+                data, length, time = _sorted(data, length, time)
+            table = self._decode(data, length, time)
+        self._last = max(self._last, int(time[-1]))
+        self.first_ns = int(time[0]) if self.first_ns is None else min(self.first_ns, int(time[0]))
+        self.last_ns = int(time[-1]) if self.last_ns is None else max(self.last_ns, int(time[-1]))
         if self._writer is None:
-            self._writer = pq.ParquetWriter(self.path, table.schema, **write_options(table.schema))  # type: ignore[arg-type]
+            self._writer = pq.ParquetWriter(self.path, table.schema, **write_options(table.schema))
         self.queue.submit(self._writer.write_table, table, len(table) + 1)
         self._written += len(table)
+
+    def _decode_rows(self, segs: list[npt.NDArray[np.uint8]], time: npt.NDArray[np.int64]) -> pa.Table:
+        if self.decoder.raw:
+            data = np.concatenate([m.reshape(-1) for m in segs])
+            return self._decode(data, np.full(len(time), segs[0].shape[1], dtype=np.int64), time)
+        try:
+            return self.decoder.decode_rows(segs, time)
+        except DecodeFailureError as err:
+            if self._written:
+                raise
+            self.failure = str(err)
+            self.decoder.to_raw()
+            return self._decode_rows(segs, time)
 
     def _decode(
         self, data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64], time: npt.NDArray[np.int64]
@@ -163,6 +182,15 @@ class TopicWriter:
             with pq.ParquetWriter(self.path, table.schema, **write_options(table.schema)) as w:  # type: ignore[arg-type]
                 w.write_table(table, row_group_size=ROW_GROUP_ROWS)
                 w.add_key_value_metadata(self.metadata)
+
+
+def _uniform_size(lengths: list[npt.NDArray[np.int64]]) -> int:
+    """The one message size of every queued batch, or 0 if sizes differ (or are 0)."""
+    size = int(lengths[0][0])
+    for length in lengths:
+        if int(length.min()) != size or int(length.max()) != size:
+            return 0
+    return size
 
 
 def _sorted(
