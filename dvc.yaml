@@ -70,10 +70,25 @@ stages:
       - policy
     outs:
       - models/assist-policy
+  closed_loop:
+    # Table II's machine-help column: the policy drives the test tracks through ladpipe.runtime, as on the chair
+    cmd: ladpipe simulate data/closed_loop --policy models/assist-policy --tests-only
+      --repeats ${closed_loop.repeats} --seed ${simulate.seed} --format mcap --protocol ${protocol}
+    deps:
+      - models/assist-policy
+      - ladpipe/sim
+      - ladpipe/runtime
+    params:
+      - protocol
+      - simulate.seed
+      - closed_loop.repeats
+    outs:
+      - data/closed_loop
   report:
     cmd: ladpipe report --out reports/site --params params.yaml --metrics reports/report.json
     deps:
       - data/raw/sessions.yaml
+      - data/closed_loop
       - data/dataset
       - reports/sweep/table.json
       - models/assist-policy

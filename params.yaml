@@ -29,6 +29,9 @@ sweep:                   # owned by ladpipe.learn (ladpipe/learn/config.py docum
   block_seconds: 10.0    # bootstrap block length
   loco: true             # also leave one training course out
 
+closed_loop:
+  repeats: 3             # runs of each test track per condition (no help, human help, machine help)
+
 policy:                  # owned by ladpipe.artifacts
   name: assist-policy
   version: 0.1.0

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from ladpipe.sync.diagnostics import topic_quality
 from ladpipe.sync.resample import Resampling, make_grid, order_stream, resample_all
 
 PERIOD_NS = 250_000_000
@@ -48,8 +49,8 @@ def _rss() -> int:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
-def _measure(fn: Callable[[], Any]) -> tuple[float, int]:
-    """Wall time and peak RSS above the starting RSS while ``fn`` runs (its result dropped afterwards)."""
+def _measure(fn: Callable[[], Any]) -> tuple[float, float, int]:
+    """Wall time, process CPU time (all threads) and peak RSS above the starting RSS while ``fn`` runs."""
     gc.collect()
     base, peak, stop = _rss(), [0], threading.Event()
 
@@ -60,15 +61,15 @@ def _measure(fn: Callable[[], Any]) -> tuple[float, int]:
 
     th = threading.Thread(target=sample, daemon=True)
     th.start()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = fn()
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     stop.set()
     th.join()
     peak[0] = max(peak[0], _rss())
     del out
     gc.collect()
-    return dt, peak[0] - base
+    return dt, dc, peak[0] - base
 
 
 def make_streams(hours: float, seed: int = 0) -> dict[str, pl.DataFrame]:
@@ -106,11 +107,12 @@ def bare(grid: pl.DataFrame, streams: dict[str, pl.DataFrame]) -> list[pl.DataFr
     ]
 
 
-def ladpipe_resample(grid: pl.DataFrame, streams: dict[str, pl.DataFrame]) -> pl.DataFrame:
+def ladpipe_resample(grid: pl.DataFrame, streams: dict[str, pl.DataFrame], *, proven: bool) -> pl.DataFrame:
+    """As ``sync_session`` resamples: ``proven`` where the quality pass showed the times strictly increase."""
     joined = resample_all(
         grid,
         [
-            Resampling(name, streams[name], tol * 1_000_000, state=strat == "backward")
+            Resampling(name, streams[name], tol * 1_000_000, state=strat == "backward", strictly_increasing=proven)
             for name, _, _, strat, tol in STREAMS
         ],
     )
@@ -145,22 +147,36 @@ def main() -> None:
     in_mib = sum(s.estimated_size() for s in streams.values()) / 2**20
     print(
         f"inputs: {hours:g} h, {rows / 1e6:.1f} M rows ({in_mib:.0f} MiB), grid {grid.height} ticks, "
-        f"built in {time.perf_counter() - t0:.1f} s; polars {pl.__version__}, threads {pl.thread_pool_size()}"
+        f"built in {time.perf_counter() - t0:.1f} s; polars {pl.__version__}, threads {pl.thread_pool_size()}, "
+        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     )
-    results: dict[str, list[tuple[float, int]]] = {"bare": [], "ladpipe": []}
+    runs: dict[str, Callable[[], Any]] = {
+        "bare": lambda: bare(grid, flagged),
+        # sync_session on the log clock: the per-topic quality pass (diagnostics) has proven the order
+        "ladpipe": lambda: ladpipe_resample(grid, streams, proven=True),
+        # no proof (header-stamp clock, out-of-order or duplicate log times): ladpipe's own order pass
+        "checked": lambda: ladpipe_resample(grid, streams, proven=False),
+    }
+    results: dict[str, list[tuple[float, float, int]]] = {k: [] for k in runs}
     for _ in range(args.repeats):
-        results["bare"].append(_measure(lambda: bare(grid, flagged)))
-        results["ladpipe"].append(_measure(lambda: ladpipe_resample(grid, streams)))
-    best = {k: min(v) for k, v in results.items()}
-    mem = {k: max(m for _, m in v) for k, v in results.items()}
-    for k in ("bare", "ladpipe"):
+        for k, fn in runs.items():
+            results[k].append(_measure(fn))
+    for k, v in results.items():
+        wall, cpu, mem = min(r[0] for r in v), min(r[1] for r in v), max(r[2] for r in v)
+        base_wall = min(r[0] for r in results["bare"])
+        base_cpu = min(r[1] for r in results["bare"])
         print(
-            f"{k:>8}: best {best[k][0]:.3f} s of {args.repeats}, peak +{mem[k] / 2**20:.0f} MiB above inputs"
+            f"{k:>8}: best {wall:.3f} s wall ({wall / base_wall:.2f}x bare), {cpu:.3f} s CPU "
+            f"({cpu / base_cpu:.2f}x), of {args.repeats}; peak +{mem / 2**20:.0f} MiB above inputs"
         )
-    ratio = best["ladpipe"][0] / best["bare"][0]
-    print(f"ratio ladpipe / bare join_asof: {ratio:.2f}x (target <= 1.5x)")
+    print("target: ladpipe <= 1.5x bare join_asof")
     check = min(_measure(lambda: [order_stream(s) for s in streams.values()])[0] for _ in range(args.repeats))
-    print(f"(of which the order and tie checks alone: best {check:.3f} s)")
+    quality = min(
+        _measure(lambda: [topic_quality(s["t_ns"].to_numpy(), None) for s in streams.values()])[0]
+        for _ in range(args.repeats)
+    )
+    print(f"order + tie pass alone (in 'checked', not in 'ladpipe'): best {check:.3f} s")
+    print(f"quality pass (sync's diagnostics, outside both; it supplies the proof): best {quality:.3f} s")
 
 
 if __name__ == "__main__":

@@ -153,7 +153,7 @@ class BagSource:
                 count = _U32.unpack(fields["count"])[0]
                 conn = _U32.unpack(fields["conn"])[0]
                 if self._chunks and self._chunks[-1].index is not None:
-                    self._chunks[-1].index.append((conn, count, data_off))  # type: ignore[union-attr]
+                    self._chunks[-1].index.append((conn, count, data_off))
                 end = data_off + 12 * count  # data_len is wrong in some early bags; count is not
             elif op == OP_CONN:
                 self._connection(fields, self._read(data_off, dl))

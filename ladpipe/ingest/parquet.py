@@ -172,14 +172,14 @@ class TopicWriter:
         if self._writer is None:
             self._writer = pq.ParquetWriter(
                 self.path, self.decoder.schema, **write_options(self.decoder.schema)
-            )  # type: ignore[arg-type]
+            )
         self.queue.drain()
         self._writer.add_key_value_metadata(self.metadata)
         self._writer.close()
         if self.unsorted:
             table = pq.read_table(self.path)
             table = table.take(pa.array(np.argsort(table["log_time_ns"].to_numpy(), kind="stable")))
-            with pq.ParquetWriter(self.path, table.schema, **write_options(table.schema)) as w:  # type: ignore[arg-type]
+            with pq.ParquetWriter(self.path, table.schema, **write_options(table.schema)) as w:
                 w.write_table(table, row_group_size=ROW_GROUP_ROWS)
                 w.add_key_value_metadata(self.metadata)
 

@@ -25,7 +25,7 @@ from ladpipe.io import atomic_dir, atomic_path
 from ladpipe.report.document import Document, Heading, Image, Paragraph, Table, render_html, render_markdown
 from ladpipe.report.figures import TrackTrace, plot_completion, plot_paths, plot_tracks
 
-__all__ = ["ReportInputs", "build_report", "completion_rows", "grid_table"]
+__all__ = ["ReportInputs", "build_report", "grid_table", "table2_table"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -40,15 +40,14 @@ class ReportInputs:
     dataset: Path = Path("data/dataset")
     sweep: Path = Path("reports/sweep")
     artifact: Path = Path("models/assist-policy")
+    closed_loop: Path = Path("data/closed_loop/sessions.yaml")
     params: Path = Path("params.yaml")
 
     @classmethod
     def from_params(cls, params_path: Path) -> ReportInputs:
         doc = _read_yaml(params_path) if params_path.exists() else {}
         section = doc.get("report") or {}
-        return cls(
-            **{k: Path(v) for k, v in section.items() if k in cls.__dataclass_fields__}, params=params_path
-        )
+        return cls(**{k: Path(v) for k, v in section.items() if k in cls.__dataclass_fields__}, params=params_path)
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
@@ -83,9 +82,7 @@ def _pct(value: Any) -> str:
 # ---------------------------------------------------------------------------------------------------- Table I
 
 
-def grid_table(
-    rows: Sequence[Mapping[str, Any]], metric: str, best: str | None, baseline: str | None
-) -> Table:
+def grid_table(rows: Sequence[Mapping[str, Any]], metric: str, best: str | None, baseline: str | None) -> Table:
     """Reducer x model grid of ``metric`` with row and column means; best in bold, baseline marked †."""
     reducers = list(dict.fromkeys(str(r["reducer"]) for r in rows))
     models = list(dict.fromkeys(str(r["model"]) for r in rows))
@@ -172,9 +169,7 @@ def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any])
         )
     )
     g = grid_table(rows, "test_rmse", best, baseline)
-    doc.add(
-        Table(g.header, g.rows, caption="Test RMSE on the unseen course (rad/s). Bold: best; †: baseline.")
-    )
+    doc.add(Table(g.header, g.rows, caption="Test RMSE on the unseen course (rad/s). Bold: best; †: baseline."))
     for metric, caption in (
         ("cv_rmse", "Cross-validation RMSE on the training courses"),
         ("loco_rmse", "Leave-one-course-out RMSE (mean over held-out training courses)"),
@@ -278,19 +273,13 @@ def _figure_sections(
         ]
     if traces:
         img = plot_tracks(traces, out / "fig3_tracks.png")
-        doc.add(
-            Image(
-                img, "Demonstrated (black) and predicted assistance on each test track of the unseen course."
-            )
-        )
+        doc.add(Image(img, "Demonstrated (black) and predicted assistance on each test track of the unseen course."))
     if not preds:
         doc.add(Paragraph("Predictions of the best and baseline cells were not found in the sweep folder."))
     _paths_section(doc, inputs, out, data, preds)
 
 
-def _paths_section(
-    doc: Document, inputs: ReportInputs, out: Path, data: Any, preds: dict[str, FloatArray]
-) -> None:
+def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, preds: dict[str, FloatArray]) -> None:
     import polars as pl
 
     try:
@@ -305,9 +294,7 @@ def _paths_section(
         for s in sessions:
             path = inputs.synced / f"{s}.parquet"
             if path.exists():
-                frames.append(
-                    pl.read_parquet(path, columns=["t_ns", "x", "y"]).with_columns(session=pl.lit(s))
-                )
+                frames.append(pl.read_parquet(path, columns=["t_ns", "x", "y"]).with_columns(session=pl.lit(s)))
         if not frames:
             continue
         poses = pl.concat(frames)
@@ -360,62 +347,81 @@ def _paths_section(
 # ---------------------------------------------------------------------------------------------------- Table II
 
 
-def completion_rows(sessions_doc: Mapping[str, Any]) -> list[tuple[str, dict[str, list[float]]]]:
-    """Track completion times per condition from the sessions manifest's simulator truth."""
-    out: dict[str, dict[str, list[float]]] = {}
-    for s in sessions_doc.get("sessions", []):
-        if s.get("role") != "test" or not s.get("track"):
-            continue
-        sim = s.get("sim") or {}
-        t = sim.get("completion_s", sim.get("duration_s", sim.get("duration")))
-        if t is None or not sim.get("finished", True):
-            continue
-        cond = (
-            "policy"
-            if s.get("demonstrator") == "policy"
-            else ("human help" if sim.get("help_allowed") else "no help")
-        )
-        out.setdefault(str(s["track"]), {}).setdefault(cond, []).append(float(t))
-    return sorted(out.items())
+_CONDITIONS = (("nohelp", "no help"), ("demonstrator", "human help"), ("policy", "machine help"))
+
+
+def _mean_std(row: Mapping[str, Any], cond: str) -> str:
+    mean, n = row.get(f"{cond}_mean_s"), row.get(f"{cond}_finished") or 0
+    if mean is None:
+        return "–"
+    return f"{mean:.1f} s" + (f" ± {row[f'{cond}_std_s']:.1f} (n={n})" if n > 1 else "")
+
+
+def table2_table(rows: Sequence[Mapping[str, Any]]) -> Table:
+    """Table II from :func:`ladpipe.sim.table2` rows: times per condition, improvements, safety counts."""
+    conds = [(c, label) for c, label in _CONDITIONS if any(r.get(f"{c}_n") for r in rows)]
+    header = ["track", *[label for _, label in conds]]
+    header += [f"improvement ({label})" for c, label in conds if c != "nohelp"]
+    header += ["safety stops", "collisions", "policy fallbacks"]
+    body = []
+    for r in rows:
+        cells = [str(r["track"]), *[_mean_std(r, c) for c, _ in conds]]
+        cells += [_pct(r.get(f"improvement_{c}")) for c, _ in conds if c != "nohelp"]
+        cells.append(" / ".join(_fmt(r.get(f"{c}_safety_stops")) for c, _ in conds))
+        cells.append(" / ".join(_fmt(r.get(f"{c}_collisions")) for c, _ in conds))
+        fb, ticks = r.get("policy_fallbacks"), r.get("policy_help_ticks")
+        cells.append("–" if fb is None else f"{fb} of {ticks} help ticks")
+        body.append(cells)
+    return Table(
+        header,
+        body,
+        caption="Completion time on the unseen course per condition (mean ± sample std "
+        "over repeated runs); improvement = 1 - mean / mean without help. Safety stops and collisions "
+        "are listed per condition in the column order.",
+    )
 
 
 def _table2_section(doc: Document, inputs: ReportInputs, out: Path, summary: dict[str, Any]) -> None:
+    from ladpipe.sim import table2
+
     doc.add(Heading("Track completion times (Table II)"))
-    if not inputs.sessions.exists():
+    source = inputs.closed_loop if inputs.closed_loop.exists() else inputs.sessions
+    if not source.exists():
         doc.add(Paragraph(f"No sessions manifest at {inputs.sessions}."))
         return
-    rows = completion_rows(_read_yaml(inputs.sessions))
-    if not rows:
-        doc.add(Paragraph("No finished test tracks with recorded completion times."))
+    try:
+        rows = table2(source)
+    except DataError as err:
+        doc.add(Paragraph(f"No Table II: {err.line()}"))
         return
-    conds = [c for c in ("no help", "human help", "policy") if any(c in d for _, d in rows)]
-    body = []
-    for track, d in rows:
-        base = float(np.mean(d["no help"])) if "no help" in d else None
-        cells = [track]
-        for c in conds:
-            v = d.get(c)
-            if not v:
-                cells.append("–")
-                continue
-            mean, std = float(np.mean(v)), float(np.std(v))
-            text = f"{mean:.1f} s" + (f" ± {std:.1f} (n={len(v)})" if len(v) > 1 else "")
-            if base and c != "no help":
-                text += f" ({100 * (base - mean) / base:+.1f} %)"
-                summary[f"completion_improvement_{c.replace(' ', '_')}_{track}"] = (base - mean) / base
-            cells.append(text)
-        body.append(cells)
-    doc.add(
-        Table(
-            ["track", *conds],
-            body,
-            caption="Completion time on the unseen course; in brackets the "
-            "reduction against driving without help.",
+    if source == inputs.sessions:
+        doc.add(
+            Paragraph(
+                "Machine help not simulated yet (the closed-loop stage writes "
+                f"{inputs.closed_loop}); the table compares driving with and without human help."
+            )
         )
-    )
-    img = plot_completion(
-        [(t, {c: float(np.mean(v)) for c, v in d.items()}) for t, d in rows], out / "table2.png"
-    )
+    else:
+        doc.add(
+            Paragraph(
+                f"From {source}: the learned policy drove the test tracks through `ladpipe.runtime`, "
+                "exactly as on the chair, whenever the driver pressed the help button."
+            )
+        )
+    doc.add(table2_table(rows))
+    for r in rows:
+        for cond in ("demonstrator", "policy"):
+            if r.get(f"improvement_{cond}") is not None:
+                summary[f"completion_improvement_{cond}_{r['track']}"] = r[f"improvement_{cond}"]
+    bars = [
+        (
+            str(r["track"]),
+            {label: float(r[f"{c}_mean_s"]) for c, label in _CONDITIONS if r.get(f"{c}_mean_s") is not None},
+        )
+        for r in rows
+        if r["track"] != "all"
+    ]
+    img = plot_completion(bars, out / "table2.png")
     doc.add(Image(img, "Track completion times per condition."))
 
 
@@ -446,9 +452,7 @@ def _quality_section(doc: Document, inputs: ReportInputs) -> None:
         doc.add(
             Paragraph(
                 "Totals: "
-                + ", ".join(
-                    f"{k} = {_fmt(v, 3)}" for k, v in totals.items() if not isinstance(v, dict | list)
-                )
+                + ", ".join(f"{k} = {_fmt(v, 3)}" for k, v in totals.items() if not isinstance(v, dict | list))
             )
         )
 

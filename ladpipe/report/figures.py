@@ -47,9 +47,7 @@ def plot_tracks(traces: Sequence[TrackTrace], path: Path, ylabel: str = "angular
     fig, axes = plt.subplots(len(traces), 1, figsize=(10, 2.6 * len(traces)), squeeze=False)
     for ax, tr in zip(axes[:, 0], traces, strict=True):
         ax.plot(tr.t_s, tr.demonstrated, color="black", lw=1.2, label="demonstrated")
-        for (label, pred), colour in zip(
-            tr.predicted.items(), ("tab:blue", "tab:orange", "tab:green"), strict=False
-        ):
+        for (label, pred), colour in zip(tr.predicted.items(), ("tab:blue", "tab:orange", "tab:green"), strict=False):
             ax.plot(tr.t_s, pred, color=colour, lw=0.9, label=label)
         ax.set_title(f"test track {tr.track}")
         ax.set_xlabel("time (s)")

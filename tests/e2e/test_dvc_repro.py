@@ -22,9 +22,10 @@ from ladpipe.ingest.arrowtypes import schema_json
 REPO = Path(__file__).resolve().parents[2]
 SCHEMAS = REPO / "schemas"
 ARTIFACTS = REPO / "tests" / "artifacts"  # kept by CI as test artifacts (git-ignored)
-STAGES = ("simulate", "ingest", "sync", "dataset", "sweep", "policy", "report")
+STAGES = ("simulate", "ingest", "sync", "dataset", "sweep", "policy", "closed_loop", "report")
 SMALL = {
     "simulate": {"minutes": 0.5},
+    "closed_loop": {"repeats": 1},
     # the paper's best family and the baseline cell (GP-SE on SubSamp16) with a cheap linear model
     "sweep": {"reducers": ["SubSamp16", "PCA90"], "models": ["Ridge", "GP-SE"], "trials": 3, "seconds": 4.0,
               "bootstrap": 50},
@@ -123,6 +124,7 @@ def test_outputs_match_their_schemas(clone: tuple[Path, str]) -> None:
     report = json.loads((work / "reports/report.json").read_text())
     assert report["best_cell"] in {r["cell"] for r in table["rows"]}
     assert report["baseline_cell"] == "SubSamp16__GP-SE"
+    assert "completion_improvement_policy_track1" in report  # Table II's machine-help column
 
 
 def test_policy_verifies_and_replays(clone: tuple[Path, str]) -> None:
@@ -151,7 +153,7 @@ def test_model_parameter_reruns_only_dependents(clone: tuple[Path, str]) -> None
     (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     log = _run(["dvc", "repro"], work).stdout
     ran = {s for s in STAGES if f"Running stage '{s}'" in log}
-    assert ran == {"policy", "report"}, log
+    assert ran == {"policy", "closed_loop", "report"}, log
     manifest = json.loads((work / "models/assist-policy/manifest.json").read_text())
     assert "Ridge" in json.dumps(manifest["model"])
 

@@ -6,9 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ladpipe.report import Document, completion_rows, grid_table, render_html, render_markdown
+from ladpipe.report import Document, grid_table, render_html, render_markdown, table2_table
 from ladpipe.report.document import Heading, Image, Paragraph, Table
 from ladpipe.report.figures import plot_completion
+from ladpipe.sessions import Session, write_sessions
+from ladpipe.sim import table2
 
 ROWS = [
     {"reducer": "FullScan", "model": "Ridge", "test_rmse": 0.30},
@@ -26,45 +28,60 @@ def test_grid_table_means_and_marks() -> None:
     assert t.rows[2] == ["mean", "0.2000", "0.2000", ""]
 
 
-def test_completion_rows_by_condition() -> None:
-    doc = {
-        "sessions": [
-            {
-                "role": "test",
-                "track": "track1",
-                "demonstrator": "none",
-                "sim": {"duration_s": 100.0, "help_allowed": False},
-            },
-            {
-                "role": "test",
-                "track": "track1",
-                "demonstrator": "D1",
-                "sim": {"duration_s": 80.0, "help_allowed": True},
-            },
-            {
-                "role": "test",
-                "track": "track1",
-                "demonstrator": "policy",
-                "sim": {"duration_s": 90.0, "help_allowed": True},
-            },
-            {
-                "role": "test",
-                "track": "track1",
-                "demonstrator": "policy",
-                "sim": {"duration_s": 92.0, "help_allowed": True},
-            },
-            {
-                "role": "test",
-                "track": "track2",
-                "demonstrator": "none",
-                "sim": {"duration_s": 50.0, "finished": False},
-            },
-            {"role": "train", "sim": {"duration_s": 600.0}},
-        ]
-    }
-    assert completion_rows(doc) == [
-        ("track1", {"no help": [100.0], "human help": [80.0], "policy": [90.0, 92.0]})
+def test_table2_from_simulated_sessions(tmp_path: Path) -> None:
+    sessions = [
+        Session(
+            "nh",
+            tmp_path / "a.mcap",
+            "C",
+            1,
+            "P1",
+            "none",
+            "test",
+            track="track1",
+            extra={"sim": {"condition": "nohelp", "completion_s": 100.0, "safety_stops": 3}},
+        ),
+        Session(
+            "d",
+            tmp_path / "b.mcap",
+            "C",
+            1,
+            "P1",
+            "D1",
+            "test",
+            track="track1",
+            extra={"sim": {"condition": "demonstrator", "completion_s": 80.0}},
+        ),
+        Session(
+            "p1",
+            tmp_path / "c.mcap",
+            "C",
+            2,
+            "P1",
+            "policy",
+            "test",
+            track="track1",
+            extra={"sim": {"condition": "policy", "completion_s": 90.0, "fallbacks": 2, "policy_help_ticks": 40}},
+        ),
+        Session(
+            "p2",
+            tmp_path / "d.mcap",
+            "C",
+            2,
+            "P1",
+            "policy",
+            "test",
+            track="track1",
+            extra={"sim": {"condition": "policy", "completion_s": 92.0}},
+        ),
     ]
+    write_sessions(tmp_path / "sessions.yaml", sessions)
+    t = table2_table(table2(tmp_path / "sessions.yaml"))
+    assert t.header[:4] == ["track", "no help", "human help", "machine help"]
+    row = t.rows[0]
+    assert row[:4] == ["track1", "100.0 s", "80.0 s", "91.0 s ± 1.4 (n=2)"]
+    assert row[4:6] == ["+20.0 %", "+9.0 %"]
+    assert row[6] == "3 / 0 / 0" and row[-1] == "2 of 40 help ticks"
 
 
 def test_markdown_and_html_render_every_block(tmp_path: Path) -> None:
