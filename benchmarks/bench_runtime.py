@@ -55,14 +55,14 @@ def main() -> None:
     n_train = 1000 if args.quick else 3000
     reps = 300 if args.quick else 2000
 
-    from sklearn.pipeline import Pipeline  # noqa: PLC0415
-    from sklearn.preprocessing import StandardScaler  # noqa: PLC0415
+    from sklearn.pipeline import Pipeline
+    from sklearn.preprocessing import StandardScaler
 
-    from ladpipe.artifacts.example import example_meta, example_problem  # noqa: PLC0415
-    from ladpipe.artifacts.export import export_policy  # noqa: PLC0415
-    from ladpipe.learn.autoencoder import Autoencoder  # noqa: PLC0415
-    from ladpipe.learn.gp import GaussianProcess  # noqa: PLC0415
-    from ladpipe.runtime import AssistPolicy, Command, Gaze, Observation, Scan  # noqa: PLC0415
+    from ladpipe.artifacts.example import example_meta, example_problem
+    from ladpipe.artifacts.export import export_policy
+    from ladpipe.learn.autoencoder import Autoencoder
+    from ladpipe.learn.gp import GaussianProcess
+    from ladpipe.runtime import AssistPolicy, Command, Gaze, Observation, Scan
 
     problem = example_problem(n_train + 200, seed=0)
     X, y = problem["X"], problem["y"][:, 0]

@@ -110,9 +110,9 @@ def main() -> None:
         "budget_check": checks,
     }
     (args.work / ("bench-quick.json" if args.quick else "bench.json")).write_text(json.dumps(report, indent=2))
-    print(f"\ngrid: {meta['ran_this_time']} cells run in {grid_s / 60:.1f} min "
-          f"({grid_s / TARGET_S:.2f} x the 30-min target; {meta['ran_this_time'] and grid_s / meta['ran_this_time']:.1f}"
-          f" s per cell)")
+    ran = meta["ran_this_time"]
+    print(f"\ngrid: {ran} cells run in {grid_s / 60:.1f} min ({grid_s / TARGET_S:.2f} x the 30-min target; "
+          f"{grid_s / max(ran, 1):.1f} s per cell)")
     for role, c in checks.items():
         print(f"{role:>8}: {c['cell']}: 1x {c['rmse_1x']}, {args.factor:g}x {c[f'rmse_{args.factor:g}x']}, "
               f"1x worse by {100 * (c['gap'] or 0):.2f} % -> {'ok' if c['within_2pct'] else 'FAIL'}")

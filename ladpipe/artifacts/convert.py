@@ -132,7 +132,7 @@ def _svr(est: Any, n_in: int) -> list[Converted]:
 
 
 def _linv_blocks(L: F64) -> dict[str, F64]:
-    from scipy.linalg import solve_triangular  # noqa: PLC0415
+    from scipy.linalg import solve_triangular
 
     n = L.shape[0]
     Linv = solve_triangular(L, np.eye(n), lower=True)
@@ -143,7 +143,7 @@ def _linv_blocks(L: F64) -> dict[str, F64]:
 
 
 def _sk_gp_kernel(kernel: Any) -> tuple[str, F64, float, float]:
-    from sklearn.gaussian_process import kernels as K  # noqa: N812, PLC0415
+    from sklearn.gaussian_process import kernels as K  # noqa: N812
 
     noise = 0.0
     if isinstance(kernel, K.Sum):

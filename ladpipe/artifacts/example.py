@@ -75,8 +75,8 @@ def example_meta(
     limits: tuple[float, float] = (-1.0, 1.0),
 ) -> dict[str, Any]:
     """Manifest fields for :func:`example_problem`'s policy under the 2019 protocol."""
-    from ladpipe.artifacts.train import policy_meta  # noqa: PLC0415
-    from ladpipe.protocol import load_protocol  # noqa: PLC0415
+    from ladpipe.artifacts.train import policy_meta
+    from ladpipe.protocol import load_protocol
 
     protocol = load_protocol("generalisation-2019")
     spec = FeatureSpec.from_features(protocol.features, beams=protocol.scan_beams)

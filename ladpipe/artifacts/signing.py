@@ -17,8 +17,8 @@ __all__ = ["generate_keypair", "sign_artifact"]
 def generate_keypair(key: Path) -> Path:
     """Write a new private key ``key`` (PEM, mode 0600) and its public key ``key.pub``; returns the public
     path."""
-    from cryptography.hazmat.primitives import serialization  # noqa: PLC0415
-    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey  # noqa: PLC0415
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
     if key.exists():
         raise UsageError(
@@ -44,8 +44,8 @@ def generate_keypair(key: Path) -> Path:
 def sign_artifact(artifact_dir: Path, key: Path, *, generate: bool = False) -> Path:
     """Verify ``artifact_dir``, then write ``manifest.json.sig`` signed with private key ``key``; returns
     it."""
-    from cryptography.hazmat.primitives import serialization  # noqa: PLC0415
-    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey  # noqa: PLC0415
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
     if generate and not key.exists():
         generate_keypair(key)

@@ -74,7 +74,7 @@ def load_policy_params(path: Path) -> tuple[PolicyParams, str]:
 
 def default_scanners(topics: list[str]) -> list[dict[str, Any]]:
     """The simulator's scanner layout and mounts, for datasets that do not record their own geometry."""
-    from ladpipe.sim.config import ScannerConfig  # noqa: PLC0415
+    from ladpipe.sim.config import ScannerConfig
 
     cfg = ScannerConfig()
     fov = np.deg2rad(cfg.fov_deg)
@@ -239,9 +239,9 @@ def train_and_export(
     model: str | None = None,
 ) -> Path:
     """Refit the chosen cell on all training rows and write the artifact to ``out``; returns ``out``."""
-    from ladpipe.dataset import load_dataset  # noqa: PLC0415
-    from ladpipe.learn import MODELS, REDUCERS, fit_cell, load_sweep_params  # noqa: PLC0415
-    from ladpipe.protocol import load_protocol  # noqa: PLC0415
+    from ladpipe.dataset import load_dataset
+    from ladpipe.learn import MODELS, REDUCERS, fit_cell, load_sweep_params
+    from ladpipe.protocol import load_protocol
 
     pp, protocol_name = load_policy_params(params_path)
     red_name, model_name, chosen_by = _pick_cell(reducer, model, pp, sweep_dir)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import bz2
+import queue
+import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -14,7 +16,7 @@ import numpy.typing as npt
 import zstandard
 from numpy.lib.stride_tricks import sliding_window_view
 
-__all__ = ["decompress", "decompress_partial", "gather", "prefetch", "rows", "take_u32", "take_u64"]
+__all__ = ["background", "decompress", "decompress_partial", "gather", "prefetch", "rows", "take_u32", "take_u64"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -42,6 +44,52 @@ def prefetch(fn: Callable[[T], R], items: Iterable[T], depth: int = 2) -> Iterat
             yield pending.popleft().result()
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+_DONE = object()
+
+
+def background(items: Iterable[T], depth: int = 2) -> Iterator[T]:
+    """Iterate ``items`` on a background thread, up to ``depth`` ahead; errors surface in order.
+
+    For sources whose iteration releases the GIL for a good part (sqlite3 steps, file reads). Closing the
+    returned iterator early stops the thread.
+    """
+    slots: queue.Queue[tuple[object, BaseException | None]] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def put(item: tuple[object, BaseException | None]) -> bool:
+        while not stop.is_set():
+            try:
+                slots.put(item, timeout=0.1)
+            except queue.Full:
+                continue
+            return True
+        return False
+
+    def run() -> None:
+        try:
+            for item in items:
+                if not put((item, None)):
+                    return
+        except BaseException as err:  # re-raised in the consumer
+            put((_DONE, err))
+            return
+        put((_DONE, None))
+
+    thread = threading.Thread(target=run, name="ladpipe-read", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item, err = slots.get()
+            if err is not None:
+                raise err
+            if item is _DONE:
+                return
+            yield item  # type: ignore[misc]
+    finally:
+        stop.set()
+        thread.join()
 
 
 def decompress(data: bytes | memoryview, compression: str, size: int) -> bytes:

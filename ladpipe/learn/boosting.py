@@ -24,7 +24,7 @@ __all__ = ["BinnedGradientBoosting"]
 class BinnedGradientBoosting(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     """Shallow-tree gradient boosting (squared error) on per-feature quantile bins; honours ``sample_weight``."""
 
-    def __init__(self, max_iter: int = 100, learning_rate: float = 0.1, min_samples_leaf: int = 20,
+    def __init__(self, max_iter: int = 100, *, learning_rate: float = 0.1, min_samples_leaf: int = 20,
                  max_depth: int = 3, max_bins: int = 64, random_state: int | None = 0) -> None:
         self.max_iter = max_iter
         self.learning_rate = learning_rate

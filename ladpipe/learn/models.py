@@ -26,7 +26,7 @@ from sklearn.svm import SVR, LinearSVR
 
 from ladpipe.learn.boosting import BinnedGradientBoosting
 from ladpipe.learn.errors import ModelUnavailableError
-from ladpipe.learn.space import Choice, Float, Int, Param
+from ladpipe.learn.space import Float, Int, Param
 
 __all__ = ["MODELS", "ModelSpec", "make_model"]
 
@@ -96,8 +96,9 @@ def _svr_poly(p: Mapping[str, Any], seed: int) -> BaseEstimator:
 
 
 def _forest(p: Mapping[str, Any], seed: int) -> BaseEstimator:
-    return RandomForestRegressor(n_estimators=p.get("n_estimators", 100), min_samples_leaf=p.get("min_samples_leaf", 1),
-                                 max_features=p.get("max_features", 1.0), n_jobs=1, random_state=seed)
+    # A third of the features per split: MATLAB TreeBagger's regression default (the paper's tool).
+    return RandomForestRegressor(n_estimators=p.get("n_estimators", 50), min_samples_leaf=p.get("min_samples_leaf", 5),
+                                 max_features=1 / 3, n_jobs=1, random_state=seed)
 
 
 def _boost(p: Mapping[str, Any], seed: int) -> BaseEstimator:
@@ -126,13 +127,14 @@ MODELS: dict[str, ModelSpec] = {
         ModelSpec("SVR-Poly", _svr_poly, {"C": Float(1e-2, 10.0, log=True), "epsilon": _EPS,
                                           "gamma": Float(1e-3, 0.3, log=True), "degree": Int(2, 3),
                                           "coef0": Float(0.0, 1.0)}, max_train=3000),
-        ModelSpec("RandomForest", _forest, {"n_estimators": Int(20, 150, log=True),
-                                            "min_samples_leaf": Int(1, 50, log=True),
-                                            "max_features": Choice((1.0, 0.5, "sqrt"))}, multi_output=True),
-        ModelSpec("GradBoost", _boost, {"max_iter": Int(20, 200, log=True), "learning_rate": Float(0.01, 0.3, log=True),
+        ModelSpec("RandomForest", _forest, {"n_estimators": Int(20, 100, log=True),
+                                            "min_samples_leaf": Int(2, 50, log=True)}, max_train=3000,
+                  multi_output=True, note="max_features 1/3 (MATLAB TreeBagger's default)"),
+        ModelSpec("GradBoost", _boost, {"max_iter": Int(20, 200, log=True),
+                                        "learning_rate": Float(0.01, 0.3, log=True),
                                         "min_samples_leaf": Int(5, 100, log=True)},
-                  note="scikit-learn HistGradientBoostingRegressor on unweighted quantile bins (ladpipe.learn.boosting), "
-                       "max_depth 3, 64 bins, squared error"),
+                  note="scikit-learn HistGradientBoostingRegressor on unweighted quantile bins "
+                       "(ladpipe.learn.boosting), max_depth 3, 64 bins, squared error"),
     )
 }
 

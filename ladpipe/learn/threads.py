@@ -20,9 +20,8 @@ _ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 @contextlib.contextmanager
 def single_thread() -> Iterator[None]:
     """Run the block with every native thread pool at one thread."""
-    from threadpoolctl import threadpool_limits
-
     import sklearn.ensemble._hist_gradient_boosting.gradient_boosting  # noqa: F401  loads the OpenMP runtime
+    from threadpoolctl import threadpool_limits
 
     old = {k: os.environ.get(k) for k in _ENV}
     os.environ.update(dict.fromkeys(_ENV, "1"))

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -14,7 +15,8 @@ __all__ = ["TrackTrace", "plot_completion", "plot_paths", "plot_tracks"]
 FloatArray = npt.NDArray[np.float64]
 
 
-def _pyplot():  # type: ignore[no-untyped-def]
+def _pyplot() -> Any:
+    """matplotlib's pyplot on the Agg backend (imported on first use: the report is the only plotting stage)."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -15,9 +15,9 @@ __all__ = ["iter_messages"]
 
 def _iter_mcap(path: Path, topics: list[str]) -> Iterator[tuple[str, int, Any]]:
     try:
-        from mcap.exceptions import McapError  # noqa: PLC0415
-        from mcap.reader import make_reader  # noqa: PLC0415
-        from mcap_ros2.decoder import DecoderFactory  # noqa: PLC0415
+        from mcap.exceptions import McapError
+        from mcap.reader import make_reader
+        from mcap_ros2.decoder import DecoderFactory
     except ImportError as err:  # pragma: no cover - depends on the install
         raise FormatError(
             "reading .mcap needs mcap and mcap-ros2-support",
@@ -39,7 +39,7 @@ def _iter_mcap(path: Path, topics: list[str]) -> Iterator[tuple[str, int, Any]]:
 
 def _iter_rosbags(path: Path, topics: list[str]) -> Iterator[tuple[str, int, Any]]:
     try:
-        from rosbags.highlevel import AnyReader  # noqa: PLC0415
+        from rosbags.highlevel import AnyReader
     except ImportError as err:  # pragma: no cover - depends on the install
         raise FormatError("reading ROS bags needs rosbags", path=path, fix="pip install rosbags") from err
     bag = path.parent if path.suffix == ".db3" else path

@@ -20,8 +20,8 @@ __all__ = ["load_public_key_bytes", "verify_signature"]
 def load_public_key_bytes(key: Path) -> bytes:
     """The raw 32-byte ed25519 public key from a PEM file (``ladpipe sign --generate`` writes ``KEY.pub``)."""
     try:
-        from cryptography.hazmat.primitives import serialization  # noqa: PLC0415
-        from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey  # noqa: PLC0415
+        from cryptography.hazmat.primitives import serialization
+        from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
     except ImportError as err:  # pragma: no cover - depends on the install
         raise VerificationError(
             "checking a signature needs the 'cryptography' package",
@@ -49,8 +49,8 @@ def verify_signature(manifest_bytes: bytes, signature_path: Path, public_key: Pa
     """Raise :class:`VerificationError` unless ``signature_path`` signs ``manifest_bytes`` under
     ``public_key``."""
     raw_key = load_public_key_bytes(public_key)
-    from cryptography.exceptions import InvalidSignature  # noqa: PLC0415
-    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey  # noqa: PLC0415
+    from cryptography.exceptions import InvalidSignature
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 
     if not signature_path.is_file() or signature_path.is_symlink():
         raise VerificationError(

@@ -59,8 +59,14 @@ def test_weights_are_noise_precisions() -> None:
     one = GaussianProcess(n_restarts=1).fit(X, y, sample_weight=w)
     four = GaussianProcess(n_restarts=1).fit(X, y, sample_weight=4.0 * w)  # same Ky at 4 x the noise
     assert one.X_train_.shape[0] == int((w > 0).sum())  # weight 0 drops the sample
-    assert four.noise_var_ == pytest.approx(4.0 * one.noise_var_, rel=1e-3)
-    np.testing.assert_allclose(four.predict(X), one.predict(X), rtol=1e-4, atol=1e-5)
+    keep = w > 0
+    ys = (y[keep] - one.y_mean_) / one.y_scale_
+    args = (X[keep], ys, one.lengthscale_, one.signal_var_)
+    assert log_marginal_likelihood(*args, 4.0 * one.noise_var_, sample_weight=4.0 * w[keep]) == pytest.approx(
+        log_marginal_likelihood(*args, one.noise_var_, sample_weight=w[keep]), rel=1e-12)
+    # the optimiser stops within 0.003 nats, so the two fits agree to that tolerance, not to the last digit
+    assert four.noise_var_ == pytest.approx(4.0 * one.noise_var_, rel=3e-2)
+    np.testing.assert_allclose(four.predict(X), one.predict(X), atol=5e-3)  # noise sd is 0.05
     np.testing.assert_allclose(one.train_noise_, one.noise_var_ / w[w > 0] + one.jitter_)
 
 
@@ -92,7 +98,7 @@ def test_restarts_are_deterministic_for_a_seed() -> None:
 def test_pilot_stages_reach_the_full_optimum() -> None:
     X, y = _smooth(400)
     staged = GaussianProcess(pilot_size=60, n_restarts=2).fit(X, y)
-    assert [r["n"] for r in staged.fit_report_] == [60, 180, 400]
+    assert [r["n"] for r in staged.fit_report_] == [100, 200, 400]  # halving down to pilot_size
     direct = GaussianProcess(pilot_size=0, n_restarts=0).fit(X, y)
     assert staged.log_marginal_likelihood_value_ >= direct.log_marginal_likelihood_value_ - 1e-3
 

@@ -145,3 +145,22 @@ def test_select_names() -> None:
     assert select_names("b, a", ["a", "b"], "model") == ["a", "b"]
     with pytest.raises(UsageError, match="unknown model name"):
         select_names("c", ["a", "b"], "model")
+
+
+def test_dask_executor_runs_the_same_cells(tmp_path: Path, dataset: Dataset) -> None:
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        sweep_dataset(dataset, tmp_path / "dask", FAST, ["SubSamp4"], ["LR", "Ridge"], executor="dask",
+                      scheduler=cluster.scheduler_address, progress=False)
+    _sweep(dataset, tmp_path / "local", ["SubSamp4"], ["LR", "Ridge"])
+    rows = [json.loads((tmp_path / d / "table.json").read_text())["rows"] for d in ("dask", "local")]
+    assert [r["test_rmse"] for r in rows[0]] == [r["test_rmse"] for r in rows[1]]
+
+
+def test_dask_without_scheduler_is_a_usage_error(tmp_path: Path) -> None:
+    from ladpipe.learn.sweep import run_sweep
+
+    with pytest.raises(UsageError, match="--scheduler"):
+        run_sweep(tmp_path, tmp_path / "out", params_path=tmp_path / "p.yaml", reducers=None, models=None,
+                  executor="dask", scheduler=None, jobs=1)
