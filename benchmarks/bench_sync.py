@@ -6,7 +6,8 @@ same buffers); the baseline's frames carry polars' sorted flag and get one ``joi
 strategy and tolerance and nothing else. ladpipe's frames carry no flag, as ``sync_session`` builds them, and go
 through ``ladpipe.sync.resample`` as ``sync_session`` uses it (order and tie checks, ages, the help state join)
 plus the gaze verdict and the odometry yaw. Repeats alternate bare and ladpipe; the best of each is compared.
-Memory: peak resident memory above the inputs, sampled every 5 ms, worst of the repeats.
+Memory: the kernel's peak resident memory above the inputs (high-water mark reset first), each side run once in
+a child process whose allocator returns freed memory at once.
 
     .venv/bin/python benchmarks/bench_sync.py            # 67 h = 65.1 M input rows (the issue's ~65 M)
     .venv/bin/python benchmarks/bench_sync.py --quick    # 3 h, a few seconds
@@ -16,8 +17,10 @@ from __future__ import annotations
 
 import argparse
 import gc
+import json
 import os
-import threading
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -44,32 +47,28 @@ STREAMS = (
 )
 
 
-def _rss() -> int:
-    with Path("/proc/self/statm").open() as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+def _rss_kib(field: str) -> int:
+    """``VmRSS`` or ``VmHWM`` (peak) of this process, KiB."""
+    text = Path("/proc/self/status").read_text()
+    return int(text.split(f"{field}:", 1)[1].split()[0])
 
 
 def _measure(fn: Callable[[], Any]) -> tuple[float, float, int]:
-    """Wall time, process CPU time (all threads) and peak RSS above the starting RSS while ``fn`` runs."""
+    """Wall time, process CPU time (all threads) and peak RSS above the RSS before ``fn`` ran, in bytes.
+
+    The peak is the kernel's high-water mark, reset first (``/proc/self/clear_refs``), so no sampling thread
+    competes with the timed code.
+    """
     gc.collect()
-    base, peak, stop = _rss(), [0], threading.Event()
-
-    def sample() -> None:
-        while not stop.is_set():
-            peak[0] = max(peak[0], _rss())
-            time.sleep(0.005)
-
-    th = threading.Thread(target=sample, daemon=True)
-    th.start()
+    Path("/proc/self/clear_refs").write_text("5")
+    base = _rss_kib("VmRSS")
     t0, c0 = time.perf_counter(), time.process_time()
     out = fn()
     dt, dc = time.perf_counter() - t0, time.process_time() - c0
-    stop.set()
-    th.join()
-    peak[0] = max(peak[0], _rss())
+    peak = _rss_kib("VmHWM")
     del out
     gc.collect()
-    return dt, dc, peak[0] - base
+    return dt, dc, (peak - base) * 1024
 
 
 def make_streams(hours: float, seed: int = 0) -> dict[str, pl.DataFrame]:
@@ -130,51 +129,76 @@ def ladpipe_resample(grid: pl.DataFrame, streams: dict[str, pl.DataFrame], *, pr
     return joined.with_columns(gaze_ok.fill_null(False).alias("gaze_ok"), yaw.alias("yaw"))
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--hours", type=float, default=67.0)
-    ap.add_argument("--quick", action="store_true", help="3 hours")
-    ap.add_argument("--repeats", type=int, default=3)
-    args = ap.parse_args()
-    hours = 3.0 if args.quick else args.hours
-    t0 = time.perf_counter()
+def _inputs(hours: float) -> tuple[dict[str, pl.DataFrame], dict[str, pl.DataFrame], pl.DataFrame]:
     streams = make_streams(hours)
     flagged = {k: s.with_columns(pl.col("t_ns").set_sorted()) for k, s in streams.items()}  # shares buffers
-    rows = sum(s.height for s in streams.values())
     start = max(int(s["t_ns"][0]) for s in streams.values())
     end = min(int(s["t_ns"][-1]) for s in streams.values())
-    grid = make_grid(start, end, PERIOD_NS)
-    in_mib = sum(s.estimated_size() for s in streams.values()) / 2**20
-    print(
-        f"inputs: {hours:g} h, {rows / 1e6:.1f} M rows ({in_mib:.0f} MiB), grid {grid.height} ticks, "
-        f"built in {time.perf_counter() - t0:.1f} s; polars {pl.__version__}, threads {pl.thread_pool_size()}, "
-        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
-    )
-    runs: dict[str, Callable[[], Any]] = {
+    return streams, flagged, make_grid(start, end, PERIOD_NS)
+
+
+def _runs(
+    streams: dict[str, pl.DataFrame], flagged: dict[str, pl.DataFrame], grid: pl.DataFrame
+) -> dict[str, Callable[[], Any]]:
+    return {
         "bare": lambda: bare(grid, flagged),
         # sync_session on the log clock: the per-topic quality pass (diagnostics) has proven the order
         "ladpipe": lambda: ladpipe_resample(grid, streams, proven=True),
         # no proof (header-stamp clock, out-of-order or duplicate log times): ladpipe's own order pass
         "checked": lambda: ladpipe_resample(grid, streams, proven=False),
     }
+
+
+def _memory(hours: float) -> dict[str, int]:
+    """Each side's peak above the inputs, run once each in a child whose allocator returns freed memory at
+    once (polars' jemalloc otherwise keeps it, so a second run would reuse pages and look free)."""
+    env = {**os.environ, "_RJEM_MALLOC_CONF": "dirty_decay_ms:0,muzzy_decay_ms:0"}
+    cmd = [sys.executable, __file__, "--hours", str(hours), "--memory-child"]
+    out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
+    return {k: int(v) for k, v in json.loads(out.strip().splitlines()[-1]).items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--hours", type=float, default=67.0)
+    ap.add_argument("--quick", action="store_true", help="3 hours")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--memory-child", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    hours = 3.0 if args.quick else args.hours
+    if args.memory_child:
+        runs = _runs(*_inputs(hours))
+        print(json.dumps({k: _measure(fn)[2] for k, fn in runs.items()}))
+        return
+    t0 = time.perf_counter()
+    streams, flagged, grid = _inputs(hours)
+    rows = sum(s.height for s in streams.values())
+    in_mib = sum(s.estimated_size() for s in streams.values()) / 2**20
+    print(
+        f"inputs: {hours:g} h, {rows / 1e6:.1f} M rows ({in_mib:.0f} MiB), grid {grid.height} ticks, "
+        f"built in {time.perf_counter() - t0:.1f} s; polars {pl.__version__}, threads {pl.thread_pool_size()}, "
+        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    )
+    runs = _runs(streams, flagged, grid)
     results: dict[str, list[tuple[float, float, int]]] = {k: [] for k in runs}
     for _ in range(args.repeats):
         for k, fn in runs.items():
             results[k].append(_measure(fn))
-    for k, v in results.items():
-        wall, cpu, mem = min(r[0] for r in v), min(r[1] for r in v), max(r[2] for r in v)
-        base_wall = min(r[0] for r in results["bare"])
-        base_cpu = min(r[1] for r in results["bare"])
-        print(
-            f"{k:>8}: best {wall:.3f} s wall ({wall / base_wall:.2f}x bare), {cpu:.3f} s CPU "
-            f"({cpu / base_cpu:.2f}x), of {args.repeats}; peak +{mem / 2**20:.0f} MiB above inputs"
-        )
-    print("target: ladpipe <= 1.5x bare join_asof")
+    base_wall = min(r[0] for r in results["bare"])
+    base_cpu = min(r[1] for r in results["bare"])
     check = min(_measure(lambda: [order_stream(s) for s in streams.values()])[0] for _ in range(args.repeats))
     quality = min(
         _measure(lambda: [topic_quality(s["t_ns"].to_numpy(), None) for s in streams.values()])[0]
         for _ in range(args.repeats)
     )
+    memory = _memory(hours)
+    for k, v in results.items():
+        wall, cpu = min(r[0] for r in v), min(r[1] for r in v)
+        print(
+            f"{k:>8}: best {wall:.3f} s wall ({wall / base_wall:.2f}x bare), {cpu:.3f} s CPU "
+            f"({cpu / base_cpu:.2f}x), of {args.repeats}; peak +{memory[k] / 2**20:.0f} MiB above inputs"
+        )
+    print("target: ladpipe <= 1.5x bare join_asof")
     print(f"order + tie pass alone (in 'checked', not in 'ladpipe'): best {check:.3f} s")
     print(f"quality pass (sync's diagnostics, outside both; it supplies the proof): best {quality:.3f} s")
 

@@ -51,9 +51,7 @@ class _Session:
 
 def feature_spec(protocol: Protocol) -> FeatureSpec:
     """The protocol's features as a :class:`FeatureSpec` (scan block first, then scalars in order)."""
-    return FeatureSpec.from_features(
-        protocol.features, beams=protocol.scan_beams, directions=protocol.scan_directions
-    )
+    return FeatureSpec.from_features(protocol.features, beams=protocol.scan_beams, directions=protocol.scan_directions)
 
 
 def _read_synced(path: Path) -> _Session:
@@ -112,11 +110,7 @@ def _noise_floor(rows: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
     for split in ("train", "test"):
         num = den = 0.0
         for name, r in rows.items():
-            noise = (
-                (r["keys"].get("sim") or {}).get("noise_std")
-                if isinstance(r["keys"].get("sim"), dict)
-                else None
-            )
+            noise = (r["keys"].get("sim") or {}).get("noise_std") if isinstance(r["keys"].get("sim"), dict) else None
             if noise is None or r["split"] != split:
                 continue
             per[name] = float(noise)
@@ -145,12 +139,8 @@ def build_dataset(synced: Path, out: Path, protocol: Protocol, *, help_weight: f
     if split not in SPLIT_MODES:
         raise UsageError(f"unknown split {split!r}", fix=f"use one of {', '.join(SPLIT_MODES)}")
     if not math.isfinite(help_weight) or help_weight <= 0:
-        raise UsageError(
-            f"help weight must be a positive number, got {help_weight}", fix="e.g. --help-weight 2"
-        )
-    paths = (
-        sorted(p for p in synced.glob("*.parquet") if not p.name.startswith(".")) if synced.is_dir() else []
-    )
+        raise UsageError(f"help weight must be a positive number, got {help_weight}", fix="e.g. --help-weight 2")
+    paths = sorted(p for p in synced.glob("*.parquet") if not p.name.startswith(".")) if synced.is_dir() else []
     if not paths:
         raise DataError("no synced sessions (*.parquet)", path=synced, fix="run `ladpipe sync` first")
     spec = feature_spec(protocol)
@@ -170,6 +160,8 @@ def build_dataset(synced: Path, out: Path, protocol: Protocol, *, help_weight: f
     quality: dict[str, Any] = {}
     rows_info: dict[str, dict[str, Any]] = {}
     courses: set[str] = set()
+    missing: dict[str, float] = {}  # per stream: grid ticks without a sample, over the kept sessions
+    kept_ticks = 0
     for path in paths:
         sess = _read_synced(path)
         which, why = session_split(sess.keys, protocol)
@@ -185,6 +177,11 @@ def build_dataset(synced: Path, out: Path, protocol: Protocol, *, help_weight: f
         quality[sess.name] = q
         if which is None:
             continue
+        coverage = (sess.diagnostics or {}).get("coverage") or {}
+        q["missing_tick_share"] = {role: round(1.0 - float(c), 6) for role, c in sorted(coverage.items())}
+        for role, c in coverage.items():
+            missing[role] = missing.get(role, 0.0) + (1.0 - float(c)) * sess.frame.height
+        kept_ticks += sess.frame.height
         _check(sess, protocol, needed)
         frame = sess.frame.with_columns(drop_reason(protocol, needed, gaze=has_gaze))
         reasons = frame.get_column("_drop").drop_nulls().value_counts(sort=True, name="n")
@@ -207,7 +204,12 @@ def build_dataset(synced: Path, out: Path, protocol: Protocol, *, help_weight: f
         q["rows"] = frame.height
         q["help_share"] = _mean(frame.get_column("help")) if has_help else None
         courses.add(str(sess.keys.get("course")))
-        rows_info[sess.name] = {"rows": frame.height, "split": which, "keys": sess.keys}
+        rows_info[sess.name] = {
+            "rows": frame.height,
+            "split": which,
+            "keys": sess.keys,
+            "scanners": (sess.diagnostics or {}).get("scanners"),
+        }
         kept.append(frame.with_columns(pl.lit(which).alias("split")))
     if not kept:
         raise DataError(
@@ -221,6 +223,7 @@ def build_dataset(synced: Path, out: Path, protocol: Protocol, *, help_weight: f
         spec,
         kept=kept,
         quality=quality,
+        missing={role: round(m / kept_ticks, 6) for role, m in sorted(missing.items())} if kept_ticks else {},
         rows_info=rows_info,
         courses=sorted(courses),
         help_weight=help_weight,
@@ -264,6 +267,7 @@ def _write(
     *,
     kept: list[pl.DataFrame],
     quality: dict[str, Any],
+    missing: dict[str, float],
     rows_info: dict[str, dict[str, Any]],
     courses: list[str],
     help_weight: float,
@@ -281,11 +285,11 @@ def _write(
         )
     n_train = int((frame.get_column("split") == "train").sum())
     if n_train in (0, frame.height):
-        missing = "train" if n_train == 0 else "test"
+        empty = "train" if n_train == 0 else "test"
         raise DataError(
-            f"the {missing} split is empty",
+            f"the {empty} split is empty",
             path=synced,
-            fix=f"sessions.yaml needs a {missing} course listed in the protocol's split",
+            fix=f"sessions.yaml needs a {empty} course listed in the protocol's split",
         )
     help_col = frame.get_column("help") if has_help else pl.Series("help", [False] * frame.height)
     frame = frame.with_columns(
@@ -321,10 +325,7 @@ def _write(
                 "rows": r["rows"],
                 "split": r["split"],
                 "fold": fold_of[str(keys.get("course"))],
-                **{
-                    k: keys.get(k)
-                    for k in ("course", "day", "role", "track", "lap", "driver", "demonstrator")
-                },
+                **{k: keys.get(k) for k in ("course", "day", "role", "track", "lap", "driver", "demonstrator")},
             }
         )
         lo += r["rows"]
@@ -349,19 +350,17 @@ def _write(
             "rows_train": int(train.sum()),
             "rows_test": int((~train).sum()),
             "help_share": _mean(data.get_column("help")),
+            # per stream, the share of the kept sessions' grid ticks with no sample within tolerance
+            "missing_tick_share": missing,
         }
-        write_json(
-            tmp / QUALITY_FILE, {"format_version": FORMAT_VERSION, "totals": totals, "sessions": quality}
-        )
+        write_json(tmp / QUALITY_FILE, {"format_version": FORMAT_VERSION, "totals": totals, "sessions": quality})
     return out
 
 
 def _features(data: pl.DataFrame, spec: FeatureSpec) -> np.ndarray[Any, np.dtype[np.float64]]:
     scan = None
     if spec.scan:
-        scan = np.asarray(data.get_column("scan").to_numpy(), dtype=np.float32).reshape(
-            data.height, spec.beams
-        )
+        scan = np.asarray(data.get_column("scan").to_numpy(), dtype=np.float32).reshape(data.height, spec.beams)
     scalars = {c: data.get_column(c).cast(pl.Float64).to_numpy() for c in spec.scalars}
     return feature_matrix(scan, scalars, spec)
 
@@ -415,9 +414,7 @@ def _info(
         "feature_spec": spec.to_dict(),
         "feature_names": list(spec.names),
         "n_scan": spec.n_scan,
-        "target": [
-            {"name": t, "shape": [1], "dtype": "float64", "unit": UNITS.get(t, "")} for t in protocol.target
-        ],
+        "target": [{"name": t, "shape": [1], "dtype": "float64", "unit": UNITS.get(t, "")} for t in protocol.target],
         "target_names": list(protocol.target),
         "bypass": dict(protocol.bypass),
         "weights": {"help": help_weight, "other": 1.0},
@@ -429,9 +426,7 @@ def _info(
             "folds": {str(i): c for i, c in enumerate(courses)},
             "exclude_roles": list(protocol.split.exclude_roles),
         },
-        "filters": {
-            "gaze": {"max_age_ms": protocol.gaze_max_age_ms, "min_confidence": protocol.gaze_min_confidence}
-        },
+        "filters": {"gaze": {"max_age_ms": protocol.gaze_max_age_ms, "min_confidence": protocol.gaze_min_confidence}},
         "rows": data.height,
         "rows_train": n_train,
         "rows_test": data.height - n_train,
@@ -439,4 +434,9 @@ def _info(
         "data_file": DATA_FILE,
         "dataset_hash": digest,
         "noise_floor": _noise_floor(rows_info),
+        # the scanners' layout and mounts as training saw them (from the first training session's /tf_static):
+        # the artifact carries them so the chair merges its raw scans exactly as the pipeline did
+        "scanners": next(
+            (r["scanners"] for r in rows_info.values() if r["split"] == "train" and r.get("scanners")), None
+        ),
     }

@@ -12,7 +12,6 @@ from ladpipe.errors import UsageError
 from ladpipe.ingest.formats import open_log, session_name, storage_files
 from ladpipe.ingest.session import SESSION_KEYS, IngestResult, ingest_source
 from ladpipe.ingest.types import normalize_type
-from ladpipe.sessions import read_sessions
 
 __all__ = ["ingest_inputs", "inspect_log"]
 
@@ -75,6 +74,8 @@ def _jobs(inputs: list[Path]) -> list[_Job]:
     jobs: list[_Job] = []
     for item in inputs:
         if item.is_file() and item.suffix in (".yaml", ".yml"):
+            from ladpipe.sessions import read_sessions  # yaml: only for manifests
+
             for s in read_sessions(item):
                 keys = {k: getattr(s, k) for k in SESSION_KEYS}
                 keys.update(s.extra)

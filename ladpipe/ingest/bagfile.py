@@ -8,6 +8,7 @@ their count (early rosbag writers) are read by count, as the C++ reader does.
 
 from __future__ import annotations
 
+import os
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -18,7 +19,13 @@ import numpy as np
 import numpy.typing as npt
 
 from ladpipe.errors import FormatError
-from ladpipe.ingest.chunks import UnknownCompressionError, decompress, decompress_partial, take_u32
+from ladpipe.ingest.chunks import (
+    UnknownCompressionError,
+    decompress,
+    decompress_partial,
+    prefetch,
+    take_u32,
+)
 from ladpipe.ingest.model import Batch, Connection, SourceState
 
 __all__ = ["BagSource", "LegacyBagSource", "parse_header"]
@@ -192,44 +199,55 @@ class BagSource:
         )
 
     def batches(self) -> Iterator[Batch]:
-        for chunk in self._chunks:
-            raw = self._read(chunk.data_off, chunk.data_len)
-            try:
-                data = (
-                    decompress_partial(raw, chunk.compression)
-                    if chunk.partial
-                    else decompress(raw, chunk.compression, chunk.size)
-                )
-            except UnknownCompressionError as err:
+        for chunk, data, entries, error in prefetch(self._load, self._chunks):
+            if error == "unknown":
                 raise FormatError(
                     f"chunk at byte {chunk.pos} uses unknown compression {chunk.compression!r}",
                     path=self.path,
                     fix="recompress the bag with `rosbag compress`",
-                ) from err
-            except Exception as err:
+                )
+            if data is None:
                 self.state.skipped_chunks += 1
                 self.state.warn(
-                    f"chunk at byte {chunk.pos} does not decompress ({type(err).__name__}); "
-                    "skipped its messages"
+                    f"chunk at byte {chunk.pos} does not decompress ({error}); skipped its messages"
                 )
                 continue
-            batch = self._indexed(chunk, data) if chunk.index and not chunk.partial else None
+            batch = self._indexed(chunk, data, entries) if chunk.index and not chunk.partial else None
             if batch is None:
                 batch = self._walk(data)
             batch.nbytes_read = chunk.data_len
             yield batch.sort()
 
-    def _indexed(self, chunk: _Chunk, data: bytes) -> Batch | None:  # noqa: PLR0911  one exit per bad index
+    def _pread(self, pos: int, n: int) -> bytes:
+        return os.pread(self._f.fileno(), n, pos)
+
+    def _load(self, chunk: _Chunk) -> tuple[_Chunk, bytes | None, list[bytes], str]:
+        """Read and decompress a chunk and read its index entries (on the prefetch thread: no state)."""
+        raw = self._pread(chunk.data_off, chunk.data_len)
+        entries = [self._pread(pos, 12 * count) for _conn, count, pos in chunk.index or []]
+        try:
+            data = (
+                decompress_partial(raw, chunk.compression)
+                if chunk.partial
+                else decompress(raw, chunk.compression, chunk.size)
+            )
+        except UnknownCompressionError:
+            return chunk, None, entries, "unknown"
+        except Exception as err:
+            return chunk, None, entries, type(err).__name__
+        return chunk, data, entries, ""
+
+    def _indexed(self, chunk: _Chunk, data: bytes, raw_entries: list[bytes]) -> Batch | None:  # noqa: PLR0911  one exit per bad index
         assert chunk.index is not None
         conns: list[npt.NDArray[np.int64]] = []
         times: list[npt.NDArray[np.int64]] = []
         offs: list[npt.NDArray[np.int64]] = []
-        for conn, count, pos in chunk.index:
+        for (conn, count, _pos), raw in zip(chunk.index, raw_entries, strict=True):
             if conn not in self._conns:
                 return None
-            entries = np.frombuffer(self._read(pos, 12 * count), dtype="<u4")
-            if len(entries) != 3 * count:
+            if len(raw) != 12 * count:
                 return None
+            entries = np.frombuffer(raw, dtype="<u4")
             entries = entries.reshape(count, 3).astype(np.int64)
             conns.append(np.full(count, conn, dtype=np.int64))
             times.append(entries[:, 0] * 1_000_000_000 + entries[:, 1])

@@ -17,7 +17,6 @@ import numpy as np
 import zstandard
 
 from ladpipe.errors import FormatError
-from ladpipe.ingest.chunks import background
 from ladpipe.ingest.formats import SQLITE_MAGIC
 from ladpipe.ingest.model import Batch, Connection, LogSource, SourceState
 
@@ -75,9 +74,7 @@ class Db3Source:
         self._cleanup = cleanup
         self._size = path.stat().st_size
         try:
-            self._db = sqlite3.connect(
-                f"file:{path}?mode=ro&immutable=1", uri=True, check_same_thread=False
-            )
+            self._db = sqlite3.connect(f"file:{path}?mode=ro&immutable=1", uri=True)
             tables = {r[0] for r in self._db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
         except sqlite3.Error as err:
             raise FormatError(
@@ -139,24 +136,19 @@ class Db3Source:
             shutil.rmtree(self._cleanup, ignore_errors=True)
 
     def batches(self) -> Iterator[Batch]:
+        order = "timestamp, id" if self._ordered else "id"
         try:
-            for batch in self._fetch():
+            cur = self._db.execute(f"SELECT topic_id, timestamp, data FROM messages ORDER BY {order}")
+            while rows := cur.fetchmany(FETCH):
+                conn = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
+                time = np.fromiter((r[1] for r in rows), dtype=np.int64, count=len(rows))
+                datas = [r[2] for r in rows]
+                length = np.fromiter(map(len, datas), dtype=np.int64, count=len(rows))
+                start = np.zeros(len(rows), dtype=np.int64)
+                np.cumsum(length[:-1], out=start[1:])
+                keep = np.isin(conn, np.fromiter(self._conns, dtype=np.int64))
+                buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
+                batch = Batch(buf, conn[keep], time[keep], start[keep], length[keep], int(length.sum()))
                 yield batch.sort()
         except sqlite3.DatabaseError as err:
             self.state.warn(f"sqlite3 storage is damaged after some messages ({err}); kept what was read")
-
-    def _fetch(self) -> Iterator[Batch]:
-        """Rows in ``FETCH`` batches, as numpy columns over the joined blobs (runs on the read thread)."""
-        order = "timestamp, id" if self._ordered else "id"
-        known = np.fromiter(self._conns, dtype=np.int64)
-        cur = self._db.execute(f"SELECT topic_id, timestamp, data FROM messages ORDER BY {order}")
-        while rows := cur.fetchmany(FETCH):
-            conns, times, datas = zip(*rows, strict=True)
-            conn = np.array(conns, dtype=np.int64)
-            time = np.array(times, dtype=np.int64)
-            length = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas))
-            start = np.zeros(len(datas), dtype=np.int64)
-            np.cumsum(length[:-1], out=start[1:])
-            keep = np.isin(conn, known)
-            buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
-            yield Batch(buf, conn[keep], time[keep], start[keep], length[keep], int(length.sum()))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +14,7 @@ import numpy.typing as npt
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ladpipe.ingest.bulk import Segment
 from ladpipe.ingest.chunks import gather
 from ladpipe.ingest.decode import DecodeFailureError, TopicDecoder
 
@@ -21,7 +22,36 @@ __all__ = ["ROW_GROUP_BYTES", "ROW_GROUP_ROWS", "TopicWriter", "WriteQueue", "wr
 
 ROW_GROUP_ROWS = 65_536
 ROW_GROUP_BYTES = 8 << 20
+PIN_SHARE = 4  # keep a batch buffer alive for a topic holding at least 1/PIN_SHARE of it ...
+PIN_BYTES = 32 << 20  # ... and flush once the buffers a topic keeps alive reach this
 COMPRESSION = "snappy"
+ARRAY_COMPRESSION = "none"
+
+
+def _leaves(prefix: str, t: pa.DataType, in_list: bool = False) -> Iterator[tuple[str, pa.DataType, bool]]:
+    """``(parquet column path, type, inside a list)`` of every leaf column under one field."""
+    if pa.types.is_struct(t):
+        for f in t:
+            yield from _leaves(f"{prefix}.{f.name}", f.type, in_list)
+    elif pa.types.is_list(t):
+        yield from _leaves(f"{prefix}.list.element", t.value_type, True)
+    else:
+        yield prefix, t, in_list
+
+
+def compression(schema: pa.Schema, arrays: str = ARRAY_COMPRESSION) -> str | dict[str, str]:
+    """Per-column codecs: snappy, except ``arrays`` for float32 arrays (LaserScan ranges and intensities).
+
+    Uncompressed float32 arrays write about 30% faster (whole-process CPU on a 60-minute log: -0.8 s of 3.9 s)
+    for files 8% (noise-like ranges) to 66% (simulated scans) larger; every reader handles either.
+    """
+    if arrays == COMPRESSION:
+        return COMPRESSION
+    return {
+        path: arrays if in_list and t == pa.float32() else COMPRESSION
+        for f in schema
+        for path, t, in_list in _leaves(f.name, f.type)
+    }
 
 
 def write_options(schema: pa.Schema) -> dict[str, object]:
@@ -32,7 +62,7 @@ def write_options(schema: pa.Schema) -> dict[str, object]:
     """
     strings = [f.name for f in schema if pa.types.is_string(f.type)]
     return {
-        "compression": COMPRESSION,
+        "compression": compression(schema),
         "use_dictionary": strings,
         "write_statistics": ["log_time_ns", "stamp_ns"],
         "store_schema": False,
@@ -80,17 +110,23 @@ class TopicSummary:
 
 
 class TopicWriter:
-    """Accumulates one topic's raw messages and writes them as Parquet row groups in log-time order."""
+    """Accumulates one topic's raw messages and writes them as Parquet row groups in log-time order.
+
+    Messages that make up a good part of their batch's buffer (LaserScans in an MCAP chunk) stay where they
+    are, the buffer kept alive, and their fields are gathered straight into the columns; others are first
+    copied out so the buffer can go. Either way memory stays bounded by the row-group limits.
+    """
 
     def __init__(
         self, path: Path, decoder: TopicDecoder, metadata: dict[str, str], topic: str, queue: WriteQueue
     ) -> None:
         self.path, self.decoder, self.metadata, self.topic = path, decoder, metadata, topic
         self.queue = queue
-        self._data: list[npt.NDArray[np.uint8]] = []
+        self._buf: list[npt.NDArray[np.uint8]] = []
+        self._start: list[npt.NDArray[np.int64]] = []
         self._len: list[npt.NDArray[np.int64]] = []
         self._time: list[npt.NDArray[np.int64]] = []
-        self._rows = self._bytes = 0
+        self._rows = self._bytes = self._pinned = 0
         self._writer: pq.ParquetWriter | None = None
         self._written = 0
         self._last = -(2**63)
@@ -101,32 +137,49 @@ class TopicWriter:
         self.failure: str | None = None
 
     def add(
-        self, data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64], time: npt.NDArray[np.int64]
+        self,
+        buf: npt.NDArray[np.uint8],
+        start: npt.NDArray[np.int64],
+        length: npt.NDArray[np.int64],
+        time: npt.NDArray[np.int64],
     ) -> None:
-        """Queue messages (back to back in ``data``); flush a row group when enough have gathered."""
-        self._data.append(data)
+        """Queue messages ``buf[start[i]:start[i] + length[i]]``; flush a row group when enough gathered."""
+        n = len(length)
+        if n == 0:
+            return
+        nbytes = int(length.sum())
+        if nbytes * PIN_SHARE >= len(buf) and int(length.min()) == int(length.max()):
+            self._pinned += len(buf)
+        else:
+            buf = gather(buf, start, length)
+            start = np.zeros(n, dtype=np.int64)
+            np.cumsum(length[:-1], out=start[1:])
+        self._buf.append(buf)
+        self._start.append(start)
         self._len.append(length)
         self._time.append(time)
-        self._rows += len(length)
-        self._bytes += len(data)
-        self.count += len(length)
-        if self._rows >= ROW_GROUP_ROWS or self._bytes >= ROW_GROUP_BYTES:
+        self._rows += n
+        self._bytes += nbytes
+        self.count += n
+        if self._rows >= ROW_GROUP_ROWS or self._bytes >= ROW_GROUP_BYTES or self._pinned >= PIN_BYTES:
             self.flush()
 
     def flush(self) -> None:
         """Decode and write what is queued as one row group."""
         if not self._rows:
             return
-        datas, lengths = self._data, self._len
+        bufs, starts, lengths = self._buf, self._start, self._len
         time = self._time[0] if len(self._time) == 1 else np.concatenate(self._time)
-        self._data, self._len, self._time, self._rows, self._bytes = [], [], [], 0, 0
+        self._buf, self._start, self._len, self._time = [], [], [], []
+        self._rows = self._bytes = self._pinned = 0
         in_order = len(time) < 2 or bool(np.all(time[1:] >= time[:-1]))
         if int(time[0]) < self._last or not in_order:
             self.unsorted = self.unsorted or int(time.min()) < self._last
         size = _uniform_size(lengths)
         if in_order and size:
-            table = self._decode_rows([d.reshape(-1, size) for d in datas], time)
+            table = self._decode_rows(list(zip(bufs, starts, strict=True)), size, time)
         else:
+            datas = [gather(b, st, ln) for b, st, ln in zip(bufs, starts, lengths, strict=True)]
             data = datas[0] if len(datas) == 1 else np.concatenate(datas)
             length = lengths[0] if len(lengths) == 1 else np.concatenate(lengths)
             if not in_order:
@@ -140,18 +193,15 @@ class TopicWriter:
         self.queue.submit(self._writer.write_table, table, len(table) + 1)
         self._written += len(table)
 
-    def _decode_rows(self, segs: list[npt.NDArray[np.uint8]], time: npt.NDArray[np.int64]) -> pa.Table:
-        if self.decoder.raw:
-            data = np.concatenate([m.reshape(-1) for m in segs])
-            return self._decode(data, np.full(len(time), segs[0].shape[1], dtype=np.int64), time)
+    def _decode_rows(self, segs: list[Segment], size: int, time: npt.NDArray[np.int64]) -> pa.Table:
         try:
-            return self.decoder.decode_rows(segs, time)
+            return self.decoder.decode_rows(segs, size, time)
         except DecodeFailureError as err:
             if self._written:
                 raise
             self.failure = str(err)
             self.decoder.to_raw()
-            return self._decode_rows(segs, time)
+            return self.decoder.decode_rows(segs, size, time)
 
     def _decode(
         self, data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64], time: npt.NDArray[np.int64]

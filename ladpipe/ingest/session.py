@@ -19,7 +19,6 @@ import numpy as np
 
 from ladpipe import __version__
 from ladpipe.errors import FormatError
-from ladpipe.ingest.chunks import gather
 from ladpipe.ingest.decode import TopicDecoder
 from ladpipe.ingest.model import Batch, Connection, LogSource
 from ladpipe.ingest.parquet import TopicWriter, WriteQueue
@@ -144,8 +143,7 @@ class _Session:
         for rows in groups:
             w = self.writer(int(conn[rows[0]]))
             if w is not None:
-                start, length = batch.start[rows], batch.length[rows]
-                w.add(gather(batch.buf, start, length), length, batch.time[rows])
+                w.add(batch.buf, batch.start[rows], batch.length[rows], batch.time[rows])
 
     def finish(self, sha: str) -> None:
         """Empty topics (known connections without messages) get an empty file when their type resolves."""

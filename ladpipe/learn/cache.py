@@ -16,7 +16,10 @@ from ladpipe import __version__
 from ladpipe.dataset.model import Dataset
 from ladpipe.io import atomic_path
 
-__all__ = ["array_digest", "code_version", "dataset_digest", "digest", "load_state", "save_state"]
+#: What a fitted autoencoder depends on: its cache survives edits elsewhere (the GP engine, the sweep).
+REDUCER_FILES = ("autoencoder.py", "encode.py", "reducers.py", "registry.py")
+
+__all__ = ["REDUCER_FILES", "array_digest", "code_version", "dataset_digest", "digest", "load_state", "save_state"]
 
 _LEARN_DIR = Path(__file__).resolve().parent
 
@@ -45,11 +48,12 @@ def dataset_digest(ds: Dataset) -> str:
 
 
 @cache
-def code_version() -> str:
-    """A hash of the learning code (every ``ladpipe/learn/*.py``) and the numeric libraries' versions."""
+def code_version(files: tuple[str, ...] | None = None) -> str:
+    """A hash of the learning code (``files`` in ``ladpipe/learn/``, default all) and the libraries' versions."""
     libs = " ".join(f"{name} {version(name)}" for name in ("numpy", "scikit-learn", "torch", "optuna"))
     h = hashlib.sha256(f"ladpipe {__version__} {libs}".encode())
-    for path in sorted(_LEARN_DIR.glob("*.py")):
+    paths = sorted(_LEARN_DIR.glob("*.py")) if files is None else [_LEARN_DIR / f for f in sorted(files)]
+    for path in paths:
         h.update(path.name.encode())
         h.update(path.read_bytes())
     return h.hexdigest()

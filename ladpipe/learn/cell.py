@@ -21,7 +21,7 @@ from sklearn.preprocessing import StandardScaler
 
 from ladpipe.dataset.model import Dataset
 from ladpipe.learn.autoencoder import Autoencoder
-from ladpipe.learn.cache import array_digest, code_version, digest, load_state, save_state
+from ladpipe.learn.cache import REDUCER_FILES, array_digest, code_version, digest, load_state, save_state
 from ladpipe.learn.config import SweepParams
 from ladpipe.learn.evaluate import block_bootstrap_ci, grid_rate_hz, rmse, rmse_by
 from ladpipe.learn.folds import leave_one_group_out, make_folds
@@ -58,7 +58,7 @@ def fit_reducer(name: str, X: FloatArray, *, n_scan: int, seed: int, cache_dir: 
     reducer = make_reducer(name, n_scan, seed)
     if cache_dir is None or name not in EXPENSIVE or not isinstance(reducer, Autoencoder):
         return reducer.fit(X)
-    key = digest([array_digest(X), reducer.get_params(), code_version()])
+    key = digest([array_digest(X), reducer.get_params(), code_version(REDUCER_FILES)])
     path = cache_dir / "reducers" / f"{name}-{key[:24]}.npz"
     state = load_state(path)
     if state is not None:

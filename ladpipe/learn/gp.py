@@ -55,7 +55,13 @@ def kernel_matrix(A: npt.ArrayLike, B: npt.ArrayLike, lengthscale: npt.ArrayLike
     ls = np.asarray(lengthscale, dtype=np.float64)
     Za = np.asarray(A, dtype=np.float64) / ls
     Zb = np.asarray(B, dtype=np.float64) / ls
-    D = (Za * Za).sum(1)[:, None] + (Zb * Zb).sum(1)[None, :] - 2.0 * (Za @ Zb.T)
+    return _kernel_scaled(Za, Zb, (Zb * Zb).sum(1), signal_var, kernel)
+
+
+def _kernel_scaled(Za: npt.NDArray[np.float64], Zb: npt.NDArray[np.float64], sq_b: npt.NDArray[np.float64],
+                   signal_var: float, kernel: str) -> npt.NDArray[np.float64]:
+    """k from inputs already divided by the lengthscales (``sq_b``: squared row norms of Zb, reusable)."""
+    D = (Za * Za).sum(1)[:, None] + sq_b[None, :] - 2.0 * (Za @ Zb.T)
     np.maximum(D, 0.0, out=D)
     if kernel == "rbf":
         return np.asarray(signal_var * np.exp(-0.5 * D))
@@ -222,6 +228,8 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         self.log_marginal_likelihood_value_ = factor.lml
         self.n_iter_ = sum(r.iters for r in reports)
         self.fit_report_ = [vars(r) for r in reports]
+        self._Z_train = Xa / lengthscale  # cached for predict: one-row predictions cost half as much
+        self._sq_train = (self._Z_train**2).sum(1)
         self.fit_time_s_ = time.perf_counter() - t_start
         return self
 
@@ -301,8 +309,17 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     def predict(self, X: npt.ArrayLike, return_std: bool = False) -> Any:
         """Posterior mean, and with ``return_std`` the posterior std of the latent function (noise excluded)."""
         check_is_fitted(self)
-        Xa = validate_data(self, X, reset=False, dtype=np.float64)
-        Ks = kernel_matrix(Xa, self.X_train_, self.lengthscale_, self.signal_var_, self.kernel)
+        if (isinstance(X, np.ndarray) and X.dtype == np.float64 and X.ndim == 2 and X.shape[0] > 0
+                and X.shape[1] == self.n_features_in_ and not hasattr(self, "feature_names_in_")
+                and np.isfinite(X).all()):
+            Xa = X  # fast path for the per-sample loop: validate_data costs more than the kernel row
+        else:
+            Xa = validate_data(self, X, reset=False, dtype=np.float64)
+        Zt = getattr(self, "_Z_train", None)
+        if Zt is None:  # state set by hand (e.g. loaded from an export)
+            Ks = kernel_matrix(Xa, self.X_train_, self.lengthscale_, self.signal_var_, self.kernel)
+        else:
+            Ks = _kernel_scaled(Xa / self.lengthscale_, Zt, self._sq_train, self.signal_var_, self.kernel)
         mean = Ks @ self.alpha_ * self.y_scale_ + self.y_mean_
         if not return_std:
             return mean

@@ -245,38 +245,109 @@ def _figure_sections(
         return
     data = load_dataset(inputs.dataset)
     test = data.subset(data.test_mask)
-    y = test.y if test.y.ndim == 1 else test.y[:, 0]
-    preds: dict[str, FloatArray] = {}
+    y = test.y.reshape(test.y.shape[0], -1)
+    preds: dict[str, FloatArray] = {}  # "best: cell" -> (n_test, n_targets)
     if sweep:
         for label, cell in (("best", sweep["best"]), ("baseline", sweep["baseline"])):
             p = _test_predictions(inputs, cell) if cell else None
             if p is not None and p.shape[0] == y.shape[0]:
-                preds[f"{label}: {cell}"] = p if p.ndim == 1 else p[:, 0]
+                preds[f"{label}: {cell}"] = p.reshape(y.shape)
+    by_lap = (data.info.get("split") or {}).get("key") == "lap" and bool((test.lap >= 0).all())
+    if by_lap:
+        _laps_section(doc, out=out, test=test, y=y, names=data.target_names, preds=preds, plots=plots)
+    else:
+        _tracks_section(doc, out=out, test=test, y=y[:, 0], preds={k: v[:, 0] for k, v in preds.items()}, plots=plots)
+    if not preds:
+        doc.add(Paragraph("Predictions of the best and baseline cells were not found in the sweep folder."))
+    _paths_section(doc, inputs, out, data, {k: v[:, 0] for k, v in preds.items()})
+
+
+def _tracks_section(
+    doc: Document,
+    *,
+    out: Path,
+    test: Any,
+    y: FloatArray,
+    preds: dict[str, FloatArray],
+    plots: dict[str, list[dict[str, Any]]],
+) -> None:
+    """Figure 3's view: one panel per test track (the session with the demonstrator present on it)."""
     doc.add(Heading("Predicted against demonstrated assistance (Figure 3)"))
     traces = []
     for track in sorted(set(test.track.tolist())):
         m = test.track == track
-        # the session with the demonstrator present on this track (the no-help runs have no target)
-        sessions = sorted(set(test.session[m].tolist()))
-        m &= test.session == sessions[0]
+        m &= test.session == sorted(set(test.session[m].tolist()))[0]
         order = np.argsort(test.t_ns[m], kind="stable")
         t = (test.t_ns[m][order] - test.t_ns[m].min()) / 1e9
         trace = TrackTrace(track or "?", t, y[m][order], {k: v[m][order] for k, v in preds.items()})
         traces.append(trace)
-        plots[f"track_{track or 'x'}"] = [
-            {
-                "t_s": round(float(ti), 3),
-                "demonstrated": float(d),
-                **{k.split(":")[0]: float(v[i]) for k, v in trace.predicted.items()},
-            }
-            for i, (ti, d) in enumerate(zip(trace.t_s, trace.demonstrated, strict=True))
-        ]
+        plots[f"track_{track or 'x'}"] = _plot_rows(trace)
     if traces:
         img = plot_tracks(traces, out / "fig3_tracks.png")
         doc.add(Image(img, "Demonstrated (black) and predicted assistance on each test track of the unseen course."))
-    if not preds:
-        doc.add(Paragraph("Predictions of the best and baseline cells were not found in the sweep folder."))
-    _paths_section(doc, inputs, out, data, preds)
+
+
+def _plot_rows(trace: TrackTrace) -> list[dict[str, Any]]:
+    """A trace as DVC plot rows (``t_s``, ``demonstrated``, one column per predictor)."""
+    return [
+        {
+            "t_s": round(float(ti), 3),
+            "demonstrated": float(d),
+            **{k.split(":")[0]: float(v[i]) for k, v in trace.predicted.items()},
+        }
+        for i, (ti, d) in enumerate(zip(trace.t_s, trace.demonstrated, strict=True))
+    ]
+
+
+def normalised_rmse(y: FloatArray, pred: FloatArray) -> float:
+    """RMSE divided by the range of the demonstrated signal (0 where the demonstration is constant)."""
+    span = float(np.max(y) - np.min(y)) if y.size else 0.0
+    return float(np.sqrt(np.mean((pred - y) ** 2)) / span) if span > 0 else float("nan")
+
+
+def _laps_section(
+    doc: Document,
+    *,
+    out: Path,
+    test: Any,
+    y: FloatArray,
+    names: Sequence[str],
+    preds: dict[str, FloatArray],
+    plots: dict[str, list[dict[str, Any]]],
+) -> None:
+    """The one-shot protocol's views: normalised RMSE per test lap for every output (the 2016 paper's Fig. 5)
+    and estimated against demonstrated assistance over representative laps (its Fig. 4)."""
+    laps = sorted(set(test.lap.tolist()))
+    doc.add(Heading("Normalised RMSE per test lap (one-shot protocol, Figure 5)"))
+    rows = []
+    for lap in laps:
+        m = test.lap == lap
+        cells = [str(lap)]
+        for p in preds.values():
+            cells += [_fmt(normalised_rmse(y[m, j], p[m, j]), 3) for j in range(y.shape[1])]
+        rows.append(cells)
+    header = ["lap", *[f"{label.split(':')[0]} {n}" for label in preds for n in names]]
+    doc.add(
+        Table(
+            header,
+            rows,
+            caption="RMSE / range of the demonstrated signal in that lap, per output; "
+            "trained on one demonstration lap.",
+        )
+    )
+    doc.add(Heading("Estimated against demonstrated assistance (Figure 4)"))
+    pick = sorted({laps[0], laps[len(laps) // 2], laps[-1]})
+    for j, name in enumerate(names):
+        traces = []
+        for lap in pick:
+            m = test.lap == lap
+            order = np.argsort(test.t_ns[m], kind="stable")
+            t = (test.t_ns[m][order] - test.t_ns[m].min()) / 1e9
+            trace = TrackTrace(f"lap {lap}: {name}", t, y[m, j][order], {k: v[m, j][order] for k, v in preds.items()})
+            traces.append(trace)
+            plots[f"lap_{lap}_{name}"] = _plot_rows(trace)
+        img = plot_tracks(traces, out / f"fig4_{name}.png", ylabel=name)
+        doc.add(Image(img, f"{name}: demonstrated (black) and estimated on laps {', '.join(map(str, pick))}."))
 
 
 def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, preds: dict[str, FloatArray]) -> None:
@@ -448,11 +519,15 @@ def _quality_section(doc: Document, inputs: ReportInputs) -> None:
         )
     )
     totals = q.get("totals") or {}
-    if totals:
+    flat = {
+        f"{k}.{sub}" if isinstance(v, dict) else k: (sv if isinstance(v, dict) else v)
+        for k, v in totals.items()
+        for sub, sv in (v.items() if isinstance(v, dict) else [(None, v)])
+    }
+    if flat:
         doc.add(
             Paragraph(
-                "Totals: "
-                + ", ".join(f"{k} = {_fmt(v, 3)}" for k, v in totals.items() if not isinstance(v, dict | list))
+                "Totals: " + ", ".join(f"{k} = {_fmt(v, 3)}" for k, v in flat.items() if not isinstance(v, dict | list))
             )
         )
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -115,7 +115,10 @@ def _absent_demonstrator(sess: IngestedSession, protocol: Protocol, role: str, t
     )
 
 
-def _load(sess: IngestedSession, protocol: Protocol) -> tuple[list[_Stream], dict[str, ScannerGeometry]]:
+def _load(
+    sess: IngestedSession, protocol: Protocol
+) -> tuple[list[_Stream], dict[str, ScannerGeometry], dict[str, str]]:
+    """The session's streams, and each scanner's geometry (mount from /tf_static) and frame id."""
     remote = _remote_roles(protocol)
     streams: list[_Stream] = []
     geometry: dict[str, ScannerGeometry] = {}
@@ -142,6 +145,7 @@ def _load(sess: IngestedSession, protocol: Protocol) -> tuple[list[_Stream], dic
             )
             frame, clock = _timed(raw, role, protocol, remote)
             if role == "scans":
+                _check_constant_geometry(frame, path, sess.name, topic)
                 geometry[topic], frames[topic] = _scan_geometry(frame, path, sess.name)
                 frame = frame.select("t_ns", pl.int_range(0, pl.len(), dtype=pl.Int64).alias("_idx"))
             else:
@@ -162,7 +166,28 @@ def _load(sess: IngestedSession, protocol: Protocol) -> tuple[list[_Stream], dic
             geometry[topic] = ScannerGeometry(
                 g.angle_min, g.angle_increment, g.n_beams, g.range_min, g.range_max, p.x, p.y, p.yaw
             )
-    return streams, geometry
+    return streams, geometry, frames
+
+
+#: LaserScan fields the merge assumes fixed per scanner (the beam count is checked on the scans used).
+GEOMETRY_FIELDS = ("frame_id", "angle_min", "angle_increment", "range_min", "range_max")
+
+
+def _check_constant_geometry(frame: pl.DataFrame, path: Path, session: str, topic: str) -> None:
+    """A clear error where a scanner's geometry changes mid-session (one vectorised pass per field)."""
+    for name in GEOMETRY_FIELDS:
+        col = frame.get_column(name)
+        first = col[0]
+        changed = col.is_null() if first is None else (col != first).fill_null(True)
+        if changed.any():
+            k = int(changed.arg_true()[0])
+            raise DataError(
+                f"session {session!r}: {topic} changes its scan geometry mid-session ({name} {first!r} -> "
+                f"{col[k]!r} at message {k}, log time {frame.get_column('log_time_ns')[k]} ns)",
+                path=path,
+                fix="the scan merge needs one geometry per scanner: split the session where the scanner was "
+                "reconfigured, or re-record it",
+            )
 
 
 def _scan_geometry(frame: pl.DataFrame, path: Path, session: str) -> tuple[ScannerGeometry, str]:
@@ -230,9 +255,7 @@ def _merged_scans(
     ]
     for lo in range(0, rows.size, MERGE_BATCH):
         sel = rows[lo : lo + MERGE_BATCH]
-        merged = merge_scans(
-            [g[lo : lo + MERGE_BATCH] for g in gathered], [geometry[s.topic] for s in scans], beams
-        )
+        merged = merge_scans([g[lo : lo + MERGE_BATCH] for g in gathered], [geometry[s.topic] for s in scans], beams)
         merged = np.atleast_2d(merged)
         inverted[sel] = invert(merged)
         min_range[sel] = merged.min(axis=1)
@@ -244,9 +267,7 @@ def _merged_scans(
 
 def _fixed_list(values: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_]) -> pa.Array:
     beams = values.shape[1]
-    return pa.FixedSizeListArray.from_arrays(
-        pa.array(values.reshape(-1), pa.float32()), beams, mask=pa.array(~valid)
-    )
+    return pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1), pa.float32()), beams, mask=pa.array(~valid))
 
 
 def _key_value(sess: IngestedSession, name: str) -> Any:
@@ -257,7 +278,7 @@ def _key_value(sess: IngestedSession, name: str) -> Any:
 
 def sync_session(sess: IngestedSession, protocol: Protocol) -> SyncResult:
     """Resample one ingested session onto the protocol's grid (pure apart from reading its files)."""
-    streams, geometry = _load(sess, protocol)
+    streams, geometry, frames = _load(sess, protocol)
     window = live_window([s.frame for s in streams])
     if window is None:
         raise DataError(
@@ -339,7 +360,20 @@ def sync_session(sess: IngestedSession, protocol: Protocol) -> SyncResult:
             columns[f"age_{role}_ns"] = pa.nulls(n, pa.int64())
     table = pa.Table.from_pydict(columns, schema=synced_schema(protocol.scan_beams))
     return SyncResult(
-        table, _diagnostics(sess, protocol, streams, window=window, table=table, coverage=coverage)
+        table,
+        _diagnostics(
+            sess,
+            protocol,
+            streams,
+            window=window,
+            table=table,
+            coverage=coverage,
+            scanners=[
+                {"topic": t, "frame_id": frames[t], **asdict(geometry[t])}
+                for t in protocol.scan_topics
+                if t in geometry
+            ],
+        ),
     )
 
 
@@ -371,6 +405,7 @@ def _diagnostics(
     window: tuple[int, int],
     table: pa.Table,
     coverage: dict[str, float],
+    scanners: list[dict[str, Any]],
 ) -> dict[str, Any]:
     gaze_ok = table.column("gaze_ok").to_numpy(zero_copy_only=False)
     help_col = table.column("help")
@@ -390,6 +425,7 @@ def _diagnostics(
             "live_end_ns": window[1],
         },
         "coverage": {k: round(v, 6) for k, v in coverage.items()},
+        "scanners": scanners,  # layout + mount of each scanner, in protocol order: what the chair must merge alike
         "topics": topics,
         "absent": sorted(
             {*protocol.scan_topics, *(protocol.topic(r) for r in protocol.stream_roles() if r != "scans")}

@@ -233,3 +233,30 @@ def test_cli_protocol_that_does_not_parse(
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "bad.yaml" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x").exists()
+
+
+def test_missing_tick_share_per_stream_is_summarised(tmp_path: Path) -> None:
+    gap = SessionSpec(
+        name="train-A2", course="A", seconds=9.0, gaze_drop=lambda t: ((t - T0_NS) // 1_000_000_000) % 3 == 1
+    )
+    synced = _synced(tmp_path, gap)
+    built = build_dataset(synced, tmp_path / "dataset", PROTOCOL, help_weight=2.5, split="course")
+    quality = json.loads((built / "quality.json").read_text())
+    kept = [name for name, q in quality["sessions"].items() if q["split"] is not None]
+    assert "practice" not in kept and "train-A2" in kept
+    missing: dict[str, float] = {}
+    ticks = 0
+    for name in kept:
+        frame = pl.read_parquet(synced / f"{name}.parquet")
+        ticks += frame.height
+        for col in frame.columns:
+            if col.startswith("age_") and col.endswith("_ns"):
+                role = col[len("age_") : -len("_ns")]
+                share = frame[col].null_count() / frame.height
+                assert quality["sessions"][name]["missing_tick_share"][role] == pytest.approx(share, abs=1e-6)
+                missing[role] = missing.get(role, 0.0) + share * frame.height
+    totals = quality["totals"]["missing_tick_share"]
+    assert set(totals) == set(missing)
+    for role, m in missing.items():
+        assert totals[role] == pytest.approx(m / ticks, abs=1e-6)
+    assert totals["gaze"] > 0 and quality["sessions"]["train-A"]["missing_tick_share"]["gaze"] == 0.0

@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 from rosbags.typesys.store import Typestore
 
-from ladpipe.ingest import ingest_inputs, inspect_log, topic_key
+from ladpipe.ingest import db3file, ingest_inputs, inspect_log, parquet, topic_key
 
 from .logs import Message, messages, same, store, to_py, write_bag, write_mcap, write_rosbag2
 
@@ -105,3 +105,23 @@ def test_deterministic_bytes(tmp_path: Path) -> None:
         ingest_inputs([log], tmp_path / out, strict=False, msg_dirs=[], progress=False)
     for f in sorted((tmp_path / "a" / "s").iterdir()):
         assert f.read_bytes() == (tmp_path / "b" / "s" / f.name).read_bytes(), f.name
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "bag", "db3"])
+@pytest.mark.parametrize("pin_share", [4, 10**9])
+def test_many_row_groups(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fmt: str, pin_share: int) -> None:
+    """Row groups of a few rows: later ones decode straight from the batch buffers with the cached layout."""
+    monkeypatch.setattr(parquet, "ROW_GROUP_ROWS", 4)
+    monkeypatch.setattr(parquet, "PIN_SHARE", pin_share)  # 10**9: every topic copied out, never pinned
+    monkeypatch.setattr(db3file, "FETCH", 16)
+    ts = store(ros1=fmt == "bag")
+    msgs = messages(ts, 120)
+    if fmt == "mcap":
+        log = write_mcap(tmp_path / "s.mcap", ts, msgs, chunk_size=8 << 10)
+    elif fmt == "bag":
+        log = write_bag(tmp_path / "s.bag", ts, msgs, compression="lz4")
+    else:
+        log = write_rosbag2(tmp_path / "s", ts, msgs, storage="sqlite3")
+    ingest_inputs([log], tmp_path / "out", strict=True, msg_dirs=[], progress=False)
+    _check(tmp_path / "out", "s", msgs, ts, ros1=fmt == "bag")
+    assert pq.ParquetFile(tmp_path / "out" / "s" / "scan.parquet").metadata.num_row_groups > 4

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import numpy.typing as npt
 import pytest
 
 from ladpipe.dataset.model import Dataset
+from ladpipe.learn.threads import single_thread
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -52,3 +53,10 @@ def make_dataset(n_per_session: int = 120, n_scan: int = 12, seed: int = 0,
 @pytest.fixture
 def dataset() -> Dataset:
     return make_dataset()
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> Iterator[None]:
+    """As in the sweep's workers: OpenMP spinning on a shared 2-core machine makes boosting 10x slower."""
+    with single_thread():
+        yield

@@ -16,7 +16,7 @@ import pytest
 import yaml
 from ingested_fixture import SCANNERS, T0_NS, SessionSpec, ang_assist, ang_user, box_range, write_session
 
-from ladpipe.errors import DataError
+from ladpipe.errors import DataError, FormatError
 from ladpipe.protocol import PIPELINES_DIR, Protocol, load_protocol
 from ladpipe.runtime.features import bin_angles
 from ladpipe.sync import sync_all
@@ -189,3 +189,44 @@ def test_schema_file_matches_the_written_table(synced: pl.DataFrame) -> None:
 
     doc = json.loads((Path(__file__).resolve().parents[2] / "schemas" / "synced.schema.json").read_text())
     assert [c["name"] for c in doc["columns"]] == synced_schema().names == synced.columns
+
+
+def _rewrite_scan_rows(path: Path, column: str, from_row: int, change: object) -> None:
+    """Rewrite ``column`` of a scanner's table from ``from_row`` on with ``change(value)``."""
+    table = pq.read_table(path)
+    values = table.column(column).to_pylist()
+    values[from_row:] = [change(v) for v in values[from_row:]]  # type: ignore[operator]
+    idx = table.schema.get_field_index(column)
+    table = table.set_column(idx, table.schema.field(idx), pa.array(values, table.schema.field(idx).type))
+    pq.write_table(table, path)
+
+
+@pytest.mark.parametrize("field", ["angle_min", "angle_increment", "range_max"])
+def test_scan_geometry_changing_mid_session_is_a_clear_error(tmp_path: Path, field: str) -> None:
+    write_session(tmp_path / "ing", SessionSpec(seconds=3.0))
+    _rewrite_scan_rows(tmp_path / "ing" / "s1" / "scan_back.parquet", field, 7, lambda v: v * 1.5)
+    with pytest.raises(DataError, match=rf"/scan_back changes its scan geometry mid-session \({field} .* message 7"):
+        sync_all(tmp_path / "ing", tmp_path / "out", PROTOCOL)
+    assert not (tmp_path / "out").exists()
+
+
+def test_scan_width_changing_mid_session_is_a_clear_error(tmp_path: Path) -> None:
+    write_session(tmp_path / "ing", SessionSpec(seconds=3.0))
+    _rewrite_scan_rows(tmp_path / "ing" / "s1" / "scan_back.parquet", "ranges", 7, lambda v: v[:-10])
+    with pytest.raises(FormatError, match=r"scans change width"):
+        sync_all(tmp_path / "ing", tmp_path / "out", PROTOCOL)
+
+
+def test_shuffled_topic_rows_give_the_same_bytes(tmp_path: Path) -> None:
+    """Rows out of log order (so no proven order: the resampler's own pass runs) change nothing."""
+    write_session(tmp_path / "ing", SessionSpec(seconds=4.0))
+    (first,) = sync_all(tmp_path / "ing", tmp_path / "a", PROTOCOL)
+    rng = np.random.default_rng(3)
+    for name in ("user__cmd_vel.parquet", "help_button.parquet", "scan_back.parquet"):
+        path = tmp_path / "ing" / "s1" / name
+        table = pq.read_table(path)
+        pq.write_table(table.take(pa.array(rng.permutation(table.num_rows))), path)
+    (second,) = sync_all(tmp_path / "ing", tmp_path / "b", PROTOCOL)
+    assert first.read_bytes() == second.read_bytes()
+    diag = json.loads((tmp_path / "b" / "s1.sync.json").read_text())
+    assert diag["topics"]["/user/cmd_vel"]["out_of_order_log"] > 0
