@@ -8,7 +8,6 @@ their count (early rosbag writers) are read by count, as the C++ reader does.
 
 from __future__ import annotations
 
-import os
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -20,6 +19,8 @@ import numpy.typing as npt
 
 from ladpipe.errors import FormatError
 from ladpipe.ingest.chunks import (
+    Buffer,
+    MappedFile,
     UnknownCompressionError,
     decompress,
     decompress_partial,
@@ -74,6 +75,7 @@ class BagSource:
     def __init__(self, path: Path) -> None:
         self.path = str(path)
         self.state = SourceState()
+        self._map: MappedFile | None = None
         self._f: BinaryIO = path.open("rb")
         self._size = path.stat().st_size
         if self._f.read(13) != MAGIC:
@@ -84,6 +86,7 @@ class BagSource:
         self._conns: dict[int, Connection] = {}
         self._chunks: list[_Chunk] = []
         self._scan()
+        self._map = MappedFile(self._f)
 
     @property
     def connections(self) -> dict[int, Connection]:
@@ -94,6 +97,8 @@ class BagSource:
         return self._size
 
     def close(self) -> None:
+        if self._map is not None:
+            self._map.close()
         self._f.close()
 
     def _read(self, pos: int, n: int) -> bytes:
@@ -216,15 +221,21 @@ class BagSource:
             if batch is None:
                 batch = self._walk(data)
             batch.nbytes_read = chunk.data_len
+            del data
             yield batch.sort()
+            del batch
+            assert self._map is not None
+            self._map.release(chunk.pos, chunk.data_off + chunk.data_len)
 
-    def _pread(self, pos: int, n: int) -> bytes:
-        return os.pread(self._f.fileno(), n, pos)
+    def _pread(self, pos: int, n: int) -> memoryview:
+        """``n`` bytes at ``pos`` (fewer at the end of the file), mapped; thread-safe."""
+        assert self._map is not None
+        return self._map.view(pos, n)
 
-    def _load(self, chunk: _Chunk) -> tuple[_Chunk, bytes | None, list[bytes], str]:
+    def _load(self, chunk: _Chunk) -> tuple[_Chunk, Buffer | None, list[Buffer], str]:
         """Read and decompress a chunk and read its index entries (on the prefetch thread: no state)."""
         raw = self._pread(chunk.data_off, chunk.data_len)
-        entries = [self._pread(pos, 12 * count) for _conn, count, pos in chunk.index or []]
+        entries: list[Buffer] = [self._pread(pos, 12 * count) for _conn, count, pos in chunk.index or []]
         try:
             data = (
                 decompress_partial(raw, chunk.compression)
@@ -237,7 +248,7 @@ class BagSource:
             return chunk, None, entries, type(err).__name__
         return chunk, data, entries, ""
 
-    def _indexed(self, chunk: _Chunk, data: bytes, raw_entries: list[bytes]) -> Batch | None:  # noqa: PLR0911  one exit per bad index
+    def _indexed(self, chunk: _Chunk, data: Buffer, raw_entries: list[Buffer]) -> Batch | None:  # noqa: PLR0911  one exit per bad index
         assert chunk.index is not None
         conns: list[npt.NDArray[np.int64]] = []
         times: list[npt.NDArray[np.int64]] = []
@@ -268,7 +279,7 @@ class BagSource:
         order = np.lexsort((off, time))
         return Batch(buf, conn_a[order], time[order], start[order], length[order])
 
-    def _walk(self, data: bytes) -> Batch:
+    def _walk(self, data: Buffer) -> Batch:
         conn: list[int] = []
         time: list[int] = []
         start: list[int] = []

@@ -20,7 +20,6 @@ from rosbags.interfaces import Nodetype
 from rosbags.typesys.store import Typestore
 
 from ladpipe.ingest.arrowtypes import PRIMITIVES, arrow_type, message_fields, struct_type
-from ladpipe.ingest.chunks import rows
 
 __all__ = ["Plan", "UnplannableError", "decode_matrix", "plan"]
 
@@ -187,45 +186,39 @@ def plan(store: Typestore, typename: str, row: bytes, *, cdr: bool) -> Plan:
     return Plan(root, len(row), tuple(walker.checks), struct_type(store, typename))
 
 
-Segment = tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]
-"""Messages of one size in a buffer: ``(buffer, start of each message)``."""
-Segments = Sequence[Segment]
-
-
-def _as_segment(matrix: npt.NDArray[np.uint8]) -> Segment:
-    """An ``(n, size)`` byte matrix as a segment."""
-    flat = np.ascontiguousarray(matrix).reshape(-1)
-    return flat, np.arange(len(matrix), dtype=np.int64) * matrix.shape[1]
+Segments = Sequence[npt.NDArray[np.uint8]]
+"""``(n_i, size)`` byte matrices of messages of one size, decoded as one (rows of the first, then the next)."""
 
 
 def matches(p: Plan, matrix: npt.NDArray[np.uint8]) -> npt.NDArray[np.bool_]:
     """Which rows of ``matrix`` (all ``p.size`` long) share the layout ``p``."""
-    return _matches(p, [_as_segment(matrix)])
+    return _matches(p, [matrix])
 
 
 def all_match(p: Plan, segs: Segments) -> bool:
-    """Whether every message of the segments (all ``p.size`` long) has the layout ``p``."""
-    return bool(_matches(p, segs).all())
+    """Whether every row of the segments (all ``p.size`` long) has the layout ``p``."""
+    return all(bool(_matches(p, [m]).all()) for m in segs)
 
 
 def _matches(p: Plan, segs: Segments) -> npt.NDArray[np.bool_]:
-    ok = np.ones(sum(len(start) for _, start in segs), dtype=bool)
+    ok = np.ones(sum(len(m) for m in segs), dtype=bool)
     for off, value in p.checks:
         ok &= _column(segs, off, "<u4") == value
     return ok
 
 
 def _field(segs: Segments, off: int, size: int) -> npt.NDArray[np.uint8]:
-    """Bytes ``off:off + size`` of every message of the segments, as one contiguous ``(n, size)`` matrix."""
-    parts = [rows(buf, start + off, size) for buf, start in segs]
-    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+    """Bytes ``off:off + size`` of every row, as one ``(n, size)`` matrix (one copy, or a view of one)."""
+    if len(segs) == 1:
+        return segs[0][:, off : off + size]
+    return np.concatenate([m[:, off : off + size] for m in segs])
 
 
 def _column(segs: Segments, off: int, dtype: str) -> npt.NDArray[Any]:
-    """One scalar per message at byte ``off`` (numpy copes with misalignment)."""
+    """One scalar per row at byte ``off``, copied once from the strided rows (numpy copes with misalignment)."""
     block = _field(segs, off, np.dtype(dtype).itemsize)
     view: npt.NDArray[Any] = block.view(dtype).reshape(len(block))
-    return view
+    return view.copy() if len(segs) == 1 else view
 
 
 def _offsets(sizes: list[int], n: int) -> npt.NDArray[np.int32]:
@@ -246,7 +239,7 @@ def _values(nodes: list[Node], segs: Segments, arrow: pa.DataType) -> pa.Array:
     nodes the result has ``n * k`` entries: row 0's nodes in order, then row 1's. Only numpy copies and
     Arrow buffers: no Arrow compute kernels.
     """
-    n, k = sum(len(start) for _, start in segs), len(nodes)
+    n, k = sum(len(m) for m in segs), len(nodes)
     if k == 0 or n == 0:
         return pa.array([], type=arrow)
     head = nodes[0]
@@ -259,14 +252,14 @@ def _values(nodes: list[Node], segs: Segments, arrow: pa.DataType) -> pa.Array:
         dtype, item = DTYPES[head.base], SIZES[head.base]
         arrs: list[Arr] = nodes  # type: ignore[assignment]
         blocks = [_field(segs, a.off, item * a.count) for a in arrs]
-        data = blocks[0] if k == 1 else np.concatenate(blocks, axis=1)
+        data = np.ascontiguousarray(blocks[0] if k == 1 else np.concatenate(blocks, axis=1))
         flat = data.view(dtype).reshape(-1)
         values = pa.array(flat != 0 if head.base == "bool" else flat, type=PRIMITIVES[head.base])
         return pa.ListArray.from_arrays(pa.array(_offsets([a.count for a in arrs], n)), values)
     if isinstance(head, Str):
         strs: list[Str] = nodes  # type: ignore[assignment]
         blocks = [_field(segs, s.off, s.size) for s in strs]
-        data = blocks[0] if k == 1 else np.concatenate(blocks, axis=1)
+        data = np.ascontiguousarray(blocks[0] if k == 1 else np.concatenate(blocks, axis=1))
         offsets = _offsets([s.size for s in strs], n)
         arr = pa.Array.from_buffers(pa.string(), n * k, [None, pa.py_buffer(offsets), pa.py_buffer(data)])
         arr.validate(full=True)
@@ -288,9 +281,9 @@ def _values(nodes: list[Node], segs: Segments, arrow: pa.DataType) -> pa.Array:
 def decode_matrix(p: Plan, matrix: npt.NDArray[np.uint8] | Segments) -> pa.StructArray:
     """Decode messages sharing layout ``p`` into one struct array.
 
-    ``matrix`` is an ``(n, p.size)`` byte matrix, or segments decoded as one (no copy of the messages first).
+    ``matrix`` is an ``(n, p.size)`` byte matrix, or segments decoded as one (no concatenation first).
     """
-    segs = [_as_segment(matrix)] if isinstance(matrix, np.ndarray) else matrix
+    segs = [matrix] if isinstance(matrix, np.ndarray) else matrix
     try:
         out = _values([p.root], segs, p.arrow)
     except pa.ArrowInvalid as err:  # invalid UTF-8 in a string field

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import bz2
-import queue
-import threading
+import mmap
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import TypeVar
+from typing import BinaryIO, TypeVar
 
 import lz4.frame
 import numpy as np
@@ -16,14 +15,64 @@ import numpy.typing as npt
 import zstandard
 from numpy.lib.stride_tricks import sliding_window_view
 
-__all__ = ["background", "decompress", "decompress_partial", "gather", "prefetch", "rows", "take_u32", "take_u64"]
+__all__ = [
+    "Buffer",
+    "MappedFile",
+    "decompress",
+    "decompress_partial",
+    "gather",
+    "prefetch",
+    "rows",
+    "take_u32",
+    "take_u64",
+]
 
+Buffer = bytes | memoryview
+"""Bytes of a file or chunk: a mapped slice, or a decompressed copy."""
 T = TypeVar("T")
 R = TypeVar("R")
 
 
 class UnknownCompressionError(Exception):
     """A chunk compression this reader does not know."""
+
+
+class MappedFile:
+    """An open file's bytes, memory-mapped read-only: slices without a copy, safe from any thread.
+
+    Chunk bodies are decompressed (or, uncompressed, used) straight from the page cache instead of being
+    read into fresh buffers first.
+    """
+
+    def __init__(self, f: BinaryIO) -> None:
+        self._map = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        self._view = memoryview(self._map)
+
+    def view(self, pos: int, n: int) -> memoryview:
+        """``n`` bytes at ``pos`` (fewer at the end of the file)."""
+        return self._view[pos : pos + n]
+
+    def release(self, pos: int, end: int) -> None:
+        """Drop ``pos:end`` from this process's resident memory (the page cache keeps it).
+
+        Without this, every page read stays mapped and counted in the peak RSS until the file is closed,
+        so memory would grow with the log. Views into the range stay valid (pages fault back in).
+        """
+        start = pos - pos % mmap.PAGESIZE
+        end = min(end, len(self._map))
+        if end > start:
+            self._map.madvise(mmap.MADV_DONTNEED, start, end - start)
+
+    def __len__(self) -> int:
+        return len(self._map)
+
+    def close(self) -> None:
+        """Unmap, unless arrays still point into the map (then it goes with the last of them)."""
+        try:
+            self._view.release()
+            self._map.close()
+        except BufferError:
+            pass
 
 
 def prefetch(fn: Callable[[T], R], items: Iterable[T], depth: int = 2) -> Iterator[R]:
@@ -46,56 +95,10 @@ def prefetch(fn: Callable[[T], R], items: Iterable[T], depth: int = 2) -> Iterat
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-_DONE = object()
-
-
-def background(items: Iterable[T], depth: int = 2) -> Iterator[T]:
-    """Iterate ``items`` on a background thread, up to ``depth`` ahead; errors surface in order.
-
-    For sources whose iteration releases the GIL for a good part (sqlite3 steps, file reads). Closing the
-    returned iterator early stops the thread.
-    """
-    slots: queue.Queue[tuple[object, BaseException | None]] = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-
-    def put(item: tuple[object, BaseException | None]) -> bool:
-        while not stop.is_set():
-            try:
-                slots.put(item, timeout=0.1)
-            except queue.Full:
-                continue
-            return True
-        return False
-
-    def run() -> None:
-        try:
-            for item in items:
-                if not put((item, None)):
-                    return
-        except BaseException as err:  # re-raised in the consumer
-            put((_DONE, err))
-            return
-        put((_DONE, None))
-
-    thread = threading.Thread(target=run, name="ladpipe-read", daemon=True)
-    thread.start()
-    try:
-        while True:
-            item, err = slots.get()
-            if err is not None:
-                raise err
-            if item is _DONE:
-                return
-            yield item  # type: ignore[misc]
-    finally:
-        stop.set()
-        thread.join()
-
-
-def decompress(data: bytes | memoryview, compression: str, size: int) -> bytes:
-    """Decompress a whole chunk (``size`` is the uncompressed size, 0 if unknown)."""
+def decompress(data: Buffer, compression: str, size: int) -> Buffer:
+    """Decompress a whole chunk (``size`` is the uncompressed size, 0 if unknown); uncompressed: as is."""
     if compression in ("", "none"):
-        return bytes(data)
+        return data
     if compression == "zstd":
         return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
     if compression == "lz4":
@@ -105,11 +108,11 @@ def decompress(data: bytes | memoryview, compression: str, size: int) -> bytes:
     raise UnknownCompressionError(compression)
 
 
-def decompress_partial(data: bytes | memoryview, compression: str) -> bytes:
+def decompress_partial(data: Buffer, compression: str) -> Buffer:
     """Decompress as much of a cut-off chunk as possible."""
     try:
         if compression in ("", "none"):
-            return bytes(data)
+            return data
         if compression == "zstd":
             return bytes(zstandard.ZstdDecompressor().decompressobj().decompress(data))
         if compression == "lz4":
@@ -125,7 +128,11 @@ def rows(buf: npt.NDArray[np.uint8], start: npt.NDArray[np.int64], size: int) ->
     """The ``(len(start), size)`` matrix of ``buf[s:s + size]`` for each start (one row copy each)."""
     if size == 0 or len(start) == 0:
         return np.zeros((len(start), size), dtype=np.uint8)
-    out: npt.NDArray[np.uint8] = sliding_window_view(buf, size)[start]
+    if buf.flags.c_contiguous and len(buf) >= size:  # the sliding window, without its checks' cost
+        windows = np.ndarray((len(buf) - size + 1, size), np.uint8, buffer=buf, strides=(1, 1))
+    else:
+        windows = sliding_window_view(buf, size)
+    out: npt.NDArray[np.uint8] = windows[start]
     return out
 
 

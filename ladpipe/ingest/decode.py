@@ -10,14 +10,12 @@ from rosbags.typesys.store import Typestore
 from ladpipe.ingest.arrowtypes import struct_type
 from ladpipe.ingest.bulk import (
     Plan,
-    Segment,
     UnplannableError,
     all_match,
     decode_matrix,
     matches,
     plan,
 )
-from ladpipe.ingest.chunks import rows
 from ladpipe.ingest.generic import GenericDecoder
 
 __all__ = ["DecodeFailureError", "TopicDecoder", "raw_schema"]
@@ -74,13 +72,13 @@ class TopicDecoder:
             )
         return self._table(self._decode(data, offsets, length), time)
 
-    def decode_rows(self, segs: list[Segment], size: int, time: npt.NDArray[np.int64]) -> pa.Table:
-        """Decode messages of one ``size``, given as ``(buffer, starts)`` segments, in order.
+    def decode_rows(self, segs: list[npt.NDArray[np.uint8]], time: npt.NDArray[np.int64]) -> pa.Table:
+        """Decode messages of one size given as ``(n_i, size)`` row matrices, in order.
 
-        When every message fits the layout already planned for that size, the columns are gathered straight
-        from the buffers (no copy of whole messages first); otherwise this is :meth:`decode` on the joined
-        messages.
+        When every row fits the layout already planned for that size, the columns are gathered straight
+        from the matrices (no concatenation first); otherwise this is :meth:`decode` on the joined rows.
         """
+        size = segs[0].shape[1]
         cached = self._plans.get(size)
         if not self.raw and self.struct.num_fields and cached is not None and all_match(cached, segs):
             try:
@@ -90,8 +88,7 @@ class TopicDecoder:
             else:
                 self.bulk_rows += len(values)
                 return self._table(values, time)
-        parts = [rows(buf, start, size).reshape(-1) for buf, start in segs]
-        data = parts[0] if len(parts) == 1 else np.concatenate(parts)
+        data = segs[0].reshape(-1) if len(segs) == 1 else np.concatenate([m.reshape(-1) for m in segs])
         return self.decode(data, np.full(len(time), size, dtype=np.int64), time)
 
     def _table(self, values: pa.StructArray, time: npt.NDArray[np.int64]) -> pa.Table:

@@ -8,7 +8,6 @@ every complete message; a chunk whose CRC fails is skipped; both are recorded in
 
 from __future__ import annotations
 
-import os
 import shutil
 import struct
 import zlib
@@ -21,6 +20,8 @@ import numpy as np
 
 from ladpipe.errors import FormatError
 from ladpipe.ingest.chunks import (
+    Buffer,
+    MappedFile,
     UnknownCompressionError,
     decompress,
     decompress_partial,
@@ -64,8 +65,8 @@ class _Loaded:
     """A unit as read by the prefetch thread: its bytes (None if unusable, and why) and its index records."""
 
     unit: _Unit
-    data: bytes | None
-    index: bytes
+    data: Buffer | None
+    index: Buffer
     error: str | None = None
     unknown: bool = False
 
@@ -88,6 +89,7 @@ class McapSource:
         self._schemas: dict[int, tuple[str, str, str]] = {}
         self._channels: dict[int, Connection] = {}
         self._pending_channels: dict[int, tuple[int, str, str]] = {}
+        self._map: MappedFile | None = None
         self._f: BinaryIO = path.open("rb")
         self._size = path.stat().st_size
         if self._f.read(8) != MAGIC:
@@ -102,6 +104,7 @@ class McapSource:
             )
         self._units: list[_Unit] = []
         self._scan()
+        self._map = MappedFile(self._f)
 
     @property
     def connections(self) -> dict[int, Connection]:
@@ -112,6 +115,8 @@ class McapSource:
         return self._size
 
     def close(self) -> None:
+        if self._map is not None:
+            self._map.close()
         self._f.close()
         if self.cleanup is not None:
             shutil.rmtree(self.cleanup, ignore_errors=True)
@@ -172,9 +177,10 @@ class McapSource:
         self._f.seek(pos)
         return self._f.read(n)
 
-    def _pread(self, pos: int, n: int) -> bytes:
-        """``n`` bytes at ``pos`` (fewer at the end of the file); thread-safe (no shared file position)."""
-        return os.pread(self._f.fileno(), n, pos)
+    def _pread(self, pos: int, n: int) -> memoryview:
+        """``n`` bytes at ``pos`` (fewer at the end of the file), mapped; thread-safe."""
+        assert self._map is not None
+        return self._map.view(pos, n)
 
     # -- first pass ------------------------------------------------------------------------------------------
     def _scan(self) -> None:
@@ -267,16 +273,22 @@ class McapSource:
             if ordered != units:  # channels may live inside later chunks: learn them all first
                 self._collect_channels()
             units = ordered
+        assert self._map is not None
         for loaded in prefetch(self._load, units):
+            unit = loaded.unit
             batch = self._unit_batch(loaded)
+            del loaded
             if batch is not None:
                 yield batch.sort()
+            self._map.release(unit.pos, unit.index_end or unit.end)
 
     def _collect_channels(self) -> None:
+        assert self._map is not None
         for loaded in prefetch(self._load, self._units):
             data = self._unit_data(loaded)
             if data is not None:
                 self._walk(data, collect_only=True)
+            self._map.release(loaded.unit.pos, loaded.unit.index_end or loaded.unit.end)
 
     def _load(self, unit: _Unit) -> _Loaded:
         """Read and decompress one unit, check its CRC (on the prefetch thread: no state changes here)."""
@@ -288,6 +300,9 @@ class McapSource:
             if unit.partial:
                 return _Loaded(unit, decompress_partial(raw, unit.compression), index)
             data = decompress(raw, unit.compression, unit.usize)
+            if data is not raw:  # the compressed bytes are done with
+                assert self._map is not None
+                self._map.release(unit.data_off, unit.data_off + unit.data_len)
         except UnknownCompressionError:
             return _Loaded(unit, None, index, unknown=True)
         except Exception as err:
@@ -296,7 +311,7 @@ class McapSource:
             return _Loaded(unit, None, index, "fails its CRC check")
         return _Loaded(unit, data, index)
 
-    def _unit_data(self, loaded: _Loaded) -> bytes | None:
+    def _unit_data(self, loaded: _Loaded) -> Buffer | None:
         """The unit's bytes, or None (recorded as a skipped chunk) if they cannot be used."""
         unit = loaded.unit
         if loaded.unknown:
@@ -328,7 +343,7 @@ class McapSource:
         batch.nbytes_read = read
         return batch
 
-    def _indexed(self, idx: bytes, data: bytes) -> Batch | None:
+    def _indexed(self, idx: Buffer, data: Buffer) -> Batch | None:
         """Locate messages with the message indexes after the chunk; None if they cannot be trusted."""
         conns, times, offs = [], [], []
         pos = 0
@@ -359,7 +374,7 @@ class McapSource:
         order = np.lexsort((off, time))
         return Batch(buf, conn[order], time[order], start[order], length[order])
 
-    def _walk(self, data: bytes, *, collect_only: bool = False) -> Batch:
+    def _walk(self, data: Buffer, *, collect_only: bool = False) -> Batch:
         """Walk the records of a decompressed chunk (or a run of top-level records)."""
         conn: list[int] = []
         time: list[int] = []

@@ -14,7 +14,7 @@ import numpy.typing as npt
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ladpipe.ingest.bulk import Segment
+from ladpipe.errors import FormatError
 from ladpipe.ingest.chunks import gather
 from ladpipe.ingest.decode import DecodeFailureError, TopicDecoder
 
@@ -22,8 +22,7 @@ __all__ = ["ROW_GROUP_BYTES", "ROW_GROUP_ROWS", "TopicWriter", "WriteQueue", "wr
 
 ROW_GROUP_ROWS = 65_536
 ROW_GROUP_BYTES = 8 << 20
-PIN_SHARE = 4  # keep a batch buffer alive for a topic holding at least 1/PIN_SHARE of it ...
-PIN_BYTES = 32 << 20  # ... and flush once the buffers a topic keeps alive reach this
+JOIN_BYTES = 256 << 10  # at a flush, gathered batches smaller than this are joined into one matrix
 COMPRESSION = "snappy"
 ARRAY_COMPRESSION = "none"
 
@@ -112,9 +111,8 @@ class TopicSummary:
 class TopicWriter:
     """Accumulates one topic's raw messages and writes them as Parquet row groups in log-time order.
 
-    Messages that make up a good part of their batch's buffer (LaserScans in an MCAP chunk) stay where they
-    are, the buffer kept alive, and their fields are gathered straight into the columns; others are first
-    copied out so the buffer can go. Either way memory stays bounded by the row-group limits.
+    Each batch's messages are copied out of its buffer (one gather); at a flush, messages of one size are
+    decoded column by column straight from those copies (small ones joined first).
     """
 
     def __init__(
@@ -122,13 +120,12 @@ class TopicWriter:
     ) -> None:
         self.path, self.decoder, self.metadata, self.topic = path, decoder, metadata, topic
         self.queue = queue
-        self._buf: list[npt.NDArray[np.uint8]] = []
-        self._start: list[npt.NDArray[np.int64]] = []
+        self._data: list[npt.NDArray[np.uint8]] = []
         self._len: list[npt.NDArray[np.int64]] = []
         self._time: list[npt.NDArray[np.int64]] = []
-        self._rows = self._bytes = self._pinned = 0
+        self._rows = self._bytes = 0
         self._writer: pq.ParquetWriter | None = None
-        self._written = 0
+        self._decoded = 0
         self._last = -(2**63)
         self.first_ns: int | None = None
         self.last_ns: int | None = None
@@ -144,76 +141,75 @@ class TopicWriter:
         time: npt.NDArray[np.int64],
     ) -> None:
         """Queue messages ``buf[start[i]:start[i] + length[i]]``; flush a row group when enough gathered."""
-        n = len(length)
-        if n == 0:
+        if not len(length):
             return
-        nbytes = int(length.sum())
-        if nbytes * PIN_SHARE >= len(buf) and int(length.min()) == int(length.max()):
-            self._pinned += len(buf)
-        else:
-            buf = gather(buf, start, length)
-            start = np.zeros(n, dtype=np.int64)
-            np.cumsum(length[:-1], out=start[1:])
-        self._buf.append(buf)
-        self._start.append(start)
+        data = gather(buf, start, length)
+        self._data.append(data)
         self._len.append(length)
         self._time.append(time)
-        self._rows += n
-        self._bytes += nbytes
-        self.count += n
-        if self._rows >= ROW_GROUP_ROWS or self._bytes >= ROW_GROUP_BYTES or self._pinned >= PIN_BYTES:
+        self._rows += len(length)
+        self._bytes += len(data)
+        self.count += len(length)
+        if self._rows >= ROW_GROUP_ROWS or self._bytes >= ROW_GROUP_BYTES:
             self.flush()
 
     def flush(self) -> None:
         """Decode and write what is queued as one row group."""
         if not self._rows:
             return
-        bufs, starts, lengths = self._buf, self._start, self._len
+        datas, lengths = self._data, self._len
         time = self._time[0] if len(self._time) == 1 else np.concatenate(self._time)
-        self._buf, self._start, self._len, self._time = [], [], [], []
-        self._rows = self._bytes = self._pinned = 0
+        self._data, self._len, self._time, self._rows, self._bytes = [], [], [], 0, 0
         in_order = len(time) < 2 or bool(np.all(time[1:] >= time[:-1]))
-        if int(time[0]) < self._last or not in_order:
-            self.unsorted = self.unsorted or int(time.min()) < self._last
         size = _uniform_size(lengths)
         if in_order and size:
-            table = self._decode_rows(list(zip(bufs, starts, strict=True)), size, time)
+            table = self._decode_rows(_segments(datas, size), time)
         else:
-            datas = [gather(b, st, ln) for b, st, ln in zip(bufs, starts, lengths, strict=True)]
             data = datas[0] if len(datas) == 1 else np.concatenate(datas)
             length = lengths[0] if len(lengths) == 1 else np.concatenate(lengths)
             if not in_order:
                 data, length, time = _sorted(data, length, time)
             table = self._decode(data, length, time)
+        if int(time[0]) < self._last:
+            self.unsorted = True
         self._last = max(self._last, int(time[-1]))
         self.first_ns = int(time[0]) if self.first_ns is None else min(self.first_ns, int(time[0]))
         self.last_ns = int(time[-1]) if self.last_ns is None else max(self.last_ns, int(time[-1]))
         if self._writer is None:
             self._writer = pq.ParquetWriter(self.path, table.schema, **write_options(table.schema))
         self.queue.submit(self._writer.write_table, table, len(table) + 1)
-        self._written += len(table)
 
-    def _decode_rows(self, segs: list[Segment], size: int, time: npt.NDArray[np.int64]) -> pa.Table:
+    def _decode_rows(self, segs: list[npt.NDArray[np.uint8]], time: npt.NDArray[np.int64]) -> pa.Table:
         try:
-            return self.decoder.decode_rows(segs, size, time)
+            table = self.decoder.decode_rows(segs, time)
         except DecodeFailureError as err:
-            if self._written:
-                raise
-            self.failure = str(err)
-            self.decoder.to_raw()
-            return self.decoder.decode_rows(segs, size, time)
+            self._failed(err)
+            table = self.decoder.decode_rows(segs, time)
+        self._decoded += len(table)
+        return table
 
     def _decode(
         self, data: npt.NDArray[np.uint8], length: npt.NDArray[np.int64], time: npt.NDArray[np.int64]
     ) -> pa.Table:
         try:
-            return self.decoder.decode(data, length, time)
+            table = self.decoder.decode(data, length, time)
         except DecodeFailureError as err:
-            if self._written:
-                raise
-            self.failure = str(err)
-            self.decoder.to_raw()
-            return self.decoder.decode(data, length, time)
+            self._failed(err)
+            table = self.decoder.decode(data, length, time)
+        self._decoded += len(table)
+        return table
+
+    def _failed(self, err: DecodeFailureError) -> None:
+        """The definition does not fit: keep raw bytes if nothing was decoded yet, else stop cleanly."""
+        if self._decoded:
+            raise FormatError(
+                f"topic {self.topic}: a message after the first {self._decoded} does not match its "
+                f"definition ({err})",
+                path=self.metadata.get("source_path"),
+                fix="the log mixes message versions on one topic; record them on separate topics",
+            ) from err
+        self.failure = str(err)
+        self.decoder.to_raw()
 
     def close(self, extra: dict[str, str]) -> None:
         """Flush, finish the file (empty with its schema if no message came) with its metadata, sort."""
@@ -232,6 +228,23 @@ class TopicWriter:
             with pq.ParquetWriter(self.path, table.schema, **write_options(table.schema)) as w:
                 w.write_table(table, row_group_size=ROW_GROUP_ROWS)
                 w.add_key_value_metadata(self.metadata)
+
+
+def _segments(datas: list[npt.NDArray[np.uint8]], size: int) -> list[npt.NDArray[np.uint8]]:
+    """The gathered batches as ``(n, size)`` matrices; runs of small ones joined (fewer, larger copies)."""
+    segs: list[npt.NDArray[np.uint8]] = []
+    run: list[npt.NDArray[np.uint8]] = []
+    for data in datas:
+        if len(data) < JOIN_BYTES:
+            run.append(data)
+            continue
+        if run:
+            segs.append(np.concatenate(run).reshape(-1, size))
+            run = []
+        segs.append(data.reshape(-1, size))
+    if run:
+        segs.append((run[0] if len(run) == 1 else np.concatenate(run)).reshape(-1, size))
+    return segs
 
 
 def _uniform_size(lengths: list[npt.NDArray[np.int64]]) -> int:

@@ -19,6 +19,7 @@ import numpy as np
 
 from ladpipe import __version__
 from ladpipe.errors import FormatError
+from ladpipe.ingest.chunks import MappedFile
 from ladpipe.ingest.decode import TopicDecoder
 from ladpipe.ingest.model import Batch, Connection, LogSource
 from ladpipe.ingest.parquet import TopicWriter, WriteQueue
@@ -29,6 +30,7 @@ from ladpipe.io import atomic_dir, write_json
 __all__ = ["SCHEMA_VERSION", "IngestResult", "ingest_source", "topic_key"]
 
 SCHEMA_VERSION = 1
+HASH_BLOCK = 32 << 20
 SESSION_KEYS = ("course", "day", "driver", "demonstrator", "role", "track", "lap")
 
 
@@ -56,8 +58,13 @@ def sha256_files(paths: list[Path]) -> str:
     for path in paths:
         h = hashlib.sha256()
         with path.open("rb") as f:
-            while block := f.read(8 << 20):
-                h.update(block)
+            if path.stat().st_size:  # hashed straight from the page cache, no read copies
+                mapped = MappedFile(f)
+                for pos in range(0, len(mapped), HASH_BLOCK):
+                    with mapped.view(pos, HASH_BLOCK) as block:
+                        h.update(block)
+                    mapped.release(pos, pos + HASH_BLOCK)
+                mapped.close()
         digests.append((path.name, h.hexdigest()))
     if len(digests) == 1:
         return digests[0][1]

@@ -88,7 +88,8 @@ class _Objective:
             self.D0 = np.empty((n, n))
             _sq_dist(self.X, out=self.D0)
         self.evals = 0
-        self.run_best = math.inf  # best loss of the current run
+        self.run_best = math.inf  # best loss of the current run, at run_best_theta
+        self.run_best_theta: torch.Tensor | None = None
         self.best_loss = math.inf  # best loss of all runs on this subset, at best_theta
         self.best_theta: torch.Tensor | None = None
         self.keep_factor = False  # keep the factor at the best point (final stage: reused by gp.py)
@@ -179,7 +180,9 @@ class _Objective:
             outputs.append(Z_t)
             grads.append(torch.from_numpy(g_Z))
         torch.autograd.backward(outputs, grads)
-        self.run_best = min(self.run_best, loss)
+        if loss < self.run_best:
+            self.run_best = loss
+            self.run_best_theta = theta.detach().clone()
         if loss < self.best_loss:
             self.best_loss = loss
             self.best_theta = theta.detach().clone()
@@ -215,9 +218,10 @@ def _run(objective: _Objective, theta0: npt.NDArray[np.float64], *, max_iter: in
 
     ``memory`` (from a run on a smaller subset) seeds the inverse-Hessian approximation: the loss is per
     sample, so its curvature barely changes with the subset size, and the first step is then a quasi-Newton step
-    instead of a short steepest-descent probe. At n = 3,000 (RBF, 19 features) this cut the full-size evaluations
-    from 14 to {carried}. It uses ``torch.optim.LBFGS``'s state keys (stable since torch 1.x); zero ``d`` makes the
-    first memory update a no-op, so the seeded pairs are used unchanged.
+    instead of a short steepest-descent probe. At n = 3,000 (RBF, 19 features) this cut the full-size
+    evaluations from 14 to 11 (512-sample pilot, before the halving stages). It uses ``torch.optim.LBFGS``'s
+    state keys (stable since torch 1.x); zero ``d`` makes the first memory update a no-op, so the seeded pairs
+    are used unchanged.
     """
     theta = torch.tensor(theta0, dtype=torch.float64, requires_grad=True)
     opt = torch.optim.LBFGS([theta], lr=1.0, max_iter=max_iter, max_eval=int(max_iter * 1.5) + 5,
@@ -247,36 +251,39 @@ def fit_hyperparameters(
     starts: Sequence[npt.NDArray[np.float64]], *, stages: Sequence[npt.NDArray[np.intp]], kernel: str,
     ard: bool, noise_floor: float, jitter: float, max_iter: int, deadline: float | None,
     on_stage: Callable[[StageReport], None] | None = None, carry_memory: bool = True,
+    final_tol_nats: float = 3e-3, keep: int = 1,
 ) -> tuple[npt.NDArray[np.float64], Factor | None, list[StageReport]]:
     """Maximise the marginal likelihood; returns the best theta, the final stage's factor there, and the reports.
 
     theta = [log signal variance, log lengthscale(s), log(noise - noise_floor)]. Every start runs on the first
-    (smallest) stage; the best one is refined on each following stage (index sets, nested, the last usually
-    all samples, in order: its factor is returned when it evaluated the returned theta). A spent time budget ends
-    the current run and skips later stages, keeping the best point seen.
+    (smallest) stage; the ``keep`` best distinct optima are refined on each following stage (nested index sets,
+    the last all samples in order: its factor is returned). ``keep=2`` was measured on Matern ARD at n = 1,000:
+    +0.006 nats for 1.8x the full-size evaluations, so the default is 1. A spent time budget ends the current run
+    and skips later stages, keeping the best point seen.
     """
     best = np.asarray(starts[0], dtype=np.float64)
     factor: Factor | None = None
-    memory: dict[str, object] | None = None
+    candidates: list[tuple[npt.NDArray[np.float64], dict[str, object] | None]] = [
+        (np.asarray(x, dtype=np.float64), None) for x in starts]
     reports: list[StageReport] = []
     for s, idx in enumerate(stages):
         report = StageReport(n=len(idx))
         t0 = time.perf_counter()
         objective = _Objective(X[idx], Y[idx], w[idx], kernel=kernel, ard=ard, noise_floor=noise_floor,
                                jitter=jitter, deadline=deadline)
-        run_starts = list(starts) if s == 0 else [best]
         final = s == len(stages) - 1
         objective.keep_factor = final
-        best_run_loss, best_memory = math.inf, memory
-        for theta0 in run_starts:
-            objective.run_best = math.inf
-            # The loss is per sample: stop when an iteration gains under 0.003 nats (full size; 0.001 before).
+        results: list[tuple[float, npt.NDArray[np.float64], dict[str, object] | None]] = []
+        for theta0, memory in candidates:
+            objective.run_best, objective.run_best_theta = math.inf, None
+            # The loss is per sample: stop when an iteration gains under final_tol_nats (full size; 1e-3 before).
             iters, out_of_time, run_memory = _run(objective, theta0, max_iter=max_iter,
                                                   tolerance_grad=1e-4 if final else 1e-6,
-                                                  tolerance_change=(3e-3 if final else 1e-3) / len(idx),
-                                                  memory=memory)
-            if objective.run_best < best_run_loss:
-                best_run_loss, best_memory = objective.run_best, run_memory or None
+                                                  tolerance_change=(final_tol_nats if final else 1e-3) / len(idx),
+                                                  memory=memory if carry_memory else None)
+            if objective.run_best_theta is not None:
+                results.append((objective.run_best, objective.run_best_theta.numpy().astype(np.float64),
+                                run_memory or None))
             report.runs += 1
             report.iters += iters
             report.run_losses.append(objective.run_best)
@@ -292,7 +299,19 @@ def fit_hyperparameters(
         if objective.best_theta is not None:
             best = objective.best_theta.numpy().astype(np.float64)
             factor = objective.best_factor
-        memory = best_memory if carry_memory else None
         if report.out_of_time:
             break
+        candidates = _distinct_best(results, keep) or candidates[:1]
     return best, factor, reports
+
+
+def _distinct_best(results: list[tuple[float, npt.NDArray[np.float64], dict[str, object] | None]], keep: int
+                   ) -> list[tuple[npt.NDArray[np.float64], dict[str, object] | None]]:
+    """The ``keep`` lowest-loss optima that differ by more than 0.1 in some log parameter."""
+    chosen: list[tuple[npt.NDArray[np.float64], dict[str, object] | None]] = []
+    for _, theta, memory in sorted(results, key=lambda r: r[0]):
+        if all(np.abs(theta - other).max() > 0.1 for other, _ in chosen):
+            chosen.append((theta, memory))
+        if len(chosen) == keep:
+            break
+    return chosen

@@ -4,8 +4,9 @@ scikit-learn 1.9's ``HistGradientBoostingRegressor`` computes *weighted* bin thr
 given, one ``_weighted_percentile`` call per bin and feature: measured here, 25 s for 1,500 x 363 against 0.3 s
 unweighted. This wrapper bins each feature at its unweighted quantiles itself (``thresholds_``, plain numpy), hands
 the integer codes to the booster (which then takes its fast path: no more distinct values than bins) and weights
-only the gradients, which is where sample weights matter. Prediction: ``booster_.predict(codes(X))``, where
-``codes(X)[:, j] = searchsorted(thresholds_[j], X[:, j], side="left")``.
+only the gradients, which is where sample weights matter. After fitting, every split is mapped back from codes
+to feature values, so ``booster_`` is a plain fitted ``HistGradientBoostingRegressor`` on raw ``X`` (the cell's
+Pipeline holds it directly; see ``ladpipe.learn.cell.fit_pipeline``).
 """
 
 from __future__ import annotations
@@ -60,11 +61,25 @@ class BinnedGradientBoosting(RegressorMixin, BaseEstimator):  # type: ignore[mis
             min_samples_leaf=self.min_samples_leaf, max_depth=self.max_depth, max_bins=self.max_bins,
             early_stopping=False, random_state=self.random_state,
         ).fit(self._codes(Xv), yv, sample_weight=w)
+        self._to_raw_thresholds()
         self.n_iter_ = self.booster_.n_iter_
         return self
 
+    def _to_raw_thresholds(self) -> None:
+        """Rewrite every split from code space to feature space, so ``booster_`` predicts on raw ``X``.
+
+        A split sends ``code <= t`` left; ``code(x) <= k`` holds exactly when ``x <= thresholds_[j][k]``.
+        """
+        for iteration in self.booster_._predictors:
+            for predictor in iteration:
+                nodes = predictor.nodes
+                for i in np.flatnonzero(nodes["is_leaf"] == 0):
+                    thr = self.thresholds_[int(nodes["feature_idx"][i])]
+                    k = int(np.floor(nodes["num_threshold"][i]))
+                    nodes["num_threshold"][i] = thr[k] if k < thr.size else np.inf
+
     def predict(self, X: npt.ArrayLike) -> Any:
-        """Predictions for the rows of ``X``."""
+        """Predictions for the rows of ``X`` (``booster_`` splits on raw feature values)."""
         check_is_fitted(self, "booster_")
         Xv = validate_data(self, X, dtype=np.float64, reset=False)
-        return self.booster_.predict(self._codes(Xv))
+        return self.booster_.predict(Xv)

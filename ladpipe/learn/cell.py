@@ -5,6 +5,7 @@ the reducer (``ladpipe.learn.reducers`` / ``autoencoder``, plain numpy fitted st
 the reduced features, and the model (``ladpipe.learn.models``). The reducer and the scaler are fitted on
 training rows only (the fold's training rows while tuning); the test course is touched only by ``predict``.
 The model may see a seeded subsample of those rows (``ModelSpec.max_train``; ``tune_max_train`` while tuning).
+For ``GradBoost`` the model step is the fitted ``HistGradientBoostingRegressor`` itself (splits on raw values).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from sklearn.preprocessing import StandardScaler
 
 from ladpipe.dataset.model import Dataset
 from ladpipe.learn.autoencoder import Autoencoder
+from ladpipe.learn.boosting import BinnedGradientBoosting
 from ladpipe.learn.cache import REDUCER_FILES, array_digest, code_version, digest, load_state, save_state
 from ladpipe.learn.config import SweepParams
 from ladpipe.learn.evaluate import block_bootstrap_ci, grid_rate_hz, rmse, rmse_by
@@ -84,6 +86,8 @@ def fit_pipeline(reducer: str, model: str, hyper: Mapping[str, Any], X: FloatArr
     rows = _subsample(np.arange(X.shape[0], dtype=np.int64), min(caps) if caps else None, seed)
     n_targets = 1 if y.ndim == 1 else y.shape[1]
     est = _fit(make_model(model, hyper, seed, n_targets), scaler.transform(Z[rows]), y[rows], w[rows])
+    if isinstance(est, BinnedGradientBoosting):  # its booster splits on raw features: a stock, exportable model
+        est = est.booster_
     return Pipeline([("reduce", red), ("scale", scaler), ("model", est)])
 
 

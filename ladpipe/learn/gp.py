@@ -1,19 +1,24 @@
 """Exact Gaussian-process regression with marginal-likelihood hyper-parameters, fast enough for the sweep.
 
-Why our own engine (issue 5, measured on this 2-core machine at 3,000 samples x 19 features; our figures from
-``benchmarks/bench_gp.py``, see the report for the exact table):
+Engine chosen by measurement (``benchmarks/bench_gp.py``, this shared 2-core machine, one BLAS thread for both
+engines, same data and starting point, each fit in its own process; CPU seconds, wall in brackets):
 
-- scikit-learn's ``GaussianProcessRegressor``: RBF 76 s, Matern 3/2 ARD 682 s (58 evaluations of 11.8 s,
-  4.45 GiB, because it materialises the n x n x d kernel gradient); ARD on 363 features does not fit in 24 GB.
-- GPyTorch (not installed; the issue's figures): CG mode 0.7 s/iteration but short of the optimum
-  (test RMSE 0.086 vs 0.076), exact mode 2.3 s/iteration.
-- This module: one objective evaluation = one Cholesky + one ``cholesky_inverse`` (about 0.5 s at n = 3,000,
-  against about 1.2 s for scikit-learn's, which solves against the identity and builds the n x n x d tensor),
-  the gradient formed in closed form and pushed through the kernel by autograd (O(n^2) memory whatever d).
-  Restarts run on a random pilot subset and the best is refined on growing nested subsets, so only a handful of
-  evaluations happen at full size.
+    case (19 features)          scikit-learn GPR          this module              speed-up   dLML (nats)
+    RBF iso, n = 3,000          75.1 s (198 s), 20 evals  8.2 s (18 s), 5 full    9.1x       -0.003
+    Matern 3/2 iso, n = 3,000   261 s (759 s), 66 evals   11.9 s (40 s), 6 full   21.9x      -0.003
+    Matern 3/2 ARD, n = 1,000   81.5 s (123 s), 71 evals  4.1 s (6.8 s)           20.1x      -0.41 (other optimum)
+    Matern 3/2 ARD, n = 3,000   ~2,200 s (x27 extrapol.)  20.9 s (34 s)           ~105x      n/a
+    ARD, 363 features, 3,000    ~77 GB: cannot run        826 MiB peak RSS, 240 s budget
 
-Only ``fit`` imports torch (lazily, through ``ladpipe.learn._gp_torch``); prediction is numpy.
+- GPyTorch (not installed; the issue's figures at 3,000): CG mode 0.7 s/iteration but short of the optimum
+  (test RMSE 0.086 vs 0.076); exact mode 2.3 s/iteration, 255 s in all: slower than this engine's whole fit.
+- One evaluation here = in-place LAPACK Cholesky + inverse (about 1 s CPU at n = 3,000 against 3.75 s for
+  scikit-learn's, which solves against the identity and builds the n x n x d gradient tensor); O(n^2) memory
+  whatever d. Restarts run on a small random subset and the best is refined on nested subsets that double up
+  to all samples, carrying the L-BFGS curvature, so only 5 or 6 evaluations happen at full size.
+
+Only ``fit`` imports torch (lazily, through ``ladpipe.learn._gp_torch``); prediction is numpy (one row against
+3,000 training samples: 0.24 ms).
 """
 
 from __future__ import annotations

@@ -108,11 +108,11 @@ def test_deterministic_bytes(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("fmt", ["mcap", "bag", "db3"])
-@pytest.mark.parametrize("pin_share", [4, 10**9])
-def test_many_row_groups(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fmt: str, pin_share: int) -> None:
-    """Row groups of a few rows: later ones decode straight from the batch buffers with the cached layout."""
+@pytest.mark.parametrize("join", [0, 10**9])
+def test_many_row_groups(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fmt: str, join: int) -> None:
+    """Row groups of a few rows: later ones decode from the gathered batches with the cached layout."""
     monkeypatch.setattr(parquet, "ROW_GROUP_ROWS", 4)
-    monkeypatch.setattr(parquet, "PIN_SHARE", pin_share)  # 10**9: every topic copied out, never pinned
+    monkeypatch.setattr(parquet, "JOIN_BYTES", join)  # 0: no batch joined; 10**9: all joined
     monkeypatch.setattr(db3file, "FETCH", 16)
     ts = store(ros1=fmt == "bag")
     msgs = messages(ts, 120)

@@ -96,3 +96,19 @@ def test_multi_output_targets_are_wrapped() -> None:
     Y = np.column_stack([y, -y])
     est = make_model("SVR-Gauss", {"C": 10.0}, 0, n_targets=2).fit(X, Y)
     assert est.predict(X).shape == (100, 2)
+
+
+def test_binned_boosting_raw_splits_match_code_splits(monkeypatch: pytest.MonkeyPatch) -> None:
+    from ladpipe.learn.boosting import BinnedGradientBoosting
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(400, 4))
+    X[:, 1] = np.round(X[:, 1])  # few distinct values: thresholds at midpoints
+    y = np.sin(X[:, 0]) + X[:, 1] + 0.1 * rng.normal(size=400)
+    Xt = np.vstack([rng.normal(size=(200, 4)), X[:50]])  # unseen rows and rows exactly on bin edges
+    w = rng.random(400) + 0.5
+    raw = BinnedGradientBoosting(max_iter=30).fit(X, y, sample_weight=w)
+    monkeypatch.setattr(BinnedGradientBoosting, "_to_raw_thresholds", lambda self: None)
+    coded = BinnedGradientBoosting(max_iter=30).fit(X, y, sample_weight=w)
+    np.testing.assert_allclose(raw.predict(Xt), coded.booster_.predict(coded._codes(Xt)))
+    assert type(raw.booster_).__name__ == "HistGradientBoostingRegressor"

@@ -164,3 +164,9 @@ def test_dask_without_scheduler_is_a_usage_error(tmp_path: Path) -> None:
     with pytest.raises(UsageError, match="--scheduler"):
         run_sweep(tmp_path, tmp_path / "out", params_path=tmp_path / "p.yaml", reducers=None, models=None,
                   executor="dask", scheduler=None, jobs=1)
+
+
+def test_gradboost_cell_holds_a_stock_booster(dataset: Dataset) -> None:
+    pipe, _ = fit_cell(dataset, "SubSamp4", "GradBoost", FAST, hyper={"max_iter": 20})
+    assert type(pipe.named_steps["model"]).__name__ == "HistGradientBoostingRegressor"
+    assert np.all(np.isfinite(pipe.predict(dataset.X)))
