@@ -52,7 +52,8 @@ stages:
     params:
       - sweep
     outs:
-      - reports/sweep/cells
+      - reports/sweep/cells:
+          persist: true   # cells are cached by content: a rerun redoes only what changed, and resumes
       - reports/sweep/table.csv
       - reports/sweep/table.json
     metrics:

@@ -122,6 +122,23 @@ def _messages(minutes: float, templates: dict[str, tuple[bytes, dict[str, int]]]
 
 
 def write_logs(root: Path, minutes: float, formats: list[str]) -> dict[str, Path]:
+    """The logs in ``root``: reused when ``root`` already holds them for this length (``--keep``)."""
+    stamp = root / f".minutes-{minutes:g}"
+    if stamp.exists():
+        found = {"mcap": root / "log.mcap", "bag": root / "log.bag"}
+        for db3 in (root / "log_db3").glob("*.db3"):
+            found["db3"] = db3
+        if all(f in found and found[f].exists() for f in formats):
+            return {f: found[f] for f in formats}
+    for old in root.glob(".minutes-*"):
+        old.unlink()
+    shutil.rmtree(root / "log_db3", ignore_errors=True)
+    logs = _write_logs(root, minutes, formats)
+    stamp.touch()
+    return logs
+
+
+def _write_logs(root: Path, minutes: float, formats: list[str]) -> dict[str, Path]:
     out: dict[str, Path] = {}
     if "mcap" in formats:
         ts, path = _store(False), root / "log.mcap"
@@ -175,8 +192,8 @@ print(n)
 """
 
 
-def run(cmd: list[str]) -> tuple[float, float]:
-    """Wall seconds and peak RSS (MiB) of one child process."""
+def run(cmd: list[str]) -> tuple[float, float, float]:
+    """Wall seconds, CPU seconds (user + sys, all threads) and peak RSS (MiB) of one child process."""
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(proc.pid, 0)
@@ -184,7 +201,19 @@ def run(cmd: list[str]) -> tuple[float, float]:
     if status != 0:
         err = proc.stderr.read().decode() if proc.stderr else ""
         raise SystemExit(f"{cmd} failed: {err[-2000:]}")
-    return wall, usage.ru_maxrss / 1024
+    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024
+
+
+def best(cmds: dict[str, list[str]], repeat: int, out: Path) -> dict[str, tuple[float, float, float]]:
+    """Run the commands interleaved ``repeat`` times; min wall, min CPU and max RSS of each."""
+    runs: dict[str, list[tuple[float, float, float]]] = {name: [] for name in cmds}
+    for _ in range(repeat):
+        for name, cmd in cmds.items():
+            shutil.rmtree(out, ignore_errors=True)
+            runs[name].append(run(cmd))
+    return {
+        name: (min(r[0] for r in rs), min(r[1] for r in rs), max(r[2] for r in rs)) for name, rs in runs.items()
+    }
 
 
 def ingest_cmd(log: Path, out: Path) -> list[str]:
@@ -200,6 +229,7 @@ def main() -> None:
     ap.add_argument("--formats", default="mcap,bag,db3")
     ap.add_argument("--no-mcap-ros2", action="store_true", help="skip the (slow) mcap_ros2 baseline")
     ap.add_argument("--keep", type=Path, help="write logs here and keep them (reused if present)")
+    ap.add_argument("--repeat", type=int, default=3, help="interleaved runs per reader (min is reported)")
     args = ap.parse_args()
     formats = args.formats.split(",")
     root = args.keep or Path(tempfile.mkdtemp(prefix="bench-ingest-"))
@@ -213,34 +243,37 @@ def main() -> None:
             f"{args.minutes:g}-minute log, {n} messages ({sizes}); "
             f"written in {time.perf_counter() - t0:.0f} s"
         )
-        print(f"{'reader':<34}{'wall s':>9}{'RSS MiB':>10}{'MB/s':>8}")
-        ours: dict[str, tuple[float, float]] = {}
+        print(f"min of {args.repeat} interleaved runs; CPU = user + sys of all threads")
+        print(f"{'reader':<40}{'wall s':>8}{'CPU s':>8}{'RSS MiB':>9}{'MB/s':>8}")
+        ours: dict[str, tuple[float, float, float]] = {}
         for fmt, log in logs.items():
             size = log.stat().st_size / 1e6
-            rows = [
-                ("ladpipe ingest", ingest_cmd(log, root / f"out-{fmt}")),
-                ("rosbags AnyReader+deserialize", [PY, "-c", ROSBAGS, str(log)]),
-            ]
+            out = root / f"out-{fmt}"
+            cmds = {
+                "ladpipe ingest": ingest_cmd(log, out),
+                "rosbags AnyReader+deserialize": [PY, "-c", ROSBAGS, str(log)],
+            }
             if fmt == "mcap" and not args.no_mcap_ros2:
-                rows.append(("mcap_ros2 iter_decoded_messages", [PY, "-c", MCAP_ROS2, str(log)]))
-            res = {}
-            for name, cmd in rows:
-                wall, rss = run(cmd)
-                res[name] = (wall, rss)
-                print(f"{fmt + ': ' + name:<34}{wall:>9.2f}{rss:>10.0f}{size / wall:>8.1f}")
+                cmds["mcap_ros2 iter_decoded_messages"] = [PY, "-c", MCAP_ROS2, str(log)]
+            res = best(cmds, args.repeat, out)
+            for name, (wall, cpu, rss) in res.items():
+                print(f"{fmt + ': ' + name:<40}{wall:>8.2f}{cpu:>8.2f}{rss:>9.0f}{size / wall:>8.1f}")
             ours[fmt] = res["ladpipe ingest"]
-            for name, (wall, _) in res.items():
+            for name, (wall, cpu, _) in res.items():
                 if name != "ladpipe ingest":
-                    print(f"  -> ladpipe is {wall / ours[fmt][0]:.2f}x faster than {name} on {fmt}")
+                    print(
+                        f"  -> ladpipe is {wall / ours[fmt][0]:.2f}x faster than {name} on {fmt} "
+                        f"(CPU {cpu / ours[fmt][1]:.2f}x)"
+                    )
         if args.long_minutes > 0 and "mcap" in logs:
             long_root = root / "long"
             long_root.mkdir(exist_ok=True)
             long_log = write_logs(long_root, args.long_minutes, ["mcap"])["mcap"]
-            wall, rss = run(ingest_cmd(long_log, long_root / "out"))
+            wall, _cpu, rss = run(ingest_cmd(long_log, long_root / "out"))
             print(
                 f"mcap {args.long_minutes:g}-minute log: ladpipe ingest {wall:.2f} s, "
                 f"peak RSS {rss:.0f} MiB; "
-                f"RSS ratio long/short = {rss / ours['mcap'][1]:.2f} (target <= 1.2)"
+                f"RSS ratio long/short = {rss / ours['mcap'][2]:.2f} (target <= 1.2)"
             )
     finally:
         if args.keep is None:

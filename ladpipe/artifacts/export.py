@@ -17,10 +17,9 @@ import numpy as np
 import numpy.typing as npt
 
 from ladpipe.artifacts.convert import convert_pipeline
-from ladpipe.artifacts.npz import write_npz
 from ladpipe.artifacts.schema import validate_manifest
 from ladpipe.errors import DataError
-from ladpipe.io import atomic_dir
+from ladpipe.io import atomic_dir, write_npz
 from ladpipe.runtime.format import FORMAT_NAME, FORMAT_VERSION, MANIFEST, content_hash, sha256_file
 from ladpipe.runtime.policy import AssistPolicy
 

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
 import pyarrow as pa
 from rosbags.interfaces import Nodetype
 from rosbags.typesys.store import Typestore
 
-__all__ = ["PRIMITIVES", "arrow_type", "message_fields", "schema_json", "struct_type"]
+__all__ = ["PRIMITIVES", "arrow_type", "from_numpy", "message_fields", "schema_json", "struct_type"]
 
 PRIMITIVES: dict[str, pa.DataType] = {
     "bool": pa.bool_(),
@@ -27,6 +29,21 @@ PRIMITIVES: dict[str, pa.DataType] = {
     "string": pa.string(),
     "wstring": pa.string(),
 }
+
+
+def from_numpy(values: npt.NDArray[Any], typ: pa.DataType) -> pa.Array:
+    """A 1-D numpy array of ``typ``'s width as an Arrow array without nulls, sharing its memory.
+
+    ``pa.array`` does the same but first checks for masked arrays, importing ``numpy.ma`` (~0.1 s).
+    Booleans (any nonzero is true) are packed into Arrow's bitmap.
+    """
+    n = len(values)
+    if typ == pa.bool_():
+        data = np.packbits(np.asarray(values) != 0, bitorder="little")
+    else:
+        data = np.ascontiguousarray(values)
+        assert data.dtype.itemsize * 8 == typ.bit_width, (data.dtype, typ)
+    return pa.Array.from_buffers(typ, n, [None, pa.py_buffer(data)])
 
 
 def message_fields(store: Typestore, typename: str) -> list[tuple[str, Any]]:

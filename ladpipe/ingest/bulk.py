@@ -19,7 +19,7 @@ import pyarrow as pa
 from rosbags.interfaces import Nodetype
 from rosbags.typesys.store import Typestore
 
-from ladpipe.ingest.arrowtypes import PRIMITIVES, arrow_type, message_fields, struct_type
+from ladpipe.ingest.arrowtypes import PRIMITIVES, arrow_type, from_numpy, message_fields, struct_type
 
 __all__ = ["Plan", "UnplannableError", "decode_matrix", "plan"]
 
@@ -247,15 +247,15 @@ def _values(nodes: list[Node], segs: Segments, arrow: pa.DataType) -> pa.Array:
         dtype = DTYPES[head.base]
         cols = [_column(segs, node.off, dtype) for node in nodes]  # type: ignore[union-attr]
         flat = cols[0] if k == 1 else np.stack(cols, axis=1).reshape(-1)
-        return pa.array(flat != 0 if head.base == "bool" else flat, type=PRIMITIVES[head.base])
+        return from_numpy(flat, PRIMITIVES[head.base])
     if isinstance(head, Arr):
         dtype, item = DTYPES[head.base], SIZES[head.base]
         arrs: list[Arr] = nodes  # type: ignore[assignment]
         blocks = [_field(segs, a.off, item * a.count) for a in arrs]
         data = np.ascontiguousarray(blocks[0] if k == 1 else np.concatenate(blocks, axis=1))
         flat = data.view(dtype).reshape(-1)
-        values = pa.array(flat != 0 if head.base == "bool" else flat, type=PRIMITIVES[head.base])
-        return pa.ListArray.from_arrays(pa.array(_offsets([a.count for a in arrs], n)), values)
+        values = from_numpy(flat, PRIMITIVES[head.base])
+        return pa.ListArray.from_arrays(from_numpy(_offsets([a.count for a in arrs], n), pa.int32()), values)
     if isinstance(head, Str):
         strs: list[Str] = nodes  # type: ignore[assignment]
         blocks = [_field(segs, s.off, s.size) for s in strs]
@@ -275,7 +275,7 @@ def _values(nodes: list[Node], segs: Segments, arrow: pa.DataType) -> pa.Array:
     lists: list[Items] = nodes  # type: ignore[assignment]
     inner = [item for lst in lists for item in lst.items]
     offsets = _offsets([len(lst.items) for lst in lists], n)
-    return pa.ListArray.from_arrays(pa.array(offsets), _values(inner, segs, head.arrow))
+    return pa.ListArray.from_arrays(from_numpy(offsets, pa.int32()), _values(inner, segs, head.arrow))
 
 
 def decode_matrix(p: Plan, matrix: npt.NDArray[np.uint8] | Segments) -> pa.StructArray:

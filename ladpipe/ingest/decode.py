@@ -7,7 +7,7 @@ import numpy.typing as npt
 import pyarrow as pa
 from rosbags.typesys.store import Typestore
 
-from ladpipe.ingest.arrowtypes import struct_type
+from ladpipe.ingest.arrowtypes import from_numpy, struct_type
 from ladpipe.ingest.bulk import (
     Plan,
     UnplannableError,
@@ -65,10 +65,10 @@ class TopicDecoder:
                 n,
                 [None, pa.py_buffer(offsets.astype(np.int32)), pa.py_buffer(np.ascontiguousarray(data))],
             )
-            return pa.Table.from_arrays([pa.array(time), pa.nulls(n, pa.int64()), arr], schema=self.schema)
+            return pa.Table.from_arrays([_times(time), pa.nulls(n, pa.int64()), arr], schema=self.schema)
         if self.struct.num_fields == 0:
             return pa.Table.from_arrays(
-                [pa.array(time, type=pa.int64()), pa.nulls(n, pa.int64())], schema=self.schema
+                [_times(time), pa.nulls(n, pa.int64())], schema=self.schema
             )
         return self._table(self._decode(data, offsets, length), time)
 
@@ -93,14 +93,14 @@ class TopicDecoder:
 
     def _table(self, values: pa.StructArray, time: npt.NDArray[np.int64]) -> pa.Table:
         stamp = self._stamps(values) if self._stamp else pa.nulls(len(values), pa.int64())
-        columns = [pa.array(time, type=pa.int64()), stamp, *values.flatten()]
+        columns = [_times(time), stamp, *values.flatten()]
         return pa.Table.from_arrays(columns, schema=self.schema)
 
     def _stamps(self, values: pa.StructArray) -> pa.Array:
         stamp = values.field("header").field("stamp")
         sec = np.asarray(stamp.field(0).to_numpy(zero_copy_only=False), dtype=np.int64)
         nsec = np.asarray(stamp.field(1).to_numpy(zero_copy_only=False), dtype=np.int64)
-        return pa.array(sec * 1_000_000_000 + nsec, type=pa.int64())
+        return _times(sec * 1_000_000_000 + nsec)
 
     def _decode(
         self, data: npt.NDArray[np.uint8], offsets: npt.NDArray[np.int64], length: npt.NDArray[np.int64]
@@ -160,6 +160,10 @@ class TopicDecoder:
             raise DecodeFailureError(
                 f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
             ) from err
+
+
+def _times(ns: npt.NDArray[np.int64]) -> pa.Array:
+    return from_numpy(np.asarray(ns, dtype=np.int64), pa.int64())
 
 
 def _reassemble(parts: list[tuple[npt.NDArray[np.int64], pa.StructArray]], n: int) -> pa.StructArray:

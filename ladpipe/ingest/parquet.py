@@ -24,7 +24,7 @@ ROW_GROUP_ROWS = 65_536
 ROW_GROUP_BYTES = 8 << 20
 JOIN_BYTES = 256 << 10  # at a flush, gathered batches smaller than this are joined into one matrix
 COMPRESSION = "snappy"
-ARRAY_COMPRESSION = "none"
+ARRAY_COMPRESSION = "snappy"  # uncompressed float lists were 21 % less CPU but +66 % on disk for real scans (see note)
 
 
 def _leaves(prefix: str, t: pa.DataType, in_list: bool = False) -> Iterator[tuple[str, pa.DataType, bool]]:
@@ -54,7 +54,7 @@ def compression(schema: pa.Schema, arrays: str = ARRAY_COMPRESSION) -> str | dic
 
 
 def write_options(schema: pa.Schema) -> dict[str, object]:
-    """ParquetWriter options: snappy (fast on float arrays), dictionaries for top-level strings only.
+    """ParquetWriter options: codecs per :func:`compression`, dictionaries for top-level strings only.
 
     The file's key-value metadata is written once, at close (``store_schema`` off, so readers see exactly
     the provenance keys, and the source hash computed alongside can join them).

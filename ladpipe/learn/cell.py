@@ -21,6 +21,7 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
 from ladpipe.dataset.model import Dataset
+from ladpipe.io import atomic_path, write_npz
 from ladpipe.learn.autoencoder import Autoencoder
 from ladpipe.learn.boosting import BinnedGradientBoosting
 from ladpipe.learn.cache import REDUCER_FILES, array_digest, code_version, digest, load_state, save_state
@@ -188,7 +189,7 @@ def fitted_summary(pipe: Pipeline) -> dict[str, Any]:
 
 
 def evaluate_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams,
-                  cache_dir: Path | None = None) -> dict[str, Any]:
+                  cache_dir: Path | None = None, *, pred_path: Path | None = None) -> dict[str, Any]:
     """Tune, fit and score one cell: test RMSE (overall, per track, CI), CV RMSE, leave-one-course-out."""
     t0 = time.perf_counter()
     pipe, info = fit_cell(dataset, reducer, model, params, cache_dir=cache_dir)
@@ -199,6 +200,9 @@ def evaluate_cell(dataset: Dataset, reducer: str, model: str, params: SweepParam
     if test.X.shape[0]:
         y = _target(test.y)
         pred = np.asarray(pipe.predict(test.X), dtype=np.float64).reshape(y.shape)
+        if pred_path is not None:  # test-course predictions in dataset row order, for the report's figures
+            with atomic_path(pred_path) as tmp:
+                write_npz(tmp, {"pred": pred})
         rate = float(dataset.info.get("rate_hz") or grid_rate_hz(test.t_ns, test.session))
         block = max(1, round(params.block_seconds * rate))
         lo, hi = block_bootstrap_ci(y, pred, test.session, test.t_ns, block=block,

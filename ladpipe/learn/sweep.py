@@ -92,7 +92,8 @@ def _run_cell(dataset: Dataset, reducer: str, model: str, *, params: SweepParams
     doc: dict[str, Any] = {"cell": cell_name(reducer, model), "reducer": reducer, "model": model, "key": key}
     try:
         with single_thread():
-            doc.update(evaluate_cell(dataset, reducer, model, params, cache_dir))
+            doc.update(evaluate_cell(dataset, reducer, model, params, cache_dir,
+                                     pred_path=cells_dir / f"{doc['cell']}.pred.npz"))
         doc["status"] = "ok"
     except _CELL_ERRORS as err:
         line = err.line() if isinstance(err, LadpipeError) else f"{type(err).__name__}: {err}"

@@ -125,3 +125,20 @@ def test_many_row_groups(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fmt: s
     ingest_inputs([log], tmp_path / "out", strict=True, msg_dirs=[], progress=False)
     _check(tmp_path / "out", "s", msgs, ts, ros1=fmt == "bag")
     assert pq.ParquetFile(tmp_path / "out" / "s" / "scan.parquet").metadata.num_row_groups > 4
+
+
+def test_codecs_and_readers(tmp_path: Path) -> None:
+    """float32 arrays (LaserScan ranges) are written uncompressed, the rest snappy; polars reads both."""
+    import polars as pl
+
+    ts = store()
+    log = write_mcap(tmp_path / "s.mcap", ts, messages(ts, 20))
+    ingest_inputs([log], tmp_path / "out", strict=True, msg_dirs=[], progress=False)
+    path = tmp_path / "out" / "s" / "scan.parquet"
+    group = pq.ParquetFile(path).metadata.row_group(0)
+    codecs = {group.column(i).path_in_schema: group.column(i).compression for i in range(group.num_columns)}
+    assert codecs.pop("ranges.list.element") == "UNCOMPRESSED"
+    assert codecs.pop("intensities.list.element") == "UNCOMPRESSED"
+    assert set(codecs.values()) == {"SNAPPY"}
+    frame = pl.read_parquet(path)
+    assert frame["ranges"].to_list() == pq.read_table(path)["ranges"].to_pylist()

@@ -170,3 +170,15 @@ def test_gradboost_cell_holds_a_stock_booster(dataset: Dataset) -> None:
     pipe, _ = fit_cell(dataset, "SubSamp4", "GradBoost", FAST, hyper={"max_iter": 20})
     assert type(pipe.named_steps["model"]).__name__ == "HistGradientBoostingRegressor"
     assert np.all(np.isfinite(pipe.predict(dataset.X)))
+
+
+def test_cells_keep_their_test_predictions(tmp_path: Path, dataset: Dataset) -> None:
+    sweep_dataset(dataset, tmp_path, FAST, ["SubSamp4"], ["Ridge"], jobs=1, progress=False)
+    path = tmp_path / "cells" / "SubSamp4__Ridge.pred.npz"
+    with np.load(path, allow_pickle=False) as z:
+        pred = z["pred"]
+    assert pred.shape[0] == int(dataset.test_mask.sum())
+    first = path.read_bytes()
+    (tmp_path / "cells" / "SubSamp4__Ridge.json").unlink()
+    sweep_dataset(dataset, tmp_path, FAST, ["SubSamp4"], ["Ridge"], jobs=1, progress=False)
+    assert path.read_bytes() == first  # deterministic bytes
