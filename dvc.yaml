@@ -3,7 +3,7 @@
 stages:
   simulate:
     cmd: ladpipe simulate data/raw --minutes ${simulate.minutes} --seed ${simulate.seed} --format ${simulate.format}
-      --protocol ${protocol}
+      --noise ${simulate.noise} --protocol ${protocol}
     deps:
       - ladpipe/sim
     params:
@@ -11,6 +11,7 @@ stages:
       - simulate.minutes
       - simulate.seed
       - simulate.format
+      - simulate.noise
     outs:
       - data/raw
   ingest:

@@ -5,15 +5,18 @@ simulate:
   minutes: 10.0          # driving per training session
   seed: 0
   format: mcap           # mcap | bag | db3
-  noise: null            # demonstrator noise std (rad/s); null = the simulator's default
+  noise: 0.05            # demonstrator noise std (rad/s): the floor a perfect model would reach
 
 dataset:
   help_weight: 2.0       # sample weight where the driver asked for help (others 1)
   split: course          # course (protocol train/test) | loco (leave one course out)
 
 sweep:                   # owned by ladpipe.learn (ladpipe/learn/config.py documents every key)
-  reducers: null         # null = all 14; or a list of names (ladpipe.learn.REDUCERS)
-  models: null           # null = all 11; or a list of names (ladpipe.learn.MODELS)
+  # The default `dvc repro` runs a named subset that holds the baseline (SubSamp16 x GP-SE) and the paper's best
+  # family (autoencoder + GP Matern 3/2), within its 10-minute budget. null = all 14 reducers / all 11 models:
+  # `dvc exp run -S sweep.reducers=null -S sweep.models=null` runs the full 154-cell Table I.
+  reducers: [FullScan, SubSamp16, Autoenc16]
+  models: [Ridge, GP-SE, GP-Matern32]
   seed: 0
   folds: block           # block (contiguous per session, leak-free) | random (the 2019 paper's shuffled K-fold)
   n_folds: 5
