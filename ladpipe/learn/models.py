@@ -10,10 +10,20 @@ Names and choices (the 2019 paper's Table I columns):
 - ``SVR-Linear`` (scikit-learn's ``LinearSVR``), ``SVR-Gauss``, ``SVR-Poly`` (``SVR``, C bounded, iterations capped).
 - ``RandomForest``; ``GradBoost``: scikit-learn's histogram gradient boosting (shallow trees, squared error) on
   unweighted quantile bins (:mod:`ladpipe.learn.boosting`).
+
+Beyond the 2019 grid (``ModelSpec.grid`` False: not in :data:`GRID_MODELS`, the 11 columns a ``null`` model
+list means), ``GP-SE-ARD`` is the 2016 one-shot paper's reference model (section IV): squared exponential with
+automatic relevance determination, length-scales initialised "to the equivalent of 10 s", then fitted by maximum
+likelihood. The paper's inputs are not time, so "10 s" is read as the input-space distance the features cover in
+10 s of driving. The cell standardises every feature (unit variance), and for a stationary signal with unit
+variance the mean squared change over a lag ``tau`` is ``2 * (1 - rho(tau))``; the driving signals decorrelate
+within a few seconds (a lap takes about 45 s), so at 10 s ``rho`` is about 0 and the per-axis distance is
+``sqrt(2)``: :data:`TEN_SECOND_LENGTHSCALE`, the same start on every axis.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -28,7 +38,7 @@ from ladpipe.learn.boosting import BinnedGradientBoosting
 from ladpipe.learn.errors import ModelUnavailableError
 from ladpipe.learn.space import Float, Int, Param
 
-__all__ = ["MODELS", "ModelSpec", "make_model"]
+__all__ = ["GRID_MODELS", "MODELS", "TEN_SECOND_LENGTHSCALE", "ModelSpec", "make_model"]
 
 Factory = Callable[[Mapping[str, Any], int], BaseEstimator]
 Tuning = Literal["optuna", "marginal-likelihood", "none"]
@@ -39,7 +49,8 @@ class ModelSpec:
     """A named model: ``factory(params, seed)`` builds an unfitted estimator for a point of ``space``.
 
     ``tuning`` says where hyper-parameters come from; ``max_train`` caps the rows of the final fit (None = all);
-    ``multi_output`` says whether the estimator takes a 2-D target itself (else it is wrapped per target).
+    ``multi_output`` says whether the estimator takes a 2-D target itself (else it is wrapped per target);
+    ``grid`` whether it is one of the 2019 paper's Table I columns (:data:`GRID_MODELS`).
     """
 
     name: str
@@ -49,6 +60,7 @@ class ModelSpec:
     max_train: int | None = None
     multi_output: bool = False
     note: str = ""
+    grid: bool = True
 
 
 def _lr(p: Mapping[str, Any], seed: int) -> BaseEstimator:
@@ -63,7 +75,11 @@ def _ridge(p: Mapping[str, Any], seed: int) -> BaseEstimator:
     return Ridge(alpha=p.get("alpha", 1.0))
 
 
-def _gp(kernel: str, ard: bool) -> Factory:
+#: Standardised-feature distance covered in 10 s of driving (see the module docstring): GP-SE-ARD's start.
+TEN_SECOND_LENGTHSCALE = math.sqrt(2.0)
+
+
+def _gp(kernel: str, ard: bool, lengthscale_init: float | None = None) -> Factory:
     def factory(p: Mapping[str, Any], seed: int) -> BaseEstimator:
         try:
             from ladpipe.learn.gp import GaussianProcess  # lazy: the GP engine is its own module
@@ -72,7 +88,8 @@ def _gp(kernel: str, ard: bool) -> Factory:
                 f"GP engine not available ({err})", path="ladpipe/learn/gp.py",
                 fix="install or finish ladpipe.learn.gp.GaussianProcess; other cells are unaffected",
             ) from err
-        est: BaseEstimator = GaussianProcess(kernel=kernel, ard=ard, random_state=seed)
+        est: BaseEstimator = GaussianProcess(kernel=kernel, ard=ard, lengthscale_init=lengthscale_init,
+                                              random_state=seed)
         return est
     return factory
 
@@ -135,8 +152,15 @@ MODELS: dict[str, ModelSpec] = {
                                         "min_samples_leaf": Int(5, 100, log=True)},
                   note="scikit-learn HistGradientBoostingRegressor on unweighted quantile bins "
                        "(ladpipe.learn.boosting), max_depth 3, 64 bins, squared error"),
+        ModelSpec("GP-SE-ARD", _gp("rbf", True, TEN_SECOND_LENGTHSCALE), tuning="marginal-likelihood",
+                  max_train=3000, multi_output=True, grid=False,
+                  note="the 2016 one-shot paper's GP: squared exponential, ARD, length-scales started at "
+                       "sqrt(2) standardised units (10 s of driving), maximum likelihood"),
     )
 }
+
+#: The 2019 paper's 11 Table I columns, in registry order: what a ``null`` model list means (14 x 11 = 154 cells).
+GRID_MODELS: tuple[str, ...] = tuple(name for name, spec in MODELS.items() if spec.grid)
 
 
 def make_model(name: str, params: Mapping[str, Any], seed: int, n_targets: int = 1) -> BaseEstimator:

@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import sys
+import tempfile
 import time
+import uuid
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -85,21 +88,93 @@ def _warm_reducer(dataset: Dataset, reducer: str, params: SweepParams, cache_dir
     return reducer
 
 
-def _run_cell(dataset: Dataset, reducer: str, model: str, *, params: SweepParams, key: str, cells_dir: Path,
-              cache_dir: Path) -> dict[str, Any]:
-    """Evaluate one cell in a worker (one thread) and write its JSON; failures become an error record."""
+def _cell_doc(dataset: Dataset, reducer: str, model: str, *, params: SweepParams, key: str, cache_dir: Path,
+              pred_path: Path) -> dict[str, Any]:
+    """Evaluate one cell (one thread); failures become an error record."""
     t0 = time.perf_counter()
     doc: dict[str, Any] = {"cell": cell_name(reducer, model), "reducer": reducer, "model": model, "key": key}
     try:
         with single_thread():
-            doc.update(evaluate_cell(dataset, reducer, model, params, cache_dir,
-                                     pred_path=cells_dir / f"{doc['cell']}.pred.npz"))
+            doc.update(evaluate_cell(dataset, reducer, model, params, cache_dir, pred_path=pred_path))
         doc["status"] = "ok"
     except _CELL_ERRORS as err:
         line = err.line() if isinstance(err, LadpipeError) else f"{type(err).__name__}: {err}"
         doc.update({"status": "error", "error": line, "seconds": {"total": time.perf_counter() - t0}})
+    return doc
+
+
+def _run_cell(dataset: Dataset, reducer: str, model: str, *, params: SweepParams, key: str, cells_dir: Path,
+              cache_dir: Path) -> dict[str, Any]:
+    """Evaluate one cell in a local worker and write its JSON (and test predictions) under ``cells_dir``."""
+    doc = _cell_doc(dataset, reducer, model, params=params, key=key, cache_dir=cache_dir,
+                    pred_path=cells_dir / f"{cell_name(reducer, model)}.pred.npz")
     write_json(cells_dir / f"{doc['cell']}.json", doc)
     return doc
+
+
+def _worker_cache(cache_dir: Path) -> Path:
+    """``cache_dir`` where this worker can write it (shared storage), else a content-keyed cache in its tmp."""
+    try:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        if os.access(cache_dir, os.W_OK):
+            return cache_dir
+    except OSError:
+        pass
+    return Path(tempfile.gettempdir()) / "ladpipe-cache"
+
+
+def _remote_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams, key: str, cache_dir: Path
+                 ) -> tuple[dict[str, Any], bytes | None]:
+    """A Dask task: one cell's record and its test-prediction ``.npz`` bytes, written by the client."""
+    with tempfile.TemporaryDirectory(prefix="ladpipe-cell-") as tmp:
+        pred_path = Path(tmp) / "pred.npz"
+        doc = _cell_doc(dataset, reducer, model, params=params, key=key, cache_dir=_worker_cache(cache_dir),
+                        pred_path=pred_path)
+        return doc, (pred_path.read_bytes() if pred_path.exists() else None)
+
+
+def _remote_warm(dataset: Dataset, reducer: str, params: SweepParams, cache_dir: Path) -> str:
+    """A Dask task: :func:`_warm_reducer` into the worker's cache."""
+    return _warm_reducer(dataset, reducer, params, _worker_cache(cache_dir))
+
+
+def _save_remote(cells_dir: Path, doc: dict[str, Any], pred: bytes | None) -> None:
+    """Write a remote cell's predictions, then its record (the record's presence means the cell is done)."""
+    if pred is not None:
+        with atomic_path(cells_dir / f"{doc['cell']}.pred.npz") as tmp:
+            tmp.write_bytes(pred)
+    write_json(cells_dir / f"{doc['cell']}.json", doc)
+
+
+def _killed_doc(reducer: str, model: str, key: str, err: BaseException) -> dict[str, Any]:
+    return {"cell": cell_name(reducer, model), "reducer": reducer, "model": model, "key": key, "status": "error",
+            "error": f"the cell killed its Dask workers: {str(err).splitlines()[0] if str(err) else err!r}"}
+
+
+def _run_on_dask(dataset: Dataset, todo: list[tuple[str, str, str]], warm: list[str], *, params: SweepParams,
+                 cells_dir: Path, cache_dir: Path, scheduler: str, connect_timeout: float
+                 ) -> Iterator[dict[str, Any] | str]:
+    """Warm the expensive reducers, then run the cells on the cluster; yields each warmed name / cell record."""
+    from ladpipe.learn.distributed import connect, run_tasks, share
+
+    client = connect(scheduler, timeout=connect_timeout)
+    try:
+        cache = cache_dir.resolve()
+        handle = share(client, dataset)
+        warm_tasks = [(f"warm-{r}-{uuid.uuid4().hex[:8]}", _remote_warm, (r, params, cache)) for r in warm]
+        for _, name in run_tasks(client, handle, warm_tasks):
+            yield str(name)
+        cells = {f"cell-{cell_name(r, m)}-{uuid.uuid4().hex[:8]}": (r, m, key) for r, m, key in todo}
+        tasks = [(k, _remote_cell, (r, m, params, key, cache)) for k, (r, m, key) in cells.items()]
+        for task_key, result in run_tasks(client, handle, tasks):
+            if isinstance(result, BaseException):
+                doc, pred = _killed_doc(*cells[task_key], result), None
+            else:
+                doc, pred = result
+            _save_remote(cells_dir, doc, pred)
+            yield doc
+    finally:
+        client.close()  # type: ignore[no-untyped-call]
 
 
 def _read_cell(path: Path) -> dict[str, Any] | None:
@@ -110,39 +185,25 @@ def _read_cell(path: Path) -> dict[str, Any] | None:
     return doc if isinstance(doc, dict) else None
 
 
-def _parallel(tasks: list[Any], jobs: int, executor: str, scheduler: str | None) -> Iterator[Any]:
-    """Run joblib ``delayed`` tasks: in-process for one job, loky processes locally, or a Dask cluster."""
+def _parallel(tasks: list[Any], jobs: int) -> Iterator[Any]:
+    """Run joblib ``delayed`` tasks: in-process for one job, else loky processes."""
     if not tasks:
         return iter(())
-    if executor == "local" and jobs <= 1:
+    if jobs <= 1:
         return (fn(*args, **kwargs) for fn, args, kwargs in tasks)
-    from joblib import Parallel, parallel_config
+    from joblib import Parallel
 
-    if executor == "dask":
-        try:
-            from distributed import Client
-        except ImportError as err:
-            raise UsageError("--executor dask needs dask.distributed", fix="pip install 'ladpipe[dask]'") from err
-        try:
-            client = Client(scheduler, timeout=30)  # type: ignore[no-untyped-call]
-        except (OSError, TimeoutError) as err:
-            raise UsageError(f"cannot reach the Dask scheduler {scheduler}: {err}",
-                             fix="start `dask scheduler` and workers, or check the address") from err
-
-        def run() -> Iterator[Any]:
-            try:
-                with parallel_config(backend="dask"):
-                    yield from Parallel(return_as="generator_unordered")(tasks)
-            finally:
-                client.close()  # type: ignore[no-untyped-call]
-        return run()
     return iter(Parallel(n_jobs=jobs, return_as="generator_unordered")(tasks))
 
 
 def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Sequence[str], models: Sequence[str],
                   *, executor: str = "local", scheduler: str | None = None, jobs: int = 2,
-                  progress: bool = True) -> Path:
-    """Run (or reuse) every ``reducers x models`` cell on ``dataset`` and write the results under ``out``."""
+                  progress: bool = True, connect_timeout: float = 5.0) -> Path:
+    """Run (or reuse) every ``reducers x models`` cell on ``dataset`` and write the results under ``out``.
+
+    ``executor="dask"`` sends the cells to the scheduler at ``scheduler`` (see :mod:`ladpipe.learn.distributed`);
+    the dataset is scattered once and every record is written here, so workers need no shared storage.
+    """
     from joblib import delayed
     from tqdm import tqdm
 
@@ -162,14 +223,22 @@ def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Se
     run_started = time.perf_counter()
     bar = tqdm(total=len(todo) + len(warm), desc="sweep", unit="cell", disable=not progress or None,
                file=sys.stderr)
-    tasks = [delayed(_warm_reducer)(dataset, r, params, cache_dir) for r in warm]
-    for _ in _parallel(tasks, jobs, executor, scheduler):
-        bar.update(1)
-    tasks = [delayed(_run_cell)(dataset, r, m, params=params, key=key, cells_dir=cells_dir,
-                                       cache_dir=cache_dir) for r, m, key in todo]
-    for doc in _parallel(tasks, jobs, executor, scheduler):
-        bar.set_postfix_str(f"{doc['cell']} {doc['status']}")
-        bar.update(1)
+    if executor == "dask":
+        if not scheduler:
+            raise UsageError("--executor dask needs --scheduler ADDRESS", fix="e.g. --scheduler tcp://host:8786")
+        for item in _run_on_dask(dataset, todo, warm, params=params, cells_dir=cells_dir, cache_dir=cache_dir,
+                                 scheduler=scheduler, connect_timeout=connect_timeout):
+            if isinstance(item, dict):
+                bar.set_postfix_str(f"{item['cell']} {item['status']}")
+            bar.update(1)
+    else:
+        for _ in _parallel([delayed(_warm_reducer)(dataset, r, params, cache_dir) for r in warm], jobs):
+            bar.update(1)
+        tasks = [delayed(_run_cell)(dataset, r, m, params=params, key=key, cells_dir=cells_dir,
+                                    cache_dir=cache_dir) for r, m, key in todo]
+        for doc in _parallel(tasks, jobs):
+            bar.set_postfix_str(f"{doc['cell']} {doc['status']}")
+            bar.update(1)
     bar.close()
     docs = [d for r in reducers for m in models if (d := _read_cell(cells_dir / f"{cell_name(r, m)}.json"))]
     return write_tables(out, docs, dataset, params, ran=len(todo), seconds=time.perf_counter() - run_started)

@@ -83,9 +83,15 @@ figcaption{font-style:italic;font-size:13px}
 
 
 def _inline(text: str) -> str:
-    """Escape, then turn **bold** into <b> (the only inline markup the report uses)."""
-    parts = html.escape(text).split("**")
-    return "".join(f"<b>{p}</b>" if i % 2 else p for i, p in enumerate(parts))
+    """Escape, then turn **bold** into <b> and `code` into <code> (the only inline markup the report uses)."""
+    out = []
+    for i, part in enumerate(html.escape(text).split("`")):
+        if i % 2:
+            out.append(f"<code>{part}</code>")
+        else:
+            bold = part.split("**")
+            out.append("".join(f"<b>{p}</b>" if j % 2 else p for j, p in enumerate(bold)))
+    return "".join(out)
 
 
 def render_html(doc: Document) -> str:

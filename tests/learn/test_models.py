@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-from ladpipe.learn.models import MODELS, make_model
+from ladpipe.learn.models import GRID_MODELS, MODELS, TEN_SECOND_LENGTHSCALE, make_model
 from ladpipe.learn.space import Choice, Float, Int
 
 NON_GP = [name for name, spec in MODELS.items() if spec.tuning != "marginal-likelihood"]
@@ -39,9 +39,18 @@ def test_sklearn_contract(estimator: object, check: object) -> None:
 
 
 def test_registry_has_the_papers_eleven_columns() -> None:
-    assert len(MODELS) == 11
+    assert len(GRID_MODELS) == 11
     assert {"LR", "Lasso", "Ridge", "GP-SE", "GP-Matern32", "GP-Matern32-ARD", "SVR-Linear", "SVR-Gauss",
-            "SVR-Poly", "RandomForest", "GradBoost"} == set(MODELS)
+            "SVR-Poly", "RandomForest", "GradBoost"} == set(GRID_MODELS)
+    assert set(MODELS) - set(GRID_MODELS) == {"GP-SE-ARD"}  # the 2016 reference model, outside the 2019 grid
+
+
+def test_one_shot_reference_gp_is_se_ard_started_at_ten_seconds() -> None:
+    est = make_model("GP-SE-ARD", {}, 3, n_targets=2)
+    params = est.get_params()
+    assert (params["kernel"], params["ard"], params["random_state"]) == ("rbf", True, 3)
+    assert params["lengthscale_init"] == pytest.approx(np.sqrt(2.0)) == TEN_SECOND_LENGTHSCALE
+    assert MODELS["GP-SE-ARD"].tuning == "marginal-likelihood" and MODELS["GP-SE-ARD"].multi_output
 
 
 @pytest.mark.parametrize("name", list(MODELS))

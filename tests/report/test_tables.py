@@ -89,14 +89,14 @@ def test_markdown_and_html_render_every_block(tmp_path: Path) -> None:
     doc = Document("T")
     doc.add(
         Heading("H"),
-        Paragraph("a **b** <c>"),
+        Paragraph("a **b** <c> `d`"),
         Table(["x", "y|z"], [["1", "2"]], caption="cap"),
         Image(img, "fig"),
     )
     md = render_markdown(doc, tmp_path)
     assert "| x | y\\|z |" in md and "![fig](t2.png)" in md and "## H" in md
     page = render_html(doc)
-    assert "<b>b</b> &lt;c&gt;" in page
+    assert "<b>b</b> &lt;c&gt; <code>d</code>" in page
     assert page.count("<table>") == 1 and 'src="data:image/png;base64,' in page
     assert img.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
