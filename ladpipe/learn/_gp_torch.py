@@ -16,6 +16,16 @@ with respect to the covariance, ``G = d loss / d Ky = (k Ky^-1 - alpha alpha^T) 
 form; with ``M = G * dK/dD`` (elementwise, D the squared scaled distances) every hyper-parameter gradient is a
 trace against G or M. For ARD, D comes from Z = X / l and ``d loss / d Z = 4 (diag(M 1) Z - M Z)``: O(n^2 d) flops,
 O(n d) memory, never an n x n x d tensor.
+
+Bounded log parameters. Unbounded, L-BFGS on Matern ARD at 67 features (the sweep's SubSamp64 cell) let
+irrelevant lengthscales drift to e^18 while the curvature along them flattened; one quasi-Newton step then put
+log lengthscales at -153 and +451, the gradient there was 1e119, that pair entered the curvature memory carried
+to the next stage, and the full-size run evaluated only NaN points while its line search extrapolated until a
+float overflowed (``OverflowError: (34, 'Numerical result out of range')``). Now every evaluation is made at
+theta projected onto a box (``bounds``, from gp.py: wide, relative to the data) and, outside it, adds a smooth
+quadratic exterior penalty ``_PENALTY * |theta - proj(theta)|^2``: inside the box the objective is exactly the
+marginal likelihood (no prior), outside it rises, so steps past the box come back. Non-finite results and
+Cholesky failures are a finite wall, and non-finite curvature memory is never carried.
 """
 
 from __future__ import annotations
@@ -35,6 +45,8 @@ __all__ = ["Factor", "StageReport", "fit_hyperparameters"]
 _LOG_2PI = math.log(2.0 * math.pi)
 _JITTER_TRIES = 8  # jitter, 10 x jitter, ... before a point is declared infeasible
 _BLOCK = 128  # rows per block when mirroring a triangle (small: the diagonal blocks go through triu temporaries)
+_PENALTY = 1.0  # exterior penalty per squared log unit outside the box (the loss is per sample: O(1))
+_WALL = 1e10  # loss returned (zero gradient) where Ky cannot be factored or a value is not finite
 
 
 class _OutOfTimeError(Exception):
@@ -69,8 +81,11 @@ class _Objective:
     """Negative log marginal likelihood per sample, with its gradient, on one training subset."""
 
     def __init__(self, X: npt.NDArray[np.float64], Y: npt.NDArray[np.float64], w: npt.NDArray[np.float64], *,
-                 kernel: str, ard: bool, noise_floor: float, jitter: float, deadline: float | None) -> None:
+                 kernel: str, ard: bool, noise_floor: float, jitter: float, deadline: float | None,
+                 bounds: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None) -> None:
         self.X = np.ascontiguousarray(X)
+        self.lower = None if bounds is None else torch.from_numpy(np.asarray(bounds[0], dtype=np.float64))
+        self.upper = None if bounds is None else torch.from_numpy(np.asarray(bounds[1], dtype=np.float64))
         self.X_t = torch.from_numpy(self.X)
         self.Y = np.asfortranarray(Y)
         self.w = w
@@ -135,25 +150,33 @@ class _Objective:
             raise _OutOfTimeError
         self.evals += 1
         theta.grad = None
-        s2_t = torch.exp(theta[0])
-        noise_t = self.noise_floor + torch.exp(theta[-1])
-        scale_t = torch.exp(-theta[1:-1])  # 1 / l
+        penalty_t: torch.Tensor | None = None
+        inner = theta
+        if self.lower is not None and self.upper is not None:
+            inner = torch.clamp(theta, self.lower, self.upper)  # the gradient passes inside the box only
+            if bool((inner != theta).any()):
+                penalty_t = _PENALTY * ((theta - inner.detach()) ** 2).sum()
+        s2_t = torch.exp(inner[0])
+        noise_t = self.noise_floor + torch.exp(inner[-1])
+        scale_t = torch.exp(-inner[1:-1])  # 1 / l
         Z_t = self.X_t * scale_t if self.D0 is None else None
         s2, noise = float(s2_t.detach()), float(noise_t.detach())
         Z = None if Z_t is None else Z_t.detach().numpy()
-        self._kernel(s2, float(scale_t[0].detach()) ** 2, Z)
+        inv_l = float(scale_t[0].detach())
+        self._kernel(s2, inv_l * inv_l, Z)
         noise_i = noise / self.w
-        factored = self._factor(noise_i, s2)
-        if factored is None:  # infeasible even with jitter: a wall for the line search
-            theta.grad = torch.zeros_like(theta)
-            return math.inf
+        factored = self._factor(noise_i, s2) if np.isfinite(self.K).all() else None
+        if factored is None:  # infeasible even with jitter: a finite wall (inf makes the line search's t NaN)
+            return self._wall(theta)
         c, added = factored
         alpha, _ = lapack.dpotrs(c, self.Y, lower=1)
         lml = (-0.5 * float((self.Y * alpha).sum()) - self.k * float(np.log(np.diagonal(c)).sum())
                - 0.5 * self.n * self.k * _LOG_2PI)
         loss = float(-lml / self.n)
-        if loss < self.best_loss and self.keep_factor:
-            self.best_factor = Factor(np.ascontiguousarray(np.tril(c)), np.ascontiguousarray(alpha), added, lml)
+        if not math.isfinite(loss):
+            return self._wall(theta)
+        factor = (Factor(np.ascontiguousarray(np.tril(c)), np.ascontiguousarray(alpha), added, lml)
+                  if loss < self.best_loss and self.keep_factor else None)
         lapack.dpotri(c, lower=1, overwrite_c=1)  # Ky^-1: lower of the Fortran view = upper of C
         G = self.C
         _mirror_upper(G)
@@ -179,14 +202,28 @@ class _Objective:
             g_Z = (Z * M.sum(1)[:, None] - M @ Z) * 4.0
             outputs.append(Z_t)
             grads.append(torch.from_numpy(g_Z))
+        if penalty_t is not None:
+            outputs.append(penalty_t)
+            grads.append(torch.tensor(1.0, dtype=torch.float64))
         torch.autograd.backward(outputs, grads)
+        assert theta.grad is not None
+        if not bool(torch.isfinite(theta.grad).all()):
+            return self._wall(theta)
+        # The best point is the projected one, at the marginal likelihood itself (the penalty is not part of it).
         if loss < self.run_best:
             self.run_best = loss
-            self.run_best_theta = theta.detach().clone()
+            self.run_best_theta = inner.detach().clone()
         if loss < self.best_loss:
             self.best_loss = loss
-            self.best_theta = theta.detach().clone()
-        return loss
+            self.best_theta = inner.detach().clone()
+            if factor is not None:
+                self.best_factor = factor
+        return loss + (0.0 if penalty_t is None else float(penalty_t.detach()))
+
+    def _wall(self, theta: torch.Tensor) -> float:
+        """A point the line search must back away from: a large finite loss with zero gradient."""
+        theta.grad = torch.zeros_like(theta)
+        return _WALL
 
 
 def _sq_dist(Z: npt.NDArray[np.float64], out: npt.NDArray[np.float64]) -> None:
@@ -243,7 +280,22 @@ def _run(objective: _Objective, theta0: npt.NDArray[np.float64], *, max_iter: in
     state = opt.state[theta]
     iters = int(state.get("n_iter", 0)) - (1 if memory is not None else 0)
     carried = {key: state[key] for key in _MEMORY_KEYS} if "old_dirs" in state else None
+    if carried is not None and not _finite_memory(carried):
+        carried = None  # a blown-up curvature pair would make the next stage's first step wild
     return iters, out_of_time, carried or memory or {}
+
+
+def _finite_memory(memory: dict[str, object]) -> bool:
+    """Whether every tensor (or number) in an L-BFGS curvature memory is finite."""
+    for value in memory.values():
+        items = value if isinstance(value, list) else [value]
+        for item in items:
+            if isinstance(item, torch.Tensor):
+                if not bool(torch.isfinite(item).all()):
+                    return False
+            elif isinstance(item, float | int) and not math.isfinite(item):
+                return False
+    return True
 
 
 def fit_hyperparameters(
@@ -252,6 +304,7 @@ def fit_hyperparameters(
     ard: bool, noise_floor: float, jitter: float, max_iter: int, deadline: float | None,
     on_stage: Callable[[StageReport], None] | None = None, carry_memory: bool = True,
     final_tol_nats: float = 3e-3, keep: int = 1,
+    bounds: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None,
 ) -> tuple[npt.NDArray[np.float64], Factor | None, list[StageReport]]:
     """Maximise the marginal likelihood; returns the best theta, the final stage's factor there, and the reports.
 
@@ -259,7 +312,8 @@ def fit_hyperparameters(
     (smallest) stage; the ``keep`` best distinct optima are refined on each following stage (nested index sets,
     the last all samples in order: its factor is returned). ``keep=2`` was measured on Matern ARD at n = 1,000:
     +0.006 nats for 1.8x the full-size evaluations, so the default is 1. A spent time budget ends the current run
-    and skips later stages, keeping the best point seen.
+    and skips later stages, keeping the best point seen. ``bounds`` (lower, upper), each like theta: the box the
+    likelihood is evaluated in (see the module docstring); the returned theta lies in it.
     """
     best = np.asarray(starts[0], dtype=np.float64)
     factor: Factor | None = None
@@ -270,7 +324,7 @@ def fit_hyperparameters(
         report = StageReport(n=len(idx))
         t0 = time.perf_counter()
         objective = _Objective(X[idx], Y[idx], w[idx], kernel=kernel, ard=ard, noise_floor=noise_floor,
-                               jitter=jitter, deadline=deadline)
+                               jitter=jitter, deadline=deadline, bounds=bounds)
         final = s == len(stages) - 1
         objective.keep_factor = final
         results: list[tuple[float, npt.NDArray[np.float64], dict[str, object] | None]] = []

@@ -70,7 +70,7 @@ def run_tasks(client: Client, shared: Future[Any], tasks: Sequence[DaskTask], *,
     futures = {client.submit(fn, shared, *args, key=key, retries=retries, pure=False): key
                for key, fn, args in tasks}
     try:
-        for future in as_completed(futures):  # type: ignore[no-untyped-call]
+        for future in as_completed(futures, loop=client.loop):  # type: ignore[no-untyped-call]
             key = futures[future]
             try:
                 yield key, future.result()
@@ -81,4 +81,4 @@ def run_tasks(client: Client, shared: Future[Any], tasks: Sequence[DaskTask], *,
                                  fix="finished cells are kept: rerun to resume") from err
     finally:
         for future in futures:
-            future.release()
+            future.release()  # type: ignore[no-untyped-call]

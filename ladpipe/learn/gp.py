@@ -202,9 +202,10 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
             s2_0 = float(np.average(Y**2, axis=0, weights=w).mean()) or 1.0
         Ys = np.ascontiguousarray((Y - y_mean) / y_scale)
 
-        starts = self._starts(Xa, w, s2_0, rng)
-        stages = self._stages(n, rng)
         noise_floor = _NOISE_FLOOR * s2_0
+        bounds = self._bounds(Xa, w, s2_0, noise_floor)
+        starts = [np.clip(x, *bounds) for x in self._starts(Xa, w, s2_0, rng)]
+        stages = self._stages(n, rng)
         deadline = None if self.time_budget_s is None else t_start + self.time_budget_s
 
         from ladpipe.learn import _gp_torch  # torch only now: importing this module stays light
@@ -212,7 +213,7 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         with threadpool_limits(limits=self.n_threads):
             theta, factor, reports = _gp_torch.fit_hyperparameters(
                 Xa, Ys, w, starts, stages=stages, kernel=self.kernel, ard=self.ard, noise_floor=noise_floor,
-                jitter=self.jitter, max_iter=self.max_iter, deadline=deadline)
+                jitter=self.jitter, max_iter=self.max_iter, deadline=deadline, bounds=bounds)
             signal_var = float(np.exp(theta[0]))
             lengthscale = np.exp(theta[1:-1]) * np.ones(d)
             noise_var = float(noise_floor + np.exp(theta[-1]))
@@ -269,6 +270,34 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         for _ in range(self.n_restarts):
             starts.append(base + rng.uniform(-1.0, 1.0, size=base.size) * spread)
         return starts
+
+    def _bounds(self, X: npt.NDArray[np.float64], w: npt.NDArray[np.float64], s2_0: float, noise_floor: float
+                ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """The box for the log parameters: wide and relative to the data, so that every exp stays finite.
+
+        Signal variance e^-12 .. e^8 times the target's; lengthscales from e^-10 times a feature's own spread
+        (sqrt(2 var); for an isotropic kernel, or a constant feature, the whole data's) to e^10 times the whole
+        data's spread, far past where a feature stops mattering (D changes by < 1e-8); noise above the floor
+        from e^-10 times the floor to e^10 times the target variance times the largest weight. Without the box
+        L-BFGS stepped log lengthscales to -153 and +451 on a 67-feature ARD fit and overflowed (see
+        ``_gp_torch``).
+        """
+        var = np.average((X - np.average(X, axis=0, weights=w)) ** 2, axis=0, weights=w)
+        spread_all = math.sqrt(2.0 * float(var.sum())) or 1.0
+        if self.lengthscale_init is not None:  # a user's start stays well inside the box
+            spread_all = max(spread_all, float(self.lengthscale_init))
+        if self.ard:
+            spread = np.sqrt(2.0 * var)
+            spread[~(spread > 1e-12 * spread_all)] = spread_all  # constant feature: its lengthscale is moot
+        else:
+            spread = np.array([spread_all])
+        if self.lengthscale_init is not None:
+            spread = np.minimum(spread, float(self.lengthscale_init))
+        log_s2 = math.log(s2_0)
+        lower = np.concatenate([[log_s2 - 12.0], np.log(spread) - 10.0, [math.log(noise_floor) - 10.0]])
+        upper = np.concatenate([[log_s2 + 8.0], np.full(spread.size, math.log(spread_all) + 10.0),
+                                [log_s2 + math.log(max(float(w.max()), 1.0)) + 10.0]])
+        return lower, upper
 
     def _stages(self, n: int, rng: np.random.RandomState) -> list[npt.NDArray[np.intp]]:
         """Nested training subsets, halving from n/2 while at least ``pilot_size``, then all samples in order.

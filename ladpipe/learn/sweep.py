@@ -123,9 +123,10 @@ def _worker_cache(cache_dir: Path) -> Path:
     return Path(tempfile.gettempdir()) / "ladpipe-cache"
 
 
-def _remote_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams, key: str, cache_dir: Path
+def _remote_cell(dataset: Dataset, cell: tuple[str, str, str], params: SweepParams, cache_dir: Path
                  ) -> tuple[dict[str, Any], bytes | None]:
-    """A Dask task: one cell's record and its test-prediction ``.npz`` bytes, written by the client."""
+    """A Dask task: the ``(reducer, model, key)`` cell's record and its test-prediction ``.npz`` bytes."""
+    reducer, model, key = cell
     with tempfile.TemporaryDirectory(prefix="ladpipe-cell-") as tmp:
         pred_path = Path(tmp) / "pred.npz"
         doc = _cell_doc(dataset, reducer, model, params=params, key=key, cache_dir=_worker_cache(cache_dir),
@@ -165,7 +166,7 @@ def _run_on_dask(dataset: Dataset, todo: list[tuple[str, str, str]], warm: list[
         for _, name in run_tasks(client, handle, warm_tasks):
             yield str(name)
         cells = {f"cell-{cell_name(r, m)}-{uuid.uuid4().hex[:8]}": (r, m, key) for r, m, key in todo}
-        tasks = [(k, _remote_cell, (r, m, params, key, cache)) for k, (r, m, key) in cells.items()]
+        tasks = [(k, _remote_cell, ((r, m, key), params, cache)) for k, (r, m, key) in cells.items()]
         for task_key, result in run_tasks(client, handle, tasks):
             if isinstance(result, BaseException):
                 doc, pred = _killed_doc(*cells[task_key], result), None

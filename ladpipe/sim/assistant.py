@@ -78,13 +78,16 @@ class ChairView:
 
     ``scans``: per scanner ``(log_ns, ranges)`` as published (float32, NaN/Inf kept) or ``None`` before the
     first; ``gaze``: ``(log_ns, yaw, valid, confidence)`` of the latest estimate (even an invalid one) or
-    ``None``; ``user``: ``(log_ns, lin, ang)`` of the latest joystick command or ``None``.
+    ``None``; ``user``: ``(log_ns, lin, ang)`` of the latest joystick command (under the 2016 shared control:
+    the user's device, HIP 1) or ``None``; ``joint``: ``(log_ns, lin, ang)`` of the latest joint command
+    (``/cmd_vel``, after the safety layer) or ``None``.
     """
 
     t_ns: int
     scans: tuple[tuple[int, npt.NDArray[np.float32]] | None, ...]
     gaze: tuple[int, float, bool, float] | None
     user: tuple[int, float, float] | None
+    joint: tuple[int, float, float] | None = None
 
 
 @dataclass(frozen=True)

@@ -123,6 +123,14 @@ def _seed_entropy(spec: SessionSpec) -> list[int]:
     return [spec.seed, spec.index] if spec.repeat == 0 else [spec.seed, spec.index, spec.repeat]
 
 
+def _onboard_target(held: OnboardCommand | None, user_lin: float, user_ang: float) -> tuple[float, float]:
+    """Where the on-board assistant puts the assistant's device under shared control: its command on the axes
+    it drives, the user's wish on the others; released (NaN) before its first tick and on a fallback."""
+    if held is None or held.fallback is not None or (held.lin is None and held.ang is None):
+        return math.nan, math.nan
+    return (user_lin if held.lin is None else held.lin, user_ang if held.ang is None else held.ang)
+
+
 def run_session(
     spec: SessionSpec,
     course: Course,
@@ -135,9 +143,9 @@ def run_session(
     """Simulate one session; ``assistant`` defaults to the demonstrator (``None`` and no help: absent).
 
     With ``onboard`` (help allowed) the on-board policy assists instead and no demonstrator is present.
-    With ``negotiation`` (the 2016 shared control) ``assistant`` is always present and there is no help
-    button: the devices' positions are logged and the negotiated point drives the chair (NaN from the
-    assistant: her hand released).
+    With ``negotiation`` (the 2016 shared control) there is no help button: the devices' positions are logged
+    and the negotiated point drives the chair (NaN from the assistant: her hand released); the assistant is
+    ``assistant`` (the demonstrator by default) or, with ``onboard``, the policy on her device at its ticks.
     """
     ss = np.random.SeedSequence(_seed_entropy(spec))
     r_goal, r_drv, r_scan, r_gaze, r_dem, r_clock, r_odom = (np.random.default_rng(s) for s in ss.spawn(7))
@@ -282,6 +290,9 @@ def run_session(
             while p_gaze < len(g_stamp) and g_stamp[p_gaze] + gaze_lat_ns <= p_next:
                 p_gaze += 1
             ku = (p_next - spec.start_ns) // dt_ns
+            if negotiation is not None:  # this step's devices and joint command are not settled yet
+                ku = min(ku, k - 1)
+            kj = min(ku, k - 1)
             gi = p_gaze - 1
             view = ChairView(
                 t_ns=p_next,
@@ -291,13 +302,14 @@ def run_session(
                 ),
                 gaze=(g_stamp[gi] + gaze_lat_ns, g_yaw[gi], g_valid[gi], g_conf[gi]) if gi >= 0 else None,
                 user=(int(step_ns[ku]), float(user[ku, 0]), float(user[ku, 1])) if ku >= 0 else None,
+                joint=(int(step_ns[kj]), float(joint[kj, 0]), float(joint[kj, 1])) if kj >= 0 else None,
             )
             held = onboard.tick(view)
             p_log.append(p_next + p_lat)
             p_stamp.append(p_next)
             p_cmd.append(held.published)
             p_fb.append(held.fallback or "")
-            if out.help:
+            if out.help or negotiation is not None:  # shared control: every tick assists
                 p_help_ticks += 1
                 p_clamped += held.clamped
                 if held.fallback is not None:
@@ -305,7 +317,10 @@ def run_session(
             p_next += p_period
         # Joint command through the safety layer.
         if negotiation is not None:
-            target = a_cmd[a_ptr] if a_ptr >= 0 else (math.nan, math.nan)
+            if onboard is not None:  # the policy's hand on the assistant's device; a fallback releases it
+                target = _onboard_target(held, out.lin, out.ang)
+            else:
+                target = a_cmd[a_ptr] if a_ptr >= 0 else (math.nan, math.nan)
             free = math.isnan(target[0])
             engaged += not free
             hip_u, hips[k], (lin_c, ang_c) = negotiation.step((out.lin, out.ang), None if free else target)
@@ -374,7 +389,11 @@ def run_session(
         help_val=helpv[helpk],
         assist_log=a_log_arr,
         assist_stamp=np.asarray(a_stamp, dtype=np.int64),
-        assist=hips[:n] if negotiation is not None else np.asarray(a_cmd, dtype=np.float64).reshape(-1, 2),
+        assist=(
+            hips[:n]
+            if negotiation is not None and assistant is not None
+            else np.asarray(a_cmd, dtype=np.float64).reshape(-1, 2)
+        ),
         joint=joint[:n],
         pose=pose[:n],
         twist=twist[:n],

@@ -29,7 +29,7 @@ from ladpipe.sim.ros import iter_messages, topics_for
 from ladpipe.sim.scanner import ScannerArray
 from ladpipe.sim.writers import FORMATS, log_name, write_log
 
-__all__ = ["CONDITIONS", "PROTOCOLS", "PlannedSession", "plan_sessions", "simulate_experiment"]
+__all__ = ["CONDITIONS", "PROTOCOLS", "PlannedSession", "plan_one_shot", "plan_sessions", "simulate_experiment"]
 
 PROTOCOLS = ("generalisation-2019", "one-shot-2016")
 #: Who helps in a session: nobody, the (simulated) human demonstrator, or the learned policy.
@@ -64,6 +64,31 @@ def plan_sessions(
                 sid = f"test-C-{track}-policy" + (f"-r{r + 1}" if r else "")
                 spec = dataclasses.replace(p.spec, id=sid, help_allowed=True, repeat=r)
                 extra.append(PlannedSession(spec, "test", track, 2 * repeats + r + 1, "policy"))
+    t_ns = base[-1].spec.start_ns + round((base[-1].spec.duration_s + cfg.clock.session_gap_s) * 1e9)
+    for i, p in enumerate(extra):
+        extra[i] = dataclasses.replace(p, spec=dataclasses.replace(p.spec, start_ns=t_ns))
+        t_ns += round((p.spec.duration_s + cfg.clock.session_gap_s) * 1e9)
+    return [*base, *extra]
+
+
+def plan_one_shot(seed: int, cfg: SimConfig, *, repeats: int = 1, policy: bool = False) -> list[PlannedSession]:
+    """The 12 laps of the 2016 protocol (``cfg`` as from ``one_shot_config``), then each test lap again
+    ``repeats - 1`` times (``lap-05-r2`` ...), then with ``policy`` per test lap and repeat a lap with the
+    assistant's device released (``lap-05-nohelp[-rN]``) and one with the policy on it (``lap-05-policy[-rN]``).
+    Every run of a lap keeps its ``lap`` number; a repeat's runs share the driver's random streams."""
+    base = [PlannedSession(s, lap_role(s.index + 1), "loop", s.index + 1) for s in plan_laps(seed, cfg)]
+    tests = [p for p in base if p.role == "test"]
+    extra: list[PlannedSession] = []
+    for r in range(1, repeats):
+        extra += [dataclasses.replace(p, spec=dataclasses.replace(p.spec, id=f"{p.spec.id}-r{r + 1}", repeat=r))
+                  for p in tests]
+    if policy:
+        for r in range(repeats):
+            for p in tests:
+                for cond in ("nohelp", "policy"):
+                    sid = f"{p.spec.id}-{cond}" + (f"-r{r + 1}" if r else "")
+                    spec = dataclasses.replace(p.spec, id=sid, repeat=r)
+                    extra.append(dataclasses.replace(p, spec=spec, condition=cond))
     t_ns = base[-1].spec.start_ns + round((base[-1].spec.duration_s + cfg.clock.session_gap_s) * 1e9)
     for i, p in enumerate(extra):
         extra[i] = dataclasses.replace(p, spec=dataclasses.replace(p.spec, start_ns=t_ns))
@@ -118,10 +143,6 @@ def _check_args(  # noqa: PLR0917 (mirrors simulate_experiment)
         raise UsageError(f"--minutes must be a positive number, got {minutes!r}", fix="e.g. --minutes 10")
     if noise is not None and not (math.isfinite(noise) and noise >= 0):
         raise UsageError(f"--noise must be a non-negative number, got {noise!r}", fix="e.g. --noise 0.05")
-    if protocol == "one-shot-2016" and policy is not None:
-        raise UsageError(
-            "--policy drives the generalisation-2019 test tracks only", fix="leave out --policy for one-shot-2016"
-        )
     if protocol not in PROTOCOLS:
         raise UsageError(f"unknown protocol {protocol!r}", fix=f"use one of {', '.join(PROTOCOLS)}")
     if repeats is not None and not (isinstance(repeats, int) and repeats >= 1):
@@ -171,8 +192,9 @@ def simulate_experiment(
     """Simulate the experiment into ``out_dir``: one log per session, a PNG each, and ``sessions.yaml``.
 
     ``protocol``: ``generalisation-2019`` (the default plan) or ``one-shot-2016`` (12 laps under shared
-    control, see ``ladpipe.sim.one_shot``; ``minutes`` and ``repeats`` do not apply).
-    ``policy``: an artifact folder; adds the policy sessions (the policy assists through ``ladpipe.runtime``).
+    control, see ``ladpipe.sim.one_shot`` and :func:`plan_one_shot`; ``minutes`` does not apply).
+    ``policy``: an artifact folder; adds the policy sessions (the policy assists through ``ladpipe.runtime``;
+    under one-shot-2016 it takes the assistant's device in the haptic negotiation, and no-help laps are added).
     ``repeats``: runs of each test session per condition (default 1, or ``config.policy.repeats`` with a
     policy). ``tests_only``: only the test sessions (identical to those of the full run). ``config`` overrides
     the simulator constants; ``sessions`` restricts the run to those session ids (tests). Returns the path of
@@ -187,7 +209,7 @@ def simulate_experiment(
     one_shot = protocol == "one-shot-2016"
     if one_shot:
         cfg = one_shot_config(cfg)
-        planned = [PlannedSession(s, lap_role(s.index + 1), "loop", s.index + 1) for s in plan_laps(seed, cfg)]
+        planned = plan_one_shot(seed, cfg, repeats=n_rep, policy=policy is not None)
     else:
         planned = plan_sessions(minutes, seed, cfg, repeats=n_rep, policy=policy is not None)
     if tests_only:
@@ -206,7 +228,11 @@ def simulate_experiment(
     for p in planned:
         course = load_course(p.spec.course)
         driven_by = onboard if p.condition == "policy" else None
-        trace: Trace = run_lap(p.spec, cfg) if one_shot else run_session(p.spec, course, cfg, onboard=driven_by)
+        trace: Trace = (
+            run_lap(p.spec, cfg, condition=p.condition, onboard=driven_by)
+            if one_shot
+            else run_session(p.spec, course, cfg, onboard=driven_by)
+        )
         log = out_dir / log_name(p.spec.id, fmt)
         truth = dict(trace.truth, course=p.spec.course, format=fmt, condition=p.condition)
         if driven_by is not None:

@@ -11,16 +11,18 @@ but is new to the haptic joystick (slower).
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
+from ladpipe.sim.assistant import Assistant, Observation, OnboardAssistant
 from ladpipe.sim.config import SimConfig
 from ladpipe.sim.course import load_course
 from ladpipe.sim.engine import SessionSpec, Trace, run_session
 from ladpipe.sim.scanner import ScannerArray
 from ladpipe.sim.shared import HapticNegotiation, SharedAssistant
 
-__all__ = ["OMITTED_TOPICS", "lap_role", "one_shot_config", "plan_laps", "run_lap"]
+__all__ = ["OMITTED_TOPICS", "ReleasedAssistant", "lap_role", "one_shot_config", "plan_laps", "run_lap"]
 
 #: Topics the 2016 chair does not have.
 OMITTED_TOPICS = ("/gaze", "/help_button")
@@ -53,19 +55,49 @@ def plan_laps(seed: int, cfg: SimConfig) -> list[SessionSpec]:
     return out
 
 
-def run_lap(spec: SessionSpec, cfg: SimConfig) -> Trace:
-    """Simulate one lap (``cfg`` as from :func:`one_shot_config`) with the assistant sharing control."""
+class ReleasedAssistant:
+    """The ``nohelp`` condition: an assistant whose hand never leaves her device released (it follows the
+    negotiated point), so the user drives alone."""
+
+    delay = 0.0
+
+    def command(self, observation: Observation) -> tuple[float, float]:
+        return math.nan, math.nan
+
+
+def run_lap(
+    spec: SessionSpec, cfg: SimConfig, *, condition: str = "demonstrator", onboard: OnboardAssistant | None = None
+) -> Trace:
+    """Simulate one lap (``cfg`` as from :func:`one_shot_config`) under shared control.
+
+    ``condition``: ``demonstrator`` (the remote assistant of :class:`SharedAssistant`), ``nohelp`` (her device
+    released throughout) or ``policy`` (``onboard``, a learned policy through ``ladpipe.runtime``, on her
+    device at its grid ticks; ``/assist/cmd_vel`` is then absent and ``/policy/cmd_vel`` logged). The driver's
+    random streams depend only on ``spec``, so the three conditions of a lap face the same driver.
+    """
+    if (condition == "policy") != (onboard is not None):
+        raise ValueError("condition 'policy' needs an onboard assistant, and only it")
     scanners = ScannerArray(cfg.scanner, cfg.chair)
-    rng = np.random.default_rng([spec.seed, spec.index, 2016])
-    assistant = SharedAssistant(cfg.one_shot, cfg.demonstrator, scanners.geometries(), cfg.rates.physics, rng)
+    entropy = [spec.seed, spec.index, 2016] + ([spec.repeat] if spec.repeat else [])
+    assistant: Assistant | None = None
+    if condition == "demonstrator":
+        rng = np.random.default_rng(entropy)
+        assistant = SharedAssistant(cfg.one_shot, cfg.demonstrator, scanners.geometries(), cfg.rates.physics, rng)
+    elif condition == "nohelp":
+        assistant = ReleasedAssistant()
+    elif condition != "policy":
+        raise ValueError(f"unknown condition {condition!r}")
     negotiation = HapticNegotiation(cfg.shared, 1.0 / cfg.rates.physics)
-    trace = run_session(spec, load_course(spec.course), cfg, assistant=assistant, negotiation=negotiation)
+    trace = run_session(
+        spec, load_course(spec.course), cfg, assistant=assistant, onboard=onboard, negotiation=negotiation
+    )
     trace.omit = OMITTED_TOPICS
+    helped = condition == "demonstrator"
     trace.truth.update(
         protocol="one-shot-2016",
-        noise_std=cfg.one_shot.noise_std,
-        noise_tau_s=cfg.one_shot.noise_tau,
-        demonstrator_delay_s=cfg.one_shot.delay,
+        noise_std=cfg.one_shot.noise_std if helped else None,
+        noise_tau_s=cfg.one_shot.noise_tau if helped else None,
+        demonstrator_delay_s=cfg.one_shot.delay if helped else None,
         help_share=None,
         gaze_failure_share=None,
     )

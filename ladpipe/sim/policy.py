@@ -8,10 +8,17 @@ confidence included) and the driver's joystick command, all with their receive t
 staleness checks apply. Its :class:`~ladpipe.runtime.Prediction` becomes the command: on a fallback the
 driver's live command; otherwise the predicted targets on their axes (``assist_ang`` -> angular,
 ``assist_lin`` -> linear) and the driver's live command on bypassed axes.
+
+Scalar features other than the gaze and the user's command (the 2016 protocol's) come from the same sensors:
+``joint_lin``/``joint_ang`` the latest ``/cmd_vel``, ``min_range`` the nearest return of the merged scans
+(``merge_scans`` at the artifact's beam count, as the sync stage computes it). Under the 2016 shared control
+(:mod:`ladpipe.sim.shared`) the command is the target of the assistant's hand on her device; a fallback
+releases the device.
 """
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 from typing import Any
@@ -19,6 +26,7 @@ from typing import Any
 from ladpipe.errors import UsageError
 from ladpipe.runtime import AssistPolicy, Command, Gaze, Scan, ScannerGeometry
 from ladpipe.runtime import Observation as RuntimeObservation
+from ladpipe.runtime.features import merge_scans
 from ladpipe.sim.assistant import ChairView, OnboardCommand
 from ladpipe.sim.config import PolicyConfig
 
@@ -88,7 +96,23 @@ class PolicyAssistant:
             scans.append(None if item is None else Scan(item[1], item[0], self.geometry[i]))
         gaze = None if view.gaze is None else Gaze(view.gaze[1], view.gaze[2], view.gaze[3], view.gaze[0])
         user = None if view.user is None else Command(view.user[1], view.user[2], view.user[0])
-        return RuntimeObservation(scans=scans, gaze=gaze, user=user, t_ns=view.t_ns)
+        return RuntimeObservation(scans=scans, gaze=gaze, user=user, t_ns=view.t_ns, extra=self.extra(view))
+
+    def extra(self, view: ChairView) -> dict[str, float]:
+        """The scalar features beyond gaze and user command that the artifact reads (absent ones left out, so
+        the runtime falls back with ``feature ... missing``)."""
+        wanted = set(self.policy.spec.scalars)
+        out: dict[str, float] = {}
+        if view.joint is not None:
+            out.update(joint_lin=view.joint[1], joint_ang=view.joint[2])
+        latest = [view.scans[i] for i in self.order]
+        ranges = [item[1] for item in latest if item is not None]
+        if "min_range" in wanted and ranges and len(ranges) == len(latest):
+            merged = merge_scans(ranges, [self.geometry[i] for i in self.order], beams=self.policy.spec.beams)
+            nearest = float(merged.min())
+            if math.isfinite(nearest):
+                out["min_range"] = nearest
+        return {k: v for k, v in out.items() if k in wanted}
 
     def tick(self, view: ChairView) -> OnboardCommand:
         pred = self.policy.predict(self.observation(view))

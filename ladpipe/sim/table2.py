@@ -13,6 +13,9 @@
 - ``policy``: ``name@version`` of the artifact(s) used.
 
 A condition that was not simulated has ``n`` 0 and ``None`` statistics.
+
+:func:`lap_table` is the 2016 one-shot protocol's equivalent: the same columns with one row per lap (key
+``lap``) of the test sessions, every condition's runs of that lap together.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from ladpipe.errors import DataError
 from ladpipe.sessions import Session, read_sessions
 from ladpipe.sim.experiment import CONDITIONS
 
-__all__ = ["table2"]
+__all__ = ["lap_table", "table2"]
 
 
 def _condition(s: Session) -> str:
@@ -74,8 +77,7 @@ def _row(track: str, runs: list[Session]) -> dict[str, Any]:
     return row
 
 
-def table2(sessions_yaml: Path) -> list[dict[str, Any]]:
-    """Table II rows (one per track, then ``all``) from the test sessions of ``sessions_yaml``."""
+def _tests(sessions_yaml: Path) -> list[Session]:
     tests = [s for s in read_sessions(Path(sessions_yaml)) if s.role == "test" and s.track is not None]
     if not tests:
         raise DataError(
@@ -83,6 +85,27 @@ def table2(sessions_yaml: Path) -> list[dict[str, Any]]:
             path=sessions_yaml,
             fix="simulate the test tracks (ladpipe simulate, or --tests-only)",
         )
+    return tests
+
+
+def lap_table(sessions_yaml: Path) -> list[dict[str, Any]]:
+    """One row per test lap (sessions with a ``lap`` key, ascending), as :func:`table2`'s rows with ``lap``
+    in place of ``track``."""
+    tests = [s for s in _tests(sessions_yaml) if s.lap is not None]
+    if not tests:
+        raise DataError("no test sessions with a lap", path=sessions_yaml,
+                        fix="simulate the one-shot protocol (ladpipe simulate --protocol one-shot-2016)")
+    rows = []
+    for lap in sorted({int(s.lap) for s in tests if s.lap is not None}):
+        mine = [s for s in tests if s.lap == lap]
+        tracks = ", ".join(sorted({str(s.track) for s in mine}))
+        rows.append({"lap": lap, **_row(tracks, mine)})
+    return rows
+
+
+def table2(sessions_yaml: Path) -> list[dict[str, Any]]:
+    """Table II rows (one per track, then ``all``) from the test sessions of ``sessions_yaml``."""
+    tests = _tests(sessions_yaml)
     tracks = sorted({str(s.track) for s in tests})
     rows = [_row(t, [s for s in tests if s.track == t]) for t in tracks]
     return [*rows, _row("all", tests)] if len(tracks) > 1 else rows

@@ -1,0 +1,118 @@
+"""The sweep on a Dask LocalCluster of worker processes: same tables as local, dataset sent once, killed workers."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from ladpipe.dataset.model import Dataset
+from ladpipe.errors import UsageError
+from ladpipe.learn.config import SweepParams
+from ladpipe.learn.sweep import sweep_dataset
+
+from .conftest import make_dataset
+
+distributed = pytest.importorskip("distributed")
+
+FAST = SweepParams(trials=3, seconds=30.0, trial_seconds=30.0, bootstrap=50, startup_trials=2,
+                   baseline_reducer="SubSamp4", baseline_model="LR")
+TIMING = {"seconds_total", "tune_seconds_used"}  # wall-clock columns: the only ones allowed to differ
+PRELOAD = Path(__file__).resolve().parent / "_dask_preload.py"
+
+
+def _cluster(**kw: Any) -> Any:
+    return distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                    dashboard_address=None, **kw)
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Iterator[Any]:
+    with _cluster() as c:
+        yield c
+
+
+def _rows(out: Path) -> list[dict[str, Any]]:
+    rows: list[dict[str, Any]] = json.loads((out / "table.json").read_text())["rows"]
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+
+def test_dask_table_equals_local_and_the_dataset_is_sent_once(tmp_path: Path, cluster: Any,
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    ds = make_dataset()
+    reducers, models = ["SubSamp4", "FullScan"], ["LR", "Ridge"]
+    pickled: list[int] = []
+
+    def counting_reduce(self: Dataset, protocol: Any) -> Any:
+        pickled.append(protocol)
+        return object.__reduce_ex__(self, protocol)
+
+    monkeypatch.setattr(Dataset, "__reduce_ex__", counting_reduce, raising=False)
+    sweep_dataset(ds, tmp_path / "dask", FAST, reducers, models, executor="dask",
+                  scheduler=cluster.scheduler_address, progress=False)
+    assert len(pickled) == 1  # scattered once for 4 cells on 2 workers, not once per cell
+    monkeypatch.undo()
+    sweep_dataset(ds, tmp_path / "local", FAST, reducers, models, jobs=1, progress=False)
+    dask_rows, local_rows = _rows(tmp_path / "dask"), _rows(tmp_path / "local")
+    assert len(dask_rows) == 4 and all(r["status"] == "ok" for r in dask_rows)
+    assert dask_rows == local_rows
+    for cell in ("SubSamp4__LR", "FullScan__Ridge"):
+        assert ((tmp_path / "dask" / "cells" / f"{cell}.pred.npz").read_bytes()
+                == (tmp_path / "local" / "cells" / f"{cell}.pred.npz").read_bytes())
+
+
+def test_a_dask_rerun_reuses_local_cells(tmp_path: Path, cluster: Any) -> None:
+    ds = make_dataset()
+    sweep_dataset(ds, tmp_path, FAST, ["SubSamp4"], ["LR"], jobs=1, progress=False)
+    sweep_dataset(ds, tmp_path, FAST, ["SubSamp4"], ["LR", "Ridge"], executor="dask",
+                  scheduler=cluster.scheduler_address, progress=False)
+    meta = json.loads((tmp_path / "table.json").read_text())["meta"]
+    assert meta["ran_this_time"] == 1 and meta["metrics"]["cells_ok"] == 2
+
+
+def _kill_when_claimed(marker: Path, killed: list[int], deadline: float) -> None:
+    while time.monotonic() < deadline:
+        if marker.exists() and marker.read_text():
+            pid = int(marker.read_text())
+            os.kill(pid, signal.SIGKILL)  # a worker process this test's LocalCluster started
+            killed.append(pid)
+            return
+        time.sleep(0.05)
+
+
+def test_a_worker_killed_mid_sweep_loses_no_cell(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    marker = tmp_path / "claimed"
+    monkeypatch.setenv("LADPIPE_TEST_KILL_MARKER", str(marker))
+    ds = make_dataset(n_per_session=60)
+    with _cluster(preload=[str(PRELOAD)]) as c, distributed.Client(c, set_as_default=False) as client:
+        pids = set(client.run(os.getpid).values())
+        killed: list[int] = []
+        killer = threading.Thread(target=_kill_when_claimed, args=(marker, killed, time.monotonic() + 60))
+        killer.start()
+        sweep_dataset(ds, tmp_path / "out", FAST, ["SlowOnce", "SubSamp4"], ["LR"], executor="dask",
+                      scheduler=c.scheduler_address, progress=False)
+        killer.join()
+    assert len(killed) == 1 and killed[0] in pids  # one real worker process died mid-cell
+    rows = json.loads((tmp_path / "out" / "table.json").read_text())["rows"]
+    assert [(r["cell"], r["status"]) for r in rows] == [("SlowOnce__LR", "ok"), ("SubSamp4__LR", "ok")]
+    assert all(r["test_rmse"] is not None for r in rows)
+
+
+def test_an_unreachable_scheduler_is_one_clear_error(tmp_path: Path, dataset: Dataset) -> None:
+    with socket.socket() as s:  # a loopback port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t0 = time.monotonic()
+    with pytest.raises(UsageError, match=r"cannot reach the Dask scheduler at tcp://127\.0\.0\.1:\d+") as info:
+        sweep_dataset(dataset, tmp_path, FAST, ["SubSamp4"], ["LR"], executor="dask",
+                      scheduler=f"tcp://127.0.0.1:{port}", progress=False, connect_timeout=1.0)
+    assert time.monotonic() - t0 < 15
+    assert "\n" not in str(info.value) and "dask scheduler" in str(info.value)
