@@ -32,6 +32,10 @@ sweep:                   # owned by ladpipe.learn (ladpipe/learn/config.py docum
   block_seconds: 10.0    # bootstrap block length
   loco: true             # also leave one training course out
 
+cluster:                 # where the sweep's cells run; results do not depend on it (not a sweep stage param)
+  executor: local        # local (joblib, 2 cells at a time) | dask
+  scheduler: null        # tcp://HOST:8786 for dask
+
 closed_loop:
   repeats: 3             # runs of each test track per condition (no help, human help, machine help)
 

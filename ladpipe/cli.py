@@ -181,8 +181,12 @@ def sweep(
         str | None, typer.Option(help="Comma-separated reducer names (default: all).")
     ] = None,
     models: Annotated[str | None, typer.Option(help="Comma-separated model names (default: all).")] = None,
-    executor: Annotated[str, typer.Option(help="local (joblib) or dask.")] = "local",
-    scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address for --executor dask.")] = None,
+    executor: Annotated[
+        str | None, typer.Option(help="local (joblib) or dask (default: params cluster.executor, else local).")
+    ] = None,
+    scheduler: Annotated[
+        str | None, typer.Option(help="Dask scheduler address, e.g. tcp://host:8786 (default: cluster.scheduler).")
+    ] = None,
     jobs: Annotated[int, typer.Option(help="Cells run in parallel by the local executor.")] = 2,
 ) -> None:
     """Tune every reducer x model cell under an equal budget and score it per course split."""

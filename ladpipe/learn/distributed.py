@@ -1,7 +1,7 @@
 """Run the sweep's cells on a Dask cluster with ``distributed`` (the optional ``ladpipe[dask]`` extra).
 
-The dataset is scattered once to every worker (``broadcast=True``) and each task receives the future, so it is
-serialised once per sweep, not once per cell. A worker that dies mid-task is the scheduler's business: its tasks
+The dataset is sent to the cluster once (:func:`share`) and each task receives its future, so it is serialised
+once per sweep, not once per cell. A worker that dies mid-task is the scheduler's business: its tasks
 are rescheduled on the remaining workers (``distributed.scheduler.allowed-failures``, 3 by default, before the
 task is declared bad), and ``retries`` re-runs a task that raised. Results come back to the caller, which writes
 them, so workers need no shared storage with the client.
@@ -9,6 +9,7 @@ them, so workers need no shared storage with the client.
 
 from __future__ import annotations
 
+import uuid
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import CancelledError
 from typing import TYPE_CHECKING, Any
@@ -18,7 +19,7 @@ from ladpipe.errors import LadpipeError, UsageError
 if TYPE_CHECKING:
     from distributed import Client, Future
 
-__all__ = ["CONNECT_TIMEOUT", "DaskTask", "SchedulerLostError", "connect", "run_tasks", "share"]
+__all__ = ["CONNECT_TIMEOUT", "DaskTask", "SchedulerLostError", "check_workers", "connect", "run_tasks", "share"]
 
 #: Seconds to wait for the scheduler before giving up with a clear error.
 CONNECT_TIMEOUT = 5.0
@@ -45,10 +46,42 @@ def connect(address: str, timeout: float = CONNECT_TIMEOUT) -> Client:
                          fix="start `dask scheduler` and `dask worker ADDRESS`, or check the address") from err
 
 
-def share(client: Client, obj: Any) -> Future[Any]:
-    """Send ``obj`` to every worker once (serialised once, then replicated); tasks take the returned future."""
+def _same(obj: Any) -> Any:
+    return obj
+
+
+def check_workers(client: Client, expected: Callable[[], str], *, timeout: float = CONNECT_TIMEOUT) -> int:
+    """Wait for a worker, then check every worker computes ``expected()`` as here (same code); returns how many.
+
+    A worker running other ladpipe or library versions would write results under this code version's cache
+    keys, so it is refused.
+    """
     try:
-        return client.scatter(obj, broadcast=True, hash=False)  # type: ignore[no-untyped-call,no-any-return]
+        client.wait_for_workers(1, timeout=timeout)
+    except TimeoutError as err:
+        raise UsageError(f"no Dask worker joined the scheduler within {timeout:g} s",
+                         fix="start workers with `dask worker SCHEDULER_ADDRESS --nthreads 1`") from err
+    here = expected()
+    theirs = client.run(expected)
+    odd = sorted(addr for addr, value in theirs.items() if value != here)
+    if odd:
+        raise UsageError(f"Dask worker(s) {', '.join(odd)} run other ladpipe code or library versions",
+                         fix="install the same ladpipe and libraries on every worker")
+    return len(theirs)
+
+
+def share(client: Client, obj: Any) -> Future[Any]:
+    """Send ``obj`` to the cluster once; tasks take the returned future and workers copy it from each other.
+
+    Not ``client.scatter(obj, broadcast=True)``: the scheduler's active memory manager drops the extra
+    replicas as their waiting tasks finish, and scattered data cannot be recomputed, so killing the worker that
+    holds the last copy cancelled the whole sweep ("already forgotten"; measured in tests/learn/test_dask.py).
+    As a task's argument, ``obj`` is serialised once and kept by the scheduler, which recomputes it on another
+    worker when the last copy is lost.
+    """
+    key = f"ladpipe-shared-{type(obj).__name__}-{uuid.uuid4().hex}"
+    try:
+        return client.submit(_same, obj, key=key, pure=False)
     except (OSError, TimeoutError) as err:
         raise SchedulerLostError(f"lost the Dask scheduler while sending the dataset: {err}",
                                  fix="check the scheduler and rerun") from err
@@ -77,7 +110,7 @@ def run_tasks(client: Client, shared: Future[Any], tasks: Sequence[DaskTask], *,
             except KilledWorker as err:
                 yield key, err
     except (OSError, TimeoutError, CancelledError) as err:
-        raise SchedulerLostError(f"lost the Dask scheduler mid-sweep: {err}",
+        raise SchedulerLostError(f"the Dask sweep was interrupted (scheduler gone or tasks cancelled): {err}",
                                  fix="finished cells are kept: rerun to resume") from err
     finally:
         for future in futures:

@@ -5,6 +5,10 @@ interrupted sweep resumes where it stopped), ``table.csv`` and ``table.json`` (e
 ``metrics.json`` (DVC metrics: best cell, baseline, their RMSEs, noise floor) and ``.cache/`` (fitted
 autoencoders, keyed by their training rows). A cell is reused when its key (dataset hash, cell, sweep params,
 code version) matches; failed cells are retried.
+
+Executors: ``local`` (in-process for one job, else joblib's loky processes, each writing its own cell files) and
+``dask`` (:mod:`ladpipe.learn.distributed`: the dataset sent to the cluster once, cells as tasks, every record
+returned and written here, so workers need only ladpipe installed, not this folder). Both give the same table.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from ladpipe.dataset.model import Dataset
 from ladpipe.errors import LadpipeError, UsageError
@@ -34,7 +39,7 @@ from ladpipe.learn.models import MODELS
 from ladpipe.learn.registry import EXPENSIVE, REDUCERS
 from ladpipe.learn.threads import single_thread
 
-__all__ = ["EXECUTORS", "cell_key", "run_sweep", "select_names", "sweep_dataset"]
+__all__ = ["EXECUTORS", "cell_key", "cluster_settings", "run_sweep", "select_names", "sweep_dataset"]
 
 EXECUTORS = ("local", "dask")
 _CELL_ERRORS = (LadpipeError, ValueError, ArithmeticError, RuntimeError, MemoryError, np.linalg.LinAlgError)
@@ -59,14 +64,34 @@ def cell_key(data_hash: str, reducer: str, model: str, params: SweepParams) -> s
     return digest([data_hash, reducer, model, params.budget_key(), code_version()])
 
 
-def run_sweep(dataset_dir: Path, out: Path, *, params_path: Path, reducers: str | None, models: str | None,
-              executor: str, scheduler: str | None, jobs: int) -> Path:
-    """Load the dataset, run the requested cells and write the table; returns ``out/table.csv``."""
-    params = load_sweep_params(params_path)
+def cluster_settings(params_path: Path | None, executor: str | None, scheduler: str | None
+                     ) -> tuple[str, str | None]:
+    """The executor and scheduler: the CLI's if given, else ``params.yaml``'s ``cluster:`` section, else local."""
+    section: Any = {}
+    if params_path is not None and params_path.exists():
+        try:
+            doc = yaml.safe_load(params_path.read_text(encoding="utf-8")) or {}
+        except (OSError, yaml.YAMLError) as err:
+            raise UsageError(f"cannot read params: {str(err).splitlines()[0]}", path=params_path,
+                             fix="fix the YAML") from err
+        section = (doc.get("cluster") or {}) if isinstance(doc, dict) else {}
+    if not isinstance(section, dict) or set(section) - {"executor", "scheduler"}:
+        raise UsageError("'cluster' must be a mapping with executor and scheduler", path=params_path,
+                         fix="e.g. cluster: {executor: dask, scheduler: tcp://host:8786}")
+    executor = executor or section.get("executor") or "local"
+    scheduler = scheduler or section.get("scheduler")
     if executor not in EXECUTORS:
         raise UsageError(f"unknown executor {executor!r}", fix=f"use one of {', '.join(EXECUTORS)}")
     if executor == "dask" and not scheduler:
         raise UsageError("--executor dask needs --scheduler ADDRESS", fix="e.g. --scheduler tcp://host:8786")
+    return str(executor), None if scheduler is None else str(scheduler)
+
+
+def run_sweep(dataset_dir: Path, out: Path, *, params_path: Path, reducers: str | None, models: str | None,
+              executor: str | None, scheduler: str | None, jobs: int) -> Path:
+    """Load the dataset, run the requested cells and write the table; returns ``out/table.csv``."""
+    params = load_sweep_params(params_path)
+    executor, scheduler = cluster_settings(params_path, executor, scheduler)
     reducer_names = select_names(reducers if reducers is not None else params.reducers, REDUCERS, "reducer")
     model_names = select_names(models if models is not None else params.models, MODELS, "model")
     from ladpipe.dataset import load_dataset
@@ -134,6 +159,10 @@ def _remote_cell(dataset: Dataset, cell: tuple[str, str, str], params: SweepPara
         return doc, (pred_path.read_bytes() if pred_path.exists() else None)
 
 
+def _code_version() -> str:
+    return code_version()
+
+
 def _remote_warm(dataset: Dataset, reducer: str, params: SweepParams, cache_dir: Path) -> str:
     """A Dask task: :func:`_warm_reducer` into the worker's cache."""
     return _warm_reducer(dataset, reducer, params, _worker_cache(cache_dir))
@@ -156,10 +185,11 @@ def _run_on_dask(dataset: Dataset, todo: list[tuple[str, str, str]], warm: list[
                  cells_dir: Path, cache_dir: Path, scheduler: str, connect_timeout: float
                  ) -> Iterator[dict[str, Any] | str]:
     """Warm the expensive reducers, then run the cells on the cluster; yields each warmed name / cell record."""
-    from ladpipe.learn.distributed import connect, run_tasks, share
+    from ladpipe.learn.distributed import check_workers, connect, run_tasks, share
 
     client = connect(scheduler, timeout=connect_timeout)
     try:
+        check_workers(client, _code_version, timeout=connect_timeout)
         cache = cache_dir.resolve()
         handle = share(client, dataset)
         warm_tasks = [(f"warm-{r}-{uuid.uuid4().hex[:8]}", _remote_warm, (r, params, cache)) for r in warm]

@@ -219,6 +219,13 @@ def simulate_experiment(
         scanners = ScannerArray(cfg.scanner, cfg.chair)
         topics = [f"/scan_{name}" for name in scanners.names]
         onboard = PolicyAssistant.load(Path(policy), topics, scanners.geometries(), cfg.policy)
+        trained_for = str(onboard.policy.manifest["protocol"]["name"])
+        if trained_for != protocol:
+            raise UsageError(
+                f"the policy was trained on the {trained_for} protocol, not {protocol}",
+                path=policy,
+                fix=f"pass --protocol {trained_for}, or train an artifact on {protocol}",
+            )
     if sessions is not None:
         unknown = sorted(set(sessions) - {p.spec.id for p in planned})
         if unknown:

@@ -180,3 +180,69 @@ def test_importing_the_module_does_not_import_torch() -> None:
                          expected_failed_checks=lambda est: SKLEARN_EXPECTED_FAILURES)  # reasons in gp.py
 def test_sklearn_contract(estimator: GaussianProcess, check: object) -> None:
     check(estimator)  # type: ignore[operator]
+
+
+def _scan_like(n: int, seed: int = 0) -> tuple[FloatArray, FloatArray]:
+    """Sweep-like inputs after the scaler: 60 sparse inverted-scan columns (constant ones included), 3 smooth ones."""
+    rng = np.random.default_rng(seed)
+    raw = np.where(rng.uniform(size=(n, 60)) < 0.6, 0.0, 1.0 / rng.uniform(0.02, 5.6, size=(n, 60)))
+    raw[:, :4] = 0.0  # beams that never return: the scaler leaves them at 0
+    raw[:, 4] = 0.0
+    raw[0, 4] = 50.0  # one rare return: a near-constant column with one huge standardised value
+    X = np.column_stack([raw, rng.uniform(-2.0, 2.0, size=(n, 3))])
+    X = (X - X.mean(0)) / np.where(X.std(0) > 0, X.std(0), 1.0)
+    y = np.sin(1.5 * X[:, -3]) + 0.5 * X[:, -2] + 0.05 * rng.normal(size=n)
+    return X, y
+
+
+def test_ard_objective_stays_finite_at_runaway_log_parameters() -> None:
+    """Regression (sweep, SubSamp64 x GP-Matern32-ARD): L-BFGS stepped log lengthscales to -153/+451, then
+    +-1e4; exp overflowed, the loss turned NaN and the line search ran until an OverflowError."""
+    import torch
+
+    from ladpipe.learn import _gp_torch
+
+    def tensor(x: FloatArray) -> torch.Tensor:
+        return torch.tensor(x, dtype=torch.float64, requires_grad=True)
+
+    X, y = _scan_like(120)
+    n, d = X.shape
+    w = np.ones(n)
+    lower, upper = GaussianProcess(kernel="matern32", ard=True)._bounds(X, w, 1.0, 1e-6)
+    objective = _gp_torch._Objective(X, (y - y.mean())[:, None] / y.std(), w, kernel="matern32", ard=True,
+                                     noise_floor=1e-6, jitter=1e-8, deadline=None, bounds=(lower, upper))
+    inside = np.clip(np.zeros(d + 2), lower, upper)
+    t_in = tensor(inside)
+    loss_in = objective(t_in)
+    for ls in ([-153.0, 451.0], [-1e4, 2.8e4], [800.0, 800.0]):
+        theta = np.concatenate([[0.86], np.resize(ls, d), [-1.92]])
+        t = tensor(theta)
+        loss = objective(t)
+        assert t.grad is not None
+        grad = t.grad.numpy()
+        assert np.isfinite(loss) and np.isfinite(grad).all(), (ls, loss)
+        assert loss > min(loss_in, objective.best_loss)  # outside the box costs more than the best inside
+        out = (theta < lower) | (theta > upper)
+        assert np.all(np.sign(grad[out]) == np.sign(theta - np.clip(theta, lower, upper))[out])  # points back
+    assert objective.best_theta is not None
+    best = objective.best_theta.numpy()
+    assert np.all((best >= lower) & (best <= upper))
+
+
+def test_ard_fit_on_scan_like_columns_is_finite_bounded_and_deterministic() -> None:
+    X, y = _scan_like(200)
+    fits = [GaussianProcess(kernel="matern32", ard=True, n_restarts=1, pilot_size=50, random_state=3).fit(X, y)
+            for _ in range(2)]
+    gp = fits[0]
+    lower, upper = gp._bounds(X, np.ones(len(X)), 1.0, 1e-6)
+    log_ls = np.log(gp.lengthscale_)
+    assert np.isfinite(log_ls).all() and np.all((log_ls >= lower[1:-1] - 1e-12) & (log_ls <= upper[1:-1] + 1e-12))
+    assert np.isfinite(gp.log_marginal_likelihood_value_)
+    np.testing.assert_array_equal(fits[1].lengthscale_, gp.lengthscale_)
+    Xt, yt = _scan_like(200, seed=1)
+    rmse = float(np.sqrt(np.mean((gp.predict(Xt) - yt) ** 2)))
+    assert rmse < 0.3, rmse  # learns the smooth part (range about 4) despite 60 sparse columns
+    ys = (y - gp.y_mean_) / gp.y_scale_
+    direct = log_marginal_likelihood(X, ys, gp.lengthscale_, gp.signal_var_, gp.noise_var_, kernel="matern32",
+                                     jitter=gp.jitter_)
+    assert gp.log_marginal_likelihood_value_ == pytest.approx(direct, rel=1e-9, abs=1e-8)

@@ -21,7 +21,7 @@ CFG = SimConfig()
         (["--format", "rosbag3"], "unknown log format"),
         (["--minutes", "-1"], "--minutes must be a positive"),
         (["--minutes", "0"], "--minutes must be a positive"),
-        (["--protocol", "one-shot-2016", "--policy", "."], "generalisation-2019 test tracks only"),
+        (["--protocol", "one-shot-2016", "--policy", "."], "manifest.json is missing"),
         (["--repeats", "0"], "--repeats must be"),
         (["--noise", "-0.1"], "--noise must be"),
     ],

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from simlog import read_log
 
+from ladpipe.errors import UsageError
 from ladpipe.sessions import Session, read_sessions
 from ladpipe.sim import SimConfig, simulate_experiment, table2
 from ladpipe.sim.experiment import plan_one_shot
@@ -147,3 +148,9 @@ def test_table2_and_lap_table_summarise_the_conditions(loop: tuple[Path, dict[st
     assert lap["lap"] == 3 and lap["policy_times_s"] == [runs[f"{LAP}-policy"].extra["sim"]["completion_s"]]
     assert lap["nohelp_mean_s"] == runs[f"{LAP}-nohelp"].extra["sim"]["completion_s"]
     assert lap["demonstrator_n"] == 0 and lap["demonstrator_mean_s"] is None
+
+
+def test_a_policy_of_the_other_protocol_is_refused(artifacts: dict[str, Path], tmp_path: Path) -> None:
+    with pytest.raises(UsageError, match="trained on the one-shot-2016 protocol"):
+        simulate_experiment(tmp_path, protocol="generalisation-2019", policy=artifacts["pace"], plots=False,
+                            sessions=["test-C-track1-policy"])
