@@ -35,7 +35,7 @@ from ladpipe.learn.cell import _training_folds, cell_name, evaluate_cell, fit_re
 from ladpipe.learn.config import SweepParams, load_sweep_params
 from ladpipe.learn.evaluate import relative_improvement
 from ladpipe.learn.folds import leave_one_group_out
-from ladpipe.learn.models import MODELS
+from ladpipe.learn.models import GRID_MODELS, MODELS
 from ladpipe.learn.registry import EXPENSIVE, REDUCERS
 from ladpipe.learn.threads import single_thread
 
@@ -45,11 +45,13 @@ EXECUTORS = ("local", "dask")
 _CELL_ERRORS = (LadpipeError, ValueError, ArithmeticError, RuntimeError, MemoryError, np.linalg.LinAlgError)
 
 
-def select_names(spec: str | Sequence[str] | None, known: Iterable[str], kind: str) -> list[str]:
-    """Names from a comma-separated string or list (None = all), in registry order, unknown ones refused."""
+def select_names(spec: str | Sequence[str] | None, known: Iterable[str], kind: str,
+                 default: Sequence[str] | None = None) -> list[str]:
+    """Names from a comma-separated string or list (None = ``default``, else all), in registry order, unknown ones
+    refused."""
     known = list(known)
     if spec is None:
-        return known
+        return list(default) if default is not None else known
     wanted = [s.strip() for s in spec.split(",")] if isinstance(spec, str) else list(spec)
     wanted = [w for w in wanted if w]
     bad = [w for w in wanted if w not in known]
@@ -93,7 +95,8 @@ def run_sweep(dataset_dir: Path, out: Path, *, params_path: Path, reducers: str 
     params = load_sweep_params(params_path)
     executor, scheduler = cluster_settings(params_path, executor, scheduler)
     reducer_names = select_names(reducers if reducers is not None else params.reducers, REDUCERS, "reducer")
-    model_names = select_names(models if models is not None else params.models, MODELS, "model")
+    # null = the 2019 grid's 11 models (GRID_MODELS); other registered models (GP-SE-ARD) only when named
+    model_names = select_names(models if models is not None else params.models, MODELS, "model", GRID_MODELS)
     from ladpipe.dataset import load_dataset
 
     dataset = load_dataset(dataset_dir)

@@ -137,11 +137,20 @@ def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any])
             "cells_failed": len(failed),
         }
     )
-    doc.add(Heading("Generalisation to the unseen course (Table I)"))
+    info = _read_json(inputs.dataset / "info.json") or {}
+    by_lap = (info.get("split") or {}).get("key") == "lap"
+    where = "the test laps" if by_lap else "the unseen course"
+    units = (
+        sorted(
+            {str(f.get("units") or f.get("unit") or "") for f in info.get("target", []) if isinstance(f, dict)} - {""}
+        )
+        if isinstance(info.get("target"), list)
+        else []
+    )
+    unit = ", ".join(units) or ("m/s and rad/s" if by_lap else "rad/s")
+    doc.add(Heading(f"Generalisation to {where} (Table I)"))
     lines = [
-        f"{len(rows)} cells scored on the unseen test course"
-        + (f", {len(failed)} failed (listed below)" if failed else "")
-        + "."
+        f"{len(rows)} cells scored on {where}" + (f", {len(failed)} failed (listed below)" if failed else "") + "."
     ]
     if best:
         lines.append(
@@ -169,7 +178,11 @@ def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any])
         )
     )
     g = grid_table(rows, "test_rmse", best, baseline)
-    doc.add(Table(g.header, g.rows, caption="Test RMSE on the unseen course (rad/s). Bold: best; †: baseline."))
+    doc.add(
+        Table(
+            g.header, g.rows, caption=f"Test RMSE on {where} ({unit}; several targets pooled). Bold: best; †: baseline."
+        )
+    )
     for metric, caption in (
         ("cv_rmse", "Cross-validation RMSE on the training courses"),
         ("loco_rmse", "Leave-one-course-out RMSE (mean over held-out training courses)"),

@@ -155,7 +155,7 @@ def test_model_parameter_reruns_only_dependents(clone: tuple[Path, str]) -> None
     ran = {s for s in STAGES if f"Running stage '{s}'" in log}
     assert ran == {"policy", "closed_loop", "report"}, log
     manifest = json.loads((work / "models/assist-policy/manifest.json").read_text())
-    assert "Ridge" in json.dumps(manifest["model"])
+    assert manifest["pipeline"]["model"]["class"] == "Ridge"
 
 
 def test_report_renders_in_chromium(clone: tuple[Path, str], tmp_path: Path) -> None:

@@ -127,7 +127,7 @@ def test_report_has_the_per_lap_nrmse_table(clone: tuple[Path, str]) -> None:
     section = md.split("## Normalised RMSE per test lap", 1)[1].split("\n## ", 1)[0]
     header = next(line for line in section.splitlines() if line.startswith("| lap"))
     assert "assist_lin" in header and "assist_ang" in header, header
-    rows = [line.split("|")[1:-1] for line in section.splitlines() if line[:3] == "| " and line[2:3].isdigit()]
+    rows = [line.split("|")[1:-1] for line in section.splitlines() if line.startswith("| ") and line[2:3].isdigit()]
     assert [int(r[0]) for r in rows] == list(range(3, 13)), "the ten estimation laps, no practice or training lap"
     values = np.array([[float(v) for v in r[1:]] for r in rows])
     assert values.shape[1] == 4 and np.all((values > 0) & (values < 0.5)), values

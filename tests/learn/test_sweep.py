@@ -182,3 +182,11 @@ def test_cells_keep_their_test_predictions(tmp_path: Path, dataset: Dataset) -> 
     (tmp_path / "cells" / "SubSamp4__Ridge.json").unlink()
     sweep_dataset(dataset, tmp_path, FAST, ["SubSamp4"], ["Ridge"], jobs=1, progress=False)
     assert path.read_bytes() == first  # deterministic bytes
+
+
+def test_null_model_list_is_the_2019_grid() -> None:
+    from ladpipe.learn.models import GRID_MODELS, MODELS
+
+    assert select_names(None, MODELS, "model", GRID_MODELS) == list(GRID_MODELS)
+    assert len(GRID_MODELS) == 11 and "GP-SE-ARD" in MODELS and "GP-SE-ARD" not in GRID_MODELS
+    assert select_names("GP-SE-ARD", MODELS, "model", GRID_MODELS) == ["GP-SE-ARD"]
