@@ -421,8 +421,10 @@ def _info(
         "split": {
             "mode": split,
             "key": protocol.split.key,
-            "train": list(protocol.split.train),
-            "test": list(protocol.split.test),
+            # a lap split (the 2016 protocol) names its laps; a course split its courses
+            "train": list(protocol.split.train_laps) if protocol.split.key == "lap" else list(protocol.split.train),
+            "test": list(protocol.split.test_laps) if protocol.split.key == "lap" else list(protocol.split.test),
+            "practice": list(protocol.split.practice_laps) if protocol.split.key == "lap" else [],
             "folds": {str(i): c for i, c in enumerate(courses)},
             "exclude_roles": list(protocol.split.exclude_roles),
         },
