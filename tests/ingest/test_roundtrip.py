@@ -128,8 +128,10 @@ def test_many_row_groups(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fmt: s
 
 
 def test_codecs_and_readers(tmp_path: Path) -> None:
-    """float32 arrays (LaserScan ranges) are written uncompressed, the rest snappy; polars reads both."""
+    """float32 arrays (LaserScan ranges) are written with ARRAY_COMPRESSION, the rest snappy; polars reads both."""
     import polars as pl
+
+    from ladpipe.ingest.parquet import ARRAY_COMPRESSION
 
     ts = store()
     log = write_mcap(tmp_path / "s.mcap", ts, messages(ts, 20))
@@ -137,8 +139,9 @@ def test_codecs_and_readers(tmp_path: Path) -> None:
     path = tmp_path / "out" / "s" / "scan.parquet"
     group = pq.ParquetFile(path).metadata.row_group(0)
     codecs = {group.column(i).path_in_schema: group.column(i).compression for i in range(group.num_columns)}
-    assert codecs.pop("ranges.list.element") == "UNCOMPRESSED"
-    assert codecs.pop("intensities.list.element") == "UNCOMPRESSED"
+    expected = "UNCOMPRESSED" if ARRAY_COMPRESSION == "none" else ARRAY_COMPRESSION.upper()
+    assert codecs.pop("ranges.list.element") == expected
+    assert codecs.pop("intensities.list.element") == expected
     assert set(codecs.values()) == {"SNAPPY"}
     frame = pl.read_parquet(path)
     assert frame["ranges"].to_list() == pq.read_table(path)["ranges"].to_pylist()
