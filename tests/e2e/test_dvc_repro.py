@@ -55,12 +55,11 @@ def _merge(base: dict[str, Any], change: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-@pytest.fixture(scope="module")
-def clone(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
-    """A fresh git repository holding the working tree's files, with small params, after one `dvc repro`."""
+def repro_clone(work: Path, overrides: dict[str, Any]) -> tuple[Path, str]:
+    """Copy the working tree's files into ``work``, make it a git repository with ``overrides`` merged into
+    params.yaml, run `dvc repro` once; returns the folder and the run's log."""
     if shutil.which("git") is None:
         pytest.skip("git is not installed")
-    work = tmp_path_factory.mktemp("clone")
     listed = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=REPO, capture_output=True,
                             check=True).stdout.decode().split("\0")
     for rel in filter(None, listed):
@@ -69,12 +68,18 @@ def clone(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
             (work / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, work / rel)
     params = yaml.safe_load((work / "params.yaml").read_text())
-    (work / "params.yaml").write_text(yaml.safe_dump(_merge(params, SMALL), sort_keys=False))
+    (work / "params.yaml").write_text(yaml.safe_dump(_merge(params, overrides), sort_keys=False))
     for cmd in (["git", "init", "-q"], ["git", "add", "-A"],
                 ["git", "-c", "user.name=ci", "-c", "user.email=ci@localhost", "commit", "-qm", "clone"]):
         _run(cmd, work)
     log = _run(["dvc", "repro"], work)
     return work, log.stdout + log.stderr
+
+
+@pytest.fixture(scope="module")
+def clone(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    """A fresh git repository holding the working tree's files, with small params, after one `dvc repro`."""
+    return repro_clone(tmp_path_factory.mktemp("clone"), SMALL)
 
 
 def test_every_stage_ran(clone: tuple[Path, str]) -> None:

@@ -5,8 +5,6 @@ the lap split (lap 1 practice, lap 2 train, laps 3-12 test), the closed loop on 
 from __future__ import annotations
 
 import json
-import shutil
-import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from .test_dvc_repro import REPO, STAGES, _merge, _run
+from .test_dvc_repro import STAGES, repro_clone
 
 SMALL: dict[str, Any] = {
     "protocol": "one-shot-2016",
@@ -31,23 +29,7 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def clone(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
     """A fresh git repository holding the working tree's files, one-shot params, after one `dvc repro`."""
-    if shutil.which("git") is None:
-        pytest.skip("git is not installed")
-    work = tmp_path_factory.mktemp("one-shot")
-    listed = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=REPO, capture_output=True,
-                            check=True).stdout.decode().split("\0")
-    for rel in filter(None, listed):
-        src = REPO / rel
-        if src.is_file():
-            (work / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, work / rel)
-    params = yaml.safe_load((work / "params.yaml").read_text())
-    (work / "params.yaml").write_text(yaml.safe_dump(_merge(params, SMALL), sort_keys=False))
-    for cmd in (["git", "init", "-q"], ["git", "add", "-A"],
-                ["git", "-c", "user.name=ci", "-c", "user.email=ci@localhost", "commit", "-qm", "clone"]):
-        _run(cmd, work)
-    log = _run(["dvc", "repro"], work)
-    return work, log.stdout + log.stderr
+    return repro_clone(tmp_path_factory.mktemp("one-shot"), SMALL)
 
 
 def test_every_stage_ran(clone: tuple[Path, str]) -> None:
