@@ -20,7 +20,7 @@ import numpy.typing as npt
 import yaml
 
 from ladpipe import __version__
-from ladpipe.errors import DataError
+from ladpipe.errors import DataError, LadpipeError
 from ladpipe.io import atomic_dir, atomic_path
 from ladpipe.report.document import Document, Heading, Image, Paragraph, Table, render_html, render_markdown
 from ladpipe.report.figures import TrackTrace, plot_completion, plot_paths, plot_tracks
@@ -396,7 +396,7 @@ def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, pr
             predicted = best[np.isin(np.flatnonzero(data.test_mask), np.flatnonzero(m))]
         try:
             geometry = load_course(course)
-        except Exception:  # a real course has no simulator map: draw the paths alone
+        except LadpipeError:  # a real course has no simulator map: draw the paths alone
             polygons: list[FloatArray] = []
         else:
             polygons = [np.asarray(p) for p in geometry.polygons]

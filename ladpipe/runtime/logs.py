@@ -22,7 +22,7 @@ def _iter_mcap(path: Path, topics: list[str]) -> Iterator[tuple[str, int, Any]]:
         raise FormatError(
             "reading .mcap needs mcap and mcap-ros2-support",
             path=path,
-            fix="pip install 'ladpipe[replay]' (mcap, mcap-ros2-support)",
+            fix="pip install 'ladpipe[runtime]' (the base install brings mcap and mcap-ros2-support)",
         ) from err
     try:
         with path.open("rb") as fh:
