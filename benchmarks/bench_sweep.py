@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 from ladpipe.dataset import load_dataset  # noqa: E402
 from ladpipe.learn.cell import cell_name  # noqa: E402
 from ladpipe.learn.config import load_sweep_params  # noqa: E402
-from ladpipe.learn.models import MODELS  # noqa: E402
+from ladpipe.learn.models import GRID_MODELS  # noqa: E402
 from ladpipe.learn.registry import REDUCERS  # noqa: E402
 from ladpipe.learn.sweep import sweep_dataset  # noqa: E402
 
@@ -75,7 +75,7 @@ def main() -> None:
     dataset = load_dataset(ds_dir)
     params = load_sweep_params(ROOT / "params.yaml")
     reducers = QUICK_REDUCERS if args.quick else list(REDUCERS)
-    models = QUICK_MODELS if args.quick else list(MODELS)
+    models = QUICK_MODELS if args.quick else list(GRID_MODELS)
     out = args.work / ("sweep-quick" if args.quick else "sweep")
     if args.fresh:
         shutil.rmtree(out, ignore_errors=True)

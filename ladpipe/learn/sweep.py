@@ -39,7 +39,8 @@ from ladpipe.learn.models import GRID_MODELS, MODELS
 from ladpipe.learn.registry import EXPENSIVE, REDUCERS
 from ladpipe.learn.threads import single_thread
 
-__all__ = ["EXECUTORS", "cell_key", "cluster_settings", "run_sweep", "select_names", "sweep_dataset"]
+__all__ = ["EXECUTORS", "cell_key", "cluster_settings", "expected_seconds", "run_sweep", "select_names",
+           "sweep_dataset"]
 
 EXECUTORS = ("local", "dask")
 _CELL_ERRORS = (LadpipeError, ValueError, ArithmeticError, RuntimeError, MemoryError, np.linalg.LinAlgError)
@@ -247,12 +248,15 @@ def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Se
     cells_dir.mkdir(parents=True, exist_ok=True)
     data_hash = dataset_digest(dataset)
     todo: list[tuple[str, str, str]] = []
+    cost: dict[tuple[str, str], float] = {}
     for r in reducers:
         for m in models:
             key = cell_key(data_hash, r, m, params)
             old = _read_cell(cells_dir / f"{cell_name(r, m)}.json")
             if old is None or old.get("key") != key or old.get("status") != "ok":
                 todo.append((r, m, key))
+                cost[r, m] = expected_seconds(r, m, dataset.n_scan, old)
+    todo.sort(key=lambda c: -cost[c[0], c[1]])  # longest first: two workers finish together (stable for ties)
     warm = sorted({r for r, _, _ in todo if r in EXPENSIVE})
     run_started = time.perf_counter()
     bar = tqdm(total=len(todo) + len(warm), desc="sweep", unit="cell", disable=not progress or None,
@@ -276,6 +280,36 @@ def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Se
     bar.close()
     docs = [d for r in reducers for m in models if (d := _read_cell(cells_dir / f"{cell_name(r, m)}.json"))]
     return write_tables(out, docs, dataset, params, ran=len(todo), seconds=time.perf_counter() - run_started)
+
+
+#: Rough single-core seconds of one cell per model with no scan columns (quiet machine, 4,331 training rows) and
+#: their growth per 100 scan columns kept: only an ordering for the scheduler, never a result.
+_MODEL_COST: dict[str, tuple[float, float]] = {
+    "GP-Matern32-ARD": (60.0, 1.0), "GP-SE-ARD": (60.0, 1.0), "GP-SE": (25.0, 0.3), "GP-Matern32": (25.0, 0.3),
+    "RandomForest": (15.0, 1.0), "SVR-Gauss": (15.0, 0.5), "SVR-Poly": (15.0, 0.5), "GradBoost": (12.0, 0.5),
+}
+
+
+def _width(reducer: str, n_scan: int) -> int:
+    """Scan columns a reducer keeps (PCA and autoencoder codes counted as their size; PCA guessed at 30)."""
+    digits = "".join(ch for ch in reducer if ch.isdigit())
+    if reducer == "FullScan":
+        return n_scan
+    if reducer == "NoScan":
+        return 0
+    if reducer.startswith("PCA"):
+        return 30
+    return min(int(digits), n_scan) if digits else n_scan
+
+
+def expected_seconds(reducer: str, model: str, n_scan: int, previous: dict[str, Any] | None = None) -> float:
+    """A cell's expected run time, for longest-first scheduling: its last run's time when one is on record
+    (whatever its key), else :data:`_MODEL_COST` scaled by the reduced width."""
+    seconds = ((previous or {}).get("seconds") or {}).get("total")
+    if isinstance(seconds, int | float) and seconds > 0:
+        return float(seconds)
+    base, growth = _MODEL_COST.get(model, (8.0, 0.2))
+    return base * (1.0 + growth * _width(reducer, n_scan) / 100.0)
 
 
 def _test_rmse(doc: dict[str, Any]) -> float:

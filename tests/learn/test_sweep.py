@@ -12,6 +12,7 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
 import ladpipe.learn.cell as cell_module
+import ladpipe.learn.sweep as sweep_module
 from ladpipe.dataset.model import Dataset
 from ladpipe.errors import UsageError
 from ladpipe.learn.cell import fit_cell
@@ -20,7 +21,7 @@ from ladpipe.learn.errors import ModelUnavailableError
 from ladpipe.learn.models import MODELS, ModelSpec
 from ladpipe.learn.reducers import FullScan
 from ladpipe.learn.registry import REDUCERS
-from ladpipe.learn.sweep import select_names, sweep_dataset
+from ladpipe.learn.sweep import expected_seconds, select_names, sweep_dataset
 
 from .conftest import make_dataset
 
@@ -190,3 +191,34 @@ def test_null_model_list_is_the_2019_grid() -> None:
     assert select_names(None, MODELS, "model", GRID_MODELS) == list(GRID_MODELS)
     assert len(GRID_MODELS) == 11 and "GP-SE-ARD" in MODELS and "GP-SE-ARD" not in GRID_MODELS
     assert select_names("GP-SE-ARD", MODELS, "model", GRID_MODELS) == ["GP-SE-ARD"]
+
+
+def test_cells_run_longest_first(tmp_path: Path, dataset: Dataset, monkeypatch: pytest.MonkeyPatch) -> None:
+    # A stale record's time (any key) orders the rerun; without one the static estimate puts GPs before LR.
+    assert expected_seconds("FullScan", "GP-Matern32-ARD", 360) > expected_seconds("SubSamp4", "GP-Matern32-ARD", 360)
+    assert expected_seconds("SubSamp16", "GP-SE", 360) > expected_seconds("SubSamp16", "LR", 360)
+    assert expected_seconds("SubSamp16", "LR", 360, {"seconds": {"total": 99.0}}) == 99.0
+    order: list[str] = []
+    real = sweep_module._run_cell
+
+    def spy(ds: Dataset, reducer: str, model: str, **kw: Any) -> dict[str, Any]:
+        order.append(f"{reducer}:{model}")
+        return real(ds, reducer, model, **kw)
+
+    monkeypatch.setattr(sweep_module, "_run_cell", spy)
+    _sweep(dataset, tmp_path, ["SubSamp4"], ["LR", "Ridge"])
+    assert len(order) == 2
+    for name, seconds in (("SubSamp4__LR", 50.0), ("SubSamp4__Ridge", 1.0)):  # stale records: LR was slow
+        path = tmp_path / "cells" / f"{name}.json"
+        doc = json.loads(path.read_text())
+        path.write_text(json.dumps({**doc, "key": "stale", "seconds": {"total": seconds}}))
+    order.clear()
+    _sweep(dataset, tmp_path, ["SubSamp4"], ["LR", "Ridge"])
+    assert order == ["SubSamp4:LR", "SubSamp4:Ridge"]
+    for name, seconds in (("SubSamp4__LR", 1.0), ("SubSamp4__Ridge", 50.0)):
+        path = tmp_path / "cells" / f"{name}.json"
+        doc = json.loads(path.read_text())
+        path.write_text(json.dumps({**doc, "key": "stale", "seconds": {"total": seconds}}))
+    order.clear()
+    _sweep(dataset, tmp_path, ["SubSamp4"], ["LR", "Ridge"])
+    assert order == ["SubSamp4:Ridge", "SubSamp4:LR"]
