@@ -22,8 +22,8 @@ sweep:                   # owned by ladpipe.learn (ladpipe/learn/config.py docum
   n_folds: 5
   gap: 8                 # samples (2 s at 4 Hz) left out of training either side of a validation block
   trials: 12             # equal budget: Optuna TPE trials per cell, the same for every model
-  seconds: 12.0          # equal budget: tuning wall time per cell
-  trial_seconds: 4.0     # a trial past this (checked after each fold) is stopped and counted as pruned
+  seconds: 12.0          # equal budget: tuning CPU seconds per cell (one thread each; not stretched by load)
+  trial_seconds: 4.0     # CPU s; a trial past this (checked after each fold) is stopped and counted as pruned
   tune_max_train: 1500   # training rows per fold while tuning (validation folds stay whole)
   startup_trials: 4      # random TPE start-up trials; median pruning starts after them
   baseline_reducer: SubSamp16   # the earlier work's combination, for the relative improvement

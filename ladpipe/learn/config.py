@@ -29,8 +29,8 @@ class SweepParams:
     n_folds: int = 5
     gap: int = 8                              # samples left out of training either side of a validation block
     trials: int = 12                          # Optuna TPE trials per cell
-    seconds: float = 12.0                     # tuning wall-time per cell
-    trial_seconds: float = 4.0                # a trial past this after a fold is stopped (counted as pruned)
+    seconds: float = 12.0                     # tuning CPU seconds per cell (ladpipe.learn.tuning.clock)
+    trial_seconds: float = 4.0                # a trial past this (CPU s) after a fold is stopped (pruned)
     tune_max_train: int = 1500                # training rows per fold while tuning (validation stays whole)
     startup_trials: int = 4                   # TPE random start-up trials; pruning starts after them
     baseline_reducer: str = "SubSamp16"

@@ -4,6 +4,10 @@ Every model gets the same ``trials`` and ``seconds``. A trial fits the model fol
 features (training rows subsampled to ``tune_max_train``, validation rows whole) and reports the pooled RMSE so
 far after each fold, so the median pruner stops hopeless trials early; a trial that passes ``trial_seconds`` is
 stopped too. Models tuned by the marginal likelihood (GPs) or with nothing to tune get one cross-validated trial.
+
+Budgets are CPU seconds of the tuning thread (:data:`clock`), not wall time: a cell runs on one thread, so its
+budget buys about the same work whether the machine is idle or shared (a wall-clock budget shrinks with the load).
+Results are reproducible exactly when no cap binds; the cell record states the trials run and the seconds used.
 """
 
 from __future__ import annotations
@@ -51,6 +55,10 @@ class TuneResult:
     history: list[dict[str, Any]] = field(default_factory=list)
 
 
+#: The budget clock: CPU seconds of the calling thread (the models run single-threaded in it).
+clock = time.thread_time
+
+
 class _TrialStopError(Exception):
     """Raised inside a CV run to stop a trial early (pruned or out of time)."""
 
@@ -82,7 +90,7 @@ def cross_validate(model: str, params: Mapping[str, Any], folds: Sequence[FoldDa
             raise _TrialStopError("non-finite predictions")
         if report is not None:
             report(i, rmse)
-        if deadline is not None and i + 1 < len(folds) and time.perf_counter() > deadline:
+        if deadline is not None and i + 1 < len(folds) and clock() > deadline:
             raise _TrialStopError("trial time cap")
     return float(np.sqrt(sq / count))
 
@@ -91,10 +99,10 @@ def tune(model: str, folds: Sequence[FoldData], *, trials: int, seconds: float, 
          startup_trials: int, seed: int) -> TuneResult:
     """Search ``model``'s space under the budget; return the best point and its CV RMSE."""
     spec = MODELS[model]
-    t0 = time.perf_counter()
+    t0 = clock()
     if spec.tuning != "optuna" or not spec.space:
         rmse = cross_validate(model, {}, folds, seed=seed)
-        used = time.perf_counter() - t0
+        used = clock() - t0
         return TuneResult({}, rmse, trials, 1, 1, 0, seconds, used, [{"params": {}, "rmse": rmse, "state": "complete"}])
 
     import optuna  # lazy: optuna's import is slow and only tuning needs it
@@ -107,7 +115,7 @@ def tune(model: str, folds: Sequence[FoldData], *, trials: int, seconds: float, 
 
     def objective(trial: optuna.Trial) -> float:
         point = sample(trial, spec.space)
-        started = time.perf_counter()
+        started = clock()
 
         def report(step: int, rmse: float) -> None:
             trial.report(rmse, step)
@@ -117,16 +125,20 @@ def tune(model: str, folds: Sequence[FoldData], *, trials: int, seconds: float, 
         try:
             rmse = cross_validate(model, point, folds, seed=seed, report=report, deadline=started + trial_seconds)
         except _TrialStopError as stop:
-            history.append({"params": point, "state": str(stop), "seconds": time.perf_counter() - started})
+            history.append({"params": point, "state": str(stop), "seconds": clock() - started})
             raise optuna.TrialPruned(str(stop)) from None
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as err:
-            history.append({"params": point, "state": f"failed: {err}", "seconds": time.perf_counter() - started})
+            history.append({"params": point, "state": f"failed: {err}", "seconds": clock() - started})
             raise optuna.TrialPruned(f"failed: {err}") from None
-        history.append({"params": point, "rmse": rmse, "state": "complete", "seconds": time.perf_counter() - started})
+        history.append({"params": point, "rmse": rmse, "state": "complete", "seconds": clock() - started})
         return rmse
 
-    study.optimize(objective, n_trials=trials, timeout=seconds, catch=())
-    used = time.perf_counter() - t0
+    def spent(study: optuna.Study, _trial: optuna.trial.FrozenTrial) -> None:
+        if clock() - t0 >= seconds:
+            study.stop()
+
+    study.optimize(objective, n_trials=trials, callbacks=[spent], catch=())
+    used = clock() - t0
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     pruned = sum(1 for t in study.trials if t.state == optuna.trial.TrialState.PRUNED)
     if complete:

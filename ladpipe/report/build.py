@@ -171,7 +171,7 @@ def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any])
     doc.add(Paragraph(" ".join(lines)))
     doc.add(
         Paragraph(
-            "Budgets: every model had the same tuning budget per cell (trials and seconds, see "
+            "Budgets: every model had the same tuning budget per cell (trials and CPU seconds of one thread, see "
             "`reports/sweep/table.csv` columns trials_given / tune_seconds_given and what each used); "
             "GP hyper-parameters come from the marginal likelihood. Folds: "
             f"{table['meta'].get('params', {}).get('folds', 'blocked by session')}."
