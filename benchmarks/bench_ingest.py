@@ -204,13 +204,25 @@ def run(cmd: list[str]) -> tuple[float, float, float]:
     return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024
 
 
-def best(cmds: dict[str, list[str]], repeat: int, out: Path) -> dict[str, tuple[float, float, float]]:
-    """Run the commands interleaved ``repeat`` times; min wall, min CPU and max RSS of each."""
+def tree_bytes(root: Path) -> dict[str, int]:
+    """Bytes of each file under ``root`` (by name)."""
+    return {p.name: p.stat().st_size for p in root.rglob("*") if p.is_file()}
+
+
+def best(
+    cmds: dict[str, list[str]], repeat: int, out: Path, sizes: dict[str, int] | None = None
+) -> dict[str, tuple[float, float, float]]:
+    """Run the commands interleaved ``repeat`` times; min wall, min CPU and max RSS of each.
+
+    ``sizes`` receives the file sizes ladpipe wrote (its output is removed before the next command).
+    """
     runs: dict[str, list[tuple[float, float, float]]] = {name: [] for name in cmds}
     for _ in range(repeat):
         for name, cmd in cmds.items():
             shutil.rmtree(out, ignore_errors=True)
             runs[name].append(run(cmd))
+            if sizes is not None and name == "ladpipe ingest":
+                sizes.update(tree_bytes(out))
     return {
         name: (min(r[0] for r in rs), min(r[1] for r in rs), max(r[2] for r in rs)) for name, rs in runs.items()
     }
@@ -255,10 +267,13 @@ def main() -> None:
             }
             if fmt == "mcap" and not args.no_mcap_ros2:
                 cmds["mcap_ros2 iter_decoded_messages"] = [PY, "-c", MCAP_ROS2, str(log)]
-            res = best(cmds, args.repeat, out)
+            written: dict[str, int] = {}
+            res = best(cmds, args.repeat, out, written)
             for name, (wall, cpu, rss) in res.items():
                 print(f"{fmt + ': ' + name:<40}{wall:>8.2f}{cpu:>8.2f}{rss:>9.0f}{size / wall:>8.1f}")
             ours[fmt] = res["ladpipe ingest"]
+            parts = ", ".join(f"{k} {v / 2**20:.1f}" for k, v in sorted(written.items()) if k.endswith(".parquet"))
+            print(f"  ladpipe wrote {sum(written.values()) / 2**20:.1f} MiB ({parts} MiB)")
             for name, (wall, cpu, _) in res.items():
                 if name != "ladpipe ingest":
                     print(

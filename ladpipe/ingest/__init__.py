@@ -2,10 +2,24 @@
 
 ``inspect_log`` lists a log's topics; ``ingest_inputs`` writes ``OUT/<session>/<topic-key>.parquet`` and
 ``OUT/<session>/ingest.json``. Heavy message types decode in bulk with numpy; every other type goes through
-rosbags' deserialisers.
+rosbags' deserialisers. Importing this package is light (the readers and pyarrow load on first use).
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
 from ladpipe.ingest.api import ingest_inputs, inspect_log
-from ladpipe.ingest.session import SCHEMA_VERSION, IngestResult, topic_key
+
+if TYPE_CHECKING:
+    from ladpipe.ingest.session import SCHEMA_VERSION, IngestResult, topic_key
 
 __all__ = ["SCHEMA_VERSION", "IngestResult", "ingest_inputs", "inspect_log", "topic_key"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in ("SCHEMA_VERSION", "IngestResult", "topic_key"):
+        from ladpipe.ingest import session
+
+        return getattr(session, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,23 +1,34 @@
-"""The two entry points the CLI calls: :func:`inspect_log` and :func:`ingest_inputs`."""
+"""The two entry points the CLI calls: :func:`inspect_log` and :func:`ingest_inputs`.
+
+Only light modules are imported here: :func:`ingest_inputs` starts hashing the inputs first and imports
+the heavy ones (pyarrow, numpy, rosbags) while that runs.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from ladpipe.errors import UsageError
+from ladpipe.ingest.digest import Hasher
 from ladpipe.ingest.formats import open_log, session_name, storage_files
-from ladpipe.ingest.session import SESSION_KEYS, IngestResult, ingest_source
-from ladpipe.ingest.types import normalize_type
 
-__all__ = ["ingest_inputs", "inspect_log"]
+if TYPE_CHECKING:
+    from ladpipe.ingest.session import IngestResult
+
+__all__ = ["SESSION_KEYS", "ingest_inputs", "inspect_log"]
+
+SESSION_KEYS = ("course", "day", "driver", "demonstrator", "role", "track", "lap")
 
 
 def inspect_log(path: Path) -> dict[str, Any]:
     """Topics, types, counts and first/last log times of a log, without decoding any message."""
+    import numpy as np
+
+    from ladpipe.ingest.types import normalize_type
+
     source = open_log(path)
     counts: dict[int, int] = {}
     first: dict[int, int] = {}
@@ -103,19 +114,23 @@ def ingest_inputs(
     if not inputs:
         raise UsageError("no input given", fix="pass a log, a ROS 2 bag folder or a sessions.yaml")
     jobs = _jobs(inputs)
+    hasher = Hasher([job.log for job in jobs], storage_files)
     sources = []
     try:
+        from ladpipe.ingest.session import ingest_source  # heavy: imported while the hashing runs
+
         for job in jobs:
             sources.append(open_log(job.log))
         results = []
-        for job, source in zip(jobs, sources, strict=True):
+        for i, (job, source) in enumerate(zip(jobs, sources, strict=True)):
+            storage_files(job.log)  # a bad folder listing fails here, as before (not in the hasher)
             results.append(
                 ingest_source(
                     source,
                     out / job.session,
                     session=job.session,
                     keys=job.keys,
-                    files=storage_files(job.log),
+                    digest=partial(hasher.digest, i),
                     msg_dirs=msg_dirs,
                     strict=strict,
                     progress=progress,
@@ -123,5 +138,6 @@ def ingest_inputs(
             )
         return results
     finally:
+        hasher.close()
         for source in sources:
             source.close()

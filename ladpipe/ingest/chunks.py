@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import bz2
 import mmap
+import queue
+import threading
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import BinaryIO, TypeVar
 
@@ -18,6 +20,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 __all__ = [
     "Buffer",
     "MappedFile",
+    "background",
     "decompress",
     "decompress_partial",
     "gather",
@@ -93,6 +96,55 @@ def prefetch(fn: Callable[[T], R], items: Iterable[T], depth: int = 2) -> Iterat
             yield pending.popleft().result()
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+_END = object()
+
+
+def background(items: Iterator[T], depth: int = 2) -> Generator[T, None, None]:
+    """The items of a generator, produced on a background thread up to ``depth`` ahead, in order.
+
+    For sources whose reading releases the GIL in parts (sqlite3 steps through its pages without it).
+    An error in the generator is raised here, after the items before it. Closing this iterator early
+    stops the generator at its next item.
+    """
+    out: queue.Queue[object] = queue.Queue(depth)
+    stop = threading.Event()
+
+    def put(item: object) -> bool:
+        while not stop.is_set():
+            try:
+                out.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def run() -> None:
+        try:
+            for item in items:
+                if not put(item):
+                    return
+        except BaseException as err:  # handed to the consumer, raised there
+            put(_Raised(err))
+            return
+        put(_END)
+
+    thread = threading.Thread(target=run, name="ladpipe-fetch", daemon=True)
+    thread.start()
+    try:
+        while (item := out.get()) is not _END:
+            if isinstance(item, _Raised):
+                raise item.err
+            yield item  # type: ignore[misc]
+    finally:
+        stop.set()
+        thread.join()
+
+
+class _Raised:
+    def __init__(self, err: BaseException) -> None:
+        self.err = err
 
 
 def decompress(data: Buffer, compression: str, size: int) -> Buffer:

@@ -2,7 +2,8 @@
 
 Connections come from the ``topics`` table (QoS ignored: rosbags' QoS matching is what makes it yield
 nothing from some folders), definitions from ``message_definitions`` when the file has one. The file is
-opened read-only and immutable, so stray ``-wal``/``-shm`` files and read-only folders are fine.
+opened read-only and immutable, so stray ``-wal``/``-shm`` files and read-only folders are fine. Rows are
+fetched on a background thread: sqlite3 walks its pages without the GIL while the previous rows decode.
 """
 
 from __future__ import annotations
@@ -17,12 +18,13 @@ import numpy as np
 import zstandard
 
 from ladpipe.errors import FormatError
+from ladpipe.ingest.chunks import background
 from ladpipe.ingest.formats import SQLITE_MAGIC
 from ladpipe.ingest.model import Batch, Connection, LogSource, SourceState
 
 __all__ = ["Db3Source", "open_storage"]
 
-FETCH = 16_384
+FETCH = 8_192  # rows per fetch (3 MB of benchmark messages); one fetched batch waits ahead of the decoder
 _NON_ROS = ("json", "protobuf", "flatbuffer", "cbor", "msgpack")
 
 
@@ -74,7 +76,8 @@ class Db3Source:
         self._cleanup = cleanup
         self._size = path.stat().st_size
         try:
-            self._db = sqlite3.connect(f"file:{path}?mode=ro&immutable=1", uri=True)
+            # check_same_thread off: batches() fetches on a background thread (one thread at a time)
+            self._db = sqlite3.connect(f"file:{path}?mode=ro&immutable=1", uri=True, check_same_thread=False)
             tables = {r[0] for r in self._db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
         except sqlite3.Error as err:
             raise FormatError(
@@ -136,15 +139,21 @@ class Db3Source:
             shutil.rmtree(self._cleanup, ignore_errors=True)
 
     def batches(self) -> Iterator[Batch]:
+        """Messages in log-time order, fetched on a background thread (sqlite3 steps without the GIL)."""
+        return background(self._fetch(), depth=1)
+
+    def _fetch(self) -> Iterator[Batch]:
         order = "timestamp, id" if self._ordered else "id"
         try:
             cur = self._db.execute(f"SELECT topic_id, timestamp, data FROM messages ORDER BY {order}")
             while rows := cur.fetchmany(FETCH):
-                conn = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
-                time = np.fromiter((r[1] for r in rows), dtype=np.int64, count=len(rows))
-                datas = [r[2] for r in rows]
-                length = np.fromiter(map(len, datas), dtype=np.int64, count=len(rows))
-                start = np.zeros(len(rows), dtype=np.int64)
+                n = len(rows)
+                conns, times, datas = zip(*rows, strict=True)
+                del rows
+                conn = np.array(conns, dtype=np.int64)
+                time = np.array(times, dtype=np.int64)
+                length = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+                start = np.zeros(n, dtype=np.int64)
                 np.cumsum(length[:-1], out=start[1:])
                 keep = np.isin(conn, np.fromiter(self._conns, dtype=np.int64))
                 buf = np.frombuffer(b"".join(datas), dtype=np.uint8)

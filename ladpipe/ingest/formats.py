@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ladpipe.errors import FormatError
-from ladpipe.ingest.model import LogSource
+
+if TYPE_CHECKING:
+    from ladpipe.ingest.model import LogSource
 
 __all__ = ["open_log", "session_name", "storage_files"]
 

@@ -18,13 +18,14 @@ from ladpipe.errors import FormatError
 from ladpipe.ingest.chunks import gather
 from ladpipe.ingest.decode import DecodeFailureError, TopicDecoder
 
-__all__ = ["ROW_GROUP_BYTES", "ROW_GROUP_ROWS", "TopicWriter", "WriteQueue", "write_options"]
+__all__ = ["ROW_GROUP_BYTES", "ROW_GROUP_ROWS", "TopicWriter", "WriteQueue", "float_arrays", "write_options"]
 
 ROW_GROUP_ROWS = 65_536
 ROW_GROUP_BYTES = 8 << 20
 JOIN_BYTES = 256 << 10  # at a flush, gathered batches smaller than this are joined into one matrix
 COMPRESSION = "snappy"
-ARRAY_COMPRESSION = "snappy"  # uncompressed float lists were 21 % less CPU but +66 % on disk for real scans (see note)
+ARRAY_COMPRESSION = "snappy"  # float arrays are also BYTE_STREAM_SPLIT: smaller and faster, see compression()
+WRITE_LANES = 2  # Parquet writer threads (pyarrow encodes without the GIL): one file is always on one lane
 
 
 def _leaves(prefix: str, t: pa.DataType, in_list: bool = False) -> Iterator[tuple[str, pa.DataType, bool]]:
@@ -38,23 +39,36 @@ def _leaves(prefix: str, t: pa.DataType, in_list: bool = False) -> Iterator[tupl
         yield prefix, t, in_list
 
 
-def compression(schema: pa.Schema, arrays: str = ARRAY_COMPRESSION) -> str | dict[str, str]:
-    """Per-column codecs: snappy, except ``arrays`` for float32 arrays (LaserScan ranges and intensities).
-
-    Uncompressed float32 arrays write about 30% faster (whole-process CPU on a 60-minute log: -0.8 s of 3.9 s)
-    for files 8% (noise-like ranges) to 66% (simulated scans) larger; every reader handles either.
-    """
-    if arrays == COMPRESSION:
-        return COMPRESSION
-    return {
-        path: arrays if in_list and t == pa.float32() else COMPRESSION
+def float_arrays(schema: pa.Schema) -> list[str]:
+    """Parquet paths of the float leaves inside lists (LaserScan ranges and intensities, covariances)."""
+    return [
+        path
         for f in schema
         for path, t, in_list in _leaves(f.name, f.type)
-    }
+        if in_list and pa.types.is_floating(t) and t.bit_width in (32, 64)
+    ]
+
+
+def compression(schema: pa.Schema, arrays: str = ARRAY_COMPRESSION) -> str | dict[str, str]:
+    """Per-column codecs: snappy, except ``arrays`` for float arrays (:func:`float_arrays`).
+
+    Float arrays are also written BYTE_STREAM_SPLIT (see :func:`write_options`): their exponent bytes then
+    compress, and snappy has less to do. Encoding CPU and size, pyarrow 26, one thread, 144,000 benchmark
+    scans (360 noise-like float32 each): plain snappy 0.98 s / 202 MB, split + snappy 0.61-0.73 s / 182 MB,
+    split + lz4_raw 0.58-0.69 s / 187 MB, uncompressed 0.48-0.61 s / 211-219 MB; 6,000 simulated 682-beam
+    scans: plain snappy 0.095 s / 10.1 MB, split + snappy 0.053 s / 10.1 MB, split + lz4_raw 0.051 s /
+    10.0 MB, uncompressed 16.5 MB. Snappy is kept for the readers that lack LZ4_RAW.
+    """
+    arrays_at = float_arrays(schema)
+    if arrays == COMPRESSION or not arrays_at:  # the default: one codec for every column
+        return COMPRESSION
+    codecs = {path: COMPRESSION for f in schema for path, _t, _l in _leaves(f.name, f.type)}
+    codecs.update(dict.fromkeys(arrays_at, arrays))
+    return codecs
 
 
 def write_options(schema: pa.Schema) -> dict[str, object]:
-    """ParquetWriter options: codecs per :func:`compression`, dictionaries for top-level strings only.
+    """ParquetWriter options: :func:`compression`, float arrays split, dictionaries for top-level strings.
 
     The file's key-value metadata is written once, at close (``store_schema`` off, so readers see exactly
     the provenance keys, and the source hash computed alongside can join them).
@@ -63,40 +77,54 @@ def write_options(schema: pa.Schema) -> dict[str, object]:
     return {
         "compression": compression(schema),
         "use_dictionary": strings,
+        "use_byte_stream_split": float_arrays(schema),
         "write_statistics": ["log_time_ns", "stamp_ns"],
         "store_schema": False,
     }
 
 
 class WriteQueue:
-    """One background thread that writes row groups (pyarrow releases the GIL) while decoding goes on.
+    """Background threads that write row groups (pyarrow encodes without the GIL) while decoding goes on.
 
-    Jobs run in submission order, so every file's row groups keep their order; at most ``depth`` tables
-    wait at a time, so memory stays flat.
+    Each file is bound to one lane (a single thread) at its first job, the lane with the fewest bytes
+    queued so far, so a file's row groups keep their order and its bytes never depend on thread timing;
+    two heavy topics (the scanners) encode side by side. A lane holds at most ``depth`` jobs, the one
+    being written included (two lanes of one: as much in flight as one lane of two was), so memory stays
+    flat.
     """
 
-    def __init__(self, depth: int = 2) -> None:
-        self._pool = ThreadPoolExecutor(1, thread_name_prefix="ladpipe-parquet")
-        self._pending: deque[Future[None]] = deque()
+    def __init__(self, depth: int = 1, lanes: int | None = None) -> None:
+        lanes = lanes or WRITE_LANES
+        self._pools = [ThreadPoolExecutor(1, thread_name_prefix=f"ladpipe-parquet{k}") for k in range(lanes)]
+        self._pending: list[deque[Future[None]]] = [deque() for _ in range(lanes)]
+        self._load = [0] * lanes
+        self._lane: dict[object, int] = {}
         self._depth = depth
 
-    def submit(self, fn: Callable[..., None], *args: Any) -> None:
-        """Queue ``fn(*args)``; block while ``depth`` jobs are already waiting."""
-        while len(self._pending) >= self._depth:
-            self._pending.popleft().result()
-        self._pending.append(self._pool.submit(fn, *args))
+    def submit(self, key: object, nbytes: int, fn: Callable[..., None], *args: Any) -> None:
+        """Queue ``fn(*args)`` on ``key``'s lane; block while it holds ``depth`` jobs."""
+        lane = self._lane.get(key)
+        if lane is None:
+            lane = self._lane[key] = self._load.index(min(self._load))
+        self._load[lane] += nbytes
+        pending = self._pending[lane]
+        while len(pending) >= self._depth:
+            pending.popleft().result()
+        pending.append(self._pools[lane].submit(fn, *args))
 
     def drain(self) -> None:
-        """Wait for every queued job (re-raising its error)."""
-        while self._pending:
-            self._pending.popleft().result()
+        """Wait for every queued job (re-raising the first error)."""
+        for pending in self._pending:
+            while pending:
+                pending.popleft().result()
 
     def close(self) -> None:
-        """Drain and stop the thread."""
+        """Drain and stop the threads."""
         try:
             self.drain()
         finally:
-            self._pool.shutdown(wait=True, cancel_futures=True)
+            for pool in self._pools:
+                pool.shutdown(wait=True, cancel_futures=True)
 
 
 @dataclass
@@ -177,7 +205,7 @@ class TopicWriter:
         self.last_ns = int(time[-1]) if self.last_ns is None else max(self.last_ns, int(time[-1]))
         if self._writer is None:
             self._writer = pq.ParquetWriter(self.path, table.schema, **write_options(table.schema))
-        self.queue.submit(self._writer.write_table, table, len(table) + 1)
+        self.queue.submit(self, table.nbytes, self._writer.write_table, table, len(table) + 1)
 
     def _decode_rows(self, segs: list[npt.NDArray[np.uint8]], time: npt.NDArray[np.int64]) -> pa.Table:
         try:

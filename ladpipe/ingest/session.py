@@ -6,11 +6,11 @@ ingest leaves any earlier good folder as it was.
 
 from __future__ import annotations
 
-import hashlib
+import gc
 import json
 import sys
-from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import ExitStack
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,7 +19,6 @@ import numpy as np
 
 from ladpipe import __version__
 from ladpipe.errors import FormatError
-from ladpipe.ingest.chunks import MappedFile
 from ladpipe.ingest.decode import TopicDecoder
 from ladpipe.ingest.model import Batch, Connection, LogSource
 from ladpipe.ingest.parquet import TopicWriter, WriteQueue
@@ -30,8 +29,7 @@ from ladpipe.io import atomic_dir, write_json
 __all__ = ["SCHEMA_VERSION", "IngestResult", "ingest_source", "topic_key"]
 
 SCHEMA_VERSION = 1
-HASH_BLOCK = 32 << 20
-SESSION_KEYS = ("course", "day", "driver", "demonstrator", "role", "track", "lap")
+GC_BYTES = 64 << 20
 
 
 @dataclass(frozen=True)
@@ -50,25 +48,6 @@ def topic_key(topic: str) -> str:
     """The file-name key of a topic: no leading ``/``, other ``/`` as ``__``."""
     key = topic.lstrip("/").replace("/", "__")
     return key or "_root"
-
-
-def sha256_files(paths: list[Path]) -> str:
-    """SHA-256 of one file, or of the (name, sha256) list of several."""
-    digests = []
-    for path in paths:
-        h = hashlib.sha256()
-        with path.open("rb") as f:
-            if path.stat().st_size:  # hashed straight from the page cache, no read copies
-                mapped = MappedFile(f)
-                for pos in range(0, len(mapped), HASH_BLOCK):
-                    with mapped.view(pos, HASH_BLOCK) as block:
-                        h.update(block)
-                    mapped.release(pos, pos + HASH_BLOCK)
-                mapped.close()
-        digests.append((path.name, h.hexdigest()))
-    if len(digests) == 1:
-        return digests[0][1]
-    return hashlib.sha256("".join(f"{n}\0{d}\n" for n, d in digests).encode()).hexdigest()
 
 
 class _Session:
@@ -182,16 +161,17 @@ def ingest_source(
     *,
     session: str,
     keys: dict[str, Any],
-    files: list[Path],
+    digest: Callable[[], str],
     msg_dirs: list[Path],
     strict: bool,
     progress: bool,
 ) -> IngestResult:
-    """Ingest an open log into ``dest`` (the session folder), atomically."""
+    """Ingest an open log into ``dest`` (the session folder), atomically.
+
+    ``digest`` gives the SHA-256 of the log's files (hashed alongside, see :mod:`ladpipe.ingest.digest`).
+    """
     state = source.state
     with ExitStack() as stack:
-        pool = stack.enter_context(ThreadPoolExecutor(1))
-        digest: Future[str] = pool.submit(sha256_files, files)
         tmp = stack.enter_context(atomic_dir(dest))
         tmp.chmod(0o755)
         queue = WriteQueue()
@@ -208,12 +188,18 @@ def ingest_source(
         )
         run = _Session(source, tmp, msg_dirs=msg_dirs, base_meta=base_meta, queue=queue)
         bar = stack.enter_context(progress_bar(f"ingest {session}", source.size, enabled=progress))
+        stack.enter_context(_young_gc_only())
+        since_gc = 0
         for batch in source.batches():
             _check_strict(source, strict)
             run.add(batch)
             bar(batch.nbytes_read)
+            since_gc += batch.nbytes_read
+            if since_gc >= GC_BYTES:
+                gc.collect(1)
+                since_gc = 0
         _check_strict(source, strict)
-        sha = digest.result()
+        sha = digest()
         run.finish(sha)
         topics = {
             t: {
@@ -244,6 +230,24 @@ def ingest_source(
         print(f"warning: {source.path}: {text}", file=sys.stderr)
     messages = sum(w.count for w in run.writers.values())
     return IngestResult(session, messages, len(run.writers), dest, state.complete, list(state.warnings))
+
+
+@contextmanager
+def _young_gc_only() -> Iterator[None]:
+    """Automatic garbage collection off while batches stream (re-enabled after, if it was on).
+
+    Reading a .db3 builds 3 Python objects per message; with collection on, the survivors of each fetch
+    trigger full collections over every imported object (0.1-0.3 s CPU for the 648,000 rows of the
+    benchmark's 60-minute log). The loop instead collects the young generations every ``GC_BYTES`` read,
+    so any cycles freed stay bounded.
+    """
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def _check_strict(source: LogSource, strict: bool) -> None:

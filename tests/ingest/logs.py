@@ -171,7 +171,7 @@ def write_mcap(
                 sid = w.register_schema(typ, "ros2msg", _ros2_def(ts, typ).encode())
                 ids[topic] = w.register_channel(topic, "cdr", sid)
             w.add_message(ids[topic], log_time=t, data=bytes(ts.serialize_cdr(msg, typ)), publish_time=t)
-        w.finish()
+        w.finish()  # type: ignore[no-untyped-call]
     return path
 
 

@@ -59,7 +59,9 @@ def test_crc_failure_skips_chunk(tmp_path: Path) -> None:
     log.write_bytes(bytes(data))
     doc = _ingest(log, tmp_path / "out")
     assert doc["complete"] is False
-    assert any("CRC" in w for w in doc["warnings"])  # type: ignore[union-attr]
+    warnings = doc["warnings"]
+    assert isinstance(warnings, list)
+    assert any("CRC" in w for w in warnings)
     topics = doc["topics"]
     assert isinstance(topics, dict)
     assert 0 < sum(v["count"] for v in topics.values()) < len(msgs)
@@ -109,12 +111,8 @@ def test_duplicate_sessions(tmp_path: Path) -> None:
 
 def test_sessions_manifest_keys(tmp_path: Path) -> None:
     ts = store()
-    log = (
-        write_mcap(tmp_path / "logs" / "a.mcap", ts, messages(ts, 4))
-        if (tmp_path / "logs").mkdir() is None
-        else None
-    )
-    assert log is not None
+    (tmp_path / "logs").mkdir()
+    log = write_mcap(tmp_path / "logs" / "a.mcap", ts, messages(ts, 4))
     write_sessions(
         tmp_path / "sessions.yaml",
         [Session("train-A", log, "A", 1, "d1", "dem", "train", lap=2, extra={"sim": True})],

@@ -128,7 +128,7 @@ def test_many_row_groups(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fmt: s
 
 
 def test_codecs_and_readers(tmp_path: Path) -> None:
-    """float32 arrays (LaserScan ranges) are written with ARRAY_COMPRESSION, the rest snappy; polars reads both."""
+    """Float arrays (LaserScan ranges) are ARRAY_COMPRESSION + BYTE_STREAM_SPLIT, the rest snappy; polars reads them."""
     import polars as pl
 
     from ladpipe.ingest.parquet import ARRAY_COMPRESSION
@@ -138,10 +138,13 @@ def test_codecs_and_readers(tmp_path: Path) -> None:
     ingest_inputs([log], tmp_path / "out", strict=True, msg_dirs=[], progress=False)
     path = tmp_path / "out" / "s" / "scan.parquet"
     group = pq.ParquetFile(path).metadata.row_group(0)
-    codecs = {group.column(i).path_in_schema: group.column(i).compression for i in range(group.num_columns)}
+    columns = {group.column(i).path_in_schema: group.column(i) for i in range(group.num_columns)}
     expected = "UNCOMPRESSED" if ARRAY_COMPRESSION == "none" else ARRAY_COMPRESSION.upper()
-    assert codecs.pop("ranges.list.element") == expected
-    assert codecs.pop("intensities.list.element") == expected
-    assert set(codecs.values()) == {"SNAPPY"}
+    for leaf in ("ranges.list.element", "intensities.list.element"):
+        column = columns.pop(leaf)
+        assert column.compression == expected
+        assert "BYTE_STREAM_SPLIT" in column.encodings
+    assert {c.compression for c in columns.values()} == {"SNAPPY"}
+    assert not any("BYTE_STREAM_SPLIT" in c.encodings for c in columns.values())
     frame = pl.read_parquet(path)
     assert frame["ranges"].to_list() == pq.read_table(path)["ranges"].to_pylist()

@@ -1,0 +1,81 @@
+"""The SHA-256 of each input log, computed on a background thread from the moment ingest starts.
+
+Hashing releases the GIL, so it runs on the second core while the heavy modules (pyarrow, numpy,
+rosbags: 0.25-0.4 s here) are still importing and, for later logs, while earlier ones are ingested.
+Only the standard library is imported here, so the hashing starts before anything heavy.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import mmap
+import threading
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+
+__all__ = ["HASH_BLOCK", "HashCancelledError", "Hasher", "sha256_files"]
+
+HASH_BLOCK = 8 << 20  # mapped, hashed, then dropped from RSS: small blocks keep the peak low
+
+
+class HashCancelledError(Exception):
+    """Hashing stopped because the ingest ended first (an error elsewhere)."""
+
+
+def _sha256_file(path: Path, stop: threading.Event | None) -> str:
+    """One file's SHA-256, hashed straight from the page cache (mapped, no read copies), in blocks.
+
+    Each hashed block is dropped from this process's resident memory again, so peak RSS does not grow
+    with the log.
+    """
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        size = path.stat().st_size
+        if not size:
+            return h.hexdigest()
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mapped:
+            view = memoryview(mapped)
+            try:
+                for pos in range(0, size, HASH_BLOCK):
+                    if stop is not None and stop.is_set():
+                        raise HashCancelledError(str(path))
+                    h.update(view[pos : pos + HASH_BLOCK])
+                    start = pos - pos % mmap.PAGESIZE
+                    mapped.madvise(mmap.MADV_DONTNEED, start, min(pos + HASH_BLOCK, size) - start)
+            finally:
+                view.release()
+    return h.hexdigest()
+
+
+def sha256_files(paths: list[Path], stop: threading.Event | None = None) -> str:
+    """SHA-256 of one file, or of the (name, sha256) list of several."""
+    digests = [(path.name, _sha256_file(path, stop)) for path in paths]
+    if len(digests) == 1:
+        return digests[0][1]
+    return hashlib.sha256("".join(f"{n}\0{d}\n" for n, d in digests).encode()).hexdigest()
+
+
+class Hasher:
+    """Hashes each log's files in turn on one background thread; :meth:`digest` waits for one of them.
+
+    ``files_of`` runs on that thread too (a bad input's error is raised from :meth:`digest`, if ever
+    asked for: the reader reports it first, in its own words).
+    """
+
+    def __init__(self, logs: list[Path], files_of: Callable[[Path], list[Path]]) -> None:
+        self._stop = threading.Event()
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="ladpipe-sha256")
+        self._futures: list[Future[str]] = [self._pool.submit(self._hash, log, files_of) for log in logs]
+
+    def _hash(self, log: Path, files_of: Callable[[Path], list[Path]]) -> str:
+        return sha256_files(files_of(log), self._stop)
+
+    def digest(self, i: int) -> str:
+        """The SHA-256 of log ``i`` (waits for it)."""
+        return self._futures[i].result()
+
+    def close(self) -> None:
+        """Stop hashing (a hash still running ends at its next block) and join the thread."""
+        self._stop.set()
+        self._pool.shutdown(wait=True, cancel_futures=True)
