@@ -26,6 +26,8 @@ sweep:                   # owned by ladpipe.learn (ladpipe/learn/config.py docum
   trial_seconds: 4.0     # CPU s; a trial past this (checked after each fold) is stopped and counted as pruned
   tune_max_train: 1500   # training rows per fold while tuning (validation folds stay whole)
   startup_trials: 4      # random TPE start-up trials; median pruning starts after them
+  gp_evals: 20.0         # GP fits: compute cap in full-size evaluations (deterministic); isotropic fits use 4-10
+  gp_evals_ard: 8.0      # ARD GP fits: the same cap, binding (about 12 s CPU at 3,000 rows whatever the width)
   baseline_reducer: SubSamp16   # the earlier work's combination, for the relative improvement
   baseline_model: GP-SE
   bootstrap: 500         # block-bootstrap resamples for the test RMSE interval

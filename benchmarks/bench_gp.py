@@ -1,6 +1,7 @@
 """GP engine against scikit-learn's GaussianProcessRegressor on the same synthetic data.
 
     .venv/bin/python benchmarks/bench_gp.py [--quick] [--n 3000] [--d 19] [--sk-n-ard 1000] [--wide-d 363]
+                                            [--max-evals-full B] [--wide-budget SECONDS]
 
 Data: X uniform in [-1, 1]^d, y = sin(2 x0) + cos(3 x1) / 2 + x2 x3 / 2 + 0.3 x4^2 + N(0, 0.1^2) (five relevant
 features, the rest irrelevant); test RMSE is against the noise-free function on 1,000 fresh points.
@@ -70,8 +71,9 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
 
         torch.set_num_threads(threads)
         GaussianProcess(n_restarts=0).fit(X[:50, :3], y[:50])  # warm-up: torch import, first calls
+        extra = {} if spec.get("max_evals_full") is None else {"max_evals_full": spec["max_evals_full"]}
         model: Any = GaussianProcess(kernel=kernel, ard=ard, n_threads=threads,
-                                     time_budget_s=spec.get("budget"))
+                                     time_budget_s=spec.get("budget") or None, **extra)
     else:
         from sklearn.gaussian_process import GaussianProcessRegressor
         from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Matern, WhiteKernel
@@ -97,17 +99,20 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
         s2, lengthscale, noise = model.signal_var_, model.lengthscale_, model.noise_var_
         evals[0] = sum(r["evals"] for r in model.fit_report_ if r["n"] == n)
         stages = [(r["n"], r["evals"]) for r in model.fit_report_]
+        cost = sum(r["cost"] for r in model.fit_report_)
     else:
         kern = model.kernel_
         s2, noise = kern.k1.k1.constant_value, kern.k2.noise_level
         lengthscale = np.broadcast_to(np.asarray(kern.k1.k2.length_scale, dtype=float), (d,))
         stages = [(n, evals[0])]
+        cost = float(evals[0])
     ys = (y - y.mean()) / y.std()
     with threadpool_limits(threads):
         lml = log_marginal_likelihood(X, ys, lengthscale, s2, noise, kernel=kernel)
     rmse = float(np.sqrt(np.mean((model.predict(Xt) - ft) ** 2)))
     ls_arr = np.asarray(lengthscale)
     return {**spec, "wall_s": wall, "cpu_s": cpu, "evals_full": evals[0], "stages": stages, "lml": lml,
+            "cost_full_evals": cost,
             "rmse": rmse, "peak_rss_mib": peak / 1024, "fit_rss_mib": (peak - rss0) / 1024,
             "signal_var": float(s2), "noise_var": float(noise),
             "lengthscale_min_med": [float(ls_arr.min()), float(np.median(ls_arr))]}
@@ -122,7 +127,8 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
     result: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
     print(f"  {result['engine']:7s} {result['kernel']:8s} ard={result['ard']!s:5s} n={result['n']:5d} "
           f"d={result['d']:3d}  wall {result['wall_s']:7.1f} s  cpu {result['cpu_s']:7.1f} s  "
-          f"full-size evals {result['evals_full']:3d}  LML {result['lml']:10.3f}  RMSE {result['rmse']:.4f}  "
+          f"full-size evals {result['evals_full']:3d} (work {result['cost_full_evals']:5.1f})  "
+          f"LML {result['lml']:10.3f}  RMSE {result['rmse']:.4f}  "
           f"fit RSS +{result['fit_rss_mib']:.0f} MiB", flush=True)
     return result
 
@@ -133,7 +139,10 @@ def main() -> None:
     ap.add_argument("--d", type=int, default=19)
     ap.add_argument("--sk-n-ard", type=int, default=1000, help="scikit-learn's n for the ARD case")
     ap.add_argument("--wide-d", type=int, default=363)
-    ap.add_argument("--wide-budget", type=float, default=300.0, help="time budget (s) for the wide ARD fit")
+    ap.add_argument("--wide-budget", type=float, default=0.0,
+                    help="wall-time budget (s) for the wide ARD fit (0: none; max_evals_full bounds it)")
+    ap.add_argument("--max-evals-full", type=float, default=None,
+                    help="our max_evals_full for every fit (default: the estimator's default)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--quick", action="store_true", help="n=800, ARD at 400, wide ARD at 800 (a few minutes)")
     ap.add_argument("--out", type=Path, help="write all results as JSON here")
@@ -144,10 +153,11 @@ def main() -> None:
         return
     n, n_ard = (800, 400) if args.quick else (args.n, args.sk_n_ard)
     n_wide = 800 if args.quick else args.n
-    common = {"d": args.d, "threads": args.threads}
+    common = {"d": args.d, "threads": args.threads, "max_evals_full": args.max_evals_full}
     results: list[dict[str, Any]] = []
     rows: list[str] = []
-    print(f"bench_gp: threads={args.threads} (same for both engines); each fit in its own process")
+    print(f"bench_gp: threads={args.threads} (same for both engines); each fit in its own process; "
+          f"ours max_evals_full={args.max_evals_full or 'default'}")
     for kernel in ("rbf", "matern32"):
         ours = run({"engine": "ours", "kernel": kernel, "ard": False, "n": n, **common})
         sk = run({"engine": "sklearn", "kernel": kernel, "ard": False, "n": n, **common})
@@ -165,12 +175,13 @@ def main() -> None:
         rows.append(_row(f"matern32 ARD, n={n}, d={args.d} (sklearn EXTRAPOLATED x{scale:.0f} from n={n_ard})",
                          ours_big, sk_extra, measured=False))
     wide = run({"engine": "ours", "kernel": "matern32", "ard": True, "n": n_wide, "d": args.wide_d,
-                "threads": args.threads, "budget": args.wide_budget})
+                "threads": args.threads, "budget": args.wide_budget, "max_evals_full": args.max_evals_full})
     results.append(wide)
     print("\nspeed-up = scikit-learn time / ours (CPU seconds; wall in brackets); dLML = ours - sklearn (nats)")
     for row in rows:
         print(row)
-    print(f"matern32 ARD, n={n_wide}, d={args.wide_d}, ours only (budget {args.wide_budget:.0f} s): "
+    print(f"matern32 ARD, n={n_wide}, d={args.wide_d}, ours only (time budget {args.wide_budget:.0f} s, "
+          f"work {wide['cost_full_evals']:.1f} full-size evaluations): "
           f"wall {wide['wall_s']:.1f} s, cpu {wide['cpu_s']:.1f} s, LML {wide['lml']:.2f}, RMSE {wide['rmse']:.4f}, "
           f"peak RSS {wide['peak_rss_mib']:.0f} MiB (fit +{wide['fit_rss_mib']:.0f} MiB), stages {wide['stages']}")
     if args.out:
@@ -180,7 +191,8 @@ def main() -> None:
 def _row(name: str, ours: dict[str, Any], sk: dict[str, Any], *, measured: bool) -> str:
     cpu, wall = sk["cpu_s"] / ours["cpu_s"], sk["wall_s"] / ours["wall_s"]
     lml = f"dLML {ours['lml'] - sk['lml']:+.3f}" if measured else "dLML n/a (different n)"
-    return (f"{name}: speed-up {cpu:5.1f}x ({wall:5.1f}x)  {lml}  RMSE ours {ours['rmse']:.4f} "
+    return (f"{name}: speed-up {cpu:5.1f}x ({wall:5.1f}x)  cpu {sk['cpu_s']:.1f} s vs {ours['cpu_s']:.1f} s  {lml}  "
+            f"RMSE ours {ours['rmse']:.4f} "
             f"sklearn {sk['rmse']:.4f}  fit RSS ours +{ours['fit_rss_mib']:.0f} MiB, "
             f"sklearn +{sk['fit_rss_mib']:.0f} MiB")
 

@@ -1,9 +1,9 @@
 """The marginal-likelihood fit behind :class:`ladpipe.learn.gp.GaussianProcess`: float64 on the CPU.
 
 Private to ``gp.py``, which imports this module inside ``fit`` so that importing ``ladpipe.learn.gp`` (and the
-wheelchair runtime) never imports torch. torch provides the optimiser (``torch.optim.LBFGS``, strong Wolfe) and
-autograd through the log parametrisation; the n x n work is LAPACK (potrf, potrs, potri) on preallocated numpy
-buffers, in place.
+wheelchair runtime) never imports torch. torch provides the optimiser of the subset stages
+(``torch.optim.LBFGS``, strong Wolfe); the loss and its gradient are numpy, and the n x n work is LAPACK
+(potrf, potrs, potri) on preallocated buffers, in place.
 
 Why not torch.linalg for the n x n part (measured here, n = 3,000, one thread): ``cholesky_ex`` +
 ``cholesky_solve`` + ``cholesky_inverse`` made 12 n x n layout copies per evaluation (row- to column-major and
@@ -11,11 +11,23 @@ back, a ``tril``), 0.7 s of the 2.3 s CPU an evaluation cost; autograd through t
 fresh 72 MB temporaries (page faults) and cost another 0.5 to 1 s. In-place LAPACK on Fortran views of the
 buffers copies nothing.
 
-One evaluation = one Cholesky + one inverse from it (about n^3 flops) + O(n^2 d) for the kernel. The gradient
-with respect to the covariance, ``G = d loss / d Ky = (k Ky^-1 - alpha alpha^T) / (2 n)``, is formed in closed
-form; with ``M = G * dK/dD`` (elementwise, D the squared scaled distances) every hyper-parameter gradient is a
-trace against G or M. For ARD, D comes from Z = X / l and ``d loss / d Z = 4 (diag(M 1) Z - M Z)``: O(n^2 d) flops,
-O(n d) memory, never an n x n x d tensor.
+The signal variance is profiled out: with Ky = s2 A, A = K0 + r diag(1 / w), beta = A^-1 Y, the best s2 is
+sum(Y * beta) / (n k), and theta = [log lengthscale(s), log r]. Measured at n = 3,000 (19 features, one thread):
+RBF went from 5 full-size evaluations to 3 at the same likelihood; the s2-lengthscale ridge is gone (Matern's
+s2 is about 650 at lengthscale 46 there).
+
+One evaluation = one Cholesky + one inverse from it (about n^3 flops: 0.22 + 0.41 s at n = 3,000) + O(n^2 d) for
+the kernel. The gradient with respect to A, ``G = d loss / d A = (k A^-1 - beta beta^T / s2) / (2 n)``, is formed
+in closed form; with ``M = G * dK0/dD`` (elementwise, D the squared scaled distances) every hyper-parameter
+gradient is a trace against G or M. For ARD, D comes from Z = X / l and ``d loss / d Z = 4 (diag(M 1) Z - M Z)``:
+O(n^2 d) flops, O(n d) memory, never an n x n x d tensor. An evaluation without the gradient is the Cholesky
+alone (a third of the cost).
+
+The full-size stage (``_polish``) takes projected quasi-Newton steps from the dense inverse Hessian of the
+previous stage's L-BFGS memory (the loss is per sample, so the curvature carries over), and its last step
+without a gradient. Against L-BFGS there (measured, same data): RBF 3 evaluations (2 with gradient) instead of
+3, Matern ARD on 1,000 samples 7 to 9 monotone evaluations instead of 38 (L-BFGS overshot the box along flat
+irrelevant-lengthscale directions on every other step) at about the same likelihood.
 
 Bounded log parameters. Unbounded, L-BFGS on Matern ARD at 67 features (the sweep's SubSamp64 cell) let
 irrelevant lengthscales drift to e^18 while the curvature along them flattened; one quasi-Newton step then put
@@ -40,17 +52,16 @@ import numpy.typing as npt
 import torch
 from scipy.linalg import blas, lapack
 
-__all__ = ["Factor", "StageReport", "fit_hyperparameters"]
+__all__ = ["Budget", "Factor", "FitResult", "StageReport", "fit_hyperparameters"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _JITTER_TRIES = 8  # jitter, 10 x jitter, ... before a point is declared infeasible
 _BLOCK = 128  # rows per block when mirroring a triangle (small: the diagonal blocks go through triu temporaries)
+_BUDGET_MIN_N = 1000  # Budget's unit: one evaluation on max(n, this) samples (small fits are never cut short)
+_ISO_FIRST_RATIO = 8  # ARD starts from the isotropic pilot optimum when features * this > pilot samples
+_NEAR_NATS = 0.1  # _polish: a predicted gain under this is taken in one last, gradient-free step
 _PENALTY = 1.0  # exterior penalty per squared log unit outside the box (the loss is per sample: O(1))
 _WALL = 1e10  # loss returned (zero gradient) where Ky cannot be factored or a value is not finite
-
-
-class _OutOfTimeError(Exception):
-    """Raised inside the L-BFGS closure once the time budget is spent."""
 
 
 @dataclass(frozen=True)
@@ -75,43 +86,104 @@ class StageReport:
     best_loss: float = math.inf
     run_losses: list[float] = field(default_factory=list)
     out_of_time: bool = False
+    out_of_budget: bool = False
+    best_theta: list[float] = field(default_factory=list)
+    cost: float = 0.0
+
+
+class _StopError(Exception):
+    """Raised inside the L-BFGS closure once the time budget or the evaluation budget is spent."""
+
+
+@dataclass
+class Budget:
+    """A deterministic cap on the work, in full-size evaluation equivalents.
+
+    An evaluation on m of the n samples costs about ``(m / n)^3`` (exactly: :func:`_eval_cost`, with n at
+    least ``_BUDGET_MIN_N``, so that a fit on a few hundred samples is not cut short); ``limit`` None is
+    unbounded. ``reserve`` of the limit is kept for the final (full-size) stage: earlier stages stop
+    at ``limit - reserve``.
+    """
+
+    limit: float | None = None
+    reserve: float = 0.0
+    used: float = 0.0
+
+    def allows(self, cost: float, final: bool) -> bool:
+        """Whether an evaluation of this cost fits (the first one of a stage always does)."""
+        if self.limit is None:
+            return True
+        cap = self.limit if final else self.limit - self.reserve
+        return self.used + cost <= cap + 1e-12
+
+
+def _eval_cost(m: int, n: int, d: int) -> float:
+    """One evaluation on m of n samples with d features, in full-size evaluations: m^2 (m + 4 d) / n^2 (n + 4 d).
+
+    The flops: Cholesky + inverse m^3, the ARD kernel and its gradient about 4 m^2 d (two m x m x d products).
+    """
+    return (m / n) ** 2 * (m + 4.0 * d) / (n + 4.0 * d)
 
 
 class _Objective:
-    """Negative log marginal likelihood per sample, with its gradient, on one training subset."""
+    """Negative log marginal likelihood per sample, the signal variance profiled out, on one training subset.
+
+    theta = [log lengthscale(s), log r], r = noise / signal variance (its floor is the box's lower bound).
+    With A = K0 + r diag(1 / w) (K0 the unit-variance kernel) and beta = A^-1 Y, the optimal signal variance
+    is s2* = sum(Y * beta) / (n k) (clipped to ``s2_bounds``), and the loss is the marginal likelihood at s2*:
+    one dimension fewer than optimising s2, and the s2-lengthscale ridge that slowed L-BFGS is gone.
+    """
 
     def __init__(self, X: npt.NDArray[np.float64], Y: npt.NDArray[np.float64], w: npt.NDArray[np.float64], *,
-                 kernel: str, ard: bool, noise_floor: float, jitter: float, deadline: float | None,
-                 bounds: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None) -> None:
+                 kernel: str, ard: bool, jitter: float, deadline: float | None,
+                 bounds: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None,
+                 s2_bounds: tuple[float, float] = (0.0, math.inf), budget: Budget | None = None,
+                 cost: float = 1.0, final: bool = True) -> None:
         self.X = np.ascontiguousarray(X)
-        self.lower = None if bounds is None else torch.from_numpy(np.asarray(bounds[0], dtype=np.float64))
-        self.upper = None if bounds is None else torch.from_numpy(np.asarray(bounds[1], dtype=np.float64))
-        self.X_t = torch.from_numpy(self.X)
+        self.lower = None if bounds is None else np.asarray(bounds[0], dtype=np.float64)
+        self.upper = None if bounds is None else np.asarray(bounds[1], dtype=np.float64)
         self.Y = np.asfortranarray(Y)
         self.w = w
         self.kernel = kernel
-        self.noise_floor = noise_floor
         self.jitter = jitter
         self.deadline = deadline
+        self.s2_bounds = s2_bounds
+        self.budget = budget
+        self.cost = cost
+        self.final = final
         self.n, self.k = Y.shape
         n = self.n
         self.D = np.empty((n, n))  # D; for matern32 then 1 + sqrt(3 D)
-        self.K = np.empty((n, n))  # K, then M
-        self.C = np.empty((n, n))  # Ky, its Cholesky factor (Fortran view), Ky^-1, then G
+        self.K = np.empty((n, n))  # K0, then M
+        self.C = np.empty((n, n))  # A, its Cholesky factor (Fortran view), A^-1, then G
         self.D0: npt.NDArray[np.float64] | None = None
         if not ard:  # isotropic: unscaled distances once, then only rescaled
             self.D0 = np.empty((n, n))
             _sq_dist(self.X, out=self.D0)
         self.evals = 0
         self.run_best = math.inf  # best loss of the current run, at run_best_theta
-        self.run_best_theta: torch.Tensor | None = None
+        self.run_best_theta: npt.NDArray[np.float64] | None = None
         self.best_loss = math.inf  # best loss of all runs on this subset, at best_theta
-        self.best_theta: torch.Tensor | None = None
+        self.best_theta: npt.NDArray[np.float64] | None = None
+        self.best_s2 = 1.0
         self.keep_factor = False  # keep the factor at the best point (final stage: reused by gp.py)
-        self.best_factor: Factor | None = None
+        self._best_c: npt.NDArray[np.float64] | None = None
+        self._best_state: tuple[float, npt.NDArray[np.float64], float, float] | None = None
 
-    def _kernel(self, s2: float, inv_l2: float, Z: npt.NDArray[np.float64] | None) -> None:
-        """K (noise-free) into self.K; self.D keeps D (rbf) or 1 + r, r = sqrt(3 D) (matern32)."""
+    def factor(self) -> Factor | None:
+        """The factor of Ky = s2 A at the best point (with ``keep_factor``): L lower, C-ordered, upper zeroed."""
+        if self._best_c is None or self._best_state is None:
+            return None
+        s2, alpha, jitter, lml = self._best_state
+        L = self._best_c  # the factor is the lower triangle of its Fortran view, i.e. its upper one, transposed
+        _mirror_upper(L)  # in place, block by block: a plain transposed copy of 72 MB cost 0.3 s
+        _zero_upper(L)
+        L *= math.sqrt(s2)
+        self._best_c = None
+        return Factor(L, np.ascontiguousarray(alpha), jitter, lml)
+
+    def _kernel(self, inv_l2: float, Z: npt.NDArray[np.float64] | None) -> None:
+        """K0 (unit variance, noise-free) into self.K; self.D keeps D (rbf) or 1 + r, r = sqrt(3 D) (matern32)."""
         D, K = self.D, self.K
         if self.D0 is not None:
             np.multiply(self.D0, inv_l2, out=D)
@@ -128,12 +200,11 @@ class _Objective:
             np.exp(K, out=K)
             D += 1.0
             K *= D  # (1 + r) exp(-r)
-        K *= s2
 
-    def _factor(self, noise_i: npt.NDArray[np.float64], s2: float) -> tuple[npt.NDArray[np.float64], float] | None:
-        """Cholesky of Ky = K + diag(noise_i) (+ jitter) in self.C; returns (Fortran view of L, jitter) or None."""
+    def _factor(self, noise_i: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float64], float] | None:
+        """Cholesky of A = K0 + diag(noise_i) (+ jitter) in self.C; returns (Fortran view of L, jitter) or None."""
         C, n = self.C, self.n
-        step = self.jitter * s2
+        step = self.jitter
         added = 0.0
         for _ in range(_JITTER_TRIES + 1):
             np.copyto(C, self.K)
@@ -144,86 +215,86 @@ class _Objective:
             added, step = step, step * 10.0
         return None
 
-    def __call__(self, theta: torch.Tensor) -> float:
-        """Loss at theta; sets ``theta.grad``. Raises :class:`_OutOfTimeError` past the deadline."""
-        if self.deadline is not None and self.evals > 0 and time.perf_counter() > self.deadline:
-            raise _OutOfTimeError
+    def evaluate(self, theta: npt.NDArray[np.float64], grad: bool = True
+                 ) -> tuple[float, npt.NDArray[np.float64] | None]:
+        """(loss, gradient) at theta (gradient None unless ``grad``); raises :class:`_StopError` past a budget."""
+        if self.evals > 0 and self.deadline is not None and time.perf_counter() > self.deadline:
+            raise _StopError
+        if self.budget is not None:
+            if self.evals > 0 and not self.budget.allows(self.cost, self.final):
+                raise _StopError
+            self.budget.used += self.cost
         self.evals += 1
-        theta.grad = None
-        penalty_t: torch.Tensor | None = None
-        inner = theta
+        inner, outside = theta, None
         if self.lower is not None and self.upper is not None:
-            inner = torch.clamp(theta, self.lower, self.upper)  # the gradient passes inside the box only
-            if bool((inner != theta).any()):
-                penalty_t = _PENALTY * ((theta - inner.detach()) ** 2).sum()
-        s2_t = torch.exp(inner[0])
-        noise_t = self.noise_floor + torch.exp(inner[-1])
-        scale_t = torch.exp(-inner[1:-1])  # 1 / l
-        Z_t = self.X_t * scale_t if self.D0 is None else None
-        s2, noise = float(s2_t.detach()), float(noise_t.detach())
-        Z = None if Z_t is None else Z_t.detach().numpy()
-        inv_l = float(scale_t[0].detach())
-        self._kernel(s2, inv_l * inv_l, Z)
-        noise_i = noise / self.w
-        factored = self._factor(noise_i, s2) if np.isfinite(self.K).all() else None
+            inner = np.clip(theta, self.lower, self.upper)
+            if (inner != theta).any():
+                outside = theta - inner
+        penalty = 0.0 if outside is None else _PENALTY * float((outside**2).sum())
+        scale = np.exp(-inner[:-1])  # 1 / l
+        ratio = math.exp(float(inner[-1]))  # the box's lower bound is the floor: no vanishing gradient there
+        Z = self.X * scale if self.D0 is None else None
+        inv_l2 = float(scale[0]) ** 2
+        self._kernel(inv_l2, Z)
+        noise_i = ratio / self.w
+        factored = self._factor(noise_i) if np.isfinite(self.K).all() else None
         if factored is None:  # infeasible even with jitter: a finite wall (inf makes the line search's t NaN)
-            return self._wall(theta)
+            return _WALL, np.zeros_like(theta)
         c, added = factored
-        alpha, _ = lapack.dpotrs(c, self.Y, lower=1)
-        lml = (-0.5 * float((self.Y * alpha).sum()) - self.k * float(np.log(np.diagonal(c)).sum())
-               - 0.5 * self.n * self.k * _LOG_2PI)
-        loss = float(-lml / self.n)
+        beta, _ = lapack.dpotrs(c, self.Y, lower=1)
+        n, k, C = self.n, self.k, self.C
+        q = float((self.Y * beta).sum())
+        s2 = min(max(q / (n * k), self.s2_bounds[0]), self.s2_bounds[1])
+        logdet_half = float(np.log(np.diagonal(c)).sum())
+        lml = -0.5 * q / s2 - k * logdet_half - 0.5 * n * k * (math.log(s2) + _LOG_2PI)
+        loss = float(-lml / n)
         if not math.isfinite(loss):
-            return self._wall(theta)
-        factor = (Factor(np.ascontiguousarray(np.tril(c)), np.ascontiguousarray(alpha), added, lml)
-                  if loss < self.best_loss and self.keep_factor else None)
-        lapack.dpotri(c, lower=1, overwrite_c=1)  # Ky^-1: lower of the Fortran view = upper of C
+            return _WALL, np.zeros_like(theta)
+        if loss < self.best_loss and self.keep_factor:  # copy now (potri overwrites it); clean it up in factor()
+            if self._best_c is None:
+                self._best_c = np.empty((n, n))
+            np.copyto(self._best_c, C)
+            self._best_state = (s2, beta / s2, added * s2, lml)
+        if loss < self.run_best:
+            self.run_best, self.run_best_theta = loss, inner.copy()
+        if loss < self.best_loss:
+            self.best_loss, self.best_theta, self.best_s2 = loss, inner.copy(), s2
+        if not grad:
+            return loss + penalty, None
+        lapack.dpotri(c, lower=1, overwrite_c=1)  # A^-1: lower of the Fortran view = upper of C
         G = self.C
         _mirror_upper(G)
-        G *= 0.5 * self.k / self.n
-        for j in range(self.k):  # G -= alpha alpha^T / (2 n), in place (G symmetric: its transpose is G)
-            blas.dger(-0.5 / self.n, alpha[:, j], alpha[:, j], a=G.T, overwrite_a=1)
-        g_s2 = float(np.vdot(G, self.K)) / s2
-        g_noise = float((np.diagonal(G) / self.w).sum())
+        G *= 0.5 * k / n
+        for j in range(k):  # G -= beta beta^T / (2 n s2), in place (G symmetric: its transpose is G)
+            blas.dger(-0.5 / (n * s2), beta[:, j], beta[:, j], a=G.T, overwrite_a=1)
+        g = np.empty_like(theta)
+        g[-1] = float((np.diagonal(G) / self.w).sum()) * ratio
         M = self.K
-        M *= G  # M = G * dK/dD
+        M *= G  # M = G * dK0/dD
         if self.kernel == "rbf":
             M *= -0.5
         else:
             M /= self.D
             M *= -1.5
-        outputs: list[torch.Tensor] = [s2_t, noise_t]
-        grads = [torch.tensor(g_s2, dtype=torch.float64), torch.tensor(g_noise, dtype=torch.float64)]
-        if self.D0 is not None:  # D = D0 / l^2 = D0 scale^2
-            outputs.append(scale_t)
-            grads.append(torch.tensor([2.0 * float(scale_t[0].detach()) * float(np.vdot(M, self.D0))]))
+        if self.D0 is not None:  # D = D0 / l^2: d D / d log l = -2 D
+            g[0] = -2.0 * inv_l2 * float(np.vdot(M, self.D0))
         else:
-            assert Z is not None and Z_t is not None
+            assert Z is not None
             g_Z = (Z * M.sum(1)[:, None] - M @ Z) * 4.0
-            outputs.append(Z_t)
-            grads.append(torch.from_numpy(g_Z))
-        if penalty_t is not None:
-            outputs.append(penalty_t)
-            grads.append(torch.tensor(1.0, dtype=torch.float64))
-        torch.autograd.backward(outputs, grads)
-        assert theta.grad is not None
-        if not bool(torch.isfinite(theta.grad).all()):
-            return self._wall(theta)
-        # The best point is the projected one, at the marginal likelihood itself (the penalty is not part of it).
-        if loss < self.run_best:
-            self.run_best = loss
-            self.run_best_theta = inner.detach().clone()
-        if loss < self.best_loss:
-            self.best_loss = loss
-            self.best_theta = inner.detach().clone()
-            if factor is not None:
-                self.best_factor = factor
-        return loss + (0.0 if penalty_t is None else float(penalty_t.detach()))
+            g[:-1] = -(g_Z * Z).sum(0)  # Z = X / l: d Z / d log l = -Z
+        if outside is not None:
+            g[outside != 0] = 0.0  # the likelihood sees the projection: flat across the box's face
+            g += 2.0 * _PENALTY * outside
+        if not np.isfinite(g).all():
+            return _WALL, np.zeros_like(theta)
+        return loss + penalty, g
 
-    def _wall(self, theta: torch.Tensor) -> float:
-        """A point the line search must back away from: a large finite loss with zero gradient."""
-        theta.grad = torch.zeros_like(theta)
-        return _WALL
+    def __call__(self, theta: torch.Tensor) -> float:
+        """Loss at theta for torch's L-BFGS; sets ``theta.grad``."""
+        loss, g = self.evaluate(theta.detach().numpy())
+        assert g is not None
+        theta.grad = torch.from_numpy(g)
+        return loss
 
 
 def _sq_dist(Z: npt.NDArray[np.float64], out: npt.NDArray[np.float64]) -> None:
@@ -234,6 +305,16 @@ def _sq_dist(Z: npt.NDArray[np.float64], out: npt.NDArray[np.float64]) -> None:
     out += sq[:, None]
     out += sq[None, :]
     np.maximum(out, 0.0, out=out)
+
+
+def _zero_upper(A: npt.NDArray[np.float64]) -> None:
+    """Zero the strict upper triangle of the square C-ordered A, in place, block by block."""
+    n = A.shape[0]
+    for i0 in range(0, n, _BLOCK):
+        i1 = min(i0 + _BLOCK, n)
+        A[i0:i1, i1:] = 0.0
+        blk = A[i0:i1, i0:i1]
+        blk[...] = np.tril(blk)
 
 
 def _mirror_upper(A: npt.NDArray[np.float64]) -> None:
@@ -247,6 +328,7 @@ def _mirror_upper(A: npt.NDArray[np.float64]) -> None:
 
 
 _MEMORY_KEYS = ("old_dirs", "old_stps", "ro", "H_diag")
+_Memory = dict[str, object] | npt.NDArray[np.float64]  # torch L-BFGS state, or a dense inverse Hessian
 
 
 def _run(objective: _Objective, theta0: npt.NDArray[np.float64], *, max_iter: int, tolerance_grad: float,
@@ -275,7 +357,7 @@ def _run(objective: _Objective, theta0: npt.NDArray[np.float64], *, max_iter: in
     out_of_time = False
     try:
         opt.step(closure)  # type: ignore[no-untyped-call]
-    except _OutOfTimeError:
+    except _StopError:
         out_of_time = True
     state = opt.state[theta]
     iters = int(state.get("n_iter", 0)) - (1 if memory is not None else 0)
@@ -283,6 +365,84 @@ def _run(objective: _Objective, theta0: npt.NDArray[np.float64], *, max_iter: in
     if carried is not None and not _finite_memory(carried):
         carried = None  # a blown-up curvature pair would make the next stage's first step wild
     return iters, out_of_time, carried or memory or {}
+
+
+def _dense_inverse_hessian(memory: dict[str, object] | None, size: int) -> npt.NDArray[np.float64] | None:
+    """The BFGS inverse Hessian that an L-BFGS curvature memory (torch's state keys) stands for, as a matrix."""
+    if not memory or not memory.get("old_dirs"):
+        return None
+    dirs, steps, ro = memory["old_dirs"], memory["old_stps"], memory["ro"]
+    assert isinstance(dirs, list) and isinstance(steps, list) and isinstance(ro, list)
+    h_diag = memory["H_diag"]
+    assert isinstance(h_diag, torch.Tensor | float | int)
+    H: npt.NDArray[np.float64] = np.eye(size) * float(h_diag)
+    for y_t, s_t, r_t in zip(dirs, steps, ro, strict=True):
+        y, s_v, r = y_t.numpy(), s_t.numpy(), float(r_t)
+        Hy = H @ y
+        H += (r * r * float(y @ Hy) + r) * np.outer(s_v, s_v) - r * (np.outer(s_v, Hy) + np.outer(Hy, s_v))
+    return H
+
+
+def _polish(objective: _Objective, theta0: npt.NDArray[np.float64], H: npt.NDArray[np.float64], *,
+            max_evals: int, tol_nats: float) -> tuple[int, bool, npt.NDArray[np.float64]]:
+    """Quasi-Newton steps on the full-size objective from theta0, starting from the inverse Hessian H.
+
+    H comes from the previous (half-size) stage: the loss is per sample, so its curvature carries over. Each
+    step is x - H g with a BFGS update of H; it stops when the predicted gain ``g^T H g / 2`` (in nats, total)
+    is under ``tol_nats``, or after ``max_evals`` evaluations, the last of which needs no gradient (a Cholesky,
+    a third of an evaluation with one). A step that raises the loss is cut back by quadratic interpolation.
+    Returns (evaluations, stopped by a budget, the updated H).
+    """
+    n, lower, upper = objective.n, objective.lower, objective.upper
+    x = np.asarray(theta0, dtype=np.float64).copy()
+    if lower is not None and upper is not None:
+        x = np.clip(x, lower, upper)
+    try:
+        f, g = objective.evaluate(x)
+        evals, trusted = 1, False
+        while evals < max_evals and g is not None:
+            # Parameters on a face of the box with the gradient pointing out stay there (projected steps, as in
+            # L-BFGS-B): unprojected, flat directions (irrelevant ARD lengthscales) overshot the box on every step.
+            fixed = np.zeros(x.size, dtype=bool)
+            if lower is not None and upper is not None:
+                fixed = ((x <= lower) & (g > 0)) | ((x >= upper) & (g < 0))
+            g_free = np.where(fixed, 0.0, g)
+            step = -H @ g_free
+            step[fixed] = 0.0
+            slope = float(g_free @ step)
+            if not slope < 0.0:  # H lost positive definiteness: steepest descent, scaled like H
+                step = -g_free * (float(np.trace(H)) / H.shape[0])
+                slope = float(g_free @ step)
+            gain = -0.5 * slope * n
+            if gain < tol_nats:
+                break
+            # One more step should do when the quadratic model predicted the last step well: take it without a
+            # gradient, and stop there.
+            near = gain < _NEAR_NATS and trusted
+            t = 1.0
+            while True:
+                last = near or evals + 1 >= max_evals
+                x_new = x + t * step if lower is None or upper is None else np.clip(x + t * step, lower, upper)
+                f_new, g_new = objective.evaluate(x_new, grad=not last)
+                evals += 1
+                if f_new <= f + 1e-4 * t * slope or evals >= max_evals or t < 1e-3:
+                    break
+                curv = f_new - f - t * slope  # quadratic interpolation along the step
+                t = min(max(-slope * t * t / (2.0 * curv), 0.1 * t), 0.5 * t) if curv > 0 else 0.25 * t
+            if f_new > f or g_new is None or near:
+                break
+            s_v, y_v = x_new - x, g_new - g
+            sy = float(s_v @ y_v)
+            if sy > 1e-12 * float(np.sqrt((s_v @ s_v) * (y_v @ y_v))):  # BFGS update, curvature condition holds
+                r = 1.0 / sy
+                Hy = H @ y_v
+                H = H + (r * r * float(y_v @ Hy) + r) * np.outer(s_v, s_v) - r * (np.outer(s_v, Hy)
+                                                                                + np.outer(Hy, s_v))
+            trusted = t == 1.0 and 0.7 < (f - f_new) * n / gain < 1.4  # a full step, the gain as predicted
+            x, f, g = x_new, f_new, g_new
+    except _StopError:
+        return objective.evals, True, H
+    return evals, False, H
 
 
 def _finite_memory(memory: dict[str, object]) -> bool:
@@ -298,71 +458,133 @@ def _finite_memory(memory: dict[str, object]) -> bool:
     return True
 
 
+@dataclass(frozen=True)
+class FitResult:
+    """What :func:`fit_hyperparameters` found: theta (in the box), the profiled signal variance there, the
+    final stage's factor at that point (None if the final stage never ran) and one report per stage."""
+
+    theta: npt.NDArray[np.float64]
+    signal_var: float
+    factor: Factor | None
+    reports: list[StageReport]
+
+
 def fit_hyperparameters(
     X: npt.NDArray[np.float64], Y: npt.NDArray[np.float64], w: npt.NDArray[np.float64],
     starts: Sequence[npt.NDArray[np.float64]], *, stages: Sequence[npt.NDArray[np.intp]], kernel: str,
-    ard: bool, noise_floor: float, jitter: float, max_iter: int, deadline: float | None,
+    ard: bool, jitter: float, max_iter: int, deadline: float | None,
+    s2_bounds: tuple[float, float] = (0.0, math.inf), budget: Budget | None = None,
     on_stage: Callable[[StageReport], None] | None = None, carry_memory: bool = True,
     final_tol_nats: float = 3e-3, keep: int = 1,
     bounds: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None,
-) -> tuple[npt.NDArray[np.float64], Factor | None, list[StageReport]]:
-    """Maximise the marginal likelihood; returns the best theta, the final stage's factor there, and the reports.
+    polish: bool = True, polish_tol_nats: float = 1e-3, iso_first: bool = True,
+) -> FitResult:
+    """Maximise the marginal likelihood over theta = [log lengthscale(s), log noise ratio].
 
-    theta = [log signal variance, log lengthscale(s), log(noise - noise_floor)]. Every start runs on the first
-    (smallest) stage; the ``keep`` best distinct optima are refined on each following stage (nested index sets,
-    the last all samples in order: its factor is returned). ``keep=2`` was measured on Matern ARD at n = 1,000:
-    +0.006 nats for 1.8x the full-size evaluations, so the default is 1. A spent time budget ends the current run
-    and skips later stages, keeping the best point seen. ``bounds`` (lower, upper), each like theta: the box the
-    likelihood is evaluated in (see the module docstring); the returned theta lies in it.
+    Every start runs on the first (smallest) stage; the ``keep`` best distinct optima are refined on each
+    following stage (nested index sets, the last all samples in order: its factor is returned). ``keep=2`` was
+    measured on Matern ARD at n = 1,000: +0.006 nats for 1.8x the full-size evaluations, so the default is 1.
+    A spent time budget ends the current run and skips later stages, keeping the best point seen; a spent
+    evaluation ``budget`` ends the current stage (the final stage keeps ``budget.reserve``). ``bounds``
+    (lower, upper), each like theta: the box the likelihood is evaluated in (see the module docstring).
     """
+    n_all = len(stages[-1])
+    if ard and iso_first and bounds is not None and X.shape[1] * _ISO_FIRST_RATIO > len(stages[0]):
+        starts = _iso_warm_start(X, Y, w, starts, stages[0], kernel=kernel, jitter=jitter, max_iter=max_iter,
+                                 deadline=deadline, bounds=bounds, s2_bounds=s2_bounds, budget=budget,
+                                 cost=_eval_cost(len(stages[0]), max(n_all, _BUDGET_MIN_N), 1))
     best = np.asarray(starts[0], dtype=np.float64)
+    best_s2 = 1.0
     factor: Factor | None = None
-    candidates: list[tuple[npt.NDArray[np.float64], dict[str, object] | None]] = [
+    candidates: list[tuple[npt.NDArray[np.float64], _Memory | None]] = [
         (np.asarray(x, dtype=np.float64), None) for x in starts]
     reports: list[StageReport] = []
     for s, idx in enumerate(stages):
+        final = s == len(stages) - 1
+        cost = _eval_cost(len(idx), max(n_all, _BUDGET_MIN_N), X.shape[1])
+        if not final and budget is not None and not budget.allows(cost, final=False):
+            continue  # no budget left before the final stage: go straight to it
         report = StageReport(n=len(idx))
         t0 = time.perf_counter()
-        objective = _Objective(X[idx], Y[idx], w[idx], kernel=kernel, ard=ard, noise_floor=noise_floor,
-                               jitter=jitter, deadline=deadline, bounds=bounds)
-        final = s == len(stages) - 1
+        used0 = 0.0 if budget is None else budget.used
+        objective = _Objective(X[idx], Y[idx], w[idx], kernel=kernel, ard=ard,
+                               jitter=jitter, deadline=deadline, bounds=bounds, s2_bounds=s2_bounds,
+                               budget=budget, cost=cost, final=final)
         objective.keep_factor = final
-        results: list[tuple[float, npt.NDArray[np.float64], dict[str, object] | None]] = []
+        results: list[tuple[float, npt.NDArray[np.float64], _Memory | None]] = []
         for theta0, memory in candidates:
             objective.run_best, objective.run_best_theta = math.inf, None
             # The loss is per sample: stop when an iteration gains under final_tol_nats (full size; 1e-3 before).
-            iters, out_of_time, run_memory = _run(objective, theta0, max_iter=max_iter,
-                                                  tolerance_grad=1e-4 if final else 1e-6,
-                                                  tolerance_change=(final_tol_nats if final else 1e-3) / len(idx),
-                                                  memory=memory if carry_memory else None)
+            H = None
+            if final and carry_memory and polish and memory is not None:
+                H = memory if isinstance(memory, np.ndarray) else _dense_inverse_hessian(memory, len(theta0))
+            run_memory: _Memory | None
+            if H is not None:
+                iters, stopped, run_memory = _polish(objective, theta0, H, max_evals=max_iter,
+                                                     tol_nats=polish_tol_nats)
+            else:
+                iters, stopped, lbfgs_memory = _run(
+                    objective, theta0, max_iter=max_iter, tolerance_grad=1e-4 if final else 1e-6,
+                    tolerance_change=(final_tol_nats if final else 1e-3) / len(idx),
+                    memory=memory if carry_memory and isinstance(memory, dict) else None)
+                run_memory = lbfgs_memory
             if objective.run_best_theta is not None:
-                results.append((objective.run_best, objective.run_best_theta.numpy().astype(np.float64),
-                                run_memory or None))
+                results.append((objective.run_best, objective.run_best_theta,
+                                run_memory if isinstance(run_memory, np.ndarray) or run_memory else None))
             report.runs += 1
             report.iters += iters
             report.run_losses.append(objective.run_best)
-            if out_of_time:
-                report.out_of_time = True
+            if stopped:
+                timed_out = deadline is not None and time.perf_counter() > deadline
+                report.out_of_time = timed_out
+                report.out_of_budget = not timed_out
                 break
         report.evals = objective.evals
+        report.cost = (0.0 if budget is None else budget.used - used0)
         report.seconds = time.perf_counter() - t0
         report.best_loss = min(report.run_losses) if report.run_losses else math.inf
         reports.append(report)
         if on_stage is not None:
             on_stage(report)
         if objective.best_theta is not None:
-            best = objective.best_theta.numpy().astype(np.float64)
-            factor = objective.best_factor
+            best, best_s2 = objective.best_theta, objective.best_s2
+            report.best_theta = best.tolist()
+            factor = objective.factor()
         if report.out_of_time:
             break
         candidates = _distinct_best(results, keep) or candidates[:1]
-    return best, factor, reports
+    return FitResult(best, best_s2, factor, reports)
 
 
-def _distinct_best(results: list[tuple[float, npt.NDArray[np.float64], dict[str, object] | None]], keep: int
-                   ) -> list[tuple[npt.NDArray[np.float64], dict[str, object] | None]]:
+def _iso_warm_start(X: npt.NDArray[np.float64], Y: npt.NDArray[np.float64], w: npt.NDArray[np.float64],
+                    starts: Sequence[npt.NDArray[np.float64]], idx: npt.NDArray[np.intp], *, kernel: str,
+                    jitter: float, max_iter: int, deadline: float | None,
+                    bounds: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]],
+                    s2_bounds: tuple[float, float], budget: Budget | None, cost: float
+                    ) -> list[npt.NDArray[np.float64]]:
+    """ARD starts moved to the isotropic optimum on the pilot subset (the random perturbations kept).
+
+    Measured (Matern ARD, max_evals_full=8): 363 features, 1,500 samples, 375-sample pilot: LML -1,274 from
+    the plain start, -1,161 from the isotropic optimum; but 19 features, 1,000 samples: 557.05 against 559.18
+    (the plain start's basin is better), hence only for many features per pilot sample.
+    """
+    lower, upper = bounds
+    iso_bounds = (np.array([lower[:-1].min(), lower[-1]]), np.array([upper[:-1].max(), upper[-1]]))
+    objective = _Objective(X[idx], Y[idx], w[idx], kernel=kernel, ard=False, jitter=jitter, deadline=deadline,
+                           bounds=iso_bounds, s2_bounds=s2_bounds, budget=budget, cost=cost, final=False)
+    base = np.asarray(starts[0], dtype=np.float64)
+    _run(objective, np.array([base[:-1].mean(), base[-1]]), max_iter=max_iter, tolerance_grad=1e-6,
+         tolerance_change=1e-3 / len(idx), memory=None)
+    if objective.best_theta is None:
+        return list(starts)
+    iso = np.concatenate([np.full(base.size - 1, objective.best_theta[0]), objective.best_theta[-1:]])
+    return [np.clip(iso + (np.asarray(x) - base), lower, upper) for x in starts]
+
+
+def _distinct_best(results: list[tuple[float, npt.NDArray[np.float64], _Memory | None]], keep: int
+                   ) -> list[tuple[npt.NDArray[np.float64], _Memory | None]]:
     """The ``keep`` lowest-loss optima that differ by more than 0.1 in some log parameter."""
-    chosen: list[tuple[npt.NDArray[np.float64], dict[str, object] | None]] = []
+    chosen: list[tuple[npt.NDArray[np.float64], _Memory | None]] = []
     for _, theta, memory in sorted(results, key=lambda r: r[0]):
         if all(np.abs(theta - other).max() > 0.1 for other, _ in chosen):
             chosen.append((theta, memory))

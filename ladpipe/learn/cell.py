@@ -34,7 +34,7 @@ from ladpipe.learn.registry import EXPENSIVE, make_reducer
 from ladpipe.learn.space import space_doc
 from ladpipe.learn.tuning import FoldData, TuneResult, _fit, tune
 
-__all__ = ["cell_name", "evaluate_cell", "fit_cell", "fit_pipeline", "fit_reducer", "fitted_summary"]
+__all__ = ["cell_name", "evaluate_cell", "fit_cell", "fit_pipeline", "fit_reducer", "fitted_summary", "fixed_params"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -92,6 +92,14 @@ def fit_pipeline(reducer: str, model: str, hyper: Mapping[str, Any], X: FloatArr
     return Pipeline([("reduce", red), ("scale", scaler), ("model", est)])
 
 
+def fixed_params(model: str, params: SweepParams) -> dict[str, Any]:
+    """Model settings the sweep fixes rather than tunes: the GP fits' deterministic compute cap."""
+    spec = MODELS[model]
+    if spec.tuning != "marginal-likelihood":
+        return {}
+    return {"max_evals_full": params.gp_evals_ard if "ARD" in model else params.gp_evals}
+
+
 def _fold_data(reducer: str, train: Dataset, y: FloatArray, folds: list[tuple[IntArray, IntArray]], *,
                params: SweepParams, cache_dir: Path | None) -> list[FoldData]:
     out: list[FoldData] = []
@@ -116,7 +124,8 @@ def tune_cell(train: Dataset, reducer: str, model: str, params: SweepParams,
     y = _target(train.y)
     folds = _fold_data(reducer, train, y, _training_folds(train, params), params=params, cache_dir=cache_dir)
     return tune(model, folds, trials=params.trials, seconds=params.seconds,
-                trial_seconds=params.trial_seconds, startup_trials=params.startup_trials, seed=params.seed)
+                trial_seconds=params.trial_seconds, startup_trials=params.startup_trials, seed=params.seed,
+                fixed=fixed_params(model, params))
 
 
 def fit_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams | None = None, *,
@@ -137,6 +146,7 @@ def fit_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams | N
         result = tune_cell(train, reducer, model, params, cache_dir)
         hyper = result.params
         info["tuning"] = _tuning_doc(result, model)
+    hyper = {**fixed_params(model, params), **hyper}  # a given (e.g. the sweep's recorded) value wins
     info["hyper"] = dict(hyper)
     t1 = time.perf_counter()
     pipe = fit_pipeline(reducer, model, hyper, train.X, train.y, w=train.weight, n_scan=train.n_scan,

@@ -33,6 +33,8 @@ class SweepParams:
     trial_seconds: float = 4.0                # a trial past this (CPU s) after a fold is stopped (pruned)
     tune_max_train: int = 1500                # training rows per fold while tuning (validation stays whole)
     startup_trials: int = 4                   # TPE random start-up trials; pruning starts after them
+    gp_evals: float = 20.0                    # GP fit cap, full-size evaluations (deterministic); iso needs 4-10
+    gp_evals_ard: float = 8.0                 # the same for ARD GPs (binds: ~12 s CPU at 3,000 rows, any width)
     baseline_reducer: str = "SubSamp16"
     baseline_model: str = "GP-SE"
     bootstrap: int = 500                      # block-bootstrap resamples for the test RMSE interval
@@ -40,9 +42,10 @@ class SweepParams:
     loco: bool = True                         # leave-one-course-out over the training courses
 
     def scaled(self, factor: float) -> SweepParams:
-        """The same settings with ``factor`` times the tuning budget (trials and seconds)."""
+        """The same settings with ``factor`` times the tuning budget (trials, seconds, GP evaluations)."""
         return replace(self, trials=max(1, round(self.trials * factor)), seconds=self.seconds * factor,
-                       trial_seconds=self.trial_seconds * factor)
+                       trial_seconds=self.trial_seconds * factor, gp_evals=self.gp_evals * factor,
+                       gp_evals_ard=self.gp_evals_ard * factor)
 
     def budget_key(self) -> dict[str, Any]:
         """What a cell's result depends on (reducer/model lists excluded)."""
@@ -109,6 +112,8 @@ def params_from_mapping(section: dict[str, Any], path: Path | None = None) -> Sw
             problems.append(f"sweep.{key} is too small: {getattr(params, key)}")
     if params.seconds <= 0 or params.trial_seconds <= 0:
         problems.append("sweep.seconds and sweep.trial_seconds must be positive")
+    if params.gp_evals < 1 or params.gp_evals_ard < 1:
+        problems.append("sweep.gp_evals and sweep.gp_evals_ard must be at least 1")
     if problems:
         raise UsageError("; ".join(problems), path=path, fix="see the sweep: section of params.yaml")
     return params

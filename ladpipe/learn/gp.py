@@ -1,21 +1,29 @@
 """Exact Gaussian-process regression with marginal-likelihood hyper-parameters, fast enough for the sweep.
 
-Engine chosen by measurement (``benchmarks/bench_gp.py``, this shared 2-core machine, one BLAS thread for both
-engines, same data and starting point, each fit in its own process; CPU seconds, wall in brackets):
+Engine chosen by measurement (``.venv/bin/python benchmarks/bench_gp.py``, this shared 2-core machine, load
+about 2, one BLAS thread for both engines, same data and starting point, each fit in its own process; CPU
+seconds; dLML = ours - scikit-learn, both by :func:`log_marginal_likelihood`; default ``max_evals_full=20``):
 
-    case (19 features)          scikit-learn GPR          this module              speed-up   dLML (nats)
-    RBF iso, n = 3,000          75.1 s (198 s), 20 evals  8.2 s (18 s), 5 full    9.1x       -0.003
-    Matern 3/2 iso, n = 3,000   261 s (759 s), 66 evals   11.9 s (40 s), 6 full   21.9x      -0.003
-    Matern 3/2 ARD, n = 1,000   81.5 s (123 s), 71 evals  4.1 s (6.8 s)           20.1x      -0.41 (other optimum)
-    Matern 3/2 ARD, n = 3,000   ~2,200 s (x27 extrapol.)  20.9 s (34 s)           ~105x      n/a
-    ARD, 363 features, 3,000    ~77 GB: cannot run        826 MiB peak RSS, 240 s budget
+    case (19 features)          scikit-learn GPR           this module                    speed-up   dLML (nats)
+    RBF iso, n = 3,000          59.2 s, 20 evals           3.8 s, 3 full (work 3.8)       15.5x      -0.002
+    Matern 3/2 iso, n = 3,000   192.6 s, 66 evals          10.9 s, 7 full (work 10.0)     17.7x      -0.000
+    Matern 3/2 ARD, n = 1,000   59.8 s, 71 evals           2.0 s, 9 full (work 19.2)      29.4x      +0.513
+    Matern 3/2 ARD, n = 3,000   ~1,614 s (x27 extrapol.)   18.4 s, 4 full (work 15.9)     ~88x       n/a
+    ARD, 363 features, 3,000    ~77 GB: cannot run         28.8 s, 722 MiB peak RSS       -          (poor fit)
+
+(An earlier run, load 5 to 7, had scikit-learn at 75 s and 261 s for the iso cases: its CPU time grows with the
+load more than ours.) With ``max_evals_full=8`` Matern ARD costs 3.0 to 3.6 s at 1,500 samples and 11.2 to
+13.4 s at 3,000, for 19, 67 or 363 features (load 1 to 2); at 19 features the LML is 0.7 nats (1,500) and 2.4
+nats (3,000) below the default budget's. At 67 and 363 features the ARD fits end near zero noise (the pilot
+cannot identify that many lengthscales): treat those cells' GP-ARD figures with caution.
 
 - GPyTorch (not installed; the issue's figures at 3,000): CG mode 0.7 s/iteration but short of the optimum
   (test RMSE 0.086 vs 0.076); exact mode 2.3 s/iteration, 255 s in all: slower than this engine's whole fit.
-- One evaluation here = in-place LAPACK Cholesky + inverse (about 1 s CPU at n = 3,000 against 3.75 s for
+- One evaluation here = in-place LAPACK Cholesky + inverse (about 0.9 s CPU at n = 3,000 against about 3 s for
   scikit-learn's, which solves against the identity and builds the n x n x d gradient tensor); O(n^2) memory
-  whatever d. Restarts run on a small random subset and the best is refined on nested subsets that double up
-  to all samples, carrying the L-BFGS curvature, so only 5 or 6 evaluations happen at full size.
+  whatever d. The signal variance is profiled out in closed form; restarts run on a small random subset and
+  the best is refined on nested subsets that double up to all samples, carrying the curvature, so that the
+  full-size stage needs 3 evaluations for RBF (two with a gradient, the last a Cholesky only).
 
 Only ``fit`` imports torch (lazily, through ``ladpipe.learn._gp_torch``); prediction is numpy (one row against
 3,000 training samples: 0.24 ms).
@@ -46,7 +54,8 @@ SKLEARN_EXPECTED_FAILURES = {
         "weights are noise precisions (noise / w), not frequency weights: repeated samples make K singular and "
         "the marginal likelihood unbounded as the noise goes to zero, so the fits cannot agree",
 }
-_NOISE_FLOOR = 1e-6  # smallest noise variance, relative to the target variance: keeps Ky well conditioned
+_NOISE_FLOOR = 1e-6  # smallest noise-to-signal variance ratio: keeps cond(Ky) below about n / 1e-6
+_FINAL_RESERVE = 4.0  # of max_evals_full, kept for the full-size stage
 _STAGE_GROWTH = 2  # each refinement stage has this many times the samples of the previous one
 
 
@@ -103,12 +112,20 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     ``noise_var_ / w_i`` (weight 0 drops it). They are not frequency weights: repeating a sample makes K singular
     and the likelihood unbounded as the noise goes to zero, so weights > 1 cannot mean "seen w times" here.
 
-    Fitting: torch float64 on the CPU, L-BFGS with strong Wolfe line search over log parameters, jitter escalated
-    on Cholesky failure. ``n_restarts`` extra random starts (seeded by ``random_state``) run on a pilot subset of
-    the smallest of nested random subsets (n/2, n/4, ... down to ``pilot_size``); the best is refined on each
-    larger subset in turn and finally on all samples.
-    With ``time_budget_s`` a run stops when the budget is spent and the best point seen so far is kept (the fit
-    is then only deterministic if the budget is not reached).
+    Fitting: the signal variance is profiled out in closed form (for a noise-to-signal ratio r and lengthscales
+    l, the best s2 is y^T (K0 + r/w)^-1 y / n), leaving log lengthscales and log r. Restarts (``n_restarts``
+    random starts besides the data-based one, seeded by ``random_state``) run L-BFGS (torch, strong Wolfe)
+    on a pilot subset, the smallest of nested random subsets n/2, n/4, ... (each >= ``pilot_size``); the best
+    is refined by L-BFGS on each larger subset, carrying the curvature, and at full size by projected
+    quasi-Newton steps from that curvature, the last one without a gradient (a Cholesky only) once the model
+    predicts under 0.1 nats to go. With many features per pilot sample (ARD) the starts move to the pilot's
+    isotropic optimum first. Jitter is escalated on Cholesky failure.
+
+    Work: ``max_evals_full`` caps it deterministically, counted in full-size evaluations (one on m of the n
+    samples counts m^2 (m + 4 d) / n^2 (n + 4 d), about (m / n)^3; n taken as at least 1,000, so that small
+    fits are not cut short); up to 4 of them are kept for the full-size stage. Same data, parameters and
+    seed: the same fit, whatever the machine's load. ``time_budget_s`` is a wall-clock cap on top (the best
+    point so far is kept; the fit is then only deterministic if it is not reached).
 
     Fitted state (plain numpy float64; the runtime predicts from it without this class)::
 
@@ -137,12 +154,15 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     noise_init : starting noise variance as a fraction of the target variance.
     n_restarts : random starts in addition to the data-based one.
     max_iter : L-BFGS iterations per run.
-    time_budget_s : wall-time budget for the optimisation (None: unbounded).
+    time_budget_s : wall-time budget for the optimisation (None: unbounded); not deterministic, see Work.
     jitter : first diagonal jitter (relative to the signal variance) tried when a Cholesky fails.
     random_state : seed for the restarts and the subsets.
     normalize_y : centre and scale the targets (weighted) before fitting; else a zero-mean prior.
     max_train_samples : keep a random subset of at most this many samples (None: all).
     pilot_size : smallest subset for the restart stage (0: everything at full size).
+    max_evals_full : work cap in full-size evaluations (see Work above; None: until converged). One costs
+        about 1 s CPU at n = 3,000 (0.15 s at 1,500). The default, 20, leaves the benchmark's fits at or
+        above scikit-learn's likelihood (``benchmarks/bench_gp.py``); the sweep passes less (see models.py).
     n_threads : BLAS/LAPACK threads while fitting (threadpoolctl); None leaves the process setting. Default 1:
         the sweep runs cells in parallel, and on this shared 2-core machine OpenBLAS with 2 threads made a
         fit on 80 samples 7x slower (0.67 s against 0.097 s) and an evaluation at 3,000 up to 10x slower.
@@ -151,8 +171,8 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     def __init__(self, *, kernel: str = "rbf", ard: bool = False, lengthscale_init: float | None = None,
                  noise_init: float = 0.1, n_restarts: int = 3, max_iter: int = 200,
                  time_budget_s: float | None = None, jitter: float = 1e-8, random_state: int | None = 0,
-                 normalize_y: bool = True, max_train_samples: int | None = None, pilot_size: int = 256,
-                 n_threads: int | None = 1) -> None:
+                 normalize_y: bool = True, max_train_samples: int | None = None, pilot_size: int = 200,
+                 n_threads: int | None = 1, max_evals_full: float | None = 20.0) -> None:
         self.kernel = kernel
         self.ard = ard
         self.lengthscale_init = lengthscale_init
@@ -166,6 +186,7 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         self.max_train_samples = max_train_samples
         self.pilot_size = pilot_size
         self.n_threads = n_threads
+        self.max_evals_full = max_evals_full
 
     def __sklearn_tags__(self) -> Any:
         tags = super().__sklearn_tags__()
@@ -202,24 +223,29 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
             s2_0 = float(np.average(Y**2, axis=0, weights=w).mean()) or 1.0
         Ys = np.ascontiguousarray((Y - y_mean) / y_scale)
 
-        noise_floor = _NOISE_FLOOR * s2_0
-        bounds = self._bounds(Xa, w, s2_0, noise_floor)
-        starts = [np.clip(x, *bounds) for x in self._starts(Xa, w, s2_0, rng)]
+        bounds = self._bounds(Xa, w)
+        starts = [np.clip(x, *bounds) for x in self._starts(Xa, w, rng)]
         stages = self._stages(n, rng)
-        deadline = None if self.time_budget_s is None else t_start + self.time_budget_s
-
         from ladpipe.learn import _gp_torch  # torch only now: importing this module stays light
 
+        # the budget is for the optimisation: the first fit's torch import (about 1 s) is not part of it
+        deadline = None if self.time_budget_s is None else time.perf_counter() + self.time_budget_s
+
+        limit = self.max_evals_full
+        budget = _gp_torch.Budget(limit, reserve=0.0 if limit is None else min(_FINAL_RESERVE, 0.5 * limit))
         with threadpool_limits(limits=self.n_threads):
-            theta, factor, reports = _gp_torch.fit_hyperparameters(
-                Xa, Ys, w, starts, stages=stages, kernel=self.kernel, ard=self.ard, noise_floor=noise_floor,
-                jitter=self.jitter, max_iter=self.max_iter, deadline=deadline, bounds=bounds)
-            signal_var = float(np.exp(theta[0]))
-            lengthscale = np.exp(theta[1:-1]) * np.ones(d)
-            noise_var = float(noise_floor + np.exp(theta[-1]))
-            if factor is None:  # the final stage never ran (budget): factor here
+            result = _gp_torch.fit_hyperparameters(
+                Xa, Ys, w, starts, stages=stages, kernel=self.kernel, ard=self.ard,
+                s2_bounds=(s2_0 * math.exp(-12.0), s2_0 * math.exp(8.0)), jitter=self.jitter,
+                max_iter=self.max_iter, deadline=deadline, budget=budget, bounds=bounds)
+            signal_var = float(result.signal_var)
+            lengthscale = np.exp(result.theta[:-1]) * np.ones(d)
+            noise_var = float(signal_var * np.exp(result.theta[-1]))
+            factor = result.factor
+            if factor is None:  # the final stage never ran (time budget): factor here
                 factor = self._factor(Xa, Ys, w, lengthscale=lengthscale, signal_var=signal_var,
                                       noise_var=noise_var)
+        reports = result.reports
 
         self.X_train_ = Xa
         self.alpha_ = factor.alpha if y_2d else factor.alpha[:, 0]
@@ -251,11 +277,13 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
             raise ValueError("n_restarts and pilot_size must be >= 0 and max_iter >= 1")
         if self.n_threads is not None and self.n_threads < 1:
             raise ValueError(f"n_threads={self.n_threads!r} must be >= 1 or None")
+        if self.max_evals_full is not None and not self.max_evals_full > 0:
+            raise ValueError(f"max_evals_full={self.max_evals_full!r} must be positive or None")
         if self.time_budget_s is not None and not self.time_budget_s > 0:
             raise ValueError(f"time_budget_s={self.time_budget_s!r} must be positive or None")
 
-    def _starts(self, X: npt.NDArray[np.float64], w: npt.NDArray[np.float64], s2_0: float,
-                rng: np.random.RandomState) -> list[npt.NDArray[np.float64]]:
+    def _starts(self, X: npt.NDArray[np.float64], w: npt.NDArray[np.float64], rng: np.random.RandomState
+                ) -> list[npt.NDArray[np.float64]]:
         """Starting log parameters: the data-based one, then ``n_restarts`` random perturbations of it."""
         if self.lengthscale_init is not None:
             l0 = float(self.lengthscale_init)
@@ -263,24 +291,23 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
             var = np.average((X - np.average(X, axis=0, weights=w)) ** 2, axis=0, weights=w)
             l0 = math.sqrt(2.0 * float(var.sum())) or 1.0
         n_l = X.shape[1] if self.ard else 1
-        base = np.concatenate([[math.log(s2_0)], np.full(n_l, math.log(l0)),
-                               [math.log(self.noise_init * s2_0)]])
-        spread = np.concatenate([[1.0], np.full(n_l, 1.5), [2.3]])  # half-widths in log units
+        base = np.concatenate([np.full(n_l, math.log(l0)), [math.log(self.noise_init)]])
+        spread = np.concatenate([np.full(n_l, 1.5), [2.3]])  # half-widths in log units
         starts = [base]
         for _ in range(self.n_restarts):
             starts.append(base + rng.uniform(-1.0, 1.0, size=base.size) * spread)
         return starts
 
-    def _bounds(self, X: npt.NDArray[np.float64], w: npt.NDArray[np.float64], s2_0: float, noise_floor: float
+    def _bounds(self, X: npt.NDArray[np.float64], w: npt.NDArray[np.float64]
                 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """The box for the log parameters: wide and relative to the data, so that every exp stays finite.
 
-        Signal variance e^-12 .. e^8 times the target's; lengthscales from e^-10 times a feature's own spread
-        (sqrt(2 var); for an isotropic kernel, or a constant feature, the whole data's) to e^10 times the whole
-        data's spread, far past where a feature stops mattering (D changes by < 1e-8); noise above the floor
-        from e^-10 times the floor to e^10 times the target variance times the largest weight. Without the box
-        L-BFGS stepped log lengthscales to -153 and +451 on a 67-feature ARD fit and overflowed (see
-        ``_gp_torch``).
+        Lengthscales from e^-10 times a feature's own spread (sqrt(2 var); for an isotropic kernel, or a
+        constant feature, the whole data's) to e^10 times the whole data's spread, far past where a feature
+        stops mattering (D changes by < 1e-8); the noise-to-signal ratio from its floor (``_NOISE_FLOOR``: keeps
+        the condition number of Ky below about n / floor) to e^20 times the largest weight. (The profiled
+        signal variance is clipped to e^-12 .. e^8 times the target's.) Without the box L-BFGS stepped log
+        lengthscales to -153 and +451 on a 67-feature ARD fit and overflowed (see ``_gp_torch``).
         """
         var = np.average((X - np.average(X, axis=0, weights=w)) ** 2, axis=0, weights=w)
         spread_all = math.sqrt(2.0 * float(var.sum())) or 1.0
@@ -293,10 +320,9 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
             spread = np.array([spread_all])
         if self.lengthscale_init is not None:
             spread = np.minimum(spread, float(self.lengthscale_init))
-        log_s2 = math.log(s2_0)
-        lower = np.concatenate([[log_s2 - 12.0], np.log(spread) - 10.0, [math.log(noise_floor) - 10.0]])
-        upper = np.concatenate([[log_s2 + 8.0], np.full(spread.size, math.log(spread_all) + 10.0),
-                                [log_s2 + math.log(max(float(w.max()), 1.0)) + 10.0]])
+        lower = np.concatenate([np.log(spread) - 10.0, [math.log(_NOISE_FLOOR)]])
+        upper = np.concatenate([np.full(spread.size, math.log(spread_all) + 10.0),
+                                [math.log(max(float(w.max()), 1.0)) + 20.0]])
         return lower, upper
 
     def _stages(self, n: int, rng: np.random.RandomState) -> list[npt.NDArray[np.intp]]:

@@ -6,7 +6,9 @@ estimator from :mod:`ladpipe.learn.gp`, imported lazily), so their fitted attrib
 Names and choices (the 2019 paper's Table I columns):
 
 - ``LR``, ``Lasso``, ``Ridge``: linear regression; Lasso/Ridge ``alpha`` chosen by the sweep's cross-validation.
-- ``GP-SE``, ``GP-Matern32``, ``GP-Matern32-ARD``: hyper-parameters from the marginal likelihood, no Optuna loop.
+- ``GP-SE``, ``GP-Matern32``, ``GP-Matern32-ARD``: hyper-parameters from the marginal likelihood, no Optuna loop;
+  the fit's compute cap ``max_evals_full`` (deterministic, see :mod:`ladpipe.learn.gp`) is the sweep's
+  ``gp_evals`` / ``gp_evals_ard``, recorded with the cell's hyper-parameters.
 - ``SVR-Linear`` (scikit-learn's ``LinearSVR``), ``SVR-Gauss``, ``SVR-Poly`` (``SVR``, C bounded, iterations capped).
 - ``RandomForest``; ``GradBoost``: scikit-learn's histogram gradient boosting (shallow trees, squared error) on
   unweighted quantile bins (:mod:`ladpipe.learn.boosting`).
@@ -90,6 +92,8 @@ def _gp(kernel: str, ard: bool, lengthscale_init: float | None = None) -> Factor
             ) from err
         est: BaseEstimator = GaussianProcess(kernel=kernel, ard=ard, lengthscale_init=lengthscale_init,
                                               random_state=seed)
+        if "max_evals_full" in p:
+            est.set_params(max_evals_full=float(p["max_evals_full"]))
         return est
     return factory
 

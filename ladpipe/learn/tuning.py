@@ -96,12 +96,16 @@ def cross_validate(model: str, params: Mapping[str, Any], folds: Sequence[FoldDa
 
 
 def tune(model: str, folds: Sequence[FoldData], *, trials: int, seconds: float, trial_seconds: float,
-         startup_trials: int, seed: int) -> TuneResult:
-    """Search ``model``'s space under the budget; return the best point and its CV RMSE."""
+         startup_trials: int, seed: int, fixed: Mapping[str, Any] | None = None) -> TuneResult:
+    """Search ``model``'s space under the budget; return the best point and its CV RMSE.
+
+    ``fixed`` settings (e.g. a GP's compute cap) go to every fit and are not part of the returned point.
+    """
     spec = MODELS[model]
+    fixed = dict(fixed or {})
     t0 = clock()
     if spec.tuning != "optuna" or not spec.space:
-        rmse = cross_validate(model, {}, folds, seed=seed)
+        rmse = cross_validate(model, fixed, folds, seed=seed)
         used = clock() - t0
         return TuneResult({}, rmse, trials, 1, 1, 0, seconds, used, [{"params": {}, "rmse": rmse, "state": "complete"}])
 
@@ -123,7 +127,8 @@ def tune(model: str, folds: Sequence[FoldData], *, trials: int, seconds: float, 
                 raise _TrialStopError("pruned")
 
         try:
-            rmse = cross_validate(model, point, folds, seed=seed, report=report, deadline=started + trial_seconds)
+            rmse = cross_validate(model, {**fixed, **point}, folds, seed=seed, report=report,
+                                  deadline=started + trial_seconds)
         except _TrialStopError as stop:
             history.append({"params": point, "state": str(stop), "seconds": clock() - started})
             raise optuna.TrialPruned(str(stop)) from None
@@ -150,5 +155,5 @@ def tune(model: str, folds: Sequence[FoldData], *, trials: int, seconds: float, 
             best = min(partial, key=lambda t: t.intermediate_values[max(t.intermediate_values)])
             params, rmse = dict(best.params), float(best.intermediate_values[max(best.intermediate_values)])
         else:
-            params, rmse = {}, cross_validate(model, {}, folds, seed=seed)
+            params, rmse = {}, cross_validate(model, fixed, folds, seed=seed)
     return TuneResult(params, rmse, trials, len(study.trials), len(complete), pruned, seconds, used, history)

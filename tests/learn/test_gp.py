@@ -153,6 +153,7 @@ def test_multi_output_shares_hyperparameters() -> None:
 
 def test_time_budget_keeps_the_best_point_so_far() -> None:
     X, y = _smooth(300)
+    GaussianProcess(n_restarts=0).fit(X[:20], y[:20])  # warm-up: torch's first calls are not what is tested
     gp = GaussianProcess(n_restarts=50, time_budget_s=0.3, pilot_size=100).fit(X, y)
     assert gp.fit_report_[0]["out_of_time"]
     assert gp.fit_report_[0]["runs"] < 51
@@ -175,7 +176,7 @@ def test_importing_the_module_does_not_import_torch() -> None:
     assert out.stdout.strip() == "False"
 
 
-@parametrize_with_checks([GaussianProcess(n_restarts=1, max_iter=50),
+@parametrize_with_checks([GaussianProcess(n_restarts=1, max_iter=50),  # type: ignore[untyped-decorator]
                           GaussianProcess(kernel="matern32", ard=True, n_restarts=0, max_iter=50)],
                          expected_failed_checks=lambda est: SKLEARN_EXPECTED_FAILURES)  # reasons in gp.py
 def test_sklearn_contract(estimator: GaussianProcess, check: object) -> None:
@@ -208,14 +209,14 @@ def test_ard_objective_stays_finite_at_runaway_log_parameters() -> None:
     X, y = _scan_like(120)
     n, d = X.shape
     w = np.ones(n)
-    lower, upper = GaussianProcess(kernel="matern32", ard=True)._bounds(X, w, 1.0, 1e-6)
+    lower, upper = GaussianProcess(kernel="matern32", ard=True)._bounds(X, w)
     objective = _gp_torch._Objective(X, (y - y.mean())[:, None] / y.std(), w, kernel="matern32", ard=True,
-                                     noise_floor=1e-6, jitter=1e-8, deadline=None, bounds=(lower, upper))
-    inside = np.clip(np.zeros(d + 2), lower, upper)
+                                     jitter=1e-8, deadline=None, bounds=(lower, upper))
+    inside = np.clip(np.zeros(d + 1), lower, upper)
     t_in = tensor(inside)
     loss_in = objective(t_in)
     for ls in ([-153.0, 451.0], [-1e4, 2.8e4], [800.0, 800.0]):
-        theta = np.concatenate([[0.86], np.resize(ls, d), [-1.92]])
+        theta = np.concatenate([np.resize(ls, d), [-1.92]])
         t = tensor(theta)
         loss = objective(t)
         assert t.grad is not None
@@ -225,7 +226,7 @@ def test_ard_objective_stays_finite_at_runaway_log_parameters() -> None:
         out = (theta < lower) | (theta > upper)
         assert np.all(np.sign(grad[out]) == np.sign(theta - np.clip(theta, lower, upper))[out])  # points back
     assert objective.best_theta is not None
-    best = objective.best_theta.numpy()
+    best = objective.best_theta
     assert np.all((best >= lower) & (best <= upper))
 
 
@@ -234,9 +235,9 @@ def test_ard_fit_on_scan_like_columns_is_finite_bounded_and_deterministic() -> N
     fits = [GaussianProcess(kernel="matern32", ard=True, n_restarts=1, pilot_size=50, random_state=3).fit(X, y)
             for _ in range(2)]
     gp = fits[0]
-    lower, upper = gp._bounds(X, np.ones(len(X)), 1.0, 1e-6)
+    lower, upper = gp._bounds(X, np.ones(len(X)))
     log_ls = np.log(gp.lengthscale_)
-    assert np.isfinite(log_ls).all() and np.all((log_ls >= lower[1:-1] - 1e-12) & (log_ls <= upper[1:-1] + 1e-12))
+    assert np.isfinite(log_ls).all() and np.all((log_ls >= lower[:-1] - 1e-12) & (log_ls <= upper[:-1] + 1e-12))
     assert np.isfinite(gp.log_marginal_likelihood_value_)
     np.testing.assert_array_equal(fits[1].lengthscale_, gp.lengthscale_)
     Xt, yt = _scan_like(200, seed=1)
@@ -246,3 +247,30 @@ def test_ard_fit_on_scan_like_columns_is_finite_bounded_and_deterministic() -> N
     direct = log_marginal_likelihood(X, ys, gp.lengthscale_, gp.signal_var_, gp.noise_var_, kernel="matern32",
                                      jitter=gp.jitter_)
     assert gp.log_marginal_likelihood_value_ == pytest.approx(direct, rel=1e-9, abs=1e-8)
+
+
+def test_eval_budget_bounds_the_work_deterministically() -> None:
+    X, y = _scan_like(400)
+    kw = {"kernel": "matern32", "ard": True, "n_restarts": 2, "pilot_size": 50, "random_state": 1}
+    free = GaussianProcess(**kw, max_evals_full=None).fit(X, y)  # type: ignore[arg-type]
+    budget = 0.25  # in evaluations on 1,000 samples (the unit for fits smaller than that)
+    capped = [GaussianProcess(**kw, max_evals_full=budget).fit(X, y) for _ in range(2)]  # type: ignore[arg-type]
+    free_work = sum(r["cost"] for r in free.fit_report_)
+    work = sum(r["cost"] for r in capped[0].fit_report_)
+    assert free_work > 2.0 * budget  # the cap binds: unbounded, this fit does more than twice the work
+    assert work <= budget + 1e-9, capped[0].fit_report_
+    assert capped[0].fit_report_[-1]["n"] == 400  # the final stage always runs (its reserve)
+    np.testing.assert_array_equal(capped[1].lengthscale_, capped[0].lengthscale_)  # same seed, same fit
+    np.testing.assert_array_equal(capped[1].alpha_, capped[0].alpha_)
+    assert capped[1].noise_var_ == capped[0].noise_var_
+    assert capped[0].log_marginal_likelihood_value_ <= free.log_marginal_likelihood_value_ + 1e-6
+
+
+def test_signal_variance_is_profiled_to_its_optimum() -> None:
+    X, y = _smooth(90)
+    gp = GaussianProcess(kernel="rbf", n_restarts=0).fit(X, y)
+    ys = (y - gp.y_mean_) / gp.y_scale_
+    Ky = kernel_matrix(X, X, gp.lengthscale_, gp.signal_var_, "rbf") + np.diag(gp.train_noise_)
+    alpha = linalg.solve(Ky, ys)
+    # at fixed lengthscale and noise ratio, the optimal signal variance gives y^T Ky^-1 y = n
+    assert float(ys @ alpha) == pytest.approx(len(ys), rel=1e-8)

@@ -15,10 +15,10 @@ import ladpipe.learn.cell as cell_module
 import ladpipe.learn.sweep as sweep_module
 from ladpipe.dataset.model import Dataset
 from ladpipe.errors import UsageError
-from ladpipe.learn.cell import fit_cell
+from ladpipe.learn.cell import fit_cell, fixed_params
 from ladpipe.learn.config import SweepParams
 from ladpipe.learn.errors import ModelUnavailableError
-from ladpipe.learn.models import MODELS, ModelSpec
+from ladpipe.learn.models import MODELS, ModelSpec, make_model
 from ladpipe.learn.reducers import FullScan
 from ladpipe.learn.registry import REDUCERS
 from ladpipe.learn.sweep import expected_seconds, select_names, sweep_dataset
@@ -222,3 +222,20 @@ def test_cells_run_longest_first(tmp_path: Path, dataset: Dataset, monkeypatch: 
     order.clear()
     _sweep(dataset, tmp_path, ["SubSamp4"], ["LR", "Ridge"])
     assert order == ["SubSamp4:Ridge", "SubSamp4:LR"]
+
+
+def test_gp_cells_carry_the_sweeps_deterministic_fit_cap() -> None:
+    params = SweepParams(gp_evals=12.0, gp_evals_ard=5.0)
+    assert fixed_params("GP-SE", params) == {"max_evals_full": 12.0}
+    assert fixed_params("GP-Matern32-ARD", params) == {"max_evals_full": 5.0}
+    assert fixed_params("Ridge", params) == {}
+    assert make_model("GP-Matern32-ARD", fixed_params("GP-Matern32-ARD", params), 0).get_params()["max_evals_full"] == 5
+    big = params.scaled(10)  # the budget check's 10x also gives the GPs ten times the evaluations
+    assert (big.gp_evals, big.gp_evals_ard, big.trials) == (120.0, 50.0, 120)
+
+
+def test_fit_cell_records_the_gp_cap(dataset: Dataset) -> None:
+    _, info = fit_cell(dataset, "SubSamp4", "GP-SE", FAST, hyper={})
+    assert info["hyper"] == {"max_evals_full": FAST.gp_evals}
+    _, info = fit_cell(dataset, "SubSamp4", "GP-SE", FAST, hyper={"max_evals_full": 3.0})  # a recorded value wins
+    assert info["hyper"] == {"max_evals_full": 3.0}
