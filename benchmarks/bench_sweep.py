@@ -4,7 +4,7 @@ Builds the default simulated dataset once (``ladpipe simulate/ingest/sync/datase
 with the ``sweep:`` budget of ``params.yaml`` (the same for every cell), then reruns the best and the baseline cell
 with ten times the budget and reports how far the 1x RMSE is from the 10x RMSE (target: within 2 %).
 
-    .venv/bin/python benchmarks/bench_sweep.py            # full grid (about 30 min on 2 cores)
+    .venv/bin/python benchmarks/bench_sweep.py            # full grid (11.9 min on a quiet 2-core machine)
     .venv/bin/python benchmarks/bench_sweep.py --quick    # 4 reducers x 4 models, 3-minute data
     .venv/bin/python benchmarks/bench_sweep.py --dataset data/dataset   # an existing dataset
 """
