@@ -37,14 +37,23 @@ float overflowed (``OverflowError: (34, 'Numerical result out of range')``). Now
 theta projected onto a box (``bounds``, from gp.py: wide, relative to the data) and, outside it, adds a smooth
 quadratic exterior penalty ``_PENALTY * |theta - proj(theta)|^2``: inside the box the objective is exactly the
 marginal likelihood (no prior), outside it rises, so steps past the box come back. Non-finite results and
-Cholesky failures are a finite wall, and non-finite curvature memory is never carried.
+Cholesky failures are a finite wall, and non-finite curvature memory is never carried. A point more than about
+2 log units outside (penalty over ``_FAR``: line searches extrapolating along the flat noise direction tried
+log r = 464 on Matern at 1,500 samples) is rejected without factoring, at the run's best loss plus the penalty.
+
+Memory traffic (measured, n = 3,000, one thread, this machine): first touch of a fresh n x n buffer cost 0.2 s
+CPU under numpy's huge-page advice and 0.05 s without (:func:`small_pages`), as much as a third of a Cholesky;
+so the isotropic RBF objective keeps no D buffer (K comes straight from the rescaled D0), the best factor is
+not copied when the best point is a gradient-free evaluation (the polish's last one: C still holds it), and
+constant factors are folded into the traces. RBF iso at 3,000 went from 3.8 to about 2.7 s CPU.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,7 +61,7 @@ import numpy.typing as npt
 import torch
 from scipy.linalg import blas, lapack
 
-__all__ = ["Budget", "Factor", "FitResult", "StageReport", "fit_hyperparameters"]
+__all__ = ["Budget", "Factor", "FitResult", "StageReport", "fit_hyperparameters", "small_pages"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _JITTER_TRIES = 8  # jitter, 10 x jitter, ... before a point is declared infeasible
@@ -61,7 +70,28 @@ _BUDGET_MIN_N = 1000  # Budget's unit: one evaluation on max(n, this) samples (s
 _ISO_FIRST_RATIO = 8  # ARD starts from the isotropic pilot optimum when features * this > pilot samples
 _NEAR_NATS = 0.1  # _polish: a predicted gain under this is taken in one last, gradient-free step
 _PENALTY = 1.0  # exterior penalty per squared log unit outside the box (the loss is per sample: O(1))
+_FAR = 4.0  # a point whose exterior penalty is above this (2 log units out) is rejected without factoring
 _WALL = 1e10  # loss returned (zero gradient) where Ky cannot be factored or a value is not finite
+
+
+@contextlib.contextmanager
+def small_pages() -> Iterator[None]:
+    """numpy's transparent-huge-page advice (``madvise(MADV_HUGEPAGE)`` on large arrays) off, then restored.
+
+    Measured here (this machine grants no huge pages: AnonHugePages 0 kB): first touch of a fresh 3,000 x 3,000
+    float64 buffer cost 0.17 to 0.22 s CPU with the advice (the kernel tries to compact memory on every fault)
+    and 0.05 s without; a fit at n = 3,000 touches about six such buffers. Where huge pages are granted the
+    advice may pay off, so it is restored after the fit. A no-op if numpy lacks the (private) switch.
+    """
+    setter = getattr(getattr(getattr(np, "_core", None), "multiarray", None), "_set_madvise_hugepage", None)
+    if setter is None:
+        yield
+        return
+    previous = bool(setter(False))
+    try:
+        yield
+    finally:
+        setter(previous)
 
 
 @dataclass(frozen=True)
@@ -153,7 +183,8 @@ class _Objective:
         self.final = final
         self.n, self.k = Y.shape
         n = self.n
-        self.D = np.empty((n, n))  # D; for matern32 then 1 + sqrt(3 D)
+        # D (ARD rbf) or 1 + sqrt(3 D) (matern32); isotropic rbf needs none (K comes straight from D0)
+        self.D = np.empty((n, n)) if ard or kernel != "rbf" else np.empty((0, 0))
         self.K = np.empty((n, n))  # K0, then M
         self.C = np.empty((n, n))  # A, its Cholesky factor (Fortran view), A^-1, then G
         self.D0: npt.NDArray[np.float64] | None = None
@@ -168,10 +199,13 @@ class _Objective:
         self.best_s2 = 1.0
         self.keep_factor = False  # keep the factor at the best point (final stage: reused by gp.py)
         self._best_c: npt.NDArray[np.float64] | None = None
+        self._c_is_best = False  # self.C still holds the factor at the best point (a gradient-free evaluation)
         self._best_state: tuple[float, npt.NDArray[np.float64], float, float] | None = None
 
     def factor(self) -> Factor | None:
         """The factor of Ky = s2 A at the best point (with ``keep_factor``): L lower, C-ordered, upper zeroed."""
+        if self._c_is_best:
+            self._best_c, self.C = self.C, np.empty((0, 0))  # no copy: the objective is done with it
         if self._best_c is None or self._best_state is None:
             return None
         s2, alpha, jitter, lml = self._best_state
@@ -185,8 +219,12 @@ class _Objective:
     def _kernel(self, inv_l2: float, Z: npt.NDArray[np.float64] | None) -> None:
         """K0 (unit variance, noise-free) into self.K; self.D keeps D (rbf) or 1 + r, r = sqrt(3 D) (matern32)."""
         D, K = self.D, self.K
-        if self.D0 is not None:
-            np.multiply(self.D0, inv_l2, out=D)
+        if self.D0 is not None and self.kernel == "rbf":
+            np.multiply(self.D0, -0.5 * inv_l2, out=K)
+            np.exp(K, out=K)
+            return
+        if self.D0 is not None:  # matern32, isotropic: 3 D in one pass
+            np.multiply(self.D0, 3.0 * inv_l2, out=D)
         else:
             assert Z is not None
             _sq_dist(Z, out=D)
@@ -194,7 +232,8 @@ class _Objective:
             np.multiply(D, -0.5, out=K)
             np.exp(K, out=K)
         else:
-            D *= 3.0
+            if self.D0 is None:
+                D *= 3.0
             np.sqrt(D, out=D)
             np.negative(D, out=K)
             np.exp(K, out=K)
@@ -231,12 +270,24 @@ class _Objective:
             if (inner != theta).any():
                 outside = theta - inner
         penalty = 0.0 if outside is None else _PENALTY * float((outside**2).sum())
+        if outside is not None and penalty > _FAR and math.isfinite(self.run_best):
+            # Far outside the box (a line search extrapolating along a flat direction): the penalty alone rejects
+            # the point, so skip the n^3 work: at least the run's best loss plus the penalty, its gradient.
+            if self.budget is not None:
+                self.budget.used -= self.cost
+            self.evals -= 1
+            return self.run_best + penalty, 2.0 * _PENALTY * outside
         scale = np.exp(-inner[:-1])  # 1 / l
         ratio = math.exp(float(inner[-1]))  # the box's lower bound is the floor: no vanishing gradient there
         Z = self.X * scale if self.D0 is None else None
         inv_l2 = float(scale[0]) ** 2
         self._kernel(inv_l2, Z)
         noise_i = ratio / self.w
+        if self._c_is_best:  # C is about to be overwritten: save the best factor first
+            if self._best_c is None:
+                self._best_c = np.empty((self.n, self.n))
+            np.copyto(self._best_c, self.C)
+            self._c_is_best = False
         factored = self._factor(noise_i) if np.isfinite(self.K).all() else None
         if factored is None:  # infeasible even with jitter: a finite wall (inf makes the line search's t NaN)
             return _WALL, np.zeros_like(theta)
@@ -250,11 +301,16 @@ class _Objective:
         loss = float(-lml / n)
         if not math.isfinite(loss):
             return _WALL, np.zeros_like(theta)
-        if loss < self.best_loss and self.keep_factor:  # copy now (potri overwrites it); clean it up in factor()
-            if self._best_c is None:
-                self._best_c = np.empty((n, n))
-            np.copyto(self._best_c, C)
+        if loss < self.best_loss and self.keep_factor:  # potri overwrites C: copy it first; clean it up in factor()
+            if grad:
+                if self._best_c is None:
+                    self._best_c = np.empty((n, n))
+                np.copyto(self._best_c, C)
+            else:
+                self._best_c = None  # C keeps it unless a later evaluation with a gradient overwrites it
+            self._c_is_best = not grad
             self._best_state = (s2, beta / s2, added * s2, lml)
+
         if loss < self.run_best:
             self.run_best, self.run_best_theta = loss, inner.copy()
         if loss < self.best_loss:
@@ -270,17 +326,16 @@ class _Objective:
         g = np.empty_like(theta)
         g[-1] = float((np.diagonal(G) / self.w).sum()) * ratio
         M = self.K
-        M *= G  # M = G * dK0/dD
-        if self.kernel == "rbf":
-            M *= -0.5
-        else:
-            M /= self.D
-            M *= -1.5
+        M *= G  # M = G * dK0/dD / c: the constant c is folded into the traces below (one pass fewer)
+        c_k = -0.5  # rbf: dK0/dD = -K0 / 2
+        if self.kernel != "rbf":
+            M /= self.D  # matern32: dK0/dD = -1.5 exp(-r) = -1.5 K0 / (1 + r)
+            c_k = -1.5
         if self.D0 is not None:  # D = D0 / l^2: d D / d log l = -2 D
-            g[0] = -2.0 * inv_l2 * float(np.vdot(M, self.D0))
+            g[0] = -2.0 * c_k * inv_l2 * float(np.vdot(M, self.D0))
         else:
             assert Z is not None
-            g_Z = (Z * M.sum(1)[:, None] - M @ Z) * 4.0
+            g_Z = (Z * M.sum(1)[:, None] - M @ Z) * (4.0 * c_k)
             g[:-1] = -(g_Z * Z).sum(0)  # Z = X / l: d Z / d log l = -Z
         if outside is not None:
             g[outside != 0] = 0.0  # the likelihood sees the projection: flat across the box's face
@@ -477,7 +532,7 @@ def fit_hyperparameters(
     on_stage: Callable[[StageReport], None] | None = None, carry_memory: bool = True,
     final_tol_nats: float = 3e-3, keep: int = 1,
     bounds: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None,
-    polish: bool = True, polish_tol_nats: float = 1e-3, iso_first: bool = True,
+    polish: bool = True, polish_tol_nats: float = 1e-3, iso_first: bool = True, stage_tol_nats: float = 1e-3,
 ) -> FitResult:
     """Maximise the marginal likelihood over theta = [log lengthscale(s), log noise ratio].
 
@@ -487,6 +542,9 @@ def fit_hyperparameters(
     A spent time budget ends the current run and skips later stages, keeping the best point seen; a spent
     evaluation ``budget`` ends the current stage (the final stage keeps ``budget.reserve``). ``bounds``
     (lower, upper), each like theta: the box the likelihood is evaluated in (see the module docstring).
+    ``stage_tol_nats``: L-BFGS's stopping change (total nats) on the stages before the last. 3e-3 cut Matern
+    iso at 3,000 (seed 0) from 7 to 5 full-size evaluations, but lost 0.007 and 0.025 nats on seeds 1 and 2:
+    kept at 1e-3.
     """
     n_all = len(stages[-1])
     if ard and iso_first and bounds is not None and X.shape[1] * _ISO_FIRST_RATIO > len(stages[0]):
@@ -525,7 +583,7 @@ def fit_hyperparameters(
             else:
                 iters, stopped, lbfgs_memory = _run(
                     objective, theta0, max_iter=max_iter, tolerance_grad=1e-4 if final else 1e-6,
-                    tolerance_change=(final_tol_nats if final else 1e-3) / len(idx),
+                    tolerance_change=(final_tol_nats if final else stage_tol_nats) / len(idx),
                     memory=memory if carry_memory and isinstance(memory, dict) else None)
                 run_memory = lbfgs_memory
             if objective.run_best_theta is not None:

@@ -5,21 +5,27 @@ about 2, one BLAS thread for both engines, same data and starting point, each fi
 seconds; dLML = ours - scikit-learn, both by :func:`log_marginal_likelihood`; default ``max_evals_full=20``):
 
     case (19 features)          scikit-learn GPR           this module                    speed-up   dLML (nats)
-    RBF iso, n = 3,000          59.2 s, 20 evals           3.8 s, 3 full (work 3.8)       15.5x      -0.002
-    Matern 3/2 iso, n = 3,000   192.6 s, 66 evals          10.9 s, 7 full (work 10.0)     17.7x      -0.000
-    Matern 3/2 ARD, n = 1,000   59.8 s, 71 evals           2.0 s, 9 full (work 19.2)      29.4x      +0.513
-    Matern 3/2 ARD, n = 3,000   ~1,614 s (x27 extrapol.)   18.4 s, 4 full (work 15.9)     ~88x       n/a
-    ARD, 363 features, 3,000    ~77 GB: cannot run         28.8 s, 722 MiB peak RSS       -          (poor fit)
+    RBF iso, n = 3,000          55.6 s, 20 evals           3.5 s, 3 full (work 3.8)       15.8x      -0.002
+    Matern 3/2 iso, n = 3,000   194.1 s, 66 evals          8.8 s, 7 full (work 9.5)       22.0x      -0.000
+    Matern 3/2 ARD, n = 1,000   53.6 s, 71 evals           2.2 s, 8 full (work 18.7)      24.0x      +0.420
+    Matern 3/2 ARD, n = 3,000   ~1,448 s (x27 extrapol.)   15.5 s, 7 full (work 14.6)     ~93x       n/a
+    ARD, 363 features, 3,000    ~77 GB: cannot run         25.1 s, 722 MiB peak RSS       -          (poor fit)
 
-(An earlier run, load 5 to 7, had scikit-learn at 75 s and 261 s for the iso cases: its CPU time grows with the
-load more than ours.) With ``max_evals_full=8`` Matern ARD costs 3.0 to 3.6 s at 1,500 samples and 11.2 to
+(That run: load 1.2 to 2.2, the lead's tests alongside. A second run, load 0.4 to 1.2: RBF iso 57.4 s vs
+3.2 s = 17.8x, Matern iso 182.0 s vs 9.3 s = 19.7x, Matern ARD 1,000 44.2 s vs 1.8 s = 24.4x, same dLMLs.
+Ours varies with the load more than the ratio suggests:
+RBF iso alone, same code, 2.6 to 3.5 s CPU between load 0.4 and 2, i.e. 16x to 22x against 55.6 s; its fixed
+cost is 2 evaluations with a gradient (0.62 to 0.70 s each: Cholesky 0.2 + inverse 0.38 + elementwise) and
+one without (0.24 s) at full size, plus about 0.9 s for the 375/750/1,500-sample stages. An earlier run, load
+5 to 7, had scikit-learn at 75 s and 261 s for the iso cases: its CPU time grows with the load more than
+ours.) With ``max_evals_full=8`` Matern ARD costs 3.0 to 3.6 s at 1,500 samples and 11.2 to
 13.4 s at 3,000, for 19, 67 or 363 features (load 1 to 2); at 19 features the LML is 0.7 nats (1,500) and 2.4
 nats (3,000) below the default budget's. At 67 and 363 features the ARD fits end near zero noise (the pilot
 cannot identify that many lengthscales): treat those cells' GP-ARD figures with caution.
 
 - GPyTorch (not installed; the issue's figures at 3,000): CG mode 0.7 s/iteration but short of the optimum
   (test RMSE 0.086 vs 0.076); exact mode 2.3 s/iteration, 255 s in all: slower than this engine's whole fit.
-- One evaluation here = in-place LAPACK Cholesky + inverse (about 0.9 s CPU at n = 3,000 against about 3 s for
+- One evaluation here = in-place LAPACK Cholesky + inverse (0.6 to 0.7 s CPU at n = 3,000 against about 3 s for
   scikit-learn's, which solves against the identity and builds the n x n x d gradient tensor); O(n^2) memory
   whatever d. The signal variance is profiled out in closed form; restarts run on a small random subset and
   the best is refined on nested subsets that double up to all samples, carrying the curvature, so that the
@@ -233,7 +239,7 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
 
         limit = self.max_evals_full
         budget = _gp_torch.Budget(limit, reserve=0.0 if limit is None else min(_FINAL_RESERVE, 0.5 * limit))
-        with threadpool_limits(limits=self.n_threads):
+        with threadpool_limits(limits=self.n_threads), _gp_torch.small_pages():
             result = _gp_torch.fit_hyperparameters(
                 Xa, Ys, w, starts, stages=stages, kernel=self.kernel, ard=self.ard,
                 s2_bounds=(s2_0 * math.exp(-12.0), s2_0 * math.exp(8.0)), jitter=self.jitter,

@@ -274,3 +274,51 @@ def test_signal_variance_is_profiled_to_its_optimum() -> None:
     alpha = linalg.solve(Ky, ys)
     # at fixed lengthscale and noise ratio, the optimal signal variance gives y^T Ky^-1 y = n
     assert float(ys @ alpha) == pytest.approx(len(ys), rel=1e-8)
+
+
+@pytest.mark.parametrize("kernel", ["rbf", "matern32"])
+@pytest.mark.parametrize("ard", [False, True])
+def test_objective_gradient_matches_finite_differences(kernel: str, ard: bool) -> None:
+    """The closed-form gradient (scalars folded into the traces, isotropic distances rescaled) is the loss's."""
+    from ladpipe.learn import _gp_torch
+
+    X, y = _smooth(60, d=3, noise=0.1, seed=3)
+    Y = ((y - y.mean()) / y.std())[:, None]
+    w = np.linspace(0.5, 2.0, len(y))
+    objective = _gp_torch._Objective(X, Y, w, kernel=kernel, ard=ard, jitter=1e-8, deadline=None)
+    theta = np.array([0.3, -0.2, 0.1, -2.5]) if ard else np.array([0.2, -2.5])
+    _, grad = objective.evaluate(theta)
+    assert grad is not None
+    h = 1e-5
+    for i in range(theta.size):
+        step = np.zeros_like(theta)
+        step[i] = h
+        numeric = (objective.evaluate(theta + step, grad=False)[0]
+                   - objective.evaluate(theta - step, grad=False)[0]) / (2 * h)
+        assert grad[i] == pytest.approx(numeric, rel=1e-4, abs=1e-7), (i, grad, numeric)
+
+
+@pytest.mark.parametrize("kernel", ["rbf", "matern32"])
+def test_fitted_factor_is_the_cholesky_at_the_fitted_point(kernel: str) -> None:
+    """The factor handed back without a copy (its last, gradient-free evaluation) is that of the fitted Ky."""
+    X, y = _smooth(300, d=2, noise=0.1, seed=4)
+    gp = GaussianProcess(kernel=kernel, pilot_size=50).fit(X, y)
+    Ky = kernel_matrix(X, X, gp.lengthscale_, gp.signal_var_, kernel) + np.diag(gp.train_noise_)
+    np.testing.assert_allclose(gp.L_, linalg.cholesky(Ky, lower=True), rtol=1e-7, atol=1e-9)
+    ys = (y - gp.y_mean_) / gp.y_scale_
+    np.testing.assert_allclose(gp.alpha_, linalg.cho_solve((gp.L_, True), ys), rtol=1e-7, atol=1e-9)
+
+
+def test_small_pages_restores_numpy_setting() -> None:
+    from ladpipe.learn import _gp_torch
+
+    setter = np._core.multiarray._set_madvise_hugepage  # type: ignore[attr-defined]
+    original = bool(setter(True))
+    try:
+        for before in (True, False):
+            setter(before)
+            with _gp_torch.small_pages():
+                assert setter(False) is False  # off inside
+            assert bool(setter(before)) is before
+    finally:
+        setter(original)
