@@ -36,7 +36,8 @@ from ladpipe.learn.config import SweepParams, load_sweep_params
 from ladpipe.learn.evaluate import relative_improvement
 from ladpipe.learn.folds import leave_one_group_out
 from ladpipe.learn.models import GRID_MODELS, MODELS
-from ladpipe.learn.registry import EXPENSIVE, REDUCERS
+from ladpipe.learn.reducers import NoScan, ScanPCA
+from ladpipe.learn.registry import EXPENSIVE, REDUCERS, make_reducer
 from ladpipe.learn.threads import single_thread
 
 __all__ = ["EXECUTORS", "cell_key", "cluster_settings", "expected_seconds", "run_sweep", "select_names",
@@ -291,15 +292,14 @@ _MODEL_COST: dict[str, tuple[float, float]] = {
 
 
 def _width(reducer: str, n_scan: int) -> int:
-    """Scan columns a reducer keeps (PCA and autoencoder codes counted as their size; PCA guessed at 30)."""
-    digits = "".join(ch for ch in reducer if ch.isdigit())
-    if reducer == "FullScan":
-        return n_scan
-    if reducer == "NoScan":
+    """Scan columns a reducer keeps, from its unfitted parameters (PCA's count is data-dependent: guessed at 30)."""
+    red = make_reducer(reducer, n_scan, 0)
+    if isinstance(red, NoScan):
         return 0
-    if reducer.startswith("PCA"):
+    if isinstance(red, ScanPCA):
         return 30
-    return min(int(digits), n_scan) if digits else n_scan
+    size = getattr(red, "n_bins", None) or getattr(red, "n_components", None)
+    return min(int(size), n_scan) if size else n_scan
 
 
 def expected_seconds(reducer: str, model: str, n_scan: int, previous: dict[str, Any] | None = None) -> float:

@@ -208,20 +208,19 @@ def test_cells_run_longest_first(tmp_path: Path, dataset: Dataset, monkeypatch: 
     monkeypatch.setattr(sweep_module, "_run_cell", spy)
     _sweep(dataset, tmp_path, ["SubSamp4"], ["LR", "Ridge"])
     assert len(order) == 2
-    for name, seconds in (("SubSamp4__LR", 50.0), ("SubSamp4__Ridge", 1.0)):  # stale records: LR was slow
-        path = tmp_path / "cells" / f"{name}.json"
-        doc = json.loads(path.read_text())
-        path.write_text(json.dumps({**doc, "key": "stale", "seconds": {"total": seconds}}))
-    order.clear()
-    _sweep(dataset, tmp_path, ["SubSamp4"], ["LR", "Ridge"])
-    assert order == ["SubSamp4:LR", "SubSamp4:Ridge"]
-    for name, seconds in (("SubSamp4__LR", 1.0), ("SubSamp4__Ridge", 50.0)):
-        path = tmp_path / "cells" / f"{name}.json"
-        doc = json.loads(path.read_text())
-        path.write_text(json.dumps({**doc, "key": "stale", "seconds": {"total": seconds}}))
-    order.clear()
-    _sweep(dataset, tmp_path, ["SubSamp4"], ["LR", "Ridge"])
-    assert order == ["SubSamp4:Ridge", "SubSamp4:LR"]
+
+    def rerun_after(lr_seconds: float, ridge_seconds: float) -> list[str]:
+        """Make both records stale with these run times, rerun, and return the order the cells ran in."""
+        for name, seconds in (("SubSamp4__LR", lr_seconds), ("SubSamp4__Ridge", ridge_seconds)):
+            path = tmp_path / "cells" / f"{name}.json"
+            doc = json.loads(path.read_text())
+            path.write_text(json.dumps({**doc, "key": "stale", "seconds": {"total": seconds}}))
+        order.clear()
+        _sweep(dataset, tmp_path, ["SubSamp4"], ["LR", "Ridge"])
+        return list(order)
+
+    assert rerun_after(50.0, 1.0) == ["SubSamp4:LR", "SubSamp4:Ridge"]
+    assert rerun_after(1.0, 50.0) == ["SubSamp4:Ridge", "SubSamp4:LR"]
 
 
 def test_gp_cells_carry_the_sweeps_deterministic_fit_cap() -> None:
