@@ -292,7 +292,12 @@ _MODEL_COST: dict[str, tuple[float, float]] = {
 
 
 def _width(reducer: str, n_scan: int) -> int:
-    """Scan columns a reducer keeps, from its unfitted parameters (PCA's count is data-dependent: guessed at 30)."""
+    """Scan columns a reducer keeps, from its unfitted parameters (PCA's count is data-dependent: guessed at 30).
+
+    A name not registered here (a reducer only the Dask workers register) counts as the full scan.
+    """
+    if reducer not in REDUCERS:
+        return n_scan
     red = make_reducer(reducer, n_scan, 0)
     if isinstance(red, NoScan):
         return 0
