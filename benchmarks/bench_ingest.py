@@ -40,6 +40,11 @@ STREAMS = [  # topic, type, rate (Hz)
 T0 = 1_700_000_000_000_000_000
 PY = sys.executable
 LADPIPE = str(Path(PY).with_name("ladpipe"))
+# Every process runs as installed packages do: from compiled bytecode (pip compiles site-packages at install; an
+# editable ladpipe under PYTHONDONTWRITEBYTECODE would recompile its modules in every run, ~0.03 s CPU here).
+# The cache lives in a temporary folder, filled by each command's first run (the minimum of the runs is reported).
+_PYCACHE = tempfile.mkdtemp(prefix="bench-ingest-pyc-")
+ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"} | {"PYTHONPYCACHEPREFIX": _PYCACHE}
 
 
 def _store(ros1: bool) -> Typestore:
@@ -195,7 +200,7 @@ print(n)
 def run(cmd: list[str]) -> tuple[float, float, float]:
     """Wall seconds, CPU seconds (user + sys, all threads) and peak RSS (MiB) of one child process."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV)
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
     if status != 0:
@@ -291,6 +296,7 @@ def main() -> None:
                 f"RSS ratio long/short = {rss / ours['mcap'][2]:.2f} (target <= 1.2)"
             )
     finally:
+        shutil.rmtree(_PYCACHE, ignore_errors=True)
         if args.keep is None:
             shutil.rmtree(root, ignore_errors=True)
 

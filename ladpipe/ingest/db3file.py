@@ -2,8 +2,8 @@
 
 Connections come from the ``topics`` table (QoS ignored: rosbags' QoS matching is what makes it yield
 nothing from some folders), definitions from ``message_definitions`` when the file has one. The file is
-opened read-only and immutable, so stray ``-wal``/``-shm`` files and read-only folders are fine. Rows are
-fetched on a background thread: sqlite3 walks its pages without the GIL while the previous rows decode.
+opened read-only and immutable, so stray ``-wal``/``-shm`` files and read-only folders are fine. Messages
+are fetched as Arrow batches by the ADBC sqlite driver on a background thread, while the previous ones decode.
 """
 
 from __future__ import annotations
@@ -13,8 +13,11 @@ import sqlite3
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
+from urllib.parse import quote
 
 import numpy as np
+import numpy.typing as npt
 import zstandard
 
 from ladpipe.errors import FormatError
@@ -22,9 +25,12 @@ from ladpipe.ingest.chunks import background
 from ladpipe.ingest.formats import SQLITE_MAGIC
 from ladpipe.ingest.model import Batch, Connection, LogSource, SourceState
 
+if TYPE_CHECKING:
+    import pyarrow as pa
+
 __all__ = ["Db3Source", "open_storage"]
 
-FETCH = 8_192  # rows per fetch (3 MB of benchmark messages); one fetched batch waits ahead of the decoder
+FETCH = 8_192  # rows per Arrow batch (3 MB of benchmark messages); one batch waits ahead of the decoder
 _NON_ROS = ("json", "protobuf", "flatbuffer", "cbor", "msgpack")
 
 
@@ -75,9 +81,9 @@ class Db3Source:
         self.state = SourceState()
         self._cleanup = cleanup
         self._size = path.stat().st_size
+        self._file = path
         try:
-            # check_same_thread off: batches() fetches on a background thread (one thread at a time)
-            self._db = sqlite3.connect(f"file:{path}?mode=ro&immutable=1", uri=True, check_same_thread=False)
+            self._db = sqlite3.connect(_uri(path), uri=True)
             tables = {r[0] for r in self._db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
         except sqlite3.Error as err:
             raise FormatError(
@@ -139,25 +145,58 @@ class Db3Source:
             shutil.rmtree(self._cleanup, ignore_errors=True)
 
     def batches(self) -> Iterator[Batch]:
-        """Messages in log-time order, fetched on a background thread (sqlite3 steps without the GIL)."""
+        """Messages in log-time order, fetched on a background thread (the driver reads without the GIL)."""
         return background(self._fetch(), depth=1)
 
     def _fetch(self) -> Iterator[Batch]:
+        """The messages as Arrow batches from the ADBC sqlite driver: no Python object per row.
+
+        The stdlib's ``sqlite3`` builds a tuple and a bytes object per row, holding the GIL: on the
+        benchmark's 60-minute log (648,000 messages, 294 MiB) fetching took 0.62 s with it, plus 0.5 s to
+        join the blobs, against 0.39 s for ADBC, whose blobs arrive as one buffer with offsets.
+        """
+        import adbc_driver_manager
+        import adbc_driver_sqlite
+        import pyarrow as pa
+
         order = "timestamp, id" if self._ordered else "id"
+        wanted = np.fromiter(self._conns, dtype=np.int64)
         try:
-            cur = self._db.execute(f"SELECT topic_id, timestamp, data FROM messages ORDER BY {order}")
-            while rows := cur.fetchmany(FETCH):
-                n = len(rows)
-                conns, times, datas = zip(*rows, strict=True)
-                del rows
-                conn = np.array(conns, dtype=np.int64)
-                time = np.array(times, dtype=np.int64)
-                length = np.fromiter(map(len, datas), dtype=np.int64, count=n)
-                start = np.zeros(n, dtype=np.int64)
-                np.cumsum(length[:-1], out=start[1:])
-                keep = np.isin(conn, np.fromiter(self._conns, dtype=np.int64))
-                buf = np.frombuffer(b"".join(datas), dtype=np.uint8)
-                batch = Batch(buf, conn[keep], time[keep], start[keep], length[keep], int(length.sum()))
-                yield batch.sort()
-        except sqlite3.DatabaseError as err:
-            self.state.warn(f"sqlite3 storage is damaged after some messages ({err}); kept what was read")
+            with (
+                adbc_driver_sqlite.connect(_uri(self._file)) as db,
+                adbc_driver_manager.AdbcConnection(db) as conn,
+                adbc_driver_manager.AdbcStatement(conn) as stmt,
+            ):
+                stmt.set_options(**{adbc_driver_sqlite.StatementOptions.BATCH_ROWS.value: str(FETCH)})
+                stmt.set_sql_query(f"SELECT topic_id, timestamp, data FROM messages ORDER BY {order}")
+                stream, _ = stmt.execute_query()
+                with pa.RecordBatchReader._import_from_c(stream.address) as reader:
+                    for rb in reader:
+                        if rb.num_rows:
+                            yield _batch(rb, wanted)
+        except (adbc_driver_manager.Error, pa.ArrowException, OSError) as err:
+            reason = str(err).splitlines()[0].removeprefix("INVALID_ARGUMENT: ").removeprefix("[SQLite] ")
+            self.state.warn(f"sqlite3 storage is damaged after some messages ({reason}); kept what was read")
+
+
+def _uri(path: Path) -> str:
+    """A read-only, immutable sqlite URI for ``path`` (``?``, ``#`` and ``%`` in names escaped)."""
+    return f"file:{quote(str(path))}?mode=ro&immutable=1"
+
+
+def _batch(rb: pa.RecordBatch, wanted: npt.NDArray[np.int64]) -> Batch:
+    """One Arrow batch of (topic_id, timestamp, data) as a :class:`Batch` over the blob buffer (no copy)."""
+    import pyarrow as pa
+
+    conn = rb.column(0).to_numpy().astype(np.int64, copy=False)
+    time = rb.column(1).to_numpy().astype(np.int64, copy=False)
+    data = rb.column(2)
+    if not pa.types.is_binary(data.type):
+        data = data.cast(pa.binary())
+    n, off = len(data), data.offset
+    _validity, offsets_buf, data_buf = data.buffers()
+    offsets = np.frombuffer(offsets_buf, dtype=np.int32)[off : off + n + 1].astype(np.int64)
+    buf = np.frombuffer(data_buf, dtype=np.uint8) if data_buf is not None else np.zeros(0, np.uint8)
+    start, length = offsets[:-1], np.diff(offsets)
+    keep = np.isin(conn, wanted)
+    return Batch(buf, conn[keep], time[keep], start[keep], length[keep], int(length.sum())).sort()

@@ -135,3 +135,50 @@ def test_sessions_manifest_keys(tmp_path: Path) -> None:
     meta = pq.read_schema(r.out_dir / "gaze.parquet").metadata
     assert meta[b"course"] == b"A" and meta[b"session"] == b"train-A"
     assert len(meta[b"source_sha256"]) == 64
+
+
+@pytest.mark.parametrize("where", [0.5, 0.8])
+def test_db3_damaged_page_keeps_messages_before_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, where: float, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A .db3 with a page of garbage: the messages fetched before it are kept, in order, and the log is incomplete."""
+    from ladpipe.ingest import db3file
+
+    from .logs import write_rosbag2
+
+    monkeypatch.setattr(db3file, "FETCH", 16)
+    ts = store()
+    msgs = messages(ts, 200)
+    folder = write_rosbag2(tmp_path / "bag", ts, msgs)
+    [db3] = folder.glob("*.db3")
+    data = bytearray(db3.read_bytes())
+    page = data.find(b"scanner_front_left", int(len(data) * where)) // 4096
+    data[page * 4096 : (page + 1) * 4096] = b"\xa5" * 4096
+    log = tmp_path / "d.db3"
+    log.write_bytes(bytes(data))
+    doc = _ingest(log, tmp_path / "out")
+    assert doc["complete"] is False
+    warnings = doc["warnings"]
+    assert isinstance(warnings, list) and any("damaged" in w and "\n" not in w for w in warnings)
+    topics = doc["topics"]
+    assert isinstance(topics, dict)
+    assert 0 < sum(v["count"] for v in topics.values()) < len(msgs)
+    for topic, v in topics.items():
+        times = pq.read_table(tmp_path / "out" / "d" / v["file"])["log_time_ns"].to_pylist()
+        assert times == [m[2] for m in msgs if m[0] == topic][: len(times)]
+    assert "warning:" in capsys.readouterr().err
+
+
+def test_db3_path_with_uri_characters(tmp_path: Path) -> None:
+    """``?``, ``#`` and ``%`` in a folder name are not read as parts of the sqlite URI."""
+    from .logs import write_rosbag2
+
+    ts = store()
+    msgs = messages(ts, 30)
+    folder = write_rosbag2(tmp_path / "run", ts, msgs).rename(tmp_path / "run?1#a%20b")
+    [db3] = folder.glob("*.db3")
+    doc = _ingest(db3, tmp_path / "out")
+    assert doc["complete"] is True
+    topics = doc["topics"]
+    assert isinstance(topics, dict)
+    assert sum(v["count"] for v in topics.values()) == len(msgs)
