@@ -180,12 +180,15 @@ def rows(buf: npt.NDArray[np.uint8], start: npt.NDArray[np.int64], size: int) ->
     """The ``(len(start), size)`` matrix of ``buf[s:s + size]`` for each start (one row copy each)."""
     if size == 0 or len(start) == 0:
         return np.zeros((len(start), size), dtype=np.uint8)
-    if buf.flags.c_contiguous and len(buf) >= size:  # the sliding window, without its checks' cost
-        windows = np.ndarray((len(buf) - size + 1, size), np.uint8, buffer=buf, strides=(1, 1))
-    else:
-        windows = sliding_window_view(buf, size)
-    out: npt.NDArray[np.uint8] = windows[start]
-    return out
+    if buf.flags.c_contiguous and len(buf) >= size:
+        # One ``size``-byte item starting at every byte: taking items copies each row in one piece (a
+        # sliding window of bytes copies byte by byte: 144,000 benchmark scans 21 ms -> 18 ms, 20,000
+        # Twists 0.19 -> 0.12 ms).
+        items = np.ndarray((len(buf) - size + 1,), np.dtype(f"V{size}"), buffer=buf, strides=(1,))
+        out: npt.NDArray[np.uint8] = items[start].view(np.uint8).reshape(len(start), size)
+        return out
+    windows = sliding_window_view(buf, size)
+    return windows[start]
 
 
 def take_u32(buf: npt.NDArray[np.uint8], pos: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
