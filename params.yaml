@@ -21,9 +21,11 @@ sweep:                   # owned by ladpipe.learn (ladpipe/learn/config.py docum
   folds: block           # block (contiguous per session, leak-free) | random (the 2019 paper's shuffled K-fold)
   n_folds: 5
   gap: 8                 # samples (2 s at 4 Hz) left out of training either side of a validation block
-  trials: 12             # equal budget: Optuna TPE trials per cell, the same for every model
-  seconds: 12.0          # equal budget: tuning CPU seconds per cell (one thread each; not stretched by load)
-  trial_seconds: 4.0     # CPU s; a trial past this (checked after each fold) is stopped and counted as pruned
+  trials: 12             # equal budget: Optuna TPE trials per cell, the same for every model (each fit's work is
+                         # bounded by counts: libsvm iterations, forest trees; ladpipe/learn/models.py)
+  seconds: 90.0          # safety net, not the budget: tuning CPU s per cell (default grid needs <= ~43; one thread)
+  trial_seconds: 15.0    # safety net: CPU s; a trial past this (checked after each fold) is stopped as pruned
+                         # a cell where either cap bound may not reproduce: table column time_capped
   tune_max_train: 1500   # training rows per fold while tuning (validation folds stay whole)
   startup_trials: 4      # random TPE start-up trials; median pruning starts after them
   gp_evals: 20.0         # GP fits: compute cap in full-size evaluations (deterministic); isotropic fits use 4-10

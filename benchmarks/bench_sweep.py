@@ -82,7 +82,7 @@ def main() -> None:
     print(f"dataset {ds_dir}: {int(dataset.train_mask.sum())} train rows, {int(dataset.test_mask.sum())} test rows, "
           f"{dataset.X.shape[1]} features; {len(reducers)} x {len(models)} cells, jobs={args.jobs}")
     print(f"budget per cell: {params.trials} trials, {params.seconds:g} s tuning, {params.trial_seconds:g} s per "
-          f"trial, tuning on <= {params.tune_max_train} rows per fold, folds={params.folds}")
+          f"trial (time caps: safety nets), tuning on <= {params.tune_max_train} rows per fold, folds={params.folds}")
     t0 = time.perf_counter()
     sweep_dataset(dataset, out, params, reducers, models, jobs=args.jobs)
     grid_s = time.perf_counter() - t0
@@ -108,6 +108,9 @@ def main() -> None:
         "grid_seconds": grid_s, "target_seconds": TARGET_S if not args.quick else None,
         "time_ratio_to_target": grid_s / TARGET_S, "budget": params.budget_key(), "metrics": metrics,
         "budget_check": checks,
+        # cells whose time cap bound: their results depend on timing (the goal is none)
+        "time_capped": [r["cell"] for r in json.loads((out / "table.json").read_text())["rows"]
+                        if r.get("time_capped")],
     }
     (args.work / ("bench-quick.json" if args.quick else "bench.json")).write_text(json.dumps(report, indent=2))
     ran = meta["ran_this_time"]
@@ -117,6 +120,8 @@ def main() -> None:
         print(f"{role:>8}: {c['cell']}: 1x {c['rmse_1x']}, {args.factor:g}x {c[f'rmse_{args.factor:g}x']}, "
               f"1x worse by {100 * (c['gap'] or 0):.2f} % -> {'ok' if c['within_2pct'] else 'FAIL'}")
     print(f"best {metrics.get('best')}, noise floor {metrics.get('noise_floor_rmse')}")
+    capped = report["time_capped"]
+    print(f"time caps bound in {len(capped)} cells (not reproducible){': ' + ', '.join(capped) if capped else ''}")
 
 
 if __name__ == "__main__":

@@ -28,9 +28,12 @@ class SweepParams:
     folds: str = "block"                      # block (contiguous, grouped by session) | random (paper parity)
     n_folds: int = 5
     gap: int = 8                              # samples left out of training either side of a validation block
-    trials: int = 12                          # Optuna TPE trials per cell
-    seconds: float = 12.0                     # tuning CPU seconds per cell (ladpipe.learn.tuning.clock)
-    trial_seconds: float = 4.0                # a trial past this (CPU s) after a fold is stopped (pruned)
+    trials: int = 12                          # Optuna TPE trials per cell: the budget that decides results
+    # Time caps: safety nets that do not bind on the default grid (tuning there needs at most ~43 CPU s per cell and
+    # 6 s per trial, since each fit's work is bounded: ModelSpec.tune_fixed); a cell where one binds may not
+    # reproduce, and its table row says so (time_capped).
+    seconds: float = 90.0                     # tuning CPU seconds per cell (ladpipe.learn.tuning.clock)
+    trial_seconds: float = 15.0               # a trial past this (CPU s) after a fold is stopped (pruned)
     tune_max_train: int = 1500                # training rows per fold while tuning (validation stays whole)
     startup_trials: int = 4                   # TPE random start-up trials; pruning starts after them
     gp_evals: float = 20.0                    # GP fit cap, full-size evaluations (deterministic); iso needs 4-10

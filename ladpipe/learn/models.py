@@ -13,6 +13,13 @@ Names and choices (the 2019 paper's Table I columns):
 - ``RandomForest``; ``GradBoost``: scikit-learn's histogram gradient boosting (shallow trees, squared error) on
   unweighted quantile bins (:mod:`ladpipe.learn.boosting`).
 
+Tuning work is bounded by counts, not clocks (``ModelSpec.tune_fixed``, applied to every tuning fit only), so a
+cell's result never depends on the machine's speed or load: libsvm stops after :data:`TUNE_SVR_MAX_ITER`
+iterations while tuning (an ill-conditioned point, large C or a steep polynomial kernel, would otherwise run to
+the 200,000-iteration cap: 1.3 s per fold on 19 features, 2.5-3.4 s on 259); RandomForest tunes
+``min_samples_leaf`` with :data:`TUNE_FOREST_TREES` trees and is fitted with :data:`FOREST_TREES` (more trees
+never hurt a forest in expectation, so their count is a cost, not a hyper-parameter worth a trial).
+
 Beyond the 2019 grid (``ModelSpec.grid`` False: not in :data:`GRID_MODELS`, the 11 columns a ``null`` model
 list means), ``GP-SE-ARD`` is the 2016 one-shot paper's reference model (section IV): squared exponential with
 automatic relevance determination, length-scales initialised "to the equivalent of 10 s", then fitted by maximum
@@ -40,7 +47,8 @@ from ladpipe.learn.boosting import BinnedGradientBoosting
 from ladpipe.learn.errors import ModelUnavailableError
 from ladpipe.learn.space import Float, Int, Param
 
-__all__ = ["GRID_MODELS", "MODELS", "TEN_SECOND_LENGTHSCALE", "ModelSpec", "make_model"]
+__all__ = ["FOREST_TREES", "GRID_MODELS", "MODELS", "TEN_SECOND_LENGTHSCALE", "TUNE_FOREST_TREES", "TUNE_SVR_MAX_ITER",
+           "ModelSpec", "make_model"]
 
 Factory = Callable[[Mapping[str, Any], int], BaseEstimator]
 Tuning = Literal["optuna", "marginal-likelihood", "none"]
@@ -52,7 +60,8 @@ class ModelSpec:
 
     ``tuning`` says where hyper-parameters come from; ``max_train`` caps the rows of the final fit (None = all);
     ``multi_output`` says whether the estimator takes a 2-D target itself (else it is wrapped per target);
-    ``grid`` whether it is one of the 2019 paper's Table I columns (:data:`GRID_MODELS`).
+    ``grid`` whether it is one of the 2019 paper's Table I columns (:data:`GRID_MODELS`); ``tune_fixed`` settings
+    go to every tuning fit (deterministic work bounds, see the module docstring), never to the final fit.
     """
 
     name: str
@@ -63,6 +72,7 @@ class ModelSpec:
     multi_output: bool = False
     note: str = ""
     grid: bool = True
+    tune_fixed: Mapping[str, Any] = field(default_factory=dict)
 
 
 def _lr(p: Mapping[str, Any], seed: int) -> BaseEstimator:
@@ -98,7 +108,12 @@ def _gp(kernel: str, ard: bool, lengthscale_init: float | None = None) -> Factor
     return factory
 
 
-_SVR_MAX_ITER = 200_000  # caps libsvm's worst trials (large C, tiny epsilon) at a few seconds
+_SVR_MAX_ITER = 200_000  # caps libsvm's worst final fits (large C, tiny epsilon) at a few seconds
+#: libsvm iterations per tuning fit (1,500 rows): well-conditioned points converge in 2,000-25,000.
+TUNE_SVR_MAX_ITER = 50_000
+#: Trees of every RandomForest tuning fit, and of the final fit.
+TUNE_FOREST_TREES = 16
+FOREST_TREES = 100
 
 
 def _svr_linear(p: Mapping[str, Any], seed: int) -> BaseEstimator:
@@ -108,18 +123,20 @@ def _svr_linear(p: Mapping[str, Any], seed: int) -> BaseEstimator:
 
 def _svr_gauss(p: Mapping[str, Any], seed: int) -> BaseEstimator:
     return SVR(kernel="rbf", C=p.get("C", 1.0), epsilon=p.get("epsilon", 0.1), gamma=p.get("gamma", "scale"),
-               cache_size=500, max_iter=_SVR_MAX_ITER)
+               cache_size=500, max_iter=p.get("max_iter", _SVR_MAX_ITER))
 
 
 def _svr_poly(p: Mapping[str, Any], seed: int) -> BaseEstimator:
     return SVR(kernel="poly", C=p.get("C", 1.0), epsilon=p.get("epsilon", 0.1), gamma=p.get("gamma", "scale"),
-               degree=p.get("degree", 3), coef0=p.get("coef0", 1.0), cache_size=500, max_iter=_SVR_MAX_ITER)
+               degree=p.get("degree", 3), coef0=p.get("coef0", 1.0), cache_size=500,
+               max_iter=p.get("max_iter", _SVR_MAX_ITER))
 
 
 def _forest(p: Mapping[str, Any], seed: int) -> BaseEstimator:
     # A third of the features per split: MATLAB TreeBagger's regression default (the paper's tool).
-    return RandomForestRegressor(n_estimators=p.get("n_estimators", 50), min_samples_leaf=p.get("min_samples_leaf", 5),
-                                 max_features=1 / 3, n_jobs=1, random_state=seed)
+    return RandomForestRegressor(n_estimators=p.get("n_estimators", FOREST_TREES),
+                                 min_samples_leaf=p.get("min_samples_leaf", 5), max_features=1 / 3, n_jobs=1,
+                                 random_state=seed)
 
 
 def _boost(p: Mapping[str, Any], seed: int) -> BaseEstimator:
@@ -144,13 +161,16 @@ MODELS: dict[str, ModelSpec] = {
         ModelSpec("SVR-Linear", _svr_linear, {"C": Float(1e-4, 10.0, log=True), "epsilon": Float(0.0, 0.3)},
                   note="scikit-learn LinearSVR (primal, squared epsilon-insensitive loss)"),
         ModelSpec("SVR-Gauss", _svr_gauss, {"C": Float(1e-2, 30.0, log=True), "epsilon": _EPS,
-                                            "gamma": Float(1e-4, 1.0, log=True)}, max_train=3000),
+                                            "gamma": Float(1e-4, 1.0, log=True)}, max_train=3000,
+                  tune_fixed={"max_iter": TUNE_SVR_MAX_ITER}),
         ModelSpec("SVR-Poly", _svr_poly, {"C": Float(1e-2, 10.0, log=True), "epsilon": _EPS,
                                           "gamma": Float(1e-3, 0.3, log=True), "degree": Int(2, 3),
-                                          "coef0": Float(0.0, 1.0)}, max_train=3000),
-        ModelSpec("RandomForest", _forest, {"n_estimators": Int(20, 100, log=True),
-                                            "min_samples_leaf": Int(2, 50, log=True)}, max_train=3000,
-                  multi_output=True, note="max_features 1/3 (MATLAB TreeBagger's default)"),
+                                          "coef0": Float(0.0, 1.0)}, max_train=3000,
+                  tune_fixed={"max_iter": TUNE_SVR_MAX_ITER}),
+        ModelSpec("RandomForest", _forest, {"min_samples_leaf": Int(2, 50, log=True)}, max_train=3000,
+                  multi_output=True, tune_fixed={"n_estimators": TUNE_FOREST_TREES},
+                  note=f"max_features 1/3 (MATLAB TreeBagger's default); {FOREST_TREES} trees, tuned with "
+                       f"{TUNE_FOREST_TREES}"),
         ModelSpec("GradBoost", _boost, {"max_iter": Int(20, 200, log=True),
                                         "learning_rate": Float(0.01, 0.3, log=True),
                                         "min_samples_leaf": Int(5, 100, log=True)},

@@ -39,6 +39,7 @@ from ladpipe.learn.models import GRID_MODELS, MODELS
 from ladpipe.learn.reducers import NoScan, ScanPCA
 from ladpipe.learn.registry import EXPENSIVE, REDUCERS, make_reducer
 from ladpipe.learn.threads import single_thread
+from ladpipe.learn.tuning import time_cap_bound
 
 __all__ = ["EXECUTORS", "cell_key", "cluster_settings", "expected_seconds", "run_sweep", "select_names",
            "sweep_dataset"]
@@ -287,7 +288,7 @@ def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Se
 #: their growth per 100 scan columns kept: only an ordering for the scheduler, never a result.
 _MODEL_COST: dict[str, tuple[float, float]] = {
     "GP-Matern32-ARD": (60.0, 1.0), "GP-SE-ARD": (60.0, 1.0), "GP-SE": (25.0, 0.3), "GP-Matern32": (25.0, 0.3),
-    "RandomForest": (15.0, 1.0), "SVR-Gauss": (15.0, 0.5), "SVR-Poly": (15.0, 0.5), "GradBoost": (12.0, 0.5),
+    "RandomForest": (20.0, 1.0), "SVR-Gauss": (15.0, 1.0), "SVR-Poly": (15.0, 1.0), "GradBoost": (12.0, 0.5),
 }
 
 
@@ -337,6 +338,7 @@ def _row(doc: dict[str, Any], base: float, fullscan: dict[str, float], tracks: l
         "rel_fullscan": relative_improvement(value, fullscan.get(doc["model"], float("nan"))),
         "trials_run": tuning.get("trials_run"), "trials_given": tuning.get("trials_given"),
         "tune_seconds_used": tuning.get("seconds_used"), "tune_seconds_given": tuning.get("seconds_given"),
+        "time_capped": time_cap_bound(tuning) if tuning else None,
         "seconds_total": (doc.get("seconds") or {}).get("total"),
         "hyper": json.dumps(doc.get("hyper") or {}, sort_keys=True), "error": doc.get("error", ""),
     }
@@ -372,6 +374,8 @@ def write_tables(out: Path, docs: list[dict[str, Any]], dataset: Dataset, params
         "noise_floor_rmse": floor_rmse,
         "best_over_floor": (_test_rmse(best) / floor_rmse) if best and floor_rmse else None,
         "cells": len(docs), "cells_ok": len(ok), "cells_failed": len(docs) - len(ok),
+        # a cell whose time cap bound may give another result on another run (see ladpipe.learn.tuning)
+        "cells_time_capped": sum(1 for d in ok if time_cap_bound(d.get("tuning") or {})),
     }
     meta = {"params": params.budget_key(), "dataset_hash": dataset_digest(dataset), "code_version": code_version(),
             "models": {name: {"tuning": spec.tuning, "max_train": spec.max_train, "note": spec.note}

@@ -5,9 +5,11 @@ features (training rows subsampled to ``tune_max_train``, validation rows whole)
 far after each fold, so the median pruner stops hopeless trials early; a trial that passes ``trial_seconds`` is
 stopped too. Models tuned by the marginal likelihood (GPs) or with nothing to tune get one cross-validated trial.
 
-Budgets are CPU seconds of the tuning thread (:data:`clock`), not wall time: a cell runs on one thread, so its
-budget buys about the same work whether the machine is idle or shared (a wall-clock budget shrinks with the load).
-Results are reproducible exactly when no cap binds; the cell record states the trials run and the seconds used.
+The budget that decides a result is a count: ``trials``, and each tuning fit's work bound (the model's
+``ModelSpec.tune_fixed``: libsvm iterations, forest trees). The time caps are safety nets sized not to bind on
+the default grid. They are CPU seconds of the tuning thread (:data:`clock`), not wall time, so a loaded machine
+does not shrink them, but CPU time still varies a little from run to run: a result is reproducible exactly when
+no time cap bound, which :func:`time_cap_bound` reads back from a cell's tuning record.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import numpy.typing as npt
 from ladpipe.learn.models import MODELS, make_model
 from ladpipe.learn.space import sample
 
-__all__ = ["FoldData", "TuneResult", "cross_validate", "tune"]
+__all__ = ["TRIAL_TIME_CAP", "FoldData", "TuneResult", "cross_validate", "time_cap_bound", "tune"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -54,9 +56,38 @@ class TuneResult:
     seconds_used: float
     history: list[dict[str, Any]] = field(default_factory=list)
 
+    @property
+    def time_capped(self) -> bool:
+        """Whether a time cap (per trial or per cell) changed the search: then the result depends on timing."""
+        return time_cap_bound({"method": "optuna", "trials_given": self.trials_given,
+                               "trials_run": self.trials_run, "seconds_given": self.seconds_given,
+                               "seconds_used": self.seconds_used, "history": self.history})
+
 
 #: The budget clock: CPU seconds of the calling thread (the models run single-threaded in it).
 clock = time.thread_time
+
+
+#: The history state of a trial stopped by the per-trial time cap.
+TRIAL_TIME_CAP = "trial time cap"
+
+
+def time_cap_bound(tuning: Mapping[str, Any]) -> bool:
+    """Whether a time cap bound in a cell's tuning record (``TuneResult`` fields, or the cell JSON's ``tuning``).
+
+    The per-trial cap bound when a trial stopped on it; the per-cell cap bound when it stopped the search before
+    its trials ran out. A single-fit "tuning" (marginal likelihood, nothing to tune) has no time cap.
+    """
+    if tuning.get("method", "optuna") != "optuna":
+        return False
+    if any(isinstance(h, Mapping) and h.get("state") == TRIAL_TIME_CAP for h in tuning.get("history") or []):
+        return True
+    values = [tuning.get(k) for k in ("trials_run", "trials_given", "seconds_used", "seconds_given")]
+    numbers = [float(v) for v in values if isinstance(v, int | float)]
+    if len(numbers) < len(values):
+        return False
+    run, given, used, cap = numbers
+    return run < given and used >= cap
 
 
 class _TrialStopError(Exception):
@@ -91,7 +122,7 @@ def cross_validate(model: str, params: Mapping[str, Any], folds: Sequence[FoldDa
         if report is not None:
             report(i, rmse)
         if deadline is not None and i + 1 < len(folds) and clock() > deadline:
-            raise _TrialStopError("trial time cap")
+            raise _TrialStopError(TRIAL_TIME_CAP)
     return float(np.sqrt(sq / count))
 
 
@@ -99,10 +130,11 @@ def tune(model: str, folds: Sequence[FoldData], *, trials: int, seconds: float, 
          startup_trials: int, seed: int, fixed: Mapping[str, Any] | None = None) -> TuneResult:
     """Search ``model``'s space under the budget; return the best point and its CV RMSE.
 
-    ``fixed`` settings (e.g. a GP's compute cap) go to every fit and are not part of the returned point.
+    ``fixed`` settings (e.g. a GP's compute cap) go to every fit and are not part of the returned point; so do the
+    model's own tuning work bounds (``ModelSpec.tune_fixed``), which ``fixed`` may override.
     """
     spec = MODELS[model]
-    fixed = dict(fixed or {})
+    fixed = {**spec.tune_fixed, **(fixed or {})}
     t0 = clock()
     if spec.tuning != "optuna" or not spec.space:
         rmse = cross_validate(model, fixed, folds, seed=seed)

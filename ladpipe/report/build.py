@@ -169,10 +169,20 @@ def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any])
         wins = sum(1 for r in reduced if float(r["rel_fullscan"]) > 0)
         lines.append(f"Reduced scans beat FullScan with the same model in {wins} of {len(reduced)} cells.")
     doc.add(Paragraph(" ".join(lines)))
+    capped = metrics.get("cells_time_capped")
+    reproducible = (
+        "no cell reached a time cap, so every result is reproducible"
+        if capped == 0
+        else f"{capped} cell(s) reached a time cap (column time_capped): their results depend on timing"
+        if capped
+        else "see the column time_capped for cells whose results depend on timing"
+    )
     doc.add(
         Paragraph(
-            "Budgets: every model had the same tuning budget per cell (trials and CPU seconds of one thread, see "
-            "`reports/sweep/table.csv` columns trials_given / tune_seconds_given and what each used); "
+            "Budgets: every model had the same tuning budget per cell: a number of trials, each tuning fit bounded "
+            "by a count of work (libsvm iterations, forest trees; GPs by marginal-likelihood evaluations), with "
+            "CPU-second caps per trial and per cell as safety nets (`reports/sweep/table.csv` columns trials_given "
+            f"/ tune_seconds_given and what each used); {reproducible}. "
             "GP hyper-parameters come from the marginal likelihood. Folds: "
             f"{table['meta'].get('params', {}).get('folds', 'blocked by session')}."
         )

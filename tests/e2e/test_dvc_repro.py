@@ -126,6 +126,10 @@ def test_outputs_match_their_schemas(clone: tuple[Path, str]) -> None:
     assert {r["cell"] for r in table["rows"]} == {f"{r}__{m}" for r in SMALL["sweep"]["reducers"]
                                                   for m in SMALL["sweep"]["models"]}
     assert all(r["status"] == "ok" for r in table["rows"])
+    capped = table["meta"]["metrics"]["cells_time_capped"]
+    assert capped == sum(1 for r in table["rows"] if r["time_capped"])
+    html = (work / "reports/site/report.html").read_text()
+    assert ("every result is reproducible" in html) == (capped == 0)
     report = json.loads((work / "reports/report.json").read_text())
     assert report["best_cell"] in {r["cell"] for r in table["rows"]}
     assert report["baseline_cell"] == "SubSamp16__GP-SE"

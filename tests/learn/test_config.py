@@ -32,8 +32,16 @@ def test_collects_every_problem(tmp_path: Path) -> None:
 
 
 def test_scaled_budget() -> None:
-    big = SweepParams(trials=10, seconds=5.0).scaled(10)
-    assert big.trials == 100 and big.seconds == 50.0
+    big = SweepParams(trials=10, seconds=5.0, trial_seconds=2.0).scaled(10)
+    assert big.trials == 100 and big.seconds == 50.0 and big.trial_seconds == 20.0
+
+
+def test_project_time_caps_are_the_defaults() -> None:
+    """params.yaml and the dataclass agree on the safety-net caps (the report quotes the table's values)."""
+    root = Path(__file__).resolve().parents[2]
+    params, default = load_sweep_params(root / "params.yaml"), SweepParams()
+    assert (params.trials, params.seconds, params.trial_seconds) == (default.trials, default.seconds,
+                                                                       default.trial_seconds)
 
 
 def test_project_params_yaml_parses() -> None:

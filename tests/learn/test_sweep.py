@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -79,6 +80,17 @@ def test_sweep_is_deterministic(tmp_path: Path, dataset: Dataset) -> None:
     b = _sweep(dataset, tmp_path / "b", ["PCA75"], ["Lasso"])
     ra, rb = (json.loads((p.parent / "table.json").read_text())["rows"][0] for p in (a, b))
     assert ra["test_rmse"] == rb["test_rmse"] and ra["hyper"] == rb["hyper"]
+    assert ra["time_capped"] is False  # the caps did not bind, so the result is reproducible
+
+
+def test_table_says_where_a_time_cap_bound(tmp_path: Path, dataset: Dataset) -> None:
+    tight = replace(FAST, trial_seconds=1e-9)  # every trial stops on its cap after its first fold
+    _sweep(dataset, tmp_path, ["SubSamp4"], ["LR", "Ridge"], tight)
+    rows = {r["model"]: r for r in json.loads((tmp_path / "table.json").read_text())["rows"]}
+    assert rows["Ridge"]["time_capped"] is True and rows["LR"]["time_capped"] is False  # LR: nothing tuned
+    assert json.loads((tmp_path / "metrics.json").read_text())["cells_time_capped"] == 1
+    header = (tmp_path / "table.csv").read_text().splitlines()[0].split(",")
+    assert "time_capped" in header and header.index("time_capped") > header.index("tune_seconds_given")
 
 
 MARK = 1e6  # only test-course rows carry it
