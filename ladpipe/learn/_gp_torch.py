@@ -29,6 +29,22 @@ without a gradient. Against L-BFGS there (measured, same data): RBF 3 evaluation
 3, Matern ARD on 1,000 samples 7 to 9 monotone evaluations instead of 38 (L-BFGS overshot the box along flat
 irrelevant-lengthscale directions on every other step) at about the same likelihood.
 
+The polish's gradients take A^-1 in float32 (``spotri`` on the rounded factor: 0.17 s against 0.34 to 0.49 s
+for ``dpotri`` at n = 3,000, one thread) where a cheap bound on cond(A) allows it (``_Objective._inverse``); the
+loss, beta and the fitted factor stay float64, so every accepted point is judged exactly. Measured (RBF iso,
+3,000 x 19, 5 data seeds): identical evaluation counts and LML to 1e-4 nats; one full-size evaluation with a
+gradient 0.49 against 0.76 s CPU (the least of 6, alternating; medians 0.64 and 0.77, load 3).
+Not in the subset stages' L-BFGS: there float32 gradients (errors about 1e-4 nats, the size of its stopping
+tolerance) changed Matern iso's path (full-size evaluations 7 to 13 on one seed, -0.006 nats on another).
+
+A subset-stage run of an isotropic kernel ends when its last ``_STALL_EVALS`` evaluations gained under
+``stage_tol_nats`` together. Matern iso's pilots drive the noise to the box's floor, creeping along the face
+with line searches that cross it (on 750 samples 14 of 29 evaluations gained 0.002 nats in all), which L-BFGS's
+own ``tolerance_change`` never caught. Measured (Matern iso, 3,000 x 19, data seeds 0 to 4, work in full-size
+evaluations, without -> with): 9.5 -> 8.3, 4.0 -> 8.6, 7.2 -> 7.2, 4.5 -> 4.5, 9.7 -> 8.0; LML -0.0008, +17.4
+(that seed left a worse optimum), 0, 0, -0.007 nats. Not for ARD: there the rule ended Matern ARD's
+1,000-sample pilot early (-0.98 nats).
+
 Bounded log parameters. Unbounded, L-BFGS on Matern ARD at 67 features (the sweep's SubSamp64 cell) let
 irrelevant lengthscales drift to e^18 while the curvature along them flattened; one quasi-Newton step then put
 log lengthscales at -153 and +451, the gradient there was 1e119, that pair entered the curvature memory carried
@@ -44,8 +60,9 @@ log r = 464 on Matern at 1,500 samples) is rejected without factoring, at the ru
 Memory traffic (measured, n = 3,000, one thread, this machine): first touch of a fresh n x n buffer cost 0.2 s
 CPU under numpy's huge-page advice and 0.05 s without (:func:`small_pages`), as much as a third of a Cholesky;
 so the isotropic RBF objective keeps no D buffer (K comes straight from the rescaled D0), the best factor is
-not copied when the best point is a gradient-free evaluation (the polish's last one: C still holds it), and
-constant factors are folded into the traces. RBF iso at 3,000 went from 3.8 to about 2.7 s CPU.
+never copied (a gradient-free best point's is still in C, the polish's last one; one with a gradient is
+recomputed once at the end, ``_Objective._refactor``), and constant factors are folded into the traces. RBF iso
+at 3,000 went from 3.8 to about 2.7 s CPU, and with the float32 gradient inverse to about 2.1 to 2.2 s (load 4.6).
 """
 
 from __future__ import annotations
@@ -72,6 +89,8 @@ _NEAR_NATS = 0.1  # _polish: a predicted gain under this is taken in one last, g
 _PENALTY = 1.0  # exterior penalty per squared log unit outside the box (the loss is per sample: O(1))
 _FAR = 4.0  # a point whose exterior penalty is above this (2 log units out) is rejected without factoring
 _WALL = 1e10  # loss returned (zero gradient) where Ky cannot be factored or a value is not finite
+_STALL_EVALS = 5  # a subset-stage run ends when this many evaluations gained under stage_tol_nats together
+_F32_COND = 1e9  # the gradient's inverse is float32 where this bounds cond(A) (see _Objective._inverse)
 
 
 @contextlib.contextmanager
@@ -123,6 +142,10 @@ class StageReport:
 
 class _StopError(Exception):
     """Raised inside the L-BFGS closure once the time budget or the evaluation budget is spent."""
+
+
+class _StalledError(Exception):
+    """Raised inside the L-BFGS closure when a run's last evaluations gained too little (see ``_STALL_EVALS``)."""
 
 
 @dataclass
@@ -192,6 +215,9 @@ class _Objective:
             self.D0 = np.empty((n, n))
             _sq_dist(self.X, out=self.D0)
         self.evals = 0
+        self.stall: int | None = None  # end a run when the last ``stall`` evaluations gained < stall_tol
+        self.stall_tol = 0.0
+        self._run_history: list[float] = []  # run_best before each counted evaluation of the current run
         self.run_best = math.inf  # best loss of the current run, at run_best_theta
         self.run_best_theta: npt.NDArray[np.float64] | None = None
         self.best_loss = math.inf  # best loss of all runs on this subset, at best_theta
@@ -200,10 +226,21 @@ class _Objective:
         self.keep_factor = False  # keep the factor at the best point (final stage: reused by gp.py)
         self._best_c: npt.NDArray[np.float64] | None = None
         self._c_is_best = False  # self.C still holds the factor at the best point (a gradient-free evaluation)
+        self._refactor_best = False  # the best point's factor was not kept (an evaluation with a gradient)
         self._best_state: tuple[float, npt.NDArray[np.float64], float, float] | None = None
+        self.inverse32 = False  # the gradient's A^-1 may be float32 (see _inverse): set for the polish only
+        self._c32: npt.NDArray[np.float32] | None = None  # float32 A^-1 for the gradient (allocated on first use)
+
+    def start_run(self) -> None:
+        """Forget the current run's best point (a new start on the same subset)."""
+        self.run_best, self.run_best_theta = math.inf, None
+        self._run_history = []
 
     def factor(self) -> Factor | None:
         """The factor of Ky = s2 A at the best point (with ``keep_factor``): L lower, C-ordered, upper zeroed."""
+        if self._refactor_best and self.best_theta is not None:
+            self._refactor_best = False
+            self._c_is_best = self._refactor(self.best_theta)
         if self._c_is_best:
             self._best_c, self.C = self.C, np.empty((0, 0))  # no copy: the objective is done with it
         if self._best_c is None or self._best_state is None:
@@ -215,6 +252,20 @@ class _Objective:
         L *= math.sqrt(s2)
         self._best_c = None
         return Factor(L, np.ascontiguousarray(alpha), jitter, lml)
+
+    def _refactor(self, theta: npt.NDArray[np.float64]) -> bool:
+        """The Cholesky factor at theta (in the box) into self.C again, as its evaluation computed it.
+
+        An evaluation with a gradient overwrites its factor (potri), and copying it away first, in case it stays
+        the best, cost a 72 MB copy each (and the first touch of the buffer) at n = 3,000; the polish ends on a
+        gradient-free evaluation, which keeps its factor in C, on the benchmark's fits. So the factor of a best
+        point with a gradient is recomputed here once, only where it is still the best at the end: the same
+        kernel, jitter sequence and LAPACK call give the same bits.
+        """
+        scale = np.exp(-theta[:-1])
+        inv_l2 = float(scale[0]) ** 2
+        self._kernel(inv_l2, self.X * scale if self.D0 is None else None)
+        return self._factor(math.exp(float(theta[-1])) / self.w) is not None
 
     def _kernel(self, inv_l2: float, Z: npt.NDArray[np.float64] | None) -> None:
         """K0 (unit variance, noise-free) into self.K; self.D keeps D (rbf) or 1 + r, r = sqrt(3 D) (matern32)."""
@@ -277,6 +328,17 @@ class _Objective:
                 self.budget.used -= self.cost
             self.evals -= 1
             return self.run_best + penalty, 2.0 * _PENALTY * outside
+        if self.stall is not None:
+            # A run creeping along the box's face (Matern's noise at its floor: 14 of 29 evaluations on 750
+            # samples gained 0.002 nats in all) ends here; L-BFGS's own tolerance_change never saw it (each
+            # iteration's line search spent several evaluations crossing the face).
+            hist = self._run_history
+            if len(hist) > self.stall and hist[-self.stall] - self.run_best < self.stall_tol:
+                if self.budget is not None:
+                    self.budget.used -= self.cost
+                self.evals -= 1
+                raise _StalledError
+            hist.append(self.run_best)
         scale = np.exp(-inner[:-1])  # 1 / l
         ratio = math.exp(float(inner[-1]))  # the box's lower bound is the floor: no vanishing gradient there
         Z = self.X * scale if self.D0 is None else None
@@ -288,12 +350,14 @@ class _Objective:
                 self._best_c = np.empty((self.n, self.n))
             np.copyto(self._best_c, self.C)
             self._c_is_best = False
-        factored = self._factor(noise_i) if np.isfinite(self.K).all() else None
+        # isotropic K0 is finite for a finite lengthscale (D0 finite, >= 0): no pass over it (0.01 s at 3,000)
+        finite = math.isfinite(inv_l2) if self.D0 is not None else bool(np.isfinite(self.K).all())
+        factored = self._factor(noise_i) if finite else None
         if factored is None:  # infeasible even with jitter: a finite wall (inf makes the line search's t NaN)
             return _WALL, np.zeros_like(theta)
         c, added = factored
         beta, _ = lapack.dpotrs(c, self.Y, lower=1)
-        n, k, C = self.n, self.k, self.C
+        n, k = self.n, self.k
         q = float((self.Y * beta).sum())
         s2 = min(max(q / (n * k), self.s2_bounds[0]), self.s2_bounds[1])
         logdet_half = float(np.log(np.diagonal(c)).sum())
@@ -301,14 +365,10 @@ class _Objective:
         loss = float(-lml / n)
         if not math.isfinite(loss):
             return _WALL, np.zeros_like(theta)
-        if loss < self.best_loss and self.keep_factor:  # potri overwrites C: copy it first; clean it up in factor()
-            if grad:
-                if self._best_c is None:
-                    self._best_c = np.empty((n, n))
-                np.copyto(self._best_c, C)
-            else:
-                self._best_c = None  # C keeps it unless a later evaluation with a gradient overwrites it
+        if loss < self.best_loss and self.keep_factor:  # potri overwrites C: factor() recomputes it (_refactor)
+            self._best_c = None  # without a gradient C keeps it, unless a later evaluation overwrites it
             self._c_is_best = not grad
+            self._refactor_best = grad
             self._best_state = (s2, beta / s2, added * s2, lml)
 
         if loss < self.run_best:
@@ -317,10 +377,7 @@ class _Objective:
             self.best_loss, self.best_theta, self.best_s2 = loss, inner.copy(), s2
         if not grad:
             return loss + penalty, None
-        lapack.dpotri(c, lower=1, overwrite_c=1)  # A^-1: lower of the Fortran view = upper of C
-        G = self.C
-        _mirror_upper(G)
-        G *= 0.5 * k / n
+        G = self._inverse(c, float(noise_i.min()) + added, float(noise_i.max()) + added, 0.5 * k / n)
         for j in range(k):  # G -= beta beta^T / (2 n s2), in place (G symmetric: its transpose is G)
             blas.dger(-0.5 / (n * s2), beta[:, j], beta[:, j], a=G.T, overwrite_a=1)
         g = np.empty_like(theta)
@@ -343,6 +400,40 @@ class _Objective:
         if not np.isfinite(g).all():
             return _WALL, np.zeros_like(theta)
         return loss + penalty, g
+
+    def _inverse(self, c: npt.NDArray[np.float64], noise_min: float, noise_max: float, scale: float
+                 ) -> npt.NDArray[np.float64]:
+        """``scale * A^-1`` into self.C (symmetric, both triangles) from the factor ``c`` (a Fortran view of C).
+
+        Float32 (``spotri``: half the time of ``dpotri``, 0.17 against 0.34 to 0.49 s CPU at n = 3,000) where
+        cond(A) <= (n + noise_max) / noise_min (the kernel's entries are at most 1, so its largest eigenvalue is
+        at most n; A >= noise_min I) is under ``_F32_COND``; float64 otherwise. Only the gradient uses it: the
+        loss, beta and the fitted factor stay float64. Measured at n = 3,000 (19 features, RBF and Matern 3/2,
+        lengthscales e^0.5 to e^3.5): the float32 gradient's error was at most 2.3e-3 nats per log unit up to
+        that bound (-771 and -200 there), 1.4e-4 at the RBF optimum (bound 1.2e6), and still 0.17 of 164 at the
+        noise floor (bound 3e9), which is left to float64.
+        """
+        C, n = self.C, self.n
+        if not self.inverse32 or (n + noise_max) / noise_min > _F32_COND:
+            lapack.dpotri(c, lower=1, overwrite_c=1)  # A^-1: lower of the Fortran view = upper of C
+            _mirror_upper(C)
+            C *= scale
+            return C
+        if self._c32 is None:
+            self._c32 = np.empty((n, n), dtype=np.float32)
+        C32 = self._c32
+        np.copyto(C32, C)  # the factor, rounded (the same layout: its lower triangle is C's upper one)
+        inv, info = lapack.spotri(C32.T, lower=1, overwrite_c=1)
+        if info == 0 and not np.shares_memory(inv, C32):  # f2py copied after all: take its result
+            np.copyto(C32.T, inv)
+        if info != 0:  # cannot happen for a successful potrf; fall back to float64 all the same
+            lapack.dpotri(c, lower=1, overwrite_c=1)
+            _mirror_upper(C)
+            C *= scale
+            return C
+        _mirror_upper(C32)
+        np.multiply(C32, scale, out=C, dtype=np.float64)
+        return C
 
     def __call__(self, theta: torch.Tensor) -> float:
         """Loss at theta for torch's L-BFGS; sets ``theta.grad``."""
@@ -372,7 +463,7 @@ def _zero_upper(A: npt.NDArray[np.float64]) -> None:
         blk[...] = np.tril(blk)
 
 
-def _mirror_upper(A: npt.NDArray[np.float64]) -> None:
+def _mirror_upper(A: npt.NDArray[np.float64] | npt.NDArray[np.float32]) -> None:
     """Copy the upper triangle of the square C-ordered A onto its lower one, in place, block by block."""
     n = A.shape[0]
     for i0 in range(0, n, _BLOCK):
@@ -412,6 +503,8 @@ def _run(objective: _Objective, theta0: npt.NDArray[np.float64], *, max_iter: in
     out_of_time = False
     try:
         opt.step(closure)  # type: ignore[no-untyped-call]
+    except _StalledError:
+        pass
     except _StopError:
         out_of_time = True
     state = opt.state[theta]
@@ -569,15 +662,18 @@ def fit_hyperparameters(
                                jitter=jitter, deadline=deadline, bounds=bounds, s2_bounds=s2_bounds,
                                budget=budget, cost=cost, final=final)
         objective.keep_factor = final
+        if not final and not ard:  # ARD (measured, Matern, 1,000 x 19): the pilot ended early, -0.98 nats
+            objective.stall, objective.stall_tol = _STALL_EVALS, stage_tol_nats / len(idx)
         results: list[tuple[float, npt.NDArray[np.float64], _Memory | None]] = []
         for theta0, memory in candidates:
-            objective.run_best, objective.run_best_theta = math.inf, None
+            objective.start_run()
             # The loss is per sample: stop when an iteration gains under final_tol_nats (full size; 1e-3 before).
             H = None
             if final and carry_memory and polish and memory is not None:
                 H = memory if isinstance(memory, np.ndarray) else _dense_inverse_hessian(memory, len(theta0))
             run_memory: _Memory | None
             if H is not None:
+                objective.inverse32 = True
                 iters, stopped, run_memory = _polish(objective, theta0, H, max_evals=max_iter,
                                                      tol_nats=polish_tol_nats)
             else:

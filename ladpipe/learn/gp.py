@@ -1,31 +1,29 @@
 """Exact Gaussian-process regression with marginal-likelihood hyper-parameters, fast enough for the sweep.
 
-Engine chosen by measurement (``.venv/bin/python benchmarks/bench_gp.py``, this shared 2-core machine, load
-about 2, one BLAS thread for both engines, same data and starting point, each fit in its own process; CPU
-seconds; dLML = ours - scikit-learn, both by :func:`log_marginal_likelihood`; default ``max_evals_full=20``):
+Engine chosen by measurement (``.venv/bin/python benchmarks/bench_gp.py``, this shared 2-core machine, one
+BLAS thread for both engines, same data and starting point, each fit in its own process; CPU seconds; dLML =
+ours - scikit-learn, both by :func:`log_marginal_likelihood`; default ``max_evals_full=20``). Two runs of the
+same code, load 4.6 falling to 1.3 and 1.3 to 1.0:
 
-    case (19 features)          scikit-learn GPR           this module                    speed-up   dLML (nats)
-    RBF iso, n = 3,000          55.6 s, 20 evals           3.5 s, 3 full (work 3.8)       15.8x      -0.002
-    Matern 3/2 iso, n = 3,000   194.1 s, 66 evals          8.8 s, 7 full (work 9.5)       22.0x      -0.000
-    Matern 3/2 ARD, n = 1,000   53.6 s, 71 evals           2.2 s, 8 full (work 18.7)      24.0x      +0.420
-    Matern 3/2 ARD, n = 3,000   ~1,448 s (x27 extrapol.)   15.5 s, 7 full (work 14.6)     ~93x       n/a
-    ARD, 363 features, 3,000    ~77 GB: cannot run         25.1 s, 722 MiB peak RSS       -          (poor fit)
+    case (19 features)          scikit-learn GPR           this module                    speed-up      dLML (nats)
+    RBF iso, n = 3,000          46.4 / 44.4 s, 20 evals    2.1 / 2.1 s, 3 full (work 3.8)  21.6x / 20.9x  -0.002
+    Matern 3/2 iso, n = 3,000   155.6 / 153.3 s, 66 evals  5.4 / 5.1 s, 6 full (work 8.3)  29.1x / 29.8x  -0.001
+    Matern 3/2 ARD, n = 1,000   44.2 / 41.7 s, 71 evals    1.4 / 1.4 s, 8 full (work 18.7) 31.9x / 29.9x  +0.420
+    Matern 3/2 ARD, n = 3,000   ~1,190 s (x27 extrapol.)   14.6 / 13.0 s, 7 full           ~82x / ~86x    n/a
+    ARD, 363 features, 3,000    ~77 GB: cannot run         25.1 / 22.0 s, 689 MiB peak RSS -              (poor fit)
 
-(That run: load 1.2 to 2.2, the lead's tests alongside. A second run, load 0.4 to 1.2: RBF iso 57.4 s vs
-3.2 s = 17.8x, Matern iso 182.0 s vs 9.3 s = 19.7x, Matern ARD 1,000 44.2 s vs 1.8 s = 24.4x, same dLMLs.
-Ours varies with the load more than the ratio suggests:
-RBF iso alone, same code, 2.6 to 3.5 s CPU between load 0.4 and 2, i.e. 16x to 22x against 55.6 s; its fixed
-cost is 2 evaluations with a gradient (0.62 to 0.70 s each: Cholesky 0.2 + inverse 0.38 + elementwise) and
-one without (0.24 s) at full size, plus about 0.9 s for the 375/750/1,500-sample stages. An earlier run, load
-5 to 7, had scikit-learn at 75 s and 261 s for the iso cases: its CPU time grows with the load more than
-ours.) With ``max_evals_full=8`` Matern ARD costs 3.0 to 3.6 s at 1,500 samples and 11.2 to
-13.4 s at 3,000, for 19, 67 or 363 features (load 1 to 2); at 19 features the LML is 0.7 nats (1,500) and 2.4
-nats (3,000) below the default budget's. At 67 and 363 features the ARD fits end near zero noise (the pilot
-cannot identify that many lengthscales): treat those cells' GP-ARD figures with caution.
+scikit-learn's own time varies with the load as much as ours: 44.4 to 57.4 s for RBF iso over six runs
+(48.3 and 49.4 s at load about 5, where ours took 2.5 to 2.7 s: 18x to 19x). The RBF fit's fixed cost is 2
+full-size evaluations with a gradient (about 0.45 s each: Cholesky 0.23 + float32 inverse 0.17 + elementwise)
+and one without (0.23 s), plus about 0.9 s for the 375/750/1,500-sample stages and 0.2 s of distances and
+set-up. With ``max_evals_full=8`` Matern ARD cost (earlier code, load 1 to 2) 3.0 to 3.6 s at 1,500 samples and
+11.2 to 13.4 s at 3,000, for 19, 67 or 363 features; at 19 features the LML is 0.7 nats (1,500) and 2.4 nats
+(3,000) below the default budget's. At 67 and 363 features the ARD fits end near zero noise (the pilot cannot
+identify that many lengthscales): treat those cells' GP-ARD figures with caution.
 
 - GPyTorch (not installed; the issue's figures at 3,000): CG mode 0.7 s/iteration but short of the optimum
   (test RMSE 0.086 vs 0.076); exact mode 2.3 s/iteration, 255 s in all: slower than this engine's whole fit.
-- One evaluation here = in-place LAPACK Cholesky + inverse (0.6 to 0.7 s CPU at n = 3,000 against about 3 s for
+- One evaluation here = in-place LAPACK Cholesky + inverse (0.45 to 0.7 s CPU at n = 3,000 against about 3 s for
   scikit-learn's, which solves against the identity and builds the n x n x d gradient tensor); O(n^2) memory
   whatever d. The signal variance is profiled out in closed form; restarts run on a small random subset and
   the best is refined on nested subsets that double up to all samples, carrying the curvature, so that the
@@ -158,7 +156,9 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     lengthscale_init : starting lengthscale; None: sqrt(2 * total feature variance), the typical distance
         between two samples (about the median pairwise distance).
     noise_init : starting noise variance as a fraction of the target variance.
-    n_restarts : random starts in addition to the data-based one.
+    n_restarts : random starts in addition to the data-based one. 3 for isotropic kernels too (measured on the
+        benchmark's data, 3,000 x 19, 5 seeds, 1 against 3: Matern iso lost 27 nats on one seed (18 full-size
+        evaluations) and 0.006 on another; RBF's work went from 20.0 to 20.9 full-size evaluations).
     max_iter : L-BFGS iterations per run.
     time_budget_s : wall-time budget for the optimisation (None: unbounded); not deterministic, see Work.
     jitter : first diagonal jitter (relative to the signal variance) tried when a Cholesky fails.

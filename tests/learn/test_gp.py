@@ -322,3 +322,86 @@ def test_small_pages_restores_numpy_setting() -> None:
             assert bool(setter(before)) is before
     finally:
         setter(original)
+
+
+@pytest.mark.parametrize("kernel", ["rbf", "matern32"])
+@pytest.mark.parametrize("ard", [False, True])
+def test_float32_inverse_gradient_matches_float64(kernel: str, ard: bool, monkeypatch: pytest.MonkeyPatch
+                                                  ) -> None:
+    """The polish's float32 A^-1 changes the gradient by rounding only; the loss not at all; and past the
+    condition bound it is float64 (bit for bit)."""
+    from ladpipe.learn import _gp_torch
+
+    X, y = _smooth(200, d=3, noise=0.1, seed=5)
+    Y = ((y - y.mean()) / y.std())[:, None]
+    w = np.linspace(0.5, 2.0, len(y))
+    theta = np.array([0.3, -0.2, 0.1, -4.0]) if ard else np.array([0.2, -4.0])
+    results = {}
+    for mode in (False, True):
+        objective = _gp_torch._Objective(X, Y, w, kernel=kernel, ard=ard, jitter=1e-8, deadline=None)
+        objective.inverse32 = mode
+        results[mode] = objective.evaluate(theta)
+        assert (objective._c32 is not None) is mode  # the float32 path really ran
+    (loss64, g64), (loss32, g32) = results[False], results[True]
+    assert g64 is not None and g32 is not None
+    assert loss32 == loss64
+    assert not np.array_equal(g32, g64)  # rounded: it did differ ...
+    np.testing.assert_allclose(g32, g64, rtol=1e-4, atol=1e-6)  # ... by float32 rounding only
+    monkeypatch.setattr(_gp_torch, "_F32_COND", 1.0)  # every A is past the bound now
+    objective = _gp_torch._Objective(X, Y, w, kernel=kernel, ard=ard, jitter=1e-8, deadline=None)
+    objective.inverse32 = True
+    _, g_fallback = objective.evaluate(theta)
+    assert objective._c32 is None
+    assert g_fallback is not None and np.array_equal(g_fallback, g64)
+
+
+def test_stalled_subset_run_ends_and_keeps_its_best_point() -> None:
+    """A run whose last ``stall`` evaluations gained under ``stall_tol`` ends (not as a spent budget)."""
+    from ladpipe.learn import _gp_torch
+
+    X, y = _smooth(120, d=2, noise=0.1, seed=6)
+    Y = ((y - y.mean()) / y.std())[:, None]
+    w = np.ones(len(y))
+
+    def run(stall: int | None, tol: float) -> tuple[int, bool, _gp_torch._Objective]:
+        objective = _gp_torch._Objective(X, Y, w, kernel="matern32", ard=False, jitter=1e-8, deadline=None)
+        objective.stall, objective.stall_tol = stall, tol
+        objective.start_run()
+        _, stopped, _ = _gp_torch._run(objective, np.array([1.5, 0.0]), max_iter=100, tolerance_grad=1e-12,
+                                       tolerance_change=1e-15, memory=None)
+        return objective.evals, stopped, objective
+
+    full_evals, full_stopped, _ = run(None, 0.0)
+    evals, stopped, short = run(3, 1e9)  # any 3 evaluations "gain too little": the first 4 run, then it ends
+    assert not stopped and not full_stopped
+    assert evals == 4 < full_evals
+    assert short.run_best_theta is not None and short.run_best == short.best_loss
+    evals_off, _, _ = run(3, -1.0)  # a negative tolerance never stalls
+    assert evals_off == full_evals
+
+
+@pytest.mark.parametrize("ard", [False, True])
+def test_factor_of_a_best_point_with_a_gradient_is_recomputed_exactly(ard: bool) -> None:
+    """A best point evaluated with a gradient (potri overwrote its factor) gets its factor back bit for bit."""
+    from ladpipe.learn import _gp_torch
+
+    X, y = _smooth(150, d=3, noise=0.1, seed=7)
+    Y = ((y - y.mean()) / y.std())[:, None]
+    w = np.linspace(0.5, 2.0, len(y))
+    best = np.array([0.3, -0.2, 0.1, -3.0]) if ard else np.array([0.2, -3.0])
+    worse = best + 1.5
+
+    def factor(*points: tuple[FloatArray, bool]) -> _gp_torch.Factor:
+        objective = _gp_torch._Objective(X, Y, w, kernel="matern32", ard=ard, jitter=1e-8, deadline=None)
+        objective.keep_factor = True
+        for theta, grad in points:
+            objective.evaluate(theta, grad=grad)
+        out = objective.factor()
+        assert out is not None
+        return out
+
+    kept = factor((best, False))  # gradient-free: the factor stays in C (the reference)
+    for points in (((best, True),), ((best, True), (worse, True)), ((best, True), (worse, False))):
+        again = factor(*points)
+        assert np.array_equal(again.L, kept.L) and np.array_equal(again.alpha, kept.alpha)
+        assert again.jitter == kept.jitter and again.lml == kept.lml
