@@ -215,7 +215,7 @@ def tree_bytes(root: Path) -> dict[str, int]:
 
 
 def best(
-    cmds: dict[str, list[str]], repeat: int, out: Path, sizes: dict[str, int] | None = None
+    cmds: dict[str, list[str]], repeat: int, out: Path, sizes: dict[str, int] | None = None, verbose: bool = False
 ) -> dict[str, tuple[float, float, float]]:
     """Run the commands interleaved ``repeat`` times; min wall, min CPU and max RSS of each.
 
@@ -228,6 +228,9 @@ def best(
             runs[name].append(run(cmd))
             if sizes is not None and name == "ladpipe ingest":
                 sizes.update(tree_bytes(out))
+    if verbose:
+        for name, rs in runs.items():
+            print(f"  {name}: wall " + " ".join(f"{r[0]:.2f}" for r in rs))
     return {
         name: (min(r[0] for r in rs), min(r[1] for r in rs), max(r[2] for r in rs)) for name, rs in runs.items()
     }
@@ -247,6 +250,7 @@ def main() -> None:
     ap.add_argument("--no-mcap-ros2", action="store_true", help="skip the (slow) mcap_ros2 baseline")
     ap.add_argument("--keep", type=Path, help="write logs here and keep them (reused if present)")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved runs per reader (min is reported)")
+    ap.add_argument("--verbose", action="store_true", help="print every run's wall time")
     args = ap.parse_args()
     formats = args.formats.split(",")
     root = args.keep or Path(tempfile.mkdtemp(prefix="bench-ingest-"))
@@ -273,7 +277,7 @@ def main() -> None:
             if fmt == "mcap" and not args.no_mcap_ros2:
                 cmds["mcap_ros2 iter_decoded_messages"] = [PY, "-c", MCAP_ROS2, str(log)]
             written: dict[str, int] = {}
-            res = best(cmds, args.repeat, out, written)
+            res = best(cmds, args.repeat, out, written, args.verbose)
             for name, (wall, cpu, rss) in res.items():
                 print(f"{fmt + ': ' + name:<40}{wall:>8.2f}{cpu:>8.2f}{rss:>9.0f}{size / wall:>8.1f}")
             ours[fmt] = res["ladpipe ingest"]
