@@ -4,7 +4,7 @@ Builds the default simulated dataset once (``ladpipe simulate/ingest/sync/datase
 with the ``sweep:`` budget of ``params.yaml`` (the same for every cell), then reruns the best and the baseline cell
 with ten times the budget and reports how far the 1x RMSE is from the 10x RMSE (target: within 2 %).
 
-    .venv/bin/python benchmarks/bench_sweep.py            # full grid (11.9 min on a quiet 2-core machine)
+    .venv/bin/python benchmarks/bench_sweep.py            # full grid (10.9 min on a quiet 2-core machine)
     .venv/bin/python benchmarks/bench_sweep.py --quick    # 4 reducers x 4 models, 3-minute data
     .venv/bin/python benchmarks/bench_sweep.py --dataset data/dataset   # an existing dataset
 """
@@ -121,7 +121,8 @@ def main() -> None:
               f"1x worse by {100 * (c['gap'] or 0):.2f} % -> {'ok' if c['within_2pct'] else 'FAIL'}")
     print(f"best {metrics.get('best')}, noise floor {metrics.get('noise_floor_rmse')}")
     capped = report["time_capped"]
-    print(f"time caps bound in {len(capped)} cells (not reproducible){': ' + ', '.join(capped) if capped else ''}")
+    print(f"time caps bound in {len(capped)} cells"
+          + (f" (their results depend on timing): {', '.join(capped)}" if capped else ": every result is reproducible"))
 
 
 if __name__ == "__main__":
