@@ -20,13 +20,13 @@ import numpy.typing as npt
 from ladpipe.errors import FormatError
 from ladpipe.ingest.chunks import (
     Buffer,
-    MappedFile,
     UnknownCompressionError,
     decompress,
     decompress_partial,
     prefetch,
     take_u32,
 )
+from ladpipe.ingest.mapped import MappedFile
 from ladpipe.ingest.model import Batch, Connection, SourceState
 
 __all__ = ["BagSource", "LegacyBagSource", "parse_header"]

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import bz2
-import mmap
 import queue
 import threading
 from collections import deque
 from collections.abc import Callable, Generator, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import BinaryIO, TypeVar
+from typing import TypeVar
 
 import lz4.frame
 import numpy as np
@@ -19,7 +18,6 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 __all__ = [
     "Buffer",
-    "MappedFile",
     "background",
     "decompress",
     "decompress_partial",
@@ -38,44 +36,6 @@ R = TypeVar("R")
 
 class UnknownCompressionError(Exception):
     """A chunk compression this reader does not know."""
-
-
-class MappedFile:
-    """An open file's bytes, memory-mapped read-only: slices without a copy, safe from any thread.
-
-    Chunk bodies are decompressed (or, uncompressed, used) straight from the page cache instead of being
-    read into fresh buffers first.
-    """
-
-    def __init__(self, f: BinaryIO) -> None:
-        self._map = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-        self._view = memoryview(self._map)
-
-    def view(self, pos: int, n: int) -> memoryview:
-        """``n`` bytes at ``pos`` (fewer at the end of the file)."""
-        return self._view[pos : pos + n]
-
-    def release(self, pos: int, end: int) -> None:
-        """Drop ``pos:end`` from this process's resident memory (the page cache keeps it).
-
-        Without this, every page read stays mapped and counted in the peak RSS until the file is closed,
-        so memory would grow with the log. Views into the range stay valid (pages fault back in).
-        """
-        start = pos - pos % mmap.PAGESIZE
-        end = min(end, len(self._map))
-        if end > start:
-            self._map.madvise(mmap.MADV_DONTNEED, start, end - start)
-
-    def __len__(self) -> int:
-        return len(self._map)
-
-    def close(self) -> None:
-        """Unmap, unless arrays still point into the map (then it goes with the last of them)."""
-        try:
-            self._view.release()
-            self._map.close()
-        except BufferError:
-            pass
 
 
 def prefetch(fn: Callable[[T], R], items: Iterable[T], depth: int = 2) -> Iterator[R]:

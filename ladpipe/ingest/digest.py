@@ -8,11 +8,12 @@ Only the standard library is imported here, so the hashing starts before anythin
 from __future__ import annotations
 
 import hashlib
-import mmap
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+
+from ladpipe.ingest.mapped import MappedFile
 
 __all__ = ["HASH_BLOCK", "HashCancelledError", "Hasher", "sha256_files"]
 
@@ -31,20 +32,18 @@ def _sha256_file(path: Path, stop: threading.Event | None) -> str:
     """
     h = hashlib.sha256()
     with path.open("rb") as f:
-        size = path.stat().st_size
-        if not size:
+        if not path.stat().st_size:
             return h.hexdigest()
-        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mapped:
-            view = memoryview(mapped)
-            try:
-                for pos in range(0, size, HASH_BLOCK):
-                    if stop is not None and stop.is_set():
-                        raise HashCancelledError(str(path))
-                    h.update(view[pos : pos + HASH_BLOCK])
-                    start = pos - pos % mmap.PAGESIZE
-                    mapped.madvise(mmap.MADV_DONTNEED, start, min(pos + HASH_BLOCK, size) - start)
-            finally:
-                view.release()
+        mapped = MappedFile(f)
+        try:
+            for pos in range(0, len(mapped), HASH_BLOCK):
+                if stop is not None and stop.is_set():
+                    raise HashCancelledError(str(path))
+                with mapped.view(pos, HASH_BLOCK) as block:
+                    h.update(block)
+                mapped.release(pos, pos + HASH_BLOCK)
+        finally:
+            mapped.close()
     return h.hexdigest()
 
 

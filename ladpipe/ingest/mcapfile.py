@@ -21,13 +21,13 @@ import numpy as np
 from ladpipe.errors import FormatError
 from ladpipe.ingest.chunks import (
     Buffer,
-    MappedFile,
     UnknownCompressionError,
     decompress,
     decompress_partial,
     prefetch,
     take_u64,
 )
+from ladpipe.ingest.mapped import MappedFile
 from ladpipe.ingest.model import Batch, Connection, SourceState
 
 __all__ = ["MAGIC", "McapSource"]
