@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gc
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -32,6 +33,17 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
+
+
+def _no_blas_threads() -> None:
+    """Before numpy loads: one OpenBLAS thread, for commands that do no linear algebra.
+
+    OpenBLAS starts a thread per core when numpy is imported, and they spin a while before they sleep:
+    ``python -c "import numpy"`` costs 0.20-0.26 s CPU here, 0.11-0.13 s with one thread, and on two cores
+    that spinning competes with ingest's own threads. A value the user set is kept.
+    """
+    if "numpy" not in sys.modules:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
 def _version(value: bool) -> None:
@@ -97,6 +109,7 @@ def inspect(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:
     """List a log's topics, types, counts, first/last times and rates."""
+    _no_blas_threads()
     from ladpipe.ingest import inspect_log
 
     info = inspect_log(log)
@@ -124,6 +137,7 @@ def ingest(
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Ingest ROS logs into one Parquet file per (session, topic)."""
+    _no_blas_threads()
     from ladpipe.ingest import ingest_inputs
 
     results = ingest_inputs(inputs, out, strict=strict, msg_dirs=msg_dir or [], progress=progress)

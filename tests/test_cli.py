@@ -54,3 +54,23 @@ def test_main_maps_errors(capsys: pytest.CaptureFixture[str], tmp_path: Path) ->
         main(["sync", "--ingested", str(tmp_path), "--protocol", str(tmp_path / "missing.yaml")])
     assert exc.value.code == 1
     assert "missing.yaml" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("preset", [None, "2"])
+def test_ingest_loads_numpy_with_one_blas_thread(preset: str | None) -> None:
+    """Ingest and inspect do no linear algebra: numpy's OpenBLAS threads would only spin (a user's value wins)."""
+    import os
+
+    code = (
+        "import os; from ladpipe import cli; cli._no_blas_threads(); import numpy, threadpoolctl; "
+        "n = max(p['num_threads'] for p in threadpoolctl.threadpool_info() if p['internal_api'] == 'openblas'); "
+        "print(os.environ['OPENBLAS_NUM_THREADS'], n)"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    if preset is not None:
+        env["OPENBLAS_NUM_THREADS"] = preset
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    value, threads = proc.stdout.split()
+    assert value == (preset or "1")
+    if preset is None:
+        assert threads == "1"

@@ -16,9 +16,15 @@ import numpy.typing as npt
 import zstandard
 from numpy.lib.stride_tricks import sliding_window_view
 
+try:  # ISA-L's CRC-32 (carry-less multiply): 11.5 GB/s here against zlib's 1.7 (200 MB, best of 3)
+    from isal.isal_zlib import crc32
+except ImportError:  # pragma: no cover - the pipeline extra installs isal
+    from zlib import crc32
+
 __all__ = [
     "Buffer",
     "background",
+    "crc32",
     "decompress",
     "decompress_partial",
     "gather",

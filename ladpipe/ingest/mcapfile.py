@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import shutil
 import struct
-import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +21,7 @@ from ladpipe.errors import FormatError
 from ladpipe.ingest.chunks import (
     Buffer,
     UnknownCompressionError,
+    crc32,
     decompress,
     decompress_partial,
     prefetch,
@@ -307,7 +307,7 @@ class McapSource:
             return _Loaded(unit, None, index, unknown=True)
         except Exception as err:
             return _Loaded(unit, None, index, f"does not decompress ({type(err).__name__})")
-        if unit.crc and zlib.crc32(data) != unit.crc:
+        if unit.crc and crc32(data) != unit.crc:
             return _Loaded(unit, None, index, "fails its CRC check")
         return _Loaded(unit, data, index)
 
