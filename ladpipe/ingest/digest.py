@@ -2,7 +2,8 @@
 
 Hashing releases the GIL, so it runs on the second core while the heavy modules (pyarrow, numpy,
 rosbags: 0.25-0.4 s here) are still importing and, for later logs, while earlier ones are ingested.
-Only the standard library is imported here, so the hashing starts before anything heavy.
+Only the standard library is imported here, so the hashing starts before anything heavy; the console
+script starts it even before the command line is parsed (:func:`hash_ahead`).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 
 from ladpipe.ingest.mapped import MappedFile
 
-__all__ = ["HASH_BLOCK", "HashCancelledError", "Hasher", "sha256_files"]
+__all__ = ["HASH_BLOCK", "HashCancelledError", "Hasher", "hash_ahead", "sha256_files"]
 
 HASH_BLOCK = 8 << 20  # mapped, hashed, then dropped from RSS: small blocks keep the peak low
 
@@ -47,9 +48,72 @@ def _sha256_file(path: Path, stop: threading.Event | None) -> str:
     return h.hexdigest()
 
 
+_ahead: dict[str, Future[str]] = {}
+_ahead_lock = threading.Lock()
+
+
+def hash_ahead(paths: list[str]) -> None:
+    """Start hashing these files now, on a daemon thread, for an ingest that will ask for them.
+
+    For the console script, which knows the command line before the CLI's own modules load (typer and
+    pydantic take ~0.15 s here, on one core while the other idles). Paths that are not regular files are
+    left out; a hash nobody asks for is wasted work, never a wrong one (:func:`sha256_files` takes one only
+    for the same file, unchanged in size and time). The thread never delays the process's exit.
+    """
+    jobs = []
+    for name in paths:
+        try:
+            path = Path(name).resolve()
+            st = path.stat()
+        except (OSError, RuntimeError, ValueError):
+            continue
+        key = _ahead_key(path, st.st_size, st.st_mtime_ns)
+        with _ahead_lock:
+            if path.is_file() and key not in _ahead:
+                future: Future[str] = Future()
+                _ahead[key] = future
+                jobs.append((path, future))
+    if jobs:
+        threading.Thread(target=_hash_jobs, args=(jobs,), name="ladpipe-sha256-ahead", daemon=True).start()
+
+
+def _hash_jobs(jobs: list[tuple[Path, Future[str]]]) -> None:
+    for path, future in jobs:
+        if future.set_running_or_notify_cancel():
+            try:
+                future.set_result(_sha256_file(path, None))
+            except BaseException as err:  # handed to whoever asks (who then hashes again itself)
+                future.set_exception(err)
+
+
+def _ahead_key(path: Path, size: int, mtime_ns: int) -> str:
+    return f"{path}\0{size}\0{mtime_ns}"
+
+
+def _hashed_ahead(path: Path) -> Future[str] | None:
+    try:
+        resolved = path.resolve()
+        st = resolved.stat()
+    except (OSError, RuntimeError):
+        return None
+    with _ahead_lock:
+        return _ahead.pop(_ahead_key(resolved, st.st_size, st.st_mtime_ns), None)
+
+
+def _sha256_or_ahead(path: Path, stop: threading.Event | None) -> str:
+    """A hash :func:`hash_ahead` started for this very file, else one computed here."""
+    future = _hashed_ahead(path)
+    if future is not None:
+        try:
+            return future.result()
+        except Exception:  # hashed again below, where the error is raised in context
+            pass
+    return _sha256_file(path, stop)
+
+
 def sha256_files(paths: list[Path], stop: threading.Event | None = None) -> str:
     """SHA-256 of one file, or of the (name, sha256) list of several."""
-    digests = [(path.name, _sha256_file(path, stop)) for path in paths]
+    digests = [(path.name, _sha256_or_ahead(path, stop)) for path in paths]
     if len(digests) == 1:
         return digests[0][1]
     return hashlib.sha256("".join(f"{n}\0{d}\n" for n, d in digests).encode()).hexdigest()

@@ -89,11 +89,13 @@ class WriteQueue:
     Each file is bound to one lane (a single thread) at its first job, the lane with the fewest bytes
     queued so far, so a file's row groups keep their order and its bytes never depend on thread timing;
     two heavy topics (the scanners) encode side by side. A lane holds at most ``depth`` jobs, the one
-    being written included (two lanes of one: as much in flight as one lane of two was), so memory stays
-    flat.
+    being written included, so memory stays flat. Two, not one: decoding the next row group of a topic
+    goes on while its last one is encoded, instead of the main thread (and behind it the reading) waiting
+    for the encoder (the benchmark's 60-minute MCAP, 14 interleaved runs: median 1.362 -> 1.328 s, peak
+    RSS 237 MiB either way).
     """
 
-    def __init__(self, depth: int = 1, lanes: int | None = None) -> None:
+    def __init__(self, depth: int = 2, lanes: int | None = None) -> None:
         lanes = lanes or WRITE_LANES
         self._pools = [ThreadPoolExecutor(1, thread_name_prefix=f"ladpipe-parquet{k}") for k in range(lanes)]
         self._pending: list[deque[Future[None]]] = [deque() for _ in range(lanes)]

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from ladpipe.ingest import ingest_inputs, parquet
+from ladpipe.ingest import digest, ingest_inputs, parquet
 from ladpipe.ingest.chunks import background
-from ladpipe.ingest.digest import HashCancelledError, Hasher, sha256_files
+from ladpipe.ingest.digest import HashCancelledError, Hasher, hash_ahead, sha256_files
 from ladpipe.ingest.parquet import WriteQueue
 
 from .logs import messages, store, write_mcap, write_rosbag2
@@ -107,6 +107,46 @@ def test_hasher_matches_hashlib_and_stops(tmp_path: Path) -> None:
     stop.set()
     with pytest.raises(HashCancelledError, match=r"a\.bin"):
         sha256_files([a], stop)
+
+
+def test_hash_ahead_is_taken_only_for_the_same_unchanged_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    a, b = tmp_path / "a.bin", tmp_path / "b.bin"
+    a.write_bytes(b"a" * 300_000)
+    b.write_bytes(b"b" * 1000)
+    monkeypatch.setattr(digest, "_ahead", {})
+    hashed: list[str] = []
+    real = digest._sha256_file
+
+    def counted(path: Path, stop: threading.Event | None) -> str:
+        hashed.append(f"{threading.current_thread().name}:{path.name}")
+        return real(path, stop)
+
+    monkeypatch.setattr(digest, "_sha256_file", counted)
+    hash_ahead([str(a), str(b), str(tmp_path), str(tmp_path / "missing.mcap")])  # a folder, a missing path: left out
+    assert len(digest._ahead) == 2
+    b.write_bytes(b"B" * 1001)  # changed after it was hashed ahead: hashed again
+    assert sha256_files([a]) == hashlib.sha256(a.read_bytes()).hexdigest()
+    assert sha256_files([b]) == hashlib.sha256(b.read_bytes()).hexdigest()
+    assert sorted(hashed) == ["MainThread:b.bin", "ladpipe-sha256-ahead:a.bin", "ladpipe-sha256-ahead:b.bin"]
+    assert sha256_files([a]) == hashlib.sha256(a.read_bytes()).hexdigest()  # taken once: then hashed here
+    assert hashed[-1] == "MainThread:a.bin"
+
+
+def test_console_script_hashes_the_ingest_inputs_it_names(tmp_path: Path) -> None:
+    """The console script's guess at `ladpipe ingest`'s inputs knows every option that takes a value."""
+    import typer.main
+
+    from ladpipe import cli, console
+
+    ingest = typer.main.get_command(cli.app).commands["ingest"]  # type: ignore[attr-defined]
+    options = [p for p in ingest.params if p.param_type_name == "option"]
+    assert options
+    takes_value = {name for p in options if not p.is_flag for name in p.opts}
+    assert takes_value == set(console.INGEST_VALUE_OPTIONS)
+    line = ["a.mcap", "--out", "o", "--strict", "--msg-dir", "m", "b", "--no-progress", "--", "-c.bag"]
+    assert console.named_inputs(line) == ["a.mcap", "b", "-c.bag"]
 
 
 @pytest.mark.parametrize("fmt", ["mcap", "db3"])
