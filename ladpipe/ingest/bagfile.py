@@ -29,7 +29,7 @@ from ladpipe.ingest.chunks import (
 from ladpipe.ingest.mapped import MappedFile
 from ladpipe.ingest.model import Batch, Connection, SourceState
 
-__all__ = ["BagSource", "LegacyBagSource", "parse_header"]
+__all__ = ["BagSource", "parse_header"]
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG, OP_BAGHEADER, OP_INDEX, OP_CHUNK, OP_CHUNKINFO, OP_CONN = 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
@@ -312,17 +312,4 @@ class BagSource:
             np.array(time, dtype=np.int64),
             np.array(start, dtype=np.int64),
             np.array(length, dtype=np.int64),
-        )
-
-
-class LegacyBagSource:
-    """ROS bag format 1.2 (``#ROSRECORD V1.2``): not supported, refused with a clear error."""
-
-    format = "bag-v1.2"
-
-    def __init__(self, path: Path) -> None:
-        raise FormatError(
-            "ROS bag format 1.2 (#ROSRECORD V1.2) is not supported",
-            path=path,
-            fix="migrate it with `rosbag fix` (ROS 1) to bag format 2.0",
         )

@@ -68,9 +68,9 @@ def open_log(path: Path) -> LogSource:
 
         return BagSource(path)
     if magic.startswith(LEGACY_MAGIC):
-        from ladpipe.ingest.bagfile import LegacyBagSource
+        from ladpipe.ingest.bag12 import LegacyBagSource
 
-        return LegacyBagSource(path)  # type: ignore[return-value]  # its constructor always raises
+        return LegacyBagSource(path)
     if magic.startswith(SQLITE_MAGIC) or magic.startswith(ZSTD_MAGIC):
         from ladpipe.ingest.db3file import open_storage
 

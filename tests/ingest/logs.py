@@ -189,6 +189,65 @@ def write_bag(path: Path, ts: Typestore, msgs: list[Message], *, compression: st
     return path
 
 
+def _bag12_record(fields: dict[str, bytes], data: bytes = b"") -> bytes:
+    head = b""
+    for key, value in fields.items():
+        item = key.encode() + b"=" + value
+        head += len(item).to_bytes(4, "little") + item
+    return len(head).to_bytes(4, "little") + head + len(data).to_bytes(4, "little") + data
+
+
+def write_bag12(path: Path, ts: Typestore, msgs: list[Message], *, index: bool = True) -> Path:
+    """A ROS bag in format 1.2 (``#ROSRECORD V1.2``, 2009-2010), written by hand after the format's spec.
+
+    A file header (op 3) padded to 4 KiB, one definition record (op 1) before each topic's first message,
+    message records (op 2) with topic, md5, type and receipt time, then the index (op 4) per topic, to
+    which the file header points (``index=False``: index_pos 0, as a recorder that died leaves it).
+    """
+    body = bytearray()
+    start = len(b"#ROSRECORD V1.2\n") + len(_bag12_record({"index_pos": b"\0" * 8, "op": b"\x03"}, b" " * 4066))
+    seen: dict[str, tuple[str, str]] = {}
+    where: dict[str, list[tuple[int, int]]] = {}
+    for topic, typ, t, msg in msgs:
+        name = typ.replace("/msg/", "/")
+        if topic not in seen:
+            text, md5 = ts.generate_msgdef(typ, ros_version=1)
+            seen[topic] = (name, md5)
+            fields = {"def": text.encode(), "md5": md5.encode(), "op": b"\x01", "topic": topic.encode()}
+            body += _bag12_record(fields | {"type": name.encode()})
+        where.setdefault(topic, []).append((t, start + len(body)))
+        sec, nsec = divmod(t, 10**9)
+        fields = {
+            "md5": seen[topic][1].encode(),
+            "nsec": nsec.to_bytes(4, "little"),
+            "op": b"\x02",
+            "sec": sec.to_bytes(4, "little"),
+            "topic": topic.encode(),
+            "type": name.encode(),
+        }
+        body += _bag12_record(fields, bytes(ts.serialize_ros1(msg, typ)))
+    index_pos = start + len(body)
+    if index:
+        for topic, entries in where.items():
+            data = b"".join(
+                (t // 10**9).to_bytes(4, "little") + (t % 10**9).to_bytes(4, "little") + pos.to_bytes(8, "little")
+                for t, pos in entries
+            )
+            fields = {
+                "count": len(entries).to_bytes(4, "little"),
+                "op": b"\x04",
+                "topic": topic.encode(),
+                "type": seen[topic][0].encode(),
+                "ver": (0).to_bytes(4, "little"),
+            }
+            body += _bag12_record(fields, data)
+    header = _bag12_record(
+        {"index_pos": (index_pos if index else 0).to_bytes(8, "little"), "op": b"\x03"}, b" " * 4066
+    )
+    path.write_bytes(b"#ROSRECORD V1.2\n" + header + bytes(body))
+    return path
+
+
 def write_rosbag2(path: Path, ts: Typestore, msgs: list[Message], *, storage: str = "sqlite3") -> Path:
     plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
     with Bag2Writer(path, version=9, storage_plugin=plugin) as w:

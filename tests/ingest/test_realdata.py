@@ -70,6 +70,7 @@ EXPECTED: dict[str, dict[str, int]] = {
     "evo/test/data/tf_example.bag": {"/tf": 517, "/tf_static": 1},
     "evo/test/data/tf_example": {"/tf": 517, "/tf_static": 1},
     "scan_tools/laser_scan_matcher/demo/demo.bag": {"/scan": 360},
+    "scan_tools/laser_scan_sparsifier/demo/demo.bag": {"scan": 123},  # #ROSRECORD V1.2 (rosbags refuses it)
     "rosbag.js/fixtures/example.bag": TURTLE,
     "rosbag.js/fixtures/example-bz2.bag": TURTLE,
     "rosbag.js/fixtures/example-lz4.bag": TURTLE,
@@ -157,7 +158,6 @@ def test_mcap_conformance(path: Path) -> None:
         ("rosbag2/rosbag2_tests/resources/sqlite3/wrong_rmw_test", "no definition for message type"),
         ("rosbag2/rosbag2_tests/resources/reindex_test_bags/target_metadata/file_compression", "missing"),
         ("rosbag2/rosbag2_tests/resources/test_msgs_string", "test_msgs/msg/Strings"),
-        ("scan_tools/laser_scan_sparsifier/demo/demo.bag", "1.2"),
         ("SOURCES.md", "not a ROS log"),
     ],
 )
@@ -214,3 +214,45 @@ def test_basic_types_without_msg_infix(tmp_path: Path) -> None:
     )
     doc = json.loads((r.out_dir / "ingest.json").read_text())
     assert doc["topics"]["topic1"]["type"] == "test_msgs/msg/BasicTypes"
+
+
+def test_bag12_laser_scans_match_rosbags_deserialiser(tmp_path: Path) -> None:
+    """The 2010 #ROSRECORD V1.2 LaserScan bag (rosbags refuses the file): every scan, value for value, as
+    rosbags deserialises each message record with the definition embedded in the bag."""
+    import struct
+
+    import numpy as np
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    path = REAL / "scan_tools/laser_scan_sparsifier/demo/demo.bag"
+    raw = path.read_bytes()
+    pos, records = len(b"#ROSRECORD V1.2\n"), []
+    while pos < len(raw):  # the records, walked here independently of ladpipe's reader
+        (hl,) = struct.unpack_from("<I", raw, pos)
+        fields, at = {}, pos + 4
+        while at < pos + 4 + hl:
+            (n,) = struct.unpack_from("<I", raw, at)
+            key, _, value = raw[at + 4 : at + 4 + n].partition(b"=")
+            fields[key], at = value, at + 4 + n
+        (dl,) = struct.unpack_from("<I", raw, pos + 4 + hl)
+        records.append((fields, raw[pos + 8 + hl : pos + 8 + hl + dl]))
+        pos += 8 + hl + dl
+    [definition] = [f[b"def"].decode() for f, _ in records if f[b"op"] == b"\x01"]
+    ts = get_typestore(Stores.EMPTY)
+    ts.register(get_types_from_msg(definition, "sensor_msgs/msg/LaserScan"))
+    ts.register(get_types_from_msg("uint32 seq\ntime stamp\nstring frame_id", "std_msgs/msg/Header"))
+    msgs = [(f, ts.deserialize_ros1(d, "sensor_msgs/msg/LaserScan")) for f, d in records if f[b"op"] == b"\x02"]
+    assert len(msgs) == 123
+
+    [r] = ingest_inputs([path], tmp_path, strict=True, msg_dirs=[], progress=False)
+    assert r.complete and r.messages == 123
+    table = pq.read_table(r.out_dir / "scan.parquet")
+    assert table.schema.field("ranges").type.value_type == "float"
+    for row, (fields, m) in zip(table.to_pylist(), msgs, strict=True):
+        sec, nsec = struct.unpack("<II", fields[b"sec"] + fields[b"nsec"])
+        assert row["log_time_ns"] == sec * 10**9 + nsec
+        assert row["stamp_ns"] == m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+        assert row["header"]["seq"] == m.header.seq and row["header"]["frame_id"] == m.header.frame_id
+        assert row["angle_increment"] == np.float32(m.angle_increment)
+        assert np.array_equal(np.asarray(row["ranges"], dtype=np.float32), m.ranges)
+        assert len(row["intensities"]) == len(m.intensities)

@@ -10,9 +10,10 @@ import pyarrow.parquet as pq
 import pytest
 from rosbags.typesys.store import Typestore
 
+from ladpipe.errors import FormatError
 from ladpipe.ingest import db3file, ingest_inputs, inspect_log, parquet, topic_key
 
-from .logs import Message, messages, same, store, to_py, write_bag, write_mcap, write_rosbag2
+from .logs import Message, messages, same, store, to_py, write_bag, write_bag12, write_mcap, write_rosbag2
 
 N = 45
 
@@ -77,6 +78,48 @@ def test_bag_roundtrip(tmp_path: Path, compression: str) -> None:
     log = write_bag(tmp_path / "s.bag", ts, msgs, compression=compression)
     ingest_inputs([log], tmp_path / "out", strict=True, msg_dirs=[], progress=False)
     _check(tmp_path / "out", "s", msgs, ts, ros1=True)
+
+
+def test_bag12_roundtrip(tmp_path: Path) -> None:
+    """ROS bag format 1.2 (#ROSRECORD V1.2): every value, as rosbags deserialises it."""
+    ts = store(ros1=True)
+    msgs = messages(ts, N)
+    log = write_bag12(tmp_path / "s.bag", ts, msgs)
+    assert inspect_log(log)["format"] == "bag-v1.2"
+    ingest_inputs([log], tmp_path / "out", strict=True, msg_dirs=[], progress=False)
+    _check(tmp_path / "out", "s", msgs, ts, ros1=True)
+
+
+def test_bag12_cut_off_and_unindexed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A recorder that died: no index, and the last record cut; every complete message kept, warned."""
+    from ladpipe.ingest import bag12
+
+    monkeypatch.setattr(bag12, "SEGMENT", 4096)  # many segments
+    ts = store(ros1=True)
+    msgs = messages(ts, N)
+    full = write_bag12(tmp_path / "full.bag", ts, msgs, index=False).read_bytes()
+    log = tmp_path / "s.bag"
+    log.write_bytes(full[:-7])
+    with pytest.raises(FormatError, match="cut off inside a record"):
+        ingest_inputs([log], tmp_path / "strict", strict=True, msg_dirs=[], progress=False)
+    [result] = ingest_inputs([log], tmp_path / "out", strict=False, msg_dirs=[], progress=False)
+    assert not result.complete
+    assert result.messages == len(msgs) - 1
+    doc = json.loads((tmp_path / "out" / "s" / "ingest.json").read_text())
+    assert doc["complete"] is False and len(doc["warnings"]) == 1
+    whole = tmp_path / "whole.bag"
+    whole.write_bytes(full)
+    [result] = ingest_inputs([whole], tmp_path / "out2", strict=False, msg_dirs=[], progress=False)
+    assert result.messages == len(msgs) and not result.complete
+    assert "no index" in result.warnings[0]
+    topics = json.loads((tmp_path / "out2" / "whole" / "ingest.json").read_text())["topics"]
+    assert set(topics) == {m[0] for m in msgs}
+    for n in (16, 30):  # the magic alone; the file header cut short
+        bad = tmp_path / f"bad{n}.bag"
+        bad.write_bytes(full[:n])
+        with pytest.raises(FormatError, match="without a file header record"):
+            ingest_inputs([bad], tmp_path / "bad", strict=False, msg_dirs=[], progress=False)
+        assert not (tmp_path / "bad").exists()
 
 
 @pytest.mark.parametrize("storage", ["sqlite3", "mcap"])

@@ -1,0 +1,168 @@
+"""ROS bag format 1.2 (``#ROSRECORD V1.2``, ROS Box Turtle, 2009-2010): flat records, no chunks.
+
+Every record is ``<header length><header fields><data length><data>``, as in format 2.0, but there are no
+connections or chunks: a message-definition record (op 1: topic, md5, type, def) comes before the first
+message of its topic, and each message record (op 2) names its topic, md5 and type and carries its receipt
+time (sec, nsec). The file header (op 3) points to the index (op 4 records) at the end, which is not needed
+here: the records are walked in file order, in segments, each one batch of messages. rosbags refuses these
+files ("File magic is invalid"); the ROS 1 serialisation of the messages is the one format 2.0 uses.
+
+A file cut off by a recorder that stopped keeps every complete message and is marked incomplete, as the
+other readers do.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterator
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+
+from ladpipe.errors import FormatError
+from ladpipe.ingest.bagfile import parse_header
+from ladpipe.ingest.mapped import MappedFile
+from ladpipe.ingest.model import Batch, Connection, SourceState
+
+__all__ = ["MAGIC", "LegacyBagSource"]
+
+MAGIC = b"#ROSRECORD V1.2\n"
+OP_DEF, OP_MSG, OP_FILEHEADER, OP_INDEX = 0x01, 0x02, 0x03, 0x04
+SEGMENT = 4 << 20  # bytes of records per batch
+_U32 = struct.Struct("<I")
+
+
+class LegacyBagSource:
+    """A format 1.2 bag as batches of raw messages (see module doc)."""
+
+    format = "bag-v1.2"
+
+    def __init__(self, path: Path) -> None:
+        self.path = str(path)
+        self.state = SourceState()
+        self._f: BinaryIO = path.open("rb")
+        self._size = path.stat().st_size
+        if self._f.read(len(MAGIC)) != MAGIC:
+            self._f.close()
+            raise FormatError(
+                "not a ROS bag format 1.2 (bad magic)", path=path, fix="pass a .mcap, .bag or .db3 log"
+            )
+        self._conns: dict[int, Connection] = {}
+        self._ids: dict[tuple[str, str], int] = {}
+        self._map = MappedFile(self._f)
+        self._start, self._index_pos = self._file_header()
+
+    def _file_header(self) -> tuple[int, int]:
+        """Where the records after the file header start, and the index position (0: none)."""
+        view = self._map.view(len(MAGIC), self._size)
+        hl = _U32.unpack_from(view, 0)[0] if len(view) >= 4 else -1
+        fields = parse_header(view[4 : 4 + hl]) if hl >= 0 and 8 + hl <= len(view) else {}
+        if fields.get("op") != bytes([OP_FILEHEADER]):
+            self.close()
+            raise FormatError(
+                "ROS bag format 1.2 without a file header record",
+                path=self.path,
+                fix="the file is damaged or holds nothing; record again",
+            )
+        dl = _U32.unpack_from(view, 4 + hl)[0]
+        index_pos = struct.unpack("<Q", fields.get("index_pos", b"").ljust(8, b"\0")[:8])[0]
+        return len(MAGIC) + 8 + hl + dl, index_pos if 0 < index_pos <= self._size else 0
+
+    @property
+    def connections(self) -> dict[int, Connection]:
+        return self._conns
+
+    @property
+    def size(self) -> int:
+        return self._size
+
+    def close(self) -> None:
+        self._map.close()
+        self._f.close()
+
+    def _conn(self, fields: dict[str, bytes], definition: str) -> int:
+        """The connection id of a (topic, md5) pair, created at its first record."""
+        topic = fields.get("topic", b"").decode("utf-8", "replace")
+        key = (topic, fields.get("md5", b"").decode("ascii", "replace"))
+        cid = self._ids.get(key)
+        if cid is None:
+            cid = self._ids[key] = len(self._ids)
+            msgtype = fields.get("type", b"").decode("utf-8", "replace")
+            self._conns[cid] = Connection(cid, topic, msgtype, "ros1", definition, "msg" if definition else "none")
+        return cid
+
+    def batches(self) -> Iterator[Batch]:
+        pos, size = self._start, self._size
+        while pos < size:
+            batch, end, cut = self._segment(pos)
+            if cut is not None:
+                self.state.warn(
+                    f"bag is cut off inside a record at byte {cut} of {size} (recorder stopped?); "
+                    "kept every complete message"
+                )
+            if len(batch):
+                yield batch.sort()
+            self._map.release(pos, end)
+            if cut is not None or end <= pos:
+                return
+            pos = end
+            if self._index_pos and pos >= self._index_pos:
+                return
+        if not self._index_pos:
+            self.state.warn("bag has no index (its recorder did not close it); kept every complete message")
+
+    def _segment(self, pos: int) -> tuple[Batch, int, int | None]:
+        """The messages of the records from ``pos`` on, about :data:`SEGMENT` bytes of them.
+
+        Returns the batch (offsets relative to the segment's buffer), where the next segment starts, and
+        the byte where the file is cut off (None if it is not).
+        """
+        seg = self._map.view(pos, self._size - pos)
+        conn: list[int] = []
+        time: list[int] = []
+        start: list[int] = []
+        length: list[int] = []
+        at, n = 0, len(seg)
+        cut: int | None = None
+        limit = (self._index_pos - pos) if self._index_pos > pos else n
+        while at < limit and at < SEGMENT:
+            if at + 4 > n:
+                cut = pos + at
+                break
+            (hl,) = _U32.unpack_from(seg, at)
+            if at + 8 + hl > n:
+                cut = pos + at
+                break
+            (dl,) = _U32.unpack_from(seg, at + 4 + hl)
+            body = at + 8 + hl
+            if body + dl > n:
+                cut = pos + at
+                break
+            fields = parse_header(seg[at + 4 : at + 4 + hl])
+            op = fields.get("op", b"\0")[0]
+            if op == OP_MSG:
+                conn.append(self._conn(fields, ""))
+                time.append(_time(fields))
+                start.append(body)
+                length.append(dl)
+            elif op == OP_DEF:
+                self._conn(fields, fields.get("def", b"").decode("utf-8", "replace"))
+            elif op == OP_INDEX:
+                break
+            at = body + dl
+        batch = Batch(
+            np.frombuffer(seg, dtype=np.uint8),
+            np.array(conn, dtype=np.int64),
+            np.array(time, dtype=np.int64),
+            np.array(start, dtype=np.int64),
+            np.array(length, dtype=np.int64),
+        )
+        batch.nbytes_read = at
+        return batch, pos + at, cut
+
+
+def _time(fields: dict[str, bytes]) -> int:
+    sec = _U32.unpack(fields.get("sec", b"\0\0\0\0")[:4].ljust(4, b"\0"))[0]
+    nsec = _U32.unpack(fields.get("nsec", b"\0\0\0\0")[:4].ljust(4, b"\0"))[0]
+    return int(sec) * 1_000_000_000 + int(nsec)
