@@ -144,6 +144,8 @@ class _Session:
                     f"topic {conn.topic} has no messages and no usable definition ({err.what}); not written",
                     incomplete=False,
                 )
+        for w in self.writers.values():  # every last row group queued first: they encode side by side
+            w.flush()
         for w in self.writers.values():
             w.close({"source_sha256": sha})
             if w.failure:
