@@ -14,6 +14,7 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
+from ladpipe.ingest.formats import STORAGE_SUFFIXES
 from ladpipe.ingest.mapped import MappedFile
 
 __all__ = ["HASH_BLOCK", "HashCancelledError", "Hasher", "hash_ahead", "sha256_files"]
@@ -56,25 +57,39 @@ def hash_ahead(paths: list[str]) -> None:
     """Start hashing these files now, on a daemon thread, for an ingest that will ask for them.
 
     For the console script, which knows the command line before the CLI's own modules load (typer and
-    pydantic take ~0.15 s here, on one core while the other idles). Paths that are not regular files are
-    left out; a hash nobody asks for is wasted work, never a wrong one (:func:`sha256_files` takes one only
-    for the same file, unchanged in size and time). The thread never delays the process's exit.
+    pydantic take ~0.15 s here, on one core while the other idles). A folder stands for its storage files
+    (a ROS 2 bag); other paths that are not regular files are left out. A hash nobody asks for is wasted
+    work, never a wrong one (:func:`sha256_files` takes one only for the same file, unchanged in size and
+    time). The thread never delays the process's exit.
     """
     jobs = []
-    for name in paths:
+    for path in _ahead_files(paths):
         try:
-            path = Path(name).resolve()
             st = path.stat()
-        except (OSError, RuntimeError, ValueError):
+        except OSError:
             continue
         key = _ahead_key(path, st.st_size, st.st_mtime_ns)
         with _ahead_lock:
-            if path.is_file() and key not in _ahead:
+            if key not in _ahead:
                 future: Future[str] = Future()
                 _ahead[key] = future
                 jobs.append((path, future))
     if jobs:
         threading.Thread(target=_hash_jobs, args=(jobs,), name="ladpipe-sha256-ahead", daemon=True).start()
+
+
+def _ahead_files(names: list[str]) -> list[Path]:
+    files: list[Path] = []
+    for name in names:
+        try:
+            path = Path(name).resolve()
+            if path.is_dir():
+                files.extend(sorted(p for p in path.iterdir() if p.name.endswith(STORAGE_SUFFIXES) and p.is_file()))
+            elif path.is_file():
+                files.append(path)
+        except (OSError, RuntimeError, ValueError):
+            continue
+    return files
 
 
 def _hash_jobs(jobs: list[tuple[Path, Future[str]]]) -> None:

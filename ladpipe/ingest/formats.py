@@ -10,12 +10,13 @@ from ladpipe.errors import FormatError
 if TYPE_CHECKING:
     from ladpipe.ingest.model import LogSource
 
-__all__ = ["open_log", "session_name", "storage_files"]
+__all__ = ["STORAGE_SUFFIXES", "open_log", "session_name", "storage_files"]
 
 SQLITE_MAGIC = b"SQLite format 3\x00"
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 BAG_MAGIC = b"#ROSBAG V2.0\n"
 LEGACY_MAGIC = b"#ROSRECORD V1.2"
+STORAGE_SUFFIXES = (".db3", ".mcap", ".db3.zstd", ".mcap.zstd")  # the files of a ROS 2 bag folder
 _SUFFIXES = (".mcap.zstd", ".db3.zstd", ".mcap", ".db3", ".bag", ".zstd")
 FIX = "pass a .mcap, .bag or .db3 log or a ROS 2 bag folder"
 

@@ -124,12 +124,22 @@ def test_hash_ahead_is_taken_only_for_the_same_unchanged_file(
         return real(path, stop)
 
     monkeypatch.setattr(digest, "_sha256_file", counted)
-    hash_ahead([str(a), str(b), str(tmp_path), str(tmp_path / "missing.mcap")])  # a folder, a missing path: left out
-    assert len(digest._ahead) == 2
+    bag = tmp_path / "bag"  # a ROS 2 bag folder: its storage files are hashed ahead
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    (bag / "bag_0.db3").write_bytes(b"SQLite format 3\0" + b"x" * 100)
+    hash_ahead([str(a), str(b), str(tmp_path), str(bag), str(tmp_path / "missing.mcap")])  # a missing path: left out
+    assert sorted(Path(k.split("\0")[0]).name for k in digest._ahead) == ["a.bin", "b.bin", "bag_0.db3"]
+    assert sha256_files([bag / "bag_0.db3"]) == hashlib.sha256((bag / "bag_0.db3").read_bytes()).hexdigest()
     b.write_bytes(b"B" * 1001)  # changed after it was hashed ahead: hashed again
     assert sha256_files([a]) == hashlib.sha256(a.read_bytes()).hexdigest()
     assert sha256_files([b]) == hashlib.sha256(b.read_bytes()).hexdigest()
-    assert sorted(hashed) == ["MainThread:b.bin", "ladpipe-sha256-ahead:a.bin", "ladpipe-sha256-ahead:b.bin"]
+    assert sorted(hashed) == [
+        "MainThread:b.bin",
+        "ladpipe-sha256-ahead:a.bin",
+        "ladpipe-sha256-ahead:b.bin",
+        "ladpipe-sha256-ahead:bag_0.db3",
+    ]
     assert sha256_files([a]) == hashlib.sha256(a.read_bytes()).hexdigest()  # taken once: then hashed here
     assert hashed[-1] == "MainThread:a.bin"
 
