@@ -91,8 +91,8 @@ class WriteQueue:
     two heavy topics (the scanners) encode side by side. A lane holds at most ``depth`` jobs, the one
     being written included, so memory stays flat. Two, not one: decoding the next row group of a topic
     goes on while its last one is encoded, instead of the main thread (and behind it the reading) waiting
-    for the encoder (the benchmark's 60-minute MCAP, 14 interleaved runs: median 1.362 -> 1.328 s, peak
-    RSS 237 MiB either way).
+    for the encoder (the benchmark's 60-minute MCAP, 14 interleaved runs: median 1.362 -> 1.328 s; peak RSS
+    +14-37 MiB on it, 236-259 MiB against 222, and +10-15 MiB on its .db3, 261-267 against 250-251).
     """
 
     def __init__(self, depth: int = 2, lanes: int | None = None) -> None:
