@@ -21,7 +21,7 @@ from typing import BinaryIO
 import numpy as np
 
 from ladpipe.errors import FormatError
-from ladpipe.ingest.bagfile import parse_header
+from ladpipe.ingest.bagfile import parse_header, records
 from ladpipe.ingest.mapped import MappedFile
 from ladpipe.ingest.model import Batch, Connection, SourceState
 
@@ -123,24 +123,12 @@ class LegacyBagSource:
         time: list[int] = []
         start: list[int] = []
         length: list[int] = []
-        at, n = 0, len(seg)
-        cut: int | None = None
-        limit = (self._index_pos - pos) if self._index_pos > pos else n
-        while at < limit and at < SEGMENT:
-            if at + 4 > n:
-                cut = pos + at
-                break
-            (hl,) = _U32.unpack_from(seg, at)
-            if at + 8 + hl > n:
-                cut = pos + at
-                break
-            (dl,) = _U32.unpack_from(seg, at + 4 + hl)
-            body = at + 8 + hl
-            if body + dl > n:
-                cut = pos + at
-                break
-            fields = parse_header(seg[at + 4 : at + 4 + hl])
+        at, cut = 0, None
+        limit = (self._index_pos - pos) if self._index_pos > pos else len(seg)
+        for fields, body, dl in records(seg):
             op = fields.get("op", b"\0")[0]
+            if op == OP_INDEX:
+                break
             if op == OP_MSG:
                 conn.append(self._conn(fields, ""))
                 time.append(_time(fields))
@@ -148,9 +136,12 @@ class LegacyBagSource:
                 length.append(dl)
             elif op == OP_DEF:
                 self._conn(fields, fields.get("def", b"").decode("utf-8", "replace"))
-            elif op == OP_INDEX:
-                break
             at = body + dl
+            if at >= limit or at >= SEGMENT:
+                break
+        else:  # walked past the last complete record: anything left is a record cut short
+            if at < len(seg):
+                cut = pos + at
         batch = Batch(
             np.frombuffer(seg, dtype=np.uint8),
             np.array(conn, dtype=np.int64),

@@ -29,7 +29,7 @@ from ladpipe.ingest.chunks import (
 from ladpipe.ingest.mapped import MappedFile
 from ladpipe.ingest.model import Batch, Connection, SourceState
 
-__all__ = ["BagSource", "parse_header"]
+__all__ = ["BagSource", "parse_header", "records"]
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG, OP_BAGHEADER, OP_INDEX, OP_CHUNK, OP_CHUNKINFO, OP_CONN = 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
@@ -48,6 +48,27 @@ def parse_header(buf: bytes | memoryview) -> dict[str, bytes]:
         if sep:
             fields[key.decode("ascii", "replace")] = value
     return fields
+
+
+def records(buf: Buffer, pos: int = 0) -> Iterator[tuple[dict[str, bytes], int, int]]:
+    """``(header fields, data offset, data length)`` of each complete record in ``buf`` from ``pos`` on.
+
+    Records are ``<header length><header><data length><data>`` (ROS bag formats 1.2 and 2.0 alike). The walk
+    stops at the first record cut short; the end of the last record yielded (data offset + length) is where
+    the complete ones end.
+    """
+    n = len(buf)
+    mv = memoryview(buf)
+    while pos + 8 <= n:
+        (hl,) = _U32.unpack_from(buf, pos)
+        if pos + 8 + hl > n:
+            return
+        (dl,) = _U32.unpack_from(buf, pos + 4 + hl)
+        body = pos + 8 + hl
+        if body + dl > n:
+            return
+        yield parse_header(mv[pos + 4 : pos + 4 + hl]), body, dl
+        pos = body + dl
 
 
 def _time(value: bytes) -> int:
@@ -284,17 +305,8 @@ class BagSource:
         time: list[int] = []
         start: list[int] = []
         length: list[int] = []
-        pos, n = 0, len(data)
         mv = memoryview(data)
-        while pos + 8 <= n:
-            (hl,) = _U32.unpack_from(data, pos)
-            if pos + 8 + hl > n:
-                break
-            (dl,) = _U32.unpack_from(data, pos + 4 + hl)
-            body = pos + 8 + hl
-            if body + dl > n:
-                break
-            fields = parse_header(mv[pos + 4 : pos + 4 + hl])
+        for fields, body, dl in records(data):
             op = fields.get("op", b"\0")[0]
             if op == OP_MSG:
                 cid = _U32.unpack(fields["conn"])[0]
@@ -305,7 +317,6 @@ class BagSource:
                     length.append(dl)
             elif op == OP_CONN:
                 self._connection(fields, bytes(mv[body : body + dl]))
-            pos = body + dl
         return Batch(
             np.frombuffer(data, dtype=np.uint8),
             np.array(conn, dtype=np.int64),

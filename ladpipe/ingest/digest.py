@@ -14,7 +14,7 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
-from ladpipe.ingest.formats import STORAGE_SUFFIXES
+from ladpipe.ingest.formats import folder_storage
 from ladpipe.ingest.mapped import MappedFile
 
 __all__ = ["HASH_BLOCK", "HashCancelledError", "Hasher", "hash_ahead", "sha256_files"]
@@ -84,7 +84,7 @@ def _ahead_files(names: list[str]) -> list[Path]:
         try:
             path = Path(name).resolve()
             if path.is_dir():
-                files.extend(sorted(p for p in path.iterdir() if p.name.endswith(STORAGE_SUFFIXES) and p.is_file()))
+                files.extend(folder_storage(path))
             elif path.is_file():
                 files.append(path)
         except (OSError, RuntimeError, ValueError):

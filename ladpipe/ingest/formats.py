@@ -10,7 +10,7 @@ from ladpipe.errors import FormatError
 if TYPE_CHECKING:
     from ladpipe.ingest.model import LogSource
 
-__all__ = ["STORAGE_SUFFIXES", "open_log", "session_name", "storage_files"]
+__all__ = ["STORAGE_SUFFIXES", "folder_storage", "open_log", "session_name", "storage_files"]
 
 SQLITE_MAGIC = b"SQLite format 3\x00"
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
@@ -38,6 +38,11 @@ def _magic(path: Path) -> bytes:
         raise FormatError(
             f"cannot read: {err.strerror or err}", path=path, fix="check the path and its permissions"
         ) from err
+
+
+def folder_storage(folder: Path) -> list[Path]:
+    """The storage files in a ROS 2 bag folder, by name (what its metadata.yaml lists, when it has none)."""
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.name.endswith(STORAGE_SUFFIXES))
 
 
 def storage_files(path: Path) -> list[Path]:

@@ -13,7 +13,7 @@ from pathlib import Path
 import yaml
 
 from ladpipe.errors import FormatError
-from ladpipe.ingest.formats import STORAGE_SUFFIXES
+from ladpipe.ingest.formats import folder_storage
 from ladpipe.ingest.model import Batch, Connection, LogSource, SourceState
 
 __all__ = ["Ros2Folder", "folder_files"]
@@ -46,7 +46,7 @@ def folder_files(path: Path) -> list[Path]:
                     fix="copy the whole bag folder",
                 )
             return files
-    files = sorted(p for p in path.iterdir() if p.is_file() and p.name.endswith(STORAGE_SUFFIXES))
+    files = folder_storage(path)
     if not files:
         raise FormatError(
             "folder holds no ROS 2 storage file (.db3, .mcap, .db3.zstd)",
