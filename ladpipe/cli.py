@@ -157,7 +157,8 @@ def sync(
         str, typer.Option(help="Protocol name in pipelines/ or a path.")
     ] = "generalisation-2019",
 ) -> None:
-    """Merge scanners, invert readings and resample every stream onto the protocol's grid."""
+    """Merge scanners, invert readings, estimate the demonstrator's delay, sample every stream causally."""
+    _no_blas_threads()  # the delay estimate's small solves: one thread is 3x faster than contended threads
     from ladpipe.protocol import load_protocol
     from ladpipe.sync import sync_all
 

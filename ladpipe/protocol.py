@@ -14,7 +14,7 @@ import yaml
 
 from ladpipe.errors import ProtocolError
 
-__all__ = ["PIPELINES_DIR", "ROLES", "Protocol", "Split", "load_protocol"]
+__all__ = ["PIPELINES_DIR", "ROLES", "Alignment", "Protocol", "Split", "load_protocol"]
 
 PIPELINES_DIR = Path(__file__).resolve().parent.parent / "pipelines"
 
@@ -53,6 +53,21 @@ class Split:
 
 
 @dataclass(frozen=True)
+class Alignment:
+    """The demonstrator's reaction delay: estimated from the logs (``delay_ms: auto``, the default) or fixed.
+
+    ``max_ms`` and ``step_ms`` bound and grid the candidate delays the estimate scans."""
+
+    delay_ms: float | None = None  # None: estimate it
+    max_ms: float = 600.0
+    step_ms: float = 10.0
+
+    @property
+    def auto(self) -> bool:
+        return self.delay_ms is None
+
+
+@dataclass(frozen=True)
 class Protocol:
     """A validated protocol. ``topics`` maps a role to its topic (``scans`` to several)."""
 
@@ -62,7 +77,8 @@ class Protocol:
     clock: str
     topics: dict[str, Any]
     states: tuple[str, ...]
-    tolerance_ms: dict[str, float]
+    #: Per role, the oldest sample (ms) still used at a sample time (the latest at or before it).
+    max_age_ms: dict[str, float]
     scan_beams: int
     base_frame: str
     features: tuple[str, ...]
@@ -72,6 +88,9 @@ class Protocol:
     gaze_min_confidence: float
     split: Split
     scan_directions: int | None = None
+    alignment: Alignment = field(default_factory=Alignment)
+    #: Roles built from the target at the same instant (the 2016 joint command): never features at the tick.
+    target_derived: tuple[str, ...] = ()
     source: str = ""
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
@@ -154,7 +173,24 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
     if not target:
         problems.append("'target' must name at least one column")
     states = tuple(doc.get("states", ["help"]))
-    tol = {str(k): float(v) for k, v in (doc.get("tolerance_ms") or {}).items()}
+    if "tolerance_ms" in doc and "max_age_ms" in doc:
+        problems.append("give 'max_age_ms' only ('tolerance_ms' is its old name)")
+    ages = doc.get("max_age_ms", doc.get("tolerance_ms")) or {}
+    tol: dict[str, float] = {}
+    if not isinstance(ages, dict):
+        problems.append("'max_age_ms' must map roles to milliseconds")
+        ages = {}
+    for k, v in ages.items():
+        if isinstance(v, bool) or not isinstance(v, int | float) or v < 0:
+            problems.append(f"'max_age_ms.{k}' must be a non-negative number of ms, got {v!r}")
+        else:
+            tol[str(k)] = float(v)
+    alignment = _alignment(doc.get("alignment"), problems)
+    derived = doc.get("target_derived") or []
+    derived = [derived] if isinstance(derived, str) else list(derived)
+    for role in derived:
+        if role not in ROLES:
+            problems.append(f"'target_derived' names unknown role {role!r} (known: {list(ROLES)})")
     scan = doc.get("scan") or {}
     filters = (doc.get("filters") or {}).get("gaze") or {}
     split_doc = doc.get("split") or {}
@@ -180,7 +216,7 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         clock=str(clock),
         topics=dict(topics),
         states=states,
-        tolerance_ms=tol,
+        max_age_ms=tol,
         scan_beams=int(scan.get("beams", 360)),
         base_frame=str(scan.get("base_frame", "base_link")),
         features=features,
@@ -190,6 +226,35 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         gaze_min_confidence=float(filters.get("min_confidence", 0.0)),
         split=split,
         scan_directions=scan.get("directions"),
+        alignment=alignment,
+        target_derived=tuple(str(r) for r in derived),
         source=str(path),
         raw=doc,
     )
+
+
+def _alignment(doc: Any, problems: list[str]) -> Alignment:
+    """``alignment: {delay_ms: auto | <ms>, max_ms, step_ms}``; absent means estimate the delay."""
+    if doc is None:
+        return Alignment()
+    if not isinstance(doc, dict):
+        problems.append("'alignment' must be a mapping such as {delay_ms: auto} or {delay_ms: 270}")
+        return Alignment()
+    unknown = sorted(set(doc) - {"delay_ms", "max_ms", "step_ms"})
+    if unknown:
+        problems.append(f"unknown 'alignment' keys {unknown} (known: delay_ms, max_ms, step_ms)")
+    values: dict[str, float] = {}
+    for key, low in (("max_ms", 0.0), ("step_ms", 0.0)):
+        v = doc.get(key, getattr(Alignment, key))
+        if isinstance(v, bool) or not isinstance(v, int | float) or v <= low:
+            problems.append(f"'alignment.{key}' must be a positive number of ms, got {v!r}")
+        else:
+            values[key] = float(v)
+    delay = doc.get("delay_ms", "auto")
+    fixed: float | None = None
+    if delay != "auto":
+        if isinstance(delay, bool) or not isinstance(delay, int | float) or delay < 0:
+            problems.append(f"'alignment.delay_ms' must be auto or a non-negative number of ms, got {delay!r}")
+        else:
+            fixed = float(delay)
+    return Alignment(delay_ms=fixed, **values)

@@ -14,15 +14,21 @@ topics:
   joint_cmd: /cmd_vel
   odom: /odom
 remote_clock: [assist_cmd] # stamped by the demonstrator's PC: offset and drift estimated and corrected (header_stamp)
-states: [help]             # resampled nearest-previous; every other stream nearest within its tolerance
-tolerance_ms:              # how far the nearest sample may lie from a grid tick
+states: [help]             # held until replaced (the driver's request for help)
+# Every stream is sampled causally: the latest message at or before its sample time, at most this old (ms);
+# never a later one (the rule the chair's runtime applies live, ladpipe.runtime.sampling).
+max_age_ms:
   scans: 150
-  gaze: 500                # an estimate further than this is "missing"; filters.gaze.max_age_ms decides "stale"
+  gaze: 500                # an estimate older than this is "missing"; filters.gaze.max_age_ms decides "stale"
   user_cmd: 100
   assist_cmd: 100
   joint_cmd: 100
   odom: 100
-  help: 1000               # for a state: the oldest previous sample still trusted
+  help: 1000               # for a state: the oldest sample still trusted
+# The demonstrator reacts to what the chair sensed some time before: the target is taken at the tick, the
+# features as of the target's sample time minus this delay. auto: estimated from the logs per demonstrator on the
+# training courses (recorded in the dataset's info.json); or fix it, e.g. {delay_ms: 270}.
+alignment: {delay_ms: auto}
 scan:
   beams: 360
   base_frame: base_link

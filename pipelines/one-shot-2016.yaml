@@ -14,8 +14,8 @@ topics:
   odom: /odom
 remote_clock: [assist_cmd]
 states: []                 # no help button: every stream is continuous
-tolerance_ms:              # a 50 ms grid: the nearest sample within a tick
-  scans: 75
+max_age_ms:                # the latest sample at or before its sample time, at most this old (ms)
+  scans: 150
   user_cmd: 50
   assist_cmd: 50
   joint_cmd: 50
@@ -27,6 +27,11 @@ scan:
 # joint velocity command, laser readings in 15 directions, minimum obstacle distance, the user's command
 features: [joint_lin, joint_ang, scan, min_range, user_lin, user_ang]
 target: [assist_lin, assist_ang]   # the assistant's linear and angular velocity: two outputs, no bypass
+# The joint command is negotiated from the assistant's own command at the same instant: it carries the target.
+# With the alignment below it enters from before the assistant reacted (one-shot-2016-literal keeps the paper's
+# same-tick variant, which the report flags).
+target_derived: [joint_cmd]
+alignment: {delay_ms: auto}
 split:
   key: lap
   exclude_roles: []

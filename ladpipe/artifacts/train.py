@@ -181,7 +181,7 @@ def policy_meta(
 ) -> dict[str, Any]:
     """Every manifest field but the pipeline and files (see DESIGN.md's artifact contract)."""
     here = cwd or Path.cwd()
-    tol = protocol.tolerance_ms
+    tol = protocol.max_age_ms
     return {
         "name": name,
         "version": version,

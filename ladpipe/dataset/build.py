@@ -15,6 +15,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ladpipe.dataset.filters import GAZE_REASONS, drop_reason
+from ladpipe.dataset.floor import measured_floor, noise_floor
 from ladpipe.dataset.layout import (
     DATA_FILE,
     FORMAT,
@@ -31,6 +32,7 @@ from ladpipe.errors import DataError, FormatError, UsageError
 from ladpipe.io import atomic_dir, write_json
 from ladpipe.protocol import Protocol
 from ladpipe.runtime.features import FeatureSpec, feature_matrix
+from ladpipe.sync.plan import compile_plan
 
 __all__ = ["build_dataset", "feature_spec"]
 
@@ -101,24 +103,6 @@ def _check(sess: _Session, protocol: Protocol, needed: list[str]) -> None:
             path=sess.path,
             fix="drop it from sessions.yaml or re-record it",
         )
-
-
-def _noise_floor(rows: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
-    """RMS of the sessions' simulated demonstrator noise (``sim.noise_std``), weighted by rows, per split."""
-    per: dict[str, float] = {}
-    out: dict[str, Any] = {"source": "sessions.yaml sim.noise_std", "unit": "rad/s", "per_session": per}
-    for split in ("train", "test"):
-        num = den = 0.0
-        for name, r in rows.items():
-            noise = (r["keys"].get("sim") or {}).get("noise_std") if isinstance(r["keys"].get("sim"), dict) else None
-            if noise is None or r["split"] != split:
-                continue
-            per[name] = float(noise)
-            num += float(noise) ** 2 * r["rows"]
-            den += r["rows"]
-        if den:
-            out[f"rmse_{split}"] = math.sqrt(num / den)
-    return out if per else None
 
 
 def _mean(series: pl.Series) -> float:
@@ -209,6 +193,7 @@ def build_dataset(synced: Path, out: Path, protocol: Protocol, *, help_weight: f
             "split": which,
             "keys": sess.keys,
             "scanners": (sess.diagnostics or {}).get("scanners"),
+            "alignment": (sess.diagnostics or {}).get("alignment"),
         }
         kept.append(frame.with_columns(pl.lit(which).alias("split")))
     if not kept:
@@ -365,6 +350,42 @@ def _features(data: pl.DataFrame, spec: FeatureSpec) -> np.ndarray[Any, np.dtype
     return feature_matrix(scan, scalars, spec)
 
 
+def _alignment(protocol: Protocol, rows_info: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """How features and target were paired: each session's reaction delay, where it came from, its curve."""
+    sessions: dict[str, Any] = {}
+    by_demonstrator: dict[str, Any] = {}
+    for name, r in rows_info.items():
+        rec = r.get("alignment") or {}
+        sim = r["keys"].get("sim")
+        truth = None
+        if isinstance(sim, dict) and sim.get("demonstrator_delay_s") is not None:
+            # what the simulated demonstrator really waited, on the chair's log clock (plus the link)
+            truth = 1e3 * (float(sim["demonstrator_delay_s"]) + float(sim.get("assist_latency_s") or 0.0))
+        sessions[name] = {
+            "delay_ms": rec.get("delay_ms"),
+            "source": rec.get("source"),
+            "demonstrator": rec.get("demonstrator", r["keys"].get("demonstrator")),
+            "estimate": rec.get("session"),
+            "truth_ms": truth,
+        }
+        if rec.get("pooled") and rec.get("demonstrator") is not None:
+            by_demonstrator[str(rec["demonstrator"])] = rec["pooled"]
+    a = protocol.alignment
+    derived = {c for st in compile_plan(protocol).streams if st.role in protocol.target_derived for c in st.columns}
+    return {
+        "mode": "auto" if a.auto else "fixed",
+        "delay_ms": a.delay_ms,
+        "candidates_ms": {"max": a.max_ms, "step": a.step_ms},
+        "rule": "target at the tick; features as of the target's sample time minus the delay (latest sample at "
+        "or before, ladpipe.runtime.sampling)",
+        "chair": "the policy acts on the current inputs: the chair samples with no delay",
+        "demonstrators": by_demonstrator,
+        "sessions": sessions,
+        # streams built from the target at the same instant, used as features with no delay: they carry it
+        "carries_target": sorted(set(protocol.features) & derived) if a.delay_ms == 0.0 else [],
+    }
+
+
 def _info(
     protocol: Protocol,
     spec: FeatureSpec,
@@ -435,7 +456,10 @@ def _info(
         "sessions": len(rows_info),
         "data_file": DATA_FILE,
         "dataset_hash": digest,
-        "noise_floor": _noise_floor(rows_info),
+        "noise_floor": noise_floor(rows_info),
+        # the achievable floor: the simulator's true function on these very rows (null for real recordings)
+        "floor": measured_floor(data, protocol, rows_info),
+        "alignment": _alignment(protocol, rows_info),
         # the scanners' layout and mounts as training saw them (from the first training session's /tf_static):
         # the artifact carries them so the chair merges its raw scans exactly as the pipeline did
         "scanners": next(

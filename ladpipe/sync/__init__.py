@@ -1,23 +1,24 @@
-"""ladpipe.sync: scanners merged and inverted, every stream resampled onto the protocol's grid,
-diagnostics."""
+"""ladpipe.sync: scanners merged and inverted, every stream sampled causally onto the protocol's grid (the
+demonstrator's reaction delay estimated and applied), diagnostics."""
 
+from ladpipe.sync.grid import make_grid
 from ladpipe.sync.ingested import IngestedSession, find_sessions, topic_key
-from ladpipe.sync.resample import live_window, make_grid, nearest, order_stream, previous
+from ladpipe.sync.plan import compile_plan
 from ladpipe.sync.schema import SYNCED_VERSION, synced_schema
-from ladpipe.sync.session import SyncResult, sync_session
-from ladpipe.sync.stage import DIAGNOSTICS_SUFFIX, sync_all
+from ladpipe.sync.session import SyncResult, load_session, sample_session, sync_session
+from ladpipe.sync.stage import DIAGNOSTICS_SUFFIX, estimate_delays, sync_all
 
 __all__ = [
     "DIAGNOSTICS_SUFFIX",
     "SYNCED_VERSION",
     "IngestedSession",
     "SyncResult",
+    "compile_plan",
+    "estimate_delays",
     "find_sessions",
-    "live_window",
+    "load_session",
     "make_grid",
-    "nearest",
-    "order_stream",
-    "previous",
+    "sample_session",
     "sync_all",
     "sync_session",
     "synced_schema",

@@ -8,7 +8,7 @@ from ladpipe.protocol import ROLES
 
 __all__ = ["AGE_ROLES", "KEY_COLUMNS", "SYNCED_META_KEY", "SYNCED_VERSION", "synced_schema"]
 
-SYNCED_VERSION = 1
+SYNCED_VERSION = 2
 SYNCED_META_KEY = b"ladpipe.synced"
 #: Roles with an ``age_<role>_ns`` column (every stream role; null where the protocol has no such role).
 AGE_ROLES = tuple(r for r in ROLES if r != "tf_static")
@@ -42,8 +42,11 @@ _VALUES: tuple[tuple[str, pa.DataType], ...] = (
 
 
 def synced_schema(beams: int = 360) -> pa.Schema:
-    """Columns in order: ``t_ns``, session keys, ``scan`` (inverted, 0 = no return), values, stream ages."""
+    """Columns in order: ``t_ns``, ``features_t_ns``, session keys, ``scan`` (inverted, 0 = no return), values,
+    stream ages."""
     fields = [pa.field("t_ns", pa.int64(), nullable=False)]
+    # when the delayed streams (the features) were sampled for the tick: at or before it, by the reaction delay
+    fields.append(pa.field("features_t_ns", pa.int64(), nullable=False))
     fields += [pa.field(n, t) for n, t in KEY_COLUMNS]
     fields.append(pa.field("scan", pa.list_(pa.float32(), beams)))
     fields += [pa.field(n, t) for n, t in _VALUES]

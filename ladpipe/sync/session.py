@@ -1,4 +1,12 @@
-"""One session onto the grid: read its streams, pick a clock, resample, merge the chosen scans, diagnose."""
+"""One session onto the grid: read its streams, pick a clock, sample them causally, merge the chosen scans.
+
+The protocol is compiled once into its sampling plan (``ladpipe.sync.plan``). At each tick the target streams
+(the demonstrator's command) and the help state are taken at the tick; every other stream as of the target's
+own sample time minus the demonstrator's reaction delay (the tick minus the delay where the tick has no target
+sample): the latest message at or before that time, at most its maximum age old
+(``ladpipe.runtime.sampling``, the rule the chair applies live). Loading is separate from sampling so that the
+stage can estimate the delay over every session first (``ladpipe.sync.alignment``).
+"""
 
 from __future__ import annotations
 
@@ -15,21 +23,33 @@ import pyarrow.parquet as pq
 
 from ladpipe.errors import DataError, FormatError
 from ladpipe.protocol import Protocol
-from ladpipe.runtime.features import ScannerGeometry, invert, merge_scans
+from ladpipe.runtime.features import ScannerGeometry, invert, merge_scans, reduce_directions
+from ladpipe.runtime.sampling import DELAYED, SamplingPlan, StreamPlan, latest_at_or_before
+from ladpipe.sync.alignment import DelayInputs
 from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock
 from ladpipe.sync.diagnostics import topic_quality
+from ladpipe.sync.grid import make_grid
 from ladpipe.sync.ingested import IngestedSession, read_fields
-from ladpipe.sync.resample import Resampling, live_window, make_grid, nearest, resample_all
+from ladpipe.sync.plan import compile_plan, demonstrator_roles
 from ladpipe.sync.schema import AGE_ROLES, KEY_COLUMNS, synced_schema
 from ladpipe.sync.streams import ROLE_FIELDS, SCAN_FIELDS
 from ladpipe.sync.tf import mount_poses, read_tf_static
 
-__all__ = ["SyncResult", "demonstrator_roles", "no_demonstrator", "sync_session"]
+__all__ = [
+    "LoadedSession",
+    "SyncResult",
+    "delay_inputs",
+    "demonstrator_roles",
+    "load_session",
+    "no_demonstrator",
+    "sample_session",
+    "sync_session",
+]
 
-DEFAULT_TOLERANCE_MS = 100.0
-DEFAULT_STATE_TOLERANCE_MS = 1000.0
 #: Scans merged per batch (bounds memory on long sessions).
 MERGE_BATCH = 4096
+#: Sectors the scan is pooled into for the delay estimate (15 degrees each).
+DELAY_SECTORS = 24
 
 
 @dataclass(frozen=True)
@@ -45,16 +65,31 @@ class _Stream:
     role: str
     topic: str
     path: Path
-    frame: pl.DataFrame  # t_ns (chosen clock) + value columns (+ _idx for scans)
+    plan: StreamPlan
+    frame: pl.DataFrame  # t_ns (chosen clock, non-decreasing) + value columns (+ _idx: file row, for scans)
     quality: dict[str, Any]
     clock: dict[str, Any]
-    #: Times proven strictly increasing by the quality pass (log clock, none out of order, no duplicates).
-    strict: bool = False
+
+    @property
+    def times(self) -> npt.NDArray[np.int64]:
+        return self.frame.get_column("t_ns").to_numpy()
 
 
-def _tolerance_ns(protocol: Protocol, role: str) -> int:
-    default = DEFAULT_STATE_TOLERANCE_MS if role in protocol.states else DEFAULT_TOLERANCE_MS
-    return round(protocol.tolerance_ms.get(role, default) * 1e6)
+@dataclass
+class LoadedSession:
+    """A session's streams on one clock, sorted, with its scanners' geometry: ready to sample."""
+
+    sess: IngestedSession
+    protocol: Protocol
+    plan: SamplingPlan
+    streams: list[_Stream]
+    geometry: dict[str, ScannerGeometry]
+    frames: dict[str, str]
+
+    def target_stream(self) -> _Stream | None:
+        """The first demonstrator stream present (its sample times anchor the delayed features)."""
+        roles = demonstrator_roles(self.protocol)
+        return next((s for r in roles for s in self.streams if s.role == r), None)
 
 
 def _remote_roles(protocol: Protocol) -> tuple[str, ...] | None:
@@ -94,12 +129,6 @@ def _timed(
     return raw.with_columns(pl.Series("t_ns", t, dtype=pl.Int64)), info
 
 
-def demonstrator_roles(protocol: Protocol) -> tuple[str, ...]:
-    """Roles the demonstrator publishes (protocol key ``demonstrator_roles``; default ``assist_cmd``)."""
-    value = protocol.raw.get("demonstrator_roles", ["assist_cmd"])
-    return tuple([value] if isinstance(value, str) else value)
-
-
 def no_demonstrator(keys: dict[str, Any]) -> bool:
     """The session was driven without a demonstrator (sessions.yaml ``demonstrator: none``)."""
     return str(keys.get("demonstrator", "")).strip().lower() in ("none", "null", "-")
@@ -115,22 +144,23 @@ def _absent_demonstrator(sess: IngestedSession, protocol: Protocol, role: str, t
     )
 
 
-def _load(
-    sess: IngestedSession, protocol: Protocol
-) -> tuple[list[_Stream], dict[str, ScannerGeometry], dict[str, str]]:
-    """The session's streams, and each scanner's geometry (mount from /tf_static) and frame id."""
+def load_session(sess: IngestedSession, protocol: Protocol) -> LoadedSession:
+    """The session's streams (sorted on the protocol's clock), each scanner's geometry (mount from
+    /tf_static) and frame id."""
+    plan = compile_plan(protocol)
     remote = _remote_roles(protocol)
     streams: list[_Stream] = []
     geometry: dict[str, ScannerGeometry] = {}
     frames: dict[str, str] = {}
-    for role in protocol.stream_roles():
-        topics = protocol.scan_topics if role == "scans" else (protocol.topic(role),)
-        for topic in topics:
+    for sp in plan.streams:
+        role = sp.role
+        for topic in sp.topics:
             if _absent_demonstrator(sess, protocol, role, topic):
                 continue
             path = sess.topic_file(topic, protocol)
-            spec = SCAN_FIELDS if role == "scans" else ROLE_FIELDS[role]
-            raw = read_fields(path, spec.columns, session=sess.name, required=spec.required)
+            fields = {c: tuple(p.split(" | ")) for c, p in sp.columns.items()}
+            required = SCAN_FIELDS.required if role == "scans" else ROLE_FIELDS[role].required
+            raw = read_fields(path, fields, session=sess.name, required=required)
             if raw.height == 0:
                 raise DataError(
                     f"session {sess.name!r}: topic {topic} has no messages",
@@ -149,9 +179,8 @@ def _load(
                 geometry[topic], frames[topic] = _scan_geometry(frame, path, sess.name)
                 frame = frame.select("t_ns", pl.int_range(0, pl.len(), dtype=pl.Int64).alias("_idx"))
             else:
-                frame = frame.select("t_ns", *spec.columns)
-            strict = clock["used"] == "log_time" and not quality["out_of_order_log"] and not quality["duplicates"]
-            streams.append(_Stream(role, topic, path, frame, quality, clock, strict))
+                frame = frame.select("t_ns", *fields)
+            streams.append(_Stream(role, topic, path, sp, _sorted(frame), quality, clock))
     if frames:
         tf_path = sess.topic_file(protocol.topic("tf_static"), protocol)
         poses = mount_poses(
@@ -166,7 +195,18 @@ def _load(
             geometry[topic] = ScannerGeometry(
                 g.angle_min, g.angle_increment, g.n_beams, g.range_min, g.range_max, p.x, p.y, p.yaw
             )
-    return streams, geometry, frames
+    return LoadedSession(sess, protocol, plan, streams, geometry, frames)
+
+
+def _sorted(frame: pl.DataFrame) -> pl.DataFrame:
+    """``frame`` without null times, in non-decreasing time order (a stable sort: equal times keep the
+    recorder's order, so the last one received wins as on the chair)."""
+    t = frame.get_column("t_ns")
+    if t.null_count():
+        frame = frame.filter(pl.col("t_ns").is_not_null())
+    if not frame.get_column("t_ns").is_sorted():
+        frame = frame.sort("t_ns", maintain_order=True)
+    return frame
 
 
 #: LaserScan fields the merge assumes fixed per scanner (the beam count is checked on the scans used).
@@ -233,36 +273,38 @@ def _gather_ranges(path: Path, idx: npt.NDArray[np.int64], n_beams: int) -> npt.
 
 
 def _merged_scans(
-    grid: pl.DataFrame, scans: list[_Stream], geometry: dict[str, ScannerGeometry], protocol: Protocol
+    loaded: LoadedSession, query: npt.NDArray[np.int64]
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_], npt.NDArray[np.float32], pa.Array]:
-    """Resample each scanner by index, then merge and invert only the chosen scans."""
-    tol = _tolerance_ns(protocol, "scans")
-    idx_cols, ages = [], []
-    for k, s in enumerate(scans):
-        j = nearest(grid, s.frame, f"s{k}", tol, strictly_increasing=s.strict)
-        idx_cols.append(j.get_column("_idx"))
-        ages.append(j.get_column(f"age_s{k}_ns"))
-    present = np.ones(grid.height, dtype=bool)
-    for c in idx_cols:
-        present &= c.is_not_null().to_numpy()
+    """Each scanner's latest scan at or before each query time, merged and inverted (only the chosen ones)."""
+    scans = [s for s in loaded.streams if s.role == "scans"]
+    n = query.size
+    present = np.ones(n, dtype=bool)
+    chosen, ages = [], []
+    for s in scans:
+        idx, age = latest_at_or_before(s.times, query, s.plan.max_age_ns)
+        present &= idx >= 0
+        chosen.append(idx)
+        ages.append(age)
     rows = np.flatnonzero(present)
-    beams = protocol.scan_beams
-    inverted = np.zeros((grid.height, beams), dtype=np.float32)
-    min_range = np.full(grid.height, np.nan, dtype=np.float32)
+    beams = loaded.protocol.scan_beams
+    inverted = np.zeros((n, beams), dtype=np.float32)
+    min_range = np.full(n, np.nan, dtype=np.float32)
     gathered = [
-        _gather_ranges(s.path, idx_cols[k].to_numpy()[rows].astype(np.int64), geometry[s.topic].n_beams)
+        _gather_ranges(
+            s.path,
+            s.frame.get_column("_idx").to_numpy()[chosen[k][rows]].astype(np.int64),
+            loaded.geometry[s.topic].n_beams,
+        )
         for k, s in enumerate(scans)
     ]
+    geometry = [loaded.geometry[s.topic] for s in scans]
     for lo in range(0, rows.size, MERGE_BATCH):
         sel = rows[lo : lo + MERGE_BATCH]
-        merged = merge_scans([g[lo : lo + MERGE_BATCH] for g in gathered], [geometry[s.topic] for s in scans], beams)
-        merged = np.atleast_2d(merged)
+        merged = np.atleast_2d(merge_scans([g[lo : lo + MERGE_BATCH] for g in gathered], geometry, beams))
         inverted[sel] = invert(merged)
         min_range[sel] = merged.min(axis=1)
-    stacked = np.stack([a.fill_null(0).to_numpy() for a in ages]).astype(np.int64)
-    worst = stacked[np.argmax(np.abs(stacked), axis=0), np.arange(grid.height)]
-    age = pa.array(worst, pa.int64(), mask=~present)
-    return inverted, present, min_range, age
+    worst = np.max(np.stack(ages), axis=0) if ages else np.zeros(n, dtype=np.int64)
+    return inverted, present, min_range, pa.array(worst, pa.int64(), mask=~present)
 
 
 def _fixed_list(values: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_]) -> pa.Array:
@@ -276,60 +318,86 @@ def _key_value(sess: IngestedSession, name: str) -> Any:
     return sess.keys.get(name)
 
 
-def sync_session(sess: IngestedSession, protocol: Protocol) -> SyncResult:
-    """Resample one ingested session onto the protocol's grid (pure apart from reading its files)."""
-    streams, geometry, frames = _load(sess, protocol)
-    window = live_window([s.frame for s in streams])
-    if window is None:
+def _grid(loaded: LoadedSession, delay_ns: int) -> pl.DataFrame:
+    """Ticks at which every stream can have a sample: after each stream's first message (plus the delay for
+    the delayed ones) and up to its last."""
+    starts, ends = [], []
+    for s in loaded.streams:
+        t = s.times
+        if t.size == 0:
+            continue
+        shift = delay_ns if s.plan.when == DELAYED else 0
+        starts.append(int(t[0]) + shift)
+        ends.append(int(t[-1]) + shift)
+    sess = loaded.sess
+    if not starts or max(starts) > min(ends):
         raise DataError(
             f"session {sess.name!r}: its streams never overlap in time, so the grid is empty",
             path=sess.folder,
             fix="check the log covers every protocol topic at once",
         )
-    grid = make_grid(window[0], window[1], protocol.period_ns)
+    grid = make_grid(max(starts), min(ends), loaded.plan.period_ns)
     if grid.height == 0:
         raise DataError(
             f"session {sess.name!r}: the streams overlap for less than one grid period",
             path=sess.folder,
             fix="record a longer session",
         )
-    n = grid.height
-    columns: dict[str, Any] = {"t_ns": grid.get_column("t_ns").to_numpy()}
+    return grid
+
+
+def _take(frame: pl.DataFrame, columns: list[str], idx: npt.NDArray[np.int64]) -> dict[str, pa.Array]:
+    """``columns`` of ``frame`` at rows ``idx`` (null where ``idx`` is -1)."""
+    table = frame.select(columns).to_arrow()
+    where = pa.array(np.maximum(idx, 0), pa.int64(), mask=idx < 0)
+    return {c: table.column(c).combine_chunks().take(where) for c in columns}
+
+
+def feature_times(loaded: LoadedSession, ticks: npt.NDArray[np.int64], delay_ns: int) -> npt.NDArray[np.int64]:
+    """When the delayed streams are sampled for each tick: the target's own sample time minus the delay (the
+    tick minus the delay where the tick has no fresh target sample). Never after the tick."""
+    target = loaded.target_stream()
+    anchor = ticks.copy()
+    if target is not None:
+        idx, _ = latest_at_or_before(target.times, ticks, target.plan.max_age_ns)
+        have = idx >= 0
+        anchor[have] = target.times[idx[have]]
+    out: npt.NDArray[np.int64] = anchor - np.int64(delay_ns)
+    return out
+
+
+def sample_session(loaded: LoadedSession, delay_ns: int, alignment: dict[str, Any] | None = None) -> SyncResult:
+    """Run the sampling plan over one loaded session with the demonstrator's delay ``delay_ns``."""
+    sess, protocol = loaded.sess, loaded.protocol
+    grid = _grid(loaded, delay_ns)
+    ticks = grid.get_column("t_ns").to_numpy()
+    n = ticks.size
+    query = feature_times(loaded, ticks, delay_ns)
+    columns: dict[str, Any] = {"t_ns": ticks, "features_t_ns": query}
     types = {f.name: f.type for f in synced_schema(protocol.scan_beams)}
     for name, _ in KEY_COLUMNS:
         value = _key_value(sess, name)
         columns[name] = pa.array([value] * n, types[name]) if value is not None else pa.nulls(n, types[name])
-    scans = [s for s in streams if s.role == "scans"]
-    inverted, present, min_range, scan_age = _merged_scans(grid, scans, geometry, protocol)
+    inverted, present, min_range, scan_age = _merged_scans(loaded, query)
     columns["scan"] = _fixed_list(inverted, present)
     columns["min_range"] = pa.array(
         np.where(present, min_range, np.nan), pa.float32(), mask=~present | ~np.isfinite(min_range)
     )
-    joined = resample_all(
-        grid,
-        [
-            Resampling(
-                s.role,
-                s.frame,
-                _tolerance_ns(protocol, s.role),
-                state=s.role in protocol.states,
-                strictly_increasing=s.strict,
-            )
-            for s in streams
-            if s.role != "scans"
-        ],
-    )
+    values: dict[str, pa.Array] = {}
+    ages: dict[str, pa.Array] = {"scans": scan_age}
     coverage: dict[str, float] = {"scans": float(present.mean())}
-    for s in streams:
-        if s.role != "scans":
-            coverage[s.role] = float(np.mean(joined.get_column(f"age_{s.role}_ns").is_not_null().to_numpy()))
-    if "odom" in protocol.topics:
-        joined = joined.with_columns(
-            pl.arctan2(
-                2.0 * (pl.col("_qw") * pl.col("_qz") + pl.col("_qx") * pl.col("_qy")),
-                1.0 - 2.0 * (pl.col("_qy") ** 2 + pl.col("_qz") ** 2),
-            ).alias("yaw")
-        )
+    for s in loaded.streams:
+        if s.role == "scans":
+            continue
+        at = query if s.plan.when == DELAYED else ticks
+        idx, age = latest_at_or_before(s.times, at, s.plan.max_age_ns)
+        values.update(_take(s.frame, list(s.plan.columns), idx))
+        ages[s.role] = pa.array(age, pa.int64(), mask=idx < 0)
+        coverage[s.role] = float(np.mean(idx >= 0))
+    if "odom" in protocol.topics and "_qw" in values:
+        q = {k: values[k].to_numpy(zero_copy_only=False) for k in ("_qx", "_qy", "_qz", "_qw")}
+        yaw = np.arctan2(2.0 * (q["_qw"] * q["_qz"] + q["_qx"] * q["_qy"]), 1.0 - 2.0 * (q["_qy"] ** 2 + q["_qz"] ** 2))
+        values["yaw"] = pa.array(yaw, pa.float64(), mask=values["_qw"].is_null().to_numpy(zero_copy_only=False))
     for name in (
         "gaze_yaw",
         "gaze_confidence",
@@ -345,56 +413,144 @@ def sync_session(sess: IngestedSession, protocol: Protocol) -> SyncResult:
         "y",
         "yaw",
     ):
-        columns[name] = (
-            pa.array(joined.get_column(name).cast(_pl_type(types[name])).to_arrow(), types[name])
-            if name in joined.columns
-            else pa.nulls(n, types[name])
-        )
-    columns["gaze_ok"] = _gaze_ok(joined, protocol, n)
+        columns[name] = values[name].cast(types[name]) if name in values else pa.nulls(n, types[name])
+    columns["gaze_ok"] = _gaze_ok(columns, ages.get("gaze"), protocol, n)
     for role in AGE_ROLES:
-        if role == "scans":
-            columns["age_scans_ns"] = scan_age
-        elif f"age_{role}_ns" in joined.columns:
-            columns[f"age_{role}_ns"] = joined.get_column(f"age_{role}_ns").to_arrow()
-        else:
-            columns[f"age_{role}_ns"] = pa.nulls(n, pa.int64())
+        columns[f"age_{role}_ns"] = ages.get(role, pa.nulls(n, pa.int64()))
     table = pa.Table.from_pydict(columns, schema=synced_schema(protocol.scan_beams))
-    return SyncResult(
-        table,
-        _diagnostics(
-            sess,
-            protocol,
-            streams,
-            window=window,
-            table=table,
-            coverage=coverage,
-            scanners=[
-                {"topic": t, "frame_id": frames[t], **asdict(geometry[t])}
-                for t in protocol.scan_topics
-                if t in geometry
-            ],
-        ),
+    diagnostics = _diagnostics(
+        sess,
+        protocol,
+        loaded.streams,
+        table=table,
+        coverage=coverage,
+        scanners=[
+            {"topic": t, "frame_id": loaded.frames[t], **asdict(loaded.geometry[t])}
+            for t in protocol.scan_topics
+            if t in loaded.geometry
+        ],
     )
+    diagnostics["alignment"] = {"delay_ms": delay_ns / 1e6, **(alignment or {})}
+    diagnostics["sampling"] = loaded.plan.with_delay(delay_ns).to_dict()
+    return SyncResult(table, diagnostics)
 
 
-def _pl_type(t: pa.DataType) -> type[pl.DataType]:
-    return pl.Boolean if t == pa.bool_() else pl.Float64
+def delay_inputs(loaded: LoadedSession) -> DelayInputs | None:
+    """What the delay estimate needs from this session (``None`` without a demonstrator stream): the target
+    at the demonstrator's message times, the scalar features it may react to (not those built from the target),
+    and each scanner's scans pooled into sectors."""
+    protocol = loaded.protocol
+    target = loaded.target_stream()
+    if target is None:
+        return None
+    by_column = {c: s for s in loaded.streams if s.role != "scans" for c in s.plan.columns}
+    missing = [c for c in protocol.target if c not in by_column]
+    if missing:
+        return None
+    target_t = target.times
+    y = np.stack([_values(by_column[c], c) for c in protocol.target], axis=1)
+    derived = {c for s in loaded.streams if s.role in protocol.target_derived for c in s.plan.columns}
+    scalars: dict[str, tuple[npt.NDArray[np.int64], npt.NDArray[np.float64], int]] = {}
+    usable: dict[str, npt.NDArray[np.bool_]] = {}
+    for name in protocol.features:
+        s = by_column.get(name)
+        if s is None or name in derived or s.plan.when != DELAYED:
+            continue
+        v = s.frame.get_column(name).cast(pl.Float64).to_numpy()
+        max_age = s.plan.max_age_ns
+        if name == "gaze_yaw":
+            valid = s.frame.get_column("gaze_valid").fill_null(True).to_numpy().astype(bool)
+            conf = s.frame.get_column("gaze_confidence").cast(pl.Float64).fill_null(np.inf).to_numpy()
+            usable[name] = valid & np.isfinite(v) & (np.nan_to_num(conf, nan=-np.inf) >= protocol.gaze_min_confidence)
+            max_age = round(protocol.gaze_max_age_ms * 1e6)
+        scalars[name] = (s.times, v, max_age)
+    sectors = []
+    if "scan" in protocol.features:
+        for s in loaded.streams:
+            if s.role == "scans":
+                pooled = _scan_sectors(s, loaded.geometry[s.topic], protocol.scan_beams)
+                sectors.append((s.times, pooled, s.plan.max_age_ns))
+    return DelayInputs(target_t, y, scalars, usable, sectors)
 
 
-def _gaze_ok(joined: pl.DataFrame, protocol: Protocol, n: int) -> pa.Array:
+def _values(stream: _Stream, column: str) -> npt.NDArray[np.float64]:
+    """``column`` of ``stream`` at each of its messages, NaN where null."""
+    return stream.frame.get_column(column).cast(pl.Float64).fill_null(np.nan).to_numpy()
+
+
+def _scan_sectors(stream: _Stream, geometry: ScannerGeometry, beams: int) -> npt.NDArray[np.float64]:
+    """One scanner's every scan, merged alone into the base frame, inverted and pooled into sectors (the
+    merged scan's sectors are the scanners' sector-wise maxima)."""
+    rows = stream.frame.get_column("_idx").to_numpy().astype(np.int64)
+    out = np.zeros((rows.size, DELAY_SECTORS), dtype=np.float64)
+    pf = pq.ParquetFile(stream.path)
+    offset = 0
+    order = np.empty(pf.metadata.num_rows, dtype=np.int64)
+    order[rows] = np.arange(rows.size)
+    for batch in pf.iter_batches(columns=["ranges"], batch_size=MERGE_BATCH):
+        col = batch.column(0)
+        values = np.asarray(col.flatten().to_numpy(zero_copy_only=False), dtype=np.float32)
+        m = len(col)
+        if values.size != m * geometry.n_beams:
+            raise FormatError(
+                f"scans change width (expected {geometry.n_beams} readings each)",
+                path=stream.path,
+                fix="one LaserScan topic must keep its beam count",
+            )
+        merged = np.atleast_2d(merge_scans([values.reshape(m, geometry.n_beams)], [geometry], beams))
+        out[order[offset : offset + m]] = reduce_directions(invert(merged), DELAY_SECTORS)
+        offset += m
+    return out
+
+
+def sync_session(sess: IngestedSession, protocol: Protocol, *, delay_ns: int | None = None) -> SyncResult:
+    """One ingested session onto the protocol's grid; ``delay_ns`` defaults to the protocol's fixed delay, or
+    to this session's own estimate where the protocol says ``auto`` (the stage pools it per demonstrator)."""
+    loaded = load_session(sess, protocol)
+    if delay_ns is not None:
+        return sample_session(loaded, delay_ns, {"source": "given"})
+    if not protocol.alignment.auto:
+        assert protocol.alignment.delay_ms is not None
+        return sample_session(loaded, round(protocol.alignment.delay_ms * 1e6), {"source": "protocol"})
+    from ladpipe.sync.alignment import delay_curve
+
+    inputs = delay_inputs(loaded)
+    curve = None if inputs is None else delay_curve(inputs, candidate_delays(protocol))
+    if curve is None:
+        return sample_session(loaded, 0, {"source": "no demonstrator stream to estimate from: 0"})
+    est = curve.summary()
+    return sample_session(loaded, round(est["delay_ms"] * 1e6), {"source": "this session's estimate", "session": est})
+
+
+def candidate_delays(protocol: Protocol) -> list[int]:
+    """The delays (ns) the estimate scans: 0 to ``alignment.max_ms`` in ``alignment.step_ms`` steps."""
+    a = protocol.alignment
+    k = math.floor(a.max_ms / a.step_ms + 1e-9)
+    return [round(i * a.step_ms * 1e6) for i in range(k + 1)]
+
+
+def _gaze_ok(columns: dict[str, Any], age: pa.Array | None, protocol: Protocol, n: int) -> pa.Array:
     """Gaze usable at a tick: present, valid, finite, fresh enough, confident enough (where reported)."""
-    if "gaze_yaw" not in joined.columns:
+    if age is None or "gaze" not in protocol.topics:
         return pa.nulls(n, pa.bool_())
+    frame = pl.DataFrame(
+        {
+            "age": pl.from_arrow(age),
+            "yaw": pl.from_arrow(columns["gaze_yaw"]),
+            "valid": pl.from_arrow(columns["gaze_valid"]),
+            "conf": pl.from_arrow(columns["gaze_confidence"]),
+        }
+    )
     max_age = round(protocol.gaze_max_age_ms * 1e6)
     ok = (
-        pl.col("age_gaze_ns").is_not_null()
-        & pl.col("gaze_yaw").is_not_null()
-        & pl.col("gaze_yaw").is_finite()
-        & pl.col("gaze_valid").fill_null(True)
-        & (pl.col("age_gaze_ns").abs() <= max_age)
-        & (pl.col("gaze_confidence").fill_null(math.inf).fill_nan(-math.inf) >= protocol.gaze_min_confidence)
+        pl.col("age").is_not_null()
+        & pl.col("yaw").is_not_null()
+        & pl.col("yaw").is_finite()
+        & pl.col("valid").fill_null(True)
+        & (pl.col("age") <= max_age)
+        & (pl.col("conf").fill_null(math.inf).fill_nan(-math.inf) >= protocol.gaze_min_confidence)
     )
-    return joined.select(ok.fill_null(False)).to_series().to_arrow()
+    return frame.select(ok.fill_null(False)).to_series().to_arrow()
 
 
 def _diagnostics(
@@ -402,7 +558,6 @@ def _diagnostics(
     protocol: Protocol,
     streams: list[_Stream],
     *,
-    window: tuple[int, int],
     table: pa.Table,
     coverage: dict[str, float],
     scanners: list[dict[str, Any]],
@@ -421,8 +576,6 @@ def _diagnostics(
             "start_ns": int(table.column("t_ns")[0].as_py()),
             "end_ns": int(table.column("t_ns")[-1].as_py()),
             "ticks": n,
-            "live_start_ns": window[0],
-            "live_end_ns": window[1],
         },
         "coverage": {k: round(v, 6) for k, v in coverage.items()},
         "scanners": scanners,  # layout + mount of each scanner, in protocol order: what the chair must merge alike

@@ -1,19 +1,35 @@
-"""The ``sync`` stage: every ingested session onto the grid, written together or not at all."""
+"""The ``sync`` stage: every ingested session onto the grid, written together or not at all.
+
+Where the protocol leaves the reaction delay to be estimated (``alignment: {delay_ms: auto}``), every session
+is loaded first, each session's delay curve computed, and the curves pooled per demonstrator over the training
+sessions only; each session is then sampled with its demonstrator's delay (a demonstrator with no training
+session takes the pool of every training session).
+"""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pyarrow.parquet as pq
 
 from ladpipe.io import atomic_dir, write_json
 from ladpipe.protocol import Protocol
+from ladpipe.sync.alignment import DelayCurve, delay_curve, pool_curves
 from ladpipe.sync.ingested import find_sessions
 from ladpipe.sync.schema import SYNCED_META_KEY, SYNCED_VERSION
-from ladpipe.sync.session import SyncResult, sync_session
+from ladpipe.sync.session import (
+    LoadedSession,
+    SyncResult,
+    candidate_delays,
+    delay_inputs,
+    load_session,
+    no_demonstrator,
+    sample_session,
+)
 
-__all__ = ["DIAGNOSTICS_SUFFIX", "sync_all", "write_synced"]
+__all__ = ["DIAGNOSTICS_SUFFIX", "estimate_delays", "sync_all", "write_synced"]
 
 #: ``<session>.sync.json`` beside ``<session>.parquet``: the session's sync diagnostics.
 DIAGNOSTICS_SUFFIX = ".sync.json"
@@ -28,6 +44,7 @@ def write_synced(result: SyncResult, folder: Path, session: str) -> Path:
         "rate_hz": result.diagnostics["rate_hz"],
         "clock": result.diagnostics["clock"],
         "keys": result.diagnostics["keys"],
+        "alignment": {"delay_ms": result.diagnostics["alignment"]["delay_ms"]},
     }
     table = result.table.replace_schema_metadata(
         {SYNCED_META_KEY: json.dumps(meta, sort_keys=True, default=str).encode()}
@@ -38,15 +55,65 @@ def write_synced(result: SyncResult, folder: Path, session: str) -> Path:
     return path
 
 
+def _is_training(loaded: LoadedSession) -> bool:
+    from ladpipe.dataset.split import session_split
+
+    return session_split(loaded.sess.keys, loaded.protocol)[0] == "train"
+
+
+def estimate_delays(loaded: list[LoadedSession], protocol: Protocol) -> dict[str, tuple[int, dict[str, Any]]]:
+    """Per session: the delay (ns) to sample it with and what the alignment record says about it."""
+    if not protocol.alignment.auto:
+        assert protocol.alignment.delay_ms is not None
+        fixed = round(protocol.alignment.delay_ms * 1e6)
+        return {ls.sess.name: (fixed, {"source": "fixed by the protocol"}) for ls in loaded}
+    delays = candidate_delays(protocol)
+    curves: dict[str, DelayCurve] = {}
+    for ls in loaded:
+        inputs = None if no_demonstrator(ls.sess.keys) else delay_inputs(ls)
+        curve = None if inputs is None else delay_curve(inputs, delays)
+        if curve is not None:
+            curves[ls.sess.name] = curve
+    training = {ls.sess.name for ls in loaded if _is_training(ls) and ls.sess.name in curves}
+    who = {ls.sess.name: str(ls.sess.keys.get("demonstrator")) for ls in loaded}
+    pools: dict[str, dict[str, Any]] = {}
+    for person in sorted({who[n] for n in training}):
+        pooled = pool_curves([curves[n] for n in sorted(training) if who[n] == person])
+        assert pooled is not None
+        pools[person] = {**pooled.summary(), "sessions": sorted(n for n in training if who[n] == person)}
+    everyone = pool_curves([curves[n] for n in sorted(training)])
+    fallback = everyone.summary() if everyone is not None else None
+    out: dict[str, tuple[int, dict[str, Any]]] = {}
+    for ls in loaded:
+        name = ls.sess.name
+        own = curves[name].summary() if name in curves else None
+        pool = pools.get(who[name])
+        if pool is not None:
+            used, source = pool, f"estimated for demonstrator {who[name]!r} on the training sessions"
+        elif fallback is not None:
+            used, source = fallback, "estimated on every training session (this demonstrator has none)"
+        elif own is not None:
+            used, source = own, "this session's own estimate (no training session to pool)"
+        else:
+            used, source = {"delay_ms": 0.0}, "nothing to estimate from (no demonstrator stream): 0"
+        record: dict[str, Any] = {"source": source, "demonstrator": who[name], "session": own}
+        if pool is not None or fallback is not None:
+            record["pooled"] = {k: used[k] for k in ("delay_ms", "ci_ms", "rows", "sessions") if k in used}
+        out[name] = (round(float(used["delay_ms"]) * 1e6), record)
+    return out
+
+
 def sync_all(ingested: Path, out: Path, protocol: Protocol) -> list[Path]:
     """Sync every session folder of ``ingested`` into ``out/<session>.parquet`` (+ ``.sync.json``).
 
     The whole folder is replaced at once: on any error the previous ``out`` stays as it was.
     """
-    sessions = find_sessions(ingested)
+    loaded = [load_session(sess, protocol) for sess in find_sessions(ingested)]
+    delays = estimate_delays(loaded, protocol)
     names: list[str] = []
     with atomic_dir(out) as tmp:
-        for sess in sessions:
-            write_synced(sync_session(sess, protocol), tmp, sess.name)
-            names.append(sess.name)
+        for ls in loaded:
+            delay_ns, record = delays[ls.sess.name]
+            write_synced(sample_session(ls, delay_ns, record), tmp, ls.sess.name)
+            names.append(ls.sess.name)
     return [out / f"{name}.parquet" for name in names]

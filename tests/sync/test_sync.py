@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,19 +18,21 @@ import yaml
 from ingested_fixture import SCANNERS, T0_NS, SessionSpec, ang_assist, ang_user, box_range, write_session
 
 from ladpipe.errors import DataError, FormatError
-from ladpipe.protocol import PIPELINES_DIR, Protocol, load_protocol
+from ladpipe.protocol import PIPELINES_DIR, Alignment, Protocol, load_protocol
 from ladpipe.runtime.features import bin_angles
 from ladpipe.sync import sync_all
 
-PROTOCOL = load_protocol("generalisation-2019")
-
-
 def _protocol(tmp_path: Path, **changes: object) -> Protocol:
     doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text())
+    doc["alignment"] = {"delay_ms": 0}
     doc.update(changes)
-    path = tmp_path / "proto.yaml"
+    path = tmp_path / f"proto-{len(list(tmp_path.glob('proto-*.yaml')))}.yaml"
     path.write_text(yaml.safe_dump(doc))
     return load_protocol(path)
+
+
+# the hand-built sessions' demonstrator is a function of time, not of the inputs: no delay to estimate
+PROTOCOL = replace(load_protocol("generalisation-2019"), alignment=Alignment(delay_ms=0.0))
 
 
 @pytest.fixture
@@ -70,17 +73,40 @@ def test_columns_and_grid(synced: pl.DataFrame) -> None:
     assert synced["session"].unique().to_list() == ["s1"]
 
 
-def test_values_are_the_nearest_samples(synced: pl.DataFrame) -> None:
+def test_values_are_the_latest_samples_at_or_before(synced: pl.DataFrame) -> None:
     t = synced["t_ns"].to_numpy()
-    # user cmd at 50 Hz, stamped T0 + 2 ms + k*20 ms, received 2 ms later -> sample log time for each tick
+    # the target at the tick: the latest assist command, at most 20 ms old at 50 Hz
+    target_age = synced["age_assist_cmd_ns"].to_numpy()
+    assert np.all((target_age >= 0) & (target_age < 20_000_000))
+    np.testing.assert_allclose(synced["assist_ang"].to_numpy(), ang_assist(t - target_age - 2_000_000))
+    # the features as of the target's sample time (delay 0 here): user cmd at 50 Hz, stamped T0 + 2 ms +
+    # k*20 ms, received 2 ms later; never a later one
+    features_t = synced["features_t_ns"].to_numpy()
+    np.testing.assert_array_equal(features_t, t - target_age)
     age = synced["age_user_cmd_ns"].to_numpy()
-    sample = t - age
-    assert np.all(np.abs(age) <= 10_000_000)
-    np.testing.assert_allclose(synced["user_ang"].to_numpy(), ang_user(sample - 2_000_000))
-    np.testing.assert_allclose(
-        synced["assist_ang"].to_numpy(), ang_assist(t - synced["age_assist_cmd_ns"].to_numpy() - 2_000_000)
-    )
+    assert np.all((age >= 0) & (age < 20_000_000))
+    np.testing.assert_allclose(synced["user_ang"].to_numpy(), ang_user(features_t - age - 2_000_000))
     assert synced["user_lin"].unique().to_list() == [0.5]
+
+
+def test_a_fixed_delay_takes_the_features_that_much_earlier(tmp_path: Path) -> None:
+    write_session(tmp_path / "ing", SessionSpec(name="s1", seconds=10.0))
+    (path,) = sync_all(tmp_path / "ing", tmp_path / "out", _protocol(tmp_path, alignment={"delay_ms": 270}))
+    df = pl.read_parquet(path)
+    t, target_age = df["t_ns"].to_numpy(), df["age_assist_cmd_ns"].to_numpy()
+    features_t = df["features_t_ns"].to_numpy()
+    np.testing.assert_array_equal(features_t, t - target_age - 270_000_000)
+    for role in ("user_cmd", "gaze", "scans", "odom", "joint_cmd"):
+        age = df[f"age_{role}_ns"].drop_nulls().to_numpy()
+        assert np.all(age >= 0), role
+    user_t = features_t - df["age_user_cmd_ns"].to_numpy()
+    assert np.all(user_t <= t - 270_000_000)
+    np.testing.assert_allclose(df["user_ang"].to_numpy(), ang_user(user_t - 2_000_000))
+    # the help state is taken at the tick, like the target
+    assert np.all(df["age_help_ns"].to_numpy() < 100_000_000)
+    diag = json.loads((tmp_path / "out" / "s1.sync.json").read_text())
+    assert diag["alignment"]["delay_ms"] == 270.0
+    assert diag["alignment"]["source"] == "fixed by the protocol"
 
 
 def test_help_is_nearest_previous(synced: pl.DataFrame) -> None:
@@ -107,7 +133,7 @@ def test_gaze_failures_are_flagged(tmp_path: Path) -> None:
     write_session(tmp_path / "ing", SessionSpec(seconds=10.0, gaze_bad=bad))
     (path,) = sync_all(tmp_path / "ing", tmp_path / "out", PROTOCOL)
     df = pl.read_parquet(path)
-    sample = df["t_ns"].to_numpy() - df["age_gaze_ns"].to_numpy() - 2_000_000
+    sample = df["features_t_ns"].to_numpy() - df["age_gaze_ns"].to_numpy() - 2_000_000
     np.testing.assert_array_equal(df["gaze_ok"].to_numpy(), ~bad(sample))
     diag = json.loads((tmp_path / "out" / "s1.sync.json").read_text())
     assert diag["gaze_failure_share"] == pytest.approx(float(bad(sample).mean()), abs=1e-6)
@@ -122,9 +148,10 @@ def test_header_stamp_clock_estimates_and_corrects_the_remote_offset(tmp_path: P
     assert fit["clock_drift_ppm"] == pytest.approx(drift * 1e6, abs=0.5)
     assert fit["clock_offset_ns"] == pytest.approx(offset - 2_000_000, abs=1_000_000)
     df = pl.read_parquet(path)
-    # once corrected, the assist sample nearest each tick is the one the demonstrator sent then
+    # once corrected, the latest assist sample at each tick is the one the demonstrator sent then
     sample = df["t_ns"].to_numpy() - df["age_assist_cmd_ns"].to_numpy()
-    assert np.abs(df["age_assist_cmd_ns"].to_numpy()).max() <= 12_000_000
+    age = df["age_assist_cmd_ns"].to_numpy()
+    assert age.min() >= 0 and age.max() <= 22_000_000
     np.testing.assert_allclose(df["assist_ang"].to_numpy(), ang_assist(sample), atol=0.03)
 
 

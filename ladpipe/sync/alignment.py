@@ -1,0 +1,205 @@
+"""The demonstrator's reaction delay, estimated from the logs: the delay whose inputs best explain its commands.
+
+For each candidate delay ``d`` (0 to ``alignment.max_ms`` in ``alignment.step_ms`` steps) the demonstrator's
+command at each of its own message times ``a`` is explained from the inputs sampled causally as of ``a - d``
+(the same rule sync and the chair use) by a ridge regression on a fixed nonlinear basis of those inputs: each
+scalar feature with its positive part and tanh, and the merged inverted scan pooled into sectors with their
+squares. Streams built from the target at the same instant (``target_derived``) are left out, or they would
+explain it at ``d = 0``. The score is the block cross-validated RMSE (contiguous blocks, fitted on the others),
+so the curve's minimum is the delay whose inputs predict best on data the fit has not seen; its uncertainty is
+the spread of that minimum over a block bootstrap.
+
+Sessions are pooled per demonstrator over the training sessions only (the test course only tests); each
+session's own curve is kept for the report.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ladpipe.runtime.sampling import latest_at_or_before
+
+__all__ = ["DelayCurve", "DelayInputs", "delay_curve", "pool_curves"]
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+
+#: Demonstrator commands used per second of recording (every message at 50 Hz adds little but time).
+EVAL_RATE_HZ = 20.0
+#: Contiguous cross-validation blocks per session.
+BLOCKS = 10
+#: Ridge penalty relative to the number of rows (standardised basis).
+RIDGE = 1e-3
+#: Block-bootstrap resamples for the interval of the minimum.
+BOOTSTRAP = 400
+
+
+@dataclass(frozen=True)
+class DelayInputs:
+    """One session's streams as the estimate needs them, all on one clock (ns).
+
+    ``target_t``/``target``: the demonstrator's message times and values ``(m, k)``; ``scalars``: per feature
+    column ``(times, values, max_age_ns)``; ``usable``: optional per-column validity of each sample (the gaze
+    filter); ``sectors``: per scanner ``(times, pooled inverted scan (n, s), max_age_ns)``.
+    """
+
+    target_t: I64
+    target: F64
+    scalars: Mapping[str, tuple[I64, F64, int]]
+    usable: Mapping[str, npt.NDArray[np.bool_]]
+    sectors: Sequence[tuple[I64, F64, int]]
+
+
+@dataclass(frozen=True)
+class DelayCurve:
+    """Cross-validated squared error per block (``(blocks, candidates)``) and rows per block."""
+
+    delays_ms: F64
+    sse: F64
+    rows: F64
+
+    @property
+    def rmse(self) -> F64:
+        out: F64 = np.sqrt(self.sse.sum(axis=0) / max(float(self.rows.sum()), 1.0))
+        return out
+
+    def summary(self, seed: int = 0) -> dict[str, Any]:
+        """Estimate (ms, refined between grid points), its 95 % block-bootstrap interval, and the curve."""
+        best = _refined_min(self.delays_ms, self.rmse)
+        rng = np.random.default_rng(seed)
+        k = self.sse.shape[0]
+        draws = []
+        for _ in range(BOOTSTRAP if k > 1 else 0):
+            pick = rng.integers(0, k, k)
+            sse, n = self.sse[pick].sum(axis=0), max(float(self.rows[pick].sum()), 1.0)
+            draws.append(_refined_min(self.delays_ms, np.sqrt(sse / n)))
+        lo, hi = (np.percentile(draws, [2.5, 97.5]) if draws else (best, best))
+        return {
+            "delay_ms": round(best, 1),
+            "ci_ms": [round(float(lo), 1), round(float(hi), 1)],
+            "rows": int(self.rows.sum()),
+            "curve": {
+                "delay_ms": [round(float(d), 3) for d in self.delays_ms],
+                "rmse": [round(float(r), 6) for r in self.rmse],
+            },
+        }
+
+
+def _refined_min(delays: F64, score: F64) -> float:
+    """The minimum of ``score`` over ``delays``, refined by a parabola through it and its neighbours."""
+    i = int(np.argmin(score))
+    if 0 < i < delays.size - 1:
+        a, b, c = score[i - 1], score[i], score[i + 1]
+        den = a - 2 * b + c
+        if den > 0:
+            step = float(delays[i + 1] - delays[i])
+            return float(delays[i]) + 0.5 * step * float(a - c) / float(den)
+    return float(delays[i])
+
+
+def _basis_scalar(values: F64) -> list[F64]:
+    return [values, np.maximum(values, 0.0), np.tanh(values)]
+
+
+def _design(inputs: DelayInputs, query: I64) -> tuple[F64, npt.NDArray[np.bool_]]:
+    """The basis rows for inputs sampled at ``query`` and which rows had every input."""
+    cols: list[F64] = []
+    ok = np.ones(query.size, dtype=bool)
+    for name, (t, v, max_age) in inputs.scalars.items():
+        idx, _ = latest_at_or_before(t, query, max_age)
+        have = idx >= 0
+        x = np.where(have, v[np.maximum(idx, 0)], 0.0)
+        usable = inputs.usable.get(name)
+        if usable is not None:  # e.g. gaze: a stale or invalid estimate is an input of 0 plus its flag
+            good = have & usable[np.maximum(idx, 0)]
+            x = np.where(good, x, 0.0)
+            cols.append(good.astype(np.float64))
+        else:
+            ok &= have & np.isfinite(x)
+        cols += _basis_scalar(np.nan_to_num(x))
+    if inputs.sectors:
+        merged: F64 | None = None
+        for t, sec, max_age in inputs.sectors:
+            idx, _ = latest_at_or_before(t, query, max_age)
+            ok &= idx >= 0
+            part = sec[np.maximum(idx, 0)]
+            merged = part if merged is None else np.maximum(merged, part)
+        assert merged is not None
+        cols += [merged[:, j] for j in range(merged.shape[1])]
+        cols += [merged[:, j] ** 2 for j in range(merged.shape[1])]
+    return np.stack(cols, axis=1) if cols else np.zeros((query.size, 0)), ok
+
+
+def _eval_rows(target_t: I64) -> I64:
+    """Every demonstrator message, thinned to about :data:`EVAL_RATE_HZ`."""
+    if target_t.size < 2:
+        return np.arange(target_t.size, dtype=np.int64)
+    period = float(np.median(np.diff(target_t)))
+    every = max(1, round(1e9 / EVAL_RATE_HZ / period)) if period > 0 else 1
+    return np.arange(0, target_t.size, every, dtype=np.int64)
+
+
+def delay_curve(inputs: DelayInputs, delays_ns: Sequence[int]) -> DelayCurve | None:
+    """Block-CV error of explaining the demonstrator's command from inputs ``d`` earlier, per candidate ``d``.
+
+    ``None`` when the session has too few demonstrator messages with every input (under ``4 * BLOCKS``).
+    """
+    rows = _eval_rows(inputs.target_t)
+    t = inputs.target_t[rows]
+    y = inputs.target[rows]
+    finite = np.all(np.isfinite(y), axis=1)
+    designs, usable = [], finite.copy()
+    for d in delays_ns:
+        X, ok = _design(inputs, t - int(d))
+        designs.append(X)
+        usable &= ok
+    n = int(usable.sum())
+    if n < 4 * BLOCKS:
+        return None
+    y = y[usable]
+    edges = (np.arange(BLOCKS + 1) * n) // BLOCKS
+    sse = np.zeros((BLOCKS, len(designs)))
+    counts = np.diff(edges).astype(np.float64) * y.shape[1]
+    for j, X in enumerate(designs):
+        sse[:, j] = _block_cv_sse(X[usable], y, edges)
+    return DelayCurve(np.asarray(delays_ns, dtype=np.float64) / 1e6, sse, counts)
+
+
+def _block_cv_sse(X: F64, y: F64, edges: I64) -> F64:
+    """Squared error of each contiguous block ``edges[k]:edges[k+1]`` under a ridge fit on the other blocks
+    (normal equations per block)."""
+    mu, sd = X.mean(axis=0), X.std(axis=0)
+    sd[sd == 0] = 1.0
+    Z = np.concatenate([np.ones((X.shape[0], 1)), (X - mu) / sd], axis=1)
+    p = Z.shape[1]
+    G = np.zeros((BLOCKS, p, p))
+    B = np.zeros((BLOCKS, p, y.shape[1]))
+    blocks = [slice(int(edges[k]), int(edges[k + 1])) for k in range(BLOCKS)]
+    for k, rows in enumerate(blocks):
+        zk, yk = Z[rows], y[rows]
+        G[k], B[k] = zk.T @ zk, zk.T @ yk
+    G_all, B_all = G.sum(axis=0), B.sum(axis=0)
+    penalty = RIDGE * X.shape[0] * np.eye(p)
+    penalty[0, 0] = 0.0
+    out = np.zeros(BLOCKS)
+    for k in range(BLOCKS):
+        w = np.linalg.solve(G_all - G[k] + penalty, B_all - B[k])
+        r = y[blocks[k]] - Z[blocks[k]] @ w
+        out[k] = float(np.sum(r * r))
+    return out
+
+
+def pool_curves(curves: Sequence[DelayCurve]) -> DelayCurve | None:
+    """Several sessions' curves as one (their blocks side by side); ``None`` when there are none."""
+    if not curves:
+        return None
+    return DelayCurve(
+        curves[0].delays_ms,
+        np.concatenate([c.sse for c in curves], axis=0),
+        np.concatenate([c.rows for c in curves]),
+    )

@@ -1,0 +1,50 @@
+"""A protocol compiled once into its causal sampling plan (``ladpipe.runtime.sampling.SamplingPlan``).
+
+Every stream role the protocol names becomes one :class:`StreamPlan`: its topics, the synced columns it gives
+(``ladpipe.sync.streams``), its maximum age, and when it is taken. The demonstrator's own streams (the target)
+and the help button (the state that weights a demonstration) are taken at the tick; everything the demonstrator
+reacted to is taken as of the tick minus the reaction delay. Sync executes this plan; the artifact carries it so
+the chair samples alike.
+"""
+
+from __future__ import annotations
+
+from ladpipe.protocol import Protocol
+from ladpipe.runtime.sampling import AT_TICK, DELAYED, SamplingPlan, StreamPlan
+from ladpipe.sync.streams import ROLE_FIELDS, SCAN_FIELDS
+
+__all__ = ["DEFAULT_MAX_AGE_MS", "DEFAULT_STATE_MAX_AGE_MS", "compile_plan", "demonstrator_roles"]
+
+DEFAULT_MAX_AGE_MS = 100.0
+DEFAULT_STATE_MAX_AGE_MS = 1000.0
+
+
+def demonstrator_roles(protocol: Protocol) -> tuple[str, ...]:
+    """Roles the demonstrator publishes (protocol key ``demonstrator_roles``; default ``assist_cmd``)."""
+    value = protocol.raw.get("demonstrator_roles", ["assist_cmd"])
+    return tuple([value] if isinstance(value, str) else value)
+
+
+def _max_age_ms(protocol: Protocol, role: str) -> float:
+    default = DEFAULT_STATE_MAX_AGE_MS if role in protocol.states else DEFAULT_MAX_AGE_MS
+    return protocol.max_age_ms.get(role, default)
+
+
+def compile_plan(protocol: Protocol, delay_ns: int = 0) -> SamplingPlan:
+    """The protocol's sampling plan, with ``delay_ns`` applied to the streams the demonstrator reacted to."""
+    at_tick = {*demonstrator_roles(protocol), "help"}
+    streams: list[StreamPlan] = []
+    for role in protocol.stream_roles():
+        spec = SCAN_FIELDS if role == "scans" else ROLE_FIELDS[role]
+        topics = protocol.scan_topics if role == "scans" else (protocol.topic(role),)
+        streams.append(
+            StreamPlan(
+                role=role,
+                topics=topics,
+                columns={c: " | ".join(paths) for c, paths in spec.columns.items()},
+                max_age_ns=round(_max_age_ms(protocol, role) * 1e6),
+                when=AT_TICK if role in at_tick else DELAYED,
+                state=role in protocol.states,
+            )
+        )
+    return SamplingPlan(period_ns=protocol.period_ns, streams=tuple(streams), delay_ns=int(delay_ns))
