@@ -89,6 +89,9 @@ class Protocol:
     split: Split
     scan_directions: int | None = None
     alignment: Alignment = field(default_factory=Alignment)
+    #: Per role, synced column -> field expression (``ladpipe.runtime.fields``), where the protocol maps fields
+    #: itself; other columns (and other roles) use the defaults by message type (``ladpipe.sync.streams``).
+    mappings: dict[str, dict[str, str]] = field(default_factory=dict)
     #: Roles built from the target at the same instant (the 2016 joint command): never features at the tick.
     target_derived: tuple[str, ...] = ()
     source: str = ""
@@ -158,6 +161,7 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         topics["scans"] = scans = [scans]
     if not scans:
         problems.append("'topics.scans' must list at least one LaserScan topic")
+    topics, mappings = _split_mappings(topics, problems)
     rate = doc["rate_hz"]
     if not isinstance(rate, int | float) or rate <= 0:
         problems.append(f"'rate_hz' must be a positive number, got {rate!r}")
@@ -227,6 +231,7 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         split=split,
         scan_directions=scan.get("directions"),
         alignment=alignment,
+        mappings=mappings,
         target_derived=tuple(str(r) for r in derived),
         source=str(path),
         raw=doc,
@@ -258,3 +263,51 @@ def _alignment(doc: Any, problems: list[str]) -> Alignment:
         else:
             fixed = float(delay)
     return Alignment(delay_ms=fixed, **values)
+
+
+#: The columns a role's mapping may set: the short name in the protocol -> the synced column.
+MAPPABLE: dict[str, dict[str, str]] = {
+    "user_cmd": {"lin": "user_lin", "ang": "user_ang"},
+    "assist_cmd": {"lin": "assist_lin", "ang": "assist_ang"},
+    "joint_cmd": {"lin": "joint_lin", "ang": "joint_ang"},
+    "gaze": {"yaw": "gaze_yaw", "valid": "gaze_valid", "confidence": "gaze_confidence"},
+    "help": {"value": "help"},
+    "odom": {"x": "x", "y": "y", "yaw": "yaw"},
+}
+
+
+def _split_mappings(topics: dict[str, Any], problems: list[str]) -> tuple[dict[str, Any], dict[str, dict[str, str]]]:
+    """Roles given as ``{topic: ..., <column>: <expression>}`` become a topic plus a column mapping; every
+    expression is parsed here, so a bad one is reported when the protocol loads."""
+    from ladpipe.runtime.fields import ExpressionError, parse
+
+    plain: dict[str, Any] = {}
+    mappings: dict[str, dict[str, str]] = {}
+    for role, value in topics.items():
+        if not isinstance(value, dict):
+            plain[role] = value
+            continue
+        allowed = MAPPABLE.get(role)
+        if allowed is None:
+            problems.append(f"role {role!r} takes a topic name, not a field mapping")
+            continue
+        topic = value.get("topic")
+        if not isinstance(topic, str) or not topic:
+            problems.append(f"role {role!r}: a mapping needs 'topic: <name>'")
+            continue
+        plain[role] = topic
+        columns: dict[str, str] = {}
+        for key, text in value.items():
+            if key == "topic":
+                continue
+            if key not in allowed:
+                problems.append(f"role {role!r}: unknown column {key!r} (a {role} mapping sets {', '.join(allowed)})")
+                continue
+            try:
+                parse(text)
+            except ExpressionError as err:
+                problems.append(f"role {role!r}, column {key!r}: {err}")
+                continue
+            columns[allowed[key]] = str(text)
+        mappings[role] = columns
+    return plain, mappings

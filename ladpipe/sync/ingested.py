@@ -2,8 +2,8 @@
 
 This is the adapter between the raw per-topic tables (message fields as nested structs) and the flat
 streams the
-resampler works on. Field paths are dotted (``twist.angular.z``); a flattened column of the same name
-(``twist.angular.z`` or ``twist_angular_z``) is accepted too.
+sampler works on. Columns are field expressions (``twist.angular.z``, ``axes[1] * 0.6``: ``ladpipe.sync.fields``);
+a flattened column of a dotted path's name (``twist.angular.z`` or ``twist_angular_z``) is accepted too.
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ import pyarrow.parquet as pq
 
 from ladpipe.errors import DataError, FormatError
 from ladpipe.protocol import Protocol
+from ladpipe.runtime.fields import parse
+from ladpipe.sync.fields import compile_expr, field_paths
 
 __all__ = ["IngestedSession", "find_sessions", "read_fields", "topic_key"]
 
@@ -99,33 +101,20 @@ def find_sessions(root: Path) -> list[IngestedSession]:
     return sessions
 
 
-def _field(schema: pl.Schema, path: str) -> pl.Expr | None:
-    """An expression for dotted ``path`` in a frame with ``schema``: nested struct fields or a flat column."""
-    for flat in (path, path.replace(".", "_")):
-        if flat in schema:
-            return pl.col(flat)
-    head, *rest = path.split(".")
-    if head not in schema:
-        return None
-    expr = pl.col(head)
-    dtype: Any = schema[head]
-    for part in rest:
-        if not isinstance(dtype, pl.Struct):
-            return None
-        fields = {f.name: f.dtype for f in dtype.fields}
-        if part not in fields:
-            return None
-        expr = expr.struct.field(part)
-        dtype = fields[part]
-    return expr
-
-
 def read_fields(
-    path: Path, fields: dict[str, tuple[str, ...]], *, session: str, required: tuple[str, ...] = ()
+    path: Path,
+    fields: dict[str, tuple[str, ...]],
+    *,
+    session: str,
+    required: tuple[str, ...] = (),
+    role: str | None = None,
+    protocol: Protocol | None = None,
 ) -> pl.DataFrame:
-    """Read ``log_time_ns``, ``stamp_ns`` and named fields; each field tries its candidate paths in order.
+    """Read ``log_time_ns``, ``stamp_ns`` and named columns; each column tries its candidate field expressions
+    (``ladpipe.runtime.fields``) in order and takes the first whose fields the table has.
 
-    Fields in ``required`` must resolve; others come back as null columns when absent.
+    Columns in ``required`` must resolve; others come back as null columns when absent. A column that does not
+    resolve is one error naming the protocol, the role and the fields the topic has.
     """
     try:
         lazy = pl.scan_parquet(path)
@@ -144,17 +133,22 @@ def read_fields(
     )
     missing: list[str] = []
     for name, candidates in fields.items():
-        expr = next((e for e in (_field(schema, c) for c in candidates) if e is not None), None)
+        expr = next(
+            (e for e in (compile_expr(parse(c), schema) for c in candidates) if e is not None), None
+        )
         if expr is None:
             if name in required:
                 missing.append(f"{name} ({' or '.join(candidates)})")
             expr = pl.lit(None)
         exprs.append(expr.alias(name))
     if missing:
+        where = f"role {role!r} of protocol {protocol.source or protocol.name}: " if role and protocol else ""
         raise DataError(
-            f"session {session!r}: topic table lacks field(s) {', '.join(missing)}",
+            f"session {session!r}: {where}topic table lacks field(s) {', '.join(missing)}; the topic has: "
+            f"{', '.join(field_paths(schema)) or 'no fields'}",
             path=path,
-            fix="check the protocol maps this topic to the right role",
+            fix="map the role's columns to the topic's fields in the protocol, e.g. "
+            "user_cmd: {topic: /joy, lin: 'axes[1]', ang: 'axes[0]'}",
         )
     try:
         return lazy.select(exprs).collect()

@@ -1,10 +1,10 @@
 """A protocol compiled once into its causal sampling plan (``ladpipe.runtime.sampling.SamplingPlan``).
 
 Every stream role the protocol names becomes one :class:`StreamPlan`: its topics, the synced columns it gives
-(``ladpipe.sync.streams``), its maximum age, and when it is taken. The demonstrator's own streams (the target)
-and the help button (the state that weights a demonstration) are taken at the tick; everything the demonstrator
-reacted to is taken as of the tick minus the reaction delay. Sync executes this plan; the artifact carries it so
-the chair samples alike.
+(field expressions: ``ladpipe.sync.streams``' defaults by message type, or the protocol's own mapping), its
+maximum age, and when it is taken. The demonstrator's own streams (the target) and the help button (the state
+that weights a demonstration) are taken at the tick; everything the demonstrator reacted to is taken as of the
+tick minus the reaction delay. Sync executes this plan; the artifact carries it so the chair samples alike.
 """
 
 from __future__ import annotations
@@ -37,11 +37,16 @@ def compile_plan(protocol: Protocol, delay_ns: int = 0) -> SamplingPlan:
     for role in protocol.stream_roles():
         spec = SCAN_FIELDS if role == "scans" else ROLE_FIELDS[role]
         topics = protocol.scan_topics if role == "scans" else (protocol.topic(role),)
+        columns = {c: " | ".join(paths) for c, paths in spec.columns.items()}
+        mapped = protocol.mappings.get(role, {})
+        if role == "odom" and "yaw" in mapped:  # a mapped heading replaces the quaternion
+            columns = {c: e for c, e in columns.items() if not c.startswith("_q")}
+        columns.update(mapped)
         streams.append(
             StreamPlan(
                 role=role,
                 topics=topics,
-                columns={c: " | ".join(paths) for c, paths in spec.columns.items()},
+                columns=columns,
                 max_age_ns=round(_max_age_ms(protocol, role) * 1e6),
                 when=AT_TICK if role in at_tick else DELAYED,
                 state=role in protocol.states,

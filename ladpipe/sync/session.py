@@ -159,8 +159,10 @@ def load_session(sess: IngestedSession, protocol: Protocol) -> LoadedSession:
                 continue
             path = sess.topic_file(topic, protocol)
             fields = {c: tuple(p.split(" | ")) for c, p in sp.columns.items()}
-            required = SCAN_FIELDS.required if role == "scans" else ROLE_FIELDS[role].required
-            raw = read_fields(path, fields, session=sess.name, required=required)
+            base = SCAN_FIELDS.required if role == "scans" else ROLE_FIELDS[role].required
+            mapped = protocol.mappings.get(role, {})
+            required = tuple(c for c in fields if c in base or c in mapped)
+            raw = read_fields(path, fields, session=sess.name, required=required, role=role, protocol=protocol)
             if raw.height == 0:
                 raise DataError(
                     f"session {sess.name!r}: topic {topic} has no messages",

@@ -22,6 +22,7 @@ from ladpipe.protocol import PIPELINES_DIR, Alignment, Protocol, load_protocol
 from ladpipe.runtime.features import bin_angles
 from ladpipe.sync import sync_all
 
+
 def _protocol(tmp_path: Path, **changes: object) -> Protocol:
     doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text())
     doc["alignment"] = {"delay_ms": 0}
