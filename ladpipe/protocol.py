@@ -92,6 +92,9 @@ class Protocol:
     #: Per role, synced column -> field expression (``ladpipe.runtime.fields``), where the protocol maps fields
     #: itself; other columns (and other roles) use the defaults by message type (``ladpipe.sync.streams``).
     mappings: dict[str, dict[str, str]] = field(default_factory=dict)
+    #: Scanner mounts given by the protocol (``scan: mounts: {<topic>: {x, y, yaw}}``, m and rad in the base
+    #: frame), for chairs that record no /tf_static; a scanner listed here is not looked up in the tf tree.
+    scan_mounts: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     #: Roles built from the target at the same instant (the 2016 joint command): never features at the tick.
     target_derived: tuple[str, ...] = ()
     source: str = ""
@@ -196,6 +199,7 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         if role not in ROLES:
             problems.append(f"'target_derived' names unknown role {role!r} (known: {list(ROLES)})")
     scan = doc.get("scan") or {}
+    mounts = _mounts(scan.get("mounts"), problems)
     filters = (doc.get("filters") or {}).get("gaze") or {}
     split_doc = doc.get("split") or {}
     try:
@@ -232,6 +236,7 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         scan_directions=scan.get("directions"),
         alignment=alignment,
         mappings=mappings,
+        scan_mounts=mounts,
         target_derived=tuple(str(r) for r in derived),
         source=str(path),
         raw=doc,
@@ -311,3 +316,21 @@ def _split_mappings(topics: dict[str, Any], problems: list[str]) -> tuple[dict[s
             columns[allowed[key]] = str(text)
         mappings[role] = columns
     return plain, mappings
+
+
+def _mounts(doc: Any, problems: list[str]) -> dict[str, tuple[float, float, float]]:
+    """``scan: mounts: {<scan topic>: {x: m, y: m, yaw: rad}}``."""
+    if doc is None:
+        return {}
+    if not isinstance(doc, dict):
+        problems.append("'scan.mounts' must map scan topics to {x, y, yaw}")
+        return {}
+    out: dict[str, tuple[float, float, float]] = {}
+    for topic, pose in doc.items():
+        values = [pose.get(k) for k in ("x", "y", "yaw")] if isinstance(pose, dict) else []
+        numbers = [float(v) for v in values if isinstance(v, int | float) and not isinstance(v, bool)]
+        if len(numbers) != 3:
+            problems.append(f"'scan.mounts.{topic}' must be {{x: <m>, y: <m>, yaw: <rad>}}, got {pose!r}")
+            continue
+        out[str(topic)] = (numbers[0], numbers[1], numbers[2])
+    return out

@@ -33,7 +33,7 @@ from ladpipe.sync.ingested import IngestedSession, read_fields
 from ladpipe.sync.plan import compile_plan, demonstrator_roles
 from ladpipe.sync.schema import AGE_ROLES, KEY_COLUMNS, synced_schema
 from ladpipe.sync.streams import ROLE_FIELDS, SCAN_FIELDS
-from ladpipe.sync.tf import mount_poses, read_tf_static
+from ladpipe.sync.tf import Pose2D, mount_poses, read_tf_static
 
 __all__ = [
     "LoadedSession",
@@ -183,20 +183,32 @@ def load_session(sess: IngestedSession, protocol: Protocol) -> LoadedSession:
             else:
                 frame = frame.select("t_ns", *fields)
             streams.append(_Stream(role, topic, path, sp, _sorted(frame), quality, clock))
-    if frames:
-        tf_path = sess.topic_file(protocol.topic("tf_static"), protocol)
-        poses = mount_poses(
+    from_tf = {t: f for t, f in frames.items() if t not in protocol.scan_mounts}
+    poses = {t: Pose2D(*protocol.scan_mounts[t]) for t in frames if t in protocol.scan_mounts}
+    if from_tf:
+        tf_topic = protocol.topics.get("tf_static")
+        if not tf_topic or (tf_topic not in sess.topics and not sess.has_file(tf_topic)):
+            raise DataError(
+                f"session {sess.name!r}: no mount for scanner(s) {', '.join(sorted(from_tf))}: the log has no "
+                f"{tf_topic or '/tf_static'} and the protocol gives no scan.mounts",
+                path=sess.folder,
+                fix="record /tf_static with the scanner mounts, or add scan: mounts: {<topic>: {x: m, y: m, "
+                f"yaw: rad}} to {protocol.source or 'the protocol'}",
+            )
+        tf_path = sess.topic_file(tf_topic, protocol)
+        by_frame = mount_poses(
             read_tf_static(tf_path),
-            list(frames.values()),
+            list(from_tf.values()),
             protocol.base_frame,
             path=tf_path,
             session=sess.name,
         )
-        for topic, g in geometry.items():
-            p = poses[frames[topic]]
-            geometry[topic] = ScannerGeometry(
-                g.angle_min, g.angle_increment, g.n_beams, g.range_min, g.range_max, p.x, p.y, p.yaw
-            )
+        poses.update({t: by_frame[f] for t, f in from_tf.items()})
+    for topic, g in geometry.items():
+        p = poses[topic]
+        geometry[topic] = ScannerGeometry(
+            g.angle_min, g.angle_increment, g.n_beams, g.range_min, g.range_max, p.x, p.y, p.yaw
+        )
     return LoadedSession(sess, protocol, plan, streams, geometry, frames)
 
 

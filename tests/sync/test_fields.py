@@ -215,3 +215,24 @@ def test_an_unknown_field_names_the_protocol_role_and_the_topics_fields(tmp_path
     assert "role 'user_cmd'" in msg and str(path) in msg
     assert "user_lin (axis[1])" in msg
     assert "axes[i]" in msg and "buttons[i]" in msg and "header.frame_id" in msg
+
+
+def test_mounts_from_the_protocol_where_the_log_has_no_tf(tmp_path: Path) -> None:
+    from ingested_fixture import SCANNERS
+
+    spec = SessionSpec(name="s1", seconds=5.0, omit=("/tf_static",))
+    write_session(tmp_path / "ing", spec)
+    bare = _protocol(tmp_path, {})
+    with pytest.raises(DataError, match=r"no mount for scanner\(s\).*scan: mounts"):
+        sync_all(tmp_path / "ing", tmp_path / "out", load_protocol(bare))
+    doc = yaml.safe_load(bare.read_text())
+    doc["scan"]["mounts"] = {topic: {"x": x, "y": y, "yaw": yaw} for topic, _, x, y, yaw in SCANNERS}
+    bare.write_text(yaml.safe_dump(doc))
+    sync_all(tmp_path / "ing", tmp_path / "out", load_protocol(bare))
+    diag = json.loads((tmp_path / "out" / "s1.sync.json").read_text())
+    got = {s["topic"]: (s["mount_x"], s["mount_y"], s["mount_yaw"]) for s in diag["scanners"]}
+    assert got == {topic: (x, y, yaw) for topic, _, x, y, yaw in SCANNERS}
+    doc["scan"]["mounts"] = {"/scan_back": {"x": 1}}
+    bare.write_text(yaml.safe_dump(doc))
+    with pytest.raises(ProtocolError, match=r"scan.mounts./scan_back"):
+        load_protocol(bare)
