@@ -1,11 +1,13 @@
-"""Benchmark: ladpipe's resampling onto the grid against the bare polars ``join_asof`` of the same inputs.
+"""Benchmark: ladpipe's causal sampling onto the grid against the bare polars ``join_asof`` of the same inputs.
 
 Synthetic streams at the simulator's contract rates (3 scans at 10 Hz as row indices, gaze 30 Hz, three twists and
 odometry at 50 Hz, help 10 Hz: 270 messages/s) over one long recording. Both sides get the same sorted rows (the
-same buffers); the baseline's frames carry polars' sorted flag and get one ``join_asof`` per stream with the same
-strategy and tolerance and nothing else. ladpipe's frames carry no flag, as ``sync_session`` builds them, and go
-through ``ladpipe.sync.resample`` as ``sync_session`` uses it (order and tie checks, ages, the help state join)
-plus the gaze verdict and the odometry yaw. Repeats alternate bare and ladpipe; the best of each is compared.
+same buffers) and the same rule: the latest sample at or before each sample time, at most the stream's maximum
+age old. The baseline's frames carry polars' sorted flag and get one backward ``join_asof`` per stream with that
+tolerance and nothing else. ladpipe takes each stream's sample indices with ``ladpipe.runtime.sampling``'s
+``latest_at_or_before`` (the rule the chair shares) and gathers the values as ``sample_session`` does, with the
+features at the tick minus a reaction delay, plus the gaze verdict and the odometry yaw. Repeats alternate bare
+and ladpipe; the best of each is compared.
 Memory: the kernel's peak resident memory above the inputs (high-water mark reset first), each side run once in
 a child process whose allocator returns freed memory at once.
 
@@ -28,22 +30,25 @@ from typing import Any
 
 import numpy as np
 import polars as pl
+import pyarrow as pa
 
+from ladpipe.runtime.sampling import latest_at_or_before
 from ladpipe.sync.diagnostics import topic_quality
-from ladpipe.sync.resample import Resampling, make_grid, order_stream, resample_all
+from ladpipe.sync.grid import make_grid
 
 PERIOD_NS = 250_000_000
-#: (name, rate Hz, value columns, strategy, tolerance ms)
+DELAY_NS = 258_000_000
+#: (name, rate Hz, value columns, taken at the tick (target, state) or delayed, max age ms)
 STREAMS = (
-    ("scan0", 10, ("_idx",), "nearest", 150),
-    ("scan1", 10, ("_idx",), "nearest", 150),
-    ("scan2", 10, ("_idx",), "nearest", 150),
-    ("gaze", 30, ("gaze_yaw", "gaze_confidence", "gaze_valid"), "nearest", 500),
-    ("user_cmd", 50, ("user_lin", "user_ang"), "nearest", 100),
-    ("assist_cmd", 50, ("assist_lin", "assist_ang"), "nearest", 100),
-    ("help", 10, ("help",), "backward", 1000),
-    ("joint_cmd", 50, ("joint_lin", "joint_ang"), "nearest", 100),
-    ("odom", 50, ("x", "y", "_qx", "_qy", "_qz", "_qw"), "nearest", 100),
+    ("scan0", 10, ("_idx",), False, 150),
+    ("scan1", 10, ("_idx",), False, 150),
+    ("scan2", 10, ("_idx",), False, 150),
+    ("gaze", 30, ("gaze_yaw", "gaze_confidence", "gaze_valid"), False, 500),
+    ("user_cmd", 50, ("user_lin", "user_ang"), False, 100),
+    ("assist_cmd", 50, ("assist_lin", "assist_ang"), True, 100),
+    ("help", 10, ("help",), True, 1000),
+    ("joint_cmd", 50, ("joint_lin", "joint_ang"), False, 100),
+    ("odom", 50, ("x", "y", "_qx", "_qy", "_qz", "_qw"), False, 100),
 )
 
 
@@ -94,45 +99,53 @@ def make_streams(hours: float, seed: int = 0) -> dict[str, pl.DataFrame]:
 
 
 def bare(grid: pl.DataFrame, streams: dict[str, pl.DataFrame]) -> list[pl.DataFrame]:
+    delayed = grid.with_columns((pl.col("t_ns") - DELAY_NS).set_sorted())
     return [
-        grid.join_asof(
+        (grid if at_tick else delayed).join_asof(
             streams[name],
             on="t_ns",
-            strategy=strat,
-            tolerance=tol * 1_000_000,  # type: ignore[arg-type]
+            strategy="backward",
+            tolerance=age * 1_000_000,
             check_sortedness=False,
         )
-        for name, _, _, strat, tol in STREAMS
+        for name, _, _, at_tick, age in STREAMS
     ]
 
 
-def ladpipe_resample(grid: pl.DataFrame, streams: dict[str, pl.DataFrame], *, proven: bool) -> pl.DataFrame:
-    """As ``sync_session`` resamples: ``proven`` where the quality pass showed the times strictly increase."""
-    joined = resample_all(
-        grid,
-        [
-            Resampling(name, streams[name], tol * 1_000_000, state=strat == "backward", strictly_increasing=proven)
-            for name, _, _, strat, tol in STREAMS
-        ],
-    )
-    gaze_ok = (
-        pl.col("age_gaze_ns").is_not_null()
+def ladpipe_sample(grid: pl.DataFrame, streams: dict[str, pl.DataFrame]) -> dict[str, pa.Array]:
+    """As ``sample_session`` samples: indices by the shared rule, values gathered, gaze verdict and yaw."""
+    ticks = grid.get_column("t_ns").to_numpy()
+    query = ticks - DELAY_NS
+    out: dict[str, pa.Array] = {}
+    for name, _, cols, at_tick, age in STREAMS:
+        frame = streams[name]
+        at = ticks if at_tick else query
+        idx, ages = latest_at_or_before(frame.get_column("t_ns").to_numpy(), at, age * 1_000_000)
+        table = frame.select([c if c != "_idx" else f"{name}_idx" for c in cols]).to_arrow()
+        where = pa.array(np.maximum(idx, 0), pa.int64(), mask=idx < 0)
+        for c in table.column_names:
+            out[c] = table.column(c).combine_chunks().take(where)
+        out[f"age_{name}"] = pa.array(ages, pa.int64(), mask=idx < 0)
+    gaze = pl.DataFrame({k: pl.from_arrow(out[k]) for k in ("gaze_yaw", "gaze_confidence", "gaze_valid", "age_gaze")})
+    ok = (
+        pl.col("age_gaze").is_not_null()
         & pl.col("gaze_yaw").is_finite()
         & pl.col("gaze_valid")
-        & (pl.col("age_gaze_ns").abs() <= 150_000_000)
+        & (pl.col("age_gaze") <= 150_000_000)
         & (pl.col("gaze_confidence") >= 0.5)
     )
-    yaw = pl.arctan2(
-        2.0 * (pl.col("_qw") * pl.col("_qz") + pl.col("_qx") * pl.col("_qy")),
-        1.0 - 2.0 * (pl.col("_qy") ** 2 + pl.col("_qz") ** 2),
+    out["gaze_ok"] = gaze.select(ok.fill_null(False)).to_series().to_arrow()
+    q = {k: out[k].to_numpy(zero_copy_only=False) for k in ("_qx", "_qy", "_qz", "_qw")}
+    out["yaw"] = pa.array(
+        np.arctan2(2.0 * (q["_qw"] * q["_qz"] + q["_qx"] * q["_qy"]), 1.0 - 2.0 * (q["_qy"] ** 2 + q["_qz"] ** 2))
     )
-    return joined.with_columns(gaze_ok.fill_null(False).alias("gaze_ok"), yaw.alias("yaw"))
+    return out
 
 
 def _inputs(hours: float) -> tuple[dict[str, pl.DataFrame], dict[str, pl.DataFrame], pl.DataFrame]:
     streams = make_streams(hours)
     flagged = {k: s.with_columns(pl.col("t_ns").set_sorted()) for k, s in streams.items()}  # shares buffers
-    start = max(int(s["t_ns"][0]) for s in streams.values())
+    start = max(int(s["t_ns"][0]) for s in streams.values()) + DELAY_NS
     end = min(int(s["t_ns"][-1]) for s in streams.values())
     return streams, flagged, make_grid(start, end, PERIOD_NS)
 
@@ -140,13 +153,7 @@ def _inputs(hours: float) -> tuple[dict[str, pl.DataFrame], dict[str, pl.DataFra
 def _runs(
     streams: dict[str, pl.DataFrame], flagged: dict[str, pl.DataFrame], grid: pl.DataFrame
 ) -> dict[str, Callable[[], Any]]:
-    return {
-        "bare": lambda: bare(grid, flagged),
-        # sync_session on the log clock: the per-topic quality pass (diagnostics) has proven the order
-        "ladpipe": lambda: ladpipe_resample(grid, streams, proven=True),
-        # no proof (header-stamp clock, out-of-order or duplicate log times): ladpipe's own order pass
-        "checked": lambda: ladpipe_resample(grid, streams, proven=False),
-    }
+    return {"bare": lambda: bare(grid, flagged), "ladpipe": lambda: ladpipe_sample(grid, streams)}
 
 
 def _memory(hours: float) -> dict[str, int]:
@@ -186,7 +193,6 @@ def main() -> None:
             results[k].append(_measure(fn))
     base_wall = min(r[0] for r in results["bare"])
     base_cpu = min(r[1] for r in results["bare"])
-    check = min(_measure(lambda: [order_stream(s) for s in streams.values()])[0] for _ in range(args.repeats))
     quality = min(
         _measure(lambda: [topic_quality(s["t_ns"].to_numpy(), None) for s in streams.values()])[0]
         for _ in range(args.repeats)
@@ -199,7 +205,6 @@ def main() -> None:
             f"({cpu / base_cpu:.2f}x), of {args.repeats}; peak +{memory[k] / 2**20:.0f} MiB above inputs"
         )
     print("target: ladpipe <= 1.5x bare join_asof")
-    print(f"order + tie pass alone (in 'checked', not in 'ladpipe'): best {check:.3f} s")
     print(f"quality pass (sync's diagnostics, outside both; it supplies the proof): best {quality:.3f} s")
 
 
