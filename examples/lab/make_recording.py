@@ -1,0 +1,123 @@
+"""A lab's own recordings, for trying ladpipe on topics, types and names that are not the simulator's.
+
+Writes ROS 1 bags (``.bag``, format 2.0, lz4 chunks) of a chair with one front laser scanner (mounted by
+``/tf_static``), the driver on a ``sensor_msgs/Joy`` joystick (``axes[1]`` forward and ``axes[0]`` turn, both
+normalised; the help button is ``buttons[0]``), the gaze estimate as a direction vector
+(``geometry_msgs/Vector3Stamped``, NaN while the tracker has lost the face), and the remote expert's command as a
+``geometry_msgs/TwistStamped`` stamped by her own PC's clock. The motion comes from ladpipe's simulator; only the
+recording's shape is the lab's. ``my-lab.yaml`` beside this file is the protocol that maps it; nothing in
+ladpipe needs editing.
+
+    python examples/lab/make_recording.py OUT_DIR [--minutes 2] [--seed 0]
+    ladpipe ingest OUT_DIR/sessions.yaml --out lab/ingested
+    ladpipe sync --ingested lab/ingested --out lab/synced --protocol examples/lab/my-lab.yaml
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ladpipe.sessions import Session, write_sessions
+from ladpipe.sim import SimConfig, load_course, plan_sessions, ros2_typestore, run_session
+from ladpipe.sim.ros import Topic, iter_messages
+from ladpipe.sim.writers import write_log
+
+#: The lab's topics (ROS 2 type names; the bag writer stores their ROS 1 definitions).
+TOPICS = (
+    Topic("/tf_static", "tf2_msgs/msg/TFMessage", latched=True),
+    Topic("/base_scan", "sensor_msgs/msg/LaserScan"),
+    Topic("/joy", "sensor_msgs/msg/Joy"),
+    Topic("/head/gaze_direction", "geometry_msgs/msg/Vector3Stamped"),
+    Topic("/teleop/cmd_vel", "geometry_msgs/msg/TwistStamped"),
+    Topic("/base/cmd_vel", "geometry_msgs/msg/Twist"),
+    Topic("/odom", "nav_msgs/msg/Odometry"),
+)
+#: Full joystick deflection in m/s and rad/s (the protocol's scales).
+JOY_LIN, JOY_ANG = 0.6, 0.8
+SCANNER = "front_left"
+SESSIONS = ("train-A", "train-B", "test-C-track1-help", "test-C-track2-help")
+
+
+def lab_messages(records: Iterable[tuple[int, str, Any]]) -> Iterator[tuple[int, str, Any]]:
+    """The simulator's messages reshaped into the lab's: one scanner, Joy, a gaze vector, renamed topics."""
+    t = ros2_typestore().types
+    joy_type, vec3 = t["sensor_msgs/msg/Joy"], t["geometry_msgs/msg/Vector3"]
+    vec3s = t["geometry_msgs/msg/Vector3Stamped"]
+    help_on = 0
+    for log_ns, topic, msg in records:
+        if topic == "/tf_static":
+            mine = [tr for tr in msg.transforms if tr.child_frame_id == f"scanner_{SCANNER}"]
+            for tr in mine:
+                tr.child_frame_id = "laser"
+            yield log_ns, topic, type(msg)(transforms=mine)
+        elif topic == f"/scan_{SCANNER}":
+            msg.header.frame_id = "laser"
+            yield log_ns, "/base_scan", msg
+        elif topic == "/help_button":
+            help_on = int(bool(msg.data))
+        elif topic == "/user/cmd_vel":
+            axes = np.array([msg.angular.z / JOY_ANG, msg.linear.x / JOY_LIN], dtype=np.float32)
+            header = t["std_msgs/msg/Header"](stamp=_stamp(t, log_ns), frame_id="joy")
+            yield log_ns, "/joy", joy_type(header=header, axes=axes, buttons=np.array([help_on, 0], dtype=np.int32))
+        elif topic == "/gaze":
+            ok = bool(msg.valid) and math.isfinite(msg.yaw)
+            x, y = (math.cos(msg.yaw), math.sin(msg.yaw)) if ok else (math.nan, math.nan)
+            yield log_ns, "/head/gaze_direction", vec3s(header=msg.header, vector=vec3(x=x, y=y, z=0.0))
+        elif topic == "/assist/cmd_vel":
+            yield log_ns, "/teleop/cmd_vel", msg
+        elif topic == "/cmd_vel":
+            yield log_ns, "/base/cmd_vel", msg
+        elif topic == "/odom":
+            yield log_ns, topic, msg
+
+
+def _stamp(t: Any, ns: int) -> Any:
+    return t["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def make_recordings(out: Path, minutes: float = 2.0, seed: int = 0) -> Path:
+    """Write the lab's bags and their ``sessions.yaml`` into ``out``; returns the sessions.yaml path."""
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = SimConfig()
+    manifest = []
+    for p in plan_sessions(minutes, seed, cfg):
+        if p.spec.id not in SESSIONS:
+            continue
+        trace = run_session(p.spec, load_course(p.spec.course), cfg)
+        log = out / f"{p.spec.id}.bag"
+        write_log(log, "bag", list(TOPICS), lab_messages(iter_messages(trace, cfg)), {})
+        manifest.append(
+            Session(
+                id=p.spec.id,
+                log=log.resolve(),
+                course=p.spec.course,
+                day=1,
+                driver="P07",
+                demonstrator="OT2",
+                role=p.role,
+                track=p.track,
+                lap=p.lap,
+            )
+        )
+    dest = out / "sessions.yaml"
+    write_sessions(dest, manifest)
+    return dest
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--minutes", type=float, default=2.0)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    print(make_recordings(args.out, args.minutes, args.seed))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,66 @@
+"""A lab's own recordings end to end by editing only a protocol: a single scanner, a Joy joystick with the help
+button, a gaze direction vector, a TwistStamped remote command on its own clock (examples/lab/)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+LAB = ROOT / "examples" / "lab"
+PROTOCOL = LAB / "my-lab.yaml"
+
+
+def _run(args: list[str], cwd: Path) -> str:
+    proc = subprocess.run(args, cwd=cwd, capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    work = tmp_path_factory.mktemp("lab")
+    spec = importlib.util.spec_from_file_location("make_recording", LAB / "make_recording.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["make_recording"] = module
+    spec.loader.exec_module(module)
+    module.make_recordings(work / "raw", minutes=0.75, seed=1)
+    params: dict[str, Any] = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params["protocol"] = str(PROTOCOL)
+    small = {"reducers": ["SubSamp16"], "models": ["Ridge"], "trials": 3, "startup_trials": 2, "bootstrap": 50}
+    params["sweep"].update(small, loco=False)
+    (work / "params.yaml").write_text(yaml.safe_dump(params))
+    _run(["ladpipe", "ingest", "raw/sessions.yaml", "--out", "ingested", "--no-progress"], work)
+    _run(["ladpipe", "sync", "--ingested", "ingested", "--out", "synced", "--protocol", str(PROTOCOL)], work)
+    _run(["ladpipe", "dataset", "--synced", "synced", "--out", "dataset", "--protocol", str(PROTOCOL)], work)
+    _run(["ladpipe", "sweep", "--dataset", "dataset", "--out", "sweep", "--params", "params.yaml"], work)
+    _run(["ladpipe", "train", "--dataset", "dataset", "--out", "policy", "--params", "params.yaml",
+          "--sweep-dir", "sweep"], work)
+    return work
+
+
+def test_the_lab_topics_reach_the_dataset(lab: Path) -> None:
+    info = json.loads((lab / "dataset" / "info.json").read_text())
+    assert info["protocol"]["name"] == "my-lab"
+    assert info["rows_train"] > 100 and info["rows_test"] > 100
+    (scanner,) = info["scanners"]  # one scanner, its mount from the bag's /tf_static
+    assert scanner["topic"] == "/base_scan" and scanner["mount_x"] == pytest.approx(0.5, abs=1e-6)
+    pooled = info["alignment"]["demonstrators"]["OT2"]
+    # the simulated expert behind these bags waits 250 ms and her link adds 8 ms
+    assert abs(pooled["delay_ms"] - 258.0) <= 10.0
+    assert info["floor"]["truth_rmse"] is None  # not the simulator's recording: no truth claimed
+
+
+def test_the_policy_carries_the_lab_geometry(lab: Path) -> None:
+    manifest = json.loads((lab / "policy" / "manifest.json").read_text())
+    assert manifest["protocol"]["name"] == "my-lab"
+    (scanner,) = manifest["features"]["scanners"]
+    assert scanner["topic"] == "/base_scan"
