@@ -18,10 +18,10 @@ import yaml
 
 from ladpipe.artifacts.export import export_policy
 from ladpipe.artifacts.provenance import created_utc, git_info, library_versions
-from ladpipe.errors import UsageError
-from ladpipe.runtime.features import FeatureSpec, ScannerGeometry
+from ladpipe.errors import DataError, UsageError
+from ladpipe.runtime.features import FeatureSpec
 
-__all__ = ["PolicyParams", "default_scanners", "load_policy_params", "policy_meta", "train_and_export"]
+__all__ = ["PolicyParams", "load_policy_params", "policy_meta", "train_and_export"]
 
 _SEMVER = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)(-[0-9A-Za-z.-]+)?(\+[0-9A-Za-z.-]+)?$")
 
@@ -72,26 +72,19 @@ def load_policy_params(path: Path) -> tuple[PolicyParams, str]:
     return PolicyParams(section, path), str(doc.get("protocol", "generalisation-2019"))
 
 
-def default_scanners(topics: list[str]) -> list[dict[str, Any]]:
-    """The simulator's scanner layout and mounts, for datasets that do not record their own geometry."""
-    from ladpipe.sim.config import ScannerConfig
+def _dataset_protocol(info: dict[str, Any], spec: str, dataset_dir: Path) -> Any:
+    """The protocol ``params.yaml`` names (a name in pipelines/ or a path), checked against the dataset's."""
+    from ladpipe.protocol import load_protocol
 
-    cfg = ScannerConfig()
-    fov = np.deg2rad(cfg.fov_deg)
-    out = []
-    for topic, (name, x, y, yaw) in zip(topics, cfg.mounts, strict=False):
-        g = ScannerGeometry(
-            angle_min=float(-fov / 2),
-            angle_increment=float(np.deg2rad(cfg.increment_deg)),
-            n_beams=cfg.n_beams,
-            range_min=cfg.range_min,
-            range_max=cfg.range_max,
-            mount_x=x,
-            mount_y=y,
-            mount_yaw=yaw,
+    protocol = load_protocol(spec)
+    built_with = (info.get("protocol") or {}).get("name")
+    if built_with is not None and built_with != protocol.name:
+        raise UsageError(
+            f"the dataset was built with protocol {built_with!r}, params.yaml names {protocol.name!r}",
+            path=Path(dataset_dir) / "info.json",
+            fix="set params.yaml's protocol to the dataset's protocol (its name or its file)",
         )
-        out.append({"topic": topic, "frame_id": f"scanner_{name}", **vars(g)})
-    return out
+    return protocol
 
 
 def _pick_cell(
@@ -241,7 +234,6 @@ def train_and_export(
     """Refit the chosen cell on all training rows and write the artifact to ``out``; returns ``out``."""
     from ladpipe.dataset import load_dataset
     from ladpipe.learn import MODELS, REDUCERS, fit_cell, load_sweep_params
-    from ladpipe.protocol import load_protocol
 
     pp, protocol_name = load_policy_params(params_path)
     red_name, model_name, chosen_by = _pick_cell(reducer, model, pp, sweep_dir)
@@ -253,7 +245,7 @@ def train_and_export(
             fix=f"reducers: {', '.join(REDUCERS)}; models: {', '.join(MODELS)}",
         )
     ds = load_dataset(dataset_dir)
-    protocol = load_protocol(pp.protocol or str(ds.info.get("protocol", {}).get("name", protocol_name)))
+    protocol = _dataset_protocol(ds.info, pp.protocol or protocol_name, dataset_dir)
     hyper = pp.hyper if pp.hyper is not None else _sweep_hyper(sweep_dir, red_name, model_name)
     pipe, info = fit_cell(ds, red_name, model_name, load_sweep_params(params_path), hyper=hyper)
     spec = FeatureSpec.from_dict(ds.info["feature_spec"])
@@ -261,7 +253,13 @@ def train_and_export(
     limits = pp.limits or {
         t: [float(train_y[:, i].min()), float(train_y[:, i].max())] for i, t in enumerate(ds.target_names)
     }
-    scanners = ds.info.get("scanners") or default_scanners(list(protocol.scan_topics))
+    scanners = ds.info.get("scanners")
+    if not scanners:
+        raise DataError(
+            "the dataset records no scanner geometry, so the chair could not merge its scans as training did",
+            path=Path(dataset_dir) / "info.json",
+            fix="rebuild it with `ladpipe sync` and `ladpipe dataset` (sync records each scanner's layout and mount)",
+        )
     red_est = pipe.named_steps["reduce"]
     model_est = pipe.named_steps["model"]
     meta = policy_meta(
