@@ -15,7 +15,19 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["FUNCTIONS", "Call", "Compare", "Expr", "ExpressionError", "Field", "Neg", "Num", "Op", "parse"]
+__all__ = [
+    "FUNCTIONS",
+    "Call",
+    "ColumnReader",
+    "Compare",
+    "Expr",
+    "ExpressionError",
+    "Field",
+    "Neg",
+    "Num",
+    "Op",
+    "parse",
+]
 
 
 class ExpressionError(ValueError):
@@ -254,3 +266,37 @@ def parse(text: str) -> Expr:
     if extra is not None:
         raise ExpressionError(f"unexpected {extra[1]!r} at {extra[2]} in {text!r}")
     return out
+
+
+class ColumnReader:
+    """A stream's columns read from decoded messages on the chair: each column's candidate expressions (the
+    sampling plan's ``"a | b"``) tried in order, the first that the message type answers kept for the rest."""
+
+    def __init__(self, columns: Mapping[str, str]) -> None:
+        self._candidates = {c: tuple(parse(e) for e in text.split(" | ")) for c, text in columns.items()}
+        self._chosen: dict[str, Expr | None] = {}
+
+    def read(self, message: Any) -> dict[str, float]:
+        """Every column the message answers (columns none of whose candidates apply are left out)."""
+        out: dict[str, float] = {}
+        for column, candidates in self._candidates.items():
+            chosen = self._chosen.get(column)
+            if chosen is not None:
+                value = _try(chosen, message)
+                if value is not None:
+                    out[column] = value
+                continue
+            for expr in candidates:
+                value = _try(expr, message)
+                if value is not None:
+                    self._chosen[column] = expr
+                    out[column] = value
+                    break
+        return out
+
+
+def _try(expr: Expr, message: Any) -> float | None:
+    try:
+        return expr.evaluate(message)
+    except (AttributeError, KeyError, IndexError, TypeError, ValueError):
+        return None

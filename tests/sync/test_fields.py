@@ -236,3 +236,25 @@ def test_mounts_from_the_protocol_where_the_log_has_no_tf(tmp_path: Path) -> Non
     bare.write_text(yaml.safe_dump(doc))
     with pytest.raises(ProtocolError, match=r"scan.mounts./scan_back"):
         load_protocol(bare)
+
+
+def test_the_chair_reads_a_plan_columns_from_decoded_messages() -> None:
+    from ladpipe.runtime.fields import ColumnReader
+    from ladpipe.sync.plan import compile_plan
+
+    plan = compile_plan(load_protocol("generalisation-2019"))
+    user = plan.stream("user_cmd")
+    assert user is not None
+    reader = ColumnReader(user.columns)
+    twist = SimpleNamespace(linear=SimpleNamespace(x=0.5), angular=SimpleNamespace(z=-0.2))
+    assert reader.read(twist) == {"user_lin": 0.5, "user_ang": -0.2}
+    stamped = SimpleNamespace(twist=twist)
+    assert ColumnReader(user.columns).read(stamped) == {"user_lin": 0.5, "user_ang": -0.2}
+    joy = SimpleNamespace(axes=[0.25, 1.0], buttons=[1])
+    assert ColumnReader(user.columns).read(joy) == {"user_lin": 1.0, "user_ang": 0.25}
+    gaze = plan.stream("gaze")
+    assert gaze is not None
+    vec = SimpleNamespace(vector=SimpleNamespace(x=0.0, y=1.0))
+    got = ColumnReader(gaze.columns).read(vec)
+    assert got["gaze_yaw"] == pytest.approx(math.pi / 2) and got["gaze_valid"] == 1.0
+    assert "gaze_confidence" not in got
