@@ -138,7 +138,9 @@ class DemonstratorConfig:
     k_gaze: float = 1.1  #: weight of the gaze yaw (rad/s per rad)
     gaze_scale: float = 0.9  #: gaze yaw saturates smoothly (tanh) beyond this (rad)
     gaze_max_age: float = 0.15  #: older gaze samples are ignored (s)
-    k_avoid: float = 0.9  #: weight of the obstacle-avoidance term
+    #: weight of the obstacle-avoidance term: she keeps wider clearances than the driver's planner, so near
+    #: obstacles and in passages the scan shapes her help as much as the driver's command does
+    k_avoid: float = 6.0
     avoid_range: float = 1.6  #: obstacles farther than this from the base do not count (m)
     max_ang: float = 1.0  #: smooth saturation of the output (rad/s)
 

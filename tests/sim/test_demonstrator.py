@@ -16,7 +16,11 @@ CFG = SimConfig().demonstrator
 SCANS = ("/scan_front_left", "/scan_front_right", "/scan_back")
 
 
-def _residuals(log: dict[str, list[tuple[int, object]]], truth: dict[str, float], lag_s: float) -> np.ndarray:
+def _inputs(
+    log: dict[str, list[tuple[int, object]]], truth: dict[str, float], lag_s: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The demonstrator's inputs as logged ``lag_s`` before each of her commands (after the first second):
+    inverted merged scans, fresh gaze yaw (NaN without), the driver's angular command; and her command."""
     mounts = {tf.child_frame_id: tf.transform for tf in log["/tf_static"][0][1].transforms}  # type: ignore[attr-defined]
     geoms, scan_t, scan_r = [], [], []
     for topic in SCANS:
@@ -52,8 +56,12 @@ def _residuals(log: dict[str, list[tuple[int, object]]], truth: dict[str, float]
     fresh = g_ok[gi] & (cutoff - g_t[gi] <= round(CFG.gaze_max_age * 1e9))
     gaze = np.where(fresh, g_yaw[gi], math.nan)
     ui = np.searchsorted(u_t, cutoff, side="right") - 1
-    f = demonstrator_function(merged, gaze, u_ang[ui], CFG)
-    return np.asarray(a_ang - f)
+    return merged, gaze, u_ang[ui], a_ang
+
+
+def _residuals(log: dict[str, list[tuple[int, object]]], truth: dict[str, float], lag_s: float) -> np.ndarray:
+    merged, gaze, user_ang, assist_ang = _inputs(log, truth, lag_s)
+    return np.asarray(assist_ang - demonstrator_function(merged, gaze, user_ang, CFG))
 
 
 @pytest.fixture(scope="module")
@@ -89,3 +97,28 @@ def test_f_turns_away_from_obstacles_and_undoes_the_disability() -> None:
     left_turn = demonstrator_function(free, math.nan, 0.1)[0]
     assert -right_turn > 2 * left_turn > 0
     assert demonstrator_function(free, 0.5, 0.0)[0] > 0.3
+
+
+def test_the_scan_shapes_the_help_near_obstacles(sessions: dict[str, Session]) -> None:
+    """Dropping the scan term from f must change it well beyond the noise, where obstacles are near.
+
+    On this 45-s run of test track 1 (seeds 7-9) dropping the scan changes f by RMSE 3.9-4.2x the noise std
+    (0.65-0.70x with the earlier gain k_avoid = 0.9), 5-7x within 0.8 m of an obstacle and 0.1x in the open.
+    """
+    s = sessions["test-C-track1-help"]
+    truth = s.extra["sim"]
+    merged, gaze, user_ang, _ = _inputs(read_log(s.log), truth, truth["demonstrator_delay_s"])
+    drop = demonstrator_function(merged, gaze, user_ang, CFG) - demonstrator_function(
+        np.zeros_like(merged), gaze, user_ang, CFG
+    )
+    nearest = merged.max(axis=1)  # inverted: the nearest return's 1/r
+    close, open_ = nearest > 1 / 0.8, nearest < 1 / 1.25
+    assert close.sum() > 100 and open_.sum() > 100, "the track passes both obstacles and open floor"
+
+    def rmse(d: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(d * d)))
+
+    noise = truth["noise_std"]
+    assert rmse(drop) > 2.0 * noise
+    assert rmse(drop[close]) > 4.0 * noise
+    assert rmse(drop[open_]) < 0.5 * noise
