@@ -203,8 +203,12 @@ def sweep(
         str | None, typer.Option(help="Dask scheduler address, e.g. tcp://host:8786 (default: cluster.scheduler).")
     ] = None,
     jobs: Annotated[int, typer.Option(help="Cells run in parallel by the local executor.")] = 2,
+    allow_failed: Annotated[
+        bool, typer.Option("--allow-failed", help="Exit 0 even if cells fail (default: params sweep.allow_failed).")
+    ] = False,
 ) -> None:
-    """Tune every reducer x model cell under an equal budget and score it per course split."""
+    """Tune every reducer x model cell under an equal budget and score it per course split; a failed cell
+    fails the command (exit 1) unless --allow-failed."""
     from ladpipe.learn import run_sweep
 
     table = run_sweep(
@@ -216,6 +220,7 @@ def sweep(
         executor=executor,
         scheduler=scheduler,
         jobs=jobs,
+        allow_failed=allow_failed,
     )
     typer.echo(f"sweep: {table}")
 

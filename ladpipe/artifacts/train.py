@@ -1,7 +1,9 @@
 """The ``policy`` stage: pick a cell, refit it on all training rows, score it per course and export it.
 
 The cell comes from, in order: the ``reducer``/``model`` arguments, ``params.yaml``'s ``policy:`` section, the
-sweep's best cell (``sweep_dir/metrics.json``). Hyper-parameters come from ``policy.hyper``, else the sweep's
+sweep's selected cell (``sweep_dir/metrics.json`` ``selected``, chosen on the training courses only; the test
+course's best is never shipped for being best there). The manifest's ``pipeline.model`` names the ``cell`` and
+how it was chosen (``chosen_by``). Hyper-parameters come from ``policy.hyper``, else the sweep's
 record of that cell (``sweep_dir/cells/<cell>.json``), else the cell is tuned again under the sweep's budget.
 """
 
@@ -97,28 +99,38 @@ def default_scanners(topics: list[str]) -> list[dict[str, Any]]:
 def _pick_cell(
     reducer: str | None, model: str | None, pp: PolicyParams, sweep_dir: Path
 ) -> tuple[str, str, str]:
-    if reducer and model:
-        return reducer, model, "arguments"
+    """The cell to ship and how it was chosen: arguments, then ``policy:`` params, then the sweep's selection
+    (``metrics.json`` ``selected``: chosen on the training courses only, never the test course's best)."""
     r = reducer or pp.reducer
     m = model or pp.model
+    if reducer and model:
+        given = "arguments"
+    elif reducer or model:
+        given = "arguments + params.yaml policy section"
+    else:
+        given = "params.yaml policy section"
     if r and m:
-        return (
-            str(r),
-            str(m),
-            "params.yaml policy section" if not (reducer or model) else "arguments + params",
-        )
+        return str(r), str(m), given
     path = sweep_dir / "metrics.json"
     try:
-        best = json.loads(path.read_text(encoding="utf-8")).get("best") or {}
+        metrics = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as err:
         raise UsageError(
-            "no cell chosen and no sweep result to pick the best from",
+            "no cell chosen and no sweep result to take the selected cell from",
             path=path,
             fix="run `ladpipe sweep`, or pass --reducer and --model, or set policy.reducer/model",
         ) from err
-    if not best.get("reducer") or not best.get("model"):
-        raise UsageError("the sweep has no best cell", path=path, fix="pass --reducer and --model")
-    return str(r or best["reducer"]), str(m or best["model"]), f"sweep best ({path})"
+    selected = (metrics.get("selected") or {}) if isinstance(metrics, dict) else {}
+    if not selected.get("reducer") or not selected.get("model"):
+        raise UsageError(
+            "the sweep has no selected cell (no cell with a cross-validation RMSE, or an older sweep)",
+            path=path,
+            fix="rerun `ladpipe sweep`, or pass --reducer and --model",
+        )
+    rule = f"sweep selection, {metrics.get('chosen_by') or 'training courses only'} ({path})"
+    if r or m:
+        rule = f"{'reducer' if r else 'model'} from {given}, the rest from the {rule}"
+    return str(r or selected["reducer"]), str(m or selected["model"]), rule
 
 
 def _sweep_hyper(sweep_dir: Path, reducer: str, model: str) -> dict[str, Any] | None:
@@ -179,8 +191,15 @@ def policy_meta(
     source_time: str | None = None,
     cwd: Path | None = None,
 ) -> dict[str, Any]:
-    """Every manifest field but the pipeline and files (see DESIGN.md's artifact contract)."""
+    """Every manifest field but the pipeline and files (see DESIGN.md's artifact contract).
+
+    ``model`` without ``cell`` / ``chosen_by`` (a policy fitted by hand) gets the cell's name and
+    ``chosen_by: "given"``.
+    """
     here = cwd or Path.cwd()
+    from ladpipe.learn.cell import cell_name
+
+    model = {"cell": cell_name(str(reducer["name"]), str(model["name"])), "chosen_by": "given", **model}
     tol = protocol.tolerance_ms
     return {
         "name": name,
@@ -241,6 +260,7 @@ def train_and_export(
     """Refit the chosen cell on all training rows and write the artifact to ``out``; returns ``out``."""
     from ladpipe.dataset import load_dataset
     from ladpipe.learn import MODELS, REDUCERS, fit_cell, load_sweep_params
+    from ladpipe.learn.cell import cell_name
     from ladpipe.protocol import load_protocol
 
     pp, protocol_name = load_policy_params(params_path)
@@ -281,6 +301,7 @@ def train_and_export(
             "class": type(model_est).__name__,
             "params": _jsonable(model_est.get_params()),
             "hyper": _jsonable(info.get("hyper", {})),
+            "cell": cell_name(red_name, model_name),
             "chosen_by": chosen_by,
             "fitted": _jsonable(info.get("fitted", {})),
         },

@@ -17,6 +17,9 @@ from ladpipe.learn.folds import FOLD_KINDS
 
 __all__ = ["SweepParams", "load_sweep_params"]
 
+#: Settings that choose what runs or how the sweep ends, never what a cell computes (not in a cell's key).
+_NOT_IN_RESULTS = ("reducers", "models", "allow_failed")
+
 
 @dataclass(frozen=True)
 class SweepParams:
@@ -43,6 +46,7 @@ class SweepParams:
     bootstrap: int = 500                      # block-bootstrap resamples for the test RMSE interval
     block_seconds: float = 10.0               # bootstrap block length
     loco: bool = True                         # leave-one-course-out over the training courses
+    allow_failed: bool = False                # a failed cell fails the sweep (exit 1) unless this is true
 
     def scaled(self, factor: float) -> SweepParams:
         """The same settings with ``factor`` times the tuning budget (trials, seconds, GP evaluations)."""
@@ -51,10 +55,10 @@ class SweepParams:
                        gp_evals_ard=self.gp_evals_ard * factor)
 
     def budget_key(self) -> dict[str, Any]:
-        """What a cell's result depends on (reducer/model lists excluded)."""
+        """What a cell's result depends on (reducer/model lists and the failure policy excluded)."""
         doc = asdict(self)
-        doc.pop("reducers")
-        doc.pop("models")
+        for key in _NOT_IN_RESULTS:
+            doc.pop(key)
         return doc
 
 

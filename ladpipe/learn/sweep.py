@@ -2,9 +2,10 @@
 
 Layout of ``out/``: ``cells/<reducer>__<model>.json`` (one per cell, written as soon as the cell ends, so an
 interrupted sweep resumes where it stopped), ``table.csv`` and ``table.json`` (every requested cell),
-``metrics.json`` (DVC metrics: best cell, baseline, their RMSEs, noise floor) and ``.cache/`` (fitted
+``metrics.json`` (DVC metrics: the selected cell, chosen on the training courses only, the baseline, the
+test course's hindsight best, their RMSEs against the dataset's measured floor) and ``.cache/`` (fitted
 autoencoders, keyed by their training rows). A cell is reused when its key (dataset hash, cell, sweep params,
-code version) matches; failed cells are retried.
+code version) matches; failed cells are retried, and fail the sweep unless it is asked to tolerate them.
 
 Executors: ``local`` (in-process for one job, else joblib's loky processes, each writing its own cell files) and
 ``dask`` (:mod:`ladpipe.learn.distributed`: the dataset sent to the cluster once, cells as tasks, every record
@@ -33,6 +34,7 @@ from ladpipe.io import atomic_path, write_json
 from ladpipe.learn.cache import code_version, dataset_digest, digest
 from ladpipe.learn.cell import _training_folds, cell_name, evaluate_cell, fit_reducer
 from ladpipe.learn.config import SweepParams, load_sweep_params
+from ladpipe.learn.errors import CellsFailedError
 from ladpipe.learn.evaluate import relative_improvement
 from ladpipe.learn.folds import leave_one_group_out
 from ladpipe.learn.models import GRID_MODELS, MODELS
@@ -41,8 +43,8 @@ from ladpipe.learn.registry import EXPENSIVE, REDUCERS, make_reducer
 from ladpipe.learn.threads import single_thread
 from ladpipe.learn.tuning import time_cap_bound
 
-__all__ = ["EXECUTORS", "cell_key", "cluster_settings", "expected_seconds", "run_sweep", "select_names",
-           "sweep_dataset"]
+__all__ = ["EXECUTORS", "cell_key", "check_failed", "cluster_settings", "expected_seconds", "measured_floor",
+           "row_caps", "run_sweep", "select_names", "selection_rule", "sweep_dataset", "write_tables"]
 
 EXECUTORS = ("local", "dask")
 _CELL_ERRORS = (LadpipeError, ValueError, ArithmeticError, RuntimeError, MemoryError, np.linalg.LinAlgError)
@@ -93,8 +95,10 @@ def cluster_settings(params_path: Path | None, executor: str | None, scheduler: 
 
 
 def run_sweep(dataset_dir: Path, out: Path, *, params_path: Path, reducers: str | None, models: str | None,
-              executor: str | None, scheduler: str | None, jobs: int) -> Path:
-    """Load the dataset, run the requested cells and write the table; returns ``out/table.csv``."""
+              executor: str | None, scheduler: str | None, jobs: int, allow_failed: bool = False) -> Path:
+    """Load the dataset, run the requested cells and write the table; returns ``out/table.csv``.
+
+    A failed cell raises :class:`CellsFailedError` unless ``allow_failed`` or ``sweep.allow_failed``."""
     params = load_sweep_params(params_path)
     executor, scheduler = cluster_settings(params_path, executor, scheduler)
     reducer_names = select_names(reducers if reducers is not None else params.reducers, REDUCERS, "reducer")
@@ -104,7 +108,7 @@ def run_sweep(dataset_dir: Path, out: Path, *, params_path: Path, reducers: str 
 
     dataset = load_dataset(dataset_dir)
     return sweep_dataset(dataset, out, params, reducer_names, model_names, executor=executor,
-                         scheduler=scheduler, jobs=jobs)
+                         scheduler=scheduler, jobs=jobs, allow_failed=allow_failed or params.allow_failed)
 
 
 def _warm_reducer(dataset: Dataset, reducer: str, params: SweepParams, cache_dir: Path) -> str:
@@ -235,8 +239,11 @@ def _parallel(tasks: list[Any], jobs: int) -> Iterator[Any]:
 
 def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Sequence[str], models: Sequence[str],
                   *, executor: str = "local", scheduler: str | None = None, jobs: int = 2,
-                  progress: bool = True, connect_timeout: float = 5.0) -> Path:
+                  progress: bool = True, connect_timeout: float = 5.0, allow_failed: bool | None = None) -> Path:
     """Run (or reuse) every ``reducers x models`` cell on ``dataset`` and write the results under ``out``.
+
+    The tables are written in any case; then, if a cell failed, :class:`CellsFailedError` is raised unless
+    ``allow_failed`` (None: ``params.allow_failed``).
 
     ``executor="dask"`` sends the cells to the scheduler at ``scheduler`` (see :mod:`ladpipe.learn.distributed`);
     the dataset is scattered once and every record is written here, so workers need no shared storage.
@@ -281,7 +288,10 @@ def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Se
             bar.update(1)
     bar.close()
     docs = [d for r in reducers for m in models if (d := _read_cell(cells_dir / f"{cell_name(r, m)}.json"))]
-    return write_tables(out, docs, dataset, params, ran=len(todo), seconds=time.perf_counter() - run_started)
+    table = write_tables(out, docs, dataset, params, ran=len(todo), seconds=time.perf_counter() - run_started)
+    if not (params.allow_failed if allow_failed is None else allow_failed):
+        check_failed(out, docs)
+    return table
 
 
 #: Rough single-core seconds of one cell per model with no scan columns (quiet machine, 4,331 training rows) and
@@ -323,7 +333,58 @@ def _test_rmse(doc: dict[str, Any]) -> float:
     return float(value) if isinstance(value, int | float) else float("nan")
 
 
-def _row(doc: dict[str, Any], base: float, fullscan: dict[str, float], tracks: list[str]) -> dict[str, Any]:
+def _cv_rmse(doc: dict[str, Any]) -> float:
+    value = (doc.get("metrics") or {}).get("cv_rmse")
+    return float(value) if isinstance(value, int | float) else float("nan")
+
+
+def _ratio(value: Any, floor: float | None) -> float | None:
+    """``value / floor``, or None where either is missing."""
+    if not isinstance(value, int | float) or not floor or not np.isfinite(value):
+        return None
+    return float(value) / floor
+
+
+def _mapping(value: Any) -> dict[str, Any]:
+    return value if isinstance(value, dict) else {}
+
+
+def measured_floor(info: dict[str, Any]) -> dict[str, Any]:
+    """The RMSE a perfect model would reach, per split, from the dataset's ``info.json``, and which it is.
+
+    ``floor.truth_rmse`` (the simulator's true function on the dataset's own rows) where the dataset measured it,
+    else ``floor.noise_std``, else the older ``noise_floor`` (the sessions' noise setting); a dataset with none
+    (real recordings) gives nulls. Returns ``{"test", "train", "kind", "source", "noise_std"}`` (the last: the
+    test noise std whichever kind is used, for the report's context).
+    """
+    floor = _mapping(info.get("floor"))
+    old = _mapping(info.get("noise_floor"))
+    found = {kind: (_number(_mapping(floor.get(kind)).get("test")), _number(_mapping(floor.get(kind)).get("train")))
+             for kind in ("truth_rmse", "noise_std")}
+    if found["noise_std"][0] is None:
+        found["noise_std"] = (_number(old.get("rmse_test")), _number(old.get("rmse_train")))
+    for kind in ("truth_rmse", "noise_std"):
+        test, train = found[kind]
+        if test is not None:
+            source = floor.get("source") if floor else old.get("source")
+            return {"test": test, "train": train, "kind": kind, "source": source, "noise_std": found["noise_std"][0]}
+    return {"test": None, "train": None, "kind": None, "source": None, "noise_std": None}
+
+
+def _number(value: Any) -> float | None:
+    """A positive finite number, else None."""
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and np.isfinite(value) and value > 0
+    return float(value) if ok else None
+
+
+def selection_rule(params: SweepParams) -> str:
+    """How the shipped cell is chosen: on the training courses only, never on the test course."""
+    return (f"lowest cv_rmse: {params.folds} {params.n_folds}-fold cross-validation on the training courses "
+            "(the tuning objective; the test course is not used; ties go to the earlier cell in registry order)")
+
+
+def _row(doc: dict[str, Any], base: float, fullscan: dict[str, float], tracks: list[str],
+         floor: dict[str, Any]) -> dict[str, Any]:
     metrics = doc.get("metrics") or {}
     tuning = doc.get("tuning") or {}
     ci = metrics.get("test_rmse_ci") or [None, None]
@@ -331,6 +392,7 @@ def _row(doc: dict[str, Any], base: float, fullscan: dict[str, float], tracks: l
     row: dict[str, Any] = {
         "cell": doc["cell"], "reducer": doc["reducer"], "model": doc["model"], "status": doc.get("status"),
         "test_rmse": value if np.isfinite(value) else None, "test_rmse_ci_low": ci[0], "test_rmse_ci_high": ci[1],
+        "test_over_floor": _ratio(value, floor["test"]),
         "test_rmse_help": metrics.get("test_rmse_help"),
         **{f"test_rmse_{t}": (metrics.get("test_rmse_by_track") or {}).get(t) for t in tracks},
         "cv_rmse": metrics.get("cv_rmse"), "loco_rmse": (metrics.get("loco_rmse") or {}).get("mean"),
@@ -345,41 +407,58 @@ def _row(doc: dict[str, Any], base: float, fullscan: dict[str, float], tracks: l
     return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in row.items()}
 
 
-def _summary(doc: dict[str, Any] | None) -> dict[str, Any] | None:
+def _summary(doc: dict[str, Any] | None, floor: dict[str, Any], **label: Any) -> dict[str, Any] | None:
     if doc is None:
         return None
     m = doc.get("metrics") or {}
-    return {"cell": doc["cell"], "reducer": doc["reducer"], "model": doc["model"], "test_rmse": m.get("test_rmse"),
-            "cv_rmse": m.get("cv_rmse"), "test_rmse_ci": m.get("test_rmse_ci")}
+    return {"cell": doc["cell"], "reducer": doc["reducer"], "model": doc["model"], **label,
+            "cv_rmse": m.get("cv_rmse"), "loco_rmse": (m.get("loco_rmse") or {}).get("mean"),
+            "test_rmse": m.get("test_rmse"), "test_rmse_ci": m.get("test_rmse_ci"),
+            "test_over_floor": _ratio(m.get("test_rmse"), floor["test"])}
+
+
+def row_caps(params: SweepParams) -> dict[str, dict[str, int | None]]:
+    """Each model's row caps: final fit (``ModelSpec.max_train``), tuning folds and leave-one-course-out fits
+    (``tune_max_train``); None = every training row."""
+    return {name: {"fit": spec.max_train, "tune": params.tune_max_train,
+                   "loco": min(c for c in (spec.max_train, params.tune_max_train) if c is not None)}
+            for name, spec in MODELS.items()}
 
 
 def write_tables(out: Path, docs: list[dict[str, Any]], dataset: Dataset, params: SweepParams, *, ran: int,
                  seconds: float) -> Path:
-    """Write ``table.csv``, ``table.json`` and ``metrics.json`` from the cell records; returns the CSV path."""
-    ok = [d for d in docs if d.get("status") == "ok" and np.isfinite(_test_rmse(d))]
+    """Write ``table.csv``, ``table.json`` and ``metrics.json`` from the cell records; returns the CSV path.
+
+    ``selected`` is the cell ``ladpipe train`` ships, chosen by :func:`selection_rule` on the training courses;
+    ``hindsight_best`` is the cell with the lowest test RMSE, for reference only: choosing it would let the test
+    course pick the model and bias every figure reported on it.
+    """
+    ok = [d for d in docs if d.get("status") == "ok"]
+    scored = [d for d in ok if np.isfinite(_test_rmse(d))]
     by_cell = {d["cell"]: d for d in ok}
+    floor = measured_floor(dataset.info)
     baseline = by_cell.get(cell_name(params.baseline_reducer, params.baseline_model))
     base = _test_rmse(baseline) if baseline else float("nan")
-    fullscan = {d["model"]: _test_rmse(d) for d in ok if d["reducer"] == "FullScan"}
-    tracks = sorted({t for d in ok for t in ((d.get("metrics") or {}).get("test_rmse_by_track") or {})})
-    rows = [_row(d, base, fullscan, tracks) for d in docs]
-    best = min(ok, key=_test_rmse, default=None)
-    best_cv = min((d for d in ok if isinstance((d.get("metrics") or {}).get("cv_rmse"), int | float)),
-                  key=lambda d: float(d["metrics"]["cv_rmse"]), default=None)
-    floor = dataset.info.get("noise_floor") if isinstance(dataset.info.get("noise_floor"), dict) else None
-    floor_rmse = floor.get("rmse_test") if floor else None
+    fullscan = {d["model"]: _test_rmse(d) for d in scored if d["reducer"] == "FullScan"}
+    tracks = sorted({t for d in scored for t in ((d.get("metrics") or {}).get("test_rmse_by_track") or {})})
+    rows = [_row(d, base, fullscan, tracks, floor) for d in docs]
+    selected = min((d for d in ok if np.isfinite(_cv_rmse(d))), key=_cv_rmse, default=None)
+    hindsight = min(scored, key=_test_rmse, default=None)
+    failed = [d["cell"] for d in docs if d.get("status") != "ok"]
     metrics = {
-        "best": _summary(best), "best_by_cv": _summary(best_cv), "baseline": _summary(baseline),
-        "best_vs_baseline": relative_improvement(_test_rmse(best), base) if best else None,
-        "noise_floor_rmse": floor_rmse,
-        "best_over_floor": (_test_rmse(best) / floor_rmse) if best and floor_rmse else None,
-        "cells": len(docs), "cells_ok": len(ok), "cells_failed": len(docs) - len(ok),
+        "selected": _summary(selected, floor), "chosen_by": selection_rule(params) if selected else None,
+        "baseline": _summary(baseline, floor),
+        "selected_vs_baseline": relative_improvement(_test_rmse(selected), base) if selected else None,
+        "hindsight_best": _summary(hindsight, floor, hindsight=True),
+        "floor_rmse": floor["test"], "floor_kind": floor["kind"], "floor_rmse_train": floor["train"],
+        "cells": len(docs), "cells_ok": len(ok), "cells_failed": len(failed), "failed_cells": failed,
         # a cell whose time cap bound may give another result on another run (see ladpipe.learn.tuning)
         "cells_time_capped": sum(1 for d in ok if time_cap_bound(d.get("tuning") or {})),
     }
     meta = {"params": params.budget_key(), "dataset_hash": dataset_digest(dataset), "code_version": code_version(),
             "models": {name: {"tuning": spec.tuning, "max_train": spec.max_train, "note": spec.note}
                        for name, spec in MODELS.items()},
+            "row_caps": row_caps(params), "n_train": int(dataset.train_mask.sum()), "floor": floor,
             "ran_this_time": ran, "seconds_this_time": seconds, "metrics": metrics}
     write_json(out / "table.json", _clean({"meta": meta, "rows": rows}))
     write_json(out / "metrics.json", _clean(metrics))
@@ -389,6 +468,18 @@ def write_tables(out: Path, docs: list[dict[str, Any]], dataset: Dataset, params
         writer.writeheader()
         writer.writerows(rows)
     return csv_path
+
+
+def check_failed(out: Path, docs: list[dict[str, Any]]) -> None:
+    """Raise :class:`CellsFailedError` naming every failed cell (and the first error) if any failed."""
+    failed = [d for d in docs if d.get("status") != "ok"]
+    if not failed:
+        return
+    first = str(failed[0].get("error") or "no error recorded").splitlines()[0][:160]
+    names = ", ".join(d["cell"] for d in failed)
+    raise CellsFailedError(f"{len(failed)} of {len(docs)} cells failed: {names} (first: {first})",
+                           path=out / "table.csv",
+                           fix="see the error column; --allow-failed or sweep.allow_failed: true keeps the others")
 
 
 def _clean(obj: Any) -> Any:

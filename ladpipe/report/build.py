@@ -82,8 +82,10 @@ def _pct(value: Any) -> str:
 # ---------------------------------------------------------------------------------------------------- Table I
 
 
-def grid_table(rows: Sequence[Mapping[str, Any]], metric: str, best: str | None, baseline: str | None) -> Table:
-    """Reducer x model grid of ``metric`` with row and column means; best in bold, baseline marked †."""
+def grid_table(rows: Sequence[Mapping[str, Any]], metric: str, best: str | None, baseline: str | None,
+               floor: float | None = None) -> Table:
+    """Reducer x model grid of ``metric`` with row and column means; ``best`` (the selected cell) in bold,
+    baseline marked †; with a ``floor`` every value is followed by its ratio to it, e.g. ``0.1000 (2.0x)``."""
     reducers = list(dict.fromkeys(str(r["reducer"]) for r in rows))
     models = list(dict.fromkeys(str(r["model"]) for r in rows))
     value = {(str(r["reducer"]), str(r["model"])): r.get(metric) for r in rows}
@@ -93,7 +95,7 @@ def grid_table(rows: Sequence[Mapping[str, Any]], metric: str, best: str | None,
         for mod in models:
             v = value.get((red, mod))
             name = f"{red}__{mod}"
-            text = _fmt(v)
+            text = _against(v, floor)
             if v is not None:
                 vals.append(float(v))
             if name == best:
@@ -101,14 +103,90 @@ def grid_table(rows: Sequence[Mapping[str, Any]], metric: str, best: str | None,
             if name == baseline:
                 text = f"{text} †"
             cells.append(text)
-        cells.append(_fmt(float(np.mean(vals)) if vals else None))
+        cells.append(_against(float(np.mean(vals)) if vals else None, floor))
         body.append(cells)
     col_means = []
     for mod in models:
         vals = [float(v) for (r, m), v in value.items() if m == mod and v is not None]
-        col_means.append(_fmt(float(np.mean(vals)) if vals else None))
+        col_means.append(_against(float(np.mean(vals)) if vals else None, floor))
     body.append(["mean", *col_means, ""])
     return Table(header=["reducer \\ model", *models, "mean"], rows=body)
+
+
+def _against(value: Any, floor: float | None) -> str:
+    """An RMSE and, where a floor is known, its ratio to the floor: ``0.1000 (2.0x)``."""
+    text = _fmt(value)
+    if floor and isinstance(value, int | float) and np.isfinite(value):
+        text += f" ({float(value) / floor:.1f}x)"
+    return text
+
+
+_FLOOR_LABELS = {
+    "truth_rmse": "the simulator's true help function evaluated on the dataset's own rows (the achievable floor)",
+    "noise_std": "the demonstrator's noise std (a perfect model's RMSE if nothing else limits it)",
+}
+
+
+def _floor_line(floor: Mapping[str, Any]) -> str:
+    """Which floor the report's ratios use, and its value."""
+    if not floor.get("test"):
+        return ("No measured floor (real recordings have no true function): RMSEs are shown without a ratio; "
+                "read them against the residuals and the delay curve.")
+    kind = str(floor.get("kind"))
+    line = (f"Every RMSE is also shown as a multiple of the floor (e.g. 2.0x). Floor on the test course: RMSE "
+            f"{_fmt(floor['test'])}, {_FLOOR_LABELS.get(kind, kind)}")
+    if floor.get("train"):
+        line += f"; on the training courses {_fmt(floor['train'])} (the CV and leave-one-course-out ratios)"
+    if kind != "noise_std" and floor.get("noise_std"):
+        line += f"; the noise std alone is {_fmt(floor['noise_std'])}"
+    return line + (f" (source: {floor['source']})." if floor.get("source") else ".")
+
+
+def _caps_line(meta: Mapping[str, Any], models: Sequence[str]) -> str:
+    """Each model's row caps: final fit, tuning folds, leave-one-course-out fits."""
+    caps = meta.get("row_caps") or {}
+    n_train = meta.get("n_train")
+
+    def cap(value: Any) -> str:
+        if value is None or (isinstance(n_train, int) and value >= n_train):
+            return "all"
+        return f"{value:,}"
+
+    parts = []
+    for name in models:
+        c = caps.get(name) or {}
+        if c:
+            parts.append(f"{name} {cap(c.get('fit'))} / {cap(c.get('tune'))} / {cap(c.get('loco'))}")
+    if not parts:
+        return ""
+    total = f" {n_train:,}" if isinstance(n_train, int) else ""
+    return ("Rows each model saw (final fit / each tuning fold / each leave-one-course-out fit, seeded random "
+            f"subsets of the{total} training rows where capped; the reducer and the scaler always see every row): "
+            + "; ".join(parts) + ".")
+
+
+def _summary_line(label: str, cell: Mapping[str, Any], floor: float | None) -> str:
+    ci = cell.get("test_rmse_ci") or [None, None]
+    return (f"{label} **{cell.get('cell')}**: CV RMSE {_fmt(cell.get('cv_rmse'))}, test RMSE "
+            f"{_against(cell.get('test_rmse'), floor)} (95 % CI {_fmt(ci[0])}–{_fmt(ci[1])})")
+
+
+def _noscan_line(rows: Sequence[Mapping[str, Any]], floor: float | None) -> str:
+    """NoScan's best cell against the best cell with a scan, both by CV RMSE, with their test intervals."""
+    def pick(keep: Any) -> Mapping[str, Any] | None:
+        cands = [r for r in rows if keep(r) and r.get("cv_rmse") is not None]
+        return min(cands, key=lambda r: float(r["cv_rmse"])) if cands else None
+
+    no, scan = pick(lambda r: r["reducer"] == "NoScan"), pick(lambda r: r["reducer"] != "NoScan")
+    if no is None or scan is None:
+        return ""
+
+    def text(r: Mapping[str, Any]) -> str:
+        return (f"{r['cell']} {_against(r.get('test_rmse'), floor)} "
+                f"[{_fmt(r.get('test_rmse_ci_low'))}–{_fmt(r.get('test_rmse_ci_high'))}]")
+
+    return (f"Does the scan help? Without it (best NoScan cell by CV): {text(no)}; with it (best scan cell by CV): "
+            f"{text(scan)} (test RMSE, 95 % CI).")
 
 
 def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any]) -> dict[str, Any] | None:
@@ -121,20 +199,30 @@ def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any])
         return None
     rows = [r for r in table["rows"] if r.get("status") == "ok"]
     failed = [r for r in table["rows"] if r.get("status") != "ok"]
-    metrics = table["meta"].get("metrics") or {}
-    best = (metrics.get("best") or {}).get("cell")
-    baseline = (metrics.get("baseline") or {}).get("cell")
-    floor = metrics.get("noise_floor_rmse")
+    meta = table["meta"]
+    metrics = meta.get("metrics") or {}
+    selected = metrics.get("selected") or {}
+    hindsight = metrics.get("hindsight_best") or {}
+    baseline = metrics.get("baseline") or {}
+    floor = meta.get("floor") or {}
+    f_test, f_train = floor.get("test"), floor.get("train")
     summary.update(
         {
-            "best_cell": best,
-            "baseline_cell": baseline,
-            "best_test_rmse": (metrics.get("best") or {}).get("test_rmse"),
-            "baseline_test_rmse": (metrics.get("baseline") or {}).get("test_rmse"),
-            "best_vs_baseline": metrics.get("best_vs_baseline"),
-            "noise_floor_rmse": floor,
+            "selected_cell": selected.get("cell"),
+            "selected_cv_rmse": selected.get("cv_rmse"),
+            "selected_test_rmse": selected.get("test_rmse"),
+            "selected_over_floor": selected.get("test_over_floor"),
+            "selected_vs_baseline": metrics.get("selected_vs_baseline"),
+            "chosen_by": metrics.get("chosen_by"),
+            "baseline_cell": baseline.get("cell"),
+            "baseline_test_rmse": baseline.get("test_rmse"),
+            "hindsight_best_cell": hindsight.get("cell"),
+            "hindsight_best_test_rmse": hindsight.get("test_rmse"),
+            "floor_rmse": f_test,
+            "floor_kind": floor.get("kind"),
             "cells_ok": len(rows),
             "cells_failed": len(failed),
+            "failed_cells": [r["cell"] for r in failed],
         }
     )
     info = _read_json(inputs.dataset / "info.json") or {}
@@ -150,24 +238,31 @@ def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any])
     unit = ", ".join(units) or ("m/s and rad/s" if by_lap else "rad/s")
     doc.add(Heading(f"Generalisation to {where} (Table I)"))
     lines = [
-        f"{len(rows)} cells scored on {where}" + (f", {len(failed)} failed (listed below)" if failed else "") + "."
+        f"{len(rows)} cells scored on {where}"
+        + (f"; {len(failed)} failed: {', '.join(r['cell'] for r in failed)} (errors below)" if failed else "")
+        + "."
     ]
-    if best:
+    if selected:
         lines.append(
-            f"Best cell: **{best}** (test RMSE {_fmt(summary['best_test_rmse'])}); baseline {baseline} "
-            f"(test RMSE {_fmt(summary['baseline_test_rmse'])}): relative improvement "
-            f"{_pct(metrics.get('best_vs_baseline'))}."
+            _summary_line("Shipped cell", selected, f_test)
+            + f", chosen by the {metrics.get('chosen_by')}. Against the baseline {baseline.get('cell')} "
+            f"(test RMSE {_against(baseline.get('test_rmse'), f_test)}): relative improvement "
+            f"{_pct(metrics.get('selected_vs_baseline'))}."
         )
-    if floor:
+    if hindsight:
         lines.append(
-            f"Noise floor (the demonstrator's own noise on the test course): RMSE {_fmt(floor)}; the best "
-            f"cell is {_fmt(metrics.get('best_over_floor'), 2)} x the floor."
+            _summary_line("In hindsight, the lowest test RMSE was", hindsight, f_test)
+            + ": picked by the test course itself, so it is shown for reference and never shipped."
         )
+    lines.append(_floor_line(floor))
     full = [r for r in rows if r["reducer"] == "FullScan" and r.get("test_rmse") is not None]
     reduced = [r for r in rows if r["reducer"] not in ("FullScan",) and r.get("rel_fullscan") is not None]
     if full and reduced:
         wins = sum(1 for r in reduced if float(r["rel_fullscan"]) > 0)
         lines.append(f"Reduced scans beat FullScan with the same model in {wins} of {len(reduced)} cells.")
+    noscan = _noscan_line(rows, f_test)
+    if noscan:
+        lines.append(noscan)
     doc.add(Paragraph(" ".join(lines)))
     capped = metrics.get("cells_time_capped")
     reproducible = (
@@ -184,32 +279,35 @@ def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any])
             "CPU-second caps per trial and per cell as safety nets (`reports/sweep/table.csv` columns trials_given "
             f"/ tune_seconds_given and what each used); {reproducible}. "
             "GP hyper-parameters come from the marginal likelihood. Folds: "
-            f"{table['meta'].get('params', {}).get('folds', 'blocked by session')}."
+            f"{meta.get('params', {}).get('folds', 'blocked by session')}. "
+            + _caps_line(meta, list(dict.fromkeys(str(r["model"]) for r in table["rows"])))
         )
     )
-    g = grid_table(rows, "test_rmse", best, baseline)
+    chosen = selected.get("cell")
+    g = grid_table(rows, "test_rmse", chosen, baseline.get("cell"), f_test)
     doc.add(
         Table(
-            g.header, g.rows, caption=f"Test RMSE on {where} ({unit}; several targets pooled). Bold: best; †: baseline."
+            g.header, g.rows, caption=f"Test RMSE on {where} ({unit}; several targets pooled; x: multiple of the "
+            "floor). Bold: the shipped cell (chosen on the training courses); †: baseline."
         )
     )
     for metric, caption in (
-        ("cv_rmse", "Cross-validation RMSE on the training courses"),
+        ("cv_rmse", "Cross-validation RMSE on the training courses (the selection's score)"),
         ("loco_rmse", "Leave-one-course-out RMSE (mean over held-out training courses)"),
     ):
         if any(r.get(metric) is not None for r in rows):
-            g = grid_table(rows, metric, None, None)
+            g = grid_table(rows, metric, chosen, None, f_train)
             doc.add(Table(g.header, g.rows, caption=caption))
-    top = sorted(rows, key=lambda r: float(r["test_rmse"]))[:15]
+    top = sorted(rows, key=lambda r: float(r["cv_rmse"]) if r.get("cv_rmse") is not None else float("inf"))[:15]
     tracks = sorted(k for k in (rows[0] if rows else {}) if k.startswith("test_rmse_track"))
     doc.add(
         Table(
             header=[
                 "cell",
+                "CV RMSE",
                 "test RMSE",
                 "95 % CI",
                 *[t.removeprefix("test_rmse_") for t in tracks],
-                "CV RMSE",
                 "vs baseline",
                 "vs FullScan",
                 "trials used/given",
@@ -217,11 +315,11 @@ def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any])
             ],
             rows=[
                 [
-                    r["cell"],
-                    _fmt(r["test_rmse"]),
+                    f"**{r['cell']}**" if r["cell"] == chosen else r["cell"],
+                    _fmt(r.get("cv_rmse")),
+                    _against(r["test_rmse"], f_test),
                     f"{_fmt(r.get('test_rmse_ci_low'))}–{_fmt(r.get('test_rmse_ci_high'))}",
                     *[_fmt(r.get(t)) for t in tracks],
-                    _fmt(r.get("cv_rmse")),
                     _pct(r.get("rel_baseline")),
                     _pct(r.get("rel_fullscan")),
                     f"{_fmt(r.get('trials_run'))}/{_fmt(r.get('trials_given'))}",
@@ -229,7 +327,8 @@ def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any])
                 ]
                 for r in top
             ],
-            caption="The 15 best cells with block-bootstrap confidence intervals and relative improvements.",
+            caption="The 15 cells with the lowest CV RMSE (the selection's order; bold: shipped), with test "
+            "block-bootstrap confidence intervals and relative improvements.",
         )
     )
     if failed:
@@ -240,7 +339,7 @@ def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any])
                 caption="Cells that failed",
             )
         )
-    return {"rows": rows, "best": best, "baseline": baseline}
+    return {"rows": rows, "selected": chosen, "baseline": baseline.get("cell")}
 
 
 # ---------------------------------------------------------------------------------------------------- Figures
@@ -269,9 +368,9 @@ def _figure_sections(
     data = load_dataset(inputs.dataset)
     test = data.subset(data.test_mask)
     y = test.y.reshape(test.y.shape[0], -1)
-    preds: dict[str, FloatArray] = {}  # "best: cell" -> (n_test, n_targets)
+    preds: dict[str, FloatArray] = {}  # "selected: cell" -> (n_test, n_targets)
     if sweep:
-        for label, cell in (("best", sweep["best"]), ("baseline", sweep["baseline"])):
+        for label, cell in (("selected", sweep["selected"]), ("baseline", sweep["baseline"])):
             p = _test_predictions(inputs, cell) if cell else None
             if p is not None and p.shape[0] == y.shape[0]:
                 preds[f"{label}: {cell}"] = p.reshape(y.shape)
@@ -281,7 +380,7 @@ def _figure_sections(
     else:
         _tracks_section(doc, out=out, test=test, y=y[:, 0], preds={k: v[:, 0] for k, v in preds.items()}, plots=plots)
     if not preds:
-        doc.add(Paragraph("Predictions of the best and baseline cells were not found in the sweep folder."))
+        doc.add(Paragraph("Predictions of the selected and baseline cells were not found in the sweep folder."))
     _paths_section(doc, inputs, out, data, {k: v[:, 0] for k, v in preds.items()})
 
 
@@ -401,9 +500,9 @@ def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, pr
         )
         joined = keys.join(poses, on=["session", "t_ns"], how="left")
         predicted = None
-        best = next((v for k, v in preds.items() if k.startswith("best")), None)
-        if best is not None and data.split[m][0] == "test":
-            predicted = best[np.isin(np.flatnonzero(data.test_mask), np.flatnonzero(m))]
+        shipped = next((v for k, v in preds.items() if k.startswith("selected")), None)
+        if shipped is not None and data.split[m][0] == "test":
+            predicted = shipped[np.isin(np.flatnonzero(data.test_mask), np.flatnonzero(m))]
         try:
             geometry = load_course(course)
         except LadpipeError:  # a real course has no simulator map: draw the paths alone
@@ -432,7 +531,7 @@ def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, pr
             Image(
                 img,
                 f"Course {course}: driven paths, coloured by demonstrated"
-                + (" and predicted (best cell)" if predicted is not None else "")
+                + (" and predicted (shipped cell)" if predicted is not None else "")
                 + " |assistance|.",
             )
         )

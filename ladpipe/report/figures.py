@@ -40,7 +40,7 @@ class TrackTrace:
     track: str
     t_s: FloatArray
     demonstrated: FloatArray
-    predicted: dict[str, FloatArray]  # label (e.g. "best: Autoenc16 x GP-Matern32") -> prediction
+    predicted: dict[str, FloatArray]  # label (e.g. "selected: Autoenc16 x GP-Matern32") -> prediction
 
 
 def plot_tracks(traces: Sequence[TrackTrace], path: Path, ylabel: str = "angular velocity (rad/s)") -> Path:

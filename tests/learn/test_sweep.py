@@ -18,11 +18,11 @@ from ladpipe.dataset.model import Dataset
 from ladpipe.errors import UsageError
 from ladpipe.learn.cell import fit_cell, fixed_params
 from ladpipe.learn.config import SweepParams
-from ladpipe.learn.errors import ModelUnavailableError
+from ladpipe.learn.errors import CellsFailedError, ModelUnavailableError
 from ladpipe.learn.models import MODELS, ModelSpec, make_model
 from ladpipe.learn.reducers import FullScan
 from ladpipe.learn.registry import REDUCERS
-from ladpipe.learn.sweep import expected_seconds, select_names, sweep_dataset
+from ladpipe.learn.sweep import expected_seconds, measured_floor, row_caps, select_names, sweep_dataset, write_tables
 
 from .conftest import make_dataset
 
@@ -47,8 +47,13 @@ def test_sweep_writes_table_cells_and_metrics(tmp_path: Path, dataset: Dataset) 
     assert lo <= cell["metrics"]["test_rmse"] <= hi
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["baseline"]["cell"] == "SubSamp4__LR"
-    assert metrics["best"]["test_rmse"] == min(r["test_rmse"] for r in rows)
-    assert metrics["noise_floor_rmse"] == pytest.approx(0.05)
+    assert metrics["selected"]["cv_rmse"] == min(r["cv_rmse"] for r in rows)
+    assert metrics["chosen_by"].startswith("lowest cv_rmse: block 5-fold")
+    assert metrics["hindsight_best"]["test_rmse"] == min(r["test_rmse"] for r in rows)
+    assert metrics["hindsight_best"]["hindsight"] is True
+    assert metrics["floor_rmse"] == pytest.approx(0.05) and metrics["floor_kind"] == "noise_std"
+    for r in rows:
+        assert r["test_over_floor"] == pytest.approx(r["test_rmse"] / 0.05)
     full = {r["model"]: r["test_rmse"] for r in rows if r["reducer"] == "FullScan"}
     for r in rows:
         assert r["rel_fullscan"] == pytest.approx((full[r["model"]] - r["test_rmse"]) / full[r["model"]])
@@ -130,16 +135,68 @@ def test_no_reducer_or_scaler_ever_sees_the_test_course(tmp_path: Path, monkeypa
     assert max(_SpyReducer.seen_max + _SpyScaler.seen_max) < MARK / 10
 
 
-def test_an_unavailable_model_fails_its_cell_not_the_sweep(tmp_path: Path, dataset: Dataset,
-                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_failed_cell_fails_the_sweep_unless_allowed(tmp_path: Path, dataset: Dataset,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
     def broken(p: Any, seed: int) -> Any:
         raise ModelUnavailableError("GP engine not available (test)", path="ladpipe/learn/gp.py")
 
     monkeypatch.setitem(MODELS, "GP-SE", ModelSpec("GP-SE", broken, tuning="marginal-likelihood"))
-    _sweep(dataset, tmp_path, ["SubSamp4"], ["GP-SE", "LR"])
-    rows = {r["model"]: r for r in json.loads((tmp_path / "table.json").read_text())["rows"]}
-    assert rows["LR"]["status"] == "ok"
-    assert rows["GP-SE"]["status"] == "error" and "GP engine not available" in rows["GP-SE"]["error"]
+    with pytest.raises(CellsFailedError, match=r"1 of 2 cells failed: SubSamp4__GP-SE .*GP engine not available"):
+        _sweep(dataset, tmp_path / "strict", ["SubSamp4"], ["GP-SE", "LR"])
+    # the tables are written all the same, so the report can say which cell failed
+    metrics = json.loads((tmp_path / "strict" / "metrics.json").read_text())
+    assert metrics["failed_cells"] == ["SubSamp4__GP-SE"] and metrics["selected"]["cell"] == "SubSamp4__LR"
+    for how in ("argument", "params"):
+        out = tmp_path / how
+        if how == "argument":
+            sweep_dataset(dataset, out, FAST, ["SubSamp4"], ["GP-SE", "LR"], jobs=1, progress=False,
+                          allow_failed=True)
+        else:
+            _sweep(dataset, out, ["SubSamp4"], ["GP-SE", "LR"], params=replace(FAST, allow_failed=True))
+        rows = {r["model"]: r for r in json.loads((out / "table.json").read_text())["rows"]}
+        assert rows["LR"]["status"] == "ok"
+        assert rows["GP-SE"]["status"] == "error" and "GP engine not available" in rows["GP-SE"]["error"]
+    assert "allow_failed" not in FAST.budget_key()  # tolerating failures changes no cell's result
+
+
+def _doc(cell: str, cv: float, test: float) -> dict[str, Any]:
+    reducer, model = cell.split("__")
+    return {"cell": cell, "reducer": reducer, "model": model, "status": "ok",
+            "metrics": {"cv_rmse": cv, "test_rmse": test, "test_rmse_ci": [test - 0.01, test + 0.01]}}
+
+
+def test_the_selected_cell_is_chosen_on_the_training_courses(tmp_path: Path, dataset: Dataset) -> None:
+    docs = [_doc("SubSamp4__LR", cv=0.30, test=0.10),     # the test course's best, worst in CV
+            _doc("SubSamp4__Ridge", cv=0.20, test=0.25),  # best in CV: shipped
+            _doc("FullScan__Ridge", cv=0.20, test=0.40)]  # a CV tie: the earlier cell wins
+    write_tables(tmp_path, docs, dataset, FAST, ran=0, seconds=0.0)
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["selected"]["cell"] == "SubSamp4__Ridge" and metrics["selected"]["test_rmse"] == 0.25
+    assert metrics["selected"]["test_rmse_ci"] == [0.24, 0.26]
+    assert metrics["hindsight_best"]["cell"] == "SubSamp4__LR" and metrics["hindsight_best"]["hindsight"]
+    assert metrics["selected_vs_baseline"] == pytest.approx((0.10 - 0.25) / 0.10)  # baseline SubSamp4__LR
+    assert metrics["selected"]["test_over_floor"] == pytest.approx(0.25 / 0.05)
+
+
+def test_the_floor_is_the_measured_one_where_the_dataset_has_it() -> None:
+    measured = {"floor": {"noise_std": {"train": 0.05, "test": 0.05}, "truth_rmse": {"train": 0.052, "test": 0.061},
+                          "source": "sim"}, "noise_floor": {"rmse_test": 0.05}}
+    assert measured_floor(measured) == {"test": 0.061, "train": 0.052, "kind": "truth_rmse", "source": "sim",
+                                        "noise_std": 0.05}
+    real = {"floor": {"noise_std": {"train": None, "test": None}, "truth_rmse": {"train": None, "test": None},
+                      "source": None}}
+    assert measured_floor(real)["test"] is None and measured_floor(real)["kind"] is None
+    noise = {"floor": {"noise_std": {"train": 0.04, "test": 0.05}, "truth_rmse": {"train": None, "test": None}}}
+    assert measured_floor(noise)["kind"] == "noise_std" and measured_floor(noise)["test"] == 0.05
+    old = {"noise_floor": {"rmse_test": 0.05, "rmse_train": 0.05, "source": "sessions.yaml sim.noise_std"}}
+    assert measured_floor(old)["kind"] == "noise_std" and measured_floor(old)["train"] == 0.05
+    assert measured_floor({})["test"] is None
+
+
+def test_row_caps_name_every_models_rows() -> None:
+    caps = row_caps(FAST)
+    assert caps["GP-SE"] == {"fit": 3000, "tune": FAST.tune_max_train, "loco": FAST.tune_max_train}
+    assert caps["Ridge"]["fit"] is None and set(caps) == set(MODELS)
 
 
 def test_fit_cell_returns_the_documented_pipeline(dataset: Dataset) -> None:
