@@ -60,11 +60,10 @@ def policy_dir(built_policy: Path, tmp_path: Path) -> Path:
 
 @pytest.fixture(scope="session")
 def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    sim = pytest.importorskip("ladpipe.sim")
-    if not hasattr(sim, "simulate_experiment"):
-        pytest.skip("ladpipe.sim.simulate_experiment is not there yet")
+    from ladpipe.sim import simulate_experiment
+
     out = tmp_path_factory.mktemp("sim")
-    sim.simulate_experiment(
+    simulate_experiment(
         out, minutes=0.2, seed=1, fmt="mcap", plots=False, sessions=["test-C-track2-help"]
     )
     return next(out.glob("test-C-track2-help.*"))

@@ -10,15 +10,11 @@ import polars as pl
 import pytest
 import yaml
 
+from ladpipe import ingest, sim
 from ladpipe.dataset import build_dataset, load_dataset
 from ladpipe.protocol import PIPELINES_DIR, load_protocol
 from ladpipe.runtime.features import bin_angles
 from ladpipe.sync import sync_all
-
-sim = pytest.importorskip("ladpipe.sim")
-ingest = pytest.importorskip("ladpipe.ingest")
-if not hasattr(sim, "simulate_experiment") or not hasattr(ingest, "ingest_inputs"):
-    pytest.skip("simulator or ingest not available yet", allow_module_level=True)
 
 SESSIONS = ["train-A", "train-B"]
 

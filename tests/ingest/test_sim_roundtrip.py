@@ -11,20 +11,14 @@ from rosbags.highlevel import AnyReader
 
 from ladpipe.ingest import ingest_inputs
 from ladpipe.sessions import read_sessions
+from ladpipe.sim import simulate_experiment
 
 from .logs import same, to_py
-
-sim = pytest.importorskip("ladpipe.sim")
 
 
 @pytest.mark.parametrize("fmt", ["mcap", "bag", "db3"])
 def test_sim_roundtrip(tmp_path: Path, fmt: str) -> None:
-    try:
-        manifest = sim.simulate_experiment(
-            tmp_path / "raw", minutes=0.1, seed=3, fmt=fmt, plots=False, sessions=["train-A"]
-        )
-    except (NotImplementedError, TypeError) as err:  # the simulator is still being written
-        pytest.skip(f"simulator not ready: {err}")
+    manifest = simulate_experiment(tmp_path / "raw", minutes=0.1, seed=3, fmt=fmt, plots=False, sessions=["train-A"])
     results = ingest_inputs([manifest], tmp_path / "out", strict=True, msg_dirs=[], progress=False)
     session = {s.id: s for s in read_sessions(manifest)}
     assert results

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -405,3 +406,57 @@ def test_factor_of_a_best_point_with_a_gradient_is_recomputed_exactly(ard: bool)
         again = factor(*points)
         assert np.array_equal(again.L, kept.L) and np.array_equal(again.alpha, kept.alpha)
         assert again.jitter == kept.jitter and again.lml == kept.lml
+
+
+
+def _sklearn_gp(gp: GaussianProcess, kernel: str, ard: bool, *, normalize_y: bool) -> Any:
+    """scikit-learn's GaussianProcessRegressor at ``gp``'s fitted hyper-parameters, fixed: the same kernel
+    (signal variance x RBF or Matern nu=3/2), each sample's noise as its per-sample ``alpha``."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Matern
+
+    ls = gp.lengthscale_ if ard else float(gp.lengthscale_[0])
+    shape = RBF(ls, "fixed") if kernel == "rbf" else Matern(ls, "fixed", nu=1.5)
+    return GaussianProcessRegressor(ConstantKernel(gp.signal_var_, "fixed") * shape, alpha=gp.train_noise_,
+                                    optimizer=None, normalize_y=normalize_y)
+
+
+@pytest.mark.parametrize("kernel", ["rbf", "matern32"])
+@pytest.mark.parametrize("ard", [False, True])
+def test_agrees_with_scikit_learn_at_the_same_hyper_parameters(kernel: str, ard: bool) -> None:
+    """Log marginal likelihood, posterior mean and latent std equal scikit-learn's at small n."""
+    X, y = _smooth(40)
+    Xt, _ = _smooth(25, seed=1)
+    gp = GaussianProcess(kernel=kernel, ard=ard, n_restarts=0).fit(X, y)
+    sk = _sklearn_gp(gp, kernel, ard, normalize_y=True).fit(X, y)  # same normalisation: mean, population std
+    assert gp.log_marginal_likelihood_value_ == pytest.approx(sk.log_marginal_likelihood_value_, rel=1e-9, abs=1e-8)
+    mean, std = gp.predict(Xt, return_std=True)
+    sk_mean, sk_std = sk.predict(Xt, return_std=True)
+    np.testing.assert_allclose(mean, sk_mean, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(std, sk_std, rtol=1e-7, atol=1e-10)
+    # weighted: sample i's noise is noise / w_i (scikit-learn's alpha_i); the targets are normalised with weights
+    w = np.random.default_rng(2).uniform(0.5, 2.0, size=40)
+    gpw = GaussianProcess(kernel=kernel, ard=ard, n_restarts=0).fit(X, y, sample_weight=w)
+    ys = (y - gpw.y_mean_) / gpw.y_scale_
+    skw = _sklearn_gp(gpw, kernel, ard, normalize_y=False).fit(X, ys)
+    assert gpw.log_marginal_likelihood_value_ == pytest.approx(skw.log_marginal_likelihood_value_, rel=1e-9,
+                                                               abs=1e-8)
+    assert log_marginal_likelihood(X, ys, gpw.lengthscale_, gpw.signal_var_, gpw.noise_var_, kernel=kernel,
+                                   sample_weight=w, jitter=gpw.jitter_) == pytest.approx(
+        skw.log_marginal_likelihood_value_, rel=1e-10, abs=1e-9)
+    mean_w, std_w = gpw.predict(Xt, return_std=True)
+    skw_mean, skw_std = skw.predict(Xt, return_std=True)
+    np.testing.assert_allclose(mean_w, skw_mean * gpw.y_scale_ + gpw.y_mean_, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(std_w, skw_std * gpw.y_scale_, rtol=1e-7, atol=1e-10)
+
+
+def test_finds_at_least_scikit_learns_optimum_at_small_n() -> None:
+    """From the same data, scikit-learn's own optimiser (10 restarts) finds no higher likelihood than ours."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+    X, y = _smooth(60)
+    gp = GaussianProcess(kernel="rbf", n_restarts=3).fit(X, y)
+    kernel = ConstantKernel(1.0, (1e-5, 1e3)) * RBF(1.0, (1e-3, 1e3)) + WhiteKernel(0.1, (1e-8, 1e1))
+    sk = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=10, random_state=0).fit(X, y)
+    assert gp.log_marginal_likelihood_value_ >= sk.log_marginal_likelihood_value_ - 1e-3

@@ -13,14 +13,6 @@ NON_GP = [name for name, spec in MODELS.items() if spec.tuning != "marginal-like
 GP = [name for name, spec in MODELS.items() if spec.tuning == "marginal-likelihood"]
 
 
-def _gp_available() -> bool:
-    try:
-        import ladpipe.learn.gp  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def _expected_failures(est: object) -> dict[str, str]:
     """The exceptions scikit-learn itself lists for these estimators (sklearn/utils/_test_common)."""
     name = type(est).__name__
@@ -72,8 +64,6 @@ def _task(n: int = 300, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 @pytest.mark.parametrize("name", NON_GP + GP)
 def test_each_family_learns_a_known_function(name: str) -> None:
-    if name in GP and not _gp_available():
-        pytest.skip("ladpipe.learn.gp is not there yet")
     X, y, Xt, yt = _task()
     params = {"alpha": 1e-4} if name in ("Lasso", "Ridge") else {}
     if name == "SVR-Poly":
