@@ -34,7 +34,7 @@ stages:
       - data/synced
   dataset:
     cmd: ladpipe dataset --synced data/synced --out data/dataset --protocol ${protocol}
-      --help-weight ${dataset.help_weight} --split ${dataset.split}
+      --help-weight ${dataset.help_weight}
     deps:
       - data/synced
       - ladpipe/dataset
@@ -42,7 +42,6 @@ stages:
     params:
       - protocol
       - dataset.help_weight
-      - dataset.split
     outs:
       - data/dataset
   sweep:

@@ -9,7 +9,6 @@ simulate:
 
 dataset:
   help_weight: 2.0       # sample weight where the driver asked for help (others 1)
-  split: course          # course (protocol train/test) | loco (leave one course out)
 
 sweep:                   # owned by ladpipe.learn (ladpipe/learn/config.py documents every key)
   # The default `dvc repro` runs a named subset that holds the baseline (SubSamp16 x GP-SE) and the paper's best
@@ -34,7 +33,9 @@ sweep:                   # owned by ladpipe.learn (ladpipe/learn/config.py docum
   baseline_model: GP-SE
   bootstrap: 500         # block-bootstrap resamples for the test RMSE interval
   block_seconds: 10.0    # bootstrap block length
-  loco: true             # also leave one training course out
+  loco: true             # also score each cell leaving one training course out (loco_rmse; the test course stays out)
+  allow_failed: false    # a failed cell makes `ladpipe sweep` exit 1 (after writing the tables); true keeps the rest
+                         # the shipped cell: the lowest cv_rmse (training courses only), metrics.json `selected`
 
 cluster:                 # where the sweep's cells run; results do not depend on it (not a sweep stage param)
   executor: local        # local (joblib, 2 cells at a time) | dask
@@ -46,5 +47,5 @@ closed_loop:
 policy:                  # owned by ladpipe.artifacts
   name: assist-policy
   version: 0.1.0
-  reducer: null          # null = the sweep's best cell
+  reducer: null          # null = the sweep's selected cell (lowest CV RMSE on the training courses)
   model: null

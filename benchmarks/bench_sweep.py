@@ -1,8 +1,9 @@
 """Benchmark the sweep: the full 154-cell grid within 30 minutes on 2 cores, and the budget check.
 
 Builds the default simulated dataset once (``ladpipe simulate/ingest/sync/dataset`` into ``--work``), runs the grid
-with the ``sweep:`` budget of ``params.yaml`` (the same for every cell), then reruns the best and the baseline cell
-with ten times the budget and reports how far the 1x RMSE is from the 10x RMSE (target: within 2 %).
+with the ``sweep:`` budget of ``params.yaml`` (the same for every cell), then reruns the selected cell (lowest CV
+RMSE) and the baseline cell with ten times the budget and reports how far the 1x RMSE is from the 10x RMSE
+(target: within 2 %).
 
     .venv/bin/python benchmarks/bench_sweep.py            # full grid (10.9 min on a quiet 2-core machine)
     .venv/bin/python benchmarks/bench_sweep.py --quick    # 4 reducers x 4 models, 3-minute data
@@ -91,7 +92,7 @@ def main() -> None:
 
     checks = {}
     big = params.scaled(args.factor)
-    for role in ("best", "baseline"):
+    for role in ("selected", "baseline"):
         cell = metrics.get(role)
         if not cell:
             continue
@@ -119,7 +120,8 @@ def main() -> None:
     for role, c in checks.items():
         print(f"{role:>8}: {c['cell']}: 1x {c['rmse_1x']}, {args.factor:g}x {c[f'rmse_{args.factor:g}x']}, "
               f"1x worse by {100 * (c['gap'] or 0):.2f} % -> {'ok' if c['within_2pct'] else 'FAIL'}")
-    print(f"best {metrics.get('best')}, noise floor {metrics.get('noise_floor_rmse')}")
+    print(f"selected {metrics.get('selected')} ({metrics.get('chosen_by')}); hindsight best on the test course "
+          f"{metrics.get('hindsight_best')}; floor {metrics.get('floor_rmse')} ({metrics.get('floor_kind')})")
     capped = report["time_capped"]
     print(f"time caps bound in {len(capped)} cells"
           + (f" (their results depend on timing): {', '.join(capped)}" if capped else ": every result is reproducible"))

@@ -173,15 +173,13 @@ def dataset(
         str, typer.Option(help="Protocol name in pipelines/ or a path.")
     ] = "generalisation-2019",
     help_weight: Annotated[float, typer.Option(help="Sample weight where the driver asked for help.")] = 1.0,
-    split: Annotated[
-        str, typer.Option(help="course (protocol's train/test) or loco (leave one course out).")
-    ] = ("course"),
 ) -> None:
-    """Drop gaze failures, weight help samples and split by course into a learning-ready dataset."""
+    """Drop gaze failures, weight help samples and split by the protocol's courses (or laps) into a learning-ready
+    dataset. Leave-one-course-out is a score of the sweep (sweep.loco), not a split of the dataset."""
     from ladpipe.dataset import build_dataset
     from ladpipe.protocol import load_protocol
 
-    path = build_dataset(synced, out, load_protocol(protocol), help_weight=help_weight, split=split)
+    path = build_dataset(synced, out, load_protocol(protocol), help_weight=help_weight, split="course")
     typer.echo(f"dataset -> {path}")
 
 

@@ -122,6 +122,8 @@ def test_outputs_match_their_schemas(clone: tuple[Path, str]) -> None:
                         json.loads((SCHEMAS / "dataset.schema.json").read_text()))
     jsonschema.validate(json.loads((work / "models/assist-policy/manifest.json").read_text()),
                         json.loads((SCHEMAS / "artifact-manifest.schema.json").read_text()))
+    jsonschema.validate(json.loads((work / "reports/sweep/metrics.json").read_text()),
+                        json.loads((SCHEMAS / "sweep-metrics.schema.json").read_text()))
     table = json.loads((work / "reports/sweep/table.json").read_text())
     assert {r["cell"] for r in table["rows"]} == {f"{r}__{m}" for r in SMALL["sweep"]["reducers"]
                                                   for m in SMALL["sweep"]["models"]}
@@ -131,7 +133,11 @@ def test_outputs_match_their_schemas(clone: tuple[Path, str]) -> None:
     html = (work / "reports/site/report.html").read_text()
     assert ("every result is reproducible" in html) == (capped == 0)
     report = json.loads((work / "reports/report.json").read_text())
-    assert report["best_cell"] in {r["cell"] for r in table["rows"]}
+    metrics = table["meta"]["metrics"]
+    by_cv = min(table["rows"], key=lambda r: r["cv_rmse"])["cell"]
+    assert report["selected_cell"] == metrics["selected"]["cell"] == by_cv  # chosen on the training courses
+    manifest = json.loads((work / "models/assist-policy/manifest.json").read_text())
+    assert manifest["pipeline"]["model"]["cell"] == by_cv and "cv_rmse" in manifest["pipeline"]["model"]["chosen_by"]
     assert report["baseline_cell"] == "SubSamp16__GP-SE"
     assert "completion_improvement_policy_track1" in report  # Table II's machine-help column
 

@@ -14,6 +14,7 @@ from sklearn.preprocessing import StandardScaler
 
 import ladpipe.learn.cell as cell_module
 import ladpipe.learn.sweep as sweep_module
+from ladpipe.artifacts.schema import schema_problems
 from ladpipe.dataset.model import Dataset
 from ladpipe.errors import UsageError
 from ladpipe.learn.cell import fit_cell, fixed_params
@@ -54,6 +55,8 @@ def test_sweep_writes_table_cells_and_metrics(tmp_path: Path, dataset: Dataset) 
     assert metrics["floor_rmse"] == pytest.approx(0.05) and metrics["floor_kind"] == "noise_std"
     for r in rows:
         assert r["test_over_floor"] == pytest.approx(r["test_rmse"] / 0.05)
+    schema = json.loads((Path(__file__).resolve().parents[2] / "schemas" / "sweep-metrics.schema.json").read_text())
+    assert schema_problems(metrics, schema) == []
     full = {r["model"]: r["test_rmse"] for r in rows if r["reducer"] == "FullScan"}
     for r in rows:
         assert r["rel_fullscan"] == pytest.approx((full[r["model"]] - r["test_rmse"]) / full[r["model"]])
@@ -146,6 +149,7 @@ def test_a_failed_cell_fails_the_sweep_unless_allowed(tmp_path: Path, dataset: D
     # the tables are written all the same, so the report can say which cell failed
     metrics = json.loads((tmp_path / "strict" / "metrics.json").read_text())
     assert metrics["failed_cells"] == ["SubSamp4__GP-SE"] and metrics["selected"]["cell"] == "SubSamp4__LR"
+    assert metrics["cells_failed"] == 1 and metrics["cells_ok"] == 1
     for how in ("argument", "params"):
         out = tmp_path / how
         if how == "argument":
