@@ -98,3 +98,31 @@ def test_loco_scores_every_training_course(run: dict[str, Path]) -> None:
     doc = json.loads((run["sweep"] / "cells" / "SubSamp16__Ridge.json").read_text())
     assert set(doc["metrics"]["loco_rmse"]) == {"A", "B", "mean"}
     assert replace(PARAMS, loco=False).budget_key()["loco"] is False
+
+
+def test_the_cli_exits_1_naming_a_failed_cell_unless_allowed(run: dict[str, Path], tmp_path: Path,
+                                                               monkeypatch: pytest.MonkeyPatch,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    from ladpipe.cli import main
+    from ladpipe.learn.models import MODELS as REGISTRY
+    from ladpipe.learn.models import ModelSpec
+
+    def broken(p: Any, seed: int) -> Any:
+        raise ValueError("this model cannot be built (test)")
+
+    monkeypatch.setitem(REGISTRY, "Lasso", ModelSpec("Lasso", broken))
+    params = tmp_path / "params.yaml"
+    params.write_text("sweep: {trials: 2, startup_trials: 1, bootstrap: 20, loco: false}\n")
+    argv = ["sweep", "--dataset", str(run["dataset"]), "--out", str(tmp_path / "sweep"), "--params", str(params),
+            "--reducers", "NoScan", "--models", "Lasso,Ridge", "--jobs", "1"]
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 1 and len(err) == 1
+    assert err[0].startswith("error: ") and "1 of 2 cells failed: NoScan__Lasso" in err[0]
+    assert "this model cannot be built" in err[0] and "--allow-failed" in err[0]
+    with pytest.raises(SystemExit) as exc:
+        main([*argv, "--allow-failed"])  # the same cells, reused or retried
+    assert exc.value.code == 0
+    table = json.loads((tmp_path / "sweep" / "table.json").read_text())
+    assert {r["cell"]: r["status"] for r in table["rows"]} == {"NoScan__Lasso": "error", "NoScan__Ridge": "ok"}
