@@ -62,6 +62,34 @@ def _rmse(out: Path, cell: str) -> float | None:
     return float(value) if value is not None else None
 
 
+PHASES = ("tune", "fit", "evaluate", "loco")
+
+
+def profile(out: Path, reducers: list[str], models: list[str]) -> dict[str, dict[str, float]]:
+    """Where the grid's CPU time went: per model and per reducer, CPU seconds by phase (cell records' cpu_seconds:
+    tuning, the final fit, test scoring, the leave-one-course-out refits), summed over the cells that ran."""
+    table: dict[str, dict[str, float]] = {}
+    for r in reducers:
+        for m in models:
+            doc = json.loads((out / "cells" / f"{cell_name(r, m)}.json").read_text())
+            cpu = doc.get("cpu_seconds") or {}
+            for key in (f"model {m}", f"reducer {r}"):
+                row = table.setdefault(key, {"cells": 0.0, **dict.fromkeys(PHASES, 0.0), "total": 0.0})
+                row["cells"] += 1
+                for p in (*PHASES, "total"):
+                    row[p] += float(cpu.get(p) or 0.0)
+    return table
+
+
+def print_profile(table: dict[str, dict[str, float]]) -> None:
+    grand = sum(v["total"] for k, v in table.items() if k.startswith("model "))
+    print(f"\nCPU seconds by phase (sum over cells; {grand:.0f} s in all):")
+    print(f"{'':<24}{'cells':>6}" + "".join(f"{p:>10}" for p in (*PHASES, "total")) + f"{'share':>8}")
+    for key, v in sorted(table.items(), key=lambda kv: (kv[0].split()[0], -kv[1]["total"])):
+        print(f"{key:<24}{v['cells']:>6.0f}" + "".join(f"{v[p]:>10.1f}" for p in (*PHASES, "total"))
+              + f"{100 * v['total'] / grand if grand else 0:>7.1f}%")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="a few cells on 3-minute sessions")
@@ -70,13 +98,16 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--factor", type=float, default=10.0, help="budget multiplier of the check")
     ap.add_argument("--fresh", action="store_true", help="ignore cached cells (time the whole grid)")
+    ap.add_argument("--reducers", help="comma-separated reducers instead of the grid's (e.g. a profile's sample)")
+    ap.add_argument("--models", help="comma-separated models instead of the grid's")
+    ap.add_argument("--no-check", action="store_true", help="skip the 10x budget check")
     args = ap.parse_args()
 
     ds_dir = args.dataset or build_dataset(args.work, 3.0 if args.quick else 10.0)
     dataset = load_dataset(ds_dir)
     params = load_sweep_params(ROOT / "params.yaml")
-    reducers = QUICK_REDUCERS if args.quick else list(REDUCERS)
-    models = QUICK_MODELS if args.quick else list(GRID_MODELS)
+    reducers = args.reducers.split(",") if args.reducers else QUICK_REDUCERS if args.quick else list(REDUCERS)
+    models = args.models.split(",") if args.models else QUICK_MODELS if args.quick else list(GRID_MODELS)
     out = args.work / ("sweep-quick" if args.quick else "sweep")
     if args.fresh:
         shutil.rmtree(out, ignore_errors=True)
@@ -94,7 +125,7 @@ def main() -> None:
     big = params.scaled(args.factor)
     for role in ("selected", "baseline"):
         cell = metrics.get(role)
-        if not cell:
+        if not cell or args.no_check:
             continue
         big_out = args.work / f"sweep-x{args.factor:g}"
         sweep_dataset(dataset, big_out, big, [cell["reducer"]], [cell["model"]], jobs=1, progress=False)
@@ -104,7 +135,9 @@ def main() -> None:
         checks[role] = {"cell": name, "rmse_1x": small, f"rmse_{args.factor:g}x": large, "gap": gap,
                         "within_2pct": gap is not None and gap <= 0.02}
 
+    cpu_profile = profile(out, reducers, models)
     report = {
+        "cpu_profile": cpu_profile,
         "dataset": str(ds_dir), "cells": len(reducers) * len(models), "cells_ran": meta["ran_this_time"],
         "grid_seconds": grid_s, "target_seconds": TARGET_S if not args.quick else None,
         "time_ratio_to_target": grid_s / TARGET_S, "budget": params.budget_key(), "metrics": metrics,
@@ -122,6 +155,7 @@ def main() -> None:
               f"1x worse by {100 * (c['gap'] or 0):.2f} % -> {'ok' if c['within_2pct'] else 'FAIL'}")
     print(f"selected {metrics.get('selected')} ({metrics.get('chosen_by')}); hindsight best on the test course "
           f"{metrics.get('hindsight_best')}; floor {metrics.get('floor_rmse')} ({metrics.get('floor_kind')})")
+    print_profile(cpu_profile)
     capped = report["time_capped"]
     print(f"time caps bound in {len(capped)} cells"
           + (f" (their results depend on timing): {', '.join(capped)}" if capped else ": every result is reproducible"))

@@ -40,6 +40,30 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 
+class _Phases:
+    """Wall-clock and process CPU seconds per phase of a cell; CPU is what the cell cost whatever else runs on
+    the machine (one BLAS thread per cell, see :mod:`ladpipe.learn.threads`)."""
+
+    def __init__(self) -> None:
+        self.wall: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
+        self._last = (time.perf_counter(), time.process_time())
+
+    def mark(self, name: str) -> None:
+        """Close phase ``name``: the time since the previous mark (or the start)."""
+        now = (time.perf_counter(), time.process_time())
+        self.wall[name] = now[0] - self._last[0]
+        self.cpu[name] = now[1] - self._last[1]
+        self._last = now
+
+    def record(self, info: dict[str, Any]) -> None:
+        """Add the phases to ``info["seconds"]`` (wall) and ``info["cpu_seconds"]``, totals included."""
+        for key, phases in (("seconds", self.wall), ("cpu_seconds", self.cpu)):
+            done = info.setdefault(key, {})
+            done.update(phases)
+            done["total"] = sum(v for k, v in done.items() if k != "total")
+
+
 def cell_name(reducer: str, model: str) -> str:
     """The cell's file-safe name, e.g. ``SubSamp16__GP-SE``."""
     return f"{reducer}__{model}"
@@ -141,17 +165,18 @@ def fit_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams | N
     if train.X.shape[0] == 0:
         raise ValueError("the dataset has no training rows")
     info: dict[str, Any] = {"reducer": reducer, "model": model, "seed": params.seed}
-    t0 = time.perf_counter()
+    phases = _Phases()
     if hyper is None:
         result = tune_cell(train, reducer, model, params, cache_dir)
         hyper = result.params
         info["tuning"] = _tuning_doc(result, model)
     hyper = {**fixed_params(model, params), **hyper}  # a given (e.g. the sweep's recorded) value wins
     info["hyper"] = dict(hyper)
-    t1 = time.perf_counter()
+    phases.mark("tune")
     pipe = fit_pipeline(reducer, model, hyper, train.X, train.y, w=train.weight, n_scan=train.n_scan,
                         seed=params.seed, cache_dir=cache_dir)
-    info["seconds"] = {"tune": t1 - t0, "fit": time.perf_counter() - t1}
+    phases.mark("fit")
+    phases.record(info)
     info["fitted"] = fitted_summary(pipe)
     return pipe, info
 
@@ -201,9 +226,8 @@ def fitted_summary(pipe: Pipeline) -> dict[str, Any]:
 def evaluate_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams,
                   cache_dir: Path | None = None, *, pred_path: Path | None = None) -> dict[str, Any]:
     """Tune, fit and score one cell: test RMSE (overall, per track, CI), CV RMSE, leave-one-course-out."""
-    t0 = time.perf_counter()
     pipe, info = fit_cell(dataset, reducer, model, params, cache_dir=cache_dir)
-    t_fit = time.perf_counter()
+    phases = _Phases()
     test = dataset.subset(dataset.test_mask)
     metrics: dict[str, Any] = {"cv_rmse": info["tuning"]["cv_rmse"], "n_train": int(dataset.train_mask.sum()),
                                "n_test": int(test.X.shape[0])}
@@ -223,11 +247,12 @@ def evaluate_cell(dataset: Dataset, reducer: str, model: str, params: SweepParam
             "test_rmse_by_track": rmse_by(y, pred, test.track),
             "test_rmse_by_session": rmse_by(y, pred, test.session),
         })
+    phases.mark("evaluate")
     if params.loco:
         metrics["loco_rmse"] = _loco(dataset, reducer, model, info["hyper"], params=params, cache_dir=cache_dir)
+    phases.mark("loco")
     info["metrics"] = metrics
-    info["seconds"]["evaluate"] = time.perf_counter() - t_fit
-    info["seconds"]["total"] = time.perf_counter() - t0
+    phases.record(info)
     doc: dict[str, Any] = _jsonable(info)
     return doc
 
