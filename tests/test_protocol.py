@@ -48,3 +48,29 @@ def test_protocol_problems_are_collected(tmp_path: Path) -> None:
 def test_unknown_protocol_name_lists_known() -> None:
     with pytest.raises(ProtocolError, match="generalisation-2019"):
         load_protocol("no-such-protocol")
+
+
+def test_alignment_and_the_2016_variants() -> None:
+    assert load_protocol("generalisation-2019").alignment.auto
+    aligned, literal = load_protocol("one-shot-2016"), load_protocol("one-shot-2016-literal")
+    assert aligned.alignment.auto and aligned.target_derived == ("joint_cmd",)
+    assert literal.alignment.delay_ms == 0.0 and literal.target_derived == ("joint_cmd",)
+    assert literal.features == aligned.features and literal.target == aligned.target
+
+
+def test_bad_alignment_and_ages_are_one_error(tmp_path: Path) -> None:
+    import yaml
+
+    doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text())
+    doc["alignment"] = {"delay_ms": -5, "every": 3}
+    doc["max_age_ms"]["gaze"] = "soon"
+    doc["tolerance_ms"] = {"scans": 100}
+    doc["target_derived"] = ["cmd"]
+    path = tmp_path / "p.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(ProtocolError) as err:
+        load_protocol(path)
+    msg = str(err.value)
+    parts = ("alignment.delay_ms", "unknown 'alignment' keys ['every']", "max_age_ms.gaze", "tolerance_ms", "'cmd'")
+    for part in parts:
+        assert part in msg, part

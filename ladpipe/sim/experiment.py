@@ -31,7 +31,9 @@ from ladpipe.sim.writers import FORMATS, log_name, write_log
 
 __all__ = ["CONDITIONS", "PROTOCOLS", "PlannedSession", "plan_one_shot", "plan_sessions", "simulate_experiment"]
 
-PROTOCOLS = ("generalisation-2019", "one-shot-2016")
+#: The experiments the simulator runs, by protocol name; ``one-shot-2016-literal`` is the same experiment synced
+#: with the paper's same-tick pairing.
+PROTOCOLS = ("generalisation-2019", "one-shot-2016", "one-shot-2016-literal")
 #: Who helps in a session: nobody, the (simulated) human demonstrator, or the learned policy.
 CONDITIONS = ("nohelp", "demonstrator", "policy")
 
@@ -206,7 +208,7 @@ def simulate_experiment(
     if noise is not None:
         cfg = dataclasses.replace(cfg, demonstrator=dataclasses.replace(cfg.demonstrator, noise_std=float(noise)))
     n_rep = repeats if repeats is not None else (cfg.policy.repeats if policy is not None else 1)
-    one_shot = protocol == "one-shot-2016"
+    one_shot = protocol.startswith("one-shot-2016")
     if one_shot:
         cfg = one_shot_config(cfg)
         planned = plan_one_shot(seed, cfg, repeats=n_rep, policy=policy is not None)
