@@ -22,6 +22,7 @@ from ladpipe.artifacts.export import export_policy
 from ladpipe.artifacts.provenance import created_utc, git_info, library_versions
 from ladpipe.errors import DataError, UsageError
 from ladpipe.runtime.features import FeatureSpec
+from ladpipe.sync.plan import compile_plan
 
 __all__ = ["PolicyParams", "load_policy_params", "policy_meta", "train_and_export"]
 
@@ -181,6 +182,7 @@ def policy_meta(
     dataset: dict[str, Any],
     split: dict[str, Any],
     metrics: dict[str, Any],
+    alignment: dict[str, Any] | None = None,
     source_time: str | None = None,
     cwd: Path | None = None,
 ) -> dict[str, Any]:
@@ -219,6 +221,10 @@ def policy_meta(
             "gaze_min_confidence": float(protocol.gaze_min_confidence),
         },
         "target": {"names": list(protocol.target), "bypass": dict(protocol.bypass)},
+        # how the chair samples its inputs (ladpipe.runtime.sampling): latest at or before the tick, max ages,
+        # and no delay, since the policy acts on the current inputs
+        "sampling": compile_plan(protocol).to_dict(),
+        "alignment": alignment or {"chair_delay_ms": 0.0},
         "limits": limits,
         "reducer": reducer,
         "model": model,
@@ -226,6 +232,22 @@ def policy_meta(
         "split": split,
         "metrics": metrics,
         "libraries": library_versions(),
+    }
+
+
+def _alignment(info: dict[str, Any] | None) -> dict[str, Any]:
+    """What the manifest says about timing: the delay training paired features with, and the chair's."""
+    info = info or {}
+    return {
+        "training": {
+            "mode": info.get("mode"),
+            "delay_ms": {k: v.get("delay_ms") for k, v in (info.get("demonstrators") or {}).items()}
+            or info.get("delay_ms"),
+            "rule": info.get("rule"),
+        },
+        "chair_delay_ms": 0.0,
+        "chair": "the policy acts on the current inputs: trained to give at t the help the demonstrator gave "
+        "d later, it anticipates rather than waits",
     }
 
 
@@ -308,8 +330,9 @@ def train_and_export(
             "n_train": int(ds.train_mask.sum()),
             "n_test": int(ds.test_mask.sum()),
             "path": str(dataset_dir),
-            "scanners_source": "dataset" if ds.info.get("scanners") else "simulator default",
+            "scanners_source": "dataset",
         },
+        alignment=_alignment(ds.info.get("alignment")),
         split=_jsonable(ds.info.get("split", {})),
         metrics=_jsonable(_metrics(pipe, ds)),
         source_time=ds.info.get("created"),
