@@ -2,15 +2,31 @@
 
 ``import ladpipe.runtime`` loads numpy and nothing heavier (no torch, scikit-learn, polars or pyarrow);
 ``cryptography`` is imported only to check a signature, the log readers only by :mod:`ladpipe.runtime.replay`.
+
+Importing it first (before anything loads numpy) pins numpy's BLAS to one thread: a tick's linear algebra
+is one small matrix-vector product, and OpenBLAS's default of a thread per core makes it wait on threads that
+ROS drivers and a planner keep off the cores. A thread count the caller set in the environment is kept; a
+process that loaded numpy before this module must set ``OPENBLAS_NUM_THREADS=1`` itself.
 """
 
-from ladpipe.runtime.features import ScannerGeometry
-from ladpipe.runtime.format import FORMAT_NAME, FORMAT_VERSION
-from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
-from ladpipe.runtime.policy import AssistPolicy
-from ladpipe.runtime.verify import verify_artifact
+import os
+import sys
+
+#: The environment variables that size the BLAS thread pools numpy may load (OpenBLAS, OpenMP, MKL).
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+if "numpy" not in sys.modules:  # they are read once, when numpy loads its BLAS
+    for _var in BLAS_THREAD_VARS:
+        os.environ.setdefault(_var, "1")
+
+from ladpipe.runtime.features import ScannerGeometry  # noqa: E402  (after the thread settings)
+from ladpipe.runtime.format import FORMAT_NAME, FORMAT_VERSION  # noqa: E402
+from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan  # noqa: E402
+from ladpipe.runtime.policy import AssistPolicy  # noqa: E402
+from ladpipe.runtime.verify import verify_artifact  # noqa: E402
 
 __all__ = [
+    "BLAS_THREAD_VARS",
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "AssistPolicy",

@@ -20,7 +20,7 @@ import numpy.typing as npt
 
 from ladpipe.errors import VerificationError
 
-__all__ = ["Head", "Program", "Step", "build_program", "sigmoid"]
+__all__ = ["STD_BLOCK_ROWS", "STD_DTYPE", "Head", "Program", "Step", "build_program", "sigmoid", "std_blocks"]
 
 F64 = npt.NDArray[np.float64]
 Arrays = Mapping[str, npt.NDArray[Any]]
@@ -226,6 +226,36 @@ def _stationary(name: str) -> Callable[[F64], F64]:
     return table[name]
 
 
+#: Precision of ``L^-1`` as the runtime holds it for the GP's std: float64, as stored. A tick's std streams
+#: the whole lower triangle (n^2 / 2 entries), so float32 would halve its memory traffic, but ``prior - |v|^2``
+#: cancels: with a small noise variance float32 loses every digit (``benchmarks/bench_runtime.py`` shows it).
+STD_DTYPE = np.float64
+#: Rows per block of ``L^-1`` held for the std: the artifact's blocks are cut finer at load, so the zeros
+#: above the diagonal that each block's rectangle carries are barely read.
+STD_BLOCK_ROWS = 128
+
+
+def std_blocks(
+    stored: list[npt.NDArray[Any]], n: int, dtype: type[np.floating[Any]], rows: int = STD_BLOCK_ROWS
+) -> list[npt.NDArray[np.floating]]:
+    """The artifact's row blocks of lower-triangular ``L^-1`` (block ``i``: its rows, columns up to its last
+    row) as blocks of ``rows`` rows, each cut at its own last row, in ``dtype``. Refuses a block that is not
+    lower-triangular there (a nonzero entry above the diagonal would be dropped)."""
+    out: list[npt.NDArray[np.floating]] = []
+    start = 0
+    for B in stored:
+        end = start + B.shape[0]
+        if B.shape[1] < end or B.shape[1] > n:
+            raise _bad(f"gp: an L^-1 block of shape {B.shape} at row {start} is not a lower-triangular row block")
+        for a in range(0, B.shape[0], rows):
+            b = min(a + rows, B.shape[0])
+            if np.any(B[a:b, start + b :]):
+                raise _bad(f"gp: L^-1 has a nonzero entry above the diagonal in rows {start + a}-{start + b}")
+            out.append(np.ascontiguousarray(B[a:b, : start + b], dtype=dtype))
+        start = end
+    return out
+
+
 class GaussianProcess(Head):
     """``signal_var * k(|x - x_i| / lengthscale) @ alpha`` rescaled; std from row blocks of ``L^-1``."""
 
@@ -249,12 +279,11 @@ class GaussianProcess(Head):
         self.X_scaled = self.X_train / ls
         self.expanded = spec.get("distance", "direct") == "expanded"
         self.sq_norms = (self.X_scaled * self.X_scaled).sum(1)
-        self.blocks: list[F64] = []
-        for i in range(int(spec.get("std_blocks", 0))):
-            block = _get(arrays, f"linv_{i:03d}", 2)
-            self.blocks.append(block)
-        if self.blocks and sum(b.shape[0] for b in self.blocks) != n:
+        stored = [_get(arrays, f"linv_{i:03d}", 2) for i in range(int(spec.get("std_blocks", 0)))]
+        if stored and sum(b.shape[0] for b in stored) != n:
             raise _bad("gp: the L^-1 blocks do not cover the training set")
+        #: ``L^-1`` as held for the std: lower-triangular row blocks of STD_BLOCK_ROWS rows in STD_DTYPE.
+        self.blocks: list[npt.NDArray[np.floating]] = std_blocks(stored, n, STD_DTYPE)
         self.has_std = bool(self.blocks)
         self.chunk = max(1, 2_000_000 // max(1, n * self.n_in))
 
@@ -284,12 +313,13 @@ class GaussianProcess(Head):
         if not (with_std and self.has_std):
             return mean, None
         quad = np.zeros(X.shape[0])
-        for B in self.blocks:  # v = L^-1 k*, one row block at a time (gemv for one tick)
+        Kb = K.astype(self.blocks[0].dtype, copy=False)
+        for B in self.blocks:  # v = L^-1 k*, one row block at a time (gemv for one tick), |v|^2 in float64
             if K.shape[0] == 1:
-                v1 = B @ K[0, : B.shape[1]]
+                v1 = (B @ Kb[0, : B.shape[1]]).astype(np.float64)
                 quad[0] += float(v1 @ v1)
             else:
-                v = K[:, : B.shape[1]] @ B.T
+                v = (Kb[:, : B.shape[1]] @ B.T).astype(np.float64)
                 quad += (v * v).sum(1)
         var = np.maximum(self.prior_var - quad, 0.0)
         return mean, np.sqrt(var)[:, None] * self.y_scale
