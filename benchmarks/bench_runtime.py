@@ -4,7 +4,8 @@ Measures, in one run: load + verify of the artifact; per-tick latency of ``Assis
 observations (scan merge + inversion + features + model) with the GP's standard deviation as the runtime
 computes it (float64 ``L^-1`` cut into 128-row blocks at load: ``ladpipe.runtime.ops.STD_BLOCK_ROWS``), with
 the artifact's own 512-row blocks (the form before: the baseline of the std), with ``L^-1`` in float32 (the
-trick that halves the memory a tick streams, measured to show why it is not used), and without the std; and
+trick that halves the memory a tick streams, measured to show why it is not used), with BLAS at a thread per
+core (the baseline of the one-thread pin), and without the std; and
 the in-memory scikit-learn pipeline's ``predict`` (with and without ``return_std``) on one feature row. Each
 variant's std is compared with the 512-row float64 one on every probe tick, and each tick's command and
 fallback reason too (the std drives no fallback in ``ladpipe.runtime.policy``, so they must be equal).
@@ -30,6 +31,7 @@ import ladpipe.runtime  # noqa: F401  first: it pins numpy's BLAS threads before
 import argparse
 import copy
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -148,7 +150,14 @@ def _test_course(artifact: Path, dataset: Path) -> dict[str, Any]:
 
 
 def _ticks(policies: dict[str, Any], tick: Callable[[Any], Callable[[], Any]], reps: int) -> dict[str, Any]:
-    return {name: _percentiles(_time(tick(p), reps)) for name, p in policies.items()}
+    """Each policy's tick percentiles, then the runtime's tick with BLAS at a thread per core (the default
+    before the runtime pinned it: the baseline of the pin)."""
+    from threadpoolctl import threadpool_limits
+
+    out = {name: _percentiles(_time(tick(p), reps)) for name, p in policies.items()}
+    with threadpool_limits(limits=os.cpu_count() or 1, user_api="blas"):
+        out["with_std_blas_per_core"] = _percentiles(_time(tick(policies["with_std"]), reps))
+    return out
 
 
 def main() -> None:
@@ -255,14 +264,19 @@ def main() -> None:
             for k, v in results["stressed"].items()
             if isinstance(v, dict)
         }
+        stressed = results["stressed"]
+        results["ratio_stressed_pinned_vs_blas_per_core"] = {
+            q: stressed["tick_with_std_ms"][q] / stressed["tick_with_std_blas_per_core_ms"][q] for q in ("p50", "p99")
+        }
     if args.artifact is not None:
-        results["test_course_std_float32_vs_float64"] = _test_course(args.artifact, args.dataset)
+        results["test_course_std_vs_512rows"] = _test_course(args.artifact, args.dataset)
     quiet = results["quiet"]
     def ratio(a: str, b: str) -> dict[str, float]:
         return {q: quiet[f"{a}_ms"][q] / quiet[f"{b}_ms"][q] for q in ("p50", "p99")}
 
     results["ratio_quiet"] = {
         "with_std_vs_512rows": ratio("tick_with_std", "tick_with_std_512rows"),
+        "with_std_vs_blas_per_core": ratio("tick_with_std", "tick_with_std_blas_per_core"),
         "float32_vs_512rows": ratio("tick_with_std_float32", "tick_with_std_512rows"),
         "with_std_vs_sklearn_return_std": ratio("tick_with_std", "baseline_sklearn_predict_return_std"),
         "mean_only_vs_sklearn_predict": ratio("tick_mean_only", "baseline_sklearn_pipeline_predict"),
