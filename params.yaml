@@ -48,3 +48,6 @@ policy:                  # owned by ladpipe.artifacts
   version: 0.1.0
   reducer: null          # null = the sweep's best cell
   model: null
+
+release:                 # `ladpipe release`: sign, record in DVC, tag <name>@vX.Y.Z, push
+  key: null              # the lab's ed25519 private key, OUTSIDE the repository (or set LADPIPE_SIGNING_KEY)

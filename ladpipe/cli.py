@@ -272,6 +272,35 @@ def sign(
 
 
 @app.command()
+def release(
+    artifact_dir: Annotated[Path, typer.Argument(help="The policy artifact (a DVC output).")] = Path(
+        "models/assist-policy"
+    ),
+    key: Annotated[
+        Path | None,
+        typer.Option(help="Ed25519 private key outside the repository (default: $LADPIPE_SIGNING_KEY, then "
+                          "params release.key)."),
+    ] = None,
+    params: Annotated[Path, typer.Option(help="params.yaml with the release section.")] = Path("params.yaml"),
+    push: Annotated[bool, typer.Option(help="dvc push the signed artifact to the default remote.")] = True,
+    git_remote: Annotated[
+        str | None, typer.Option(help="Also push the release commit and its tag to this git remote.")
+    ] = None,
+) -> None:
+    """Sign the policy, record the signed bytes in dvc.lock, commit and tag NAME@vX.Y.Z, and push.
+
+    Example: ladpipe release --key ~/.config/ladpipe/lab.key --git-remote origin
+    """
+    from ladpipe.artifacts.release import release as run_release
+    from ladpipe.artifacts.release import resolve_key
+
+    repo = Path.cwd()
+    done = run_release(repo, artifact_dir, resolve_key(repo, key, params), push=push, git_remote=git_remote)
+    typer.echo(f"released {done.tag} at {done.commit[:12]} (signature {done.signature}; "
+               f"{'pushed' if done.pushed else 'not pushed: run dvc push'})")
+
+
+@app.command()
 def replay(
     artifact_dir: Annotated[Path, typer.Argument(help="Artifact folder.")],
     log: Annotated[Path, typer.Argument(help="A recorded session log.")],

@@ -1,7 +1,8 @@
 """ladpipe.artifacts: export fitted pipelines as verified, versioned, signable policy artifacts.
 
 ``train_and_export`` is the ``policy`` stage; ``export_policy`` writes any fitted pipeline; ``sign_artifact``
-adds an ed25519 signature; ``tag_release`` tags a release as ``<name>@vX.Y.Z`` for ``dvc artifacts get``. The
+adds an ed25519 signature; ``release`` signs, records the signed bytes in DVC and tags ``<name>@vX.Y.Z`` for
+``dvc artifacts get``. The
 wheelchair side (loading, verifying, predicting) is :mod:`ladpipe.runtime`.
 """
 
@@ -12,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from ladpipe.artifacts.export import export_policy
-    from ladpipe.artifacts.release import release_tag, tag_release
+    from ladpipe.artifacts.release import release, release_tag, tag_release
     from ladpipe.artifacts.signing import generate_keypair, sign_artifact
     from ladpipe.artifacts.train import policy_meta, train_and_export
 
@@ -20,6 +21,7 @@ __all__ = [
     "export_policy",
     "generate_keypair",
     "policy_meta",
+    "release",
     "release_tag",
     "sign_artifact",
     "tag_release",
@@ -28,6 +30,7 @@ __all__ = [
 
 _HOME = {
     "export_policy": "export",
+    "release": "release",
     "release_tag": "release",
     "tag_release": "release",
     "generate_keypair": "signing",

@@ -1,21 +1,41 @@
-"""Release tags: ``<name>@vX.Y.Z``, the GTO convention that ``dvc artifacts get URL NAME --rev vX.Y.Z``
-resolves.
+"""Releases: sign the policy with a key kept outside the repository, record the signed bytes in DVC, tag.
 
-Release steps (after ``ladpipe train`` wrote ``models/<name>/`` and ``dvc.yaml`` declares it under
-``artifacts:``): ``dvc push``, ``git commit``, then :func:`tag_release` (an *annotated* tag: DVC ignores
-lightweight ones) and ``git push --tags``.
+The tag is ``<name>@vX.Y.Z``, the GTO convention ``dvc artifacts get URL NAME --rev vX.Y.Z`` resolves (``--rev``
+takes the version; the whole tag is a git revision, for ``dvc get URL PATH --rev NAME@vX.Y.Z``). It is an
+*annotated* tag: DVC ignores lightweight ones.
+
+:func:`release` is ``ladpipe release``. Signing adds ``manifest.json.sig`` to a DVC output after its stage ran;
+without ``dvc commit`` the lock would still name the unsigned folder and ``dvc push`` would ship that. So a release
+starts from a workspace where every stage is up to date and git has nothing uncommitted, signs, commits the
+stages' new hashes (the signature is the only change), commits ``dvc.lock``, tags that commit and pushes.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
+import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from ladpipe.errors import UsageError
 from ladpipe.runtime.format import MANIFEST
 
-__all__ = ["release_tag", "tag_release"]
+__all__ = ["KEY_ENV", "Release", "release", "release_tag", "resolve_key", "tag_release"]
+
+#: The environment variable naming the lab's private signing key (``params.yaml``'s ``release.key`` otherwise).
+KEY_ENV = "LADPIPE_SIGNING_KEY"
+
+
+@dataclass(frozen=True)
+class Release:
+    """What :func:`release` did: the tag, the commit it points at, the signature, whether it was pushed."""
+
+    tag: str
+    commit: str
+    signature: Path
+    pushed: bool
 
 
 def release_tag(name: str, version: str) -> str:
@@ -23,18 +43,85 @@ def release_tag(name: str, version: str) -> str:
     return f"{name}@v{version.removeprefix('v')}"
 
 
+def _tag_for(artifact_dir: Path) -> tuple[str, str]:
+    manifest = json.loads((artifact_dir / MANIFEST).read_text(encoding="utf-8"))
+    return release_tag(str(manifest["name"]), str(manifest["version"])), str(manifest["content_hash"])
+
+
 def tag_release(repo: Path, artifact_dir: Path, *, rev: str = "HEAD") -> str:
     """Create the annotated tag for the artifact's manifest name and version at ``rev``; returns the tag."""
-    manifest = json.loads((artifact_dir / MANIFEST).read_text(encoding="utf-8"))
-    tag = release_tag(str(manifest["name"]), str(manifest["version"]))
-    message = f"Release {tag} ({manifest['content_hash']})"
-    done = subprocess.run(
-        ["git", "tag", "-a", tag, "-m", message, rev], cwd=repo, capture_output=True, text=True, check=False
-    )
-    if done.returncode != 0:
-        raise UsageError(
-            f"git tag failed: {done.stderr.strip()}",
-            path=repo,
-            fix="bump policy.version in params.yaml if this version is already tagged",
-        )
+    tag, content = _tag_for(artifact_dir)
+    _git(repo, "tag", "-a", tag, "-m", f"Release {tag} ({content})", rev,
+         fix="bump policy.version in params.yaml if this version is already tagged")
     return tag
+
+
+def resolve_key(repo: Path, key: Path | None, params_path: Path | None = None) -> Path:
+    """The private key to sign with: ``key``, else ``$LADPIPE_SIGNING_KEY``, else ``release.key`` of
+    ``params_path``; refused when it is missing or lies inside the repository ``repo`` (a key there is one
+    ``git add -A`` from being published)."""
+    chosen = key or (Path(os.environ[KEY_ENV]) if os.environ.get(KEY_ENV) else None)
+    if chosen is None and params_path is not None and params_path.is_file():
+        import yaml
+
+        section = (yaml.safe_load(params_path.read_text(encoding="utf-8")) or {}).get("release") or {}
+        chosen = Path(str(section["key"])).expanduser() if section.get("key") else None
+    if chosen is None:
+        raise UsageError(
+            "no signing key given", path=repo,
+            fix=f"pass --key, set {KEY_ENV} or params.yaml release.key to a private key outside the repository",
+        )
+    if not chosen.is_file():
+        raise UsageError("the signing key does not exist", path=chosen,
+                         fix="create one outside the repository: `ladpipe sign ARTIFACT --key KEY --generate`")
+    if chosen.resolve().is_relative_to(repo.resolve()):
+        raise UsageError("the private key lies inside the repository", path=chosen,
+                         fix="move it outside the repository (e.g. ~/.config/ladpipe/lab.key) and point to it")
+    return chosen
+
+
+def release(repo: Path, artifact_dir: Path, key: Path, *, push: bool = True, git_remote: str | None = None) -> Release:
+    """Sign ``artifact_dir`` (inside the DVC repository ``repo``) with ``key``, record it, tag it and push it.
+
+    Refuses, before changing anything, when git has uncommitted changes, a stage is not up to date, or the tag
+    exists. ``push`` runs ``dvc push`` (the default remote); ``git_remote`` also pushes the commit and the tag.
+    """
+    from ladpipe.artifacts.signing import sign_artifact
+
+    artifact_dir = artifact_dir if artifact_dir.is_absolute() else repo / artifact_dir
+    tag, _ = _tag_for(artifact_dir)
+    if _git(repo, "tag", "--list", tag).strip():
+        raise UsageError(f"{tag} is already tagged", path=repo, fix="bump policy.version in params.yaml")
+    if _git(repo, "status", "--porcelain").strip():
+        raise UsageError("the git workspace has uncommitted changes", path=repo,
+                         fix="commit them first (git add -A && git commit), so the tag names what you release")
+    stale = json.loads(_dvc(repo, "status", "--json") or "{}")
+    if stale:
+        raise UsageError(f"stages not up to date: {', '.join(sorted(stale))}", path=repo, fix="run `dvc repro` first")
+    signature = sign_artifact(artifact_dir, key)
+    _dvc(repo, "commit", "--force")  # the signature is the only change: every stage's lock entry takes it
+    _git(repo, "add", "dvc.lock")
+    _git(repo, "commit", "-q", "-m", f"Release {tag}: signed policy", fix="check git's user.name and user.email")
+    tag = tag_release(repo, artifact_dir)
+    if push:
+        _dvc(repo, "push", fix=f"{tag} is tagged; add a default remote (dvc remote add -d NAME URL), then dvc push")
+    if git_remote:
+        _git(repo, "push", git_remote, "HEAD", tag, fix=f"then `git push {git_remote} HEAD {tag}`")
+    return Release(tag, _git(repo, "rev-parse", "HEAD").strip(), signature, push)
+
+
+def _git(repo: Path, *args: str, fix: str = "see git's message") -> str:
+    return _run(["git", *args], repo, fix)
+
+
+def _dvc(repo: Path, *args: str, fix: str = "see dvc's message") -> str:
+    return _run([sys.executable, "-m", "dvc", *args], repo, fix)
+
+
+def _run(cmd: list[str], repo: Path, fix: str) -> str:
+    done = subprocess.run(cmd, cwd=repo, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        last = (done.stderr.strip() or done.stdout.strip()).splitlines()[-1:] or ["no output"]
+        raise UsageError(f"{' '.join(cmd[2:] if cmd[0] == sys.executable else cmd)} failed: {last[0]}",
+                         path=repo, fix=fix)
+    return done.stdout
