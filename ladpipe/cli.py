@@ -244,6 +244,26 @@ def train(
     typer.echo(f"artifact -> {path}")
 
 
+export_app = typer.Typer(help="Write ladpipe data in other tools' formats.", no_args_is_help=True)
+app.add_typer(export_app, name="export")
+
+
+@export_app.command("lerobot")
+def export_lerobot(
+    dataset_dir: Annotated[Path, typer.Argument(help="Dataset folder written by `ladpipe dataset`.")],
+    out: Annotated[Path, typer.Argument(help="Folder for the LeRobot v3.0 dataset (replaced whole).")],
+    robot_type: Annotated[str, typer.Option(help="info.json's robot_type.")] = "smart-wheelchair",
+) -> None:
+    """Write a dataset as a LeRobot v3.0 dataset: one episode per session, the course split as splits.
+
+    Example: ladpipe export lerobot data/dataset exports/lerobot
+    """
+    from ladpipe.interop import export_lerobot as run_export
+
+    done = run_export(dataset_dir, out, robot_type=robot_type)
+    typer.echo(f"lerobot {done.episodes} episodes, {done.frames} frames, splits {done.splits} -> {done.root}")
+
+
 @app.command()
 def verify(
     artifact_dir: Annotated[Path, typer.Argument(help="Artifact folder with manifest.json.")],
