@@ -12,7 +12,7 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -30,9 +30,14 @@ app = typer.Typer(
     name="ladpipe",
     help="Turn smart-wheelchair ROS logs into assistive policies (Learning Assistance by Demonstration).",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,  # `ladpipe --install-completion` (bash, zsh, fish, PowerShell)
     pretty_exceptions_enable=False,
 )
+
+
+def _emit(as_json: bool, doc: dict[str, Any], line: str) -> None:
+    """Print a command's result: ``doc`` as JSON with ``--json``, else the one-line summary ``line``."""
+    typer.echo(json.dumps(doc, indent=2, sort_keys=True, default=str) if as_json else line)
 
 
 def _no_blas_threads() -> None:
@@ -85,7 +90,10 @@ def simulate(
         bool, typer.Option(help="Simulate only the test tracks (no practice/training).")
     ] = False,
 ) -> None:
-    """Simulate the LAD experiment and write real ROS logs plus OUT_DIR/sessions.yaml."""
+    """Simulate the LAD experiment and write real ROS logs plus OUT_DIR/sessions.yaml.
+
+    Example: ladpipe simulate data/raw --minutes 2 --seed 1 --format bag
+    """
     from ladpipe.sim import simulate_experiment
 
     manifest = simulate_experiment(
@@ -135,12 +143,19 @@ def ingest(
         typer.Option("--msg-dir", help="Folder of custom .msg files (package/msg/Name.msg)."),
     ] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Ingest ROS logs into one Parquet file per (session, topic)."""
+    """Ingest ROS logs into one Parquet file per (session, topic).
+
+    Example: ladpipe ingest data/raw/sessions.yaml --out data/ingested
+    """
     _no_blas_threads()
     from ladpipe.ingest import ingest_inputs
 
     results = ingest_inputs(inputs, out, strict=strict, msg_dirs=msg_dir or [], progress=progress)
+    if as_json:
+        _emit(True, {"sessions": [vars(r) for r in results]}, "")
+        return
     for r in results:
         typer.echo(f"{r.session}: {r.messages} messages, {r.topics} topics -> {r.out_dir}")
 
@@ -156,13 +171,17 @@ def sync(
     protocol: Annotated[
         str, typer.Option(help="Protocol name in pipelines/ or a path.")
     ] = "generalisation-2019",
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Merge scanners, invert readings and resample every stream onto the protocol's grid."""
+    """Merge scanners, invert readings and resample every stream onto the protocol's grid.
+
+    Example: ladpipe sync --ingested data/ingested --out data/synced --protocol one-shot-2016
+    """
     from ladpipe.protocol import load_protocol
     from ladpipe.sync import sync_all
 
     paths = sync_all(ingested, out, load_protocol(protocol))
-    typer.echo(f"synced {len(paths)} sessions -> {out}")
+    _emit(as_json, {"out": out, "sessions": paths}, f"synced {len(paths)} sessions -> {out}")
 
 
 @app.command()
@@ -176,12 +195,24 @@ def dataset(
     split: Annotated[
         str, typer.Option(help="course (protocol's train/test) or loco (leave one course out).")
     ] = ("course"),
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Drop gaze failures, weight help samples and split by course into a learning-ready dataset."""
+    """Drop gaze failures, weight help samples and split by course into a learning-ready dataset.
+
+    Example: ladpipe dataset --synced data/synced --out data/dataset --help-weight 2 --split loco
+    """
     from ladpipe.dataset import build_dataset
     from ladpipe.protocol import load_protocol
 
     path = build_dataset(synced, out, load_protocol(protocol), help_weight=help_weight, split=split)
+    if as_json:
+        from ladpipe.dataset.layout import INFO_FILE
+        from ladpipe.dataset.load import read_json_file
+
+        info = read_json_file(path / INFO_FILE)
+        keys = ("rows", "rows_train", "rows_test", "dataset_hash", "feature_names", "target_names", "rate_hz")
+        _emit(True, {"dataset": path, **{k: info.get(k) for k in keys}}, "")
+        return
     typer.echo(f"dataset -> {path}")
 
 
@@ -203,8 +234,12 @@ def sweep(
         str | None, typer.Option(help="Dask scheduler address, e.g. tcp://host:8786 (default: cluster.scheduler).")
     ] = None,
     jobs: Annotated[int, typer.Option(help="Cells run in parallel by the local executor.")] = 2,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Tune every reducer x model cell under an equal budget and score it per course split."""
+    """Tune every reducer x model cell under an equal budget and score it per course split.
+
+    Example: ladpipe sweep --reducers SubSamp16,PCA90 --models Ridge,GP-SE --jobs 2
+    """
     from ladpipe.learn import run_sweep
 
     table = run_sweep(
@@ -217,7 +252,8 @@ def sweep(
         scheduler=scheduler,
         jobs=jobs,
     )
-    typer.echo(f"sweep: {table}")
+    metrics_doc = json.loads((out / "metrics.json").read_text(encoding="utf-8")) if as_json else {}
+    _emit(as_json, {"table": table, "metrics": metrics_doc}, f"sweep: {table}")
 
 
 @app.command()
@@ -234,13 +270,22 @@ def train(
     model: Annotated[
         str | None, typer.Option(help="Model name (default: params or the sweep's best).")
     ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Refit one reducer + model on all training data and export a versioned artifact."""
+    """Refit one reducer + model on all training data and export a versioned artifact.
+
+    Example: ladpipe train --reducer PCA90 --model Ridge --out models/assist-policy
+    """
     from ladpipe.artifacts import train_and_export
 
     path = train_and_export(
         dataset_dir, out, params_path=params, sweep_dir=sweep_dir, reducer=reducer, model=model
     )
+    if as_json:
+        manifest = json.loads((path / "manifest.json").read_text(encoding="utf-8"))
+        keys = ("name", "version", "content_hash", "dataset_hash", "selection")
+        _emit(True, {"artifact": path, **{k: manifest.get(k) for k in keys}}, "")
+        return
     typer.echo(f"artifact -> {path}")
 
 
@@ -270,12 +315,18 @@ def verify(
     key: Annotated[
         Path | None, typer.Option(help="Ed25519 public key (PEM); require a valid signature.")
     ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Check an artifact's manifest and every file's sha256 (and signature with --key)."""
+    """Check an artifact's manifest and every file's sha256 (and signature with --key).
+
+    Example: ladpipe verify assist-policy --key lab.key.pub
+    """
     from ladpipe.runtime import verify_artifact
 
     manifest = verify_artifact(artifact_dir, public_key=key)
-    typer.echo(f"ok: {manifest['name']} {manifest['version']} ({len(manifest['files'])} files verified)")
+    doc = {"ok": True, "name": manifest["name"], "version": manifest["version"], "files": len(manifest["files"]),
+           "content_hash": manifest.get("content_hash"), "signature_checked": key is not None}
+    _emit(as_json, doc, f"ok: {manifest['name']} {manifest['version']} ({len(manifest['files'])} files verified)")
 
 
 @app.command()
@@ -284,7 +335,10 @@ def sign(
     key: Annotated[Path, typer.Option(help="Ed25519 private key (PEM). Created with --generate.")],
     generate: Annotated[bool, typer.Option(help="Create the key pair (KEY and KEY.pub) if missing.")] = False,
 ) -> None:
-    """Sign an artifact's manifest with the lab's ed25519 key."""
+    """Sign an artifact's manifest with the lab's ed25519 key.
+
+    Example: ladpipe sign models/assist-policy --key ~/.config/ladpipe/lab.key --generate
+    """
     from ladpipe.artifacts import sign_artifact
 
     sig = sign_artifact(artifact_dir, key, generate=generate)
@@ -326,7 +380,10 @@ def replay(
     log: Annotated[Path, typer.Argument(help="A recorded session log.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
-    """Run a log through the artifact as the wheelchair would, at the grid rate."""
+    """Run a log through the artifact as the wheelchair would, at the grid rate.
+
+    Example: ladpipe replay models/assist-policy data/raw/test-C-track1-help.mcap --json
+    """
     from ladpipe.runtime.replay import replay_log
 
     result = replay_log(artifact_dir, log)
@@ -344,18 +401,50 @@ def report(
     metrics: Annotated[
         Path | None, typer.Option(help="Where to write the report's JSON metrics (default OUT/report.json).")
     ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Write the generalisation report (Markdown, HTML, JSON) from the stage outputs."""
+    """Write the generalisation report (Markdown, HTML, JSON) from the stage outputs.
+
+    Example: ladpipe report --out reports/site --metrics reports/report.json
+    """
     from ladpipe.report import build_report
 
     path = build_report(out, params_path=params, metrics_path=metrics)
-    typer.echo(f"report -> {path}")
+    metrics_file = metrics or out / "report.json"
+    doc = {"report": path, "metrics": json.loads(metrics_file.read_text(encoding="utf-8")) if as_json else {}}
+    _emit(as_json, doc, f"report -> {path}")
+
+
+_METAVARS = {"path": "PATH", "float": "FLOAT", "int": "INT", "str": "TEXT"}
+
+
+def _plain_metavars(command: Any) -> Any:
+    """Help shows ``--out PATH`` and ``INPUTS...``, not typer's ``<path>``, ``<list[Path]>`` or ``{inputs}``,
+    and nothing after an on/off flag (typer prints ``<bool>``). ``command`` is typer's click command tree."""
+    ctx = command.context_class(command, info_name="ladpipe")
+    for param in [*command.params, *filter(None, [command.get_help_option(ctx)])]:
+        if getattr(param, "is_flag", False):
+            param.metavar = ""
+        elif param.metavar is None and hasattr(param, "display_type"):
+            label = str(param.display_type(ctx)).strip("<>")
+            many = label.startswith("list[")
+            label = label.removeprefix("list[").removesuffix("]")
+            plain = _METAVARS.get(label.lower(), label.upper()) + ("..." if many else "")
+            if param.param_type_name == "argument":  # the name column says INPUTS, the type column PATH...
+                param.metavar = (param.name or "").upper()
+                param.display_type_rich = lambda ctx, text=plain: text
+            else:
+                param.metavar = plain
+    for sub in getattr(command, "commands", {}).values():
+        _plain_metavars(sub)
+    return command
 
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point: run the app; a LadpipeError becomes one line on stderr and exit 1 (usage errors exit 2)."""
     try:
-        app(args=argv, prog_name="ladpipe")  # standalone: click prints usage errors and exits 2
+        # standalone: click prints usage errors and exits 2
+        _plain_metavars(typer.main.get_command(app))(args=argv, prog_name="ladpipe")
     except LadpipeError as err:
         typer.echo(f"error: {err.line()}", err=True)
         sys.exit(1)

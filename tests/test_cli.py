@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -74,3 +76,38 @@ def test_ingest_loads_numpy_with_one_blas_thread(preset: str | None) -> None:
     assert value == (preset or "1")
     if preset is None:
         assert threads == "1"
+
+
+RESULT_COMMANDS = ("ingest", "sync", "dataset", "sweep", "train", "verify", "report")
+
+
+@pytest.mark.parametrize(
+    "command", [*RESULT_COMMANDS, "simulate", "sign", "release", "replay", "export lerobot"]
+)
+def test_help_has_an_example_and_plain_metavars(command: str) -> None:
+    proc = subprocess.run([sys.executable, "-m", "ladpipe.cli", *command.split(), "--help"], capture_output=True,
+                          text=True, check=False, env={**os.environ, "COLUMNS": "200"})
+    assert proc.returncode == 0, proc.stderr
+    assert f"Example: ladpipe {command}" in proc.stdout
+    for odd in ("<bool>", "<path>", "<list[", "<str>", "<int>", "<float>"):
+        assert odd not in proc.stdout, (odd, proc.stdout)
+    assert ("--json" in proc.stdout) == (command in RESULT_COMMANDS or command == "replay")
+
+
+def test_verify_json(built_policy: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as done:
+        main(["verify", str(built_policy), "--json"])
+    assert done.value.code == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["ok"] is True and doc["name"] == "assist-policy" and doc["signature_checked"] is False
+    assert doc["files"] >= 1 and doc["content_hash"].startswith("sha256:")
+
+
+def test_shell_completion_completes_commands() -> None:
+    env = {**os.environ, "COMP_WORDS": "ladpipe export l", "COMP_CWORD": "2", "_LADPIPE_COMPLETE": "complete_bash"}
+    proc = subprocess.run([sys.executable, "-c", "from ladpipe.cli import main; main()"], capture_output=True,
+                          text=True, check=False, env=env)
+    assert proc.stdout.split() == ["lerobot"], proc.stderr
+    shown = subprocess.run([sys.executable, "-m", "ladpipe.cli", "--show-completion", "bash"], capture_output=True,
+                           text=True, check=False)
+    assert "_LADPIPE_COMPLETE" in shown.stdout
