@@ -23,7 +23,8 @@ from ladpipe import __version__
 from ladpipe.errors import DataError, LadpipeError
 from ladpipe.io import atomic_dir, atomic_path
 from ladpipe.report.document import Document, Heading, Image, Paragraph, Table, render_html, render_markdown
-from ladpipe.report.figures import TrackTrace, plot_completion, plot_paths, plot_tracks
+from ladpipe.report.figures import TrackTrace, plot_completion, plot_grid, plot_paths, plot_tracks
+from ladpipe.report.timing import timing_section
 
 __all__ = ["ReportInputs", "build_report", "grid_table", "table2_table"]
 
@@ -111,7 +112,9 @@ def grid_table(rows: Sequence[Mapping[str, Any]], metric: str, best: str | None,
     return Table(header=["reducer \\ model", *models, "mean"], rows=body)
 
 
-def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any]) -> dict[str, Any] | None:
+def _sweep_section(
+    doc: Document, inputs: ReportInputs, summary: dict[str, Any], out: Path
+) -> dict[str, Any] | None:
     table = _read_json(inputs.sweep / "table.json")
     if not table:
         doc.add(
@@ -188,11 +191,12 @@ def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any])
         )
     )
     g = grid_table(rows, "test_rmse", best, baseline)
-    doc.add(
-        Table(
-            g.header, g.rows, caption=f"Test RMSE on {where} ({unit}; several targets pooled). Bold: best; †: baseline."
-        )
-    )
+    pooled = "; several targets pooled" if len(info.get("target_names") or []) > 1 else ""
+    doc.add(Table(g.header, g.rows, caption=f"Test RMSE on {where} ({unit}{pooled}). Bold: best; †: baseline."))
+    if rows:
+        heat = plot_grid(rows, out / "table1.png", best=best, baseline=baseline, unit=unit)
+        doc.add(Image(heat, f"Table I as a heat map: test RMSE ({unit}) with its 95 % block-bootstrap interval; "
+                            "boxed: best; †: baseline."))
     for metric, caption in (
         ("cv_rmse", "Cross-validation RMSE on the training courses"),
         ("loco_rmse", "Leave-one-course-out RMSE (mean over held-out training courses)"),
@@ -229,7 +233,7 @@ def _sweep_section(doc: Document, inputs: ReportInputs, summary: dict[str, Any])
                 ]
                 for r in top
             ],
-            caption="The 15 best cells with block-bootstrap confidence intervals and relative improvements.",
+            caption=f"The {len(top)} best cells with block-bootstrap confidence intervals and relative improvements.",
         )
     )
     if failed:
@@ -510,13 +514,18 @@ def _table2_section(doc: Document, inputs: ReportInputs, out: Path, summary: dic
     bars = [
         (
             str(r["track"]),
-            {label: float(r[f"{c}_mean_s"]) for c, label in _CONDITIONS if r.get(f"{c}_mean_s") is not None},
+            {
+                label: (float(r[f"{c}_mean_s"]), float(r.get(f"{c}_std_s") or 0.0))
+                for c, label in _CONDITIONS
+                if r.get(f"{c}_mean_s") is not None
+            },
         )
         for r in rows
         if r["track"] != "all"
     ]
     img = plot_completion(bars, out / "table2.png")
-    doc.add(Image(img, "Track completion times per condition."))
+    doc.add(Image(img, "Track completion times per condition (mean; error bars one sample standard deviation "
+                       "over the repeated runs)."))
 
 
 # ------------------------------------------------------------ quality, provenance
@@ -555,6 +564,17 @@ def _quality_section(doc: Document, inputs: ReportInputs) -> None:
         )
 
 
+def _flat_params(params: Mapping[str, Any], prefix: str = "") -> list[list[str]]:
+    """``params.yaml`` as (dotted key, value) rows, the way ``dvc exp run -S key=value`` names them."""
+    rows = []
+    for key, value in params.items():
+        if isinstance(value, Mapping) and value:
+            rows += _flat_params(value, f"{prefix}{key}.")
+        else:
+            rows.append([f"`{prefix}{key}`", json.dumps(value)])
+    return rows
+
+
 def _git_revision() -> str:
     try:
         return subprocess.run(
@@ -583,6 +603,7 @@ def _provenance_section(doc: Document, inputs: ReportInputs, summary: dict[str, 
     if rows:
         doc.add(Table(["session", "log", "format", "sha256 (first 16)", "complete"], rows, caption="Logs"))
     manifest = _read_json(inputs.artifact / "manifest.json") or {}
+    dataset_hash = (_read_json(inputs.dataset / "info.json") or {}).get("dataset_hash")
     params = _read_yaml(inputs.params) if inputs.params.exists() else {}
     revision = _git_revision()
     facts = [
@@ -591,10 +612,10 @@ def _provenance_section(doc: Document, inputs: ReportInputs, summary: dict[str, 
         ["ladpipe version", __version__],
         ["artifact", f"{manifest.get('name', '–')} {manifest.get('version', '')}".strip()],
         ["artifact content hash", str(manifest.get("content_hash", "–"))],
-        ["dataset hash", str(manifest.get("dataset_hash", "–"))],
+        ["dataset hash", str((manifest.get("dataset") or {}).get("hash") or dataset_hash or "–")],
     ]
     doc.add(Table(["what", "value"], facts))
-    doc.add(Paragraph("Parameters (params.yaml): `" + json.dumps(params, sort_keys=True) + "`"))
+    doc.add(Table(["parameter", "value"], _flat_params(params), caption="Parameters (params.yaml)"))
     summary.update({"code_revision": revision, "artifact_version": manifest.get("version")})
 
 
@@ -619,10 +640,11 @@ def build_report(
                 "is compared with human help (Table II)."
             )
         )
-        sweep = _sweep_section(doc, inputs, summary)
+        sweep = _sweep_section(doc, inputs, summary, tmp)
         _figure_sections(doc, inputs, tmp, sweep, plots)
         _table2_section(doc, inputs, tmp, summary)
         _quality_section(doc, inputs)
+        timing_section(doc, inputs, _read_json(inputs.dataset / "info.json") or {}, tmp)
         _provenance_section(doc, inputs, summary)
         (tmp / "report.md").write_text(render_markdown(doc, tmp), encoding="utf-8")
         (tmp / "report.html").write_text(render_html(doc), encoding="utf-8")

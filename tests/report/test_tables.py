@@ -85,7 +85,7 @@ def test_table2_from_simulated_sessions(tmp_path: Path) -> None:
 
 
 def test_markdown_and_html_render_every_block(tmp_path: Path) -> None:
-    img = plot_completion([("track1", {"no help": 100.0, "human help": 80.0})], tmp_path / "t2.png")
+    img = plot_completion([("track1", {"no help": (100.0, 3.0), "human help": (80.0, 2.0)})], tmp_path / "t2.png")
     doc = Document("T")
     doc.add(
         Heading("H"),
@@ -102,6 +102,6 @@ def test_markdown_and_html_render_every_block(tmp_path: Path) -> None:
 
 
 def test_figures_are_deterministic(tmp_path: Path) -> None:
-    a = plot_completion([("t", {"no help": float(np.pi)})], tmp_path / "a.png").read_bytes()
-    b = plot_completion([("t", {"no help": float(np.pi)})], tmp_path / "b.png").read_bytes()
+    a = plot_completion([("t", {"no help": (float(np.pi), 1.0)})], tmp_path / "a.png").read_bytes()
+    b = plot_completion([("t", {"no help": (float(np.pi), 1.0)})], tmp_path / "b.png").read_bytes()
     assert a == b

@@ -1,0 +1,70 @@
+"""The report's timing pictures: how old each stream's sample was at its grid tick (the synced tables' ``age_*``
+columns), and the reaction-delay estimate per session (``info.json``'s ``alignment``) where the dataset has one."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ladpipe.report.document import Document, Heading, Image, Paragraph
+from ladpipe.report.figures import FloatArray, plot_alignment, plot_distributions
+
+if TYPE_CHECKING:
+    from ladpipe.report.build import ReportInputs
+
+__all__ = ["alignment_curves", "sample_ages_ms", "timing_section"]
+
+
+def sample_ages_ms(synced: Path, sessions: list[str]) -> dict[str, FloatArray]:
+    """Per stream, the age (ms) of the sample each tick of ``sessions`` used; NaN where it had none."""
+    import pyarrow.parquet as pq
+
+    ages: dict[str, list[FloatArray]] = {}
+    for name in sessions:
+        path = synced / f"{name}.parquet"
+        if not path.is_file():
+            continue
+        columns = [c for c in pq.read_schema(path).names if c.startswith("age_") and c.endswith("_ns")]
+        table = pq.read_table(path, columns=columns)
+        for c in columns:
+            values = table.column(c).to_numpy(zero_copy_only=False).astype(np.float64) / 1e6
+            ages.setdefault(c.removeprefix("age_").removesuffix("_ns"), []).append(values)
+    return {k: np.concatenate(v) for k, v in ages.items()}
+
+
+def alignment_curves(info: dict[str, Any]) -> dict[str, tuple[FloatArray, FloatArray, float]]:
+    """``info.json``'s ``alignment.sessions`` as (delay_ms, score, chosen delay_ms) per session with a curve."""
+    sessions = ((info.get("alignment") or {}).get("sessions") or {}) if isinstance(info, dict) else {}
+    out = {}
+    for name, entry in sorted(sessions.items()):
+        curve = (entry or {}).get("curve") or {}
+        if curve.get("delay_ms") and curve.get("score") and entry.get("delay_ms") is not None:
+            out[name] = (np.asarray(curve["delay_ms"], np.float64), np.asarray(curve["score"], np.float64),
+                         float(entry["delay_ms"]))
+    return out
+
+
+def timing_section(doc: Document, inputs: ReportInputs, info: dict[str, Any], out: Path) -> None:
+    """Sample ages per stream over the dataset's sessions (``info`` is the dataset's ``info.json``), and the
+    alignment delay curves when present."""
+    doc.add(Heading("Timing: sample ages and reaction delay"))
+    from ladpipe.dataset.layout import SESSIONS_FILE
+
+    table = inputs.dataset / SESSIONS_FILE
+    rows = json.loads(table.read_text(encoding="utf-8")).get("sessions", []) if table.is_file() else []
+    ages = sample_ages_ms(inputs.synced, [str(r["session"]) for r in rows])
+    if any(np.isfinite(v).any() for v in ages.values()):
+        img = plot_distributions(ages, out / "sync_ages.png", xlabel="sample age at the tick (ms)",
+                                 title="Age of the sample each grid tick used, per stream")
+        doc.add(Image(img, "Sample age per stream at each grid tick (ms): the latest message at or before the "
+                           "tick; solid line the median, dashed the 99th percentile."))
+    else:
+        doc.add(Paragraph(f"No synced tables with sample ages in {inputs.synced}."))
+    curves = alignment_curves(info)
+    if curves:
+        img = plot_alignment(curves, out / "alignment.png")
+        doc.add(Image(img, "Reaction-delay estimate per session: alignment score against the delay the features "
+                           "were shifted by; dotted, the delay chosen."))

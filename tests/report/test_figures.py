@@ -1,0 +1,68 @@
+"""The report's pictures on hand-built inputs: gaps stay gaps, the heat map and distributions draw, the
+alignment curves are read from info.json only when present, parameters become rows."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ladpipe.report.build import ReportInputs, _flat_params
+from ladpipe.report.document import Document, Image
+from ladpipe.report.figures import TrackTrace, broken_at_gaps, plot_grid, plot_tracks
+from ladpipe.report.timing import alignment_curves, sample_ages_ms, timing_section
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def test_lines_break_at_dropped_ticks() -> None:
+    t = np.array([0.0, 0.25, 0.5, 1.5, 1.75])  # ticks 0.75-1.25 dropped
+    tt, y = broken_at_gaps(t, np.arange(5.0))
+    assert np.array_equal(tt, [0.0, 0.25, 0.5, np.nan, 1.5, 1.75], equal_nan=True)
+    assert np.array_equal(y, [0, 1, 2, np.nan, 3, 4], equal_nan=True)
+    assert np.array_equal(broken_at_gaps(np.arange(4.0))[0], np.arange(4.0))  # no gap: unchanged
+
+
+def test_tracks_grid_and_best_equal_to_baseline(tmp_path: Path) -> None:
+    t = np.arange(40) * 0.25
+    same = np.sin(t)
+    trace = TrackTrace("1", t, np.cos(t), {"best: A__M": same, "baseline: A__M": same.copy()})
+    assert plot_tracks([trace], tmp_path / "f3.png").read_bytes().startswith(PNG)
+    rows = [{"cell": f"{r}__{m}", "reducer": r, "model": m, "test_rmse": 0.1 + i, "test_rmse_ci_low": 0.05 + i,
+             "test_rmse_ci_high": 0.2 + i} for i, (r, m) in enumerate([("A", "M"), ("A", "N"), ("B", "M")])]
+    rows.append({"cell": "B__N", "reducer": "B", "model": "N", "test_rmse": None})
+    png = plot_grid(rows, tmp_path / "t1.png", best="A__M", baseline="B__M", unit="rad/s")
+    assert png.read_bytes().startswith(PNG)
+    assert png.read_bytes() == plot_grid(rows, tmp_path / "again.png", best="A__M", baseline="B__M",
+                                         unit="rad/s").read_bytes()
+
+
+def test_sample_ages_and_alignment(tmp_path: Path) -> None:
+    synced = tmp_path / "synced"
+    synced.mkdir()
+    pq.write_table(pa.table({"t_ns": [0, 250], "age_gaze_ns": [5_000_000, None], "age_scans_ns": [0, 20_000_000]}),
+                   synced / "s1.parquet")
+    ages = sample_ages_ms(synced, ["s1", "missing"])
+    assert set(ages) == {"gaze", "scans"}
+    assert np.array_equal(ages["gaze"], [5.0, np.nan], equal_nan=True) and ages["scans"].tolist() == [0.0, 20.0]
+    assert alignment_curves({}) == {}
+    info = {"alignment": {"sessions": {"s1": {"delay_ms": 250, "ci_ms": [200, 300],
+                                              "curve": {"delay_ms": [0, 250, 500], "score": [0.1, 0.9, 0.4]}}}}}
+    (delay, score, chosen), = alignment_curves(info).values()
+    assert delay.tolist() == [0, 250, 500] and score.tolist() == [0.1, 0.9, 0.4] and chosen == 250.0
+    dataset = tmp_path / "dataset"
+    dataset.mkdir()
+    (dataset / "sessions.json").write_text(json.dumps({"sessions": [{"session": "s1"}]}))
+    doc = Document("T")
+    timing_section(doc, ReportInputs(synced=synced, dataset=dataset), info, tmp_path)
+    images = [b for b in doc.blocks if isinstance(b, Image)]
+    assert [i.path.name for i in images] == ["sync_ages.png", "alignment.png"]
+
+
+def test_parameters_as_rows() -> None:
+    rows = _flat_params({"protocol": "p", "sweep": {"models": ["Ridge"], "seed": 0}, "cluster": {}})
+    assert rows == [["`protocol`", '"p"'], ["`sweep.models`", '["Ridge"]'], ["`sweep.seed`", "0"],
+                    ["`cluster`", "{}"]]
