@@ -92,6 +92,7 @@ stages:
       - data/raw/sessions.yaml
       - data/closed_loop
       - data/dataset
+      - data/ingested        # provenance and the delivery latencies
       - data/synced          # the course maps' poses and the sample-age distributions
       - reports/sweep/table.json
       - models/assist-policy

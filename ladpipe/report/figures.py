@@ -170,7 +170,8 @@ def plot_grid(rows: Sequence[dict[str, Any]], path: Path, *, best: str | None, b
     return _save(fig, path)
 
 
-def plot_distributions(samples: dict[str, FloatArray], path: Path, *, xlabel: str, title: str) -> Path:
+def plot_distributions(samples: dict[str, FloatArray], path: Path, *, xlabel: str, title: str,
+                       ylabel: str = "ticks") -> Path:
     """One histogram per named sample set (e.g. each stream's sample age), with its median and 99th percentile
     marked."""
     plt = _pyplot()
@@ -187,7 +188,7 @@ def plot_distributions(samples: dict[str, FloatArray], path: Path, *, xlabel: st
             ax.axvline(float(np.percentile(values, q)), color="black", ls=style, lw=0.8, label=f"p{q}")
         ax.set_title(name, fontsize=8)
         ax.set_xlabel(xlabel)
-        ax.set_ylabel("ticks")
+        ax.set_ylabel(ylabel)
         ax.legend(fontsize=6)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()

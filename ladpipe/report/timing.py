@@ -1,5 +1,7 @@
 """The report's timing pictures: how old each stream's sample was at its grid tick (the synced tables' ``age_*``
-columns), and the reaction-delay estimate per session (``info.json``'s ``alignment``) where the dataset has one."""
+columns), each stamped topic's delivery latency on the chair (receive time minus header stamp, for topics whose
+stamps are on the chair's clock: sync's diagnostics say which), and the reaction-delay estimate per session
+(``info.json``'s ``alignment``) where the dataset has one."""
 
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ from ladpipe.report.figures import FloatArray, plot_alignment, plot_distribution
 if TYPE_CHECKING:
     from ladpipe.report.build import ReportInputs
 
-__all__ = ["alignment_curves", "sample_ages_ms", "timing_section"]
+__all__ = ["alignment_curves", "delivery_latencies_ms", "sample_ages_ms", "timing_section"]
 
 
 def sample_ages_ms(synced: Path, sessions: list[str]) -> dict[str, FloatArray]:
@@ -33,6 +35,29 @@ def sample_ages_ms(synced: Path, sessions: list[str]) -> dict[str, FloatArray]:
             values = table.column(c).to_numpy(zero_copy_only=False).astype(np.float64) / 1e6
             ages.setdefault(c.removeprefix("age_").removesuffix("_ns"), []).append(values)
     return {k: np.concatenate(v) for k, v in ages.items()}
+
+
+def delivery_latencies_ms(ingested: Path, synced: Path, sessions: list[str]) -> dict[str, FloatArray]:
+    """Per topic stamped on the chair's clock (``<session>.sync.json``: stamped, not remote), receive time minus
+    header stamp (ms) of every message the ingest kept."""
+    import pyarrow.parquet as pq
+
+    out: dict[str, list[FloatArray]] = {}
+    for name in sessions:
+        diag_path, ingest_path = synced / f"{name}.sync.json", ingested / name / "ingest.json"
+        if not (diag_path.is_file() and ingest_path.is_file()):
+            continue
+        topics = json.loads(diag_path.read_text(encoding="utf-8")).get("topics") or {}
+        files = json.loads(ingest_path.read_text(encoding="utf-8")).get("topics") or {}
+        for topic, entry in topics.items():
+            clock = (entry or {}).get("clock") or {}
+            if not clock.get("stamped") or clock.get("remote") or topic not in files:
+                continue
+            table = pq.read_table(ingested / name / str(files[topic]["file"]), columns=["log_time_ns", "stamp_ns"])
+            log = table.column("log_time_ns").to_numpy(zero_copy_only=False).astype(np.float64)
+            stamp = table.column("stamp_ns").to_numpy(zero_copy_only=False).astype(np.float64)
+            out.setdefault(topic, []).append((log - stamp) / 1e6)
+    return {k: np.concatenate(v) for k, v in sorted(out.items())}
 
 
 def alignment_curves(info: dict[str, Any]) -> dict[str, tuple[FloatArray, FloatArray, float]]:
@@ -63,6 +88,14 @@ def timing_section(doc: Document, inputs: ReportInputs, info: dict[str, Any], ou
                            "tick; solid line the median, dashed the 99th percentile."))
     else:
         doc.add(Paragraph(f"No synced tables with sample ages in {inputs.synced}."))
+    latencies = delivery_latencies_ms(inputs.ingested, inputs.synced, [str(r["session"]) for r in rows])
+    if latencies:
+        img = plot_distributions(latencies, out / "latencies.png", xlabel="receive time - header stamp (ms)",
+                                 title="Delivery latency per topic stamped on the chair's clock",
+                                 ylabel="messages")
+        doc.add(Image(img, "Delivery latency per topic (ms): the recorder's receive time minus the message's "
+                           "header stamp, for topics stamped on the chair's clock (remote ones are fitted "
+                           "by sync's clock model instead)."))
     curves = alignment_curves(info)
     if curves:
         img = plot_alignment(curves, out / "alignment.png")

@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 from ladpipe.report.build import ReportInputs, _flat_params
 from ladpipe.report.document import Document, Image
 from ladpipe.report.figures import TrackTrace, broken_at_gaps, plot_grid, plot_tracks
-from ladpipe.report.timing import alignment_curves, sample_ages_ms, timing_section
+from ladpipe.report.timing import alignment_curves, delivery_latencies_ms, sample_ages_ms, timing_section
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -56,10 +56,22 @@ def test_sample_ages_and_alignment(tmp_path: Path) -> None:
     dataset = tmp_path / "dataset"
     dataset.mkdir()
     (dataset / "sessions.json").write_text(json.dumps({"sessions": [{"session": "s1"}]}))
+    ingested = tmp_path / "ingested" / "s1"
+    ingested.mkdir(parents=True)
+    pq.write_table(pa.table({"log_time_ns": [100_000_000, 200_000_000], "stamp_ns": [60_000_000, 150_000_000]}),
+                   ingested / "gaze.parquet")
+    (ingested / "ingest.json").write_text(json.dumps({"topics": {"/gaze": {"file": "gaze.parquet"},
+                                                                 "/assist": {"file": "assist.parquet"}}}))
+    clocks = {"/gaze": {"clock": {"stamped": True, "remote": False}},
+              "/assist": {"clock": {"stamped": True, "remote": True}},  # another clock: not a latency
+              "/joy": {"clock": {"stamped": False, "remote": False}}}
+    (synced / "s1.sync.json").write_text(json.dumps({"topics": clocks}))
+    latencies = delivery_latencies_ms(tmp_path / "ingested", synced, ["s1"])
+    assert list(latencies) == ["/gaze"] and latencies["/gaze"].tolist() == [40.0, 50.0]
     doc = Document("T")
-    timing_section(doc, ReportInputs(synced=synced, dataset=dataset), info, tmp_path)
+    timing_section(doc, ReportInputs(synced=synced, dataset=dataset, ingested=tmp_path / "ingested"), info, tmp_path)
     images = [b for b in doc.blocks if isinstance(b, Image)]
-    assert [i.path.name for i in images] == ["sync_ages.png", "alignment.png"]
+    assert [i.path.name for i in images] == ["sync_ages.png", "latencies.png", "alignment.png"]
 
 
 def test_parameters_as_rows() -> None:
