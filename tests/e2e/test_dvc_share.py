@@ -5,7 +5,9 @@ remote, where `dvc artifacts get --rev vX.Y.Z` fetches it and `ladpipe verify --
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -95,7 +97,33 @@ def _metrics(row: dict[str, Any]) -> dict[str, Any]:
     return {path: m["data"] for path, m in data["metrics"].items()}
 
 
-def test_release_ships_the_signed_policy(baseline: Path, tmp_path: Path) -> None:
+@pytest.fixture(params=["folder", "s3"])
+def remote(request: pytest.FixtureRequest, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[list[str]]:
+    """A loopback DVC remote: a local folder, or an S3 bucket on moto's server bound to 127.0.0.1; yields the
+    `dvc remote` commands that configure it."""
+    if request.param == "folder":
+        yield [f"add -d lab {tmp_path / 'dvc-remote'}"]
+        return
+    boto3 = pytest.importorskip("boto3", reason="the S3 remote needs the dev extra (dvc-s3, moto[server])")
+    server_module = pytest.importorskip("moto.server", reason="the S3 remote needs the dev extra (moto[server])")
+    pytest.importorskip("dvc_s3", reason="the S3 remote needs the dev extra (dvc-s3)")
+    with socket.socket() as probe:  # a free loopback port
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    server = server_module.ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
+    server.start()
+    for k, v in {"AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing",
+                 "AWS_DEFAULT_REGION": "us-east-1"}.items():
+        monkeypatch.setenv(k, v)
+    url = f"http://127.0.0.1:{port}"
+    boto3.client("s3", endpoint_url=url, region_name="us-east-1").create_bucket(Bucket="lab-policies")
+    try:
+        yield ["add -d lab s3://lab-policies/dvc", f"modify lab endpointurl {url}"]
+    finally:
+        server.stop()
+
+
+def test_release_ships_the_signed_policy(baseline: Path, tmp_path: Path, remote: list[str]) -> None:
     lab = tmp_path / "lab"
     origin = tmp_path / "origin.git"  # the lab's git server
     _run(["git", "clone", "-q", str(baseline), str(lab)], tmp_path)
@@ -103,7 +131,8 @@ def test_release_ships_the_signed_policy(baseline: Path, tmp_path: Path) -> None
     _run(["git", "remote", "set-url", "origin", str(origin)], lab)
     _run(["dvc", "cache", "dir", "--local", str(baseline / ".dvc" / "cache")], lab)
     _run(["dvc", "checkout"], lab)
-    _run(["dvc", "remote", "add", "-d", "lab", str(tmp_path / "dvc-remote")], lab)  # the loopback remote
+    for command in remote:
+        _run(["dvc", "remote", *command.split()], lab)
     _run(["git", "commit", "-qam", "the lab's DVC remote"], lab)
     key = tmp_path / "keys" / "lab.key"  # outside the repository
     public = generate_keypair(key)
