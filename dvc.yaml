@@ -91,6 +91,8 @@ stages:
       - data/raw/sessions.yaml
       - data/closed_loop
       - data/dataset
+      - data/ingested        # provenance and the delivery latencies
+      - data/synced          # the course maps' poses and the sample-age distributions
       - reports/sweep/table.json
       - models/assist-policy
       - ladpipe/report
@@ -105,10 +107,14 @@ plots:
       x: t_s
       y: [demonstrated, best, baseline]
       title: "Test track 1: demonstrated vs predicted assistance (Figure 3)"
+      x_label: "time since the track's first tick (s)"
+      y_label: "assistance, angular velocity (rad/s)"
   - reports/site/plots/track_track2.json:
       x: t_s
       y: [demonstrated, best, baseline]
       title: "Test track 2: demonstrated vs predicted assistance (Figure 3)"
+      x_label: "time since the track's first tick (s)"
+      y_label: "assistance, angular velocity (rad/s)"
 
 artifacts:
   assist-policy:

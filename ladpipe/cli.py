@@ -12,7 +12,7 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -30,9 +30,14 @@ app = typer.Typer(
     name="ladpipe",
     help="Turn smart-wheelchair ROS logs into assistive policies (Learning Assistance by Demonstration).",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,  # `ladpipe --install-completion` (bash, zsh, fish, PowerShell)
     pretty_exceptions_enable=False,
 )
+
+
+def _emit(as_json: bool, doc: dict[str, Any], line: str) -> None:
+    """Print a command's result: ``doc`` as JSON with ``--json``, else the one-line summary ``line``."""
+    typer.echo(json.dumps(doc, indent=2, sort_keys=True, default=str) if as_json else line)
 
 
 def _no_blas_threads() -> None:
@@ -85,7 +90,10 @@ def simulate(
         bool, typer.Option(help="Simulate only the test tracks (no practice/training).")
     ] = False,
 ) -> None:
-    """Simulate the LAD experiment and write real ROS logs plus OUT_DIR/sessions.yaml."""
+    """Simulate the LAD experiment and write real ROS logs plus OUT_DIR/sessions.yaml.
+
+    Example: ladpipe simulate data/raw --minutes 2 --seed 1 --format bag
+    """
     from ladpipe.sim import simulate_experiment
 
     manifest = simulate_experiment(
@@ -135,12 +143,19 @@ def ingest(
         typer.Option("--msg-dir", help="Folder of custom .msg files (package/msg/Name.msg)."),
     ] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Ingest ROS logs into one Parquet file per (session, topic)."""
+    """Ingest ROS logs into one Parquet file per (session, topic).
+
+    Example: ladpipe ingest data/raw/sessions.yaml --out data/ingested
+    """
     _no_blas_threads()
     from ladpipe.ingest import ingest_inputs
 
     results = ingest_inputs(inputs, out, strict=strict, msg_dirs=msg_dir or [], progress=progress)
+    if as_json:
+        _emit(True, {"sessions": [vars(r) for r in results]}, "")
+        return
     for r in results:
         typer.echo(f"{r.session}: {r.messages} messages, {r.topics} topics -> {r.out_dir}")
 
@@ -156,14 +171,18 @@ def sync(
     protocol: Annotated[
         str, typer.Option(help="Protocol name in pipelines/ or a path.")
     ] = "generalisation-2019",
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Merge scanners, invert readings, estimate the demonstrator's delay, sample every stream causally."""
+    """Merge scanners, invert readings, estimate the demonstrator's delay, sample every stream causally.
+
+    Example: ladpipe sync --ingested data/ingested --out data/synced --protocol one-shot-2016
+    """
     _no_blas_threads()  # the delay estimate's small solves: one thread is 3x faster than contended threads
     from ladpipe.protocol import load_protocol
     from ladpipe.sync import sync_all
 
     paths = sync_all(ingested, out, load_protocol(protocol))
-    typer.echo(f"synced {len(paths)} sessions -> {out}")
+    _emit(as_json, {"out": out, "sessions": paths}, f"synced {len(paths)} sessions -> {out}")
 
 
 @app.command()
@@ -174,13 +193,25 @@ def dataset(
         str, typer.Option(help="Protocol name in pipelines/ or a path.")
     ] = "generalisation-2019",
     help_weight: Annotated[float, typer.Option(help="Sample weight where the driver asked for help.")] = 1.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Drop gaze failures, weight help samples and split by the protocol's courses (or laps) into a learning-ready
-    dataset. Leave-one-course-out is a score of the sweep (sweep.loco), not a split of the dataset."""
+    dataset. Leave-one-course-out is a score of the sweep (sweep.loco), not a split of the dataset.
+
+    Example: ladpipe dataset --synced data/synced --out data/dataset --help-weight 2
+    """
     from ladpipe.dataset import build_dataset
     from ladpipe.protocol import load_protocol
 
     path = build_dataset(synced, out, load_protocol(protocol), help_weight=help_weight, split="course")
+    if as_json:
+        from ladpipe.dataset.layout import INFO_FILE
+        from ladpipe.dataset.load import read_json_file
+
+        info = read_json_file(path / INFO_FILE)
+        keys = ("rows", "rows_train", "rows_test", "dataset_hash", "feature_names", "target_names", "rate_hz")
+        _emit(True, {"dataset": path, **{k: info.get(k) for k in keys}, "alignment": info.get("alignment")}, "")
+        return
     typer.echo(f"dataset -> {path}")
 
 
@@ -205,9 +236,13 @@ def sweep(
     allow_failed: Annotated[
         bool, typer.Option("--allow-failed", help="Exit 0 even if cells fail (default: params sweep.allow_failed).")
     ] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Tune every reducer x model cell under an equal budget and score it per course split; a failed cell
-    fails the command (exit 1) unless --allow-failed."""
+    fails the command (exit 1) unless --allow-failed.
+
+    Example: ladpipe sweep --reducers SubSamp16,PCA90 --models Ridge,GP-SE --jobs 2
+    """
     from ladpipe.learn import run_sweep
 
     table = run_sweep(
@@ -221,7 +256,8 @@ def sweep(
         jobs=jobs,
         allow_failed=allow_failed,
     )
-    typer.echo(f"sweep: {table}")
+    metrics_doc = json.loads((out / "metrics.json").read_text(encoding="utf-8")) if as_json else {}
+    _emit(as_json, {"table": table, "metrics": metrics_doc}, f"sweep: {table}")
 
 
 @app.command()
@@ -238,14 +274,43 @@ def train(
     model: Annotated[
         str | None, typer.Option(help="Model name (default: params or the sweep's best).")
     ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Refit one reducer + model on all training data and export a versioned artifact."""
+    """Refit one reducer + model on all training data and export a versioned artifact.
+
+    Example: ladpipe train --reducer PCA90 --model Ridge --out models/assist-policy
+    """
     from ladpipe.artifacts import train_and_export
 
     path = train_and_export(
         dataset_dir, out, params_path=params, sweep_dir=sweep_dir, reducer=reducer, model=model
     )
+    if as_json:
+        manifest = json.loads((path / "manifest.json").read_text(encoding="utf-8"))
+        keys = ("name", "version", "content_hash", "dataset_hash", "selection")
+        _emit(True, {"artifact": path, **{k: manifest.get(k) for k in keys}}, "")
+        return
     typer.echo(f"artifact -> {path}")
+
+
+export_app = typer.Typer(help="Write ladpipe data in other tools' formats.", no_args_is_help=True)
+app.add_typer(export_app, name="export")
+
+
+@export_app.command("lerobot")
+def export_lerobot(
+    dataset_dir: Annotated[Path, typer.Argument(help="Dataset folder written by `ladpipe dataset`.")],
+    out: Annotated[Path, typer.Argument(help="Folder for the LeRobot v3.0 dataset (replaced whole).")],
+    robot_type: Annotated[str, typer.Option(help="info.json's robot_type.")] = "smart-wheelchair",
+) -> None:
+    """Write a dataset as a LeRobot v3.0 dataset: one episode per session, the course split as splits.
+
+    Example: ladpipe export lerobot data/dataset exports/lerobot
+    """
+    from ladpipe.interop import export_lerobot as run_export
+
+    done = run_export(dataset_dir, out, robot_type=robot_type)
+    typer.echo(f"lerobot {done.episodes} episodes, {done.frames} frames, splits {done.splits} -> {done.root}")
 
 
 @app.command()
@@ -254,12 +319,18 @@ def verify(
     key: Annotated[
         Path | None, typer.Option(help="Ed25519 public key (PEM); require a valid signature.")
     ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Check an artifact's manifest and every file's sha256 (and signature with --key)."""
+    """Check an artifact's manifest and every file's sha256 (and signature with --key).
+
+    Example: ladpipe verify assist-policy --key lab.key.pub
+    """
     from ladpipe.runtime import verify_artifact
 
     manifest = verify_artifact(artifact_dir, public_key=key)
-    typer.echo(f"ok: {manifest['name']} {manifest['version']} ({len(manifest['files'])} files verified)")
+    doc = {"ok": True, "name": manifest["name"], "version": manifest["version"], "files": len(manifest["files"]),
+           "content_hash": manifest.get("content_hash"), "signature_checked": key is not None}
+    _emit(as_json, doc, f"ok: {manifest['name']} {manifest['version']} ({len(manifest['files'])} files verified)")
 
 
 @app.command()
@@ -268,11 +339,43 @@ def sign(
     key: Annotated[Path, typer.Option(help="Ed25519 private key (PEM). Created with --generate.")],
     generate: Annotated[bool, typer.Option(help="Create the key pair (KEY and KEY.pub) if missing.")] = False,
 ) -> None:
-    """Sign an artifact's manifest with the lab's ed25519 key."""
+    """Sign an artifact's manifest with the lab's ed25519 key.
+
+    Example: ladpipe sign models/assist-policy --key ~/.config/ladpipe/lab.key --generate
+    """
     from ladpipe.artifacts import sign_artifact
 
     sig = sign_artifact(artifact_dir, key, generate=generate)
     typer.echo(f"signed -> {sig}")
+
+
+@app.command()
+def release(
+    artifact_dir: Annotated[Path, typer.Argument(help="The policy artifact (a DVC output).")] = Path(
+        "models/assist-policy"
+    ),
+    key: Annotated[
+        Path | None,
+        typer.Option(help="Ed25519 private key outside the repository (default: $LADPIPE_SIGNING_KEY, then "
+                          "params release.key)."),
+    ] = None,
+    params: Annotated[Path, typer.Option(help="params.yaml with the release section.")] = Path("params.yaml"),
+    push: Annotated[bool, typer.Option(help="dvc push the signed artifact to the default remote.")] = True,
+    git_remote: Annotated[
+        str | None, typer.Option(help="Also push the release commit and its tag to this git remote.")
+    ] = None,
+) -> None:
+    """Sign the policy, record the signed bytes in dvc.lock, commit and tag NAME@vX.Y.Z, and push.
+
+    Example: ladpipe release --key ~/.config/ladpipe/lab.key --git-remote origin
+    """
+    from ladpipe.artifacts.release import release as run_release
+    from ladpipe.artifacts.release import resolve_key
+
+    repo = Path.cwd()
+    done = run_release(repo, artifact_dir, resolve_key(repo, key, params), push=push, git_remote=git_remote)
+    typer.echo(f"released {done.tag} at {done.commit[:12]} (signature {done.signature}; "
+               f"{'pushed' if done.pushed else 'not pushed: run dvc push'})")
 
 
 @app.command()
@@ -281,7 +384,10 @@ def replay(
     log: Annotated[Path, typer.Argument(help="A recorded session log.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
-    """Run a log through the artifact as the wheelchair would, at the grid rate."""
+    """Run a log through the artifact as the wheelchair would, at the grid rate.
+
+    Example: ladpipe replay models/assist-policy data/raw/test-C-track1-help.mcap --json
+    """
     from ladpipe.runtime.replay import replay_log
 
     result = replay_log(artifact_dir, log)
@@ -299,18 +405,50 @@ def report(
     metrics: Annotated[
         Path | None, typer.Option(help="Where to write the report's JSON metrics (default OUT/report.json).")
     ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Write the generalisation report (Markdown, HTML, JSON) from the stage outputs."""
+    """Write the generalisation report (Markdown, HTML, JSON) from the stage outputs.
+
+    Example: ladpipe report --out reports/site --metrics reports/report.json
+    """
     from ladpipe.report import build_report
 
     path = build_report(out, params_path=params, metrics_path=metrics)
-    typer.echo(f"report -> {path}")
+    metrics_file = metrics or out / "report.json"
+    doc = {"report": path, "metrics": json.loads(metrics_file.read_text(encoding="utf-8")) if as_json else {}}
+    _emit(as_json, doc, f"report -> {path}")
+
+
+_METAVARS = {"path": "PATH", "float": "FLOAT", "int": "INT", "str": "TEXT"}
+
+
+def _plain_metavars(command: Any) -> Any:
+    """Help shows ``--out PATH`` and ``INPUTS...``, not typer's ``<path>``, ``<list[Path]>`` or ``{inputs}``,
+    and nothing after an on/off flag (typer prints ``<bool>``). ``command`` is typer's click command tree."""
+    ctx = command.context_class(command, info_name="ladpipe")
+    for param in [*command.params, *filter(None, [command.get_help_option(ctx)])]:
+        if getattr(param, "is_flag", False):
+            param.metavar = ""
+        elif param.metavar is None and hasattr(param, "display_type"):
+            label = str(param.display_type(ctx)).strip("<>")
+            many = label.startswith("list[")
+            label = label.removeprefix("list[").removesuffix("]")
+            plain = _METAVARS.get(label.lower(), label.upper()) + ("..." if many else "")
+            if param.param_type_name == "argument":  # the name column says INPUTS, the type column PATH...
+                param.metavar = (param.name or "").upper()
+                param.display_type_rich = lambda ctx, text=plain: text
+            else:
+                param.metavar = plain
+    for sub in getattr(command, "commands", {}).values():
+        _plain_metavars(sub)
+    return command
 
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point: run the app; a LadpipeError becomes one line on stderr and exit 1 (usage errors exit 2)."""
     try:
-        app(args=argv, prog_name="ladpipe")  # standalone: click prints usage errors and exits 2
+        # standalone: click prints usage errors and exits 2
+        _plain_metavars(typer.main.get_command(app))(args=argv, prog_name="ladpipe")
     except LadpipeError as err:
         typer.echo(f"error: {err.line()}", err=True)
         sys.exit(1)
