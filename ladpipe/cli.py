@@ -21,9 +21,10 @@ from ladpipe.errors import LadpipeError
 
 __all__ = ["app", "main"]
 
-#: Modules of the `pipeline` extra; the wheelchair's base install has only the runtime, verify and replay.
+#: Modules of the `pipeline` extra; the wheelchair's base install has the runtime, the log readers (inspect,
+#: replay) and verify.
 PIPELINE_MODULES = frozenset({
-    "pyarrow", "polars", "scipy", "sklearn", "torch", "optuna", "matplotlib", "dvc", "yaml", "jsonschema", "tqdm",
+    "polars", "scipy", "sklearn", "torch", "optuna", "matplotlib", "dvc", "jsonschema", "tqdm", "mcap",
 })
 
 app = typer.Typer(

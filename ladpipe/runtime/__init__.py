@@ -1,7 +1,8 @@
 """The wheelchair runtime: loads a verified policy artifact and predicts with numpy only.
 
 ``import ladpipe.runtime`` loads numpy and nothing heavier (no torch, scikit-learn, polars or pyarrow);
-``cryptography`` is imported only to check a signature, the log readers only by :mod:`ladpipe.runtime.replay`.
+``cryptography`` is imported only to check a signature; :mod:`ladpipe.runtime.replay` loads the log readers
+(:mod:`ladpipe.ingest.messages`, with pyarrow) only when it reads a log.
 """
 
 from ladpipe.runtime.features import ScannerGeometry

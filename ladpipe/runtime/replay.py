@@ -3,8 +3,9 @@ would.
 
 At each tick the policy sees the latest message received on each stream (nothing from the future), with ages
 measured on the log clock. Ticks start once every scanner and the joystick have spoken. Scanner layouts come
-from
-the scans themselves and their mounts from ``/tf_static`` (the manifest's geometry where the log lacks them).
+from the scans themselves and their mounts from ``/tf_static`` (the manifest's geometry where the log lacks them).
+The log is read through :class:`ladpipe.ingest.messages.LogMessages`: every message is the row ``ladpipe ingest``
+writes for it, so replay reads every log ingest reads, and decodes it the same way.
 """
 
 from __future__ import annotations
@@ -17,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from ladpipe.errors import FormatError
 from ladpipe.runtime.features import ScannerGeometry
-from ladpipe.runtime.logs import iter_messages
 from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
 from ladpipe.runtime.policy import AssistPolicy
 
@@ -28,7 +29,7 @@ _DEMO_MAX_AGE_NS = 100_000_000
 
 
 def _stamp_yaw(q: Any) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return math.atan2(2.0 * (q["w"] * q["z"] + q["x"] * q["y"]), 1.0 - 2.0 * (q["y"] * q["y"] + q["z"] * q["z"]))
 
 
 def _mount(
@@ -78,9 +79,9 @@ class _State:
 
     def update(self, topic: str, t_ns: int, msg: Any) -> None:
         if self.roles.get(topic) == "tf_static":
-            for tr in msg.transforms:
-                q, p = tr.transform.rotation, tr.transform.translation
-                self.tf[tr.child_frame_id] = (tr.header.frame_id, p.x, p.y, _stamp_yaw(q))
+            for tr in msg["transforms"]:
+                q, p = tr["transform"]["rotation"], tr["transform"]["translation"]
+                self.tf[tr["child_frame_id"]] = (tr["header"]["frame_id"], p["x"], p["y"], _stamp_yaw(q))
             self.geometry.clear()
             return
         self.latest[topic] = (t_ns, msg)
@@ -94,18 +95,18 @@ class _State:
     def _geometry(self, topic: str, msg: Any) -> ScannerGeometry | None:
         if topic not in self.geometry:
             try:
-                mx, my, myaw = _mount(self.tf, str(msg.header.frame_id), self.base)
+                mx, my, myaw = _mount(self.tf, str(msg["header"]["frame_id"]), self.base)
             except KeyError:
                 fallback = self.fallback_geometry.get(topic)
                 if fallback is None:
                     return None
                 mx, my, myaw = fallback.mount_x, fallback.mount_y, fallback.mount_yaw
             self.geometry[topic] = ScannerGeometry(
-                angle_min=float(msg.angle_min),
-                angle_increment=float(msg.angle_increment),
-                n_beams=len(msg.ranges),
-                range_min=float(msg.range_min),
-                range_max=float(msg.range_max),
+                angle_min=float(msg["angle_min"]),
+                angle_increment=float(msg["angle_increment"]),
+                n_beams=len(msg["ranges"]),
+                range_min=float(msg["range_min"]),
+                range_max=float(msg["range_max"]),
                 mount_x=mx,
                 mount_y=my,
                 mount_yaw=myaw,
@@ -120,34 +121,55 @@ class _State:
                 scans.append(None)
                 continue
             stamp, msg = item
-            scans.append(Scan(np.asarray(msg.ranges, dtype=np.float64), stamp, self._geometry(topic, msg)))
+            scans.append(Scan(np.asarray(msg["ranges"], dtype=np.float64), stamp, self._geometry(topic, msg)))
         gaze = None
         if (g := self.latest.get(self._topic("gaze"))) is not None:
-            gaze = Gaze(float(g[1].yaw), bool(g[1].valid), float(g[1].confidence), g[0])
+            gaze = Gaze(float(g[1]["yaw"]), bool(g[1]["valid"]), float(g[1]["confidence"]), g[0])
         user = None
         if (u := self.latest.get(self._topic("user_cmd"))) is not None:
-            user = Command(float(u[1].linear.x), float(u[1].angular.z), u[0])
+            twist = _twist(u[1])
+            user = Command(float(twist["linear"]["x"]), float(twist["angular"]["z"]), u[0])
         return Observation(scans=scans, gaze=gaze, user=user, t_ns=t_ns)
 
     def demonstrator(self, t_ns: int) -> tuple[float, float] | None:
         item = self.latest.get(self._topic("assist_cmd"))
         if item is None or t_ns - item[0] > _DEMO_MAX_AGE_NS:
             return None
-        twist = getattr(item[1], "twist", item[1])
-        return float(twist.linear.x), float(twist.angular.z)
+        twist = _twist(item[1])
+        return float(twist["linear"]["x"]), float(twist["angular"]["z"])
 
     def help(self) -> bool:
         item = self.latest.get(self._topic("help"))
-        return bool(item[1].data) if item is not None else False
+        return bool(item[1]["data"]) if item is not None else False
+
+
+def _twist(row: dict[str, Any]) -> dict[str, Any]:
+    """The Twist of a Twist or TwistStamped row."""
+    inner = row.get("twist")
+    return inner if isinstance(inner, dict) else row
 
 
 def _rmse(a: list[float], b: list[float]) -> float | None:
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2))) if a else None
 
 
-def replay_log(artifact_dir: Path, log: Path, *, public_key: Path | None = None) -> dict[str, Any]:
-    """Replay ``log`` through the policy in ``artifact_dir``; returns a JSON-friendly summary."""
-    policy = AssistPolicy.load(artifact_dir, public_key=public_key)
+def replay_log(
+    artifact_dir: str | Path,
+    log: str | Path,
+    *,
+    public_key: str | Path | None = None,
+    msg_dirs: list[Path] | None = None,
+) -> dict[str, Any]:
+    """Replay ``log`` through the policy in ``artifact_dir``; returns a JSON-friendly summary.
+
+    The log is read through :class:`ladpipe.ingest.messages.LogMessages`, so it is every log ``ladpipe
+    ingest`` reads, decoded the same way (``msg_dirs``: custom ``.msg`` folders, as for ingest)::
+
+        from ladpipe.runtime.replay import replay_log
+        summary = replay_log("models/assist-policy", "data/raw/test-C-track2-help.mcap")
+        print(summary["ticks"], summary["rmse"], summary["latency_ms"])
+    """
+    policy = AssistPolicy.load(Path(artifact_dir), public_key=None if public_key is None else Path(public_key))
     state = _State(policy)
     period = round(1e9 / float(policy.manifest["protocol"]["rate_hz"]))
     next_tick: int | None = None
@@ -165,14 +187,22 @@ def replay_log(artifact_dir: Path, log: Path, *, public_key: Path | None = None)
         demo.append(state.demonstrator(t_ns))
         helps.append(state.help())
 
-    for topic, t_ns, msg in iter_messages(Path(log), state.topics):
-        while next_tick is not None and next_tick <= t_ns:
-            tick(next_tick)
-            next_tick += period
-        state.update(topic, t_ns, msg)
-        if next_tick is None and state.ready():
-            next_tick = (t_ns // period + 1) * period
-    return _summary(policy, preds, latency_ns, demo, helps)
+    from ladpipe.ingest.messages import LogMessages  # the readers ingest uses (pyarrow): loaded only here
+
+    log = Path(log)
+    if not log.exists():
+        raise FormatError("log not found", path=log, fix="pass a .mcap, .bag, .db3 or ROS 2 bag folder")
+    with LogMessages(log, state.topics, msg_dirs=msg_dirs) as messages:
+        for topic, t_ns, msg in messages:
+            while next_tick is not None and next_tick <= t_ns:
+                tick(next_tick)
+                next_tick += period
+            state.update(topic, t_ns, msg)
+            if next_tick is None and state.ready():
+                next_tick = (t_ns // period + 1) * period
+    summary = _summary(policy, preds, latency_ns, demo, helps)
+    summary["log"] = {"path": str(log), "complete": messages.complete, "warnings": messages.warnings}
+    return summary
 
 
 def _summary(

@@ -36,3 +36,20 @@ def test_cli_replay_json(built_policy: Path, sim_log: Path, capsys: pytest.Captu
 def test_replay_of_a_missing_log_is_one_clear_error(built_policy: Path, tmp_path: Path) -> None:
     with pytest.raises(FormatError, match="log not found"):
         replay_log(built_policy, tmp_path / "nope.mcap")
+
+
+@pytest.mark.parametrize("fmt", ["bag", "db3"])
+def test_replay_gives_the_same_summary_in_every_log_format(
+    built_policy: Path, sim_log: Path, fmt: str, tmp_path: Path
+) -> None:
+    """The simulator writes the same session as ROS 1 bag and ROS 2 .db3: replay reads each through the
+    readers ingest uses and sees the same messages, so every figure but the timings is the same."""
+    from ladpipe.sim import simulate_experiment
+
+    simulate_experiment(tmp_path, minutes=0.2, seed=1, fmt=fmt, plots=False, sessions=["test-C-track2-help"])
+    other = next(p for p in tmp_path.iterdir() if p.name.startswith("test-C-track2-help"))
+    want, got = replay_log(built_policy, sim_log), replay_log(built_policy, other)
+    for doc in (want, got):
+        doc.pop("latency_ms")
+        assert doc.pop("log")["complete"] is True
+    assert got == want and got["ticks"] > 20

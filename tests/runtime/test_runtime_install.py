@@ -1,5 +1,6 @@
-"""The wheelchair's install: `pip install ladpipe` (the runtime layer) in a fresh virtual environment, with no
-pipeline libraries, verifies a policy and replays a simulated session; the lab's commands say what is missing."""
+"""The wheelchair's install: `pip install ladpipe` (the runtime layer and the log readers) in a fresh virtual
+environment, with no pipeline libraries, verifies a policy and replays simulated sessions in each log format (the
+readers ingest uses); the lab's commands say what is missing."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-HEAVY = ("torch", "sklearn", "polars", "pyarrow", "scipy", "optuna", "matplotlib", "dvc", "yaml")
+HEAVY = ("torch", "sklearn", "polars", "scipy", "optuna", "matplotlib", "dvc", "mcap")
 
 pytestmark = pytest.mark.slow
 

@@ -1,0 +1,155 @@
+"""A log's messages one by one in log-time order, exactly as ingest decodes them: the front door for replay.
+
+:class:`LogMessages` ingests the wanted topics of a log into a temporary session folder with
+:func:`~ladpipe.ingest.session.ingest_source` (the same format detection, record walks, salvage of cut-off
+files, type registry and decoders as ``ladpipe ingest``), then streams the Parquet rows back, merged across
+topics by log time. So replay and ingest cannot disagree about a log: every message replay sees is a row
+``ladpipe ingest`` writes, field for field (nested messages as dicts, arrays as lists), and a log ingest
+refuses, replay refuses with the same one-line error. The folder is deleted on exit.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from types import TracebackType
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ladpipe.errors import FormatError
+from ladpipe.ingest.formats import open_log, session_name
+from ladpipe.ingest.model import Batch, Connection, LogSource
+
+__all__ = ["LogMessages", "Message"]
+
+_ROWS = 4096  # rows read per Parquet batch and topic while merging
+
+
+class Message(NamedTuple):
+    """One message: its topic, its log (receive) time, and its ingested row (``log_time_ns``, ``stamp_ns``,
+    the message's fields)."""
+
+    topic: str
+    log_time_ns: int
+    row: dict[str, Any]
+
+
+class _Topics:
+    """A :class:`LogSource` limited to some topics: the other connections and their messages are dropped
+    before decoding (so a topic replay never reads cannot stop it, and costs no decoding)."""
+
+    def __init__(self, source: LogSource, topics: set[str]) -> None:
+        self._source = source
+        self.path, self.format, self.state = source.path, source.format, source.state
+        self._wanted = topics
+
+    @property
+    def connections(self) -> dict[int, Connection]:
+        return {c: conn for c, conn in self._source.connections.items() if conn.topic in self._wanted}
+
+    @property
+    def size(self) -> int:
+        return self._source.size
+
+    def batches(self) -> Iterator[Batch]:
+        for batch in self._source.batches():
+            ids = np.fromiter(self.connections, dtype=np.int64)  # readers may learn connections as they go
+            keep = np.isin(batch.conn, ids)
+            if bool(keep.all()):
+                yield batch
+            else:
+                yield Batch(
+                    batch.buf, batch.conn[keep], batch.time[keep], batch.start[keep], batch.length[keep],
+                    batch.nbytes_read,
+                )
+
+    def close(self) -> None:
+        self._source.close()
+
+
+class LogMessages:
+    """The messages of ``topics`` in ``path`` (any log ``ladpipe ingest`` reads), in log-time order.
+
+    Use as a context manager; after entering, ``complete``, ``warnings`` and ``types`` (topic -> message
+    type) say what the reader found, and iterating yields :class:`Message` s. Messages with the same log time
+    come in the order of ``topics``. ``msg_dirs`` are folders of custom ``.msg`` files, as for ingest::
+
+        with LogMessages(Path("run.bag"), ["/scan", "/tf_static"]) as log:
+            for topic, t_ns, row in log:
+                ...
+    """
+
+    def __init__(self, path: Path, topics: list[str], *, msg_dirs: list[Path] | None = None) -> None:
+        self.path, self.topics, self.msg_dirs = Path(path), list(dict.fromkeys(topics)), list(msg_dirs or [])
+        self.complete = True
+        self.warnings: list[str] = []
+        self.types: dict[str, str] = {}
+        self._files: dict[str, Path] = {}
+        self._tmp: Path | None = None
+
+    def __enter__(self) -> LogMessages:
+        from ladpipe.ingest.session import ingest_source  # pyarrow: loaded only when a log is read
+
+        source = open_log(self.path)
+        self._tmp = Path(tempfile.mkdtemp(prefix="ladpipe-messages-"))
+        try:
+            dest = self._tmp / "session"
+            result = ingest_source(
+                _Topics(source, set(self.topics)),
+                dest,
+                session=session_name(self.path),
+                keys={},
+                digest=lambda: "",  # the folder is read once and deleted: no hash needed
+                msg_dirs=self.msg_dirs,
+                strict=False,
+                progress=False,
+            )
+            doc = json.loads((dest / "ingest.json").read_text(encoding="utf-8"))
+        except BaseException:
+            self._cleanup()
+            raise
+        finally:
+            source.close()
+        self.complete, self.warnings = result.complete, list(result.warnings)
+        for topic, info in doc["topics"].items():
+            self.types[topic] = str(info["type"])
+            self._files[topic] = dest / str(info["file"])
+        return self
+
+    def __exit__(
+        self, kind: type[BaseException] | None, err: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self._cleanup()
+
+    def _cleanup(self) -> None:
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
+
+    def counts(self) -> dict[str, int]:
+        """Messages per topic read (topics the log lacks are absent)."""
+        import pyarrow.parquet as pq
+
+        return {t: pq.ParquetFile(f).metadata.num_rows for t, f in self._files.items()}
+
+    def __iter__(self) -> Iterator[Message]:
+        if self._tmp is None:
+            raise FormatError("messages read outside their `with` block", path=self.path, fix="use `with`")
+        streams = [self._rows(rank, t) for rank, t in enumerate(self.topics) if t in self._files]
+        for _, _, message in heapq.merge(*streams):
+            yield message
+
+    def _rows(self, rank: int, topic: str) -> Iterator[tuple[int, int, Message]]:
+        """``(log time, rank, message)`` of one topic, in its file's (log-time) order."""
+        import pyarrow.parquet as pq
+
+        with pq.ParquetFile(self._files[topic]) as f:
+            for batch in f.iter_batches(batch_size=_ROWS):
+                for row in batch.to_pylist():
+                    t = int(row["log_time_ns"])
+                    yield t, rank, Message(topic, t, row)
