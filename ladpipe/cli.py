@@ -282,10 +282,13 @@ def replay(
     from ladpipe.runtime.replay import replay_log
 
     result = replay_log(artifact_dir, log)
+    for mount in result["mounts"].values():
+        if "warning" in mount:
+            typer.echo(f"warning: {log}: {mount['warning']}", err=True)
     if as_json:
         typer.echo(json.dumps(result, indent=2))
         return
-    for key in ("ticks", "rmse", "fallbacks", "latency_ms"):
+    for key in ("ticks", "rmse", "fallbacks", "latency_ms", "mounts"):
         typer.echo(f"{key}: {result.get(key)}")
 
 

@@ -10,7 +10,6 @@ writes for it, so replay reads every log ingest reads, and decodes it the same w
 
 from __future__ import annotations
 
-import math
 import time
 from collections import Counter
 from pathlib import Path
@@ -20,33 +19,13 @@ import numpy as np
 
 from ladpipe.errors import FormatError
 from ladpipe.runtime.features import ScannerGeometry
+from ladpipe.runtime.frames import TF_TOPICS, BrokenChainError, Pose2D, TfTree, frame_id
 from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
 from ladpipe.runtime.policy import AssistPolicy
 
 __all__ = ["replay_log"]
 
 _DEMO_MAX_AGE_NS = 100_000_000
-
-
-def _stamp_yaw(q: Any) -> float:
-    return math.atan2(2.0 * (q["w"] * q["z"] + q["x"] * q["y"]), 1.0 - 2.0 * (q["y"] * q["y"] + q["z"] * q["z"]))
-
-
-def _mount(
-    tf: dict[str, tuple[str, float, float, float]], frame: str, base: str
-) -> tuple[float, float, float]:
-    """Compose 2-D poses from ``frame`` up to ``base``; raise KeyError when the chain is broken."""
-    x, y, yaw = 0.0, 0.0, 0.0
-    seen = 0
-    while frame != base:
-        parent, px, py, pyaw = tf[frame]
-        x, y = px + math.cos(pyaw) * x - math.sin(pyaw) * y, py + math.sin(pyaw) * x + math.cos(pyaw) * y
-        yaw += pyaw
-        frame = parent
-        seen += 1
-        if seen > 32:
-            raise KeyError(frame)
-    return x, y, yaw
 
 
 class _State:
@@ -64,25 +43,31 @@ class _State:
                 ("user_cmd", "/user/cmd_vel"),
                 ("assist_cmd", "/assist/cmd_vel"),
                 ("help", "/help_button"),
-                ("tf_static", "/tf_static"),
             )
         }
-        self.base = "base_link"
-        self.tf: dict[str, tuple[str, float, float, float]] = {}
+        self.tf_topics = list(dict.fromkeys((topics.get("tf_static", TF_TOPICS[0]), *TF_TOPICS)))
+        self.base = str(policy.manifest["protocol"].get("base_frame", "base_link"))
+        self.tf = TfTree()
         self.latest: dict[str, tuple[int, Any]] = {}
         self.geometry: dict[str, ScannerGeometry] = {}
         self.fallback_geometry = dict(zip(self.scan_topics, policy.scanners, strict=False))
+        self.mounts: dict[str, dict[str, Any]] = {}  # per scanner: where its mount came from, for the summary
 
     @property
     def topics(self) -> list[str]:
-        return [*self.scan_topics, *self.roles]
+        return [*self.scan_topics, *self.roles, *self.tf_topics]
 
     def update(self, topic: str, t_ns: int, msg: Any) -> None:
-        if self.roles.get(topic) == "tf_static":
-            for tr in msg["transforms"]:
-                q, p = tr["transform"]["rotation"], tr["transform"]["translation"]
-                self.tf[tr["child_frame_id"]] = (tr["header"]["frame_id"], p["x"], p["y"], _stamp_yaw(q))
-            self.geometry.clear()
+        if topic in self.tf_topics:
+            try:
+                moved = self.tf.add(msg["transforms"] or [])
+            except (KeyError, TypeError) as err:
+                raise FormatError(
+                    f"malformed transform on {topic}: missing {err}",
+                    fix="each transform needs header.frame_id, child_frame_id, transform",
+                ) from err
+            if moved:
+                self.geometry.clear()
             return
         self.latest[topic] = (t_ns, msg)
 
@@ -93,23 +78,29 @@ class _State:
         return next((t for t, r in self.roles.items() if r == role), "")
 
     def _geometry(self, topic: str, msg: Any) -> ScannerGeometry | None:
+        """The scanner's layout (from its scan) and mount: from TF, else the manifest's, noted in ``mounts``."""
         if topic not in self.geometry:
+            frame = frame_id(str(msg["header"]["frame_id"]))
             try:
-                mx, my, myaw = _mount(self.tf, str(msg["header"]["frame_id"]), self.base)
-            except KeyError:
+                mount = self.tf.pose(frame, self.base)
+                source = "tf"
+            except BrokenChainError:
                 fallback = self.fallback_geometry.get(topic)
                 if fallback is None:
+                    self.mounts[topic] = {"frame": frame, "source": None}
                     return None
-                mx, my, myaw = fallback.mount_x, fallback.mount_y, fallback.mount_yaw
+                mount = Pose2D(fallback.mount_x, fallback.mount_y, fallback.mount_yaw)
+                source = "manifest"
+            self.mounts[topic] = {"frame": frame, "source": source}
             self.geometry[topic] = ScannerGeometry(
                 angle_min=float(msg["angle_min"]),
                 angle_increment=float(msg["angle_increment"]),
                 n_beams=len(msg["ranges"]),
                 range_min=float(msg["range_min"]),
                 range_max=float(msg["range_max"]),
-                mount_x=mx,
-                mount_y=my,
-                mount_yaw=myaw,
+                mount_x=mount.x,
+                mount_y=mount.y,
+                mount_yaw=mount.yaw,
             )
         return self.geometry[topic]
 
@@ -201,7 +192,15 @@ def replay_log(
             if next_tick is None and state.ready():
                 next_tick = (t_ns // period + 1) * period
     summary = _summary(policy, preds, latency_ns, demo, helps)
-    summary["log"] = {"path": str(log), "complete": messages.complete, "warnings": messages.warnings}
+    summary["log"] = {"path": str(log), "complete": messages.complete, "warnings": list(messages.warnings)}
+    for topic, mount in state.mounts.items():
+        if mount["source"] != "tf":
+            mount["warning"] = (
+                f"scanner {topic}: no transform from frame {mount['frame']!r} to {state.base!r} in "
+                f"{' or '.join(state.tf_topics)}; "
+                + ("used the artifact manifest's mount" if mount["source"] else "its scans were not used")
+            )
+    summary["mounts"] = dict(sorted(state.mounts.items()))
     return summary
 
 

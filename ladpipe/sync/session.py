@@ -16,13 +16,14 @@ import pyarrow.parquet as pq
 from ladpipe.errors import DataError, FormatError
 from ladpipe.protocol import Protocol
 from ladpipe.runtime.features import ScannerGeometry, invert, merge_scans
+from ladpipe.runtime.frames import TF_TOPICS, frame_id, quaternion_yaw
 from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock
 from ladpipe.sync.diagnostics import topic_quality
 from ladpipe.sync.ingested import IngestedSession, read_fields
 from ladpipe.sync.resample import Resampling, live_window, make_grid, nearest, resample_all
 from ladpipe.sync.schema import AGE_ROLES, KEY_COLUMNS, synced_schema
 from ladpipe.sync.streams import ROLE_FIELDS, SCAN_FIELDS
-from ladpipe.sync.tf import mount_poses, read_tf_static
+from ladpipe.sync.tf import mount_poses, read_transforms
 
 __all__ = ["SyncResult", "demonstrator_roles", "no_demonstrator", "sync_session"]
 
@@ -153,12 +154,14 @@ def _load(
             strict = clock["used"] == "log_time" and not quality["out_of_order_log"] and not quality["duplicates"]
             streams.append(_Stream(role, topic, path, frame, quality, clock, strict))
     if frames:
-        tf_path = sess.topic_file(protocol.topic("tf_static"), protocol)
+        static = protocol.topic("tf_static")
+        recorded = [t for t in dict.fromkeys((static, *TF_TOPICS)) if t in sess.topics] or [static]
+        tf_paths = [sess.topic_file(t, protocol) for t in recorded]  # none recorded: one line naming static
         poses = mount_poses(
-            read_tf_static(tf_path),
+            read_transforms(tf_paths),
             list(frames.values()),
             protocol.base_frame,
-            path=tf_path,
+            path=tf_paths[0],
             session=sess.name,
         )
         for topic, g in geometry.items():
@@ -192,8 +195,8 @@ def _check_constant_geometry(frame: pl.DataFrame, path: Path, session: str, topi
 
 def _scan_geometry(frame: pl.DataFrame, path: Path, session: str) -> tuple[ScannerGeometry, str]:
     row = frame.row(0, named=True)
-    frame_id = str(row.get("frame_id") or "").lstrip("/")
-    if not frame_id:
+    name = frame_id(str(row.get("frame_id") or ""))
+    if not name:
         raise DataError(
             f"session {session!r}: scans carry no header.frame_id",
             path=path,
@@ -209,7 +212,7 @@ def _scan_geometry(frame: pl.DataFrame, path: Path, session: str) -> tuple[Scann
         0.0,
         0.0,
         0.0,
-    ), frame_id
+    ), name
 
 
 def _gather_ranges(path: Path, idx: npt.NDArray[np.int64], n_beams: int) -> npt.NDArray[np.float32]:
@@ -324,12 +327,8 @@ def sync_session(sess: IngestedSession, protocol: Protocol) -> SyncResult:
         if s.role != "scans":
             coverage[s.role] = float(np.mean(joined.get_column(f"age_{s.role}_ns").is_not_null().to_numpy()))
     if "odom" in protocol.topics:
-        joined = joined.with_columns(
-            pl.arctan2(
-                2.0 * (pl.col("_qw") * pl.col("_qz") + pl.col("_qx") * pl.col("_qy")),
-                1.0 - 2.0 * (pl.col("_qy") ** 2 + pl.col("_qz") ** 2),
-            ).alias("yaw")
-        )
+        q = [joined.get_column(c).cast(pl.Float64).to_numpy() for c in ("_qx", "_qy", "_qz", "_qw")]
+        joined = joined.with_columns(pl.Series("yaw", quaternion_yaw(*q)).fill_nan(None))
     for name in (
         "gaze_yaw",
         "gaze_confidence",

@@ -53,3 +53,39 @@ def test_replay_gives_the_same_summary_in_every_log_format(
         doc.pop("latency_ms")
         assert doc.pop("log")["complete"] is True
     assert got == want and got["ticks"] > 20
+
+
+def _without(log: Path, topic: str, out: Path) -> Path:
+    """A copy of an MCAP log without one topic (mcap's own reader and writer)."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with log.open("rb") as src, out.open("wb") as dst:
+        writer = Writer(dst)
+        writer.start("ros2", "test")
+        ids: dict[int, int] = {}
+        for schema, channel, message in make_reader(src).iter_messages(log_time_order=True):
+            if channel.topic == topic or schema is None:
+                continue
+            if channel.id not in ids:
+                sid = writer.register_schema(schema.name, schema.encoding, schema.data)
+                ids[channel.id] = writer.register_channel(channel.topic, channel.message_encoding, sid)
+            writer.add_message(ids[channel.id], message.log_time, message.data, message.publish_time)
+        writer.finish()  # type: ignore[no-untyped-call]
+    return out
+
+
+def test_mounts_come_from_tf_and_a_fallback_is_said(
+    built_policy: Path, sim_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    mounts = replay_log(built_policy, sim_log)["mounts"]
+    assert mounts and all(m["source"] == "tf" and "warning" not in m for m in mounts.values())
+    bare = _without(sim_log, "/tf_static", tmp_path / "no-tf.mcap")
+    result = replay_log(built_policy, bare)
+    assert result["ticks"] > 20
+    assert {m["source"] for m in result["mounts"].values()} == {"manifest"}
+    assert all("used the artifact manifest's mount" in m["warning"] for m in result["mounts"].values())
+    with pytest.raises(SystemExit):
+        main(["replay", str(built_policy), str(bare)])
+    err = capsys.readouterr().err
+    assert err.count("warning:") == len(mounts) and "no transform from frame" in err

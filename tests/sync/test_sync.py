@@ -161,7 +161,7 @@ def test_empty_topic_and_no_overlap_are_clear_errors(tmp_path: Path) -> None:
 def test_missing_scanner_mount_is_a_clear_error(tmp_path: Path) -> None:
     write_session(tmp_path / "ing", SessionSpec(seconds=5.0))
     proto = _protocol(tmp_path, scan={"beams": 360, "base_frame": "chassis"})
-    with pytest.raises(DataError, match=r"no static transform from 'chassis' to scanner frame"):
+    with pytest.raises(DataError, match=r"no transform from 'chassis' to scanner frame"):
         sync_all(tmp_path / "ing", tmp_path / "out", proto)
 
 
