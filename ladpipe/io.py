@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["atomic_dir", "atomic_path", "write_json", "write_npz"]
+__all__ = ["atomic_dir", "atomic_path", "jsonable", "write_json", "write_npz"]
 
 
 def _default_mode() -> int:
@@ -58,6 +58,24 @@ def atomic_dir(dest: Path) -> Iterator[Path]:
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def jsonable(obj: Any) -> Any:  # noqa: PLR0911  one return per JSON type
+    """``obj`` as plain JSON values: numpy scalars as Python ones, small arrays as lists (larger ones as
+    ``array[shape]``), NaN and infinities as null, anything else as its ``str``; dict keys as strings."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist()) if obj.size <= 64 else f"array{list(obj.shape)}"
+    if isinstance(obj, np.generic):
+        return jsonable(obj.item())
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if obj is None or isinstance(obj, bool | int | str):
+        return obj
+    return str(obj)
 
 
 def write_json(dest: Path, obj: Any) -> None:

@@ -15,10 +15,16 @@ import yaml
 from ladpipe.errors import DataError
 from ladpipe.io import atomic_path
 
-__all__ = ["ROLES", "Session", "read_sessions", "write_sessions"]
+__all__ = ["ROLES", "Session", "no_demonstrator", "read_sessions", "write_sessions"]
 
 ROLES = ("train", "test", "practice")
 REQUIRED = ("id", "log", "course", "day", "driver", "demonstrator", "role")
+
+
+def no_demonstrator(keys: dict[str, Any]) -> bool:
+    """Driven without a demonstrator (``demonstrator: none``, ``-`` or YAML null): the session has no target,
+    and may lack the demonstrator's streams. A session without the key at all has a demonstrator."""
+    return str(keys.get("demonstrator", "")).strip().lower() in ("none", "null", "-")
 
 
 @dataclass(frozen=True)

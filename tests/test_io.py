@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from ladpipe.io import atomic_dir, atomic_path
+from ladpipe.io import atomic_dir, atomic_path, jsonable
 
 
 def test_atomic_path_keeps_old_on_failure(tmp_path: Path) -> None:
@@ -40,3 +43,13 @@ def test_atomic_outputs_have_ordinary_modes(tmp_path: Path) -> None:
         (tmp / "g").write_text("y")
     assert (tmp_path / "f").stat().st_mode & 0o644 == 0o644
     assert (tmp_path / "d").stat().st_mode & 0o755 == 0o755
+
+
+def test_jsonable_makes_numpy_and_non_finite_values_plain_json() -> None:
+    doc = {1: np.float32(0.5), "n": np.int64(3), "nan": np.float64("nan"), "inf": math.inf,
+           "small": np.arange(3), "big": np.zeros((10, 10)), "t": (True, None), "obj": Path("a")}
+    out = jsonable(doc)
+    assert out == {"1": 0.5, "n": 3, "nan": None, "inf": None, "small": [0, 1, 2], "big": "array[10, 10]",
+                   "t": [True, None], "obj": "a"}
+    assert type(out["n"]) is int
+    json.dumps(out, allow_nan=False)

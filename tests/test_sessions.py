@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from ladpipe.errors import DataError
-from ladpipe.sessions import Session, read_sessions, write_sessions
+from ladpipe.sessions import Session, no_demonstrator, read_sessions, write_sessions
 
 
 def test_round_trip(tmp_path: Path) -> None:
@@ -40,3 +40,10 @@ def test_bad_entries_collected(tmp_path: Path) -> None:
     with pytest.raises(DataError) as exc:
         read_sessions(path)
     assert "exam" in str(exc.value) and "lacks" in str(exc.value) and "sessions.yaml" in str(exc.value)
+
+
+@pytest.mark.parametrize("value, none", [("none", True), (" None ", True), ("-", True), ("null", True),
+                                         (None, True), ("alice", False), ("", False)])
+def test_no_demonstrator(value: object, none: bool) -> None:
+    assert no_demonstrator({"demonstrator": value}) is none
+    assert not no_demonstrator({})

@@ -19,6 +19,7 @@ import yaml
 from ladpipe.artifacts.export import export_policy
 from ladpipe.artifacts.provenance import created_utc, git_info, library_versions
 from ladpipe.errors import UsageError
+from ladpipe.io import jsonable
 from ladpipe.runtime.features import FeatureSpec, ScannerGeometry
 
 __all__ = ["PolicyParams", "default_scanners", "load_policy_params", "policy_meta", "train_and_export"]
@@ -217,18 +218,6 @@ def policy_meta(
     }
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj if obj is None or isinstance(obj, bool | int | float | str) else str(obj)
-
-
 def train_and_export(
     dataset_dir: Path,
     out: Path,
@@ -269,20 +258,20 @@ def train_and_export(
         version=pp.version,
         protocol=protocol,
         spec=spec,
-        scanners=_jsonable(scanners),
+        scanners=jsonable(scanners),
         limits={k: [float(v[0]), float(v[1])] for k, v in limits.items()},
         reducer={
             "name": red_name,
             "class": type(red_est).__name__,
-            "params": _jsonable(red_est.get_params()),
+            "params": jsonable(red_est.get_params()),
         },
         model={
             "name": model_name,
             "class": type(model_est).__name__,
-            "params": _jsonable(model_est.get_params()),
-            "hyper": _jsonable(info.get("hyper", {})),
+            "params": jsonable(model_est.get_params()),
+            "hyper": jsonable(info.get("hyper", {})),
             "chosen_by": chosen_by,
-            "fitted": _jsonable(info.get("fitted", {})),
+            "fitted": jsonable(info.get("fitted", {})),
         },
         dataset={
             "hash": ds.info.get("dataset_hash"),
@@ -291,8 +280,8 @@ def train_and_export(
             "path": str(dataset_dir),
             "scanners_source": "dataset" if ds.info.get("scanners") else "simulator default",
         },
-        split=_jsonable(ds.info.get("split", {})),
-        metrics=_jsonable(_metrics(pipe, ds)),
+        split=jsonable(ds.info.get("split", {})),
+        metrics=jsonable(_metrics(pipe, ds)),
         source_time=ds.info.get("created"),
     )
     rng = np.random.default_rng(0)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from dataclasses import dataclass
@@ -25,12 +24,14 @@ from ladpipe.dataset.layout import (
     STATS_FILE,
     UNITS,
 )
-from ladpipe.dataset.split import SPLIT_MODES, no_demonstrator, session_split
+from ladpipe.dataset.split import SPLIT_MODES, session_split
 from ladpipe.dataset.stats import feature_stats
 from ladpipe.errors import DataError, FormatError, UsageError
 from ladpipe.io import atomic_dir, write_json
 from ladpipe.protocol import Protocol
 from ladpipe.runtime.features import FeatureSpec, feature_matrix
+from ladpipe.runtime.format import sha256_file
+from ladpipe.sessions import no_demonstrator
 
 __all__ = ["build_dataset", "feature_spec"]
 
@@ -124,14 +125,6 @@ def _noise_floor(rows: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
 def _mean(series: pl.Series) -> float:
     """Mean of a numeric or boolean series (0 when empty)."""
     return float(cast(float, series.cast(pl.Float64).mean()) or 0.0)
-
-
-def _hash(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def build_dataset(synced: Path, out: Path, protocol: Protocol, *, help_weight: float, split: str) -> Path:
@@ -331,7 +324,7 @@ def _write(
         lo += r["rows"]
     with atomic_dir(out) as tmp:
         pq.write_table(data.to_arrow(), tmp / DATA_FILE, compression="zstd", row_group_size=65536)
-        digest = _hash(tmp / DATA_FILE)
+        digest = sha256_file(tmp / DATA_FILE)
         info = _info(
             protocol,
             spec,

@@ -11,11 +11,11 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ladpipe.dataset.build import _hash
 from ladpipe.dataset.layout import DATA_FILE, FORMAT, FORMAT_VERSION, INFO_FILE, SESSIONS_FILE, STATS_FILE
 from ladpipe.dataset.model import Dataset
 from ladpipe.errors import FormatError, VerificationError
 from ladpipe.runtime.features import FeatureSpec, feature_matrix
+from ladpipe.runtime.format import sha256_file
 
 __all__ = ["load_dataset", "read_json_file"]
 
@@ -76,7 +76,7 @@ def load_dataset(path: Path) -> Dataset:
     data_path = path / str(info.get("data_file", DATA_FILE))
     if not data_path.is_file():
         raise FormatError("dataset table is missing", path=data_path, fix="rebuild with `ladpipe dataset`")
-    if _hash(data_path) != info["dataset_hash"]:
+    if sha256_file(data_path) != info["dataset_hash"]:
         raise VerificationError(
             "dataset table does not match the hash in info.json (changed or corrupt)",
             path=data_path,

@@ -6,14 +6,9 @@ from typing import Any
 
 from ladpipe.protocol import Protocol
 
-__all__ = ["SPLIT_MODES", "no_demonstrator", "session_split"]
+__all__ = ["SPLIT_MODES", "session_split"]
 
 SPLIT_MODES = ("course", "loco")
-
-
-def no_demonstrator(keys: dict[str, Any]) -> bool:
-    """Driven without a demonstrator (sessions.yaml ``demonstrator: none``): the session has no target."""
-    return str(keys.get("demonstrator", "")).strip().lower() in ("none", "null", "-")
 
 
 def _pick(

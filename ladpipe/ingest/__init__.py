@@ -13,7 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from ladpipe.ingest.api import ingest_inputs, inspect_log
-    from ladpipe.ingest.session import SCHEMA_VERSION, IngestResult, topic_key
+    from ladpipe.ingest.formats import topic_key
+    from ladpipe.ingest.session import SCHEMA_VERSION, IngestResult
 
 __all__ = ["SCHEMA_VERSION", "IngestResult", "ingest_inputs", "inspect_log", "topic_key"]
 
@@ -23,7 +24,11 @@ def __getattr__(name: str) -> Any:
         from ladpipe.ingest import api
 
         return getattr(api, name)
-    if name in ("SCHEMA_VERSION", "IngestResult", "topic_key"):
+    if name == "topic_key":
+        from ladpipe.ingest.formats import topic_key
+
+        return topic_key
+    if name in ("SCHEMA_VERSION", "IngestResult"):
         from ladpipe.ingest import session
 
         return getattr(session, name)

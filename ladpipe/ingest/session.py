@@ -20,13 +20,14 @@ import numpy as np
 from ladpipe import __version__
 from ladpipe.errors import FormatError
 from ladpipe.ingest.decode import TopicDecoder
+from ladpipe.ingest.formats import topic_key
 from ladpipe.ingest.model import Batch, Connection, LogSource
 from ladpipe.ingest.parquet import TopicWriter, WriteQueue
 from ladpipe.ingest.progress import progress_bar
 from ladpipe.ingest.types import TypeRegistry, normalize_type
 from ladpipe.io import atomic_dir, write_json
 
-__all__ = ["SCHEMA_VERSION", "IngestResult", "ingest_source", "topic_key"]
+__all__ = ["SCHEMA_VERSION", "IngestResult", "ingest_source"]
 
 SCHEMA_VERSION = 1
 GC_BYTES = 64 << 20
@@ -42,12 +43,6 @@ class IngestResult:
     out_dir: Path
     complete: bool = True
     warnings: list[str] = field(default_factory=list)
-
-
-def topic_key(topic: str) -> str:
-    """The file-name key of a topic: no leading ``/``, other ``/`` as ``__``."""
-    key = topic.lstrip("/").replace("/", "__")
-    return key or "_root"
 
 
 class _Session:

@@ -21,7 +21,7 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
 from ladpipe.dataset.model import Dataset
-from ladpipe.io import atomic_path, write_npz
+from ladpipe.io import atomic_path, jsonable, write_npz
 from ladpipe.learn.autoencoder import Autoencoder
 from ladpipe.learn.boosting import BinnedGradientBoosting
 from ladpipe.learn.cache import REDUCER_FILES, array_digest, code_version, digest, load_state, save_state
@@ -165,24 +165,8 @@ def _tuning_doc(result: TuneResult, model: str) -> dict[str, Any]:
         "trials_given": result.trials_given, "trials_run": result.trials_run,
         "trials_complete": result.trials_complete, "trials_pruned": result.trials_pruned,
         "seconds_given": result.seconds_given, "seconds_used": result.seconds_used,
-        "history": _jsonable(result.history),
+        "history": jsonable(result.history),
     }
-
-
-def _jsonable(obj: Any) -> Any:  # noqa: PLR0911  one return per JSON type
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist()) if obj.size <= 64 else f"array{list(obj.shape)}"
-    if isinstance(obj, np.generic):
-        return _jsonable(obj.item())
-    if isinstance(obj, float):
-        return obj if np.isfinite(obj) else None
-    if obj is None or isinstance(obj, bool | int | str):
-        return obj
-    return str(obj)
 
 
 def fitted_summary(pipe: Pipeline) -> dict[str, Any]:
@@ -192,7 +176,7 @@ def fitted_summary(pipe: Pipeline) -> dict[str, Any]:
              and (np.isscalar(v) or (isinstance(v, np.ndarray) and v.size <= 64) or isinstance(v, str))}
     if hasattr(est, "kernel_"):
         attrs["kernel_"] = str(est.kernel_)
-    doc: dict[str, Any] = _jsonable({"n_features_in": int(red.n_features_in_),
+    doc: dict[str, Any] = jsonable({"n_features_in": int(red.n_features_in_),
                                      "n_features_reduced": int(pipe.named_steps["scale"].n_features_in_),
                                      "model_params": est.get_params(deep=False), "model_attrs": attrs})
     return doc
@@ -228,7 +212,7 @@ def evaluate_cell(dataset: Dataset, reducer: str, model: str, params: SweepParam
     info["metrics"] = metrics
     info["seconds"]["evaluate"] = time.perf_counter() - t_fit
     info["seconds"]["total"] = time.perf_counter() - t0
-    doc: dict[str, Any] = _jsonable(info)
+    doc: dict[str, Any] = jsonable(info)
     return doc
 
 

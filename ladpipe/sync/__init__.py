@@ -1,7 +1,7 @@
 """ladpipe.sync: scanners merged and inverted, every stream resampled onto the protocol's grid,
 diagnostics."""
 
-from ladpipe.sync.ingested import IngestedSession, find_sessions, topic_key
+from ladpipe.sync.ingested import IngestedSession, find_sessions
 from ladpipe.sync.resample import live_window, make_grid, nearest, order_stream, previous
 from ladpipe.sync.schema import SYNCED_VERSION, synced_schema
 from ladpipe.sync.session import SyncResult, sync_session
@@ -21,5 +21,4 @@ __all__ = [
     "sync_all",
     "sync_session",
     "synced_schema",
-    "topic_key",
 ]

@@ -17,16 +17,12 @@ import polars as pl
 import pyarrow.parquet as pq
 
 from ladpipe.errors import DataError, FormatError
+from ladpipe.ingest.formats import topic_key
 from ladpipe.protocol import Protocol
 
-__all__ = ["IngestedSession", "find_sessions", "read_fields", "topic_key"]
+__all__ = ["IngestedSession", "find_sessions", "read_fields"]
 
 INGEST_JSON = "ingest.json"
-
-
-def topic_key(topic: str) -> str:
-    """The ingest file stem of a topic: leading ``/`` dropped, other ``/`` as ``__``."""
-    return topic.lstrip("/").replace("/", "__")
 
 
 @dataclass(frozen=True)

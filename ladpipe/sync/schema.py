@@ -6,7 +6,7 @@ import pyarrow as pa
 
 from ladpipe.protocol import ROLES
 
-__all__ = ["AGE_ROLES", "KEY_COLUMNS", "SYNCED_META_KEY", "SYNCED_VERSION", "synced_schema"]
+__all__ = ["AGE_ROLES", "KEY_COLUMNS", "STREAM_COLUMNS", "SYNCED_META_KEY", "SYNCED_VERSION", "synced_schema"]
 
 SYNCED_VERSION = 1
 SYNCED_META_KEY = b"ladpipe.synced"
@@ -39,6 +39,9 @@ _VALUES: tuple[tuple[str, pa.DataType], ...] = (
     ("y", pa.float64()),
     ("yaw", pa.float64()),
 )
+
+#: Value columns taken from the resampled streams (``min_range`` and ``gaze_ok`` are derived), in table order.
+STREAM_COLUMNS = tuple(name for name, _ in _VALUES if name not in ("min_range", "gaze_ok"))
 
 
 def synced_schema(beams: int = 360) -> pa.Schema:

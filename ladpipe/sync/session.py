@@ -17,15 +17,16 @@ from ladpipe.errors import DataError, FormatError
 from ladpipe.protocol import Protocol
 from ladpipe.runtime.features import ScannerGeometry, invert, merge_scans
 from ladpipe.runtime.frames import TF_TOPICS, frame_id, quaternion_yaw
+from ladpipe.sessions import no_demonstrator
 from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock
 from ladpipe.sync.diagnostics import topic_quality
 from ladpipe.sync.ingested import IngestedSession, read_fields
 from ladpipe.sync.resample import Resampling, live_window, make_grid, nearest, resample_all
-from ladpipe.sync.schema import AGE_ROLES, KEY_COLUMNS, synced_schema
+from ladpipe.sync.schema import AGE_ROLES, KEY_COLUMNS, STREAM_COLUMNS, synced_schema
 from ladpipe.sync.streams import ROLE_FIELDS, SCAN_FIELDS
 from ladpipe.sync.tf import mount_poses, read_transforms
 
-__all__ = ["SyncResult", "demonstrator_roles", "no_demonstrator", "sync_session"]
+__all__ = ["SyncResult", "demonstrator_roles", "sync_session"]
 
 DEFAULT_TOLERANCE_MS = 100.0
 DEFAULT_STATE_TOLERANCE_MS = 1000.0
@@ -99,11 +100,6 @@ def demonstrator_roles(protocol: Protocol) -> tuple[str, ...]:
     """Roles the demonstrator publishes (protocol key ``demonstrator_roles``; default ``assist_cmd``)."""
     value = protocol.raw.get("demonstrator_roles", ["assist_cmd"])
     return tuple([value] if isinstance(value, str) else value)
-
-
-def no_demonstrator(keys: dict[str, Any]) -> bool:
-    """The session was driven without a demonstrator (sessions.yaml ``demonstrator: none``)."""
-    return str(keys.get("demonstrator", "")).strip().lower() in ("none", "null", "-")
 
 
 def _absent_demonstrator(sess: IngestedSession, protocol: Protocol, role: str, topic: str) -> bool:
@@ -329,21 +325,7 @@ def sync_session(sess: IngestedSession, protocol: Protocol) -> SyncResult:
     if "odom" in protocol.topics:
         q = [joined.get_column(c).cast(pl.Float64).to_numpy() for c in ("_qx", "_qy", "_qz", "_qw")]
         joined = joined.with_columns(pl.Series("yaw", quaternion_yaw(*q)).fill_nan(None))
-    for name in (
-        "gaze_yaw",
-        "gaze_confidence",
-        "gaze_valid",
-        "user_lin",
-        "user_ang",
-        "assist_lin",
-        "assist_ang",
-        "help",
-        "joint_lin",
-        "joint_ang",
-        "x",
-        "y",
-        "yaw",
-    ):
+    for name in STREAM_COLUMNS:
         columns[name] = (
             pa.array(joined.get_column(name).cast(_pl_type(types[name])).to_arrow(), types[name])
             if name in joined.columns
