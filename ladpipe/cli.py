@@ -111,17 +111,10 @@ def inspect(
 ) -> None:
     """List a log's topics, types, counts, first/last times and rates."""
     _no_blas_threads()
-    from ladpipe.ingest import inspect_log
+    from ladpipe.ingest.info import info_text, inspect_log
 
     info = inspect_log(log)
-    if as_json:
-        typer.echo(json.dumps(info, indent=2))
-        return
-    typer.echo(f"{info['path']}  ({info['format']})")
-    for t in info["topics"]:
-        span = (t["last_ns"] - t["first_ns"]) / 1e9 if t["count"] else 0.0
-        rate = (t["count"] - 1) / span if span > 0 else 0.0
-        typer.echo(f"  {t['name']:<32} {t['type']:<40} {t['count']:>9}  {rate:8.2f} Hz")
+    typer.echo(json.dumps(info, indent=2) if as_json else info_text(info))
 
 
 @app.command()

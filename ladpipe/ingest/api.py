@@ -1,4 +1,5 @@
-"""The two entry points the CLI calls: :func:`inspect_log` and :func:`ingest_inputs`.
+"""The two entry points the CLI calls: :func:`inspect_log` (in :mod:`ladpipe.ingest.info`) and
+:func:`ingest_inputs`.
 
 Only light modules are imported here: :func:`ingest_inputs` starts hashing the inputs first and imports
 the heavy ones (pyarrow, numpy, rosbags) while that runs.
@@ -14,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 from ladpipe.errors import UsageError
 from ladpipe.ingest.digest import Hasher
 from ladpipe.ingest.formats import open_log, session_name, storage_files
+from ladpipe.ingest.info import inspect_log
 
 if TYPE_CHECKING:
     from ladpipe.ingest.session import IngestResult
@@ -21,57 +23,6 @@ if TYPE_CHECKING:
 __all__ = ["SESSION_KEYS", "ingest_inputs", "inspect_log"]
 
 SESSION_KEYS = ("course", "day", "driver", "demonstrator", "role", "track", "lap")
-
-
-def inspect_log(path: Path) -> dict[str, Any]:
-    """Topics, types, counts and first/last log times of a log, without decoding any message."""
-    import numpy as np
-
-    from ladpipe.ingest.types import normalize_type
-
-    source = open_log(path)
-    counts: dict[int, int] = {}
-    first: dict[int, int] = {}
-    last: dict[int, int] = {}
-    try:
-        for batch in source.batches():
-            if not len(batch):
-                continue
-            ids, inverse = np.unique(batch.conn, return_inverse=True)
-            n = np.bincount(inverse)
-            lo = np.full(len(ids), np.iinfo(np.int64).max)
-            hi = np.full(len(ids), np.iinfo(np.int64).min)
-            np.minimum.at(lo, inverse, batch.time)
-            np.maximum.at(hi, inverse, batch.time)
-            for cid, c, a, b in zip(ids.tolist(), n.tolist(), lo.tolist(), hi.tolist(), strict=True):
-                counts[cid] = counts.get(cid, 0) + c
-                first[cid] = min(first.get(cid, a), a)
-                last[cid] = max(last.get(cid, b), b)
-        topics: dict[str, dict[str, Any]] = {}
-        for cid, conn in sorted(source.connections.items()):
-            t = topics.setdefault(
-                conn.topic,
-                {
-                    "name": conn.topic,
-                    "type": normalize_type(conn.msgtype) if conn.msgtype else "",
-                    "count": 0,
-                    "first_ns": None,
-                    "last_ns": None,
-                },
-            )
-            if counts.get(cid):
-                t["count"] += counts[cid]
-                t["first_ns"] = first[cid] if t["first_ns"] is None else min(t["first_ns"], first[cid])
-                t["last_ns"] = last[cid] if t["last_ns"] is None else max(t["last_ns"], last[cid])
-        return {
-            "path": str(path),
-            "format": source.format,
-            "complete": source.state.complete,
-            "warnings": list(source.state.warnings),
-            "topics": [topics[k] for k in sorted(topics)],
-        }
-    finally:
-        source.close()
 
 
 @dataclass(frozen=True)

@@ -107,6 +107,7 @@ class BagSource:
         self._conns: dict[int, Connection] = {}
         self._chunks: list[_Chunk] = []
         self._scan()
+        self.state.count_chunks(c.compression for c in self._chunks)
         self._map = MappedFile(self._f)
 
     @property

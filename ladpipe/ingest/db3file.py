@@ -68,6 +68,7 @@ def open_storage(path: Path) -> LogSource:
         raise FormatError(
             "zstd file holds neither sqlite3 nor MCAP", path=path, fix="pass a ROS 2 storage file"
         )
+    source.state.file_compression = "zstd"
     return source
 
 

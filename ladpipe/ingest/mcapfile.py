@@ -104,6 +104,7 @@ class McapSource:
             )
         self._units: list[_Unit] = []
         self._scan()
+        self.state.count_chunks(u.compression or "none" for u in self._units if u.compression is not None)
         self._map = MappedFile(self._f)
 
     @property

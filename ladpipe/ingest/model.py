@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -63,6 +63,13 @@ class SourceState:
     complete: bool = True
     warnings: list[str] = field(default_factory=list)
     skipped_chunks: int = 0
+    chunks: dict[str, int] = field(default_factory=dict)  # chunks by compression ("none"), found at open
+    file_compression: str = ""  # a whole-file compression (ROS 2 ``.db3.zstd`` / ``.mcap.zstd``)
+
+    def count_chunks(self, compressions: Iterable[str]) -> None:
+        """Count the log's chunks by their compression (for ``ladpipe inspect``)."""
+        for name in compressions:
+            self.chunks[name] = self.chunks.get(name, 0) + 1
 
     def warn(self, text: str, *, incomplete: bool = True) -> None:
         """Record a warning; by default it also marks the log incomplete."""

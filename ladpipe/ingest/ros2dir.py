@@ -76,6 +76,10 @@ class Ros2Folder:
             raise
         kinds = sorted({s.format for s in self._sources})
         self.format = "rosbag2-" + "+".join("sqlite3" if k == "db3" else k for k in kinds)
+        for s in self._sources:  # known once the files are open
+            for name, n in s.state.chunks.items():
+                self.state.chunks[name] = self.state.chunks.get(name, 0) + n
+        self.state.file_compression = "+".join(sorted({s.state.file_compression for s in self._sources} - {""}))
 
     def _sync_state(self) -> None:
         warnings = [f"{Path(s.path).name}: {w}" for s in self._sources for w in s.state.warnings]
