@@ -6,6 +6,11 @@ stages:
       --noise ${simulate.noise} --protocol ${protocol}
     deps:
       - ladpipe/sim
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/sessions.py
+      - ladpipe/runtime
     params:
       - protocol
       - simulate.minutes
@@ -19,6 +24,10 @@ stages:
     deps:
       - data/raw
       - ladpipe/ingest
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/sessions.py
     outs:
       - data/ingested
   sync:
@@ -26,8 +35,15 @@ stages:
     deps:
       - data/ingested
       - ladpipe/sync
-      - ladpipe/runtime/features.py
       - pipelines
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/protocol.py
+      - ladpipe/sessions.py
+      - ladpipe/ingest/__init__.py
+      - ladpipe/ingest/keys.py
+      - ladpipe/runtime
     params:
       - protocol
     outs:
@@ -39,6 +55,12 @@ stages:
       - data/synced
       - ladpipe/dataset
       - pipelines
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/protocol.py
+      - ladpipe/sessions.py
+      - ladpipe/runtime
     params:
       - protocol
       - dataset.help_weight
@@ -50,6 +72,14 @@ stages:
     deps:
       - data/dataset
       - ladpipe/learn
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/protocol.py
+      - ladpipe/sessions.py
+      - ladpipe/dataset
+      - ladpipe/runtime
+      - pipelines
     params:
       - sweep
     outs:
@@ -68,6 +98,14 @@ stages:
       - ladpipe/learn
       - ladpipe/artifacts
       - ladpipe/runtime
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/protocol.py
+      - ladpipe/sessions.py
+      - ladpipe/dataset
+      - ladpipe/sim
+      - pipelines
     params:
       - policy
     outs:
@@ -80,6 +118,10 @@ stages:
       - models/assist-policy
       - ladpipe/sim
       - ladpipe/runtime
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/sessions.py
     params:
       - protocol
       - simulate.seed
@@ -95,6 +137,15 @@ stages:
       - reports/sweep/table.json
       - models/assist-policy
       - ladpipe/report
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/protocol.py
+      - ladpipe/sessions.py
+      - ladpipe/dataset
+      - ladpipe/runtime
+      - ladpipe/sim
+      - pipelines
     outs:
       - reports/site
     metrics:

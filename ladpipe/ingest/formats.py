@@ -10,7 +10,7 @@ from ladpipe.errors import FormatError
 if TYPE_CHECKING:
     from ladpipe.ingest.model import LogSource
 
-__all__ = ["STORAGE_SUFFIXES", "folder_storage", "open_log", "session_name", "storage_files", "topic_key"]
+__all__ = ["STORAGE_SUFFIXES", "folder_storage", "open_log", "session_name", "storage_files"]
 
 SQLITE_MAGIC = b"SQLite format 3\x00"
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
@@ -19,13 +19,6 @@ LEGACY_MAGIC = b"#ROSRECORD V1.2"
 STORAGE_SUFFIXES = (".db3", ".mcap", ".db3.zstd", ".mcap.zstd")  # the files of a ROS 2 bag folder
 _SUFFIXES = (".mcap.zstd", ".db3.zstd", ".mcap", ".db3", ".bag", ".zstd")
 FIX = "pass a .mcap, .bag or .db3 log or a ROS 2 bag folder"
-
-
-def topic_key(topic: str) -> str:
-    """The file-name key of a topic (DESIGN.md): no leading ``/``, other ``/`` as ``__``; ``/`` alone is
-    ``_root`` (a file named ``.parquet`` would be hidden). Ingest names files by it and sync finds them by it."""
-    key = topic.lstrip("/").replace("/", "__")
-    return key or "_root"
 
 
 def session_name(path: Path) -> str:

@@ -20,7 +20,7 @@ import numpy as np
 from ladpipe import __version__
 from ladpipe.errors import FormatError
 from ladpipe.ingest.decode import TopicDecoder
-from ladpipe.ingest.formats import topic_key
+from ladpipe.ingest.keys import topic_key
 from ladpipe.ingest.model import Batch, Connection, LogSource
 from ladpipe.ingest.parquet import TopicWriter, WriteQueue
 from ladpipe.ingest.progress import progress_bar

@@ -17,7 +17,7 @@ import polars as pl
 import pyarrow.parquet as pq
 
 from ladpipe.errors import DataError, FormatError
-from ladpipe.ingest.formats import topic_key
+from ladpipe.ingest.keys import topic_key
 from ladpipe.protocol import Protocol
 
 __all__ = ["IngestedSession", "find_sessions", "read_fields"]
