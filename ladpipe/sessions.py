@@ -73,8 +73,14 @@ class Session:
         return doc
 
 
-def read_sessions(path: Path) -> list[Session]:
-    """Read and validate a sessions manifest, collecting every problem before raising once."""
+def read_sessions(path: str | Path) -> list[Session]:
+    """Read and validate a sessions manifest, collecting every problem before raising once::
+
+        from ladpipe.sessions import read_sessions
+        for s in read_sessions("data/raw/sessions.yaml"):
+            print(s.id, s.course, s.role, s.log)
+    """
+    path = Path(path)
     try:
         doc = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError) as err:

@@ -41,9 +41,15 @@ def generate_keypair(key: Path) -> Path:
     return pub_path
 
 
-def sign_artifact(artifact_dir: Path, key: Path, *, generate: bool = False) -> Path:
+def sign_artifact(artifact_dir: str | Path, key: str | Path, *, generate: bool = False) -> Path:
     """Verify ``artifact_dir``, then write ``manifest.json.sig`` signed with private key ``key``; returns
-    it."""
+    it. ``generate``: create the key pair (``key``, ``key.pub``) first when ``key`` does not exist::
+
+        from ladpipe.artifacts import sign_artifact
+        sig = sign_artifact("models/assist-policy", "keys/lab.pem", generate=True)
+        print(sig, "verify with keys/lab.pem.pub")
+    """
+    artifact_dir, key = Path(artifact_dir), Path(key)
     from cryptography.hazmat.primitives import serialization
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 

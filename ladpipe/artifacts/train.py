@@ -219,15 +219,23 @@ def policy_meta(
 
 
 def train_and_export(
-    dataset_dir: Path,
-    out: Path,
+    dataset_dir: str | Path,
+    out: str | Path,
     *,
-    params_path: Path,
-    sweep_dir: Path,
+    params_path: str | Path = "params.yaml",
+    sweep_dir: str | Path = "reports/sweep",
     reducer: str | None = None,
     model: str | None = None,
 ) -> Path:
-    """Refit the chosen cell on all training rows and write the artifact to ``out``; returns ``out``."""
+    """Refit the chosen cell on all training rows and write the artifact to ``out``; returns ``out``.
+
+    The cell is the sweep's choice on training data (or ``reducer`` and ``model`` when given)::
+
+        from ladpipe.artifacts import train_and_export
+        artifact = train_and_export("data/dataset", "models/assist-policy", sweep_dir="reports/sweep")
+        print(sorted(p.name for p in artifact.iterdir()))
+    """
+    dataset_dir, out, params_path, sweep_dir = Path(dataset_dir), Path(out), Path(params_path), Path(sweep_dir)
     from ladpipe.dataset import load_dataset
     from ladpipe.learn import MODELS, REDUCERS, fit_cell, load_sweep_params
     from ladpipe.protocol import load_protocol

@@ -28,7 +28,7 @@ from ladpipe.dataset.split import SPLIT_MODES, session_split
 from ladpipe.dataset.stats import feature_stats
 from ladpipe.errors import DataError, FormatError, UsageError
 from ladpipe.io import atomic_dir, write_json
-from ladpipe.protocol import Protocol
+from ladpipe.protocol import Protocol, load_protocol
 from ladpipe.runtime.features import FeatureSpec, feature_matrix
 from ladpipe.runtime.format import sha256_file
 from ladpipe.sessions import no_demonstrator
@@ -127,8 +127,25 @@ def _mean(series: pl.Series) -> float:
     return float(cast(float, series.cast(pl.Float64).mean()) or 0.0)
 
 
-def build_dataset(synced: Path, out: Path, protocol: Protocol, *, help_weight: float, split: str) -> Path:
-    """Filter, weight and split every synced session into ``out`` (replaced whole, or not at all)."""
+def build_dataset(
+    synced: str | Path,
+    out: str | Path,
+    protocol: Protocol | str | Path,
+    *,
+    help_weight: float = 1.0,
+    split: str = "course",
+) -> Path:
+    """Filter, weight and split every synced session into ``out`` (replaced whole, or not at all).
+
+    ``protocol``: a loaded :class:`Protocol`, a name in ``pipelines/`` or a protocol file; ``help_weight``:
+    the weight of samples where the driver asked for help; ``split``: one of :data:`SPLIT_MODES`::
+
+        from ladpipe.dataset import build_dataset
+        folder = build_dataset("data/synced", "data/dataset", "generalisation-2019", help_weight=2.0)
+        print((folder / "info.json").read_text())
+    """
+    synced, out = Path(synced), Path(out)
+    protocol = protocol if isinstance(protocol, Protocol) else load_protocol(protocol)
     if split not in SPLIT_MODES:
         raise UsageError(f"unknown split {split!r}", fix=f"use one of {', '.join(SPLIT_MODES)}")
     if not math.isfinite(help_weight) or help_weight <= 0:

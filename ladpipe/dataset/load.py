@@ -70,8 +70,15 @@ def _validate_info(info: Any, path: Path) -> dict[str, Any]:
     return info
 
 
-def load_dataset(path: Path) -> Dataset:
-    """The dataset in ``path`` as a :class:`Dataset` (X in protocol feature order, scan bins first)."""
+def load_dataset(path: str | Path) -> Dataset:
+    """The dataset in ``path`` as a :class:`Dataset` (X in protocol feature order, scan bins first), its
+    table checked against the hash in ``info.json``::
+
+        from ladpipe.dataset import load_dataset
+        ds = load_dataset("data/dataset")
+        print(ds.X.shape, ds.feature_names[-3:], ds.target_names)
+    """
+    path = Path(path)
     info = _validate_info(read_json_file(path / INFO_FILE), path / INFO_FILE)
     data_path = path / str(info.get("data_file", DATA_FILE))
     if not data_path.is_file():

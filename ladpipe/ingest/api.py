@@ -7,6 +7,7 @@ the heavy ones (pyarrow, numpy, rosbags) while that runs.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -56,15 +57,26 @@ def _jobs(inputs: list[Path]) -> list[_Job]:
 
 
 def ingest_inputs(
-    inputs: list[Path], out: Path, *, strict: bool, msg_dirs: list[Path], progress: bool
+    inputs: Sequence[str | Path],
+    out: str | Path,
+    *,
+    strict: bool = False,
+    msg_dirs: Sequence[str | Path] | None = None,
+    progress: bool = False,
 ) -> list[IngestResult]:
     """Ingest logs, ROS 2 bag folders and sessions.yaml manifests into ``out/<session>/``.
 
-    Every input is opened (and so checked) before anything is written.
+    Every input is opened (and so checked) before anything is written. ``strict``: refuse a cut-off or
+    damaged log instead of keeping its complete messages; ``msg_dirs``: folders of custom ``.msg`` files::
+
+        from ladpipe.ingest import ingest_inputs
+        results = ingest_inputs(["data/raw/sessions.yaml"], "data/ingested")
+        print([(r.session, r.messages, r.complete) for r in results])
     """
+    root, dirs = Path(out), [Path(p) for p in msg_dirs or []]
     if not inputs:
         raise UsageError("no input given", fix="pass a log, a ROS 2 bag folder or a sessions.yaml")
-    jobs = _jobs(inputs)
+    jobs = _jobs([Path(p) for p in inputs])
     hasher = Hasher([job.log for job in jobs], storage_files)
     sources = []
     try:
@@ -78,11 +90,11 @@ def ingest_inputs(
             results.append(
                 ingest_source(
                     source,
-                    out / job.session,
+                    root / job.session,
                     session=job.session,
                     keys=job.keys,
                     digest=partial(hasher.digest, i),
-                    msg_dirs=msg_dirs,
+                    msg_dirs=dirs,
                     strict=strict,
                     progress=progress,
                 )

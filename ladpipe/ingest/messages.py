@@ -14,7 +14,7 @@ import heapq
 import json
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any, NamedTuple
@@ -79,13 +79,16 @@ class LogMessages:
     type) say what the reader found, and iterating yields :class:`Message` s. Messages with the same log time
     come in the order of ``topics``. ``msg_dirs`` are folders of custom ``.msg`` files, as for ingest::
 
-        with LogMessages(Path("run.bag"), ["/scan", "/tf_static"]) as log:
+        with LogMessages("run.bag", ["/scan", "/tf_static"]) as log:
             for topic, t_ns, row in log:
                 ...
     """
 
-    def __init__(self, path: Path, topics: list[str], *, msg_dirs: list[Path] | None = None) -> None:
-        self.path, self.topics, self.msg_dirs = Path(path), list(dict.fromkeys(topics)), list(msg_dirs or [])
+    def __init__(
+        self, path: str | Path, topics: Sequence[str], *, msg_dirs: Sequence[str | Path] | None = None
+    ) -> None:
+        self.path, self.topics = Path(path), list(dict.fromkeys(topics))
+        self.msg_dirs = [Path(p) for p in msg_dirs or []]
         self.complete = True
         self.warnings: list[str] = []
         self.types: dict[str, str] = {}

@@ -92,9 +92,19 @@ def cluster_settings(params_path: Path | None, executor: str | None, scheduler: 
     return str(executor), None if scheduler is None else str(scheduler)
 
 
-def run_sweep(dataset_dir: Path, out: Path, *, params_path: Path, reducers: str | None, models: str | None,
-              executor: str | None, scheduler: str | None, jobs: int) -> Path:
-    """Load the dataset, run the requested cells and write the table; returns ``out/table.csv``."""
+def run_sweep(dataset_dir: str | Path, out: str | Path, *, params_path: str | Path = "params.yaml",
+              reducers: str | None = None, models: str | None = None, executor: str | None = None,
+              scheduler: str | None = None, jobs: int = 2) -> Path:
+    """Load the dataset, run the requested cells and write the table; returns ``out/table.csv``.
+
+    ``reducers`` / ``models``: comma-separated names (default: the params' lists); ``executor``: ``local``
+    or ``dask`` (with ``scheduler``); ``jobs``: cells run side by side by the local executor::
+
+        from ladpipe.learn import run_sweep
+        table = run_sweep("data/dataset", "reports/sweep", params_path="params.yaml", models="ridge")
+        print(table.read_text())
+    """
+    dataset_dir, out, params_path = Path(dataset_dir), Path(out), Path(params_path)
     params = load_sweep_params(params_path)
     executor, scheduler = cluster_settings(params_path, executor, scheduler)
     reducer_names = select_names(reducers if reducers is not None else params.reducers, REDUCERS, "reducer")

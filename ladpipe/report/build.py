@@ -599,14 +599,21 @@ def _provenance_section(doc: Document, inputs: ReportInputs, summary: dict[str, 
 
 
 def build_report(
-    out: Path,
+    out: str | Path,
     *,
-    params_path: Path = Path("params.yaml"),
+    params_path: str | Path = Path("params.yaml"),
     inputs: ReportInputs | None = None,
-    metrics_path: Path | None = None,
+    metrics_path: str | Path | None = None,
 ) -> Path:
     """Write the report folder ``out`` (report.md, report.html, figures, plots/) and its JSON metrics
-    (``metrics_path``, default ``out/report.json``); returns the HTML page's path."""
+    (``metrics_path``, default ``out/report.json``); returns the HTML page's path::
+
+        from ladpipe.report import build_report
+        page = build_report("reports/site", params_path="params.yaml")
+        print("open", page)
+    """
+    out, params_path = Path(out), Path(params_path)
+    metrics_path = None if metrics_path is None else Path(metrics_path)
     inputs = inputs or ReportInputs.from_params(params_path)
     summary: dict[str, Any] = {"ladpipe_version": __version__}
     plots: dict[str, list[dict[str, Any]]] = {}

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -149,7 +150,7 @@ def replay_log(
     log: str | Path,
     *,
     public_key: str | Path | None = None,
-    msg_dirs: list[Path] | None = None,
+    msg_dirs: Sequence[str | Path] | None = None,
 ) -> dict[str, Any]:
     """Replay ``log`` through the policy in ``artifact_dir``; returns a JSON-friendly summary.
 

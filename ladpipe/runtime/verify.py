@@ -33,7 +33,12 @@ _FIX = "fetch the artifact again (dvc artifacts get / dvc pull) or re-export it 
 
 
 def verify_artifact(artifact_dir: str | Path, public_key: str | Path | None = None) -> dict[str, Any]:
-    """Verify ``artifact_dir`` and return its manifest; raise :class:`VerificationError` on any problem."""
+    """Verify ``artifact_dir`` and return its manifest; raise :class:`VerificationError` on any problem::
+
+        from ladpipe.runtime import verify_artifact
+        manifest = verify_artifact("models/assist-policy", public_key="keys/lab.pem.pub")
+        print(manifest["name"], manifest["version"], manifest["content_hash"])
+    """
     root = Path(artifact_dir)
     manifest_path = root / MANIFEST
     raw = _read_manifest_bytes(root, manifest_path)

@@ -175,13 +175,13 @@ def _metadata(sid: str, course: str, truth: dict[str, Any]) -> dict[str, str]:
 
 
 def simulate_experiment(
-    out_dir: Path,
+    out_dir: str | Path,
     *,
     minutes: float = 10.0,
     seed: int = 0,
     fmt: str = "mcap",
     protocol: str = "generalisation-2019",
-    policy: Path | None = None,
+    policy: str | Path | None = None,
     noise: float | None = None,
     plots: bool = True,
     config: SimConfig | None = None,
@@ -198,9 +198,14 @@ def simulate_experiment(
     ``repeats``: runs of each test session per condition (default 1, or ``config.policy.repeats`` with a
     policy). ``tests_only``: only the test sessions (identical to those of the full run). ``config`` overrides
     the simulator constants; ``sessions`` restricts the run to those session ids (tests). Returns the path of
-    ``sessions.yaml``.
+    ``sessions.yaml``::
+
+        from ladpipe.sim import simulate_experiment
+        manifest = simulate_experiment("data/raw", minutes=2, seed=0, fmt="bag")
+        print(manifest.read_text())
     """
     out_dir = Path(out_dir)
+    policy = None if policy is None else Path(policy)
     _check_args(out_dir, minutes, fmt, protocol, policy, noise, repeats)
     cfg = config or SimConfig()
     if noise is not None:

@@ -8,7 +8,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 from ladpipe.io import atomic_dir, write_json
-from ladpipe.protocol import Protocol
+from ladpipe.protocol import Protocol, load_protocol
 from ladpipe.sync.ingested import find_sessions
 from ladpipe.sync.schema import SYNCED_META_KEY, SYNCED_VERSION
 from ladpipe.sync.session import SyncResult, sync_session
@@ -38,11 +38,18 @@ def write_synced(result: SyncResult, folder: Path, session: str) -> Path:
     return path
 
 
-def sync_all(ingested: Path, out: Path, protocol: Protocol) -> list[Path]:
+def sync_all(ingested: str | Path, out: str | Path, protocol: Protocol | str | Path) -> list[Path]:
     """Sync every session folder of ``ingested`` into ``out/<session>.parquet`` (+ ``.sync.json``).
 
-    The whole folder is replaced at once: on any error the previous ``out`` stays as it was.
+    The whole folder is replaced at once: on any error the previous ``out`` stays as it was. ``protocol``: a
+    loaded :class:`Protocol`, a name in ``pipelines/`` or a protocol file::
+
+        from ladpipe.sync import sync_all
+        paths = sync_all("data/ingested", "data/synced", "generalisation-2019")
+        print(len(paths), "sessions synced")
     """
+    ingested, out = Path(ingested), Path(out)
+    protocol = protocol if isinstance(protocol, Protocol) else load_protocol(protocol)
     sessions = find_sessions(ingested)
     names: list[str] = []
     with atomic_dir(out) as tmp:
