@@ -109,7 +109,7 @@ def inspect(
     log: Annotated[Path, typer.Argument(help="A .mcap, .bag, .db3 file or a ROS 2 bag folder.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:
-    """List a log's topics, types, counts, first/last times and rates."""
+    """Show a log as `rosbag info` does: duration, start, end, size, compression; per topic count, type, rate."""
     _no_blas_threads()
     from ladpipe.ingest.info import info_text, inspect_log
 
