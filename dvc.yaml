@@ -44,6 +44,8 @@ stages:
       - ladpipe/ingest/__init__.py
       - ladpipe/ingest/keys.py
       - ladpipe/runtime
+      - ladpipe/dataset
+      - ladpipe/sim
     params:
       - protocol
     outs:
@@ -61,6 +63,10 @@ stages:
       - ladpipe/protocol.py
       - ladpipe/sessions.py
       - ladpipe/runtime
+      - ladpipe/sync
+      - ladpipe/ingest/__init__.py
+      - ladpipe/ingest/keys.py
+      - ladpipe/sim
     params:
       - protocol
       - dataset.help_weight
@@ -80,6 +86,10 @@ stages:
       - ladpipe/dataset
       - ladpipe/runtime
       - pipelines
+      - ladpipe/sync
+      - ladpipe/ingest/__init__.py
+      - ladpipe/ingest/keys.py
+      - ladpipe/sim
     params:
       - sweep
     outs:
@@ -106,6 +116,9 @@ stages:
       - ladpipe/dataset
       - ladpipe/sim
       - pipelines
+      - ladpipe/sync
+      - ladpipe/ingest/__init__.py
+      - ladpipe/ingest/keys.py
     params:
       - policy
     outs:
@@ -146,6 +159,9 @@ stages:
       - ladpipe/runtime
       - ladpipe/sim
       - pipelines
+      - ladpipe/sync
+      - ladpipe/ingest/__init__.py
+      - ladpipe/ingest/keys.py
     outs:
       - reports/site
     metrics:

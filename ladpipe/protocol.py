@@ -14,7 +14,7 @@ import yaml
 
 from ladpipe.errors import ProtocolError
 
-__all__ = ["PIPELINES_DIR", "ROLES", "Protocol", "Split", "load_protocol"]
+__all__ = ["PIPELINES_DIR", "ROLES", "Alignment", "Protocol", "Split", "load_protocol"]
 
 PIPELINES_DIR = Path(__file__).resolve().parent.parent / "pipelines"
 
@@ -53,6 +53,21 @@ class Split:
 
 
 @dataclass(frozen=True)
+class Alignment:
+    """The demonstrator's reaction delay: estimated from the logs (``delay_ms: auto``, the default) or fixed.
+
+    ``max_ms`` and ``step_ms`` bound and grid the candidate delays the estimate scans."""
+
+    delay_ms: float | None = None  # None: estimate it
+    max_ms: float = 600.0
+    step_ms: float = 10.0
+
+    @property
+    def auto(self) -> bool:
+        return self.delay_ms is None
+
+
+@dataclass(frozen=True)
 class Protocol:
     """A validated protocol. ``topics`` maps a role to its topic (``scans`` to several)."""
 
@@ -62,7 +77,8 @@ class Protocol:
     clock: str
     topics: dict[str, Any]
     states: tuple[str, ...]
-    tolerance_ms: dict[str, float]
+    #: Per role, the oldest sample (ms) still used at a sample time (the latest at or before it).
+    max_age_ms: dict[str, float]
     scan_beams: int
     base_frame: str
     features: tuple[str, ...]
@@ -72,6 +88,15 @@ class Protocol:
     gaze_min_confidence: float
     split: Split
     scan_directions: int | None = None
+    alignment: Alignment = field(default_factory=Alignment)
+    #: Per role, synced column -> field expression (``ladpipe.runtime.fields``), where the protocol maps fields
+    #: itself; other columns (and other roles) use the defaults by message type (``ladpipe.sync.streams``).
+    mappings: dict[str, dict[str, str]] = field(default_factory=dict)
+    #: Scanner mounts given by the protocol (``scan: mounts: {<topic>: {x, y, yaw}}``, m and rad in the base
+    #: frame), for chairs that record no /tf_static; a scanner listed here is not looked up in the tf tree.
+    scan_mounts: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    #: Roles built from the target at the same instant (the 2016 joint command): never features at the tick.
+    target_derived: tuple[str, ...] = ()
     source: str = ""
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
@@ -139,6 +164,7 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         topics["scans"] = scans = [scans]
     if not scans:
         problems.append("'topics.scans' must list at least one LaserScan topic")
+    topics, mappings = _split_mappings(topics, problems)
     rate = doc["rate_hz"]
     if not isinstance(rate, int | float) or rate <= 0:
         problems.append(f"'rate_hz' must be a positive number, got {rate!r}")
@@ -154,8 +180,26 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
     if not target:
         problems.append("'target' must name at least one column")
     states = tuple(doc.get("states", ["help"]))
-    tol = {str(k): float(v) for k, v in (doc.get("tolerance_ms") or {}).items()}
+    if "tolerance_ms" in doc and "max_age_ms" in doc:
+        problems.append("give 'max_age_ms' only ('tolerance_ms' is its old name)")
+    ages = doc.get("max_age_ms", doc.get("tolerance_ms")) or {}
+    tol: dict[str, float] = {}
+    if not isinstance(ages, dict):
+        problems.append("'max_age_ms' must map roles to milliseconds")
+        ages = {}
+    for k, v in ages.items():
+        if isinstance(v, bool) or not isinstance(v, int | float) or v < 0:
+            problems.append(f"'max_age_ms.{k}' must be a non-negative number of ms, got {v!r}")
+        else:
+            tol[str(k)] = float(v)
+    alignment = _alignment(doc.get("alignment"), problems)
+    derived = doc.get("target_derived") or []
+    derived = [derived] if isinstance(derived, str) else list(derived)
+    for role in derived:
+        if role not in ROLES:
+            problems.append(f"'target_derived' names unknown role {role!r} (known: {list(ROLES)})")
     scan = doc.get("scan") or {}
+    mounts = _mounts(scan.get("mounts"), problems)
     filters = (doc.get("filters") or {}).get("gaze") or {}
     split_doc = doc.get("split") or {}
     try:
@@ -180,7 +224,7 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         clock=str(clock),
         topics=dict(topics),
         states=states,
-        tolerance_ms=tol,
+        max_age_ms=tol,
         scan_beams=int(scan.get("beams", 360)),
         base_frame=str(scan.get("base_frame", "base_link")),
         features=features,
@@ -190,6 +234,103 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         gaze_min_confidence=float(filters.get("min_confidence", 0.0)),
         split=split,
         scan_directions=scan.get("directions"),
+        alignment=alignment,
+        mappings=mappings,
+        scan_mounts=mounts,
+        target_derived=tuple(str(r) for r in derived),
         source=str(path),
         raw=doc,
     )
+
+
+def _alignment(doc: Any, problems: list[str]) -> Alignment:
+    """``alignment: {delay_ms: auto | <ms>, max_ms, step_ms}``; absent means estimate the delay."""
+    if doc is None:
+        return Alignment()
+    if not isinstance(doc, dict):
+        problems.append("'alignment' must be a mapping such as {delay_ms: auto} or {delay_ms: 270}")
+        return Alignment()
+    unknown = sorted(set(doc) - {"delay_ms", "max_ms", "step_ms"})
+    if unknown:
+        problems.append(f"unknown 'alignment' keys {unknown} (known: delay_ms, max_ms, step_ms)")
+    values: dict[str, float] = {}
+    for key, low in (("max_ms", 0.0), ("step_ms", 0.0)):
+        v = doc.get(key, getattr(Alignment, key))
+        if isinstance(v, bool) or not isinstance(v, int | float) or v <= low:
+            problems.append(f"'alignment.{key}' must be a positive number of ms, got {v!r}")
+        else:
+            values[key] = float(v)
+    delay = doc.get("delay_ms", "auto")
+    fixed: float | None = None
+    if delay != "auto":
+        if isinstance(delay, bool) or not isinstance(delay, int | float) or delay < 0:
+            problems.append(f"'alignment.delay_ms' must be auto or a non-negative number of ms, got {delay!r}")
+        else:
+            fixed = float(delay)
+    return Alignment(delay_ms=fixed, **values)
+
+
+#: The columns a role's mapping may set: the short name in the protocol -> the synced column.
+MAPPABLE: dict[str, dict[str, str]] = {
+    "user_cmd": {"lin": "user_lin", "ang": "user_ang"},
+    "assist_cmd": {"lin": "assist_lin", "ang": "assist_ang"},
+    "joint_cmd": {"lin": "joint_lin", "ang": "joint_ang"},
+    "gaze": {"yaw": "gaze_yaw", "valid": "gaze_valid", "confidence": "gaze_confidence"},
+    "help": {"value": "help"},
+    "odom": {"x": "x", "y": "y", "yaw": "yaw"},
+}
+
+
+def _split_mappings(topics: dict[str, Any], problems: list[str]) -> tuple[dict[str, Any], dict[str, dict[str, str]]]:
+    """Roles given as ``{topic: ..., <column>: <expression>}`` become a topic plus a column mapping; every
+    expression is parsed here, so a bad one is reported when the protocol loads."""
+    from ladpipe.runtime.fields import ExpressionError, parse
+
+    plain: dict[str, Any] = {}
+    mappings: dict[str, dict[str, str]] = {}
+    for role, value in topics.items():
+        if not isinstance(value, dict):
+            plain[role] = value
+            continue
+        allowed = MAPPABLE.get(role)
+        if allowed is None:
+            problems.append(f"role {role!r} takes a topic name, not a field mapping")
+            continue
+        topic = value.get("topic")
+        if not isinstance(topic, str) or not topic:
+            problems.append(f"role {role!r}: a mapping needs 'topic: <name>'")
+            continue
+        plain[role] = topic
+        columns: dict[str, str] = {}
+        for key, text in value.items():
+            if key == "topic":
+                continue
+            if key not in allowed:
+                problems.append(f"role {role!r}: unknown column {key!r} (a {role} mapping sets {', '.join(allowed)})")
+                continue
+            try:
+                parse(text)
+            except ExpressionError as err:
+                problems.append(f"role {role!r}, column {key!r}: {err}")
+                continue
+            columns[allowed[key]] = str(text)
+        mappings[role] = columns
+    return plain, mappings
+
+
+def _mounts(doc: Any, problems: list[str]) -> dict[str, tuple[float, float, float]]:
+    """``scan: mounts: {<scan topic>: {x: m, y: m, yaw: rad}}``."""
+    if doc is None:
+        return {}
+    if not isinstance(doc, dict):
+        problems.append("'scan.mounts' must map scan topics to {x, y, yaw}")
+        return {}
+    out: dict[str, tuple[float, float, float]] = {}
+    for topic, pose in doc.items():
+        values = [pose.get(k) for k in ("x", "y", "yaw")] if isinstance(pose, dict) else []
+        numbers = [float(v) for v in values if isinstance(v, int | float) and not isinstance(v, bool)]
+        if len(numbers) != 3:
+            problems.append(f"'scan.mounts.{topic}' must be {{x: <m>, y: <m>, yaw: <rad>}}, got {pose!r}")
+            continue
+        out[str(topic)] = (numbers[0], numbers[1], numbers[2])
+    return out
