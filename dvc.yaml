@@ -52,7 +52,7 @@ stages:
       - data/synced
   dataset:
     cmd: ladpipe dataset --synced data/synced --out data/dataset --protocol ${protocol}
-      --help-weight ${dataset.help_weight} --split ${dataset.split}
+      --help-weight ${dataset.help_weight}
     deps:
       - data/synced
       - ladpipe/dataset
@@ -70,7 +70,6 @@ stages:
     params:
       - protocol
       - dataset.help_weight
-      - dataset.split
     outs:
       - data/dataset
   sweep:

@@ -168,15 +168,13 @@ def dataset(
         str, typer.Option(help="Protocol name in pipelines/ or a path.")
     ] = "generalisation-2019",
     help_weight: Annotated[float, typer.Option(help="Sample weight where the driver asked for help.")] = 1.0,
-    split: Annotated[
-        str, typer.Option(help="course (protocol's train/test) or loco (leave one course out).")
-    ] = ("course"),
 ) -> None:
-    """Drop gaze failures, weight help samples and split by course into a learning-ready dataset."""
+    """Drop gaze failures, weight help samples and split by the protocol's courses (or laps) into a learning-ready
+    dataset. Leave-one-course-out is a score of the sweep (sweep.loco), not a split of the dataset."""
     from ladpipe.dataset import build_dataset
     from ladpipe.protocol import load_protocol
 
-    path = build_dataset(synced, out, load_protocol(protocol), help_weight=help_weight, split=split)
+    path = build_dataset(synced, out, load_protocol(protocol), help_weight=help_weight, split="course")
     typer.echo(f"dataset -> {path}")
 
 
@@ -198,8 +196,12 @@ def sweep(
         str | None, typer.Option(help="Dask scheduler address, e.g. tcp://host:8786 (default: cluster.scheduler).")
     ] = None,
     jobs: Annotated[int, typer.Option(help="Cells run in parallel by the local executor.")] = 2,
+    allow_failed: Annotated[
+        bool, typer.Option("--allow-failed", help="Exit 0 even if cells fail (default: params sweep.allow_failed).")
+    ] = False,
 ) -> None:
-    """Tune every reducer x model cell under an equal budget and score it per course split."""
+    """Tune every reducer x model cell under an equal budget and score it per course split; a failed cell
+    fails the command (exit 1) unless --allow-failed."""
     from ladpipe.learn import run_sweep
 
     table = run_sweep(
@@ -211,6 +213,7 @@ def sweep(
         executor=executor,
         scheduler=scheduler,
         jobs=jobs,
+        allow_failed=allow_failed,
     )
     typer.echo(f"sweep: {table}")
 

@@ -1,7 +1,9 @@
 """The ``policy`` stage: pick a cell, refit it on all training rows, score it per course and export it.
 
 The cell comes from, in order: the ``reducer``/``model`` arguments, ``params.yaml``'s ``policy:`` section, the
-sweep's best cell (``sweep_dir/metrics.json``). Hyper-parameters come from ``policy.hyper``, else the sweep's
+sweep's selected cell (``sweep_dir/metrics.json`` ``selected``, chosen on the training courses only; the test
+course's best is never shipped for being best there). The manifest's ``pipeline.model`` names the ``cell`` and
+how it was chosen (``chosen_by``). Hyper-parameters come from ``policy.hyper``, else the sweep's
 record of that cell (``sweep_dir/cells/<cell>.json``), else the cell is tuned again under the sweep's budget.
 """
 
@@ -18,11 +20,11 @@ import yaml
 
 from ladpipe.artifacts.export import export_policy
 from ladpipe.artifacts.provenance import created_utc, git_info, library_versions
-from ladpipe.errors import UsageError
+from ladpipe.errors import DataError, UsageError
 from ladpipe.io import jsonable
-from ladpipe.runtime.features import FeatureSpec, ScannerGeometry
+from ladpipe.runtime.features import FeatureSpec
 
-__all__ = ["PolicyParams", "default_scanners", "load_policy_params", "policy_meta", "train_and_export"]
+__all__ = ["PolicyParams", "load_policy_params", "policy_meta", "train_and_export"]
 
 _SEMVER = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)(-[0-9A-Za-z.-]+)?(\+[0-9A-Za-z.-]+)?$")
 
@@ -73,53 +75,56 @@ def load_policy_params(path: Path) -> tuple[PolicyParams, str]:
     return PolicyParams(section, path), str(doc.get("protocol", "generalisation-2019"))
 
 
-def default_scanners(topics: list[str]) -> list[dict[str, Any]]:
-    """The simulator's scanner layout and mounts, for datasets that do not record their own geometry."""
-    from ladpipe.sim.config import ScannerConfig
+def _dataset_protocol(info: dict[str, Any], spec: str, dataset_dir: Path) -> Any:
+    """The protocol ``params.yaml`` names (a name in pipelines/ or a path), checked against the dataset's."""
+    from ladpipe.protocol import load_protocol
 
-    cfg = ScannerConfig()
-    fov = np.deg2rad(cfg.fov_deg)
-    out = []
-    for topic, (name, x, y, yaw) in zip(topics, cfg.mounts, strict=False):
-        g = ScannerGeometry(
-            angle_min=float(-fov / 2),
-            angle_increment=float(np.deg2rad(cfg.increment_deg)),
-            n_beams=cfg.n_beams,
-            range_min=cfg.range_min,
-            range_max=cfg.range_max,
-            mount_x=x,
-            mount_y=y,
-            mount_yaw=yaw,
+    protocol = load_protocol(spec)
+    built_with = (info.get("protocol") or {}).get("name")
+    if built_with is not None and built_with != protocol.name:
+        raise UsageError(
+            f"the dataset was built with protocol {built_with!r}, params.yaml names {protocol.name!r}",
+            path=Path(dataset_dir) / "info.json",
+            fix="set params.yaml's protocol to the dataset's protocol (its name or its file)",
         )
-        out.append({"topic": topic, "frame_id": f"scanner_{name}", **vars(g)})
-    return out
+    return protocol
 
 
 def _pick_cell(
     reducer: str | None, model: str | None, pp: PolicyParams, sweep_dir: Path
 ) -> tuple[str, str, str]:
-    if reducer and model:
-        return reducer, model, "arguments"
+    """The cell to ship and how it was chosen: arguments, then ``policy:`` params, then the sweep's selection
+    (``metrics.json`` ``selected``: chosen on the training courses only, never the test course's best)."""
     r = reducer or pp.reducer
     m = model or pp.model
+    if reducer and model:
+        given = "arguments"
+    elif reducer or model:
+        given = "arguments + params.yaml policy section"
+    else:
+        given = "params.yaml policy section"
     if r and m:
-        return (
-            str(r),
-            str(m),
-            "params.yaml policy section" if not (reducer or model) else "arguments + params",
-        )
+        return str(r), str(m), given
     path = sweep_dir / "metrics.json"
     try:
-        best = json.loads(path.read_text(encoding="utf-8")).get("best") or {}
+        metrics = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as err:
         raise UsageError(
-            "no cell chosen and no sweep result to pick the best from",
+            "no cell chosen and no sweep result to take the selected cell from",
             path=path,
             fix="run `ladpipe sweep`, or pass --reducer and --model, or set policy.reducer/model",
         ) from err
-    if not best.get("reducer") or not best.get("model"):
-        raise UsageError("the sweep has no best cell", path=path, fix="pass --reducer and --model")
-    return str(r or best["reducer"]), str(m or best["model"]), f"sweep best ({path})"
+    selected = (metrics.get("selected") or {}) if isinstance(metrics, dict) else {}
+    if not selected.get("reducer") or not selected.get("model"):
+        raise UsageError(
+            "the sweep has no selected cell (no cell with a cross-validation RMSE, or an older sweep)",
+            path=path,
+            fix="rerun `ladpipe sweep`, or pass --reducer and --model",
+        )
+    rule = f"sweep selection, {metrics.get('chosen_by') or 'training courses only'} ({path})"
+    if r or m:
+        rule = f"{'reducer' if r else 'model'} from {given}, the rest from the {rule}"
+    return str(r or selected["reducer"]), str(m or selected["model"]), rule
 
 
 def _sweep_hyper(sweep_dir: Path, reducer: str, model: str) -> dict[str, Any] | None:
@@ -180,8 +185,15 @@ def policy_meta(
     source_time: str | None = None,
     cwd: Path | None = None,
 ) -> dict[str, Any]:
-    """Every manifest field but the pipeline and files (see DESIGN.md's artifact contract)."""
+    """Every manifest field but the pipeline and files (see DESIGN.md's artifact contract).
+
+    ``model`` without ``cell`` / ``chosen_by`` (a policy fitted by hand) gets the cell's name and
+    ``chosen_by: "given"``.
+    """
     here = cwd or Path.cwd()
+    from ladpipe.learn.cell import cell_name
+
+    model = {"cell": cell_name(str(reducer["name"]), str(model["name"])), "chosen_by": "given", **model}
     tol = protocol.max_age_ms
     return {
         "name": name,
@@ -238,7 +250,7 @@ def train_and_export(
     dataset_dir, out, params_path, sweep_dir = Path(dataset_dir), Path(out), Path(params_path), Path(sweep_dir)
     from ladpipe.dataset import load_dataset
     from ladpipe.learn import MODELS, REDUCERS, fit_cell, load_sweep_params
-    from ladpipe.protocol import load_protocol
+    from ladpipe.learn.cell import cell_name
 
     pp, protocol_name = load_policy_params(params_path)
     red_name, model_name, chosen_by = _pick_cell(reducer, model, pp, sweep_dir)
@@ -250,7 +262,7 @@ def train_and_export(
             fix=f"reducers: {', '.join(REDUCERS)}; models: {', '.join(MODELS)}",
         )
     ds = load_dataset(dataset_dir)
-    protocol = load_protocol(pp.protocol or str(ds.info.get("protocol", {}).get("name", protocol_name)))
+    protocol = _dataset_protocol(ds.info, pp.protocol or protocol_name, dataset_dir)
     hyper = pp.hyper if pp.hyper is not None else _sweep_hyper(sweep_dir, red_name, model_name)
     pipe, info = fit_cell(ds, red_name, model_name, load_sweep_params(params_path), hyper=hyper)
     spec = FeatureSpec.from_dict(ds.info["feature_spec"])
@@ -258,7 +270,13 @@ def train_and_export(
     limits = pp.limits or {
         t: [float(train_y[:, i].min()), float(train_y[:, i].max())] for i, t in enumerate(ds.target_names)
     }
-    scanners = ds.info.get("scanners") or default_scanners(list(protocol.scan_topics))
+    scanners = ds.info.get("scanners")
+    if not scanners:
+        raise DataError(
+            "the dataset records no scanner geometry, so the chair could not merge its scans as training did",
+            path=Path(dataset_dir) / "info.json",
+            fix="rebuild it with `ladpipe sync` and `ladpipe dataset` (sync records each scanner's layout and mount)",
+        )
     red_est = pipe.named_steps["reduce"]
     model_est = pipe.named_steps["model"]
     meta = policy_meta(
@@ -278,6 +296,7 @@ def train_and_export(
             "class": type(model_est).__name__,
             "params": jsonable(model_est.get_params()),
             "hyper": jsonable(info.get("hyper", {})),
+            "cell": cell_name(red_name, model_name),
             "chosen_by": chosen_by,
             "fitted": jsonable(info.get("fitted", {})),
         },
