@@ -6,6 +6,11 @@ stages:
       --noise ${simulate.noise} --protocol ${protocol}
     deps:
       - ladpipe/sim
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/sessions.py
+      - ladpipe/runtime
     params:
       - protocol
       - simulate.minutes
@@ -19,6 +24,10 @@ stages:
     deps:
       - data/raw
       - ladpipe/ingest
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/sessions.py
     outs:
       - data/ingested
   sync:
@@ -26,8 +35,17 @@ stages:
     deps:
       - data/ingested
       - ladpipe/sync
-      - ladpipe/runtime/features.py
       - pipelines
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/protocol.py
+      - ladpipe/sessions.py
+      - ladpipe/ingest/__init__.py
+      - ladpipe/ingest/keys.py
+      - ladpipe/runtime
+      - ladpipe/dataset
+      - ladpipe/sim
     params:
       - protocol
     outs:
@@ -39,6 +57,16 @@ stages:
       - data/synced
       - ladpipe/dataset
       - pipelines
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/protocol.py
+      - ladpipe/sessions.py
+      - ladpipe/runtime
+      - ladpipe/sync
+      - ladpipe/ingest/__init__.py
+      - ladpipe/ingest/keys.py
+      - ladpipe/sim
     params:
       - protocol
       - dataset.help_weight
@@ -49,6 +77,18 @@ stages:
     deps:
       - data/dataset
       - ladpipe/learn
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/protocol.py
+      - ladpipe/sessions.py
+      - ladpipe/dataset
+      - ladpipe/runtime
+      - pipelines
+      - ladpipe/sync
+      - ladpipe/ingest/__init__.py
+      - ladpipe/ingest/keys.py
+      - ladpipe/sim
     params:
       - sweep
     outs:
@@ -67,6 +107,17 @@ stages:
       - ladpipe/learn
       - ladpipe/artifacts
       - ladpipe/runtime
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/protocol.py
+      - ladpipe/sessions.py
+      - ladpipe/dataset
+      - ladpipe/sim
+      - pipelines
+      - ladpipe/sync
+      - ladpipe/ingest/__init__.py
+      - ladpipe/ingest/keys.py
     params:
       - policy
     outs:
@@ -79,6 +130,10 @@ stages:
       - models/assist-policy
       - ladpipe/sim
       - ladpipe/runtime
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/sessions.py
     params:
       - protocol
       - simulate.seed
@@ -96,6 +151,18 @@ stages:
       - reports/sweep/table.json
       - models/assist-policy
       - ladpipe/report
+      - ladpipe/__init__.py
+      - ladpipe/errors.py
+      - ladpipe/io.py
+      - ladpipe/protocol.py
+      - ladpipe/sessions.py
+      - ladpipe/dataset
+      - ladpipe/runtime
+      - ladpipe/sim
+      - pipelines
+      - ladpipe/sync
+      - ladpipe/ingest/__init__.py
+      - ladpipe/ingest/keys.py
     outs:
       - reports/site
     metrics:

@@ -4,7 +4,9 @@ It subscribes to the protocol's topics (the scanners, gaze, the driver's command
 mounts), keeps the latest message of each, and at the protocol's rate calls ``AssistPolicy.predict`` and
 publishes the command (``geometry_msgs/Twist``) and why the driver's command was passed through instead
 (``std_msgs/String``, empty while the policy assists). Ages are measured on the node's clock from each message's
-arrival, the rule the training data was sampled with (the recorder's receive time).
+arrival, the rule the training data was sampled with (the recorder's receive time). Messages are handed over as
+dicts (``rosidl_runtime_py``), the shape ``ladpipe replay`` reads from a log, and each role's columns are read with
+the artifact's sampling plan (its field expressions), so a protocol's field mapping holds on the chair too.
 
 The logic is :class:`AssistLoop`, plain Python that tests drive without ROS; ``rclpy`` is imported only by
 :func:`main` (it comes with a ROS 2 install, not from the package index). The "latest message per topic" state is
@@ -105,6 +107,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     from geometry_msgs.msg import Twist
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile
+    from rosidl_runtime_py.convert import message_to_ordereddict
     from rosidl_runtime_py.utilities import get_message
     from std_msgs.msg import String
 
@@ -124,8 +127,10 @@ def main(argv: Sequence[str] | None = None) -> None:
             if topic in loop.topics and topic not in subscribed and types:
                 latched = QoSProfile(depth=10, durability=DurabilityPolicy.TRANSIENT_LOCAL)
                 qos = latched if topic.endswith("tf_static") else 10
-                subscribed[topic] = node.create_subscription(
-                    get_message(types[0]), topic, lambda msg, t=topic: loop.on_message(t, now_ns(), msg), qos)
+                def arrived(msg: Any, t: str = topic) -> None:
+                    loop.on_message(t, now_ns(), message_to_ordereddict(msg))
+
+                subscribed[topic] = node.create_subscription(get_message(types[0]), topic, arrived, qos)
                 node.get_logger().info(f"subscribed to {topic} ({types[0]})")
 
     def tick() -> None:

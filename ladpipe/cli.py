@@ -21,9 +21,10 @@ from ladpipe.errors import LadpipeError
 
 __all__ = ["app", "main"]
 
-#: Modules of the `pipeline` extra; the wheelchair's base install has only the runtime, verify and replay.
+#: Modules of the `pipeline` extra; the wheelchair's base install has the runtime, the log readers (inspect,
+#: replay) and verify.
 PIPELINE_MODULES = frozenset({
-    "pyarrow", "polars", "scipy", "sklearn", "torch", "optuna", "matplotlib", "dvc", "yaml", "jsonschema", "tqdm",
+    "polars", "scipy", "sklearn", "torch", "optuna", "matplotlib", "dvc", "jsonschema", "tqdm", "mcap",
 })
 
 app = typer.Typer(
@@ -116,19 +117,12 @@ def inspect(
     log: Annotated[Path, typer.Argument(help="A .mcap, .bag, .db3 file or a ROS 2 bag folder.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:
-    """List a log's topics, types, counts, first/last times and rates."""
+    """Show a log as `rosbag info` does: duration, start, end, size, compression; per topic count, type, rate."""
     _no_blas_threads()
-    from ladpipe.ingest import inspect_log
+    from ladpipe.ingest.info import info_text, inspect_log
 
     info = inspect_log(log)
-    if as_json:
-        typer.echo(json.dumps(info, indent=2))
-        return
-    typer.echo(f"{info['path']}  ({info['format']})")
-    for t in info["topics"]:
-        span = (t["last_ns"] - t["first_ns"]) / 1e9 if t["count"] else 0.0
-        rate = (t["count"] - 1) / span if span > 0 else 0.0
-        typer.echo(f"  {t['name']:<32} {t['type']:<40} {t['count']:>9}  {rate:8.2f} Hz")
+    typer.echo(json.dumps(info, indent=2) if as_json else info_text(info))
 
 
 @app.command()
@@ -391,10 +385,13 @@ def replay(
     from ladpipe.runtime.replay import replay_log
 
     result = replay_log(artifact_dir, log)
+    for mount in result["mounts"].values():
+        if "warning" in mount:
+            typer.echo(f"warning: {log}: {mount['warning']}", err=True)
     if as_json:
         typer.echo(json.dumps(result, indent=2))
         return
-    for key in ("ticks", "rmse", "fallbacks", "latency_ms"):
+    for key in ("ticks", "rmse", "fallbacks", "latency_ms", "mounts"):
         typer.echo(f"{key}: {result.get(key)}")
 
 

@@ -74,6 +74,8 @@ def export_policy(
                     "protocol",
                     "features",
                     "target",
+                    "sampling",
+                    "alignment",
                     "limits",
                     "dataset",
                     "split",

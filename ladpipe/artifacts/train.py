@@ -21,6 +21,7 @@ import yaml
 from ladpipe.artifacts.export import export_policy
 from ladpipe.artifacts.provenance import created_utc, git_info, library_versions
 from ladpipe.errors import DataError, UsageError
+from ladpipe.io import jsonable
 from ladpipe.runtime.features import FeatureSpec
 from ladpipe.sync.plan import compile_plan
 
@@ -251,28 +252,24 @@ def _alignment(info: dict[str, Any] | None) -> dict[str, Any]:
     }
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj if obj is None or isinstance(obj, bool | int | float | str) else str(obj)
-
-
 def train_and_export(
-    dataset_dir: Path,
-    out: Path,
+    dataset_dir: str | Path,
+    out: str | Path,
     *,
-    params_path: Path,
-    sweep_dir: Path,
+    params_path: str | Path = "params.yaml",
+    sweep_dir: str | Path = "reports/sweep",
     reducer: str | None = None,
     model: str | None = None,
 ) -> Path:
-    """Refit the chosen cell on all training rows and write the artifact to ``out``; returns ``out``."""
+    """Refit the chosen cell on all training rows and write the artifact to ``out``; returns ``out``.
+
+    The cell is the sweep's choice on training data (or ``reducer`` and ``model`` when given)::
+
+        from ladpipe.artifacts import train_and_export
+        artifact = train_and_export("data/dataset", "models/assist-policy", sweep_dir="reports/sweep")
+        print(sorted(p.name for p in artifact.iterdir()))
+    """
+    dataset_dir, out, params_path, sweep_dir = Path(dataset_dir), Path(out), Path(params_path), Path(sweep_dir)
     from ladpipe.dataset import load_dataset
     from ladpipe.learn import MODELS, REDUCERS, fit_cell, load_sweep_params
     from ladpipe.learn.cell import cell_name
@@ -309,21 +306,21 @@ def train_and_export(
         version=pp.version,
         protocol=protocol,
         spec=spec,
-        scanners=_jsonable(scanners),
+        scanners=jsonable(scanners),
         limits={k: [float(v[0]), float(v[1])] for k, v in limits.items()},
         reducer={
             "name": red_name,
             "class": type(red_est).__name__,
-            "params": _jsonable(red_est.get_params()),
+            "params": jsonable(red_est.get_params()),
         },
         model={
             "name": model_name,
             "class": type(model_est).__name__,
-            "params": _jsonable(model_est.get_params()),
-            "hyper": _jsonable(info.get("hyper", {})),
+            "params": jsonable(model_est.get_params()),
+            "hyper": jsonable(info.get("hyper", {})),
             "cell": cell_name(red_name, model_name),
             "chosen_by": chosen_by,
-            "fitted": _jsonable(info.get("fitted", {})),
+            "fitted": jsonable(info.get("fitted", {})),
         },
         dataset={
             "hash": ds.info.get("dataset_hash"),
@@ -333,8 +330,8 @@ def train_and_export(
             "scanners_source": "dataset",
         },
         alignment=_alignment(ds.info.get("alignment")),
-        split=_jsonable(ds.info.get("split", {})),
-        metrics=_jsonable(_metrics(pipe, ds)),
+        split=jsonable(ds.info.get("split", {})),
+        metrics=jsonable(_metrics(pipe, ds)),
         source_time=ds.info.get("created"),
     )
     rng = np.random.default_rng(0)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from dataclasses import dataclass
@@ -26,12 +25,14 @@ from ladpipe.dataset.layout import (
     STATS_FILE,
     UNITS,
 )
-from ladpipe.dataset.split import SPLIT_MODES, no_demonstrator, session_split
+from ladpipe.dataset.split import SPLIT_MODES, session_split
 from ladpipe.dataset.stats import feature_stats
 from ladpipe.errors import DataError, FormatError, UsageError
 from ladpipe.io import atomic_dir, write_json
-from ladpipe.protocol import Protocol
+from ladpipe.protocol import Protocol, load_protocol
 from ladpipe.runtime.features import FeatureSpec, feature_matrix
+from ladpipe.runtime.format import sha256_file
+from ladpipe.sessions import no_demonstrator
 from ladpipe.sync.plan import compile_plan
 
 __all__ = ["build_dataset", "feature_spec"]
@@ -110,16 +111,25 @@ def _mean(series: pl.Series) -> float:
     return float(cast(float, series.cast(pl.Float64).mean()) or 0.0)
 
 
-def _hash(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+def build_dataset(
+    synced: str | Path,
+    out: str | Path,
+    protocol: Protocol | str | Path,
+    *,
+    help_weight: float = 1.0,
+    split: str = "course",
+) -> Path:
+    """Filter, weight and split every synced session into ``out`` (replaced whole, or not at all).
 
+    ``protocol``: a loaded :class:`Protocol`, a name in ``pipelines/`` or a protocol file; ``help_weight``:
+    the weight of samples where the driver asked for help; ``split``: one of :data:`SPLIT_MODES`::
 
-def build_dataset(synced: Path, out: Path, protocol: Protocol, *, help_weight: float, split: str) -> Path:
-    """Filter, weight and split every synced session into ``out`` (replaced whole, or not at all)."""
+        from ladpipe.dataset import build_dataset
+        folder = build_dataset("data/synced", "data/dataset", "generalisation-2019", help_weight=2.0)
+        print((folder / "info.json").read_text())
+    """
+    synced, out = Path(synced), Path(out)
+    protocol = protocol if isinstance(protocol, Protocol) else load_protocol(protocol)
     if split not in SPLIT_MODES:
         raise UsageError(f"unknown split {split!r}", fix=f"use one of {', '.join(SPLIT_MODES)}")
     if not math.isfinite(help_weight) or help_weight <= 0:
@@ -316,7 +326,7 @@ def _write(
         lo += r["rows"]
     with atomic_dir(out) as tmp:
         pq.write_table(data.to_arrow(), tmp / DATA_FILE, compression="zstd", row_group_size=65536)
-        digest = _hash(tmp / DATA_FILE)
+        digest = sha256_file(tmp / DATA_FILE)
         info = _info(
             protocol,
             spec,

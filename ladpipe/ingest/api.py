@@ -1,4 +1,5 @@
-"""The two entry points the CLI calls: :func:`inspect_log` and :func:`ingest_inputs`.
+"""The two entry points the CLI calls: :func:`inspect_log` (in :mod:`ladpipe.ingest.info`) and
+:func:`ingest_inputs`.
 
 Only light modules are imported here: :func:`ingest_inputs` starts hashing the inputs first and imports
 the heavy ones (pyarrow, numpy, rosbags) while that runs.
@@ -6,6 +7,7 @@ the heavy ones (pyarrow, numpy, rosbags) while that runs.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -14,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 from ladpipe.errors import UsageError
 from ladpipe.ingest.digest import Hasher
 from ladpipe.ingest.formats import open_log, session_name, storage_files
+from ladpipe.ingest.info import inspect_log
 
 if TYPE_CHECKING:
     from ladpipe.ingest.session import IngestResult
@@ -21,57 +24,6 @@ if TYPE_CHECKING:
 __all__ = ["SESSION_KEYS", "ingest_inputs", "inspect_log"]
 
 SESSION_KEYS = ("course", "day", "driver", "demonstrator", "role", "track", "lap")
-
-
-def inspect_log(path: Path) -> dict[str, Any]:
-    """Topics, types, counts and first/last log times of a log, without decoding any message."""
-    import numpy as np
-
-    from ladpipe.ingest.types import normalize_type
-
-    source = open_log(path)
-    counts: dict[int, int] = {}
-    first: dict[int, int] = {}
-    last: dict[int, int] = {}
-    try:
-        for batch in source.batches():
-            if not len(batch):
-                continue
-            ids, inverse = np.unique(batch.conn, return_inverse=True)
-            n = np.bincount(inverse)
-            lo = np.full(len(ids), np.iinfo(np.int64).max)
-            hi = np.full(len(ids), np.iinfo(np.int64).min)
-            np.minimum.at(lo, inverse, batch.time)
-            np.maximum.at(hi, inverse, batch.time)
-            for cid, c, a, b in zip(ids.tolist(), n.tolist(), lo.tolist(), hi.tolist(), strict=True):
-                counts[cid] = counts.get(cid, 0) + c
-                first[cid] = min(first.get(cid, a), a)
-                last[cid] = max(last.get(cid, b), b)
-        topics: dict[str, dict[str, Any]] = {}
-        for cid, conn in sorted(source.connections.items()):
-            t = topics.setdefault(
-                conn.topic,
-                {
-                    "name": conn.topic,
-                    "type": normalize_type(conn.msgtype) if conn.msgtype else "",
-                    "count": 0,
-                    "first_ns": None,
-                    "last_ns": None,
-                },
-            )
-            if counts.get(cid):
-                t["count"] += counts[cid]
-                t["first_ns"] = first[cid] if t["first_ns"] is None else min(t["first_ns"], first[cid])
-                t["last_ns"] = last[cid] if t["last_ns"] is None else max(t["last_ns"], last[cid])
-        return {
-            "path": str(path),
-            "format": source.format,
-            "complete": source.state.complete,
-            "warnings": list(source.state.warnings),
-            "topics": [topics[k] for k in sorted(topics)],
-        }
-    finally:
-        source.close()
 
 
 @dataclass(frozen=True)
@@ -105,15 +57,26 @@ def _jobs(inputs: list[Path]) -> list[_Job]:
 
 
 def ingest_inputs(
-    inputs: list[Path], out: Path, *, strict: bool, msg_dirs: list[Path], progress: bool
+    inputs: Sequence[str | Path],
+    out: str | Path,
+    *,
+    strict: bool = False,
+    msg_dirs: Sequence[str | Path] | None = None,
+    progress: bool = False,
 ) -> list[IngestResult]:
     """Ingest logs, ROS 2 bag folders and sessions.yaml manifests into ``out/<session>/``.
 
-    Every input is opened (and so checked) before anything is written.
+    Every input is opened (and so checked) before anything is written. ``strict``: refuse a cut-off or
+    damaged log instead of keeping its complete messages; ``msg_dirs``: folders of custom ``.msg`` files::
+
+        from ladpipe.ingest import ingest_inputs
+        results = ingest_inputs(["data/raw/sessions.yaml"], "data/ingested")
+        print([(r.session, r.messages, r.complete) for r in results])
     """
+    root, dirs = Path(out), [Path(p) for p in msg_dirs or []]
     if not inputs:
         raise UsageError("no input given", fix="pass a log, a ROS 2 bag folder or a sessions.yaml")
-    jobs = _jobs(inputs)
+    jobs = _jobs([Path(p) for p in inputs])
     hasher = Hasher([job.log for job in jobs], storage_files)
     sources = []
     try:
@@ -127,11 +90,11 @@ def ingest_inputs(
             results.append(
                 ingest_source(
                     source,
-                    out / job.session,
+                    root / job.session,
                     session=job.session,
                     keys=job.keys,
                     digest=partial(hasher.digest, i),
-                    msg_dirs=msg_dirs,
+                    msg_dirs=dirs,
                     strict=strict,
                     progress=progress,
                 )

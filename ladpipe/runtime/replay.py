@@ -1,153 +1,169 @@
 """``ladpipe replay``: run a recorded session through a policy tick by tick at the grid rate, as the chair
 would.
 
-At each tick the policy sees the latest message received on each stream (nothing from the future), with ages
-measured on the log clock. Ticks start once every scanner and the joystick have spoken. Scanner layouts come
-from
-the scans themselves and their mounts from ``/tf_static`` (the manifest's geometry where the log lacks them).
+At each tick the policy sees the latest message received on each stream at or before the tick (nothing from the
+future), with ages measured on the log clock: the artifact's sampling plan run by
+``ladpipe.runtime.sampling.LiveSampler``, each role's columns read with the plan's field expressions (the ones
+sync compiled), so a protocol's field mapping works on the chair too. Ticks start once every scanner and the
+joystick have spoken. Scanner layouts come from the scans themselves and their mounts from ``/tf_static`` (the
+manifest's geometry where the log lacks them, said in the summary). The log is read through
+:class:`ladpipe.ingest.messages.LogMessages`: every message is the row ``ladpipe ingest`` writes for it, so replay
+reads every log ingest reads, and decodes it the same way.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ladpipe.errors import FormatError
 from ladpipe.runtime.features import ScannerGeometry
-from ladpipe.runtime.logs import iter_messages
+from ladpipe.runtime.fields import ColumnReader
+from ladpipe.runtime.frames import TF_TOPICS, BrokenChainError, Pose2D, TfTree, frame_id
 from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
 from ladpipe.runtime.policy import AssistPolicy
+from ladpipe.runtime.sampling import LiveSampler, SamplingPlan
 
 __all__ = ["replay_log"]
 
-_DEMO_MAX_AGE_NS = 100_000_000
-
-
-def _stamp_yaw(q: Any) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
-def _mount(
-    tf: dict[str, tuple[str, float, float, float]], frame: str, base: str
-) -> tuple[float, float, float]:
-    """Compose 2-D poses from ``frame`` up to ``base``; raise KeyError when the chain is broken."""
-    x, y, yaw = 0.0, 0.0, 0.0
-    seen = 0
-    while frame != base:
-        parent, px, py, pyaw = tf[frame]
-        x, y = px + math.cos(pyaw) * x - math.sin(pyaw) * y, py + math.sin(pyaw) * x + math.cos(pyaw) * y
-        yaw += pyaw
-        frame = parent
-        seen += 1
-        if seen > 32:
-            raise KeyError(frame)
-    return x, y, yaw
-
-
 class _State:
-    """The latest message per stream, and what the chair knows about its scanners."""
+    """What the chair holds at a tick: the latest message per topic (``ladpipe.runtime.sampling``'s live
+    sampler, run on the artifact's sampling plan), each role's columns read with the plan's field expressions,
+    and its scanners' geometry."""
 
     def __init__(self, policy: AssistPolicy) -> None:
-        topics = policy.manifest["protocol"].get("topics", {})
+        manifest = policy.manifest
+        self.plan = SamplingPlan.from_dict(manifest["sampling"])
+        self.sampler = LiveSampler(self.plan)
+        self.readers = {s.role: ColumnReader(s.columns) for s in self.plan.streams if s.role != "scans"}
+        scans = self.plan.stream("scans")
         self.scan_topics: list[str] = list(
-            topics.get("scans", [s["topic"] for s in policy.manifest["features"]["scanners"]])
+            scans.topics if scans is not None else [s["topic"] for s in manifest["features"]["scanners"]]
         )
-        self.roles = {
-            topics.get(r, d): r
-            for r, d in (
-                ("gaze", "/gaze"),
-                ("user_cmd", "/user/cmd_vel"),
-                ("assist_cmd", "/assist/cmd_vel"),
-                ("help", "/help_button"),
-                ("tf_static", "/tf_static"),
-            )
-        }
-        self.base = "base_link"
-        self.tf: dict[str, tuple[str, float, float, float]] = {}
-        self.latest: dict[str, tuple[int, Any]] = {}
+        self.role_topic = {s.role: s.topics[0] for s in self.plan.streams if s.role != "scans"}
+        topics = manifest["protocol"].get("topics", {})
+        self.tf_topics = list(dict.fromkeys((topics.get("tf_static", TF_TOPICS[0]), *TF_TOPICS)))
+        self.base = str(manifest["protocol"].get("base_frame", "base_link"))
+        self.tf = TfTree()
         self.geometry: dict[str, ScannerGeometry] = {}
         self.fallback_geometry = dict(zip(self.scan_topics, policy.scanners, strict=False))
+        self.mounts: dict[str, dict[str, Any]] = {}  # per scanner: where its mount came from, for the summary
 
     @property
     def topics(self) -> list[str]:
-        return [*self.scan_topics, *self.roles]
+        wanted = ("gaze", "user_cmd", "assist_cmd", "help")
+        return list(dict.fromkeys([*self.scan_topics, *(self.role_topic[r] for r in wanted if r in self.role_topic),
+                                   *self.tf_topics]))
 
     def update(self, topic: str, t_ns: int, msg: Any) -> None:
-        if self.roles.get(topic) == "tf_static":
-            for tr in msg.transforms:
-                q, p = tr.transform.rotation, tr.transform.translation
-                self.tf[tr.child_frame_id] = (tr.header.frame_id, p.x, p.y, _stamp_yaw(q))
-            self.geometry.clear()
-            return
-        self.latest[topic] = (t_ns, msg)
+        if topic in self.tf_topics:
+            try:
+                moved = self.tf.add(msg["transforms"] or [])
+            except (KeyError, TypeError) as err:
+                raise FormatError(
+                    f"malformed transform on {topic}: missing {err}",
+                    fix="each transform needs header.frame_id, child_frame_id, transform",
+                ) from err
+            if moved:
+                self.geometry.clear()
+            if topic not in self.sampler.topics:
+                return
+        self.sampler.update(topic, t_ns, msg)
 
     def ready(self) -> bool:
-        return all(t in self.latest for t in self.scan_topics) and self._topic("user_cmd") in self.latest
+        user = self.role_topic.get("user_cmd")
+        return all(self.sampler.has(t) for t in self.scan_topics) and user is not None and self.sampler.has(user)
 
-    def _topic(self, role: str) -> str:
-        return next((t for t, r in self.roles.items() if r == role), "")
+    def _read(self, role: str, held: tuple[int, Any] | None) -> dict[str, float] | None:
+        if held is None or role not in self.readers:
+            return None
+        return self.readers[role].read(held[1])
 
     def _geometry(self, topic: str, msg: Any) -> ScannerGeometry | None:
+        """The scanner's layout (from its scan) and mount: from TF, else the manifest's, noted in ``mounts``."""
         if topic not in self.geometry:
+            frame = frame_id(str(msg["header"]["frame_id"]))
             try:
-                mx, my, myaw = _mount(self.tf, str(msg.header.frame_id), self.base)
-            except KeyError:
+                mount = self.tf.pose(frame, self.base)
+                source = "tf"
+            except BrokenChainError:
                 fallback = self.fallback_geometry.get(topic)
                 if fallback is None:
+                    self.mounts[topic] = {"frame": frame, "source": None}
                     return None
-                mx, my, myaw = fallback.mount_x, fallback.mount_y, fallback.mount_yaw
+                mount = Pose2D(fallback.mount_x, fallback.mount_y, fallback.mount_yaw)
+                source = "manifest"
+            self.mounts[topic] = {"frame": frame, "source": source}
             self.geometry[topic] = ScannerGeometry(
-                angle_min=float(msg.angle_min),
-                angle_increment=float(msg.angle_increment),
-                n_beams=len(msg.ranges),
-                range_min=float(msg.range_min),
-                range_max=float(msg.range_max),
-                mount_x=mx,
-                mount_y=my,
-                mount_yaw=myaw,
+                angle_min=float(msg["angle_min"]),
+                angle_increment=float(msg["angle_increment"]),
+                n_beams=len(msg["ranges"]),
+                range_min=float(msg["range_min"]),
+                range_max=float(msg["range_max"]),
+                mount_x=mount.x,
+                mount_y=mount.y,
+                mount_yaw=mount.yaw,
             )
         return self.geometry[topic]
 
     def observation(self, t_ns: int) -> Observation:
+        """Every input's latest message with its receive time; the policy decides what is too old."""
         scans: list[Scan | None] = []
         for topic in self.scan_topics:
-            item = self.latest.get(topic)
+            item = self.sampler.latest(topic)
             if item is None:
                 scans.append(None)
                 continue
             stamp, msg = item
-            scans.append(Scan(np.asarray(msg.ranges, dtype=np.float64), stamp, self._geometry(topic, msg)))
+            scans.append(Scan(np.asarray(msg["ranges"], dtype=np.float64), stamp, self._geometry(topic, msg)))
         gaze = None
-        if (g := self.latest.get(self._topic("gaze"))) is not None:
-            gaze = Gaze(float(g[1].yaw), bool(g[1].valid), float(g[1].confidence), g[0])
+        g_held = self.sampler.latest(self.role_topic.get("gaze", ""))
+        if (g := self._read("gaze", g_held)) is not None and "gaze_yaw" in g and g_held is not None:
+            gaze = Gaze(g["gaze_yaw"], bool(g.get("gaze_valid", 1.0)), g.get("gaze_confidence", 1.0), g_held[0])
         user = None
-        if (u := self.latest.get(self._topic("user_cmd"))) is not None:
-            user = Command(float(u[1].linear.x), float(u[1].angular.z), u[0])
+        u_held = self.sampler.latest(self.role_topic.get("user_cmd", ""))
+        if (u := self._read("user_cmd", u_held)) is not None and u_held is not None:
+            user = Command(u.get("user_lin", float("nan")), u.get("user_ang", float("nan")), u_held[0])
         return Observation(scans=scans, gaze=gaze, user=user, t_ns=t_ns)
 
     def demonstrator(self, t_ns: int) -> tuple[float, float] | None:
-        item = self.latest.get(self._topic("assist_cmd"))
-        if item is None or t_ns - item[0] > _DEMO_MAX_AGE_NS:
+        """The demonstrator's command usable at ``t_ns`` under the plan's maximum age, for the RMSE."""
+        a = self._read("assist_cmd", self.sampler.get(self.role_topic.get("assist_cmd", ""), t_ns))
+        if a is None or "assist_ang" not in a:
             return None
-        twist = getattr(item[1], "twist", item[1])
-        return float(twist.linear.x), float(twist.angular.z)
+        return a.get("assist_lin", float("nan")), a["assist_ang"]
 
-    def help(self) -> bool:
-        item = self.latest.get(self._topic("help"))
-        return bool(item[1].data) if item is not None else False
+    def help(self, t_ns: int) -> bool:
+        h = self._read("help", self.sampler.get(self.role_topic.get("help", ""), t_ns))
+        return bool(h and h.get("help"))
 
 
 def _rmse(a: list[float], b: list[float]) -> float | None:
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2))) if a else None
 
 
-def replay_log(artifact_dir: Path, log: Path, *, public_key: Path | None = None) -> dict[str, Any]:
-    """Replay ``log`` through the policy in ``artifact_dir``; returns a JSON-friendly summary."""
-    policy = AssistPolicy.load(artifact_dir, public_key=public_key)
+def replay_log(
+    artifact_dir: str | Path,
+    log: str | Path,
+    *,
+    public_key: str | Path | None = None,
+    msg_dirs: Sequence[str | Path] | None = None,
+) -> dict[str, Any]:
+    """Replay ``log`` through the policy in ``artifact_dir``; returns a JSON-friendly summary.
+
+    The log is read through :class:`ladpipe.ingest.messages.LogMessages`, so it is every log ``ladpipe
+    ingest`` reads, decoded the same way (``msg_dirs``: custom ``.msg`` folders, as for ingest)::
+
+        from ladpipe.runtime.replay import replay_log
+        summary = replay_log("models/assist-policy", "data/raw/test-C-track2-help.mcap")
+        print(summary["ticks"], summary["rmse"], summary["latency_ms"])
+    """
+    policy = AssistPolicy.load(Path(artifact_dir), public_key=None if public_key is None else Path(public_key))
     state = _State(policy)
     period = round(1e9 / float(policy.manifest["protocol"]["rate_hz"]))
     next_tick: int | None = None
@@ -163,16 +179,32 @@ def replay_log(artifact_dir: Path, log: Path, *, public_key: Path | None = None)
         latency_ns.append(time.perf_counter_ns() - t0)
         preds.append(pred)
         demo.append(state.demonstrator(t_ns))
-        helps.append(state.help())
+        helps.append(state.help(t_ns))
 
-    for topic, t_ns, msg in iter_messages(Path(log), state.topics):
-        while next_tick is not None and next_tick <= t_ns:
-            tick(next_tick)
-            next_tick += period
-        state.update(topic, t_ns, msg)
-        if next_tick is None and state.ready():
-            next_tick = (t_ns // period + 1) * period
-    return _summary(policy, preds, latency_ns, demo, helps)
+    from ladpipe.ingest.messages import LogMessages  # the readers ingest uses (pyarrow): loaded only here
+
+    log = Path(log)
+    if not log.exists():
+        raise FormatError("log not found", path=log, fix="pass a .mcap, .bag, .db3 or ROS 2 bag folder")
+    with LogMessages(log, state.topics, msg_dirs=msg_dirs) as messages:
+        for topic, t_ns, msg in messages:
+            while next_tick is not None and next_tick < t_ns:  # a message at the tick's time is in it
+                tick(next_tick)
+                next_tick += period
+            state.update(topic, t_ns, msg)
+            if next_tick is None and state.ready():
+                next_tick = (t_ns // period + 1) * period
+    summary = _summary(policy, preds, latency_ns, demo, helps)
+    summary["log"] = {"path": str(log), "complete": messages.complete, "warnings": list(messages.warnings)}
+    for topic, mount in state.mounts.items():
+        if mount["source"] != "tf":
+            mount["warning"] = (
+                f"scanner {topic}: no transform from frame {mount['frame']!r} to {state.base!r} in "
+                f"{' or '.join(state.tf_topics)}; "
+                + ("used the artifact manifest's mount" if mount["source"] else "its scans were not used")
+            )
+    summary["mounts"] = dict(sorted(state.mounts.items()))
+    return summary
 
 
 def _summary(

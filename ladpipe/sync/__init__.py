@@ -2,7 +2,7 @@
 demonstrator's reaction delay estimated and applied), diagnostics."""
 
 from ladpipe.sync.grid import make_grid
-from ladpipe.sync.ingested import IngestedSession, find_sessions, topic_key
+from ladpipe.sync.ingested import IngestedSession, find_sessions
 from ladpipe.sync.plan import compile_plan
 from ladpipe.sync.schema import SYNCED_VERSION, synced_schema
 from ladpipe.sync.session import SyncResult, load_session, sample_session, sync_session
@@ -22,5 +22,4 @@ __all__ = [
     "sync_all",
     "sync_session",
     "synced_schema",
-    "topic_key",
 ]

@@ -24,16 +24,18 @@ import pyarrow.parquet as pq
 from ladpipe.errors import DataError, FormatError
 from ladpipe.protocol import Protocol
 from ladpipe.runtime.features import ScannerGeometry, invert, merge_scans, reduce_directions
+from ladpipe.runtime.frames import TF_TOPICS, Pose2D, frame_id, quaternion_yaw
 from ladpipe.runtime.sampling import DELAYED, SamplingPlan, StreamPlan, latest_at_or_before
+from ladpipe.sessions import no_demonstrator
 from ladpipe.sync.alignment import DelayInputs
 from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock
 from ladpipe.sync.diagnostics import topic_quality
 from ladpipe.sync.grid import make_grid
 from ladpipe.sync.ingested import IngestedSession, read_fields
 from ladpipe.sync.plan import compile_plan, demonstrator_roles
-from ladpipe.sync.schema import AGE_ROLES, KEY_COLUMNS, synced_schema
+from ladpipe.sync.schema import AGE_ROLES, KEY_COLUMNS, STREAM_COLUMNS, synced_schema
 from ladpipe.sync.streams import ROLE_FIELDS, SCAN_FIELDS
-from ladpipe.sync.tf import Pose2D, mount_poses, read_tf_static
+from ladpipe.sync.tf import mount_poses, read_transforms
 
 __all__ = [
     "LoadedSession",
@@ -41,7 +43,6 @@ __all__ = [
     "delay_inputs",
     "demonstrator_roles",
     "load_session",
-    "no_demonstrator",
     "sample_session",
     "sync_session",
 ]
@@ -129,11 +130,6 @@ def _timed(
     return raw.with_columns(pl.Series("t_ns", t, dtype=pl.Int64)), info
 
 
-def no_demonstrator(keys: dict[str, Any]) -> bool:
-    """The session was driven without a demonstrator (sessions.yaml ``demonstrator: none``)."""
-    return str(keys.get("demonstrator", "")).strip().lower() in ("none", "null", "-")
-
-
 def _absent_demonstrator(sess: IngestedSession, protocol: Protocol, role: str, topic: str) -> bool:
     """A demonstrator stream may be missing, only in a session recorded without one."""
     return (
@@ -187,7 +183,8 @@ def load_session(sess: IngestedSession, protocol: Protocol) -> LoadedSession:
     poses = {t: Pose2D(*protocol.scan_mounts[t]) for t in frames if t in protocol.scan_mounts}
     if from_tf:
         tf_topic = protocol.topics.get("tf_static")
-        if not tf_topic or (tf_topic not in sess.topics and not sess.has_file(tf_topic)):
+        recorded = [t for t in dict.fromkeys((tf_topic or TF_TOPICS[0], *TF_TOPICS)) if t in sess.topics]
+        if not recorded and not (tf_topic and sess.has_file(tf_topic)):
             raise DataError(
                 f"session {sess.name!r}: no mount for scanner(s) {', '.join(sorted(from_tf))}: the log has no "
                 f"{tf_topic or '/tf_static'} and the protocol gives no scan.mounts",
@@ -195,12 +192,12 @@ def load_session(sess: IngestedSession, protocol: Protocol) -> LoadedSession:
                 fix="record /tf_static with the scanner mounts, or add scan: mounts: {<topic>: {x: m, y: m, "
                 f"yaw: rad}} to {protocol.source or 'the protocol'}",
             )
-        tf_path = sess.topic_file(tf_topic, protocol)
+        tf_paths = [sess.topic_file(t, protocol) for t in recorded or [str(tf_topic)]]
         by_frame = mount_poses(
-            read_tf_static(tf_path),
+            read_transforms(tf_paths),
             list(from_tf.values()),
             protocol.base_frame,
-            path=tf_path,
+            path=tf_paths[0],
             session=sess.name,
         )
         poses.update({t: by_frame[f] for t, f in from_tf.items()})
@@ -246,8 +243,8 @@ def _check_constant_geometry(frame: pl.DataFrame, path: Path, session: str, topi
 
 def _scan_geometry(frame: pl.DataFrame, path: Path, session: str) -> tuple[ScannerGeometry, str]:
     row = frame.row(0, named=True)
-    frame_id = str(row.get("frame_id") or "").lstrip("/")
-    if not frame_id:
+    name = frame_id(str(row.get("frame_id") or ""))
+    if not name:
         raise DataError(
             f"session {session!r}: scans carry no header.frame_id",
             path=path,
@@ -263,7 +260,7 @@ def _scan_geometry(frame: pl.DataFrame, path: Path, session: str) -> tuple[Scann
         0.0,
         0.0,
         0.0,
-    ), frame_id
+    ), name
 
 
 def _gather_ranges(path: Path, idx: npt.NDArray[np.int64], n_beams: int) -> npt.NDArray[np.float32]:
@@ -410,23 +407,9 @@ def sample_session(loaded: LoadedSession, delay_ns: int, alignment: dict[str, An
         coverage[s.role] = float(np.mean(idx >= 0))
     if "odom" in protocol.topics and "_qw" in values:
         q = {k: values[k].to_numpy(zero_copy_only=False) for k in ("_qx", "_qy", "_qz", "_qw")}
-        yaw = np.arctan2(2.0 * (q["_qw"] * q["_qz"] + q["_qx"] * q["_qy"]), 1.0 - 2.0 * (q["_qy"] ** 2 + q["_qz"] ** 2))
+        yaw = quaternion_yaw(q["_qx"], q["_qy"], q["_qz"], q["_qw"])
         values["yaw"] = pa.array(yaw, pa.float64(), mask=values["_qw"].is_null().to_numpy(zero_copy_only=False))
-    for name in (
-        "gaze_yaw",
-        "gaze_confidence",
-        "gaze_valid",
-        "user_lin",
-        "user_ang",
-        "assist_lin",
-        "assist_ang",
-        "help",
-        "joint_lin",
-        "joint_ang",
-        "x",
-        "y",
-        "yaw",
-    ):
+    for name in STREAM_COLUMNS:
         columns[name] = values[name].cast(types[name]) if name in values else pa.nulls(n, types[name])
     columns["gaze_ok"] = _gaze_ok(columns, ages.get("gaze"), protocol, n)
     for role in AGE_ROLES:

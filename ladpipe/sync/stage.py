@@ -15,7 +15,8 @@ from typing import Any
 import pyarrow.parquet as pq
 
 from ladpipe.io import atomic_dir, write_json
-from ladpipe.protocol import Protocol
+from ladpipe.protocol import Protocol, load_protocol
+from ladpipe.sessions import no_demonstrator
 from ladpipe.sync.alignment import DelayCurve, delay_curve, pool_curves
 from ladpipe.sync.ingested import find_sessions
 from ladpipe.sync.schema import SYNCED_META_KEY, SYNCED_VERSION
@@ -25,7 +26,6 @@ from ladpipe.sync.session import (
     candidate_delays,
     delay_inputs,
     load_session,
-    no_demonstrator,
     sample_session,
 )
 
@@ -103,11 +103,18 @@ def estimate_delays(loaded: list[LoadedSession], protocol: Protocol) -> dict[str
     return out
 
 
-def sync_all(ingested: Path, out: Path, protocol: Protocol) -> list[Path]:
+def sync_all(ingested: str | Path, out: str | Path, protocol: Protocol | str | Path) -> list[Path]:
     """Sync every session folder of ``ingested`` into ``out/<session>.parquet`` (+ ``.sync.json``).
 
-    The whole folder is replaced at once: on any error the previous ``out`` stays as it was.
+    The whole folder is replaced at once: on any error the previous ``out`` stays as it was. ``protocol``: a
+    loaded :class:`Protocol`, a name in ``pipelines/`` or a protocol file::
+
+        from ladpipe.sync import sync_all
+        paths = sync_all("data/ingested", "data/synced", "generalisation-2019")
+        print(len(paths), "sessions synced")
     """
+    ingested, out = Path(ingested), Path(out)
+    protocol = protocol if isinstance(protocol, Protocol) else load_protocol(protocol)
     loaded = [load_session(sess, protocol) for sess in find_sessions(ingested)]
     delays = estimate_delays(loaded, protocol)
     names: list[str] = []

@@ -66,3 +66,12 @@ def test_the_policy_carries_the_lab_geometry(lab: Path) -> None:
     assert manifest["protocol"]["name"] == "my-lab"
     (scanner,) = manifest["features"]["scanners"]
     assert scanner["topic"] == "/base_scan"
+
+
+def test_replay_reads_the_lab_bag_through_the_protocol_mapping(lab: Path) -> None:
+    out = _run(["ladpipe", "replay", "policy", "raw/test-C-track1-help.bag", "--json"], lab)
+    summary = json.loads(out)
+    assert summary["ticks"] > 50
+    assert summary["assisted"] > 0.5 * summary["ticks"]  # Joy axes and the gaze vector read by the mapping
+    assert summary["rmse"]["assist_ang"]["n"] > 0  # the expert's TwistStamped found by its type
+    assert summary["mounts"]["/base_scan"]["source"] == "tf"

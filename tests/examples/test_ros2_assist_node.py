@@ -12,7 +12,6 @@ from types import ModuleType
 import pytest
 
 from ladpipe.runtime import AssistPolicy
-from ladpipe.runtime.logs import iter_messages
 from ladpipe.runtime.replay import replay_log
 
 NODE = Path(__file__).resolve().parents[2] / "examples" / "ros2_assist_node.py"
@@ -34,8 +33,12 @@ def test_loop_matches_replay(node: ModuleType, built_policy: Path, sim_log: Path
     assert loop.period_ns == 250_000_000  # the protocol's 4 Hz
     ticks = []
     next_tick: int | None = None
-    for topic, t_ns, msg in iter_messages(sim_log, loop.topics):
-        while next_tick is not None and next_tick <= t_ns:
+    from ladpipe.ingest.messages import LogMessages
+
+    with LogMessages(sim_log, loop.topics) as log:
+        messages = list(log)
+    for topic, t_ns, msg in messages:
+        while next_tick is not None and next_tick < t_ns:
             ticks.append(loop.on_tick(next_tick))
             next_tick += loop.period_ns
         loop.on_message(topic, t_ns, msg)
