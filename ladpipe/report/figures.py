@@ -203,7 +203,7 @@ def plot_alignment(curves: dict[str, tuple[FloatArray, FloatArray, float]], path
         (line,) = ax.plot(delay_ms, score, lw=1.0, label=name)
         ax.axvline(chosen_ms, color=line.get_color(), ls=":", lw=0.8)
     ax.set_xlabel("features delayed by (ms)")
-    ax.set_ylabel("alignment score")
+    ax.set_ylabel("block-CV RMSE of the command (target units)")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=6)
     fig.tight_layout()
     return _save(fig, path)

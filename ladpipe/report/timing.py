@@ -61,15 +61,40 @@ def delivery_latencies_ms(ingested: Path, synced: Path, sessions: list[str]) -> 
 
 
 def alignment_curves(info: dict[str, Any]) -> dict[str, tuple[FloatArray, FloatArray, float]]:
-    """``info.json``'s ``alignment.sessions`` as (delay_ms, score, chosen delay_ms) per session with a curve."""
+    """``info.json``'s ``alignment.sessions`` as (delay_ms, block-CV RMSE, delay used in ms) per session with a
+    curve (its own estimate's)."""
     sessions = ((info.get("alignment") or {}).get("sessions") or {}) if isinstance(info, dict) else {}
     out = {}
     for name, entry in sorted(sessions.items()):
-        curve = (entry or {}).get("curve") or {}
-        if curve.get("delay_ms") and curve.get("score") and entry.get("delay_ms") is not None:
-            out[name] = (np.asarray(curve["delay_ms"], np.float64), np.asarray(curve["score"], np.float64),
+        curve = ((entry or {}).get("estimate") or {}).get("curve") or {}
+        if curve.get("delay_ms") and curve.get("rmse") and entry.get("delay_ms") is not None:
+            out[name] = (np.asarray(curve["delay_ms"], np.float64), np.asarray(curve["rmse"], np.float64),
                          float(entry["delay_ms"]))
     return out
+
+
+def alignment_lines(info: dict[str, Any]) -> list[str]:
+    """What the dataset's alignment says in words: each demonstrator's delay and interval, the truth where the
+    sessions are simulated, and a warning where a feature carries the target."""
+    a = (info.get("alignment") or {}) if isinstance(info, dict) else {}
+    if not a:
+        return []
+    lines = []
+    if a.get("mode") == "fixed":
+        lines.append(f"Features and target paired with a reaction delay fixed by the protocol: {a.get('delay_ms')} ms.")
+    for who, est in sorted((a.get("demonstrators") or {}).items()):
+        lo, hi = (est.get("ci_ms") or [None, None])[:2]
+        lines.append(f"Demonstrator {who}: reaction delay estimated at {est.get('delay_ms')} ms (95 % block-bootstrap "
+                     f"interval {lo}-{hi} ms) on the training sessions {', '.join(est.get('sessions') or [])}; the "
+                     "target is taken at the tick, the features that much earlier.")
+    truths = sorted({v["truth_ms"] for v in (a.get("sessions") or {}).values() if v.get("truth_ms") is not None})
+    if truths:
+        lines.append(f"The simulator's true delay (reaction plus link): {', '.join(f'{t:g}' for t in truths)} ms.")
+    if a.get("carries_target"):
+        lines.append(f"**Warning: features {', '.join(a['carries_target'])} are built from the target at the same "
+                     "instant (this protocol pairs them at the same tick, as the paper did): they carry the target, "
+                     "so the RMSEs below overstate what a policy can do on the chair.**")
+    return lines
 
 
 def timing_section(doc: Document, inputs: ReportInputs, info: dict[str, Any], out: Path) -> None:
@@ -96,8 +121,10 @@ def timing_section(doc: Document, inputs: ReportInputs, info: dict[str, Any], ou
         doc.add(Image(img, "Delivery latency per topic (ms): the recorder's receive time minus the message's "
                            "header stamp, for topics stamped on the chair's clock (remote ones are fitted "
                            "by sync's clock model instead)."))
+    for line in alignment_lines(info):
+        doc.add(Paragraph(line))
     curves = alignment_curves(info)
     if curves:
         img = plot_alignment(curves, out / "alignment.png")
-        doc.add(Image(img, "Reaction-delay estimate per session: alignment score against the delay the features "
-                           "were shifted by; dotted, the delay chosen."))
+        doc.add(Image(img, "Reaction-delay estimate per session: block-CV RMSE of explaining the demonstrator's "
+                           "command from inputs that much earlier, against the delay; dotted, the delay used."))

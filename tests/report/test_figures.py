@@ -13,7 +13,13 @@ import pyarrow.parquet as pq
 from ladpipe.report.build import ReportInputs, _flat_params
 from ladpipe.report.document import Document, Image
 from ladpipe.report.figures import TrackTrace, broken_at_gaps, plot_grid, plot_tracks
-from ladpipe.report.timing import alignment_curves, delivery_latencies_ms, sample_ages_ms, timing_section
+from ladpipe.report.timing import (
+    alignment_curves,
+    alignment_lines,
+    delivery_latencies_ms,
+    sample_ages_ms,
+    timing_section,
+)
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -49,10 +55,15 @@ def test_sample_ages_and_alignment(tmp_path: Path) -> None:
     assert set(ages) == {"gaze", "scans"}
     assert np.array_equal(ages["gaze"], [5.0, np.nan], equal_nan=True) and ages["scans"].tolist() == [0.0, 20.0]
     assert alignment_curves({}) == {}
-    info = {"alignment": {"sessions": {"s1": {"delay_ms": 250, "ci_ms": [200, 300],
-                                              "curve": {"delay_ms": [0, 250, 500], "score": [0.1, 0.9, 0.4]}}}}}
+    info = {"alignment": {"mode": "fixed", "delay_ms": 0.0, "carries_target": ["joint_ang"],
+                          "sessions": {"s1": {"delay_ms": 250, "truth_ms": 258.0,
+                                              "estimate": {"delay_ms": 251.0, "ci_ms": [200, 300],
+                                                           "curve": {"delay_ms": [0, 250, 500],
+                                                                     "rmse": [0.9, 0.1, 0.4]}}}}}}
     (delay, score, chosen), = alignment_curves(info).values()
-    assert delay.tolist() == [0, 250, 500] and score.tolist() == [0.1, 0.9, 0.4] and chosen == 250.0
+    assert delay.tolist() == [0, 250, 500] and score.tolist() == [0.9, 0.1, 0.4] and chosen == 250.0
+    words = " ".join(alignment_lines(info))
+    assert "fixed by the protocol" in words and "258 ms" in words and "joint_ang" in words and "Warning" in words
     dataset = tmp_path / "dataset"
     dataset.mkdir()
     (dataset / "sessions.json").write_text(json.dumps({"sessions": [{"session": "s1"}]}))
