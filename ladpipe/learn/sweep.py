@@ -378,9 +378,9 @@ def _number(value: Any) -> float | None:
 
 
 def selection_rule(params: SweepParams) -> str:
-    """How the shipped cell is chosen: on the training courses only, never on the test course."""
-    return (f"lowest cv_rmse: {params.folds} {params.n_folds}-fold cross-validation on the training courses "
-            "(the tuning objective; the test course is not used; ties go to the earlier cell in registry order)")
+    """How the shipped cell is chosen, in words: the lowest CV RMSE (the tuning objective), on the training
+    courses only, never the test course; ties go to the earlier cell in registry order."""
+    return f"lowest cv_rmse ({params.folds} {params.n_folds}-fold CV on the training courses only)"
 
 
 def _row(doc: dict[str, Any], base: float, fullscan: dict[str, float], tracks: list[str],

@@ -49,7 +49,7 @@ def test_sweep_writes_table_cells_and_metrics(tmp_path: Path, dataset: Dataset) 
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["baseline"]["cell"] == "SubSamp4__LR"
     assert metrics["selected"]["cv_rmse"] == min(r["cv_rmse"] for r in rows)
-    assert metrics["chosen_by"].startswith("lowest cv_rmse: block 5-fold")
+    assert metrics["chosen_by"] == "lowest cv_rmse (block 5-fold CV on the training courses only)"
     assert metrics["hindsight_best"]["test_rmse"] == min(r["test_rmse"] for r in rows)
     assert metrics["hindsight_best"]["hindsight"] is True
     assert metrics["floor_rmse"] == pytest.approx(0.05) and metrics["floor_kind"] == "noise_std"
