@@ -197,7 +197,7 @@ def dataset(
     from ladpipe.dataset import build_dataset
     from ladpipe.protocol import load_protocol
 
-    path = build_dataset(synced, out, load_protocol(protocol), help_weight=help_weight, split="course")
+    path = build_dataset(synced, out, load_protocol(protocol), help_weight=help_weight)
     if as_json:
         from ladpipe.dataset.layout import INFO_FILE
         from ladpipe.dataset.load import read_json_file

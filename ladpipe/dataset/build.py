@@ -25,7 +25,7 @@ from ladpipe.dataset.layout import (
     STATS_FILE,
     UNITS,
 )
-from ladpipe.dataset.split import SPLIT_MODES, session_split
+from ladpipe.dataset.split import session_split
 from ladpipe.dataset.stats import feature_stats
 from ladpipe.errors import DataError, FormatError, UsageError
 from ladpipe.io import atomic_dir, write_json
@@ -117,12 +117,12 @@ def build_dataset(
     protocol: Protocol | str | Path,
     *,
     help_weight: float = 1.0,
-    split: str = "course",
 ) -> Path:
     """Filter, weight and split every synced session into ``out`` (replaced whole, or not at all).
 
     ``protocol``: a loaded :class:`Protocol`, a name in ``pipelines/`` or a protocol file; ``help_weight``:
-    the weight of samples where the driver asked for help; ``split``: one of :data:`SPLIT_MODES`::
+    the weight of samples where the driver asked for help. Sessions split by the protocol's courses (or laps);
+every course's fold is recorded for the sweep's leave-one-course-out score::
 
         from ladpipe.dataset import build_dataset
         folder = build_dataset("data/synced", "data/dataset", "generalisation-2019", help_weight=2.0)
@@ -130,8 +130,6 @@ def build_dataset(
     """
     synced, out = Path(synced), Path(out)
     protocol = protocol if isinstance(protocol, Protocol) else load_protocol(protocol)
-    if split not in SPLIT_MODES:
-        raise UsageError(f"unknown split {split!r}", fix=f"use one of {', '.join(SPLIT_MODES)}")
     if not math.isfinite(help_weight) or help_weight <= 0:
         raise UsageError(f"help weight must be a positive number, got {help_weight}", fix="e.g. --help-weight 2")
     paths = sorted(p for p in synced.glob("*.parquet") if not p.name.startswith(".")) if synced.is_dir() else []
@@ -222,7 +220,6 @@ def build_dataset(
         rows_info=rows_info,
         courses=sorted(courses),
         help_weight=help_weight,
-        split=split,
         synced=synced,
     )
 
@@ -266,7 +263,6 @@ def _write(
     rows_info: dict[str, dict[str, Any]],
     courses: list[str],
     help_weight: float,
-    split: str,
     synced: Path,
 ) -> Path:
     fold_of = {c: i for i, c in enumerate(courses)}
@@ -333,7 +329,6 @@ def _write(
             data,
             digest=digest,
             help_weight=help_weight,
-            split=split,
             courses=courses,
             rows_info=rows_info,
         )
@@ -403,7 +398,6 @@ def _info(
     *,
     digest: str,
     help_weight: float,
-    split: str,
     courses: list[str],
     rows_info: dict[str, dict[str, Any]],
 ) -> dict[str, Any]:
@@ -450,7 +444,7 @@ def _info(
         "bypass": dict(protocol.bypass),
         "weights": {"help": help_weight, "other": 1.0},
         "split": {
-            "mode": split,
+            "mode": "course",
             "key": protocol.split.key,
             # a lap split (the 2016 protocol) names its laps; a course split its courses
             "train": list(protocol.split.train_laps) if protocol.split.key == "lap" else list(protocol.split.train),

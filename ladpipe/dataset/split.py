@@ -6,9 +6,8 @@ from typing import Any
 
 from ladpipe.protocol import Protocol
 
-__all__ = ["SPLIT_MODES", "session_split"]
+__all__ = ["session_split"]
 
-SPLIT_MODES = ("course", "loco")
 
 
 def _pick(

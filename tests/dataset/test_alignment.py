@@ -37,7 +37,7 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 def _build(logs: dict[str, Any], protocol: Protocol, name: str) -> Path:
     root = logs["root"]
     sync_all(root / "ingested", root / f"synced-{name}", protocol)
-    return build_dataset(root / f"synced-{name}", root / f"dataset-{name}", protocol, help_weight=2.0, split="course")
+    return build_dataset(root / f"synced-{name}", root / f"dataset-{name}", protocol, help_weight=2.0)
 
 
 def _truth_rmse(dataset: Path, split: str) -> float:

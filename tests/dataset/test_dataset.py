@@ -53,7 +53,7 @@ def _synced(root: Path, *extra: SessionSpec) -> Path:
 def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("ds")
     synced = _synced(root)
-    return build_dataset(synced, root / "dataset", PROTOCOL, help_weight=2.5, split="course")
+    return build_dataset(synced, root / "dataset", PROTOCOL, help_weight=2.5)
 
 
 def test_load_gives_protocol_ordered_features(built: Path) -> None:
@@ -130,15 +130,14 @@ def test_info_and_sessions_table(built: Path) -> None:
 
 
 def test_same_inputs_same_bytes(built: Path, tmp_path: Path) -> None:
-    again = build_dataset(built.parent / "synced", tmp_path / "d2", PROTOCOL, help_weight=2.5, split="course")
+    again = build_dataset(built.parent / "synced", tmp_path / "d2", PROTOCOL, help_weight=2.5)
     for name in ("data.parquet", "info.json", "stats.json", "sessions.json", "quality.json"):
         assert (again / name).read_bytes() == (built / name).read_bytes()
 
 
-def test_loco_records_folds(built: Path, tmp_path: Path) -> None:
-    out = build_dataset(built.parent / "synced", tmp_path / "loco", PROTOCOL, help_weight=1.0, split="loco")
+def test_every_course_fold_is_recorded(built: Path, tmp_path: Path) -> None:
+    out = build_dataset(built.parent / "synced", tmp_path / "loco", PROTOCOL, help_weight=1.0)
     ds = load_dataset(out)
-    assert ds.info["split"]["mode"] == "loco"
     folds = {int(k): v for k, v in ds.info["split"]["folds"].items()}
     assert ds.fold is not None
     for f, course in folds.items():
@@ -161,10 +160,10 @@ def test_load_refuses_other_format_versions_and_tampering(built: Path, tmp_path:
 
 def _expect_error_keeps_output(tmp_path: Path, synced: Path, err: type[LadpipeError], match: str) -> None:
     out = tmp_path / "dataset"
-    build_dataset(_synced(tmp_path / "ok"), out, PROTOCOL, help_weight=2.0, split="course")
+    build_dataset(_synced(tmp_path / "ok"), out, PROTOCOL, help_weight=2.0)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     with pytest.raises(err, match=match):
-        build_dataset(synced, out, PROTOCOL, help_weight=2.0, split="course")
+        build_dataset(synced, out, PROTOCOL, help_weight=2.0)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
@@ -204,12 +203,10 @@ def test_missing_stream_names_protocol_and_session(tmp_path: Path) -> None:
 
 
 def test_bad_arguments(built: Path, tmp_path: Path) -> None:
-    with pytest.raises(UsageError, match="split"):
-        build_dataset(built.parent / "synced", tmp_path / "x", PROTOCOL, help_weight=1.0, split="random")
     with pytest.raises(UsageError, match="positive"):
-        build_dataset(built.parent / "synced", tmp_path / "x", PROTOCOL, help_weight=-1.0, split="course")
+        build_dataset(built.parent / "synced", tmp_path / "x", PROTOCOL, help_weight=-1.0)
     with pytest.raises(DataError, match="no synced sessions"):
-        build_dataset(tmp_path / "nothing", tmp_path / "x", PROTOCOL, help_weight=1.0, split="course")
+        build_dataset(tmp_path / "nothing", tmp_path / "x", PROTOCOL, help_weight=1.0)
 
 
 def test_cli_protocol_that_does_not_parse(
@@ -240,7 +237,7 @@ def test_missing_tick_share_per_stream_is_summarised(tmp_path: Path) -> None:
         name="train-A2", course="A", seconds=9.0, gaze_drop=lambda t: ((t - T0_NS) // 1_000_000_000) % 3 == 1
     )
     synced = _synced(tmp_path, gap)
-    built = build_dataset(synced, tmp_path / "dataset", PROTOCOL, help_weight=2.5, split="course")
+    built = build_dataset(synced, tmp_path / "dataset", PROTOCOL, help_weight=2.5)
     quality = json.loads((built / "quality.json").read_text())
     kept = [name for name, q in quality["sessions"].items() if q["split"] is not None]
     assert "practice" not in kept and "train-A2" in kept

@@ -30,7 +30,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     (root / "proto.yaml").write_text(yaml.safe_dump(doc))
     protocol = load_protocol(root / "proto.yaml")
     sync_all(root / "ingested", root / "synced", protocol)
-    out = build_dataset(root / "synced", root / "dataset", protocol, help_weight=2.0, split="course")
+    out = build_dataset(root / "synced", root / "dataset", protocol, help_weight=2.0)
     truth = {s["id"]: s["sim"] for s in yaml.safe_load(manifest.read_text())["sessions"]}
     return {"root": root, "dataset": out, "truth": truth}
 

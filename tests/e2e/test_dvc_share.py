@@ -74,7 +74,7 @@ def test_experiment_compares_with_the_baseline(baseline: Path, tmp_path: Path) -
     exp_metrics = _metrics(rows["ridge-only"])
     assert base_metrics["reports/sweep/metrics.json"]["cells"] == 2
     assert exp_metrics["reports/sweep/metrics.json"]["cells"] == 1
-    assert exp_metrics["reports/sweep/metrics.json"]["best"]["model"] == "Ridge"
+    assert exp_metrics["reports/sweep/metrics.json"]["selected"]["model"] == "Ridge"
     diff = json.loads(_run(["dvc", "metrics", "diff", "--json"], work).stdout)  # HEAD against the workspace
     assert diff["reports/sweep/metrics.json"]["cells"] == {"old": 2, "new": 1, "diff": -1}
     table = _run(["dvc", "exp", "show", "--no-pager", "--md"], work).stdout

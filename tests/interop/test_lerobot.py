@@ -53,7 +53,7 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     for spec in specs:
         write_session(root / "ing", spec)
     sync_all(root / "ing", root / "synced", PROTOCOL)
-    return build_dataset(root / "synced", root / "dataset", PROTOCOL, help_weight=2.0, split="course")
+    return build_dataset(root / "synced", root / "dataset", PROTOCOL, help_weight=2.0)
 
 
 @pytest.fixture(scope="module")

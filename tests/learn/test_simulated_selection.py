@@ -36,7 +36,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     ingest_inputs([manifest], root / "ingested", strict=True, msg_dirs=[], progress=False)
     protocol = load_protocol("generalisation-2019")
     sync_all(root / "ingested", root / "synced", protocol)
-    dataset = build_dataset(root / "synced", root / "dataset", protocol, help_weight=2.0, split="course")
+    dataset = build_dataset(root / "synced", root / "dataset", protocol, help_weight=2.0)
     sweep_dataset(load_dataset(dataset), root / "sweep", PARAMS, REDUCERS, MODELS, jobs=1, progress=False)
     return {"root": root, "dataset": dataset, "sweep": root / "sweep"}
 
