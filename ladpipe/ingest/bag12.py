@@ -22,7 +22,7 @@ import numpy as np
 
 from ladpipe.errors import FormatError
 from ladpipe.ingest.bagfile import parse_header, records
-from ladpipe.ingest.mapped import MappedFile
+from ladpipe.ingest.fileview import FileView
 from ladpipe.ingest.model import Batch, Connection, SourceState
 
 __all__ = ["MAGIC", "LegacyBagSource"]
@@ -50,13 +50,14 @@ class LegacyBagSource:
             )
         self._conns: dict[int, Connection] = {}
         self._ids: dict[tuple[str, str], int] = {}
-        self._map = MappedFile(self._f)
+        self._map = FileView(self._f, self.path)
         self._start, self._index_pos = self._file_header()
 
     def _file_header(self) -> tuple[int, int]:
         """Where the records after the file header start, and the index position (0: none)."""
-        view = self._map.view(len(MAGIC), self._size)
-        hl = _U32.unpack_from(view, 0)[0] if len(view) >= 4 else -1
+        head = self._map.view(len(MAGIC), 4)
+        hl = _U32.unpack_from(head, 0)[0] if len(head) == 4 else -1
+        view = self._map.view(len(MAGIC), 8 + hl) if hl >= 0 else b""
         fields = parse_header(view[4 : 4 + hl]) if hl >= 0 and 8 + hl <= len(view) else {}
         if fields.get("op") != bytes([OP_FILEHEADER]):
             self.close()
@@ -78,7 +79,6 @@ class LegacyBagSource:
         return self._size
 
     def close(self) -> None:
-        self._map.close()
         self._f.close()
 
     def _conn(self, fields: dict[str, bytes], definition: str) -> int:
@@ -103,7 +103,6 @@ class LegacyBagSource:
                 )
             if len(batch):
                 yield batch.sort()
-            self._map.release(pos, end)
             if cut is not None or end <= pos:
                 return
             pos = end
@@ -118,12 +117,25 @@ class LegacyBagSource:
         Returns the batch (offsets relative to the segment's buffer), where the next segment starts, and
         the byte where the file is cut off (None if it is not).
         """
-        seg = self._map.view(pos, self._size - pos)
+        window = 2 * SEGMENT
+        while True:  # a window of the file; grown while one record does not fit in it
+            seg = self._map.view(pos, window)
+            batch, at, exhausted = self._walk(seg, pos)
+            if not exhausted or at or pos + len(seg) >= self._size:
+                break
+            window *= 2
+        cut = pos + at if exhausted and at < len(seg) and pos + len(seg) >= self._size else None
+        batch.nbytes_read = at
+        return batch, pos + at, cut
+
+    def _walk(self, seg: bytes, pos: int) -> tuple[Batch, int, bool]:
+        """The messages of ``seg`` (read at ``pos``), where its complete records end, and whether the
+        walk ran out of complete records (rather than stopping at the segment size or the index)."""
         conn: list[int] = []
         time: list[int] = []
         start: list[int] = []
         length: list[int] = []
-        at, cut = 0, None
+        at, exhausted = 0, False
         limit = (self._index_pos - pos) if self._index_pos > pos else len(seg)
         for fields, body, dl in records(seg):
             op = fields.get("op", b"\0")[0]
@@ -140,8 +152,7 @@ class LegacyBagSource:
             if at >= limit or at >= SEGMENT:
                 break
         else:  # walked past the last complete record: anything left is a record cut short
-            if at < len(seg):
-                cut = pos + at
+            exhausted = True
         batch = Batch(
             np.frombuffer(seg, dtype=np.uint8),
             np.array(conn, dtype=np.int64),
@@ -149,8 +160,7 @@ class LegacyBagSource:
             np.array(start, dtype=np.int64),
             np.array(length, dtype=np.int64),
         )
-        batch.nbytes_read = at
-        return batch, pos + at, cut
+        return batch, at, exhausted
 
 
 def _time(fields: dict[str, bytes]) -> int:

@@ -8,6 +8,7 @@ their count (early rosbag writers) are read by count, as the C++ reader does.
 
 from __future__ import annotations
 
+import bisect
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -25,8 +26,9 @@ from ladpipe.ingest.chunks import (
     decompress_partial,
     prefetch,
     take_u32,
+    tiles,
 )
-from ladpipe.ingest.mapped import MappedFile
+from ladpipe.ingest.fileview import FileView
 from ladpipe.ingest.model import Batch, Connection, SourceState
 
 __all__ = ["BagSource", "parse_header", "records"]
@@ -34,6 +36,10 @@ __all__ = ["BagSource", "parse_header", "records"]
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG, OP_BAGHEADER, OP_INDEX, OP_CHUNK, OP_CHUNKINFO, OP_CONN = 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
 _U32 = struct.Struct("<I")
+_CHUNK_OP = b"\x04\x00\x00\x00op=\x05"  # the op field of a chunk record's header
+_CHUNK_HEADER_MAX = 256
+_SEARCH = 1 << 20
+_OPS = (OP_MSG, OP_BAGHEADER, OP_INDEX, OP_CHUNK, OP_CHUNKINFO, OP_CONN)
 
 
 def parse_header(buf: bytes | memoryview) -> dict[str, bytes]:
@@ -96,7 +102,7 @@ class BagSource:
     def __init__(self, path: Path) -> None:
         self.path = str(path)
         self.state = SourceState()
-        self._map: MappedFile | None = None
+        self._map: FileView | None = None
         self._f: BinaryIO = path.open("rb")
         self._size = path.stat().st_size
         if self._f.read(13) != MAGIC:
@@ -106,8 +112,9 @@ class BagSource:
             )
         self._conns: dict[int, Connection] = {}
         self._chunks: list[_Chunk] = []
+        self.expected: dict[int, int] = {}
         self._scan()
-        self._map = MappedFile(self._f)
+        self._map = FileView(self._f, self.path)
 
     @property
     def connections(self) -> dict[int, Connection]:
@@ -118,8 +125,6 @@ class BagSource:
         return self._size
 
     def close(self) -> None:
-        if self._map is not None:
-            self._map.close()
         self._f.close()
 
     def _read(self, pos: int, n: int) -> bytes:
@@ -132,6 +137,8 @@ class BagSource:
         if len(head) < 4:
             return None
         (hl,) = _U32.unpack(head)
+        if pos + 8 + hl > self._size:
+            return None
         hdr = self._read(pos + 4, hl + 4)
         if len(hdr) < hl + 4:
             return None
@@ -162,25 +169,43 @@ class BagSource:
                 path=self.path,
                 fix="the file is damaged; try `rosbag reindex`",
             )
-        hdr = first[0]
-        index_pos = struct.unpack("<Q", hdr.get("index_pos", b"\0" * 8))[0]
-        pos, limit = first[3], self._size
-        indexed = 0 < index_pos <= self._size
-        if indexed:
-            limit = index_pos
-        else:
+        index_pos = struct.unpack("<Q", first[0].get("index_pos", b"\0" * 8).ljust(8, b"\0")[:8])[0]
+        infos = self._read_index(index_pos) if 13 < index_pos <= self._size else None
+        limit = self._size
+        if infos is None:
             self.state.warn("bag has no index (its recorder did not close it); kept every complete message")
-        infos: dict[int, int] = {}
+        else:
+            limit = index_pos
+        starts = sorted(infos or {})
+        pos = first[3]
+        if starts and not starts[0] <= pos <= starts[-1] and pos != limit:
+            self.state.warn(
+                f"bag header record ends at byte {pos}, outside the chunks its index lists (its lengths are "
+                f"damaged); read the chunks from byte {starts[0]}",
+                incomplete=False,
+            )
+            pos = starts[0]
         while pos < limit:
             rec = self._record(pos)
-            if rec is None or rec[3] > self._size:
-                self._cut(pos, rec)
-                break
+            op = rec[0].get("op", b"\0")[0] if rec is not None else 0
+            if rec is None or rec[3] > limit or op not in _OPS:
+                resume = self._resync(pos, starts)
+                if resume is None and rec is not None and rec[3] <= self._size:
+                    self.state.warn(f"bag record at byte {pos} is damaged; kept every message before it")
+                    break
+                if resume is None:
+                    self._cut(pos, rec)
+                    break
+                self.state.warn(
+                    f"bag record at byte {pos} is damaged; read on from the chunk at byte {resume}",
+                    incomplete=not starts,
+                )
+                pos = resume
+                continue
             fields, data_off, dl, end = rec
-            op = fields.get("op", b"\0")[0]
             if op == OP_CHUNK:
                 comp = fields.get("compression", b"none").decode("ascii", "replace")
-                size = _U32.unpack(fields.get("size", b"\0\0\0\0"))[0]
+                size = _U32.unpack(fields.get("size", b"\0\0\0\0")[:4].ljust(4, b"\0"))[0]
                 self._chunks.append(_Chunk(pos, data_off, dl, comp, size, index=[]))
             elif op == OP_INDEX:
                 count = _U32.unpack(fields["count"])[0]
@@ -191,25 +216,67 @@ class BagSource:
             elif op == OP_CONN:
                 self._connection(fields, self._read(data_off, dl))
             pos = end
-        if indexed:
-            pos = index_pos
-            while pos < self._size:
-                rec = self._record(pos)
-                if rec is None or rec[3] > self._size:
-                    self.state.warn(f"bag index is cut off at byte {pos} of {self._size}; every message kept")
-                    break
-                fields, data_off, dl, end = rec
-                op = fields.get("op", b"\0")[0]
-                if op == OP_CONN:
-                    self._connection(fields, self._read(data_off, dl))
-                elif op == OP_CHUNKINFO:
-                    chunk_pos = struct.unpack("<Q", fields["chunk_pos"])[0]
-                    infos[chunk_pos] = _time(fields["start_time"])
-                pos = end
         for chunk in self._chunks:
-            chunk.start_time = infos.get(chunk.pos, 0)
+            chunk.start_time = (infos or {}).get(chunk.pos, 0)
         if infos and len(infos) == len(self._chunks):
             self._chunks.sort(key=lambda c: (c.start_time, c.pos))
+
+    def _read_index(self, index_pos: int) -> dict[int, int] | None:
+        """The index after the chunks: connections, and each chunk's start time by position.
+
+        None if nothing there parses as an index record (the bag's ``index_pos`` is damaged). Each chunk
+        info's message counts add up to :attr:`expected`, checked against what the chunks held.
+        """
+        infos: dict[int, int] = {}
+        pos, seen = index_pos, False
+        while pos < self._size:
+            rec = self._record(pos)
+            op = rec[0].get("op", b"\0")[0] if rec is not None else 0
+            if rec is None or rec[3] > self._size or op not in (OP_CONN, OP_CHUNKINFO):
+                if not seen:
+                    return None
+                self.state.warn(f"bag index is cut off at byte {pos} of {self._size}; every message kept")
+                break
+            seen = True
+            fields, data_off, dl, end = rec
+            if op == OP_CONN:
+                self._connection(fields, self._read(data_off, dl))
+            elif op == OP_CHUNKINFO and "chunk_pos" in fields and "start_time" in fields:
+                infos[struct.unpack("<Q", fields["chunk_pos"][:8].ljust(8, b"\0"))[0]] = _time(fields["start_time"])
+                counts = np.frombuffer(self._read(data_off, dl)[: dl - dl % 8], dtype="<u4").reshape(-1, 2)
+                for conn, count in counts.tolist():
+                    self.expected[conn] = self.expected.get(conn, 0) + count
+            pos = end
+        return infos if seen or pos == self._size else None
+
+    def _resync(self, pos: int, starts: list[int]) -> int | None:
+        """Where reading goes on after a damaged record at ``pos``: the next chunk the index lists or,
+        without an index, the next place after it where a chunk record's header parses."""
+        if starts:
+            k = bisect.bisect_right(starts, pos)
+            return starts[k] if k < len(starts) else None
+        at = pos + 1
+        while at < self._size:
+            buf = self._read(at, _SEARCH + 64)
+            k = buf.find(_CHUNK_OP)
+            while 0 <= k < _SEARCH:
+                for start in range(max(pos + 1, at + k - _CHUNK_HEADER_MAX), at + k):
+                    if self._is_chunk(start):
+                        return start
+                k = buf.find(_CHUNK_OP, k + 1)
+            at += _SEARCH
+        return None
+
+    def _is_chunk(self, pos: int) -> bool:
+        """Whether a whole chunk record header, with its compression and size, parses at ``pos``."""
+        head = self._read(pos, 4)
+        if len(head) < 4 or _U32.unpack(head)[0] > _CHUNK_HEADER_MAX:
+            return False
+        rec = self._record(pos)
+        if rec is None or rec[3] > self._size:
+            return False
+        fields = rec[0]
+        return fields.get("op") == bytes([OP_CHUNK]) and "compression" in fields and len(fields.get("size", b"")) == 4
 
     def _cut(self, pos: int, rec: tuple[dict[str, bytes], int, int, int] | None) -> None:
         if rec is not None and rec[0].get("op", b"\0")[0] == OP_CHUNK:
@@ -225,6 +292,7 @@ class BagSource:
         )
 
     def batches(self) -> Iterator[Batch]:
+        found = 0
         for chunk, data, entries, error in prefetch(self._load, self._chunks):
             if error == "unknown":
                 raise FormatError(
@@ -242,14 +310,19 @@ class BagSource:
             if batch is None:
                 batch = self._walk(data)
             batch.nbytes_read = chunk.data_len
+            found += len(batch)
             del data
             yield batch.sort()
             del batch
-            assert self._map is not None
-            self._map.release(chunk.pos, chunk.data_off + chunk.data_len)
+        expected = sum(self.expected.values())
+        if found < expected:
+            self.state.warn(
+                f"bag index lists {expected} messages but its chunks hold {found}; kept those "
+                f"{found}, {expected - found} are lost"
+            )
 
-    def _pread(self, pos: int, n: int) -> memoryview:
-        """``n`` bytes at ``pos`` (fewer at the end of the file), mapped; thread-safe."""
+    def _pread(self, pos: int, n: int) -> bytes:
+        """``n`` bytes at ``pos`` (fewer at the end of the file); thread-safe."""
         assert self._map is not None
         return self._map.view(pos, n)
 
@@ -287,7 +360,7 @@ class BagSource:
         buf = np.frombuffer(data, dtype=np.uint8)
         conn_a, time, off = np.concatenate(conns), np.concatenate(times), np.concatenate(offs)
         if len(off) == 0:
-            return Batch(buf, conn_a, time, off, off.copy())
+            return None if len(buf) else Batch(buf, conn_a, time, off, off.copy())
         if int(off.max()) + 8 > len(buf):
             return None
         hl = take_u32(buf, off)
@@ -295,7 +368,7 @@ class BagSource:
             return None
         length = take_u32(buf, off + 4 + hl)
         start = off + 8 + hl
-        if int((start + length).max()) > len(buf):
+        if int((start + length).max()) > len(buf) or not tiles(off, 8 + hl + length, len(buf)):
             return None
         order = np.lexsort((off, time))
         return Batch(buf, conn_a[order], time[order], start[order], length[order])

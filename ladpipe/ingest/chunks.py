@@ -32,6 +32,7 @@ __all__ = [
     "rows",
     "take_u32",
     "take_u64",
+    "tiles",
 ]
 
 Buffer = bytes | memoryview
@@ -180,3 +181,17 @@ def gather(
     mv = memoryview(buf.data)
     joined = b"".join([mv[s : s + n_] for s, n_ in zip(start.tolist(), length.tolist(), strict=True)])
     return np.frombuffer(joined, dtype=np.uint8)
+
+
+def tiles(off: npt.NDArray[np.int64], size: npt.NDArray[np.int64], n: int) -> bool:
+    """Whether records of ``size`` bytes at ``off`` cover ``0:n`` exactly, each byte once.
+
+    Only then does an index list every record of its chunk: an index record lost (a log cut inside the
+    index records after a chunk) or a chunk that also holds schema or channel records fails this, and the
+    chunk's records are walked instead, so no message goes missing with its index.
+    """
+    if len(off) == 0:
+        return n == 0
+    order = np.argsort(off, kind="stable")
+    o, s = off[order], size[order]
+    return int(o[0]) == 0 and int(o[-1] + s[-1]) == n and bool(np.all(o[1:] == o[:-1] + s[:-1]))

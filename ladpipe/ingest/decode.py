@@ -46,6 +46,9 @@ class TopicDecoder:
         header = self.struct.get_field_index("header")
         self._stamp = header >= 0 and str(store.fielddefs[typename][1][header][1][1]) == "std_msgs/msg/Header"
         self.bulk_rows = 0
+        self.decoded_any = False
+        self.dropped = 0
+        self.drop_reason = ""
 
     def to_raw(self) -> None:
         """Keep this topic's messages as raw bytes from now on."""
@@ -92,6 +95,17 @@ class TopicDecoder:
         return self.decode(data, np.full(len(time), size, dtype=np.int64), time)
 
     def _table(self, values: pa.StructArray, time: npt.NDArray[np.int64]) -> pa.Table:
+        """The table of decoded rows; rows that did not decode (null, see :meth:`_generic_decode`) left out."""
+        if values.null_count == len(values) and not self.decoded_any:
+            raise DecodeFailureError(self.drop_reason)  # none ever decoded: the definition is wrong
+        if values.null_count:
+            keep = values.is_valid()
+            self.dropped += values.null_count
+            values = values.filter(keep)
+            assert isinstance(values, pa.StructArray)
+            time = time[keep.to_numpy(zero_copy_only=False)]
+        if len(values):
+            self.decoded_any = True
         stamp = self._stamps(values) if self._stamp else pa.nulls(len(values), pa.int64())
         columns = [_times(time), stamp, *values.flatten()]
         return pa.Table.from_arrays(columns, schema=self.schema)
@@ -154,12 +168,29 @@ class TopicDecoder:
         return self._generic_decode(raws)
 
     def _generic_decode(self, raws: list[bytes]) -> pa.StructArray:
+        """Decode one by one with rosbags; a message that does not decode becomes a null row (dropped).
+
+        When no message of a topic ever decodes, the definition rather than one message is wrong:
+        :meth:`_table` then raises :class:`DecodeFailureError` and the topic is kept raw.
+        """
         try:
             return self._generic.decode(raws, self.struct)
-        except Exception as err:
-            raise DecodeFailureError(
-                f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
-            ) from err
+        except Exception as err:  # rosbags raises many kinds; each message is retried alone below
+            first = err
+        rows: list[dict[str, object] | None] = []
+        for raw in raws:
+            try:
+                [row] = self._generic.rows([raw])
+            except Exception as err:
+                rows.append(None)
+                first = err
+            else:
+                rows.append(row)
+        if not self.drop_reason:
+            self.drop_reason = f"{type(first).__name__}: {str(first).splitlines()[0] if str(first) else ''}"
+        out = pa.array(rows, type=self.struct)
+        assert isinstance(out, pa.StructArray)
+        return out
 
 
 def _times(ns: npt.NDArray[np.int64]) -> pa.Array:

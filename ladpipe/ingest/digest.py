@@ -14,12 +14,12 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
+from ladpipe.ingest.fileview import FileView
 from ladpipe.ingest.formats import folder_storage
-from ladpipe.ingest.mapped import MappedFile
 
 __all__ = ["HASH_BLOCK", "HashCancelledError", "Hasher", "hash_ahead", "sha256_files"]
 
-HASH_BLOCK = 8 << 20  # mapped, hashed, then dropped from RSS: small blocks keep the peak low
+HASH_BLOCK = 8 << 20  # read, hashed, then dropped: small blocks keep the peak low
 
 
 class HashCancelledError(Exception):
@@ -27,25 +27,18 @@ class HashCancelledError(Exception):
 
 
 def _sha256_file(path: Path, stop: threading.Event | None) -> str:
-    """One file's SHA-256, hashed straight from the page cache (mapped, no read copies), in blocks.
+    """One file's SHA-256, read and hashed in blocks (so peak RSS does not grow with the log).
 
-    Each hashed block is dropped from this process's resident memory again, so peak RSS does not grow
-    with the log.
+    A file that shrinks while it is hashed raises :class:`~ladpipe.errors.FormatError` (see
+    :class:`~ladpipe.ingest.fileview.FileView`).
     """
     h = hashlib.sha256()
     with path.open("rb") as f:
-        if not path.stat().st_size:
-            return h.hexdigest()
-        mapped = MappedFile(f)
-        try:
-            for pos in range(0, len(mapped), HASH_BLOCK):
-                if stop is not None and stop.is_set():
-                    raise HashCancelledError(str(path))
-                with mapped.view(pos, HASH_BLOCK) as block:
-                    h.update(block)
-                mapped.release(pos, pos + HASH_BLOCK)
-        finally:
-            mapped.close()
+        view = FileView(f, path)
+        for pos in range(0, len(view), HASH_BLOCK):
+            if stop is not None and stop.is_set():
+                raise HashCancelledError(str(path))
+            h.update(view.view(pos, HASH_BLOCK))
     return h.hexdigest()
 
 

@@ -26,14 +26,16 @@ from ladpipe.ingest.chunks import (
     decompress_partial,
     prefetch,
     take_u64,
+    tiles,
 )
-from ladpipe.ingest.mapped import MappedFile
+from ladpipe.ingest.fileview import FileView
 from ladpipe.ingest.model import Batch, Connection, SourceState
 
 __all__ = ["MAGIC", "McapSource"]
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MSGINDEX, OP_DATAEND = 0x02, 3, 4, 5, 6, 7, 0x0F
+OP_CHUNKINDEX, OP_STATISTICS = 0x08, 0x0B
 _U8Q = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQ")
 _CHUNK = struct.Struct("<QQQII")
@@ -89,7 +91,7 @@ class McapSource:
         self._schemas: dict[int, tuple[str, str, str]] = {}
         self._channels: dict[int, Connection] = {}
         self._pending_channels: dict[int, tuple[int, str, str]] = {}
-        self._map: MappedFile | None = None
+        self._map: FileView | None = None
         self._f: BinaryIO = path.open("rb")
         self._size = path.stat().st_size
         if self._f.read(8) != MAGIC:
@@ -103,8 +105,9 @@ class McapSource:
                 fix="the recorder stopped before writing anything; record again",
             )
         self._units: list[_Unit] = []
+        self.expected: dict[int, int] = {}
         self._scan()
-        self._map = MappedFile(self._f)
+        self._map = FileView(self._f, self.path)
 
     @property
     def connections(self) -> dict[int, Connection]:
@@ -115,18 +118,20 @@ class McapSource:
         return self._size
 
     def close(self) -> None:
-        if self._map is not None:
-            self._map.close()
         self._f.close()
         if self.cleanup is not None:
             shutil.rmtree(self.cleanup, ignore_errors=True)
 
     # -- records -------------------------------------------------------------------------------------------
     def _schema(self, body: bytes | memoryview) -> None:
-        (sid,) = struct.unpack_from("<H", body, 0)
-        name, pos = _string(body, 2)
-        enc, pos = _string(body, pos)
-        (n,) = struct.unpack_from("<I", body, pos)
+        try:
+            (sid,) = struct.unpack_from("<H", body, 0)
+            name, pos = _string(body, 2)
+            enc, pos = _string(body, pos)
+            (n,) = struct.unpack_from("<I", body, pos)
+        except struct.error:
+            self.state.warn("a schema record is damaged (its lengths overrun it); skipped it")
+            return
         data = bytes(body[pos + 4 : pos + 4 + n]).decode("utf-8", "replace")
         self._schemas[sid] = (name, enc, data)
         for cid, (schema_id, topic, menc) in list(self._pending_channels.items()):
@@ -135,9 +140,13 @@ class McapSource:
                 self._add_channel(cid, schema_id, topic, menc)
 
     def _channel(self, body: bytes | memoryview) -> None:
-        cid, schema_id = struct.unpack_from("<HH", body, 0)
-        topic, pos = _string(body, 4)
-        menc, _ = _string(body, pos)
+        try:
+            cid, schema_id = struct.unpack_from("<HH", body, 0)
+            topic, pos = _string(body, 4)
+            menc, _ = _string(body, pos)
+        except struct.error:
+            self.state.warn("a channel record is damaged (its lengths overrun it); skipped it")
+            return
         if cid in self._channels:
             return
         if schema_id and schema_id not in self._schemas:
@@ -177,8 +186,8 @@ class McapSource:
         self._f.seek(pos)
         return self._f.read(n)
 
-    def _pread(self, pos: int, n: int) -> memoryview:
-        """``n`` bytes at ``pos`` (fewer at the end of the file), mapped; thread-safe."""
+    def _pread(self, pos: int, n: int) -> bytes:
+        """``n`` bytes at ``pos`` (fewer at the end of the file); thread-safe."""
         assert self._map is not None
         return self._map.view(pos, n)
 
@@ -193,6 +202,7 @@ class McapSource:
                 segment = None
             if end > size:
                 self._cut(op, pos)
+                self._summary(damaged=True)
                 return
             if op == OP_CHUNK:
                 self._chunk_unit(pos, end)
@@ -216,8 +226,7 @@ class McapSource:
                 f"log ends at byte {pos} of {size} without a DataEnd record (recorder stopped?); "
                 "kept every complete message"
             )
-            return
-        self._summary()
+        self._summary(damaged=not ended)
 
     def _cut(self, op: int, pos: int) -> None:
         what = {OP_CHUNK: "chunk", OP_MESSAGE: "message"}.get(op, f"record (opcode {op:#x})")
@@ -240,10 +249,18 @@ class McapSource:
             _Unit(pos, end, start_time, data_off, data_len, usize, crc, compression, end, partial)
         )
 
-    def _summary(self) -> None:
-        """Check the footer and magic; pick up schemas and channels repeated in the summary."""
+    def _summary(self, *, damaged: bool = False) -> None:
+        """Check the footer and magic; pick up schemas and channels repeated in the summary.
+
+        The summary's chunk indexes find chunks the record walk did not reach (a damaged record before
+        them: its length sends the walk past them, or its flipped opcode hides a chunk) and its statistics
+        give every channel's message count, checked against what the chunks held (:meth:`batches`).
+        After a walk that ended early (``damaged``), a missing footer says nothing new.
+        """
         tail = self._read(self._size - 8 - 29, 37) if self._size >= 8 + 37 else b""
         if len(tail) != 37 or tail[-8:] != MAGIC or tail[0] != OP_FOOTER:
+            if damaged:
+                return
             self.state.warn(
                 f"log has no footer after byte {self._size} (cut off in the summary); every "
                 "message is present"
@@ -259,11 +276,31 @@ class McapSource:
             op, ln = _U8Q.unpack_from(buf, pos)
             if pos + 9 + ln > len(buf):
                 break
-            if op == OP_SCHEMA:
+            body = memoryview(buf)[pos + 9 : pos + 9 + ln]
+            if op == OP_CHUNKINDEX and ln >= 32:
+                self._listed_chunk(*struct.unpack_from("<QQ", body, 16))
+            elif op == OP_STATISTICS and ln >= 46:
+                (n,) = struct.unpack_from("<I", body, 42)
+                pairs = bytes(body[46 : 46 + n - n % 10])
+                self.expected = dict(struct.iter_unpack("<HQ", pairs))
+            elif op == OP_SCHEMA:
                 self._schema(memoryview(buf)[pos + 9 : pos + 9 + ln])
             elif op == OP_CHANNEL:
                 self._channel(memoryview(buf)[pos + 9 : pos + 9 + ln])
             pos += 9 + ln
+
+    def _listed_chunk(self, pos: int, length: int) -> None:
+        """A chunk the summary lists: added if the record walk missed it and a chunk record is there."""
+        if any(u.pos == pos for u in self._units) or not 8 <= pos <= self._size - 9 - length:
+            return
+        if self._read(pos, 1) != bytes([OP_CHUNK]) or 9 + _U8Q.unpack(self._read(pos, 9))[1] != length:
+            return
+        self.state.warn(
+            f"chunk at byte {pos} was not reached by the record walk (a record before it is damaged); "
+            "read it where the summary lists it",
+            incomplete=False,
+        )
+        self._chunk_unit(pos, pos + length)
 
     # -- messages --------------------------------------------------------------------------------------------
     def batches(self) -> Iterator[Batch]:
@@ -273,22 +310,26 @@ class McapSource:
             if ordered != units:  # channels may live inside later chunks: learn them all first
                 self._collect_channels()
             units = ordered
-        assert self._map is not None
+        found = np.zeros(1 << 16, dtype=np.int64)  # messages per channel id (u16)
         for loaded in prefetch(self._load, units):
-            unit = loaded.unit
             batch = self._unit_batch(loaded)
             del loaded
             if batch is not None:
+                counts = np.bincount(batch.conn)
+                found[: len(counts)] += counts
                 yield batch.sort()
-            self._map.release(unit.pos, unit.index_end or unit.end)
+        missing = sum(max(0, n - int(found[c])) for c, n in self.expected.items() if c in self._channels)
+        if missing:
+            self.state.warn(
+                f"the log's statistics count {missing} more messages than its chunks hold; kept the "
+                f"{int(found.sum())} there"
+            )
 
     def _collect_channels(self) -> None:
-        assert self._map is not None
         for loaded in prefetch(self._load, self._units):
             data = self._unit_data(loaded)
             if data is not None:
                 self._walk(data, collect_only=True)
-            self._map.release(loaded.unit.pos, loaded.unit.index_end or loaded.unit.end)
 
     def _load(self, unit: _Unit) -> _Loaded:
         """Read and decompress one unit, check its CRC (on the prefetch thread: no state changes here)."""
@@ -300,9 +341,6 @@ class McapSource:
             if unit.partial:
                 return _Loaded(unit, decompress_partial(raw, unit.compression), index)
             data = decompress(raw, unit.compression, unit.usize)
-            if data is not raw:  # the compressed bytes are done with
-                assert self._map is not None
-                self._map.release(unit.data_off, unit.data_off + unit.data_len)
         except UnknownCompressionError:
             return _Loaded(unit, None, index, unknown=True)
         except Exception as err:
@@ -343,7 +381,7 @@ class McapSource:
         batch.nbytes_read = read
         return batch
 
-    def _indexed(self, idx: Buffer, data: Buffer) -> Batch | None:
+    def _indexed(self, idx: Buffer, data: Buffer) -> Batch | None:  # noqa: PLR0911  one exit per check of an untrusted index
         """Locate messages with the message indexes after the chunk; None if they cannot be trusted."""
         conns, times, offs = [], [], []
         pos = 0
@@ -351,6 +389,8 @@ class McapSource:
             op, ln = _U8Q.unpack_from(idx, pos)
             if op == OP_MSGINDEX:
                 cid, nbytes = struct.unpack_from("<HI", idx, pos + 9)
+                if nbytes % 16 or 6 + nbytes > ln or pos + 15 + nbytes > len(idx):
+                    return None  # a damaged index record: the chunk is walked instead
                 pairs = np.frombuffer(idx, dtype="<i8", count=nbytes // 8, offset=pos + 15).reshape(-1, 2)
                 if cid not in self._channels and len(pairs):
                     return None
@@ -360,6 +400,8 @@ class McapSource:
             pos += 9 + ln
         buf = np.frombuffer(data, dtype=np.uint8)
         if not conns:
+            if len(buf):
+                return None
             empty = np.empty(0, np.int64)
             return Batch(buf, empty, empty, empty, empty)
         conn, time, off = np.concatenate(conns), np.concatenate(times), np.concatenate(offs)
@@ -370,6 +412,8 @@ class McapSource:
         reclen = take_u64(buf, off + 1)
         start, length = off + 31, reclen - 22
         if len(off) and (int(length.min()) < 0 or int((start + length).max()) > len(buf)):
+            return None
+        if not tiles(off, reclen + 9, len(buf)):
             return None
         order = np.lexsort((off, time))
         return Batch(buf, conn[order], time[order], start[order], length[order])

@@ -200,6 +200,11 @@ class TopicWriter:
             if not in_order:
                 data, length, time = _sorted(data, length, time)
             table = self._decode(data, length, time)
+        if len(table) != len(time):  # messages that did not decode were dropped (counted by the decoder)
+            self.count -= len(time) - len(table)
+            time = table["log_time_ns"].to_numpy()
+            if not len(time):
+                return
         if int(time[0]) < self._last:
             self.unsorted = True
         self._last = max(self._last, int(time[-1]))

@@ -148,6 +148,12 @@ class _Session:
             w.flush()
         for w in self.writers.values():
             w.close({"source_sha256": sha})
+            if w.decoder.dropped:
+                self.source.state.warn(
+                    f"topic {w.topic}: {w.decoder.dropped} message(s) do not decode as "
+                    f"{self.types[w.topic]} ({w.decoder.drop_reason}); dropped them, kept the other "
+                    f"{w.count}"
+                )
             if w.failure:
                 self.source.state.warn(
                     f"topic {w.topic}: messages do not match the definition of "
@@ -203,11 +209,13 @@ def ingest_source(
         _check_strict(source, strict)
         sha = digest()
         run.finish(sha)
+        _check_strict(source, strict)
         topics = {
             t: {
                 "key": run.keys[t],
                 "type": run.types[t],
                 "count": w.count,
+                "dropped": w.decoder.dropped,
                 "first_ns": w.first_ns,
                 "last_ns": w.last_ns,
                 "file": f"{run.keys[t]}.parquet",
