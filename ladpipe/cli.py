@@ -135,12 +135,17 @@ def ingest(
         typer.Option("--msg-dir", help="Folder of custom .msg files (package/msg/Name.msg)."),
     ] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    replace: Annotated[
+        bool, typer.Option(help="Overwrite a session folder that a different log wrote.")
+    ] = False,
 ) -> None:
     """Ingest ROS logs into one Parquet file per (session, topic)."""
     _no_blas_threads()
     from ladpipe.ingest import ingest_inputs
 
-    results = ingest_inputs(inputs, out, strict=strict, msg_dirs=msg_dir or [], progress=progress)
+    results = ingest_inputs(
+        inputs, out, strict=strict, msg_dirs=msg_dir or [], progress=progress, replace=replace
+    )
     for r in results:
         typer.echo(f"{r.session}: {r.messages} messages, {r.topics} topics -> {r.out_dir}")
 

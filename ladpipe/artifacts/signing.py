@@ -20,7 +20,7 @@ def generate_keypair(key: Path) -> Path:
     from cryptography.hazmat.primitives import serialization
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-    if key.exists():
+    if key.exists() or key.is_symlink():
         raise UsageError(
             "the key already exists", path=key, fix="drop --generate to use it, or pick a new path"
         )
@@ -31,10 +31,8 @@ def generate_keypair(key: Path) -> Path:
     pub = private.public_key().public_bytes(
         serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo
     )
-    key.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(key) as tmp:
+    with atomic_path(key, mode=0o600) as tmp:
         tmp.write_bytes(pem)
-        tmp.chmod(0o600)
     pub_path = key.with_name(key.name + ".pub")
     with atomic_path(pub_path) as tmp:
         tmp.write_bytes(pub)
@@ -53,8 +51,9 @@ def sign_artifact(artifact_dir: Path, key: Path, *, generate: bool = False) -> P
     try:
         private = serialization.load_pem_private_key(key.read_bytes(), password=None)
     except (OSError, ValueError, TypeError) as err:
+        why = err.strerror if isinstance(err, OSError) and err.strerror else str(err).splitlines()[0]
         raise UsageError(
-            f"cannot read the private key: {err}",
+            f"cannot read the private key ({why})",
             path=key,
             fix="create one with `ladpipe sign ARTIFACT --key KEY --generate`",
         ) from err

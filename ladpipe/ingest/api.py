@@ -105,11 +105,18 @@ def _jobs(inputs: list[Path]) -> list[_Job]:
 
 
 def ingest_inputs(
-    inputs: list[Path], out: Path, *, strict: bool, msg_dirs: list[Path], progress: bool
+    inputs: list[Path],
+    out: Path,
+    *,
+    strict: bool,
+    msg_dirs: list[Path],
+    progress: bool,
+    replace: bool = False,
 ) -> list[IngestResult]:
     """Ingest logs, ROS 2 bag folders and sessions.yaml manifests into ``out/<session>/``.
 
-    Every input is opened (and so checked) before anything is written.
+    Every input is opened (and so checked) before anything is written. A session folder that a different
+    log wrote is an error unless ``replace``.
     """
     if not inputs:
         raise UsageError("no input given", fix="pass a log, a ROS 2 bag folder or a sessions.yaml")
@@ -134,6 +141,7 @@ def ingest_inputs(
                     msg_dirs=msg_dirs,
                     strict=strict,
                     progress=progress,
+                    replace=replace,
                 )
             )
         return results

@@ -173,10 +173,12 @@ def ingest_source(
     msg_dirs: list[Path],
     strict: bool,
     progress: bool,
+    replace: bool = False,
 ) -> IngestResult:
     """Ingest an open log into ``dest`` (the session folder), atomically.
 
     ``digest`` gives the SHA-256 of the log's files (hashed alongside, see :mod:`ladpipe.ingest.digest`).
+    A folder there that another log wrote (another path and other bytes) is an error unless ``replace``.
     """
     state = source.state
     with ExitStack() as stack:
@@ -208,6 +210,8 @@ def ingest_source(
                 since_gc = 0
         _check_strict(source, strict)
         sha = digest()
+        if not replace:
+            _check_same_log(dest, source.path, sha)
         run.finish(sha)
         _check_strict(source, strict)
         topics = {
@@ -258,6 +262,22 @@ def _young_gc_only() -> Iterator[None]:
     finally:
         if was:
             gc.enable()
+
+
+def _check_same_log(dest: Path, path: str, sha: str) -> None:
+    """Refuse to overwrite a session folder written from a different log (neither its path nor its bytes)."""
+    try:
+        old = json.loads((dest / "ingest.json").read_text(encoding="utf-8"))["source"]
+        old_path, old_sha = str(old["path"]), str(old["sha256"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return  # nothing committed there (or not ours to judge): the swap replaces it as before
+    if old_sha == sha or Path(old_path).resolve() == Path(path).resolve():
+        return
+    raise FormatError(
+        f"session {dest.name!r} was already ingested from another log, {old_path}",
+        path=path,
+        fix="give this log its own session name, or pass --replace to overwrite that session",
+    )
 
 
 def _check_strict(source: LogSource, strict: bool) -> None:

@@ -88,10 +88,15 @@ class IngestedSession:
 
 
 def find_sessions(root: Path) -> list[IngestedSession]:
-    """Every session folder under ``root`` (one with an ``ingest.json``), sorted by name."""
+    """Every committed session folder under ``root`` (one with an ``ingest.json``), sorted by name.
+
+    Hidden folders (``.<session>.*.tmp``, ``.<session>.*.old``) are an ingest's work in progress or what a
+    crashed one left: never sessions.
+    """
     if not root.is_dir():
         raise DataError("ingested folder not found", path=root, fix="run `ladpipe ingest ... --out` first")
-    sessions = [IngestedSession.read(p.parent) for p in sorted(root.glob(f"*/{INGEST_JSON}"))]
+    committed = [p for p in sorted(root.glob(f"*/{INGEST_JSON}")) if not p.parent.name.startswith(".")]
+    sessions = [IngestedSession.read(p.parent) for p in committed]  # hidden: an ingest not swapped in
     if not sessions:
         raise DataError(
             "no ingested sessions (no */ingest.json)", path=root, fix="run `ladpipe ingest` first"
