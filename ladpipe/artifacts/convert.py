@@ -62,7 +62,10 @@ def convert_transform(est: Any, n_in: int) -> list[Converted]:  # noqa: PLR0911 
         and hasattr(est, "scale_")
         and hasattr(est, "n_scan_")
     ):
-        arrays: dict[str, npt.NDArray[Any]] = {"divide": np.asarray(float(est.scale_))}
+        arrays: dict[str, npt.NDArray[Any]] = {
+            "divide": np.asarray(float(est.scale_)),
+            "shift": np.zeros(int(est.n_scan_)),
+        }
         for i, (W, b) in enumerate(zip(est.weights_, est.biases_, strict=True)):
             arrays[f"W{i}"], arrays[f"b{i}"] = _f64(W), _f64(b)
         spec = {
@@ -81,14 +84,17 @@ def convert_transform(est: Any, n_in: int) -> list[Converted]:  # noqa: PLR0911 
             "activations": ["identity"],
             "estimator": _name(est),
         }
-        return [(spec, {"shift": _f64(est.mean_), "W0": _f64(np.asarray(est.components_).T)})]
-    if cls == "StandardScaler":
-        arrays = {}
-        if est.mean_ is not None and est.with_mean:
-            arrays["mean"] = _f64(est.mean_)
-        if est.scale_ is not None and est.with_std:
-            arrays["scale"] = _f64(est.scale_)
-        return [({"op": "standardize", "n_in": n_in, "estimator": _name(est)}, arrays)] if arrays else []
+        return [(spec, _projection(est.mean_, np.asarray(est.components_).T))]
+    if cls == "StandardScaler":  # both arrays always (zeros / ones where unused): the runtime requires them
+        centred = est.mean_ is not None and est.with_mean
+        scaled = est.scale_ is not None and est.with_std
+        if not (centred or scaled):
+            return []
+        arrays = {
+            "mean": _f64(est.mean_) if centred else np.zeros(n_in),
+            "scale": _f64(est.scale_) if scaled else np.ones(n_in),
+        }
+        return [({"op": "standardize", "n_in": n_in, "estimator": _name(est)}, arrays)]
     if cls == "PCA":
         W = np.asarray(est.components_).T
         if est.whiten:
@@ -100,8 +106,14 @@ def convert_transform(est: Any, n_in: int) -> list[Converted]:  # noqa: PLR0911 
             "activations": ["identity"],
             "estimator": _name(est),
         }
-        return [(spec, {"shift": _f64(est.mean_), "W0": _f64(W)})]
+        return [(spec, _projection(est.mean_, W))]
     raise _refuse(est)
+
+
+def _projection(mean: Any, W: Any) -> dict[str, npt.NDArray[Any]]:
+    """The arrays of a one-layer identity scan encoder ``(x - mean) @ W`` (every array the runtime requires)."""
+    W = _f64(W)
+    return {"shift": _f64(mean), "divide": np.asarray(1.0), "W0": W, "b0": np.zeros(W.shape[1])}
 
 
 # --------------------------------------------------------------------------------------------------------- mo

@@ -67,6 +67,9 @@ def merge_scans(
 ) -> npt.NDArray[np.float32]:
     """Merge scans into ``(n, beams)`` ranges from the base origin (Inf where no bin has a return).
 
+    A reading of -Inf (REP 117: an object closer than the scanner can measure) counts as ``range_min``; NaN,
+    +Inf and readings outside ``[range_min, range_max]`` are no return.
+
     ``ranges[k]`` is an ``(n, n_beams_k)`` array (or one ``(n_beams_k,)`` scan) of scanner ``k``'s readings
     at the
     same ``n`` instants; ``geometry[k]`` is its layout and mount.
@@ -79,9 +82,10 @@ def merge_scans(
     out = np.full(n * beams, np.inf, dtype=np.float64)
     width = 2.0 * np.pi / beams
     rows = np.arange(n, dtype=np.int64)[:, None] * beams
-    for r, g in zip(arrays, geometry, strict=True):
-        if r.shape != (n, g.n_beams):
-            raise ValueError(f"scan shape {r.shape} does not match ({n}, {g.n_beams})")
+    for given, g in zip(arrays, geometry, strict=True):
+        if given.shape != (n, g.n_beams):
+            raise ValueError(f"scan shape {given.shape} does not match ({n}, {g.n_beams})")
+        r = np.where(given == -np.inf, g.range_min, given)  # REP 117: -Inf, an object too close to measure
         valid = np.isfinite(r) & (r >= g.range_min) & (r <= g.range_max)
         rr = np.where(valid, r, 0.0)
         theta = g.mount_yaw + g.beam_angles()

@@ -17,6 +17,7 @@ __all__ = [
     "ALLOWED_SUFFIXES",
     "FORMAT_NAME",
     "FORMAT_VERSION",
+    "HASH_KEY",
     "MANIFEST",
     "MAX_MANIFEST_BYTES",
     "SIGNATURE",
@@ -34,8 +35,8 @@ SIGNATURE = "manifest.json.sig"
 #: The only data files an artifact may list: plain arrays that load without executing code.
 ALLOWED_SUFFIXES = (".npz",)
 MAX_MANIFEST_BYTES = 4 * 1024 * 1024
-#: Manifest keys that decide what the policy computes; the content hash covers exactly these.
-CONTENT_KEYS = ("format", "format_version", "features", "target", "limits", "pipeline", "files")
+#: The one manifest key the content hash cannot cover: the hash itself.
+HASH_KEY = "content_hash"
 
 
 def canonical_json(obj: Any) -> bytes:
@@ -46,9 +47,9 @@ def canonical_json(obj: Any) -> bytes:
 
 
 def content_hash(manifest: dict[str, Any]) -> str:
-    """``sha256:<hex>`` over the behaviour-defining part of a manifest (not its name, version, dates or
-    metrics)."""
-    body = {key: manifest.get(key) for key in CONTENT_KEYS}
+    """``sha256:<hex>`` over every field of a manifest but the hash itself (canonical JSON), so no field,
+    not a topic name nor a rate, can change unnoticed; the signature, in its own file, signs the bytes."""
+    body = {key: value for key, value in manifest.items() if key != HASH_KEY}
     return "sha256:" + hashlib.sha256(canonical_json(body)).hexdigest()
 
 

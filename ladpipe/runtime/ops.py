@@ -11,6 +11,7 @@ mid-drive.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -100,8 +101,10 @@ class ScanEncoder(Step):
     def __init__(self, spec: Mapping[str, Any], arrays: Arrays) -> None:
         self.n_in = int(spec["n_in"])
         self.n_scan = int(spec["n_scan"])
-        self.shift = _get(arrays, "shift", 1) if "shift" in arrays else None
-        self.divide = float(_get(arrays, "divide", 0)) if "divide" in arrays else None
+        self.shift: F64 | None = _get(arrays, "shift", 1)
+        self.divide: float | None = float(_get(arrays, "divide", 0))
+        if not (math.isfinite(self.divide) and self.divide != 0.0):
+            raise _bad(f"scan_encoder: divide is {self.divide}")
         acts = list(spec["activations"])
         self.layers: list[tuple[F64, F64 | None, Callable[[F64], F64]]] = []
         width = self.n_scan
@@ -109,7 +112,7 @@ class ScanEncoder(Step):
             if name not in _ACTIVATIONS:
                 raise _bad(f"scan_encoder: unknown activation {name!r}")
             W = _get(arrays, f"W{i}", 2)
-            b = _get(arrays, f"b{i}", 1) if f"b{i}" in arrays else None
+            b: F64 | None = _get(arrays, f"b{i}", 1)
             if W.shape[0] != width or (b is not None and b.shape != (W.shape[1],)):
                 raise _bad(f"scan_encoder: layer {i} has shape {W.shape}, expected ({width}, ...)")
             self.layers.append((W, b, _ACTIVATIONS[name]))
@@ -134,12 +137,14 @@ class Standardize(Step):
     """``(X - mean) / scale``."""
 
     def __init__(self, spec: Mapping[str, Any], arrays: Arrays) -> None:
-        self.mean = _get(arrays, "mean", 1) if "mean" in arrays else None
-        self.scale = _get(arrays, "scale", 1) if "scale" in arrays else None
+        self.mean: F64 | None = _get(arrays, "mean", 1)
+        self.scale: F64 | None = _get(arrays, "scale", 1)
         self.n_in = self.n_out = int(spec["n_in"])
         for a in (self.mean, self.scale):
             if a is not None and a.shape != (self.n_in,):
                 raise _bad("standardize: mean/scale do not match the feature count")
+        if self.scale is not None and not bool(np.all(np.isfinite(self.scale) & (self.scale != 0))):
+            raise _bad("standardize: scale holds a zero or a value that is not finite")
 
     def __call__(self, X: F64) -> F64:
         if self.mean is not None:

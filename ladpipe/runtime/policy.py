@@ -9,6 +9,7 @@ stop.
 from __future__ import annotations
 
 import math
+import numbers
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -19,7 +20,7 @@ import numpy.typing as npt
 
 from ladpipe.errors import VerificationError
 from ladpipe.runtime.features import FeatureSpec, ScannerGeometry, feature_vector, invert, merge_scans
-from ladpipe.runtime.observation import Command, Observation, Prediction
+from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
 from ladpipe.runtime.ops import Program, build_program
 from ladpipe.runtime.verify import verify_artifact
 
@@ -136,12 +137,28 @@ class AssistPolicy:
         return x
 
     def predict(self, obs: Observation) -> Prediction:
-        """The assistance command for one tick (see the module's safety rules)."""
+        """The assistance command for one tick (see the module's safety rules).
+
+        Never raises, whatever ``obs`` holds: anything unusable falls back with its reason (the driver's
+        command passed through, or a stop without a usable driver command or clock), and the targets
+        always lie within the manifest's limits.
+        """
+        if not isinstance(obs, Observation):
+            return Prediction(0.0, 0.0, {}, None, f"no observation ({type(obs).__name__}): stop")
         user = obs.user
-        if user is None or not (math.isfinite(user.linear) and math.isfinite(user.angular)):
+        if not isinstance(user, Command) or not (_real(user.linear) and _real(user.angular)):
             return Prediction(0.0, 0.0, {}, None, "driver command missing or not finite: stop")
+        if self.max_age_ns and not _time(obs.t_ns):
+            return Prediction(0.0, 0.0, {}, None, f"no valid clock (t_ns={obs.t_ns!r}) to age the inputs: stop")
         if self._stale(obs, "user_cmd", user.stamp_ns):
             return Prediction(0.0, 0.0, {}, None, "driver command stale: stop")
+        user = Command(float(user.linear), float(user.angular), user.stamp_ns)
+        try:
+            return self._assist(obs, user)
+        except (TypeError, ValueError, AttributeError, IndexError, KeyError, OverflowError) as err:
+            return self._passthrough(user, f"observation not usable ({type(err).__name__}: {err})"[:200])
+
+    def _assist(self, obs: Observation, user: Command) -> Prediction:
         x = self.features(obs)
         if isinstance(x, str):
             return self._passthrough(user, x)
@@ -173,15 +190,18 @@ class AssistPolicy:
         return Prediction(user.linear, user.angular, {}, None, reason)
 
     def _stale(self, obs: Observation, role: str, stamp_ns: int | None) -> bool:
+        """Older than the role's maximum age; a stamp that is not a time counts as stale (an input without
+        a stamp is not aged). :meth:`predict` has already refused an observation without a valid clock."""
         limit = self.max_age_ns.get(role)
-        return (
-            limit is not None
-            and obs.t_ns is not None
-            and stamp_ns is not None
-            and obs.t_ns - stamp_ns > limit
-        )
+        if limit is None or stamp_ns is None:
+            return False
+        if not _time(stamp_ns) or not _time(obs.t_ns):
+            return True
+        return int(obs.t_ns) - int(stamp_ns) > limit  # type: ignore[arg-type]
 
-    def _scan(self, obs: Observation) -> npt.NDArray[np.float32] | str:
+    def _scan(self, obs: Observation) -> npt.NDArray[np.float32] | str:  # noqa: PLR0911  one reason per check
+        if not isinstance(obs.scans, list | tuple):
+            return f"scans must be a list, not {type(obs.scans).__name__}"
         if len(obs.scans) != len(self.scanners):
             return f"{len(obs.scans)} scans given, the policy needs {len(self.scanners)}"
         ranges: list[npt.NDArray[np.float64]] = []
@@ -189,12 +209,19 @@ class AssistPolicy:
         for i, (scan, default) in enumerate(zip(obs.scans, self.scanners, strict=True)):
             if scan is None:
                 return f"scan {i} missing"
+            if not isinstance(scan, Scan):
+                return f"scan {i} is a {type(scan).__name__}, not a Scan"
             if self._stale(obs, "scans", scan.stamp_ns):
                 return f"scan {i} stale"
-            geom = scan.geometry or default
-            r = np.asarray(scan.ranges, dtype=np.float64)
+            geom = scan.geometry if isinstance(scan.geometry, ScannerGeometry) else default
+            r = np.asarray(scan.ranges)
+            if r.dtype.kind not in "iuf":
+                return f"scan {i} ranges are {r.dtype}, not numbers"
+            r = r.astype(np.float64)
             if r.shape != (geom.n_beams,):
                 return f"scan {i} has shape {r.shape}, expected ({geom.n_beams},)"
+            if not np.any(np.isinf(r) | (np.isfinite(r) & (r >= geom.range_min) & (r <= geom.range_max))):
+                return f"scan {i} has no valid beam"
             ranges.append(r)
             geoms.append(geom)
         return invert(merge_scans(ranges, geoms, beams=self.spec.beams))
@@ -204,9 +231,9 @@ class AssistPolicy:
             gaze = obs.gaze
             if gaze is None:
                 return "gaze missing"
-            if not gaze.valid or not math.isfinite(gaze.yaw):
+            if not isinstance(gaze, Gaze) or gaze.valid is not True or not _real(gaze.yaw):
                 return "gaze not valid"
-            if not gaze.confidence >= self.gaze_min_confidence:
+            if not (_real(gaze.confidence) and gaze.confidence >= self.gaze_min_confidence):
                 return f"gaze confidence {gaze.confidence:.2f} below {self.gaze_min_confidence:.2f}"
             if self._stale(obs, "gaze", gaze.stamp_ns):
                 return "gaze stale"
@@ -214,7 +241,17 @@ class AssistPolicy:
         if name in ("user_lin", "user_ang"):
             assert obs.user is not None
             return float(obs.user.linear if name == "user_lin" else obs.user.angular)
-        value = obs.extra.get(name)
-        if value is None or not math.isfinite(value):
+        value = obs.extra.get(name) if isinstance(obs.extra, Mapping) else None
+        if not _real(value):
             return f"feature {name} missing"
-        return float(value)
+        return float(value)  # type: ignore[arg-type]
+
+
+def _real(value: object) -> bool:
+    """A finite real number (not a bool, a string or an array)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _time(value: object) -> bool:
+    """A clock reading in integer nanoseconds (numpy integers too; not NaN, a float, a bool or None)."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)

@@ -1,16 +1,17 @@
 """Verify an artifact folder before anything in it is parsed.
 
 Checks, in order: the manifest is a small regular file; its signature (when a public key is given) over the
-raw
-bytes; the format name and version; every listed path stays inside the folder and is an allowed data file; no
-unlisted file or link is present; every file's size and sha256; the content hash. Only then may arrays be
-loaded.
+raw bytes; it is strict JSON (no NaN, no repeated key, not nested deeper than :data:`MAX_DEPTH`); the format
+name and version; every listed path stays inside the folder and is an allowed data file; every field against
+the manifest schema (:mod:`ladpipe.runtime.manifest`); no unlisted file or link is present; every file's size
+and sha256; the content hash (every field but the hash itself). Only then may arrays be loaded.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path, PurePosixPath
 from typing import Any
 
@@ -25,6 +26,7 @@ from ladpipe.runtime.format import (
     content_hash,
     sha256_file,
 )
+from ladpipe.runtime.manifest import manifest_schema, schema_problems
 from ladpipe.runtime.signature import verify_signature
 
 __all__ = ["verify_artifact"]
@@ -41,7 +43,8 @@ def verify_artifact(artifact_dir: str | Path, public_key: str | Path | None = No
         verify_signature(raw, root / SIGNATURE, Path(public_key))
     manifest = _parse(raw, manifest_path)
     _check_format(manifest, manifest_path)
-    listed = _check_listing(manifest, manifest_path)
+    listed = _check_listing(manifest, manifest_path)  # the paths first: their refusals name the danger
+    _check_schema(manifest, manifest_path)
     problems = _unlisted(root, listed)
     problems += _check_files(root, manifest["files"])
     if not problems and manifest.get("content_hash") != content_hash(manifest):
@@ -70,15 +73,56 @@ def _read_manifest_bytes(root: Path, manifest_path: Path) -> bytes:
 
 
 def _parse(raw: bytes, manifest_path: Path) -> dict[str, Any]:
+    """The manifest as JSON: strict (no NaN or Infinity, no repeated key) and at most :data:`MAX_DEPTH` deep."""
     try:
-        doc = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        text = raw.decode("utf-8")
+        depth = _depth(text)
+        if depth > MAX_DEPTH:
+            raise ValueError(f"nested {depth} deep, more than {MAX_DEPTH}")
+        doc = json.loads(text, parse_constant=_no_constant, object_pairs_hook=_unique_keys)
+    except (UnicodeDecodeError, ValueError, RecursionError) as err:
+        why = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise VerificationError(
-            f"manifest.json is not valid JSON: {err}", path=manifest_path, fix=_FIX
+            f"manifest.json is not valid JSON: {why}", path=manifest_path, fix=_FIX
         ) from err
     if not isinstance(doc, dict):
         raise VerificationError("manifest.json must hold a JSON object", path=manifest_path, fix=_FIX)
     return doc
+
+
+MAX_DEPTH = 32
+
+
+def _depth(text: str) -> int:
+    """How deeply ``text``'s arrays and objects nest (brackets inside strings not counted)."""
+    stripped = re.sub(r'"(?:[^"\\]|\\.)*"', '""', text)
+    deepest = level = 0
+    for ch in re.sub(r'[^\[\]{}]', "", stripped):
+        level += 1 if ch in "[{" else -1
+        deepest = max(deepest, level)
+    return deepest
+
+
+def _no_constant(name: str) -> None:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    doc = dict(pairs)
+    if len(doc) != len(pairs):
+        seen: set[str] = set()
+        twice = next(k for k, _ in pairs if k in seen or seen.add(k))  # type: ignore[func-returns-value]
+        raise ValueError(f"key {twice!r} appears twice in one object")
+    return doc
+
+
+def _check_schema(manifest: dict[str, Any], manifest_path: Path) -> None:
+    """Every field the runtime reads, present and of its type (the manifest schema), before any is read."""
+    problems = schema_problems(manifest, manifest_schema())
+    if problems:
+        raise VerificationError(
+            f"manifest breaks its schema: {'; '.join(problems)}", path=manifest_path, fix=_FIX
+        )
 
 
 def _check_format(manifest: dict[str, Any], manifest_path: Path) -> None:

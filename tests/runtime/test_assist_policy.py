@@ -91,7 +91,22 @@ def test_no_usable_driver_command_means_stop(
     assert pred.fallback is not None and "stop" in pred.fallback
 
 
-def test_all_nan_scan_is_no_return_not_a_failure(built_policy: Path, problem: dict[str, Any]) -> None:
-    nan_scans = [Scan(np.full(682, np.nan), stamp_ns=T) for _ in range(3)]
-    pred = AssistPolicy.load(built_policy).predict(_obs(problem, 0, scans=nan_scans))
-    assert pred.fallback is None and math.isfinite(pred.angular) and -0.5 <= pred.angular <= 0.5
+@pytest.mark.parametrize("value", [np.nan, 0.0, -1.0])
+def test_scan_without_a_valid_beam_falls_back(built_policy: Path, problem: dict[str, Any], value: float) -> None:
+    """Issue 18: all-NaN, zero and negative scans used to give the same "clear space" assistance."""
+    bad_scans = [Scan(np.full(682, value), stamp_ns=T) for _ in range(3)]
+    pred = AssistPolicy.load(built_policy).predict(_obs(problem, 0, scans=bad_scans))
+    assert pred.fallback == "scan 0 has no valid beam"
+    assert (pred.linear, pred.angular) == (float(problem["user_lin"][0]), float(problem["user_ang"][0]))
+
+
+def test_minus_inf_is_the_nearest_range_not_clear_space(built_policy: Path, problem: dict[str, Any]) -> None:
+    """REP 117: -Inf is an object too close to measure; +Inf (no return) is clear space."""
+    policy = AssistPolicy.load(built_policy)
+    near = [Scan(np.full(682, -np.inf), stamp_ns=T) for _ in range(3)]
+    clear = [Scan(np.full(682, np.inf), stamp_ns=T) for _ in range(3)]
+    x_near, x_clear = policy.features(_obs(problem, 0, scans=near)), policy.features(_obs(problem, 0, scans=clear))
+    assert not isinstance(x_near, str) and not isinstance(x_clear, str)
+    assert float(np.max(x_near)) > 0 and float(np.max(x_clear[: policy.spec.beams])) == 0.0
+    assert policy.predict(_obs(problem, 0, scans=near)).fallback is None
+    assert math.isfinite(policy.predict(_obs(problem, 0, scans=near)).angular)
