@@ -256,10 +256,11 @@ def verify(
         Path | None, typer.Option(help="Ed25519 public key (PEM); require a valid signature.")
     ] = None,
 ) -> None:
-    """Check an artifact's manifest and every file's sha256 (and signature with --key)."""
-    from ladpipe.runtime import verify_artifact
+    """Check an artifact's manifest and every file's sha256 (and signature with --key), then that its
+    arrays build the policy (every op's arrays present, shapes consistent), as the chair would load it."""
+    from ladpipe.runtime import AssistPolicy
 
-    manifest = verify_artifact(artifact_dir, public_key=key)
+    manifest = AssistPolicy.load(artifact_dir, public_key=key).manifest
     typer.echo(f"ok: {manifest['name']} {manifest['version']} ({len(manifest['files'])} files verified)")
 
 

@@ -133,7 +133,7 @@ def _check_format(manifest: dict[str, Any], manifest_path: Path) -> None:
             fix="this is not a ladpipe policy artifact",
         )
     version = manifest.get("format_version")
-    if version not in SUPPORTED_VERSIONS:
+    if type(version) is not int or version not in SUPPORTED_VERSIONS:
         supported = ", ".join(str(v) for v in sorted(SUPPORTED_VERSIONS))
         raise VerificationError(
             f"unknown format version {version!r} (this runtime reads {supported})",
