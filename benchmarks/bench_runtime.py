@@ -83,9 +83,9 @@ def main() -> None:
             probe=X[n_train : n_train + 32],
         )
         size = sum(p.stat().st_size for p in out.iterdir())
-        load_ns = _time(lambda: AssistPolicy.load(out), 5 if args.quick else 10)
-        policy = AssistPolicy.load(out)
-        mean_only = AssistPolicy.load(out, with_std=False)
+        load_ns = _time(lambda: AssistPolicy.load(out, allow_unsigned=True), 5 if args.quick else 10)
+        policy = AssistPolicy.load(out, allow_unsigned=True)
+        mean_only = AssistPolicy.load(out, allow_unsigned=True, with_std=False)
 
     T = 10**10
     obs = [

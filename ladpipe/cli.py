@@ -249,18 +249,24 @@ def train(
     typer.echo(f"artifact -> {path}")
 
 
+_TRUST_HELP = "Trust store: a folder of the lab's public keys (*.pub) or one key (default: $LADPIPE_TRUSTED_KEYS)."
+_UNSIGNED_HELP = "Accept an unsigned artifact (the lab's own tests only; the chair requires a trusted signature)."
+
+
 @app.command()
 def verify(
     artifact_dir: Annotated[Path, typer.Argument(help="Artifact folder with manifest.json.")],
     key: Annotated[
         Path | None, typer.Option(help="Ed25519 public key (PEM); require a valid signature.")
     ] = None,
+    trust: Annotated[Path | None, typer.Option(help=_TRUST_HELP)] = None,
+    allow_unsigned: Annotated[bool, typer.Option(help=_UNSIGNED_HELP)] = False,
 ) -> None:
-    """Check an artifact's manifest and every file's sha256 (and signature with --key), then that its
+    """Check an artifact's manifest, every file's sha256 and its signature by a trusted key, then that its
     arrays build the policy (every op's arrays present, shapes consistent), as the chair would load it."""
     from ladpipe.runtime import AssistPolicy
 
-    manifest = AssistPolicy.load(artifact_dir, public_key=key).manifest
+    manifest = AssistPolicy.load(artifact_dir, public_key=key, trust=trust, allow_unsigned=allow_unsigned).manifest
     typer.echo(f"ok: {manifest['name']} {manifest['version']} ({len(manifest['files'])} files verified)")
 
 
@@ -282,16 +288,19 @@ def replay(
     artifact_dir: Annotated[Path, typer.Argument(help="Artifact folder.")],
     log: Annotated[Path, typer.Argument(help="A recorded session log.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    key: Annotated[Path | None, typer.Option(help="Ed25519 public key (PEM) the artifact is signed by.")] = None,
+    trust: Annotated[Path | None, typer.Option(help=_TRUST_HELP)] = None,
+    allow_unsigned: Annotated[bool, typer.Option(help=_UNSIGNED_HELP)] = False,
 ) -> None:
     """Run a log through the artifact as the wheelchair would, at the grid rate."""
     from ladpipe.runtime.replay import replay_log
 
-    result = replay_log(artifact_dir, log)
+    result = replay_log(artifact_dir, log, public_key=key, trust=trust, allow_unsigned=allow_unsigned)
     if as_json:
         typer.echo(json.dumps(result, indent=2))
         return
-    for key in ("ticks", "rmse", "fallbacks", "latency_ms"):
-        typer.echo(f"{key}: {result.get(key)}")
+    for name in ("ticks", "rmse", "fallbacks", "latency_ms"):
+        typer.echo(f"{name}: {result.get(name)}")
 
 
 @app.command()

@@ -95,7 +95,7 @@ def export_policy(
         (tmp / MANIFEST).write_text(
             json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False) + "\n", encoding="utf-8"
         )
-        policy = AssistPolicy.load(tmp)
+        policy = AssistPolicy.load(tmp, allow_unsigned=True)  # signed later, with `ladpipe sign`
         got, _ = policy.predict_features(probe)
         err = parity_error(expected, got)
         if not err <= PARITY_RTOL:

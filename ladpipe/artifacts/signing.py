@@ -47,7 +47,7 @@ def sign_artifact(artifact_dir: Path, key: Path, *, generate: bool = False) -> P
 
     if generate and not key.exists():
         generate_keypair(key)
-    verify_artifact(artifact_dir)
+    verify_artifact(artifact_dir, allow_unsigned=True)  # what is about to be signed
     try:
         private = serialization.load_pem_private_key(key.read_bytes(), password=None)
     except (OSError, ValueError, TypeError) as err:

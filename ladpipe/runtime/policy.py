@@ -85,11 +85,18 @@ class AssistPolicy:
 
     @classmethod
     def load(
-        cls, path: str | Path, *, public_key: str | Path | None = None, with_std: bool = True
+        cls,
+        path: str | Path,
+        *,
+        public_key: str | Path | None = None,
+        trust: str | Path | None = None,
+        allow_unsigned: bool = False,
+        with_std: bool = True,
     ) -> AssistPolicy:
-        """Verify ``path`` (hashes, format, paths, signature when ``public_key`` is given), then load it."""
+        """Verify ``path`` (hashes, format, paths, and a signature by ``public_key`` or a trusted key unless
+        ``allow_unsigned``, see :func:`verify_artifact`), then load it."""
         root = Path(path)
-        manifest = verify_artifact(root, public_key=public_key)
+        manifest = verify_artifact(root, public_key=public_key, trust=trust, allow_unsigned=allow_unsigned)
         arrays = {entry["path"]: load_arrays(root / entry["path"]) for entry in manifest["files"]}
         try:
             program = build_program(manifest["pipeline"], arrays)

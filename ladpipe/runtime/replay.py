@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ladpipe.errors import DataError
 from ladpipe.runtime.features import ScannerGeometry
 from ladpipe.runtime.logs import iter_messages
 from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
@@ -145,9 +146,17 @@ def _rmse(a: list[float], b: list[float]) -> float | None:
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2))) if a else None
 
 
-def replay_log(artifact_dir: Path, log: Path, *, public_key: Path | None = None) -> dict[str, Any]:
-    """Replay ``log`` through the policy in ``artifact_dir``; returns a JSON-friendly summary."""
-    policy = AssistPolicy.load(artifact_dir, public_key=public_key)
+def replay_log(
+    artifact_dir: Path,
+    log: Path,
+    *,
+    public_key: Path | None = None,
+    trust: Path | None = None,
+    allow_unsigned: bool = False,
+) -> dict[str, Any]:
+    """Replay ``log`` through the policy in ``artifact_dir`` (loaded as :meth:`AssistPolicy.load` does);
+    returns a JSON-friendly summary."""
+    policy = AssistPolicy.load(artifact_dir, public_key=public_key, trust=trust, allow_unsigned=allow_unsigned)
     state = _State(policy)
     period = round(1e9 / float(policy.manifest["protocol"]["rate_hz"]))
     next_tick: int | None = None
@@ -172,6 +181,12 @@ def replay_log(artifact_dir: Path, log: Path, *, public_key: Path | None = None)
         state.update(topic, t_ns, msg)
         if next_tick is None and state.ready():
             next_tick = (t_ns // period + 1) * period
+    if not preds:
+        raise DataError(
+            f"no tick to replay: the log never carries all of the protocol's inputs ({', '.join(state.topics)})",
+            path=log,
+            fix="replay a log recorded with this protocol's topics",
+        )
     return _summary(policy, preds, latency_ns, demo, helps)
 
 

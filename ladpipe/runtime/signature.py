@@ -10,11 +10,36 @@ from __future__ import annotations
 
 import base64
 import binascii
+import os
 from pathlib import Path
 
 from ladpipe.errors import VerificationError
 
-__all__ = ["load_public_key_bytes", "verify_signature"]
+__all__ = ["TRUST_ENV", "load_public_key_bytes", "trusted_keys", "verify_signature"]
+
+TRUST_ENV = "LADPIPE_TRUSTED_KEYS"
+"""The chair's trust store when none is passed: a folder of the lab's public keys (``*.pub``) or one key."""
+
+
+def trusted_keys(trust: str | Path | None = None) -> list[Path]:
+    """The public keys of the trust store ``trust`` (else :data:`TRUST_ENV`'s): a folder's ``*.pub`` files,
+    or one key file; ``[]`` when neither is set."""
+    where = trust if trust is not None else os.environ.get(TRUST_ENV) or None
+    if where is None:
+        return []
+    store = Path(where)
+    if store.is_dir():
+        keys = sorted(p for p in store.glob("*.pub") if p.is_file())
+        if not keys:
+            raise VerificationError(
+                "the trust store holds no public key (*.pub)", path=store, fix="copy the lab's KEY.pub into it"
+            )
+        return keys
+    if not store.is_file():
+        raise VerificationError(
+            "the trust store is missing", path=store, fix=f"point --trust or {TRUST_ENV} at the lab's public keys"
+        )
+    return [store]
 
 
 def load_public_key_bytes(key: Path) -> bytes:
@@ -45,10 +70,11 @@ def load_public_key_bytes(key: Path) -> bytes:
     return loaded.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
 
 
-def verify_signature(manifest_bytes: bytes, signature_path: Path, public_key: Path) -> None:
+def verify_signature(manifest_bytes: bytes, signature_path: Path, public_key: Path | list[Path]) -> None:
     """Raise :class:`VerificationError` unless ``signature_path`` signs ``manifest_bytes`` under
-    ``public_key``."""
-    raw_key = load_public_key_bytes(public_key)
+    ``public_key`` (or under one of a trust store's keys)."""
+    keys = public_key if isinstance(public_key, list) else [public_key]
+    raw_keys = [load_public_key_bytes(k) for k in keys]
     from cryptography.exceptions import InvalidSignature
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 
@@ -66,12 +92,15 @@ def verify_signature(manifest_bytes: bytes, signature_path: Path, public_key: Pa
             path=signature_path,
             fix="re-sign the artifact with `ladpipe sign`",
         ) from err
-    try:
-        Ed25519PublicKey.from_public_bytes(raw_key).verify(signature, manifest_bytes)
-    except InvalidSignature as err:
-        raise VerificationError(
-            f"bad signature: the manifest was not signed by the key {public_key.name} "
-            "or was changed after signing",
-            path=signature_path,
-            fix="fetch the artifact again or use the lab's public key",
-        ) from err
+    for raw_key in raw_keys:
+        try:
+            Ed25519PublicKey.from_public_bytes(raw_key).verify(signature, manifest_bytes)
+        except InvalidSignature:
+            continue
+        return
+    names = ", ".join(k.name for k in keys)
+    raise VerificationError(
+        f"bad signature: the manifest was not signed by the key {names} or was changed after signing",
+        path=signature_path,
+        fix="fetch the artifact again or use the lab's public key",
+    )

@@ -27,20 +27,39 @@ from ladpipe.runtime.format import (
     sha256_file,
 )
 from ladpipe.runtime.manifest import manifest_schema, schema_problems
-from ladpipe.runtime.signature import verify_signature
+from ladpipe.runtime.signature import TRUST_ENV, trusted_keys, verify_signature
 
 __all__ = ["verify_artifact"]
 
 _FIX = "fetch the artifact again (dvc artifacts get / dvc pull) or re-export it with `ladpipe train`"
 
 
-def verify_artifact(artifact_dir: str | Path, public_key: str | Path | None = None) -> dict[str, Any]:
-    """Verify ``artifact_dir`` and return its manifest; raise :class:`VerificationError` on any problem."""
+def verify_artifact(
+    artifact_dir: str | Path,
+    public_key: str | Path | None = None,
+    *,
+    trust: str | Path | None = None,
+    allow_unsigned: bool = False,
+) -> dict[str, Any]:
+    """Verify ``artifact_dir`` and return its manifest; raise :class:`VerificationError` on any problem.
+
+    The manifest must be signed by ``public_key`` or by a key of the trust store (``trust``, else the folder
+    or key that ``LADPIPE_TRUSTED_KEYS`` names); without one, verification fails. ``allow_unsigned`` is the
+    explicit way out for the lab's own tests and the simulator's closed loop: then only ``public_key``, when
+    given, is checked.
+    """
     root = Path(artifact_dir)
     manifest_path = root / MANIFEST
     raw = _read_manifest_bytes(root, manifest_path)
-    if public_key is not None:
-        verify_signature(raw, root / SIGNATURE, Path(public_key))
+    keys = [Path(public_key)] if public_key is not None else [] if allow_unsigned else trusted_keys(trust)
+    if keys:
+        verify_signature(raw, root / SIGNATURE, keys)
+    elif not allow_unsigned:
+        raise VerificationError(
+            "no trusted key to check the artifact's signature with",
+            path=root,
+            fix=f"pass --trust (or set {TRUST_ENV}) to the lab's public keys; --allow-unsigned is for lab tests",
+        )
     manifest = _parse(raw, manifest_path)
     _check_format(manifest, manifest_path)
     listed = _check_listing(manifest, manifest_path)  # the paths first: their refusals name the danger

@@ -86,7 +86,8 @@ class PolicyAssistant:
         cfg: PolicyConfig | None = None,
     ) -> PolicyAssistant:
         """Verify and load the artifact at ``path`` (a refused artifact raises ``VerificationError``)."""
-        return cls(AssistPolicy.load(path), scan_topics, geometry, cfg)
+        # the simulator's closed loop runs the lab's own fresh artifact: unsigned explicitly allowed
+        return cls(AssistPolicy.load(path, allow_unsigned=True), scan_topics, geometry, cfg)
 
     def observation(self, view: ChairView) -> RuntimeObservation:
         """The runtime's raw observation for a chair view."""

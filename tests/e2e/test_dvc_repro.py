@@ -138,8 +138,9 @@ def test_outputs_match_their_schemas(clone: tuple[Path, str]) -> None:
 
 def test_policy_verifies_and_replays(clone: tuple[Path, str]) -> None:
     work, _ = clone
-    _run(["ladpipe", "verify", "models/assist-policy"], work)
-    out = _run(["ladpipe", "replay", "models/assist-policy", "data/raw/test-C-track1-help.mcap", "--json"], work)
+    _run(["ladpipe", "verify", "models/assist-policy", "--allow-unsigned"], work)
+    log = "data/raw/test-C-track1-help.mcap"
+    out = _run(["ladpipe", "replay", "models/assist-policy", log, "--json", "--allow-unsigned"], work)
     result = json.loads(out.stdout)
     assert result["ticks"] > 100
     assert result["rmse"]

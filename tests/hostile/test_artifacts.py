@@ -76,7 +76,7 @@ def test_every_field_edit_without_a_new_hash_is_refused(policy_dir: Path, tally:
         _write(policy_dir, forged, rehash=False)
         tally["cases tried"] += 1
         with pytest.raises(VerificationError):
-            verify_artifact(policy_dir)
+            verify_artifact(policy_dir, allow_unsigned=True)
         tally["clean errors"] += 1
 
 
@@ -118,9 +118,13 @@ def test_forgery_with_recomputed_hash_is_one_clean_error(
     _write(policy_dir, manifest, rehash=True)
     tally["cases tried"] += 1
     with pytest.raises(VerificationError):
-        AssistPolicy.load(policy_dir)
+        AssistPolicy.load(policy_dir, allow_unsigned=True)
     with pytest.raises(SystemExit) as exc:
-        main(["verify", str(policy_dir)] if name != "file not listed" else ["replay", str(policy_dir), "x.mcap"])
+        main(
+            ["verify", str(policy_dir), "--allow-unsigned"]
+            if name != "file not listed"
+            else ["replay", str(policy_dir), "x.mcap", "--allow-unsigned"]
+        )
     err = capsys.readouterr().err.strip()
     assert exc.value.code == 1 and err.startswith("error: ") and len(err.splitlines()) == 1, err
     tally["clean errors"] += 1
@@ -147,7 +151,7 @@ def test_op_file_without_its_arrays_is_refused(policy_dir: Path, drop: str, tall
         _write(policy_dir, forged, rehash=True)
         tally["cases tried"] += 1
         with pytest.raises(VerificationError, match=r"missing|malformed"):
-            AssistPolicy.load(policy_dir)
+            AssistPolicy.load(policy_dir, allow_unsigned=True)
         tally["clean errors"] += 1
         target.write_bytes(saved)
 
@@ -163,7 +167,7 @@ def test_hostile_manifest_json_is_one_line(
     (policy_dir / "manifest.json").write_bytes(text.encode("utf-8", "surrogateescape"))
     tally["cases tried"] += 1
     with pytest.raises(SystemExit) as exc:
-        main(["verify", str(policy_dir)])
+        main(["verify", str(policy_dir), "--allow-unsigned"])
     err = capsys.readouterr().err.strip()
     assert exc.value.code == 1 and err.startswith("error: ") and len(err.splitlines()) == 1, err
     assert "Traceback" not in err and len(err) < 400
@@ -247,7 +251,7 @@ def _observations(sizes: list[int]) -> st.SearchStrategy[Any]:
 
 def test_predict_never_raises_and_stays_within_limits(built_policy: Path, tally: Counter[str]) -> None:
     """For any observation: a command and a reason, never an exception, targets never outside the limits."""
-    policy = AssistPolicy.load(built_policy)
+    policy = AssistPolicy.load(built_policy, allow_unsigned=True)
     limits = {t: (float(lo), float(hi)) for t, lo, hi in zip(policy.targets, policy.lo, policy.hi, strict=True)}
 
     @settings(max_examples=400, deadline=None, suppress_health_check=list(HealthCheck), database=None)
@@ -290,8 +294,43 @@ def test_loading_any_forgery_raises_only_ladpipe_errors(policy_dir: Path, tally:
         _write(policy_dir, forged, rehash=True)
         tally["cases tried"] += 1
         try:
-            AssistPolicy.load(policy_dir)
+            AssistPolicy.load(policy_dir, allow_unsigned=True)
         except LadpipeError:
             tally["clean errors"] += 1
 
     check()
+
+
+def test_the_chair_requires_a_trusted_signature(
+    policy_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 18: signatures were optional, so whoever could write the folder decided what drives the chair."""
+    monkeypatch.delenv("LADPIPE_TRUSTED_KEYS", raising=False)
+    for argv in (["verify", str(policy_dir)], ["replay", str(policy_dir), str(tmp_path / "any.mcap")]):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        err = capsys.readouterr().err.strip()
+        assert exc.value.code == 1 and "no trusted key" in err and len(err.splitlines()) == 1
+    with pytest.raises(VerificationError, match="no trusted key"):
+        AssistPolicy.load(policy_dir)
+    store = tmp_path / "trusted"
+    store.mkdir()
+    sign_artifact(policy_dir, tmp_path / "lab.key", generate=True)
+    with pytest.raises(VerificationError, match="no public key"):
+        AssistPolicy.load(policy_dir, trust=store)
+    sign_artifact(policy_dir, tmp_path / "other.key", generate=True)  # re-signed by a key not in the store
+    (store / "lab.key.pub").write_bytes((tmp_path / "lab.key.pub").read_bytes())
+    with pytest.raises(VerificationError, match="bad signature"):
+        AssistPolicy.load(policy_dir, trust=store)
+    sign_artifact(policy_dir, tmp_path / "lab.key")
+    assert AssistPolicy.load(policy_dir, trust=store).name == "assist-policy"
+    monkeypatch.setenv("LADPIPE_TRUSTED_KEYS", str(store))
+    assert AssistPolicy.load(policy_dir).name == "assist-policy"
+    with pytest.raises(SystemExit) as exc:
+        main(["verify", str(policy_dir)])
+    assert exc.value.code == 0
+    manifest = json.loads((policy_dir / "manifest.json").read_text())
+    manifest["protocol"]["rate_hz"] = 40  # forged, hashes recomputed: only the signature can tell
+    _write(policy_dir, manifest, rehash=True)
+    with pytest.raises(VerificationError, match="bad signature"):
+        AssistPolicy.load(policy_dir)

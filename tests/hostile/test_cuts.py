@@ -147,9 +147,7 @@ def test_bag_cut_everywhere_keeps_every_complete_message(tmp_path: Path, tally: 
 
 
 @pytest.mark.parametrize("fmt", ["mcap", "bag"])
-def test_flipped_header_bytes_never_crash_or_hide_a_loss(
-    tmp_path: Path, fmt: str, tally: Counter[str]
-) -> None:
+def test_flipped_header_bytes_never_crash_or_hide_a_loss(tmp_path: Path, fmt: str, tally: Counter[str]) -> None:
     """Every byte of every record's length fields and opcode flipped: a clean error or a count that is
     either the whole log's or marked incomplete, never a traceback and never a silent loss."""
     ros1 = fmt == "bag"

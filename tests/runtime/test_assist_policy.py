@@ -39,7 +39,7 @@ def _obs(problem: dict[str, Any], i: int, **changes: Any) -> Observation:
 
 
 def test_raw_observation_matches_the_feature_matrix(built_policy: Path, problem: dict[str, Any]) -> None:
-    policy = AssistPolicy.load(built_policy)
+    policy = AssistPolicy.load(built_policy, allow_unsigned=True)
     raw, _ = policy.predict_features(problem["X"][:20])
     for i in range(20):
         x = policy.features(_obs(problem, i))
@@ -68,7 +68,7 @@ def test_raw_observation_matches_the_feature_matrix(built_policy: Path, problem:
 def test_bad_inputs_pass_the_driver_through(
     built_policy: Path, problem: dict[str, Any], change: dict[str, Any], reason: str
 ) -> None:
-    policy = AssistPolicy.load(built_policy)
+    policy = AssistPolicy.load(built_policy, allow_unsigned=True)
     pred = policy.predict(_obs(problem, 0, **change))
     assert pred.fallback is not None and reason in pred.fallback
     assert (pred.linear, pred.angular) == (float(problem["user_lin"][0]), float(problem["user_ang"][0]))
@@ -78,7 +78,7 @@ def test_stale_scan_passes_through(built_policy: Path, problem: dict[str, Any]) 
     obs = _obs(problem, 1)
     scans = list(obs.scans)
     scans[2] = Scan(problem["ranges"][2][1], stamp_ns=T - 900_000_000)
-    pred = AssistPolicy.load(built_policy).predict(dataclasses.replace(obs, scans=scans))
+    pred = AssistPolicy.load(built_policy, allow_unsigned=True).predict(dataclasses.replace(obs, scans=scans))
     assert pred.fallback == "scan 2 stale"
 
 
@@ -86,7 +86,7 @@ def test_stale_scan_passes_through(built_policy: Path, problem: dict[str, Any]) 
 def test_no_usable_driver_command_means_stop(
     built_policy: Path, problem: dict[str, Any], user: Command | None
 ) -> None:
-    pred = AssistPolicy.load(built_policy).predict(_obs(problem, 0, user=user))
+    pred = AssistPolicy.load(built_policy, allow_unsigned=True).predict(_obs(problem, 0, user=user))
     assert (pred.linear, pred.angular) == (0.0, 0.0)
     assert pred.fallback is not None and "stop" in pred.fallback
 
@@ -95,14 +95,14 @@ def test_no_usable_driver_command_means_stop(
 def test_scan_without_a_valid_beam_falls_back(built_policy: Path, problem: dict[str, Any], value: float) -> None:
     """Issue 18: all-NaN, zero and negative scans used to give the same "clear space" assistance."""
     bad_scans = [Scan(np.full(682, value), stamp_ns=T) for _ in range(3)]
-    pred = AssistPolicy.load(built_policy).predict(_obs(problem, 0, scans=bad_scans))
+    pred = AssistPolicy.load(built_policy, allow_unsigned=True).predict(_obs(problem, 0, scans=bad_scans))
     assert pred.fallback == "scan 0 has no valid beam"
     assert (pred.linear, pred.angular) == (float(problem["user_lin"][0]), float(problem["user_ang"][0]))
 
 
 def test_minus_inf_is_the_nearest_range_not_clear_space(built_policy: Path, problem: dict[str, Any]) -> None:
     """REP 117: -Inf is an object too close to measure; +Inf (no return) is clear space."""
-    policy = AssistPolicy.load(built_policy)
+    policy = AssistPolicy.load(built_policy, allow_unsigned=True)
     near = [Scan(np.full(682, -np.inf), stamp_ns=T) for _ in range(3)]
     clear = [Scan(np.full(682, np.inf), stamp_ns=T) for _ in range(3)]
     x_near, x_clear = policy.features(_obs(problem, 0, scans=near)), policy.features(_obs(problem, 0, scans=clear))

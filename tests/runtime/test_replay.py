@@ -13,7 +13,7 @@ from ladpipe.runtime.replay import replay_log
 
 
 def test_replay_reports_ticks_rmse_fallbacks_and_latency(built_policy: Path, sim_log: Path) -> None:
-    result = replay_log(built_policy, sim_log)
+    result = replay_log(built_policy, sim_log, allow_unsigned=True)
     assert result["ticks"] > 20
     assert result["assisted"] + sum(result["fallbacks"].values()) == result["ticks"]
     assert result["assisted"] > 0
@@ -27,7 +27,7 @@ def test_replay_reports_ticks_rmse_fallbacks_and_latency(built_policy: Path, sim
 
 def test_cli_replay_json(built_policy: Path, sim_log: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as done:
-        main(["replay", str(built_policy), str(sim_log), "--json"])
+        main(["replay", str(built_policy), str(sim_log), "--json", "--allow-unsigned"])
     assert done.value.code in (0, None)
     doc = json.loads(capsys.readouterr().out)
     assert doc["artifact"]["name"] == "assist-policy" and doc["ticks"] > 20
@@ -35,4 +35,4 @@ def test_cli_replay_json(built_policy: Path, sim_log: Path, capsys: pytest.Captu
 
 def test_replay_of_a_missing_log_is_one_clear_error(built_policy: Path, tmp_path: Path) -> None:
     with pytest.raises(FormatError, match="log not found"):
-        replay_log(built_policy, tmp_path / "nope.mcap")
+        replay_log(built_policy, tmp_path / "nope.mcap", allow_unsigned=True)

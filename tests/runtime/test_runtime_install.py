@@ -37,9 +37,11 @@ def test_base_install_has_no_pipeline_libraries(chair: Path) -> None:
 
 def test_chair_verifies_and_replays(chair: Path, built_policy: Path, sim_log: Path) -> None:
     ladpipe = str(chair / "bin" / "ladpipe")
-    verify = subprocess.run([ladpipe, "verify", str(built_policy)], capture_output=True, text=True, check=False)
+    verify = subprocess.run([ladpipe, "verify", str(built_policy), "--allow-unsigned"], capture_output=True, text=True,
+                            check=False)
     assert verify.returncode == 0, verify.stderr
-    replay = subprocess.run([ladpipe, "replay", str(built_policy), str(sim_log), "--json"], capture_output=True,
+    replay = subprocess.run([ladpipe, "replay", str(built_policy), str(sim_log), "--json", "--allow-unsigned"],
+                            capture_output=True,
                             text=True, check=False, timeout=300)
     assert replay.returncode == 0, replay.stderr
     result = json.loads(replay.stdout)

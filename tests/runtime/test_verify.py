@@ -26,7 +26,7 @@ def _first_npz(path: Path) -> Path:
 
 
 def test_intact_artifact_verifies(policy_dir: Path) -> None:
-    manifest = verify_artifact(policy_dir)
+    manifest = verify_artifact(policy_dir, allow_unsigned=True)
     assert manifest["content_hash"] == content_hash(manifest)
     assert {f["path"] for f in manifest["files"]} == {p.name for p in policy_dir.glob("*.npz")}
 
@@ -37,7 +37,7 @@ def test_flipped_byte_is_refused(policy_dir: Path) -> None:
     data[len(data) // 2] ^= 0x01
     target.write_bytes(bytes(data))
     with pytest.raises(VerificationError, match=rf"file '{target.name}' has sha256 .* the manifest says"):
-        AssistPolicy.load(policy_dir)
+        AssistPolicy.load(policy_dir, allow_unsigned=True)
 
 
 def test_swapped_files_are_refused(policy_dir: Path) -> None:
@@ -46,13 +46,13 @@ def test_swapped_files_are_refused(policy_dir: Path) -> None:
     a.write_bytes(db)
     b.write_bytes(da)
     with pytest.raises(VerificationError, match=r"is .* bytes, the manifest says|has sha256"):
-        verify_artifact(policy_dir)
+        verify_artifact(policy_dir, allow_unsigned=True)
 
 
 def test_extra_pickle_file_is_refused(policy_dir: Path) -> None:
     (policy_dir / "model.pkl").write_bytes(b"\x80\x04K\x01.")
     with pytest.raises(VerificationError, match=r"unlisted file 'model.pkl'"):
-        AssistPolicy.load(policy_dir)
+        AssistPolicy.load(policy_dir, allow_unsigned=True)
 
 
 def test_listed_pickle_with_right_hash_is_still_refused(policy_dir: Path) -> None:
@@ -67,26 +67,26 @@ def test_listed_pickle_with_right_hash_is_still_refused(policy_dir: Path) -> Non
         ),
     )
     with pytest.raises(VerificationError, match=r"not an allowed data file"):
-        verify_artifact(policy_dir)
+        verify_artifact(policy_dir, allow_unsigned=True)
 
 
 @pytest.mark.parametrize("bad", ["../escape.npz", "/etc/passwd.npz", "sub/../../x.npz", "a\\b.npz"])
 def test_path_leaving_the_folder_is_refused(policy_dir: Path, bad: str) -> None:
     _rewrite(policy_dir, lambda m: m["files"].__setitem__(0, {**m["files"][0], "path": bad}))
     with pytest.raises(VerificationError, match=r"leaves the artifact folder|absolute or not a POSIX path"):
-        verify_artifact(policy_dir)
+        verify_artifact(policy_dir, allow_unsigned=True)
 
 
 def test_unknown_format_version_is_refused(policy_dir: Path) -> None:
     _rewrite(policy_dir, lambda m: m.__setitem__("format_version", 99))
     with pytest.raises(VerificationError, match=r"unknown format version 99 \(this runtime reads 1\)"):
-        AssistPolicy.load(policy_dir)
+        AssistPolicy.load(policy_dir, allow_unsigned=True)
 
 
 def test_edited_manifest_content_is_refused(policy_dir: Path) -> None:
     _rewrite(policy_dir, lambda m: m["limits"].__setitem__("assist_ang", [-9.0, 9.0]))
     with pytest.raises(VerificationError, match=r"content hash"):
-        verify_artifact(policy_dir)
+        verify_artifact(policy_dir, allow_unsigned=True)
 
 
 def test_symlink_is_refused(policy_dir: Path, tmp_path: Path) -> None:
@@ -96,7 +96,7 @@ def test_symlink_is_refused(policy_dir: Path, tmp_path: Path) -> None:
     target.unlink()
     target.symlink_to(outside)
     with pytest.raises(VerificationError, match=r"is a link|is missing"):
-        verify_artifact(policy_dir)
+        verify_artifact(policy_dir, allow_unsigned=True)
 
 
 def test_object_array_is_refused_even_with_a_matching_hash(policy_dir: Path) -> None:
@@ -114,7 +114,7 @@ def test_object_array_is_refused_even_with_a_matching_hash(policy_dir: Path) -> 
 
     _rewrite(policy_dir, fix)
     with pytest.raises(VerificationError, match=r"cannot load arrays|only numbers"):
-        AssistPolicy.load(policy_dir)
+        AssistPolicy.load(policy_dir, allow_unsigned=True)
 
 
 def test_signature_round_trip_and_bad_signature(policy_dir: Path, tmp_path: Path) -> None:
@@ -140,12 +140,12 @@ def test_unsigned_artifact_is_refused_when_a_key_is_required(policy_dir: Path, t
 
 def test_cli_verify_prints_one_line(policy_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as ok:
-        main(["verify", str(policy_dir)])
+        main(["verify", str(policy_dir), "--allow-unsigned"])
     assert ok.value.code in (0, None)
     assert capsys.readouterr().out.startswith("ok: assist-policy 0.1.0")
     (policy_dir / "evil.pkl").write_bytes(b"x")
     with pytest.raises(SystemExit) as bad:
-        main(["verify", str(policy_dir)])
+        main(["verify", str(policy_dir), "--allow-unsigned"])
     err = capsys.readouterr().err.strip()
     assert bad.value.code == 1
     assert err.startswith("error: ") and "unlisted file 'evil.pkl'" in err and "\n" not in err
