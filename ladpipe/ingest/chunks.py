@@ -36,7 +36,7 @@ __all__ = [
 ]
 
 Buffer = bytes | memoryview
-"""Bytes of a file or chunk: a mapped slice, or a decompressed copy."""
+"""Bytes of a file or chunk: as read from the file, or a decompressed copy."""
 T = TypeVar("T")
 R = TypeVar("R")
 
