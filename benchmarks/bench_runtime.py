@@ -201,13 +201,13 @@ def main() -> None:
             probe=X[n_train : n_train + 32],
         )
         size = sum(p.stat().st_size for p in out.iterdir())
-        load_ns = _time(lambda: AssistPolicy.load(out), 5 if args.quick else 10)
-        policy = AssistPolicy.load(out)
+        load_ns = _time(lambda: AssistPolicy.load(out, allow_unsigned=True), 5 if args.quick else 10)
+        policy = AssistPolicy.load(out, allow_unsigned=True)
         policies = {
             "with_std": policy,
             "with_std_512rows": _std_variant(policy, np.float64, None),
             "with_std_float32": _std_variant(policy, np.float32, ops.STD_BLOCK_ROWS),
-            "mean_only": AssistPolicy.load(out, with_std=False),
+            "mean_only": AssistPolicy.load(out, allow_unsigned=True, with_std=False),
         }
 
     T = 10**10

@@ -94,7 +94,8 @@ class AssistLoop:
 def _arguments(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description="Run a ladpipe assistance policy as a ROS 2 node.")
     parser.add_argument("--policy", type=Path, required=True, help="artifact folder (dvc artifacts get ...)")
-    parser.add_argument("--key", type=Path, default=None, help="the lab's public key: refuse unsigned policies")
+    parser.add_argument("--key", type=Path, default=None,
+                        help="the lab's public key (else the trust store $LADPIPE_TRUSTED_KEYS); unsigned is refused")
     parser.add_argument("--output-topic", default="/assist_policy/cmd_vel", help="where the command goes")
     parser.add_argument("--fallback-topic", default="/assist_policy/fallback", help="why it passed through")
     return parser.parse_args(argv)

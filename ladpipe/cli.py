@@ -138,6 +138,9 @@ def ingest(
     ] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+    replace: Annotated[
+        bool, typer.Option(help="Overwrite a session folder that a different log wrote.")
+    ] = False,
 ) -> None:
     """Ingest ROS logs into one Parquet file per (session, topic).
 
@@ -146,7 +149,9 @@ def ingest(
     _no_blas_threads()
     from ladpipe.ingest import ingest_inputs
 
-    results = ingest_inputs(inputs, out, strict=strict, msg_dirs=msg_dir or [], progress=progress)
+    results = ingest_inputs(
+        inputs, out, strict=strict, msg_dirs=msg_dir or [], progress=progress, replace=replace
+    )
     if as_json:
         _emit(True, {"sessions": [vars(r) for r in results]}, "")
         return
@@ -287,6 +292,10 @@ def train(
     typer.echo(f"artifact -> {path}")
 
 
+_TRUST_HELP = "Trust store: a folder of the lab's public keys (*.pub) or one key (default: $LADPIPE_TRUSTED_KEYS)."
+_UNSIGNED_HELP = "Accept an unsigned artifact (the lab's own tests only; the chair requires a trusted signature)."
+
+
 export_app = typer.Typer(help="Write ladpipe data in other tools' formats.", no_args_is_help=True)
 app.add_typer(export_app, name="export")
 
@@ -313,17 +322,20 @@ def verify(
     key: Annotated[
         Path | None, typer.Option(help="Ed25519 public key (PEM); require a valid signature.")
     ] = None,
+    trust: Annotated[Path | None, typer.Option(help=_TRUST_HELP)] = None,
+    allow_unsigned: Annotated[bool, typer.Option(help=_UNSIGNED_HELP)] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Check an artifact's manifest and every file's sha256 (and signature with --key).
+    """Check an artifact's manifest, every file's sha256 and its signature by a trusted key, then that its
+    arrays build the policy (every op's arrays present, shapes consistent), as the chair would load it.
 
     Example: ladpipe verify assist-policy --key lab.key.pub
     """
-    from ladpipe.runtime import verify_artifact
+    from ladpipe.runtime import AssistPolicy
 
-    manifest = verify_artifact(artifact_dir, public_key=key)
+    manifest = AssistPolicy.load(artifact_dir, public_key=key, trust=trust, allow_unsigned=allow_unsigned).manifest
     doc = {"ok": True, "name": manifest["name"], "version": manifest["version"], "files": len(manifest["files"]),
-           "content_hash": manifest.get("content_hash"), "signature_checked": key is not None}
+           "content_hash": manifest.get("content_hash"), "signature_checked": not allow_unsigned or key is not None}
     _emit(as_json, doc, f"ok: {manifest['name']} {manifest['version']} ({len(manifest['files'])} files verified)")
 
 
@@ -377,6 +389,9 @@ def replay(
     artifact_dir: Annotated[Path, typer.Argument(help="Artifact folder.")],
     log: Annotated[Path, typer.Argument(help="A recorded session log.")],
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    key: Annotated[Path | None, typer.Option(help="Ed25519 public key (PEM) the artifact is signed by.")] = None,
+    trust: Annotated[Path | None, typer.Option(help=_TRUST_HELP)] = None,
+    allow_unsigned: Annotated[bool, typer.Option(help=_UNSIGNED_HELP)] = False,
 ) -> None:
     """Run a log through the artifact as the wheelchair would, at the grid rate.
 
@@ -384,15 +399,15 @@ def replay(
     """
     from ladpipe.runtime.replay import replay_log
 
-    result = replay_log(artifact_dir, log)
+    result = replay_log(artifact_dir, log, public_key=key, trust=trust, allow_unsigned=allow_unsigned)
     for mount in result["mounts"].values():
         if "warning" in mount:
             typer.echo(f"warning: {log}: {mount['warning']}", err=True)
     if as_json:
         typer.echo(json.dumps(result, indent=2))
         return
-    for key in ("ticks", "rmse", "fallbacks", "latency_ms", "mounts"):
-        typer.echo(f"{key}: {result.get(key)}")
+    for name in ("ticks", "rmse", "fallbacks", "latency_ms", "mounts"):
+        typer.echo(f"{name}: {result.get(name)}")
 
 
 @app.command()

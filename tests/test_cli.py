@@ -96,7 +96,7 @@ def test_help_has_an_example_and_plain_metavars(command: str) -> None:
 
 def test_verify_json(built_policy: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as done:
-        main(["verify", str(built_policy), "--json"])
+        main(["verify", str(built_policy), "--json", "--allow-unsigned"])
     assert done.value.code == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["ok"] is True and doc["name"] == "assist-policy" and doc["signature_checked"] is False

@@ -63,11 +63,13 @@ def ingest_inputs(
     strict: bool = False,
     msg_dirs: Sequence[str | Path] | None = None,
     progress: bool = False,
+    replace: bool = False,
 ) -> list[IngestResult]:
     """Ingest logs, ROS 2 bag folders and sessions.yaml manifests into ``out/<session>/``.
 
     Every input is opened (and so checked) before anything is written. ``strict``: refuse a cut-off or
-    damaged log instead of keeping its complete messages; ``msg_dirs``: folders of custom ``.msg`` files::
+    damaged log instead of keeping its complete messages; ``msg_dirs``: folders of custom ``.msg`` files; a
+    session folder that a different log wrote is an error unless ``replace``::
 
         from ladpipe.ingest import ingest_inputs
         results = ingest_inputs(["data/raw/sessions.yaml"], "data/ingested")
@@ -97,6 +99,7 @@ def ingest_inputs(
                     msg_dirs=dirs,
                     strict=strict,
                     progress=progress,
+                    replace=replace,
                 )
             )
         return results

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ladpipe.errors import FormatError
+from ladpipe.errors import DataError, FormatError
 from ladpipe.runtime.features import ScannerGeometry
 from ladpipe.runtime.fields import ColumnReader
 from ladpipe.runtime.frames import TF_TOPICS, BrokenChainError, Pose2D, TfTree, frame_id
@@ -152,18 +152,25 @@ def replay_log(
     log: str | Path,
     *,
     public_key: str | Path | None = None,
+    trust: str | Path | None = None,
+    allow_unsigned: bool = False,
     msg_dirs: Sequence[str | Path] | None = None,
 ) -> dict[str, Any]:
-    """Replay ``log`` through the policy in ``artifact_dir``; returns a JSON-friendly summary.
-
-    The log is read through :class:`ladpipe.ingest.messages.LogMessages`, so it is every log ``ladpipe
-    ingest`` reads, decoded the same way (``msg_dirs``: custom ``.msg`` folders, as for ingest)::
+    """Replay ``log`` through the policy in ``artifact_dir`` (loaded as :meth:`AssistPolicy.load` does:
+    signed by ``public_key`` or a key of the trust store, unless ``allow_unsigned``); returns a JSON-friendly
+    summary. The log is read through :class:`ladpipe.ingest.messages.LogMessages`, so it is every log
+    ``ladpipe ingest`` reads, decoded the same way (``msg_dirs``: custom ``.msg`` folders, as for ingest)::
 
         from ladpipe.runtime.replay import replay_log
-        summary = replay_log("models/assist-policy", "data/raw/test-C-track2-help.mcap")
+        summary = replay_log("models/assist-policy", "data/raw/test-C-track2-help.mcap", public_key="lab.key.pub")
         print(summary["ticks"], summary["rmse"], summary["latency_ms"])
     """
-    policy = AssistPolicy.load(Path(artifact_dir), public_key=None if public_key is None else Path(public_key))
+    policy = AssistPolicy.load(
+        Path(artifact_dir),
+        public_key=None if public_key is None else Path(public_key),
+        trust=None if trust is None else Path(trust),
+        allow_unsigned=allow_unsigned,
+    )
     state = _State(policy)
     period = round(1e9 / float(policy.manifest["protocol"]["rate_hz"]))
     next_tick: int | None = None
@@ -194,6 +201,12 @@ def replay_log(
             state.update(topic, t_ns, msg)
             if next_tick is None and state.ready():
                 next_tick = (t_ns // period + 1) * period
+    if not preds:
+        raise DataError(
+            f"no tick to replay: the log never carries all of the protocol's inputs ({', '.join(state.topics)})",
+            path=log,
+            fix="replay a log recorded with this protocol's topics",
+        )
     summary = _summary(policy, preds, latency_ns, demo, helps)
     summary["log"] = {"path": str(log), "complete": messages.complete, "warnings": list(messages.warnings)}
     for topic, mount in state.mounts.items():

@@ -69,7 +69,7 @@ def test_the_policy_carries_the_lab_geometry(lab: Path) -> None:
 
 
 def test_replay_reads_the_lab_bag_through_the_protocol_mapping(lab: Path) -> None:
-    out = _run(["ladpipe", "replay", "policy", "raw/test-C-track1-help.bag", "--json"], lab)
+    out = _run(["ladpipe", "replay", "policy", "raw/test-C-track1-help.bag", "--json", "--allow-unsigned"], lab)
     summary = json.loads(out)
     assert summary["ticks"] > 50
     assert summary["assisted"] > 0.5 * summary["ticks"]  # Joy axes and the gaze vector read by the mapping

@@ -29,7 +29,7 @@ def node() -> ModuleType:
 
 
 def test_loop_matches_replay(node: ModuleType, built_policy: Path, sim_log: Path) -> None:
-    loop = node.AssistLoop(AssistPolicy.load(built_policy))
+    loop = node.AssistLoop(AssistPolicy.load(built_policy, allow_unsigned=True))
     assert loop.period_ns == 250_000_000  # the protocol's 4 Hz
     ticks = []
     next_tick: int | None = None
@@ -47,7 +47,7 @@ def test_loop_matches_replay(node: ModuleType, built_policy: Path, sim_log: Path
         elif next_tick is None:
             next_tick = (t_ns // loop.period_ns + 1) * loop.period_ns
     assert all(t is not None for t in ticks)
-    replayed = replay_log(built_policy, sim_log)
+    replayed = replay_log(built_policy, sim_log, allow_unsigned=True)
     assert len(ticks) == replayed["ticks"]
     assert sum(t.fallback == "" for t in ticks) == replayed["assisted"] > 0
     assert dict(Counter(t.fallback for t in ticks if t.fallback)) == replayed["fallbacks"]
@@ -60,6 +60,6 @@ def test_loop_matches_replay(node: ModuleType, built_policy: Path, sim_log: Path
 
 
 def test_not_ready_publishes_nothing(node: ModuleType, built_policy: Path) -> None:
-    loop = node.AssistLoop(AssistPolicy.load(built_policy))
+    loop = node.AssistLoop(AssistPolicy.load(built_policy, allow_unsigned=True))
     assert loop.on_tick(1_000_000_000) is None
     assert set(loop.topics) >= {"/user/cmd_vel", "/tf_static"}

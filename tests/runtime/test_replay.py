@@ -13,7 +13,7 @@ from ladpipe.runtime.replay import replay_log
 
 
 def test_replay_reports_ticks_rmse_fallbacks_and_latency(built_policy: Path, sim_log: Path) -> None:
-    result = replay_log(built_policy, sim_log)
+    result = replay_log(built_policy, sim_log, allow_unsigned=True)
     assert result["ticks"] > 20
     assert result["assisted"] + sum(result["fallbacks"].values()) == result["ticks"]
     assert result["assisted"] > 0
@@ -27,7 +27,7 @@ def test_replay_reports_ticks_rmse_fallbacks_and_latency(built_policy: Path, sim
 
 def test_cli_replay_json(built_policy: Path, sim_log: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as done:
-        main(["replay", str(built_policy), str(sim_log), "--json"])
+        main(["replay", str(built_policy), str(sim_log), "--json", "--allow-unsigned"])
     assert done.value.code in (0, None)
     doc = json.loads(capsys.readouterr().out)
     assert doc["artifact"]["name"] == "assist-policy" and doc["ticks"] > 20
@@ -35,7 +35,7 @@ def test_cli_replay_json(built_policy: Path, sim_log: Path, capsys: pytest.Captu
 
 def test_replay_of_a_missing_log_is_one_clear_error(built_policy: Path, tmp_path: Path) -> None:
     with pytest.raises(FormatError, match="log not found"):
-        replay_log(built_policy, tmp_path / "nope.mcap")
+        replay_log(built_policy, tmp_path / "nope.mcap", allow_unsigned=True)
 
 
 @pytest.mark.parametrize("fmt", ["bag", "db3"])
@@ -48,7 +48,8 @@ def test_replay_gives_the_same_summary_in_every_log_format(
 
     simulate_experiment(tmp_path, minutes=0.2, seed=1, fmt=fmt, plots=False, sessions=["test-C-track2-help"])
     other = next(p for p in tmp_path.iterdir() if p.name.startswith("test-C-track2-help"))
-    want, got = replay_log(built_policy, sim_log), replay_log(built_policy, other)
+    want = replay_log(built_policy, sim_log, allow_unsigned=True)
+    got = replay_log(built_policy, other, allow_unsigned=True)
     for doc in (want, got):
         doc.pop("latency_ms")
         assert doc.pop("log")["complete"] is True
@@ -78,14 +79,14 @@ def _without(log: Path, topic: str, out: Path) -> Path:
 def test_mounts_come_from_tf_and_a_fallback_is_said(
     built_policy: Path, sim_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    mounts = replay_log(built_policy, sim_log)["mounts"]
+    mounts = replay_log(built_policy, sim_log, allow_unsigned=True)["mounts"]
     assert mounts and all(m["source"] == "tf" and "warning" not in m for m in mounts.values())
     bare = _without(sim_log, "/tf_static", tmp_path / "no-tf.mcap")
-    result = replay_log(built_policy, bare)
+    result = replay_log(built_policy, bare, allow_unsigned=True)
     assert result["ticks"] > 20
     assert {m["source"] for m in result["mounts"].values()} == {"manifest"}
     assert all("used the artifact manifest's mount" in m["warning"] for m in result["mounts"].values())
     with pytest.raises(SystemExit):
-        main(["replay", str(built_policy), str(bare)])
+        main(["replay", str(built_policy), str(bare), "--allow-unsigned"])
     err = capsys.readouterr().err
     assert err.count("warning:") == len(mounts) and "no transform from frame" in err
