@@ -172,13 +172,13 @@ stages:
 plots:
   - reports/site/plots/track_track1.json:
       x: t_s
-      y: [demonstrated, best, baseline]
+      y: [demonstrated, selected, baseline]
       title: "Test track 1: demonstrated vs predicted assistance (Figure 3)"
       x_label: "time since the track's first tick (s)"
       y_label: "assistance, angular velocity (rad/s)"
   - reports/site/plots/track_track2.json:
       x: t_s
-      y: [demonstrated, best, baseline]
+      y: [demonstrated, selected, baseline]
       title: "Test track 2: demonstrated vs predicted assistance (Figure 3)"
       x_label: "time since the track's first tick (s)"
       y_label: "assistance, angular velocity (rad/s)"
