@@ -19,7 +19,7 @@ from typing import Any
 __all__ = ["MANIFEST_SCHEMA", "manifest_schema", "schema_problems"]
 
 MANIFEST_SCHEMA = Path(__file__).with_name("manifest.schema.json")
-_ANNOTATIONS = {"$schema", "$id", "$defs", "title", "description"}
+_ANNOTATIONS = {"$schema", "$id", "$defs", "title", "description", "version"}
 _KEYWORDS = {
     "type",
     "const",

@@ -14,7 +14,6 @@ from sklearn.preprocessing import StandardScaler
 
 import ladpipe.learn.cell as cell_module
 import ladpipe.learn.sweep as sweep_module
-from ladpipe.artifacts.schema import schema_problems
 from ladpipe.dataset.model import Dataset
 from ladpipe.errors import UsageError
 from ladpipe.learn.cell import fit_cell, fixed_params
@@ -56,7 +55,9 @@ def test_sweep_writes_table_cells_and_metrics(tmp_path: Path, dataset: Dataset) 
     for r in rows:
         assert r["test_over_floor"] == pytest.approx(r["test_rmse"] / 0.05)
     schema = json.loads((Path(__file__).resolve().parents[2] / "schemas" / "sweep-metrics.schema.json").read_text())
-    assert schema_problems(metrics, schema) == []
+    import jsonschema  # the lab's metrics, not the chair's manifest: the full draft 2020-12 validator
+
+    assert [e.message for e in jsonschema.Draft202012Validator(schema).iter_errors(metrics)] == []
     full = {r["model"]: r["test_rmse"] for r in rows if r["reducer"] == "FullScan"}
     for r in rows:
         assert r["rel_fullscan"] == pytest.approx((full[r["model"]] - r["test_rmse"]) / full[r["model"]])
