@@ -22,6 +22,7 @@ from ladpipe.errors import VerificationError
 from ladpipe.runtime.features import FeatureSpec, ScannerGeometry, feature_vector, invert, merge_scans
 from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
 from ladpipe.runtime.ops import Program, build_program
+from ladpipe.runtime.sampling import fresh
 from ladpipe.runtime.verify import verify_artifact
 
 __all__ = ["AssistPolicy", "load_arrays"]
@@ -197,14 +198,15 @@ class AssistPolicy:
         return Prediction(user.linear, user.angular, {}, None, reason)
 
     def _stale(self, obs: Observation, role: str, stamp_ns: int | None) -> bool:
-        """Older than the role's maximum age; a stamp that is not a time counts as stale (an input without
-        a stamp is not aged). :meth:`predict` has already refused an observation without a valid clock."""
+        """Not usable by the sampling rule training used (``ladpipe.runtime.sampling.fresh``: older than the
+        role's maximum age, or from after now); a stamp that is not a time counts as stale (an input without a
+        stamp is not aged). :meth:`predict` has already refused an observation without a valid clock."""
         limit = self.max_age_ns.get(role)
         if limit is None or stamp_ns is None:
             return False
         if not _time(stamp_ns) or not _time(obs.t_ns):
             return True
-        return int(obs.t_ns) - int(stamp_ns) > limit  # type: ignore[arg-type]
+        return not fresh(int(obs.t_ns), int(stamp_ns), limit)  # type: ignore[arg-type]
 
     def _scan(self, obs: Observation) -> npt.NDArray[np.float32] | str:  # noqa: PLR0911  one reason per check
         if not isinstance(obs.scans, list | tuple):

@@ -27,7 +27,7 @@ from ladpipe.runtime.features import ScannerGeometry, invert, merge_scans, reduc
 from ladpipe.runtime.frames import TF_TOPICS, Pose2D, frame_id, quaternion_yaw
 from ladpipe.runtime.sampling import DELAYED, SamplingPlan, StreamPlan, latest_at_or_before
 from ladpipe.sessions import no_demonstrator
-from ladpipe.sync.alignment import DelayInputs
+from ladpipe.sync.alignment import DelayInputs, delay_curve
 from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock
 from ladpipe.sync.diagnostics import topic_quality
 from ladpipe.sync.grid import make_grid
@@ -509,8 +509,6 @@ def sync_session(sess: IngestedSession, protocol: Protocol, *, delay_ns: int | N
     if not protocol.alignment.auto:
         assert protocol.alignment.delay_ms is not None
         return sample_session(loaded, round(protocol.alignment.delay_ms * 1e6), {"source": "protocol"})
-    from ladpipe.sync.alignment import delay_curve
-
     inputs = delay_inputs(loaded)
     curve = None if inputs is None else delay_curve(inputs, candidate_delays(protocol))
     if curve is None:
