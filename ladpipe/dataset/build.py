@@ -122,7 +122,7 @@ def build_dataset(
 
     ``protocol``: a loaded :class:`Protocol`, a name in ``pipelines/`` or a protocol file; ``help_weight``:
     the weight of samples where the driver asked for help. Sessions split by the protocol's courses (or laps);
-every course's fold is recorded for the sweep's leave-one-course-out score::
+    every course's fold is recorded for the sweep's leave-one-course-out score::
 
         from ladpipe.dataset import build_dataset
         folder = build_dataset("data/synced", "data/dataset", "generalisation-2019", help_weight=2.0)

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 __all__ = [
+    "CANDIDATE_SEPARATOR",
     "FUNCTIONS",
     "Call",
     "ColumnReader",
@@ -26,7 +27,9 @@ __all__ = [
     "Neg",
     "Num",
     "Op",
+    "join_candidates",
     "parse",
+    "split_candidates",
 ]
 
 
@@ -268,12 +271,27 @@ def parse(text: str) -> Expr:
     return out
 
 
+#: How a sampling plan writes a column's candidate expressions in one string (``"twist.linear.x | linear.x"``):
+#: the first whose fields the message has is used. The grammar has no ``|``, so the separator cannot clash.
+CANDIDATE_SEPARATOR = " | "
+
+
+def join_candidates(expressions: Sequence[str]) -> str:
+    """Candidate expressions as the one string a sampling plan stores."""
+    return CANDIDATE_SEPARATOR.join(expressions)
+
+
+def split_candidates(text: str) -> tuple[str, ...]:
+    """A sampling plan's column string back into its candidate expressions, in order."""
+    return tuple(text.split(CANDIDATE_SEPARATOR))
+
+
 class ColumnReader:
     """A stream's columns read from decoded messages on the chair: each column's candidate expressions (the
     sampling plan's ``"a | b"``) tried in order, the first that the message type answers kept for the rest."""
 
     def __init__(self, columns: Mapping[str, str]) -> None:
-        self._candidates = {c: tuple(parse(e) for e in text.split(" | ")) for c, text in columns.items()}
+        self._candidates = {c: tuple(parse(e) for e in split_candidates(text)) for c, text in columns.items()}
         self._chosen: dict[str, Expr | None] = {}
 
     def read(self, message: Any) -> dict[str, float]:

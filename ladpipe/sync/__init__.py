@@ -5,8 +5,8 @@ from ladpipe.sync.grid import make_grid
 from ladpipe.sync.ingested import IngestedSession, find_sessions
 from ladpipe.sync.plan import compile_plan
 from ladpipe.sync.schema import SYNCED_VERSION, synced_schema
-from ladpipe.sync.session import SyncResult, load_session, sample_session, sync_session
-from ladpipe.sync.stage import DIAGNOSTICS_SUFFIX, estimate_delays, sync_all
+from ladpipe.sync.session import SyncResult, load_session, sample_session
+from ladpipe.sync.stage import DIAGNOSTICS_SUFFIX, estimate_delays, sync_all, sync_session
 
 __all__ = [
     "DIAGNOSTICS_SUFFIX",

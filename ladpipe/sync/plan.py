@@ -10,6 +10,7 @@ tick minus the reaction delay. Sync executes this plan; the artifact carries it 
 from __future__ import annotations
 
 from ladpipe.protocol import Protocol
+from ladpipe.runtime.fields import join_candidates
 from ladpipe.runtime.sampling import AT_TICK, DELAYED, SamplingPlan, StreamPlan
 from ladpipe.sync.streams import ROLE_FIELDS, SCAN_FIELDS
 
@@ -37,7 +38,7 @@ def compile_plan(protocol: Protocol, delay_ns: int = 0) -> SamplingPlan:
     for role in protocol.stream_roles():
         spec = SCAN_FIELDS if role == "scans" else ROLE_FIELDS[role]
         topics = protocol.scan_topics if role == "scans" else (protocol.topic(role),)
-        columns = {c: " | ".join(paths) for c, paths in spec.columns.items()}
+        columns = {c: join_candidates(paths) for c, paths in spec.columns.items()}
         mapped = protocol.mappings.get(role, {})
         if role == "odom" and "yaw" in mapped:  # a mapped heading replaces the quaternion
             columns = {c: e for c, e in columns.items() if not c.startswith("_q")}

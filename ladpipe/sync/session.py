@@ -24,10 +24,11 @@ import pyarrow.parquet as pq
 from ladpipe.errors import DataError, FormatError
 from ladpipe.protocol import Protocol
 from ladpipe.runtime.features import ScannerGeometry, invert, merge_scans, reduce_directions
+from ladpipe.runtime.fields import split_candidates
 from ladpipe.runtime.frames import TF_TOPICS, Pose2D, frame_id, quaternion_yaw
 from ladpipe.runtime.sampling import DELAYED, SamplingPlan, StreamPlan, latest_at_or_before
 from ladpipe.sessions import no_demonstrator
-from ladpipe.sync.alignment import DelayInputs, delay_curve
+from ladpipe.sync.alignment import DelayInputs
 from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock
 from ladpipe.sync.diagnostics import topic_quality
 from ladpipe.sync.grid import make_grid
@@ -44,7 +45,6 @@ __all__ = [
     "demonstrator_roles",
     "load_session",
     "sample_session",
-    "sync_session",
 ]
 
 #: Scans merged per batch (bounds memory on long sessions).
@@ -154,7 +154,7 @@ def load_session(sess: IngestedSession, protocol: Protocol) -> LoadedSession:
             if _absent_demonstrator(sess, protocol, role, topic):
                 continue
             path = sess.topic_file(topic, protocol)
-            fields = {c: tuple(p.split(" | ")) for c, p in sp.columns.items()}
+            fields = {c: split_candidates(p) for c, p in sp.columns.items()}
             base = SCAN_FIELDS.required if role == "scans" else ROLE_FIELDS[role].required
             mapped = protocol.mappings.get(role, {})
             required = tuple(c for c in fields if c in base or c in mapped)
@@ -456,9 +456,12 @@ def delay_inputs(loaded: LoadedSession) -> DelayInputs | None:
         v = s.frame.get_column(name).cast(pl.Float64).to_numpy()
         max_age = s.plan.max_age_ns
         if name == "gaze_yaw":
-            valid = s.frame.get_column("gaze_valid").fill_null(True).to_numpy().astype(bool)
-            conf = s.frame.get_column("gaze_confidence").cast(pl.Float64).fill_null(np.inf).to_numpy()
-            usable[name] = valid & np.isfinite(v) & (np.nan_to_num(conf, nan=-np.inf) >= protocol.gaze_min_confidence)
+            usable[name] = _gaze_usable(
+                s.frame.get_column("gaze_yaw"),
+                s.frame.get_column("gaze_valid"),
+                s.frame.get_column("gaze_confidence"),
+                protocol,
+            )
             max_age = round(protocol.gaze_max_age_ms * 1e6)
         scalars[name] = (s.times, v, max_age)
     sectors = []
@@ -500,52 +503,33 @@ def _scan_sectors(stream: _Stream, geometry: ScannerGeometry, beams: int) -> npt
     return out
 
 
-def sync_session(sess: IngestedSession, protocol: Protocol, *, delay_ns: int | None = None) -> SyncResult:
-    """One ingested session onto the protocol's grid; ``delay_ns`` defaults to the protocol's fixed delay, or
-    to this session's own estimate where the protocol says ``auto`` (the stage pools it per demonstrator)."""
-    loaded = load_session(sess, protocol)
-    if delay_ns is not None:
-        return sample_session(loaded, delay_ns, {"source": "given"})
-    if not protocol.alignment.auto:
-        assert protocol.alignment.delay_ms is not None
-        return sample_session(loaded, round(protocol.alignment.delay_ms * 1e6), {"source": "protocol"})
-    inputs = delay_inputs(loaded)
-    curve = None if inputs is None else delay_curve(inputs, candidate_delays(protocol))
-    if curve is None:
-        return sample_session(loaded, 0, {"source": "no demonstrator stream to estimate from: 0"})
-    est = curve.summary()
-    return sample_session(loaded, round(est["delay_ms"] * 1e6), {"source": "this session's estimate", "session": est})
-
-
-def candidate_delays(protocol: Protocol) -> list[int]:
-    """The delays (ns) the estimate scans: 0 to ``alignment.max_ms`` in ``alignment.step_ms`` steps."""
-    a = protocol.alignment
-    k = math.floor(a.max_ms / a.step_ms + 1e-9)
-    return [round(i * a.step_ms * 1e6) for i in range(k + 1)]
+def _gaze_usable(yaw: pl.Series, valid: pl.Series, confidence: pl.Series, protocol: Protocol) -> npt.NDArray[np.bool_]:
+    """Each gaze estimate the demonstrator (and a model) can use, its age aside: a finite yaw, not flagged
+    invalid, confident enough where a confidence is reported (a NaN confidence is not)."""
+    frame = pl.DataFrame({"yaw": yaw, "valid": valid, "conf": confidence})
+    ok = (
+        pl.col("yaw").is_not_null()
+        & pl.col("yaw").is_finite()
+        & pl.col("valid").fill_null(True)
+        & (pl.col("conf").fill_null(math.inf).fill_nan(-math.inf) >= protocol.gaze_min_confidence)
+    )
+    out: npt.NDArray[np.bool_] = frame.select(ok.fill_null(False)).to_series().to_numpy()
+    return out
 
 
 def _gaze_ok(columns: dict[str, Any], age: pa.Array | None, protocol: Protocol, n: int) -> pa.Array:
-    """Gaze usable at a tick: present, valid, finite, fresh enough, confident enough (where reported)."""
+    """Gaze usable at a tick: present, fresh enough (``filters.gaze.max_age_ms``) and usable."""
     if age is None or "gaze" not in protocol.topics:
         return pa.nulls(n, pa.bool_())
-    frame = pl.DataFrame(
-        {
-            "age": pl.from_arrow(age),
-            "yaw": pl.from_arrow(columns["gaze_yaw"]),
-            "valid": pl.from_arrow(columns["gaze_valid"]),
-            "conf": pl.from_arrow(columns["gaze_confidence"]),
-        }
+    ages = pl.Series(pl.from_arrow(age))
+    fresh = (ages.is_not_null() & (ages <= round(protocol.gaze_max_age_ms * 1e6))).fill_null(False).to_numpy()
+    usable = _gaze_usable(
+        pl.Series(pl.from_arrow(columns["gaze_yaw"])),
+        pl.Series(pl.from_arrow(columns["gaze_valid"])),
+        pl.Series(pl.from_arrow(columns["gaze_confidence"])),
+        protocol,
     )
-    max_age = round(protocol.gaze_max_age_ms * 1e6)
-    ok = (
-        pl.col("age").is_not_null()
-        & pl.col("yaw").is_not_null()
-        & pl.col("yaw").is_finite()
-        & pl.col("valid").fill_null(True)
-        & (pl.col("age") <= max_age)
-        & (pl.col("conf").fill_null(math.inf).fill_nan(-math.inf) >= protocol.gaze_min_confidence)
-    )
-    return frame.select(ok.fill_null(False)).to_series().to_arrow()
+    return pa.array(fresh & usable, pa.bool_())
 
 
 def _diagnostics(

@@ -9,6 +9,7 @@ session takes the pool of every training session).
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -18,18 +19,11 @@ from ladpipe.io import atomic_dir, write_json
 from ladpipe.protocol import Protocol, load_protocol
 from ladpipe.sessions import no_demonstrator
 from ladpipe.sync.alignment import DelayCurve, delay_curve, pool_curves
-from ladpipe.sync.ingested import find_sessions
+from ladpipe.sync.ingested import IngestedSession, find_sessions
 from ladpipe.sync.schema import SYNCED_META_KEY, SYNCED_VERSION
-from ladpipe.sync.session import (
-    LoadedSession,
-    SyncResult,
-    candidate_delays,
-    delay_inputs,
-    load_session,
-    sample_session,
-)
+from ladpipe.sync.session import LoadedSession, SyncResult, delay_inputs, load_session, sample_session
 
-__all__ = ["DIAGNOSTICS_SUFFIX", "estimate_delays", "sync_all", "write_synced"]
+__all__ = ["DIAGNOSTICS_SUFFIX", "candidate_delays", "estimate_delays", "sync_all", "sync_session", "write_synced"]
 
 #: ``<session>.sync.json`` beside ``<session>.parquet``: the session's sync diagnostics.
 DIAGNOSTICS_SUFFIX = ".sync.json"
@@ -59,6 +53,13 @@ def _is_training(loaded: LoadedSession) -> bool:
     from ladpipe.dataset.split import session_split
 
     return session_split(loaded.sess.keys, loaded.protocol)[0] == "train"
+
+
+def candidate_delays(protocol: Protocol) -> list[int]:
+    """The delays (ns) the estimate scans: 0 to ``alignment.max_ms`` in ``alignment.step_ms`` steps."""
+    a = protocol.alignment
+    k = math.floor(a.max_ms / a.step_ms + 1e-9)
+    return [round(i * a.step_ms * 1e6) for i in range(k + 1)]
 
 
 def estimate_delays(loaded: list[LoadedSession], protocol: Protocol) -> dict[str, tuple[int, dict[str, Any]]]:
@@ -101,6 +102,16 @@ def estimate_delays(loaded: list[LoadedSession], protocol: Protocol) -> dict[str
             record["pooled"] = {k: used[k] for k in ("delay_ms", "ci_ms", "rows", "sessions") if k in used}
         out[name] = (round(float(used["delay_ms"]) * 1e6), record)
     return out
+
+
+def sync_session(sess: IngestedSession, protocol: Protocol, *, delay_ns: int | None = None) -> SyncResult:
+    """One ingested session onto the protocol's grid, with ``delay_ns`` or else the delay
+    :func:`estimate_delays` gives it on its own (the protocol's fixed delay, or this session's estimate)."""
+    loaded = load_session(sess, protocol)
+    if delay_ns is not None:
+        return sample_session(loaded, delay_ns, {"source": "given"})
+    delay, record = estimate_delays([loaded], protocol)[sess.name]
+    return sample_session(loaded, delay, record)
 
 
 def sync_all(ingested: str | Path, out: str | Path, protocol: Protocol | str | Path) -> list[Path]:
