@@ -11,7 +11,7 @@ tick minus the demonstrator's reaction delay). ``ladpipe sync`` runs the plan ov
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -104,23 +104,19 @@ class SamplingPlan:
     """What a protocol compiles to: the grid period and every stream's sampling rule.
 
     ``delay_ns`` is the demonstrator's reaction delay applied to :data:`DELAYED` streams when building the
-    dataset; on the chair the policy acts on current inputs, so the chair runs the plan with a delay of 0.
+    dataset (sync samples them at the target's own sample time minus it, ``ladpipe.sync.session``); on the chair
+    the policy acts on current inputs, so the chair runs the plan with a delay of 0.
     """
 
     period_ns: int
     streams: tuple[StreamPlan, ...]
     delay_ns: int = 0
-    extra: Mapping[str, Any] = field(default_factory=dict)
 
     def stream(self, role: str) -> StreamPlan | None:
         return next((s for s in self.streams if s.role == role), None)
 
-    def sample_time(self, stream: StreamPlan, tick_ns: int) -> int:
-        """When ``stream`` is sampled for the tick at ``tick_ns``."""
-        return tick_ns - self.delay_ns if stream.when == DELAYED else tick_ns
-
     def with_delay(self, delay_ns: int) -> SamplingPlan:
-        return SamplingPlan(self.period_ns, self.streams, int(delay_ns), self.extra)
+        return SamplingPlan(self.period_ns, self.streams, int(delay_ns))
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -80,7 +80,7 @@ def test_live_sampler_agrees_with_the_batch_rule(arrivals: list[int], max_age: i
     assert got == want.tolist()
 
 
-def test_plan_round_trips_and_applies_the_delay_to_delayed_streams_only() -> None:
+def test_plan_round_trips_and_marks_which_streams_are_delayed() -> None:
     plan = SamplingPlan(
         250_000_000,
         (
@@ -91,11 +91,9 @@ def test_plan_round_trips_and_applies_the_delay_to_delayed_streams_only() -> Non
         delay_ns=270_000_000,
     )
     assert SamplingPlan.from_dict(plan.to_dict()) == plan
-    u, a, _ = plan.streams
-    assert u.when == DELAYED
-    assert plan.sample_time(u, 1_000_000_000) == 730_000_000
-    assert plan.sample_time(a, 1_000_000_000) == 1_000_000_000
-    assert plan.with_delay(0).sample_time(u, 1_000_000_000) == 1_000_000_000
+    u, a, h = plan.streams
+    assert (u.when, a.when, h.when) == (DELAYED, AT_TICK, AT_TICK)
+    assert plan.with_delay(0) == SamplingPlan(plan.period_ns, plan.streams, 0)
     with pytest.raises(ValueError, match="when"):
         StreamPlan.from_dict({**u.to_dict(), "when": "later"})
 
