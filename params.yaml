@@ -11,30 +11,33 @@ dataset:
   help_weight: 2.0       # sample weight where the driver asked for help (others 1)
 
 sweep:                   # owned by ladpipe.learn (ladpipe/learn/config.py documents every key)
-  # The default `dvc repro` runs a named subset that holds the baseline (SubSamp16 x GP-SE) and the paper's best
-  # family (autoencoder + GP Matern 3/2), within its 10-minute budget. null = all 14 reducers / all 11 models:
-  # `dvc exp run -S sweep.reducers=null -S sweep.models=null` runs the full 154-cell Table I.
-  reducers: [FullScan, SubSamp16, Autoenc16]
-  models: [Ridge, GP-SE, GP-Matern32]
+  # null = every reducer / every model of the 2019 grid: the full 154-cell Table I (14 reducers x 11 models).
+  # A subset for a quick look: `dvc exp run -S 'sweep.reducers=[SubSamp16]' -S 'sweep.models=[Ridge,GP-SE]'`.
+  reducers: null
+  models: null
   seed: 0
   folds: block           # block (contiguous per session, leak-free) | random (the 2019 paper's shuffled K-fold)
-  n_folds: 5
+  n_folds: 3             # tuning fits see at most tune_max_train rows whatever the fold count, so 3 folds validate
+                         # every training row once at 3/5 of 5 folds' cost (the CV RMSE pools every held-out row)
   gap: 8                 # samples (2 s at 4 Hz) left out of training either side of a validation block
-  trials: 12             # equal budget: Optuna TPE trials per cell, the same for every model (each fit's work is
-                         # bounded by counts: libsvm iterations, forest trees; ladpipe/learn/models.py)
+  trials: 8              # equal budget: Optuna TPE trials per cell, the same for every model (each fit's work is
+                         # bounded by counts: libsvm iterations, forest trees; ladpipe/learn/models.py); 8, not 12,
+                         # keeps the full grid within the 10-minute `dvc repro` (the report states it)
   seconds: 90.0          # safety net, not the budget: tuning CPU s per cell (default grid needs <= ~43; one thread)
   trial_seconds: 15.0    # safety net: CPU s; a trial past this (checked after each fold) is stopped as pruned
                          # a cell where either cap bound may not reproduce: table column time_capped
   tune_max_train: 1500   # training rows per fold while tuning (validation folds stay whole)
-  startup_trials: 4      # random TPE start-up trials; median pruning starts after them
+  startup_trials: 3      # random TPE start-up trials; median pruning starts after them
   gp_evals: 20.0         # GP fits: compute cap in full-size evaluations (deterministic); isotropic fits use 4-10
-  gp_evals_ard: 8.0      # ARD GP fits: the same cap, binding (about 12 s CPU at 3,000 rows whatever the width)
+  gp_evals_ard: 8.0      # ARD GP fits: the same cap, binding (about 4 s CPU at 2,000 rows whatever the width)
   baseline_reducer: SubSamp16   # the earlier work's combination, for the relative improvement
   baseline_model: GP-SE
   bootstrap: 500         # block-bootstrap resamples for the test RMSE interval
   block_seconds: 10.0    # bootstrap block length
-  loco: true             # also score each cell leaving one training course out (loco_rmse; the test course stays out)
+  loco: false            # true: also score each cell leaving one training course out (loco_rmse; the test course
+                         # stays out); a generalisation check that decides nothing, off to keep the grid in budget
   allow_failed: false    # a failed cell makes `ladpipe sweep` exit 1 (after writing the tables); true keeps the rest
+  cap_check_rows: 8000   # what a capped model's row cap costs: its best cell refit on this many rows (all if fewer)
                          # the shipped cell: the lowest cv_rmse (training courses only), metrics.json `selected`
 
 cluster:                 # where the sweep's cells run; results do not depend on it (not a sweep stage param)
@@ -49,6 +52,8 @@ policy:                  # owned by ladpipe.artifacts
   version: 0.1.0
   reducer: null          # null = the sweep's selected cell (lowest CV RMSE on the training courses)
   model: null
+  max_std_share: 0.5     # the chair passes the driver's command through where the GP's std is above this share of
+                         # its prior std (the data explain too little there: extrapolating); null = never
 
 release:                 # `ladpipe release`: sign, record in DVC, tag <name>@vX.Y.Z, push
   key: null              # the lab's ed25519 private key, OUTSIDE the repository (or set LADPIPE_SIGNING_KEY)

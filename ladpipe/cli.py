@@ -90,6 +90,9 @@ def simulate(
     tests_only: Annotated[
         bool, typer.Option(help="Simulate only the test tracks (no practice/training).")
     ] = False,
+    jobs: Annotated[
+        int, typer.Option(help="Sessions simulated at once, one worker process each (same files for any number).")
+    ] = 2,
 ) -> None:
     """Simulate the LAD experiment and write real ROS logs plus OUT_DIR/sessions.yaml.
 
@@ -108,6 +111,7 @@ def simulate(
         plots=plots,
         repeats=repeats,
         tests_only=tests_only,
+        jobs=jobs,
     )
     typer.echo(f"wrote {manifest}")
 

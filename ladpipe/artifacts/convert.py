@@ -26,6 +26,9 @@ Converted = tuple[dict[str, Any], dict[str, npt.NDArray[Any]]]
 F64 = npt.NDArray[np.float64]
 #: Rows of ``L^-1`` per stored block for the GP's standard deviation (bounded temporaries at predict time).
 GP_BLOCK_ROWS = 512
+#: Top eigenvectors of the GP's ``A = K + noise`` stored for the fallback's bounded std
+#: (``ladpipe.runtime.ops.GaussianProcess``): enough that the bounds decide almost every tick.
+GP_EIG_VECTORS = 256
 
 
 def _f64(a: Any) -> F64:
@@ -154,6 +157,30 @@ def _linv_blocks(L: F64) -> dict[str, F64]:
     }
 
 
+def _eigen(L: F64, signal_var: float) -> tuple[dict[str, F64], dict[str, Any]]:
+    """The arrays and spec keys of the GP's bounded std: ``A = L L^T``'s top eigenvectors (rows of
+    ``eig_vectors``), its top eigenvalues descending (one more than the vectors, for the bound past them)
+    and ``eig_floor``, a lower bound on all its eigenvalues: ``A = K + D`` with ``K`` positive semi-definite
+    and ``D`` the diagonal noise, so every eigenvalue is at least ``min(D) = min(diag A) - signal_var``,
+    less a rounding allowance for ``K``'s tiny negative eigenvalues. Nothing when that floor is not
+    positive (a noise-free GP: its std stays exact)."""
+    from scipy.linalg import eigh
+
+    n = L.shape[0]
+    A = L @ L.T
+    diag = np.diag(A)
+    floor = float(diag.min() - signal_var - 16 * n * np.finfo(np.float64).eps * diag.max())
+    if not floor > 0:
+        return {}, {}
+    r = min(GP_EIG_VECTORS, n)
+    k = min(r + 1, n)
+    mu, U = eigh(A, subset_by_index=[n - k, n - 1])  # ascending: the top k
+    mu, U = mu[::-1], U[:, ::-1]
+    floor = min(floor, float(mu[-1]))
+    arrays = {"eig_vectors": np.ascontiguousarray(U[:, :r].T), "eig_values": np.ascontiguousarray(mu)}
+    return arrays, {"eig_floor": floor}
+
+
 def _sk_gp_kernel(kernel: Any) -> tuple[str, F64, float, float]:
     from sklearn.gaussian_process import kernels as K  # noqa: N812
 
@@ -196,7 +223,9 @@ def _sk_gp(est: Any, n_in: int) -> list[Converted]:
         "y_scale": np.broadcast_to(np.atleast_1d(_f64(est._y_train_std)), (k,)).copy(),
     }
     blocks = _linv_blocks(_f64(est.L_))
+    eig_arrays, eig_spec = _eigen(_f64(est.L_), signal)
     arrays.update(blocks)
+    arrays.update(eig_arrays)
     spec = {
         "op": "gp",
         "kernel": name,
@@ -204,6 +233,7 @@ def _sk_gp(est: Any, n_in: int) -> list[Converted]:
         "noise_var": noise,
         "std_noise_var": noise,
         "std_blocks": len(blocks),
+        **eig_spec,
         "estimator": _name(est),
     }
     return [(spec, arrays)]
@@ -225,7 +255,9 @@ def _ladpipe_gp(est: Any, n_in: int) -> list[Converted]:
         "y_scale": np.broadcast_to(np.atleast_1d(_f64(est.y_scale_)), (k,)).copy(),
     }
     blocks = _linv_blocks(_f64(est.L_))
+    eig_arrays, eig_spec = _eigen(_f64(est.L_), float(est.signal_var_))
     arrays.update(blocks)
+    arrays.update(eig_arrays)
     # ladpipe's GP reports the latent function's std (noise excluded) and uses the expanded distance.
     spec = {
         "op": "gp",
@@ -234,6 +266,7 @@ def _ladpipe_gp(est: Any, n_in: int) -> list[Converted]:
         "noise_var": noise,
         "std_noise_var": 0.0,
         "std_blocks": len(blocks),
+        **eig_spec,
         "distance": "expanded",
         "estimator": _name(est),
     }

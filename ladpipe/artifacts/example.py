@@ -73,8 +73,10 @@ def example_meta(
     model: str = "LR",
     n_train: int = 100,
     limits: tuple[float, float] = (-1.0, 1.0),
+    max_std_share: float | None = None,
 ) -> dict[str, Any]:
-    """Manifest fields for :func:`example_problem`'s policy under the 2019 protocol."""
+    """Manifest fields for :func:`example_problem`'s policy under the 2019 protocol (``max_std_share``: the
+    uncertainty fallback's limit, none by default)."""
     from ladpipe.artifacts.train import policy_meta
     from ladpipe.protocol import load_protocol
 
@@ -96,5 +98,6 @@ def example_meta(
         dataset={"hash": None, "n_train": n_train},
         split={"key": "course", "train": ["A", "B"], "test": ["C"]},
         metrics={"per_course": {}},
+        max_std_share=max_std_share,
         source_time="2019-01-01T00:00:00Z",
     )

@@ -45,8 +45,8 @@ def export_policy(
     probe: npt.NDArray[np.float64],
 ) -> Path:
     """Export ``pipeline`` (fitted, taking ``probe.shape[1]`` features) to ``out`` with the manifest fields in
-    ``meta`` (name, version, created, git, protocol, features, target, limits, reducer, model, dataset, split,
-    metrics, libraries). ``probe`` rows are used for the parity check."""
+    ``meta`` (name, version, created, git, protocol, features, target, limits, uncertainty, reducer, model,
+    dataset, split, metrics, libraries). ``probe`` rows are used for the parity check."""
     n_in = int(probe.shape[1])
     steps, heads = convert_pipeline(pipeline, n_in)
     with atomic_dir(out) as tmp:
@@ -77,6 +77,7 @@ def export_policy(
                     "sampling",
                     "alignment",
                     "limits",
+                    "uncertainty",
                     "dataset",
                     "split",
                     "metrics",

@@ -27,6 +27,9 @@ from ladpipe.sync.plan import compile_plan
 
 __all__ = ["PolicyParams", "load_policy_params", "policy_meta", "train_and_export"]
 
+#: ``policy.max_std_share`` where params.yaml leaves it out: the chair falls back where a GP's std is above
+#: half its prior std (the training data explain less than three quarters of the prior variance there).
+DEFAULT_MAX_STD_SHARE = 0.5
 _SEMVER = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)(-[0-9A-Za-z.-]+)?(\+[0-9A-Za-z.-]+)?$")
 
 
@@ -42,6 +45,13 @@ class PolicyParams:
         self.hyper: dict[str, Any] | None = doc.get("hyper")
         self.limits: dict[str, list[float]] | None = doc.get("limits")
         self.protocol = str(doc.get("protocol")) if doc.get("protocol") else None
+        share = doc.get("max_std_share", DEFAULT_MAX_STD_SHARE)
+        self.max_std_share: float | None = None
+        if share is not None:
+            if isinstance(share, bool) or not isinstance(share, int | float) or not 0 < share <= 1:
+                problems.append(f"policy.max_std_share {share!r} must be a share in (0, 1] or null")
+            else:
+                self.max_std_share = float(share)
         if not re.fullmatch(r"[a-z0-9][a-z0-9-]*[a-z0-9]", self.name):
             problems.append(f"policy.name {self.name!r} must be lower-case letters, digits and dashes")
         if not _SEMVER.match(self.version):
@@ -184,10 +194,14 @@ def policy_meta(
     split: dict[str, Any],
     metrics: dict[str, Any],
     alignment: dict[str, Any] | None = None,
+    max_std_share: float | None = None,
     source_time: str | None = None,
     cwd: Path | None = None,
 ) -> dict[str, Any]:
     """Every manifest field but the pipeline and files (see DESIGN.md's artifact contract).
+
+    ``max_std_share``: the chair's uncertainty fallback (``uncertainty`` in the manifest; ``None`` never falls
+    back, and a model without a std never does either).
 
     ``model`` without ``cell`` / ``chosen_by`` (a policy fitted by hand) gets the cell's name and
     ``chosen_by: "given"``.
@@ -227,6 +241,7 @@ def policy_meta(
         "sampling": compile_plan(protocol).to_dict(),
         "alignment": alignment or {"chair_delay_ms": 0.0},
         "limits": limits,
+        "uncertainty": {"max_std_share": max_std_share},
         "reducer": reducer,
         "model": model,
         "dataset": dataset,
@@ -330,6 +345,7 @@ def train_and_export(
             "scanners_source": "dataset",
         },
         alignment=_alignment(ds.info.get("alignment")),
+        max_std_share=pp.max_std_share,
         split=jsonable(ds.info.get("split", {})),
         metrics=jsonable(_metrics(pipe, ds)),
         source_time=ds.info.get("created"),

@@ -34,7 +34,8 @@ from ladpipe.learn.registry import EXPENSIVE, make_reducer
 from ladpipe.learn.space import space_doc
 from ladpipe.learn.tuning import FoldData, TuneResult, _fit, tune
 
-__all__ = ["cell_name", "evaluate_cell", "fit_cell", "fit_pipeline", "fit_reducer", "fitted_summary", "fixed_params"]
+__all__ = ["cell_name", "evaluate_cell", "fit_cell", "fit_features", "fit_pipeline", "fit_reducer", "fitted_summary",
+           "fixed_params", "subsample", "target"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -69,11 +70,11 @@ def cell_name(reducer: str, model: str) -> str:
     return f"{reducer}__{model}"
 
 
-def _target(y: FloatArray) -> FloatArray:
+def target(y: FloatArray) -> FloatArray:
     return y[:, 0] if y.ndim == 2 and y.shape[1] == 1 else y
 
 
-def _subsample(rows: IntArray, cap: int | None, seed: int) -> IntArray:
+def subsample(rows: IntArray, cap: int | None, seed: int) -> IntArray:
     if cap is None or rows.size <= cap:
         return rows
     return np.sort(np.random.default_rng(seed).choice(rows, cap, replace=False))
@@ -95,22 +96,29 @@ def fit_reducer(name: str, X: FloatArray, *, n_scan: int, seed: int, cache_dir: 
     return reducer
 
 
-def fit_pipeline(reducer: str, model: str, hyper: Mapping[str, Any], X: FloatArray, y: FloatArray, *,
-                 w: FloatArray, n_scan: int, seed: int, cache_dir: Path | None = None,
-                 max_train: int | None = None) -> Pipeline:
-    """Fit reduce -> scale -> model on these (training) rows and return the fitted Pipeline.
-
-    The model sees at most ``max_train`` (or the model's own ``max_train``) seeded random rows; the reducer and
-    the scaler see them all.
-    """
-    y = _target(y)
+def fit_features(reducer: str, X: FloatArray, *, n_scan: int, seed: int, cache_dir: Path | None = None
+                 ) -> tuple[ScanReducer, StandardScaler, FloatArray]:
+    """The reducer and the standard scaler fitted on these rows, and the rows' scaled reduced features."""
     red = fit_reducer(reducer, X, n_scan=n_scan, seed=seed, cache_dir=cache_dir)
     Z = red.transform(X)
     scaler = StandardScaler().fit(Z)
-    caps = [c for c in (MODELS[model].max_train, max_train) if c is not None]
-    rows = _subsample(np.arange(X.shape[0], dtype=np.int64), min(caps) if caps else None, seed)
+    return red, scaler, scaler.transform(Z)
+
+
+def fit_pipeline(reducer: str, model: str, hyper: Mapping[str, Any], X: FloatArray, y: FloatArray, *,
+                 w: FloatArray, n_scan: int, seed: int, cache_dir: Path | None = None,
+                 max_train: int | None = None, model_cap: bool = True) -> Pipeline:
+    """Fit reduce -> scale -> model on these (training) rows and return the fitted Pipeline.
+
+    The model sees at most ``max_train`` (and, unless ``model_cap`` is false, the model's own ``max_train``)
+    seeded random rows; the scaler sees them all, the reducer all or its own sample cap (autoencoders).
+    """
+    y = target(y)
+    red, scaler, Z = fit_features(reducer, X, n_scan=n_scan, seed=seed, cache_dir=cache_dir)
+    caps = [c for c in (MODELS[model].max_train if model_cap else None, max_train) if c is not None]
+    rows = subsample(np.arange(X.shape[0], dtype=np.int64), min(caps) if caps else None, seed)
     n_targets = 1 if y.ndim == 1 else y.shape[1]
-    est = _fit(make_model(model, hyper, seed, n_targets), scaler.transform(Z[rows]), y[rows], w[rows])
+    est = _fit(make_model(model, hyper, seed, n_targets), Z[rows], y[rows], w[rows])
     if isinstance(est, BinnedGradientBoosting):  # its booster splits on raw features: a stock, exportable model
         est = est.booster_
     return Pipeline([("reduce", red), ("scale", scaler), ("model", est)])
@@ -128,11 +136,10 @@ def _fold_data(reducer: str, train: Dataset, y: FloatArray, folds: list[tuple[In
                params: SweepParams, cache_dir: Path | None) -> list[FoldData]:
     out: list[FoldData] = []
     for i, (tr, val) in enumerate(folds):
-        red = fit_reducer(reducer, train.X[tr], n_scan=train.n_scan, seed=params.seed, cache_dir=cache_dir)
-        Z_tr = red.transform(train.X[tr])
-        scaler = StandardScaler().fit(Z_tr)
-        keep = _subsample(np.arange(tr.size, dtype=np.int64), params.tune_max_train, params.seed + i)
-        out.append(FoldData(scaler.transform(Z_tr[keep]), y[tr][keep], train.weight[tr][keep],
+        red, scaler, Z_tr = fit_features(reducer, train.X[tr], n_scan=train.n_scan, seed=params.seed,
+                                         cache_dir=cache_dir)
+        keep = subsample(np.arange(tr.size, dtype=np.int64), params.tune_max_train, params.seed + i)
+        out.append(FoldData(Z_tr[keep], y[tr][keep], train.weight[tr][keep],
                             scaler.transform(red.transform(train.X[val])), y[val]))
     return out
 
@@ -145,7 +152,7 @@ def _training_folds(train: Dataset, params: SweepParams) -> list[tuple[IntArray,
 def tune_cell(train: Dataset, reducer: str, model: str, params: SweepParams,
               cache_dir: Path | None = None) -> TuneResult:
     """Tune ``model`` on ``reducer``'s features with the training courses' folds."""
-    y = _target(train.y)
+    y = target(train.y)
     folds = _fold_data(reducer, train, y, _training_folds(train, params), params=params, cache_dir=cache_dir)
     return tune(model, folds, trials=params.trials, seconds=params.seconds,
                 trial_seconds=params.trial_seconds, startup_trials=params.startup_trials, seed=params.seed,
@@ -204,6 +211,10 @@ def fitted_summary(pipe: Pipeline) -> dict[str, Any]:
     doc: dict[str, Any] = jsonable({"n_features_in": int(red.n_features_in_),
                                      "n_features_reduced": int(pipe.named_steps["scale"].n_features_in_),
                                      "model_params": est.get_params(deep=False), "model_attrs": attrs})
+    if hasattr(est, "fit_fixed"):  # ladpipe's GP: its hyper-parameters, for the row-cap check (ladpipe.learn.caps)
+        doc["gp"] = jsonable({"lengthscale": np.atleast_1d(est.lengthscale_).tolist(), "signal_var": est.signal_var_,
+                              "noise_var": est.noise_var_, "y_mean": np.atleast_1d(est.y_mean_).tolist(),
+                              "y_scale": np.atleast_1d(est.y_scale_).tolist()})
     return doc
 
 
@@ -216,7 +227,7 @@ def evaluate_cell(dataset: Dataset, reducer: str, model: str, params: SweepParam
     metrics: dict[str, Any] = {"cv_rmse": info["tuning"]["cv_rmse"], "n_train": int(dataset.train_mask.sum()),
                                "n_test": int(test.X.shape[0])}
     if test.X.shape[0]:
-        y = _target(test.y)
+        y = target(test.y)
         pred = np.asarray(pipe.predict(test.X), dtype=np.float64).reshape(y.shape)
         if pred_path is not None:  # test-course predictions in dataset row order, for the report's figures
             with atomic_path(pred_path) as tmp:
@@ -253,7 +264,7 @@ def _loco(dataset: Dataset, reducer: str, model: str, hyper: Mapping[str, Any], 
         pipe = fit_pipeline(reducer, model, hyper, train.X[tr], train.y[tr], w=train.weight[tr],
                             n_scan=train.n_scan, seed=params.seed, cache_dir=cache_dir,
                             max_train=params.tune_max_train)
-        y = _target(train.y[te])
+        y = target(train.y[te])
         out[course] = rmse(y, np.asarray(pipe.predict(train.X[te]), dtype=np.float64))
     if out:
         out["mean"] = float(np.mean(list(out.values())))

@@ -18,7 +18,7 @@ from ladpipe.learn.folds import FOLD_KINDS
 __all__ = ["SweepParams", "load_sweep_params"]
 
 #: Settings that choose what runs or how the sweep ends, never what a cell computes (not in a cell's key).
-_NOT_IN_RESULTS = ("reducers", "models", "allow_failed")
+_NOT_IN_RESULTS = ("reducers", "models", "allow_failed", "cap_check_rows")
 
 
 @dataclass(frozen=True)
@@ -29,24 +29,25 @@ class SweepParams:
     models: tuple[str, ...] | None = None
     seed: int = 0
     folds: str = "block"                      # block (contiguous, grouped by session) | random (paper parity)
-    n_folds: int = 5
+    n_folds: int = 3
     gap: int = 8                              # samples left out of training either side of a validation block
-    trials: int = 12                          # Optuna TPE trials per cell: the budget that decides results
+    trials: int = 8                           # Optuna TPE trials per cell: the budget that decides results
     # Time caps: safety nets that do not bind on the default grid (tuning there needs at most ~43 CPU s per cell and
     # 6 s per trial, since each fit's work is bounded: ModelSpec.tune_fixed); a cell where one binds may not
     # reproduce, and its table row says so (time_capped).
     seconds: float = 90.0                     # tuning CPU seconds per cell (ladpipe.learn.tuning.clock)
     trial_seconds: float = 15.0               # a trial past this (CPU s) after a fold is stopped (pruned)
     tune_max_train: int = 1500                # training rows per fold while tuning (validation stays whole)
-    startup_trials: int = 4                   # TPE random start-up trials; pruning starts after them
+    startup_trials: int = 3                   # TPE random start-up trials; pruning starts after them
     gp_evals: float = 20.0                    # GP fit cap, full-size evaluations (deterministic); iso needs 4-10
-    gp_evals_ard: float = 8.0                 # the same for ARD GPs (binds: ~12 s CPU at 3,000 rows, any width)
+    gp_evals_ard: float = 8.0                 # the same for ARD GPs (binds: ~5 s CPU at 2,000 rows, any width)
     baseline_reducer: str = "SubSamp16"
     baseline_model: str = "GP-SE"
     bootstrap: int = 500                      # block-bootstrap resamples for the test RMSE interval
     block_seconds: float = 10.0               # bootstrap block length
-    loco: bool = True                         # leave-one-course-out over the training courses
+    loco: bool = False                        # also leave-one-course-out over the training courses
     allow_failed: bool = False                # a failed cell fails the sweep (exit 1) unless this is true
+    cap_check_rows: int = 8000                # rows of the refit that measures what a model's row cap costs
 
     def scaled(self, factor: float) -> SweepParams:
         """The same settings with ``factor`` times the tuning budget (trials, seconds, GP evaluations)."""
@@ -114,7 +115,7 @@ def params_from_mapping(section: dict[str, Any], path: Path | None = None) -> Sw
     params = SweepParams(**values)
     if params.folds not in FOLD_KINDS:
         problems.append(f"sweep.folds must be one of {', '.join(FOLD_KINDS)}, got {params.folds!r}")
-    for key in ("n_folds", "trials", "tune_max_train"):
+    for key in ("n_folds", "trials", "tune_max_train", "cap_check_rows"):
         if getattr(params, key) < (2 if key == "n_folds" else 1):
             problems.append(f"sweep.{key} is too small: {getattr(params, key)}")
     if params.seconds <= 0 or params.trial_seconds <= 0:

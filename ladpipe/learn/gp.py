@@ -252,7 +252,17 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
                 factor = self._factor(Xa, Ys, w, lengthscale=lengthscale, signal_var=signal_var,
                                       noise_var=noise_var)
         reports = result.reports
+        self._set_posterior(Xa, w, factor, lengthscale=lengthscale, signal_var=signal_var, noise_var=noise_var,
+                            y_mean=y_mean, y_scale=y_scale, y_2d=y_2d)
+        self.n_iter_ = sum(r.iters for r in reports)
+        self.fit_report_ = [vars(r) for r in reports]
+        self.fit_time_s_ = time.perf_counter() - t_start
+        return self
 
+    def _set_posterior(self, Xa: npt.NDArray[np.float64], w: npt.NDArray[np.float64], factor: Any, *,
+                       lengthscale: npt.NDArray[np.float64], signal_var: float, noise_var: float,
+                       y_mean: npt.NDArray[np.float64], y_scale: npt.NDArray[np.float64], y_2d: bool) -> None:
+        """The fitted state (see the class docstring) from the training rows, their factor and hyper-parameters."""
         self.X_train_ = Xa
         self.alpha_ = factor.alpha if y_2d else factor.alpha[:, 0]
         self.L_ = factor.L
@@ -261,13 +271,39 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         self.noise_var_ = noise_var
         self.jitter_ = factor.jitter
         self.train_noise_ = noise_var / w + factor.jitter
-        self.y_mean_: float | npt.NDArray[np.float64] = y_mean if y_2d else float(y_mean[0])
-        self.y_scale_: float | npt.NDArray[np.float64] = y_scale if y_2d else float(y_scale[0])
+        self.y_mean_: float | npt.NDArray[np.float64] = y_mean.copy() if y_2d else float(y_mean[0])
+        self.y_scale_: float | npt.NDArray[np.float64] = y_scale.copy() if y_2d else float(y_scale[0])
         self.log_marginal_likelihood_value_ = factor.lml
-        self.n_iter_ = sum(r.iters for r in reports)
-        self.fit_report_ = [vars(r) for r in reports]
         self._Z_train = Xa / lengthscale  # cached for predict: one-row predictions cost half as much
         self._sq_train = (self._Z_train**2).sum(1)
+
+    def fit_fixed(self, X: npt.ArrayLike, y: npt.ArrayLike, sample_weight: npt.ArrayLike | None = None, *,
+                  lengthscale: npt.ArrayLike, signal_var: float, noise_var: float, y_mean: Any, y_scale: Any
+                  ) -> GaussianProcess:
+        """The posterior on these rows at given hyper-parameters and target scaling (no optimisation); returns self.
+
+        What a capped fit's hyper-parameters give on more rows: the sweep's row-cap check
+        (:mod:`ladpipe.learn.caps`) conditions on rows a marginal-likelihood fit at that size would cost too much
+        to optimise on.
+        """
+        t_start = time.perf_counter()
+        Xa, ya = validate_data(self, X, y, multi_output=True, y_numeric=True, dtype=np.float64)
+        w = _check_sample_weight(sample_weight, Xa, dtype=np.float64, ensure_non_negative=True)
+        keep = np.flatnonzero(w > 0)
+        Xa, w = np.ascontiguousarray(Xa[keep]), w[keep]
+        y_2d = ya.ndim == 2
+        Y = ya.reshape(len(ya), -1).astype(np.float64)[keep]
+        mean = np.broadcast_to(np.asarray(y_mean, dtype=np.float64), (Y.shape[1],))
+        scale = np.broadcast_to(np.asarray(y_scale, dtype=np.float64), (Y.shape[1],))
+        Ys = np.ascontiguousarray((Y - mean) / scale)
+        ls = np.asarray(lengthscale, dtype=np.float64) * np.ones(Xa.shape[1])
+        with threadpool_limits(limits=self.n_threads):
+            factor = self._factor(Xa, Ys, w, lengthscale=ls, signal_var=float(signal_var),
+                                  noise_var=float(noise_var))
+        self._set_posterior(Xa, w, factor, lengthscale=ls, signal_var=float(signal_var), noise_var=float(noise_var),
+                            y_mean=mean, y_scale=scale, y_2d=y_2d)
+        self.n_iter_ = 0
+        self.fit_report_ = []
         self.fit_time_s_ = time.perf_counter() - t_start
         return self
 
@@ -366,8 +402,9 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
             raise ValueError("the kernel matrix is not positive definite even with jitter; "
                              "try a larger jitter or noise_init")
         alpha = linalg.cho_solve((L, True), Y, check_finite=False)
-        lml = log_marginal_likelihood(X, Y, lengthscale, signal_var, noise_var, kernel=self.kernel,
-                                      sample_weight=w, jitter=added)
+        # log_marginal_likelihood's formula on this factor (it would build and factor Ky a second time)
+        k = Y.shape[1]
+        lml = (-0.5 * float((Y * alpha).sum()) - k * float(np.log(np.diag(L)).sum()) - 0.5 * n * k * _LOG_2PI)
         return Factor(L, alpha, added, lml)
 
     # -- prediction --------------------------------------------------------------------------------------------

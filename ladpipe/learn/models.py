@@ -47,8 +47,8 @@ from ladpipe.learn.boosting import BinnedGradientBoosting
 from ladpipe.learn.errors import ModelUnavailableError
 from ladpipe.learn.space import Float, Int, Param
 
-__all__ = ["FOREST_TREES", "GRID_MODELS", "MODELS", "TEN_SECOND_LENGTHSCALE", "TUNE_FOREST_TREES", "TUNE_SVR_MAX_ITER",
-           "ModelSpec", "make_model"]
+__all__ = ["FOREST_TREES", "GP_MAX_TRAIN", "GRID_MODELS", "MODELS", "SVR_MAX_ITER", "TEN_SECOND_LENGTHSCALE",
+           "TUNE_FOREST_TREES", "TUNE_SVR_MAX_ITER", "ModelSpec", "make_model"]
 
 Factory = Callable[[Mapping[str, Any], int], BaseEstimator]
 Tuning = Literal["optuna", "marginal-likelihood", "none"]
@@ -61,7 +61,9 @@ class ModelSpec:
     ``tuning`` says where hyper-parameters come from; ``max_train`` caps the rows of the final fit (None = all);
     ``multi_output`` says whether the estimator takes a 2-D target itself (else it is wrapped per target);
     ``grid`` whether it is one of the 2019 paper's Table I columns (:data:`GRID_MODELS`); ``tune_fixed`` settings
-    go to every tuning fit (deterministic work bounds, see the module docstring), never to the final fit.
+    go to every tuning fit (deterministic work bounds, see the module docstring), never to the final fit;
+    ``kernel_svr``: a scikit-learn ``SVR`` whose tuning fits take their kernel from the fold's cached inner
+    products (:func:`ladpipe.learn.tuning.cross_validate`).
     """
 
     name: str
@@ -73,6 +75,7 @@ class ModelSpec:
     note: str = ""
     grid: bool = True
     tune_fixed: Mapping[str, Any] = field(default_factory=dict)
+    kernel_svr: bool = False
 
 
 def _lr(p: Mapping[str, Any], seed: int) -> BaseEstimator:
@@ -108,7 +111,11 @@ def _gp(kernel: str, ard: bool, lengthscale_init: float | None = None) -> Factor
     return factory
 
 
-_SVR_MAX_ITER = 200_000  # caps libsvm's worst final fits (large C, tiny epsilon) at a few seconds
+#: Rows of the grid GPs' final fit. A marginal-likelihood fit costs about n^3 (0.36x from 3,000 to 2,000 rows):
+#: an ARD cell's final fit took 13.3 of its 21.7 CPU s at 3,000 rows, 4.9 at 2,000; what the cap costs in test RMSE
+#: is measured on every run (``metrics.json`` ``cap_cost``, :mod:`ladpipe.learn.caps`).
+GP_MAX_TRAIN = 2000
+SVR_MAX_ITER = 200_000  # caps libsvm's worst final fits (large C, tiny epsilon) at a few seconds
 #: libsvm iterations per tuning fit (1,500 rows): well-conditioned points converge in 2,000-25,000.
 TUNE_SVR_MAX_ITER = 50_000
 #: Trees of every RandomForest tuning fit, and of the final fit.
@@ -123,13 +130,13 @@ def _svr_linear(p: Mapping[str, Any], seed: int) -> BaseEstimator:
 
 def _svr_gauss(p: Mapping[str, Any], seed: int) -> BaseEstimator:
     return SVR(kernel="rbf", C=p.get("C", 1.0), epsilon=p.get("epsilon", 0.1), gamma=p.get("gamma", "scale"),
-               cache_size=500, max_iter=p.get("max_iter", _SVR_MAX_ITER))
+               cache_size=500, max_iter=p.get("max_iter", SVR_MAX_ITER))
 
 
 def _svr_poly(p: Mapping[str, Any], seed: int) -> BaseEstimator:
     return SVR(kernel="poly", C=p.get("C", 1.0), epsilon=p.get("epsilon", 0.1), gamma=p.get("gamma", "scale"),
                degree=p.get("degree", 3), coef0=p.get("coef0", 1.0), cache_size=500,
-               max_iter=p.get("max_iter", _SVR_MAX_ITER))
+               max_iter=p.get("max_iter", SVR_MAX_ITER))
 
 
 def _forest(p: Mapping[str, Any], seed: int) -> BaseEstimator:
@@ -153,20 +160,21 @@ MODELS: dict[str, ModelSpec] = {
         ModelSpec("LR", _lr, tuning="none", multi_output=True),
         ModelSpec("Lasso", _lasso, {"alpha": Float(1e-5, 1.0, log=True)}, multi_output=True),
         ModelSpec("Ridge", _ridge, {"alpha": Float(1e-3, 1e4, log=True)}, multi_output=True),
-        ModelSpec("GP-SE", _gp("rbf", False), tuning="marginal-likelihood", max_train=3000, multi_output=True),
-        ModelSpec("GP-Matern32", _gp("matern32", False), tuning="marginal-likelihood", max_train=3000,
+        ModelSpec("GP-SE", _gp("rbf", False), tuning="marginal-likelihood", max_train=GP_MAX_TRAIN,
                   multi_output=True),
-        ModelSpec("GP-Matern32-ARD", _gp("matern32", True), tuning="marginal-likelihood", max_train=3000,
+        ModelSpec("GP-Matern32", _gp("matern32", False), tuning="marginal-likelihood", max_train=GP_MAX_TRAIN,
+                  multi_output=True),
+        ModelSpec("GP-Matern32-ARD", _gp("matern32", True), tuning="marginal-likelihood", max_train=GP_MAX_TRAIN,
                   multi_output=True),
         ModelSpec("SVR-Linear", _svr_linear, {"C": Float(1e-4, 10.0, log=True), "epsilon": Float(0.0, 0.3)},
                   note="scikit-learn LinearSVR (primal, squared epsilon-insensitive loss)"),
         ModelSpec("SVR-Gauss", _svr_gauss, {"C": Float(1e-2, 30.0, log=True), "epsilon": _EPS,
                                             "gamma": Float(1e-4, 1.0, log=True)}, max_train=3000,
-                  tune_fixed={"max_iter": TUNE_SVR_MAX_ITER}),
+                  tune_fixed={"max_iter": TUNE_SVR_MAX_ITER}, kernel_svr=True),
         ModelSpec("SVR-Poly", _svr_poly, {"C": Float(1e-2, 10.0, log=True), "epsilon": _EPS,
                                           "gamma": Float(1e-3, 0.3, log=True), "degree": Int(2, 3),
                                           "coef0": Float(0.0, 1.0)}, max_train=3000,
-                  tune_fixed={"max_iter": TUNE_SVR_MAX_ITER}),
+                  tune_fixed={"max_iter": TUNE_SVR_MAX_ITER}, kernel_svr=True),
         ModelSpec("RandomForest", _forest, {"min_samples_leaf": Int(2, 50, log=True)}, max_train=3000,
                   multi_output=True, tune_fixed={"n_estimators": TUNE_FOREST_TREES},
                   note=f"max_features 1/3 (MATLAB TreeBagger's default); {FOREST_TREES} trees, tuned with "

@@ -43,8 +43,8 @@ from ladpipe.learn.registry import EXPENSIVE, REDUCERS, make_reducer
 from ladpipe.learn.threads import single_thread
 from ladpipe.learn.tuning import time_cap_bound
 
-__all__ = ["EXECUTORS", "cell_key", "check_failed", "cluster_settings", "expected_seconds", "measured_floor",
-           "row_caps", "run_sweep", "select_names", "selection_rule", "sweep_dataset", "write_tables"]
+__all__ = ["EXECUTORS", "budget_given", "cell_key", "check_failed", "cluster_settings", "expected_seconds",
+           "measured_floor", "row_caps", "run_sweep", "select_names", "selection_rule", "sweep_dataset", "write_tables"]
 
 EXECUTORS = ("local", "dask")
 _CELL_ERRORS = (LadpipeError, ValueError, ArithmeticError, RuntimeError, MemoryError, np.linalg.LinAlgError)
@@ -297,10 +297,46 @@ def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Se
             bar.update(1)
     bar.close()
     docs = [d for r in reducers for m in models if (d := _read_cell(cells_dir / f"{cell_name(r, m)}.json"))]
-    table = write_tables(out, docs, dataset, params, ran=len(todo), seconds=time.perf_counter() - run_started)
+    caps = _cap_costs(dataset, docs, params, cells_dir=cells_dir, cache_dir=cache_dir, jobs=jobs)
+    table = write_tables(out, docs, dataset, params, ran=len(todo), seconds=time.perf_counter() - run_started,
+                         cap_costs=caps)
     if not (params.allow_failed if allow_failed is None else allow_failed):
         check_failed(out, docs)
     return table
+
+
+def _cap_cost_task(dataset: Dataset, doc: dict[str, Any], params: SweepParams, *, path: Path, key: str,
+                   cache_dir: Path) -> dict[str, Any]:
+    """One capped cell's :func:`ladpipe.learn.caps.cap_cost` (one thread), written to ``path`` with its key."""
+    from ladpipe.learn.caps import cap_cost
+
+    with single_thread():
+        result = {"key": key, **cap_cost(dataset, doc, params, cache_dir)}
+    write_json(path, result)
+    return result
+
+
+def _cap_costs(dataset: Dataset, docs: list[dict[str, Any]], params: SweepParams, *, cells_dir: Path,
+               cache_dir: Path, jobs: int) -> dict[str, dict[str, Any]]:
+    """What each capped model's row cap cost (:mod:`ladpipe.learn.caps`), per model; reused while the cell's key
+    and ``cap_check_rows`` are unchanged (``cells/<cell>.capcost.json``)."""
+    from joblib import delayed
+
+    from ladpipe.learn.caps import capped_cells
+
+    found: dict[str, dict[str, Any]] = {}
+    tasks = []
+    for model, doc in capped_cells(docs, int(dataset.train_mask.sum())).items():
+        path = cells_dir / f"{doc['cell']}.capcost.json"
+        key = digest([doc.get("key"), params.cap_check_rows])
+        old = _read_cell(path)
+        if old is not None and old.get("key") == key:
+            found[model] = old
+        else:
+            tasks.append(delayed(_cap_cost_task)(dataset, doc, params, path=path, key=key, cache_dir=cache_dir))
+    for result in _parallel(tasks, jobs):
+        found[result["cell"].split("__", 1)[1]] = result
+    return {m: {k: v for k, v in found[m].items() if k != "key"} for m in sorted(found)}
 
 
 #: Rough single-core seconds of one cell per model with no scan columns (quiet machine, 4,331 training rows) and
@@ -434,8 +470,36 @@ def row_caps(params: SweepParams) -> dict[str, dict[str, int | None]]:
             for name, spec in MODELS.items()}
 
 
+def budget_given(params: SweepParams) -> dict[str, str]:
+    """What each model was given per cell, in words (the report prints it): tuning method, trials or likelihood
+    evaluations, folds, the work bound of each tuning fit, and the rows of the final fit."""
+    from ladpipe.learn.models import FOREST_TREES, SVR_MAX_ITER, TUNE_FOREST_TREES, TUNE_SVR_MAX_ITER
+
+    folds = f"{params.n_folds} {params.folds} folds of the training courses, each tuning fit on <= " \
+            f"{params.tune_max_train:,} rows"
+    trials = f"{params.trials} TPE trials ({params.startup_trials} random, median pruning after them) over {folds}"
+    out: dict[str, str] = {}
+    for name, spec in MODELS.items():
+        rows = "all rows" if spec.max_train is None else f"<= {spec.max_train:,} rows"
+        if spec.tuning == "marginal-likelihood":
+            evals = params.gp_evals_ard if "ARD" in name else params.gp_evals
+            text = (f"marginal likelihood, each fit capped at {evals:g} full-size evaluations; one fit per fold of "
+                    f"{folds} for the CV RMSE; final fit on {rows}")
+        elif not spec.space:
+            text = f"nothing to tune; CV over {folds}; final fit on {rows}"
+        else:
+            text = f"{trials}; final fit on {rows}"
+        if spec.kernel_svr:
+            text += (f"; libsvm <= {TUNE_SVR_MAX_ITER:,} iterations per tuning fit, <= {SVR_MAX_ITER:,} in the "
+                     "final fit")
+        if name == "RandomForest":
+            text += f"; {TUNE_FOREST_TREES} trees per tuning fit, {FOREST_TREES} in the final fit"
+        out[name] = text
+    return out
+
+
 def write_tables(out: Path, docs: list[dict[str, Any]], dataset: Dataset, params: SweepParams, *, ran: int,
-                 seconds: float) -> Path:
+                 seconds: float, cap_costs: dict[str, dict[str, Any]] | None = None) -> Path:
     """Write ``table.csv``, ``table.json`` and ``metrics.json`` from the cell records; returns the CSV path.
 
     ``selected`` is the cell ``ladpipe train`` ships, chosen by :func:`selection_rule` on the training courses;
@@ -463,11 +527,14 @@ def write_tables(out: Path, docs: list[dict[str, Any]], dataset: Dataset, params
         "cells": len(docs), "cells_ok": len(ok), "cells_failed": len(failed), "failed_cells": failed,
         # a cell whose time cap bound may give another result on another run (see ladpipe.learn.tuning)
         "cells_time_capped": sum(1 for d in ok if time_cap_bound(d.get("tuning") or {})),
+        # per capped model, its best cell's test RMSE at the cap and on more rows (ladpipe.learn.caps)
+        "cap_cost": cap_costs or {},
     }
     meta = {"params": params.budget_key(), "dataset_hash": dataset_digest(dataset), "code_version": code_version(),
             "models": {name: {"tuning": spec.tuning, "max_train": spec.max_train, "note": spec.note}
                        for name, spec in MODELS.items()},
-            "row_caps": row_caps(params), "n_train": int(dataset.train_mask.sum()), "floor": floor,
+            "row_caps": row_caps(params), "given": budget_given(params), "n_train": int(dataset.train_mask.sum()),
+            "floor": floor,
             "ran_this_time": ran, "seconds_this_time": seconds, "metrics": metrics}
     write_json(out / "table.json", _clean({"meta": meta, "rows": rows}))
     write_json(out / "metrics.json", _clean(metrics))

@@ -18,6 +18,7 @@ import time
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -40,6 +41,13 @@ class FoldData:
     w_train: FloatArray
     Z_val: FloatArray
     y_val: FloatArray
+
+    @cached_property
+    def gram(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Inner products ``Z_train Z_train^T``, ``Z_val Z_train^T`` and both row sets' squared norms, computed once
+        per fold: every trial of a kernel SVR builds its kernel from them (:func:`_kernel_svr`)."""
+        return (self.Z_train @ self.Z_train.T, self.Z_val @ self.Z_train.T,
+                np.einsum("ij,ij->i", self.Z_train, self.Z_train), np.einsum("ij,ij->i", self.Z_val, self.Z_val))
 
 
 @dataclass
@@ -105,6 +113,29 @@ def _predict(est: Any, Z: FloatArray, like: FloatArray) -> FloatArray:
     return pred.reshape(like.shape)
 
 
+def _kernel_svr(est: Any, fold: FoldData) -> FloatArray:
+    """Fit a kernel SVR on the fold from its kernel matrix (``kernel="precomputed"``) and predict its validation
+    rows: the same kernel values libsvm computes row by row (``x.x + y.y - 2 x.y`` for the RBF distance,
+    ``gamma x.y + coef0`` for the polynomial), here from the fold's cached inner products, so a trial pays only
+    the elementwise kernel and libsvm's iterations. Same support vectors and iterations as the native kernel; tuning
+    CPU of four SVR cells 1.9x lower, 3.8x on the full scan (``benchmarks/bench_tuning.py``)."""
+    G_tr, G_val, sq_tr, sq_val = fold.gram
+    gamma = est.gamma
+    if gamma == "scale":  # scikit-learn's rule, on the fold's training rows
+        var = float(fold.Z_train.var())
+        gamma = 1.0 / (fold.Z_train.shape[1] * var) if var > 0 else 1.0
+    gamma = float(gamma)
+    if est.kernel == "rbf":
+        K_tr = np.exp(-gamma * (sq_tr[:, None] + sq_tr[None, :] - 2.0 * G_tr))
+        K_val = np.exp(-gamma * (sq_val[:, None] + sq_tr[None, :] - 2.0 * G_val))
+    else:
+        K_tr = (gamma * G_tr + est.coef0) ** est.degree
+        K_val = (gamma * G_val + est.coef0) ** est.degree
+    est.set_params(kernel="precomputed")
+    _fit(est, K_tr, fold.y_train, fold.w_train)
+    return _predict(est, K_val, fold.y_val)
+
+
 def cross_validate(model: str, params: Mapping[str, Any], folds: Sequence[FoldData], *, seed: int,
                    report: Any = None, deadline: float | None = None) -> float:
     """Pooled validation RMSE over ``folds``; ``report(step, rmse)`` may raise to stop early."""
@@ -112,8 +143,12 @@ def cross_validate(model: str, params: Mapping[str, Any], folds: Sequence[FoldDa
     count = 0
     for i, fold in enumerate(folds):
         n_targets = 1 if fold.y_train.ndim == 1 else fold.y_train.shape[1]
-        est = _fit(make_model(model, params, seed, n_targets), fold.Z_train, fold.y_train, fold.w_train)
-        err = _predict(est, fold.Z_val, fold.y_val) - fold.y_val
+        est = make_model(model, params, seed, n_targets)
+        if MODELS[model].kernel_svr and n_targets == 1:
+            pred = _kernel_svr(est, fold)
+        else:
+            pred = _predict(_fit(est, fold.Z_train, fold.y_train, fold.w_train), fold.Z_val, fold.y_val)
+        err = pred - fold.y_val
         sq += float(np.sum(err**2))
         count += err.size
         rmse = float(np.sqrt(sq / count))

@@ -143,8 +143,9 @@ def _floor_line(floor: Mapping[str, Any]) -> str:
     return line + (f" (source: {floor['source']})." if floor.get("source") else ".")
 
 
-def _caps_line(meta: Mapping[str, Any], models: Sequence[str]) -> str:
-    """Each model's row caps: final fit, tuning folds, leave-one-course-out fits."""
+def _caps_line(meta: Mapping[str, Any], models: Sequence[str], cap_cost: Mapping[str, Any]) -> str:
+    """Each model's row caps (final fit, tuning folds, leave-one-course-out fits) and what the capped final fits
+    cost in RMSE (``metrics.json`` ``cap_cost``: the model's best cell by CV refit on more rows)."""
     caps = meta.get("row_caps") or {}
     n_train = meta.get("n_train")
 
@@ -161,9 +162,29 @@ def _caps_line(meta: Mapping[str, Any], models: Sequence[str]) -> str:
     if not parts:
         return ""
     total = f" {n_train:,}" if isinstance(n_train, int) else ""
-    return ("Rows each model saw (final fit / each tuning fold / each leave-one-course-out fit, seeded random "
-            f"subsets of the{total} training rows where capped; the reducer and the scaler always see every row): "
-            + "; ".join(parts) + ".")
+    text = ("Rows each model saw (final fit / each tuning fold / each leave-one-course-out fit, seeded random "
+            f"subsets of the{total} training rows where capped; the scaler sees every row, an autoencoder at most "
+            "3,000): " + "; ".join(parts) + ".")
+    costs = []
+    for name in models:
+        c = cap_cost.get(name)
+        if not isinstance(c, Mapping) or not isinstance(c.get("test_rmse_more"), int | float):
+            continue
+        more = "all" if c.get("rows_more") == c.get("n_train") else f"{c.get('rows_more'):,}"
+        costs.append(f"{name} ({c.get('cell')}) {_fmt(c.get('test_rmse_capped'))} at {c.get('rows_capped'):,} rows, "
+                     f"{_fmt(c.get('test_rmse_more'))} on {more} rows")
+    if costs:
+        text += (" What the caps cost (each capped model's best cell by CV, refit on more rows with the same "
+                 "hyper-parameters, test RMSE; a GP keeps its kernel and conditions on the larger set): "
+                 + "; ".join(costs) + ".")
+    return text
+
+
+def _given_line(meta: Mapping[str, Any], models: Sequence[str]) -> str:
+    """What each model was given per cell (``table.json`` meta ``given``, from ``ladpipe.learn.sweep``)."""
+    given = meta.get("given") or {}
+    parts = [f"{name}: {given[name]}" for name in models if isinstance(given.get(name), str)]
+    return ("What each model was given per cell. " + ". ".join(parts) + ". ") if parts else ""
 
 
 def _summary_line(label: str, cell: Mapping[str, Any], floor: float | None) -> str:
@@ -267,6 +288,7 @@ def _sweep_section(
     if noscan:
         lines.append(noscan)
     doc.add(Paragraph(" ".join(lines)))
+    models_run = list(dict.fromkeys(str(r["model"]) for r in table["rows"]))
     capped = metrics.get("cells_time_capped")
     reproducible = (
         "no cell reached a time cap, so every result is reproducible"
@@ -281,9 +303,8 @@ def _sweep_section(
             "by a count of work (libsvm iterations, forest trees; GPs by marginal-likelihood evaluations), with "
             "CPU-second caps per trial and per cell as safety nets (`reports/sweep/table.csv` columns trials_given "
             f"/ tune_seconds_given and what each used); {reproducible}. "
-            "GP hyper-parameters come from the marginal likelihood. Folds: "
-            f"{meta.get('params', {}).get('folds', 'blocked by session')}. "
-            + _caps_line(meta, list(dict.fromkeys(str(r["model"]) for r in table["rows"])))
+            + _given_line(meta, models_run)
+            + _caps_line(meta, models_run, metrics.get("cap_cost") or {})
         )
     )
     chosen = selected.get("cell")

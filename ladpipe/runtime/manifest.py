@@ -3,7 +3,7 @@
 The schema is ``manifest.schema.json`` beside this module (``schemas/artifact-manifest.schema.json`` in the
 repository links to it). :func:`schema_problems` implements the draft 2020-12 keywords that schema uses
 (``type``, ``const``, ``enum``, ``required``, ``properties``, ``additionalProperties``, ``items``,
-``minItems``, ``maxItems``, ``minimum``, ``exclusiveMinimum``, ``pattern``, local ``$ref``) and refuses a
+``minItems``, ``maxItems``, ``minimum``, ``maximum``, ``exclusiveMinimum``, ``pattern``, local ``$ref``) and refuses a
 schema that uses any other, so a keyword added to the schema is never silently ignored here.
 """
 
@@ -31,6 +31,7 @@ _KEYWORDS = {
     "minItems",
     "maxItems",
     "minimum",
+    "maximum",
     "exclusiveMinimum",
     "pattern",
     "$ref",
@@ -105,6 +106,8 @@ def _check(value: Any, node: dict[str, Any], root: dict[str, Any], at: str, out:
     if _TYPES["number"](value):
         if "minimum" in node and value < node["minimum"]:
             out.append(f"{at}: {value!r} is less than {node['minimum']!r}")
+        if "maximum" in node and value > node["maximum"]:
+            out.append(f"{at}: {value!r} is more than {node['maximum']!r}")
         if "exclusiveMinimum" in node and value <= node["exclusiveMinimum"]:
             out.append(f"{at}: {value!r} must be more than {node['exclusiveMinimum']!r}")
     if isinstance(value, str) and "pattern" in node and re.search(node["pattern"], value) is None:

@@ -60,8 +60,9 @@ class Observation:
 @dataclass(frozen=True)
 class Prediction:
     """The command to send. ``fallback`` says why the driver's command was passed through (``None`` when the
-    policy's own prediction is used); ``std`` is the GP's predictive standard deviation per target, where
-    known."""
+    policy's own prediction is used); ``std`` is the GP's latent standard deviation per target, where known:
+    exact, or, where the artifact sets an uncertainty limit, an upper bound that decides the limit as the exact
+    one does (never below it)."""
 
     linear: float
     angular: float

@@ -4,9 +4,9 @@ arrays.
 Transform steps map features ``(n, d)`` to ``(n, d')``: ``take`` (keep columns: FullScan, SubSamp, NoScan),
 ``scan_encoder`` (PCA and autoencoders over the leading scan columns, the scalars passed through) and
 ``standardize``. Heads map features to outputs ``(n, k)``: ``linear``, ``kernel`` (SVR), ``gp`` (mean and,
-where exported, the predictive standard deviation) and ``trees`` (random forests and gradient boosting as flat
-node arrays). Each op checks its arrays' shapes when it is built, so a bad artifact fails at load, not
-mid-drive.
+where exported, the latent standard deviation: exact, or bounded for the uncertainty fallback's decision) and
+``trees`` (random forests and gradient boosting as flat node arrays). Each op checks its arrays' shapes when it
+is built, so a bad artifact fails at load, not mid-drive.
 """
 
 from __future__ import annotations
@@ -21,7 +21,18 @@ import numpy.typing as npt
 
 from ladpipe.errors import VerificationError
 
-__all__ = ["STD_BLOCK_ROWS", "STD_DTYPE", "Head", "Program", "Step", "build_program", "sigmoid", "std_blocks"]
+__all__ = [
+    "DECISION_MARGIN",
+    "EIG_CHUNK",
+    "STD_DTYPE",
+    "STD_MIN_VECTORS",
+    "Head",
+    "Program",
+    "Step",
+    "build_program",
+    "sigmoid",
+    "std_blocks",
+]
 
 F64 = npt.NDArray[np.float64]
 Arrays = Mapping[str, npt.NDArray[Any]]
@@ -64,8 +75,15 @@ class Head:
     def __init__(self, spec: Mapping[str, Any], arrays: Arrays) -> None:
         raise NotImplementedError
 
-    def __call__(self, X: F64, with_std: bool) -> tuple[F64, F64 | None]:
+    def __call__(self, X: F64, with_std: bool, max_std_share: float | None = None) -> tuple[F64, F64 | None]:
+        """Mean and, with ``with_std`` where the head has one, std. ``max_std_share`` is the fallback's limit
+        (std over the prior std): a head whose std is bounded rather than exact reports one that decides
+        ``std > max_std_share * prior_std`` exactly as the exact std does."""
         raise NotImplementedError
+
+    def prior_std(self) -> F64:
+        """Per output, the std before any data (the scale ``max_std_share`` is a share of); NaN without std."""
+        return np.full(self.n_out, np.nan)
 
 
 def _bad(what: str) -> VerificationError:
@@ -164,7 +182,7 @@ class Linear(Head):
         if self.intercept.shape != (self.n_out,):
             raise _bad("linear: intercept does not match coef")
 
-    def __call__(self, X: F64, with_std: bool) -> tuple[F64, F64 | None]:
+    def __call__(self, X: F64, with_std: bool, max_std_share: float | None = None) -> tuple[F64, F64 | None]:
         return X @ self.coef.T + self.intercept, None
 
 
@@ -204,7 +222,7 @@ class KernelExpansion(Head):
             float(spec.get("degree", 3)),
         )
 
-    def __call__(self, X: F64, with_std: bool) -> tuple[F64, F64 | None]:
+    def __call__(self, X: F64, with_std: bool, max_std_share: float | None = None) -> tuple[F64, F64 | None]:
         return self.k(X, self.support) @ self.dual + self.intercept, None
 
 
@@ -235,25 +253,23 @@ def _stationary(name: str) -> Callable[[F64], F64]:
 #: the whole lower triangle (n^2 / 2 entries), so float32 would halve its memory traffic, but ``prior - |v|^2``
 #: cancels: with a small noise variance float32 loses every digit (``benchmarks/bench_runtime.py`` shows it).
 STD_DTYPE = np.float64
-#: Rows per block of ``L^-1`` held for the std: the artifact's blocks are cut finer at load, so the zeros
-#: above the diagonal that each block's rectangle carries are barely read.
-STD_BLOCK_ROWS = 128
-
-
 def std_blocks(
-    stored: list[npt.NDArray[Any]], n: int, dtype: type[np.floating[Any]], rows: int = STD_BLOCK_ROWS
+    stored: list[npt.NDArray[Any]], n: int, dtype: type[np.floating[Any]], rows: int | None = None
 ) -> list[npt.NDArray[np.floating]]:
     """The artifact's row blocks of lower-triangular ``L^-1`` (block ``i``: its rows, columns up to its last
-    row) as blocks of ``rows`` rows, each cut at its own last row, in ``dtype``. Refuses a block that is not
-    lower-triangular there (a nonzero entry above the diagonal would be dropped)."""
+    row), optionally re-cut into blocks of ``rows`` rows each cut at its own last row (None: as stored; finer
+    blocks read fewer zeros, but 128-row blocks gained under 5 % of the exact std's tick: bench_runtime's
+    ``exact_std_vs_128rows``), in ``dtype``. Refuses a block that is not lower-triangular there (a nonzero entry
+    above the diagonal would be dropped)."""
     out: list[npt.NDArray[np.floating]] = []
     start = 0
     for B in stored:
         end = start + B.shape[0]
         if B.shape[1] < end or B.shape[1] > n:
             raise _bad(f"gp: an L^-1 block of shape {B.shape} at row {start} is not a lower-triangular row block")
-        for a in range(0, B.shape[0], rows):
-            b = min(a + rows, B.shape[0])
+        step = rows or B.shape[0]
+        for a in range(0, B.shape[0], step):
+            b = min(a + step, B.shape[0])
             if np.any(B[a:b, start + b :]):
                 raise _bad(f"gp: L^-1 has a nonzero entry above the diagonal in rows {start + a}-{start + b}")
             out.append(np.ascontiguousarray(B[a:b, : start + b], dtype=dtype))
@@ -261,8 +277,35 @@ def std_blocks(
     return out
 
 
+#: Eigenvectors of ``A`` added per refinement of the std's bounds (one gemv of this many rows of ``U^T``).
+#: The bounded tick against the exact one: ``benchmarks/bench_runtime.py`` ``ratio_quiet.bounded_vs_exact_std``.
+EIG_CHUNK = 64
+#: Half-width, as a share of the prior variance, of the band around the fallback's limit in which a bound
+#: does not decide: rounding in the bounds and in the exact std is many orders of magnitude smaller, so a
+#: decision taken outside the band is the one the exact std takes; inside it the exact std is computed.
+DECISION_MARGIN = 1e-6
+#: Eigenvectors every bounded std uses at least, so that the std a tick reports (the upper bound) stays near
+#: the exact one in the data (with none the bound is ``prior - |k|^2 / mu_1``, several times the exact std);
+#: one chunk, a gemv of 64 rows of ``U^T`` per tick.
+STD_MIN_VECTORS = EIG_CHUNK
+
+
 class GaussianProcess(Head):
-    """``signal_var * k(|x - x_i| / lengthscale) @ alpha`` rescaled; std from row blocks of ``L^-1``."""
+    """``signal_var * k(|x - x_i| / lengthscale) @ alpha`` rescaled; the latent std from ``A = K + noise``.
+
+    The exact variance is ``prior - |L^-1 k|^2`` from row blocks of ``L^-1`` (reading all of it, ``n^2 / 2``
+    doubles a tick). Artifacts that store ``A``'s top eigenvectors ``U_r`` (rows of ``eig_vectors``), its top
+    eigenvalues ``mu`` (descending, ``eig_values``) and ``eig_floor`` (a guaranteed lower bound on every
+    eigenvalue: the smallest diagonal noise term, as ``K`` is positive semi-definite) also give, for the
+    fallback's decision, bounds that need only a few rows of ``U^T``: with ``c = U_r^T k`` and
+    ``res = |k|^2 - |c|^2 >= 0`` the part of ``k`` outside those vectors,
+    ``q = k^T A^-1 k`` lies in ``[q_r + res / mu_{r+1}, q_r + res / eig_floor]`` where ``q_r = sum c_i^2 / mu_i``,
+    so ``var = prior - q`` lies in ``[prior - q_r - res / eig_floor, prior - q_r - res / mu_{r+1}]``. ``r``
+    grows by :data:`EIG_CHUNK` until the interval lies clear of the limit (by :data:`DECISION_MARGIN`);
+    a row still undecided when the stored vectors run out gets the exact std. The std reported on that path
+    is the interval's upper end, never below the exact std (the exact one where it was computed); without a
+    limit, or without the eigen arrays, every std is exact.
+    """
 
     def __init__(self, spec: Mapping[str, Any], arrays: Arrays) -> None:
         self.X_train = _get(arrays, "X_train", 2)
@@ -287,10 +330,37 @@ class GaussianProcess(Head):
         stored = [_get(arrays, f"linv_{i:03d}", 2) for i in range(int(spec.get("std_blocks", 0)))]
         if stored and sum(b.shape[0] for b in stored) != n:
             raise _bad("gp: the L^-1 blocks do not cover the training set")
-        #: ``L^-1`` as held for the std: lower-triangular row blocks of STD_BLOCK_ROWS rows in STD_DTYPE.
+        #: ``L^-1`` as held for the std: the artifact's lower-triangular row blocks in STD_DTYPE.
         self.blocks: list[npt.NDArray[np.floating]] = std_blocks(stored, n, STD_DTYPE)
         self.has_std = bool(self.blocks)
+        #: ``U_r^T`` (r, n), ``mu`` (r or r + 1,) and the eigenvalue floor; ``None``: every std is exact.
+        self.eig_vectors: F64 | None = None
+        self.eig_values: F64 = np.zeros(0)
+        self.eig_floor = 0.0
+        if "eig_vectors" in arrays or "eig_values" in arrays or "eig_floor" in spec:
+            self._load_eigen(spec, arrays, n)
         self.chunk = max(1, 2_000_000 // max(1, n * self.n_in))
+
+    def _load_eigen(self, spec: Mapping[str, Any], arrays: Arrays, n: int) -> None:
+        if not self.has_std:
+            raise _bad("gp: eigen arrays without the L^-1 blocks of the exact std")
+        U = _get(arrays, "eig_vectors", 2)
+        mu = _get(arrays, "eig_values", 1)
+        floor = float(spec.get("eig_floor", math.nan))
+        r = U.shape[0]
+        if U.shape[1] != n or not 1 <= r <= n or mu.shape != (min(r + 1, n),):
+            raise _bad(f"gp: eig_vectors {U.shape} / eig_values {mu.shape} do not match {n} training rows")
+        if not (np.all(np.isfinite(U)) and np.all(np.isfinite(mu)) and math.isfinite(floor) and floor > 0):
+            raise _bad("gp: an eigen array or eig_floor is not finite and positive")
+        if np.any(np.diff(mu) > 0) or floor > float(mu[-1]):
+            raise _bad("gp: eig_values are not descending down to at least eig_floor")
+        self.eig_vectors = np.ascontiguousarray(U, dtype=np.float64)
+        self.eig_values = np.ascontiguousarray(mu, dtype=np.float64)
+        self.eig_floor = floor
+
+    def prior_std(self) -> F64:
+        out: F64 = np.sqrt(self.prior_var) * self.y_scale if self.has_std else super().prior_std()
+        return out
 
     def kernel_sq(self, d2: F64) -> F64:
         """``signal_var * k`` from squared scaled distances, in the learner's operation order."""
@@ -301,11 +371,8 @@ class GaussianProcess(Head):
             return self.signal_var * (1.0 + r) * np.exp(-r)
         return self.signal_var * self.kernel(np.sqrt(d2))
 
-    def __call__(self, X: F64, with_std: bool) -> tuple[F64, F64 | None]:
-        if X.shape[0] > self.chunk:  # bound the (rows, n_train, d) difference tensor
-            parts = [self(X[i : i + self.chunk], with_std) for i in range(0, X.shape[0], self.chunk)]
-            std = None if parts[0][1] is None else np.vstack([p[1] for p in parts if p[1] is not None])
-            return np.vstack([p[0] for p in parts]), std
+    def cross_kernel(self, X: F64) -> F64:
+        """``k(X, X_train)`` (rows, n) as the learner computes it."""
         Xs = X / self.lengthscale
         if self.expanded:  # |a|^2 + |b|^2 - 2ab, as ladpipe.learn.gp.kernel_matrix computes it
             d2 = np.maximum(
@@ -313,11 +380,26 @@ class GaussianProcess(Head):
             )
         else:  # the direct difference, as scipy's cdist computes it
             d2 = ((Xs[:, None, :] - self.X_scaled[None, :, :]) ** 2).sum(-1)
-        K = self.kernel_sq(d2)
+        return self.kernel_sq(d2)
+
+    def __call__(self, X: F64, with_std: bool, max_std_share: float | None = None) -> tuple[F64, F64 | None]:
+        if X.shape[0] > self.chunk:  # bound the (rows, n_train, d) difference tensor
+            parts = [self(X[i : i + self.chunk], with_std, max_std_share) for i in range(0, X.shape[0], self.chunk)]
+            std = None if parts[0][1] is None else np.vstack([p[1] for p in parts if p[1] is not None])
+            return np.vstack([p[0] for p in parts]), std
+        K = self.cross_kernel(X)
         mean = (K @ self.alpha) * self.y_scale + self.y_mean
         if not (with_std and self.has_std):
             return mean, None
-        quad = np.zeros(X.shape[0])
+        if max_std_share is None or self.eig_vectors is None:
+            var = self.exact_var(K)
+        else:
+            var, _ = self.bounded_var(K, max_std_share**2 * self.prior_var)
+        return mean, np.sqrt(var)[:, None] * self.y_scale
+
+    def exact_var(self, K: F64) -> F64:
+        """``prior - |L^-1 k|^2`` per row of ``K``, clipped at 0."""
+        quad = np.zeros(K.shape[0])
         Kb = K.astype(self.blocks[0].dtype, copy=False)
         for B in self.blocks:  # v = L^-1 k*, one row block at a time (gemv for one tick), |v|^2 in float64
             if K.shape[0] == 1:
@@ -326,8 +408,52 @@ class GaussianProcess(Head):
             else:
                 v = (Kb[:, : B.shape[1]] @ B.T).astype(np.float64)
                 quad += (v * v).sum(1)
-        var = np.maximum(self.prior_var - quad, 0.0)
-        return mean, np.sqrt(var)[:, None] * self.y_scale
+        out: F64 = np.maximum(self.prior_var - quad, 0.0)
+        return out
+
+    def var_bounds(self, K: F64, r: int) -> tuple[F64, F64]:
+        """The interval ``[lo, hi]`` holding each row's variance, from the top ``r`` stored eigenvectors."""
+        assert self.eig_vectors is not None
+        C = K @ self.eig_vectors[:r].T
+        return self._interval((K * K).sum(1), (C * C / self.eig_values[:r]).sum(1), (C * C).sum(1), r)
+
+    def _interval(self, kk: F64, q: F64, cc: F64, r: int) -> tuple[F64, F64]:
+        """The variance interval from ``|k|^2``, ``q_r`` and ``|c|^2`` over the top ``r`` eigenvectors."""
+        res = np.maximum(kk - cc, 0.0)
+        nxt = float(self.eig_values[r]) if r < self.eig_values.shape[0] else math.inf
+        lo = self.prior_var - q - res / self.eig_floor
+        hi = self.prior_var - q - res / nxt
+        return np.maximum(lo, 0.0), np.maximum(hi, 0.0)
+
+    def bounded_var(self, K: F64, limit: float) -> tuple[F64, npt.NDArray[np.intp]]:
+        """Per row of ``K``, a variance that is on the same side of ``limit`` as the exact one and never below
+        it (the upper bound where the bounds decide, else the exact variance), and the eigenvectors each row
+        used (``-1``: the exact path)."""
+        assert self.eig_vectors is not None
+        m = K.shape[0]
+        out = np.empty(m)
+        used = np.full(m, -1, dtype=np.intp)
+        margin = DECISION_MARGIN * self.prior_var
+        q, cc, kk = np.zeros(m), np.zeros(m), (K * K).sum(1)
+        rows = np.arange(m)
+        r_max = self.eig_vectors.shape[0]
+        r = 0
+        r_min = min(STD_MIN_VECTORS, r_max)
+        while rows.size:
+            lo, hi = self._interval(kk[rows], q[rows], cc[rows], r)
+            done = ((hi < limit - margin) | (lo > limit + margin)) & (r >= r_min)
+            out[rows[done]], used[rows[done]] = hi[done], r
+            rows = rows[~done]
+            if not rows.size or r == r_max:
+                break
+            b = min(r + EIG_CHUNK, r_max)
+            C = K[rows] @ self.eig_vectors[r:b].T
+            q[rows] += (C * C / self.eig_values[r:b]).sum(1)
+            cc[rows] += (C * C).sum(1)
+            r = b
+        if rows.size:
+            out[rows] = self.exact_var(K[rows])
+        return out, used
 
 
 class Trees(Head):
@@ -363,7 +489,7 @@ class Trees(Head):
         self.scale = float(spec.get("scale", 1.0))
         self.float32 = spec.get("input_dtype") == "float32"
 
-    def __call__(self, X: F64, with_std: bool) -> tuple[F64, F64 | None]:
+    def __call__(self, X: F64, with_std: bool, max_std_share: float | None = None) -> tuple[F64, F64 | None]:
         Xc = X.astype(np.float32).astype(np.float64) if self.float32 else X
         n = Xc.shape[0]
         node = np.broadcast_to(self.roots, (n, self.roots.shape[0])).copy()
@@ -399,15 +525,21 @@ class Program:
     def has_std(self) -> bool:
         return any(h.has_std for h in self.heads)
 
-    def run(self, X: F64, with_std: bool = True) -> tuple[F64, F64 | None]:
-        """Outputs ``(n, k)`` and, where a head has one, the standard deviation ``(n, k)`` (NaN elsewhere)."""
+    def prior_std(self) -> F64:
+        """Per output, the head's std before any data (NaN where it has no std)."""
+        return np.concatenate([h.prior_std() for h in self.heads])
+
+    def run(self, X: F64, with_std: bool = True, max_std_share: float | None = None) -> tuple[F64, F64 | None]:
+        """Outputs ``(n, k)`` and, where a head has one, the standard deviation ``(n, k)`` (NaN elsewhere).
+        With ``max_std_share``, a head may report a std that only overstates, and still decides
+        ``std > max_std_share * prior_std()`` as its exact std does (see :class:`GaussianProcess`)."""
         Z = np.asarray(X, dtype=np.float64)
         for step in self.steps:
             Z = step(Z)
         means: list[F64] = []
         stds: list[F64] = []
         for head in self.heads:
-            m, s = head(Z, with_std)
+            m, s = head(Z, with_std, max_std_share)
             means.append(m)
             stds.append(np.full_like(m, np.nan) if s is None else s)
         mean = np.hstack(means)

@@ -1,8 +1,10 @@
 """``AssistPolicy``: load a verified artifact and turn raw observations into a safe assistance command.
 
 Safety rules: the artifact is verified before any array is parsed; every input is checked (present, finite,
-fresh, the right shape, gaze trusted) and any failure passes the driver's command through with the reason; the
-policy's outputs are clamped to the manifest's limits. Without a usable driver command the chair is told to
+fresh, the right shape, gaze trusted) and any failure passes the driver's command through with the reason; so
+does an input where the model is extrapolating (a GP's std above the manifest's ``uncertainty.max_std_share``
+of its prior std: the training data explain too little there); the policy's outputs are clamped to the
+manifest's limits. Without a usable driver command the chair is told to
 stop.
 """
 
@@ -83,6 +85,13 @@ class AssistPolicy:
         self.lo = np.array([float(limits.get(t, [-math.inf, math.inf])[0]) for t in self.targets])
         self.hi = np.array([float(limits.get(t, [-math.inf, math.inf])[1]) for t in self.targets])
         self.with_std = True
+        #: Fall back where a head's std exceeds this share of its prior std (``None``: never; a manifest from
+        #: before the limit existed has none).
+        share = (manifest.get("uncertainty") or {}).get("max_std_share")
+        self.max_std_share: float | None = None if share is None else float(share)
+        self.std_limit = (
+            np.full(len(self.targets), np.inf) if share is None else float(share) * program.prior_std()
+        )
 
     @classmethod
     def load(
@@ -95,7 +104,8 @@ class AssistPolicy:
         with_std: bool = True,
     ) -> AssistPolicy:
         """Verify ``path`` (hashes, format, paths, and a signature by ``public_key`` or a trusted key unless
-        ``allow_unsigned``, see :func:`verify_artifact`), then load it."""
+        ``allow_unsigned``, see :func:`verify_artifact`), then load it. ``with_std=False`` skips the std,
+        and with it the uncertainty fallback."""
         root = Path(path)
         manifest = verify_artifact(root, public_key=public_key, trust=trust, allow_unsigned=allow_unsigned)
         arrays = {entry["path"]: load_arrays(root / entry["path"]) for entry in manifest["files"]}
@@ -122,8 +132,22 @@ class AssistPolicy:
     def predict_features(
         self, X: npt.ArrayLike
     ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]:
-        """Raw outputs ``(n, k)`` (unclamped) and std for feature rows ``(n, d)`` in the manifest's order."""
-        return self.program.run(np.atleast_2d(np.asarray(X, dtype=np.float64)), with_std=self.with_std)
+        """Raw outputs ``(n, k)`` (unclamped) and std for feature rows ``(n, d)`` in the manifest's order (the
+        std :meth:`predict` decides with: an upper bound where that decides, see
+        :class:`ladpipe.runtime.ops.GaussianProcess`)."""
+        X2 = np.atleast_2d(np.asarray(X, dtype=np.float64))
+        return self.program.run(X2, with_std=self.with_std, max_std_share=self.max_std_share)
+
+    def uncertain(self, std: npt.NDArray[np.float64]) -> str | None:
+        """The fallback reason where a std row ``(k,)`` exceeds its limit, else ``None``."""
+        over = np.flatnonzero(std > self.std_limit)  # NaN (a head without std) never exceeds
+        if not over.size:
+            return None
+        i = int(over[0])
+        return (
+            f"model uncertain: {self.targets[i]} std {std[i]:.3g} > {self.std_limit[i]:.3g} "
+            f"({self.max_std_share:g} of its prior std)"
+        )
 
     def features(self, obs: Observation) -> npt.NDArray[np.float64] | str:
         """The feature vector for ``obs``, or the reason it cannot be built."""
@@ -170,17 +194,19 @@ class AssistPolicy:
         x = self.features(obs)
         if isinstance(x, str):
             return self._passthrough(user, x)
-        mean, std = self.program.run(x[None, :], with_std=self.with_std)
+        mean, std = self.predict_features(x[None, :])
         out = mean[0]
         if not np.all(np.isfinite(out)):
             return self._passthrough(user, "the model's output is not finite")
-        clipped = np.clip(out, self.lo, self.hi)
-        targets = {t: float(v) for t, v in zip(self.targets, clipped, strict=True)}
         stds = (
             None
             if std is None
             else {t: float(s) for t, s in zip(self.targets, std[0], strict=True) if math.isfinite(float(s))}
         )
+        if std is not None and (reason := self.uncertain(std[0])) is not None:
+            return Prediction(user.linear, user.angular, {}, stds or None, reason)
+        clipped = np.clip(out, self.lo, self.hi)
+        targets = {t: float(v) for t, v in zip(self.targets, clipped, strict=True)}
         command = {"linear": user.linear, "angular": user.angular}
         for target, value in targets.items():
             if target in _COMPONENT:

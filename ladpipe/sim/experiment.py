@@ -13,7 +13,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import multiprocessing
 import os
+from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
@@ -138,6 +141,7 @@ def _check_args(  # noqa: PLR0917 (mirrors simulate_experiment)
     policy: Path | None,
     noise: float | None,
     repeats: int | None,
+    jobs: int,
 ) -> None:
     if fmt not in FORMATS:
         raise UsageError(f"unknown log format {fmt!r}", fix=f"use --format {' | '.join(FORMATS)}")
@@ -149,6 +153,8 @@ def _check_args(  # noqa: PLR0917 (mirrors simulate_experiment)
         raise UsageError(f"unknown protocol {protocol!r}", fix=f"use one of {', '.join(PROTOCOLS)}")
     if repeats is not None and not (isinstance(repeats, int) and repeats >= 1):
         raise UsageError(f"--repeats must be a positive whole number, got {repeats!r}", fix="e.g. --repeats 3")
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise UsageError(f"--jobs must be a positive whole number, got {jobs!r}", fix="e.g. --jobs 2")
     if policy is not None and not Path(policy).is_dir():
         raise UsageError(
             "no policy artifact folder here",
@@ -190,6 +196,7 @@ def simulate_experiment(
     sessions: list[str] | None = None,
     repeats: int | None = None,
     tests_only: bool = False,
+    jobs: int = 1,
 ) -> Path:
     """Simulate the experiment into ``out_dir``: one log per session, a PNG each, and ``sessions.yaml``.
 
@@ -199,8 +206,10 @@ def simulate_experiment(
     under one-shot-2016 it takes the assistant's device in the haptic negotiation, and no-help laps are added).
     ``repeats``: runs of each test session per condition (default 1, or ``config.policy.repeats`` with a
     policy). ``tests_only``: only the test sessions (identical to those of the full run). ``config`` overrides
-    the simulator constants; ``sessions`` restricts the run to those session ids (tests). Returns the path of
-    ``sessions.yaml``::
+    the simulator constants; ``sessions`` restricts the run to those session ids (tests). ``jobs``: sessions
+    simulated at once, each in its own single-threaded worker process; the files are the same whatever the
+    number, since a session's random streams come from its own spec (see :func:`_run_all`). Returns the path
+    of ``sessions.yaml``::
 
         from ladpipe.sim import simulate_experiment
         manifest = simulate_experiment("data/raw", minutes=2, seed=0, fmt="bag")
@@ -208,7 +217,7 @@ def simulate_experiment(
     """
     out_dir = Path(out_dir)
     policy = None if policy is None else Path(policy)
-    _check_args(out_dir, minutes, fmt, protocol, policy, noise, repeats)
+    _check_args(out_dir, minutes, fmt, protocol, policy, noise, repeats, jobs)
     cfg = config or SimConfig()
     if noise is not None:
         cfg = dataclasses.replace(cfg, demonstrator=dataclasses.replace(cfg.demonstrator, noise_std=float(noise)))
@@ -221,54 +230,123 @@ def simulate_experiment(
         planned = plan_sessions(minutes, seed, cfg, repeats=n_rep, policy=policy is not None)
     if tests_only:
         planned = [p for p in planned if p.role == "test"]
-    onboard: PolicyAssistant | None = None
-    if policy is not None:
-        scanners = ScannerArray(cfg.scanner, cfg.chair)
-        topics = [f"/scan_{name}" for name in scanners.names]
-        onboard = PolicyAssistant.load(Path(policy), topics, scanners.geometries(), cfg.policy)
-        trained_for = str(onboard.policy.manifest["protocol"]["name"])
-        if trained_for != protocol:
-            raise UsageError(
-                f"the policy was trained on the {trained_for} protocol, not {protocol}",
-                path=policy,
-                fix=f"pass --protocol {trained_for}, or train an artifact on {protocol}",
-            )
+    onboard = None if policy is None else _load_onboard(policy, cfg, protocol)
     if sessions is not None:
         unknown = sorted(set(sessions) - {p.spec.id for p in planned})
         if unknown:
             raise UsageError(f"unknown sessions {unknown}", fix=f"known: {[p.spec.id for p in planned]}")
         planned = [p for p in planned if p.spec.id in sessions]
-    manifest: list[Session] = []
-    for p in planned:
-        course = load_course(p.spec.course)
-        driven_by = onboard if p.condition == "policy" else None
-        trace: Trace = (
-            run_lap(p.spec, cfg, condition=p.condition, onboard=driven_by)
-            if one_shot
-            else run_session(p.spec, course, cfg, onboard=driven_by)
-        )
-        log = out_dir / log_name(p.spec.id, fmt)
-        truth = dict(trace.truth, course=p.spec.course, format=fmt, condition=p.condition)
-        if driven_by is not None:
-            truth["policy"] = artifact_info(driven_by.policy)
-        write_log(log, fmt, topics_for(trace), iter_messages(trace, cfg), _metadata(p.spec.id, p.spec.course, truth))
-        if plots:
-            plot_session(trace, course, out_dir / f"{p.spec.id}.png")
-        manifest.append(
-            Session(
-                id=p.spec.id,
-                log=log.resolve(),
-                course=p.spec.course,
-                day=cfg.plan.day,
-                driver=cfg.plan.driver,
-                demonstrator={"nohelp": "none", "policy": "policy"}.get(p.condition, cfg.plan.demonstrator),
-                role=p.role,
-                track=p.track,
-                lap=p.lap,
-                extra={"sim": truth},
-            )
-        )
+    job = _Job(out_dir, cfg, fmt, protocol, one_shot, plots, policy)
+    manifest = _run_all(job, planned, onboard, jobs)
     dest = out_dir / "sessions.yaml"
     write_sessions(dest, manifest)
     dest.chmod(0o644)
     return dest
+
+
+@dataclasses.dataclass(frozen=True)
+class _Job:
+    """What every session of one run shares: where and how to write it, and the policy artifact's folder."""
+
+    out_dir: Path
+    cfg: SimConfig
+    fmt: str
+    protocol: str
+    one_shot: bool
+    plots: bool
+    policy: Path | None
+
+
+def _load_onboard(policy: Path, cfg: SimConfig, protocol: str) -> PolicyAssistant:
+    """The verified artifact as the chair's on-board assistant; refused if trained on another protocol."""
+    scanners = ScannerArray(cfg.scanner, cfg.chair)
+    topics = [f"/scan_{name}" for name in scanners.names]
+    onboard = PolicyAssistant.load(policy, topics, scanners.geometries(), cfg.policy)
+    trained_for = str(onboard.policy.manifest["protocol"]["name"])
+    if trained_for != protocol:
+        raise UsageError(
+            f"the policy was trained on the {trained_for} protocol, not {protocol}",
+            path=policy,
+            fix=f"pass --protocol {trained_for}, or train an artifact on {protocol}",
+        )
+    return onboard
+
+
+def _simulate_one(job: _Job, p: PlannedSession, onboard: PolicyAssistant | None) -> Session:
+    """Simulate one planned session, write its log (and PNG), and return its manifest entry."""
+    cfg, fmt = job.cfg, job.fmt
+    course = load_course(p.spec.course)
+    driven_by = onboard if p.condition == "policy" else None
+    trace: Trace = (
+        run_lap(p.spec, cfg, condition=p.condition, onboard=driven_by)
+        if job.one_shot
+        else run_session(p.spec, course, cfg, onboard=driven_by)
+    )
+    log = job.out_dir / log_name(p.spec.id, fmt)
+    truth = dict(trace.truth, course=p.spec.course, format=fmt, condition=p.condition)
+    if driven_by is not None:
+        truth["policy"] = artifact_info(driven_by.policy)
+    write_log(log, fmt, topics_for(trace), iter_messages(trace, cfg), _metadata(p.spec.id, p.spec.course, truth))
+    if job.plots:
+        plot_session(trace, course, job.out_dir / f"{p.spec.id}.png")
+    return Session(
+        id=p.spec.id,
+        log=log.resolve(),
+        course=p.spec.course,
+        day=cfg.plan.day,
+        driver=cfg.plan.driver,
+        demonstrator={"nohelp": "none", "policy": "policy"}.get(p.condition, cfg.plan.demonstrator),
+        role=p.role,
+        track=p.track,
+        lap=p.lap,
+        extra={"sim": truth},
+    )
+
+
+def _run_all(job: _Job, planned: list[PlannedSession], onboard: PolicyAssistant | None, jobs: int) -> list[Session]:
+    """Every planned session's manifest entry, in plan order, simulated ``jobs`` at a time.
+
+    Nothing passes from one session to the next: its random streams are seeded from its own spec
+    (``engine._seed_entropy``), its clock start is in the plan, the course caches are pure, and the on-board
+    policy answers each tick from that tick's view alone. So a worker process per session gives the same
+    files as one loop. Workers are started fresh (``spawn``: no copy of the caller's threads) and limit
+    every BLAS pool to one thread, as :mod:`ladpipe.runtime` runs on the chair, so two workers fill two cores
+    without oversubscribing them; each loads the artifact once. The longest sessions go first so the last
+    to finish is a short one. An error in a worker (a ``LadpipeError`` keeps its one line) is raised here
+    after the sessions already running have finished writing; the rest are not started.
+    """
+    if jobs == 1 or len(planned) < 2:
+        return [_simulate_one(job, p, onboard) for p in planned]
+    order = sorted(range(len(planned)), key=lambda i: -planned[i].spec.duration_s)
+    ctx = multiprocessing.get_context("spawn")
+    workers = min(jobs, len(planned))
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(job,)) as pool:
+        futures = {i: pool.submit(_run_in_worker, planned[i]) for i in order}
+        wait(futures.values(), return_when=FIRST_EXCEPTION)
+        pool.shutdown(cancel_futures=True)  # after an error nothing more starts; the running ones finish
+    futures_in_plan_order = [futures[i] for i in range(len(planned))]
+    errors = [e for f in futures_in_plan_order if not f.cancelled() and (e := f.exception()) is not None]
+    if errors:
+        err = next((e for e in errors if not isinstance(e, BrokenProcessPool)), errors[0])
+        if isinstance(err, BrokenProcessPool):
+            raise UsageError(
+                "a simulation worker process died (killed, or out of memory)", fix="rerun with --jobs 1"
+            ) from err
+        raise err
+    return [f.result() for f in futures_in_plan_order]
+
+
+#: A worker process's run and its loaded artifact, set once by :func:`_init_worker`.
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(job: _Job) -> None:
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)  # numpy's BLAS pools, for the life of the worker
+    _WORKER["job"] = job
+    _WORKER["onboard"] = None if job.policy is None else _load_onboard(job.policy, job.cfg, job.protocol)
+
+
+def _run_in_worker(p: PlannedSession) -> Session:
+    return _simulate_one(_WORKER["job"], p, _WORKER["onboard"])

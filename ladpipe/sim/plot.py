@@ -18,7 +18,14 @@ __all__ = ["plot_session"]
 
 
 def plot_session(trace: Trace, course: Course, dest: Path) -> Path:
-    """Draw ``trace`` on ``course`` into ``dest`` (PNG, no timestamps in the metadata)."""
+    """Draw ``trace`` on ``course`` into ``dest`` (PNG, no timestamps in the metadata), in matplotlib's default
+    style whatever this process set before (the report's figures change rcParams), so the bytes depend on the
+    session only, not on what ran earlier in the process or which worker drew it."""
+    with matplotlib.style.context("default"):
+        return _plot_session(trace, course, dest)
+
+
+def _plot_session(trace: Trace, course: Course, dest: Path) -> Path:
     fig, ax = plt.subplots(figsize=(7, 6), dpi=100)
     for poly in course.polygons:
         ax.add_patch(Polygon(poly, closed=True, facecolor="0.55", edgecolor="0.2", linewidth=0.6))

@@ -460,3 +460,21 @@ def test_finds_at_least_scikit_learns_optimum_at_small_n() -> None:
     kernel = ConstantKernel(1.0, (1e-5, 1e3)) * RBF(1.0, (1e-3, 1e3)) + WhiteKernel(0.1, (1e-8, 1e1))
     sk = GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=10, random_state=0).fit(X, y)
     assert gp.log_marginal_likelihood_value_ >= sk.log_marginal_likelihood_value_ - 1e-3
+
+
+def test_fit_fixed_reproduces_a_fit_and_conditions_on_more_rows() -> None:
+    """At a fit's own hyper-parameters and rows, ``fit_fixed`` gives that fit's posterior; on more rows from the
+    same function it predicts at least as well (what the sweep's row-cap check measures)."""
+    rng = np.random.default_rng(3)
+    X = rng.uniform(-2, 2, size=(400, 2))
+    y = np.sin(2 * X[:, 0]) * np.cos(X[:, 1]) + 0.05 * rng.standard_normal(400)
+    w = rng.choice([1.0, 2.0], 400)
+    gp = GaussianProcess(kernel="matern32", max_iter=30, n_restarts=0).fit(X[:150], y[:150], w[:150])
+    hyper = {"lengthscale": gp.lengthscale_, "signal_var": gp.signal_var_, "noise_var": gp.noise_var_,
+             "y_mean": gp.y_mean_, "y_scale": gp.y_scale_}
+    same = GaussianProcess(kernel="matern32").fit_fixed(X[:150], y[:150], w[:150], **hyper)
+    Xt = rng.uniform(-2, 2, size=(200, 2))
+    np.testing.assert_allclose(same.predict(Xt), gp.predict(Xt), rtol=1e-8, atol=1e-10)
+    more = GaussianProcess(kernel="matern32").fit_fixed(X, y, w, **hyper)
+    truth = np.sin(2 * Xt[:, 0]) * np.cos(Xt[:, 1])
+    assert np.sqrt(np.mean((more.predict(Xt) - truth) ** 2)) < np.sqrt(np.mean((gp.predict(Xt) - truth) ** 2))

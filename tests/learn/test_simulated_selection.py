@@ -26,7 +26,7 @@ SESSIONS = ["train-A", "train-B", "test-C-track1-help"]
 REDUCERS = ["NoScan", "SubSamp16"]
 MODELS = ["Ridge", "GP-SE"]
 PARAMS = SweepParams(trials=3, startup_trials=2, bootstrap=50, gp_evals=6.0, baseline_reducer="SubSamp16",
-                     baseline_model="GP-SE")
+                     baseline_model="GP-SE", loco=True)
 
 
 @pytest.fixture(scope="module")
@@ -98,6 +98,7 @@ def test_loco_scores_every_training_course(run: dict[str, Path]) -> None:
     doc = json.loads((run["sweep"] / "cells" / "SubSamp16__Ridge.json").read_text())
     assert set(doc["metrics"]["loco_rmse"]) == {"A", "B", "mean"}
     assert replace(PARAMS, loco=False).budget_key()["loco"] is False
+    assert SweepParams().loco is False  # the default grid leaves it out (it decides nothing)
 
 
 def test_the_cli_exits_1_naming_a_failed_cell_unless_allowed(run: dict[str, Path], tmp_path: Path,

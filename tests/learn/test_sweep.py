@@ -26,7 +26,7 @@ from ladpipe.learn.sweep import expected_seconds, measured_floor, row_caps, sele
 
 from .conftest import make_dataset
 
-FAST = SweepParams(trials=3, seconds=30.0, trial_seconds=30.0, bootstrap=50, startup_trials=2,
+FAST = SweepParams(trials=3, seconds=30.0, trial_seconds=30.0, bootstrap=50, startup_trials=2, loco=True,
                    baseline_reducer="SubSamp4", baseline_model="LR")
 
 
@@ -48,7 +48,7 @@ def test_sweep_writes_table_cells_and_metrics(tmp_path: Path, dataset: Dataset) 
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["baseline"]["cell"] == "SubSamp4__LR"
     assert metrics["selected"]["cv_rmse"] == min(r["cv_rmse"] for r in rows)
-    assert metrics["chosen_by"] == "lowest cv_rmse (block 5-fold CV on the training courses only)"
+    assert metrics["chosen_by"] == "lowest cv_rmse (block 3-fold CV on the training courses only)"
     assert metrics["hindsight_best"]["test_rmse"] == min(r["test_rmse"] for r in rows)
     assert metrics["hindsight_best"]["hindsight"] is True
     assert metrics["floor_rmse"] == pytest.approx(0.05) and metrics["floor_kind"] == "noise_std"
@@ -134,7 +134,7 @@ def test_no_reducer_or_scaler_ever_sees_the_test_course(tmp_path: Path, monkeypa
     _SpyScaler.seen_max.clear()
     _sweep(ds, tmp_path, ["Spy"], ["Ridge"])
     assert json.loads((tmp_path / "table.json").read_text())["rows"][0]["status"] == "ok"
-    n_fits = 5 + 1 + 2  # CV folds, the final fit, leave-one-course-out
+    n_fits = FAST.n_folds + 1 + 2  # CV folds, the final fit, leave-one-course-out
     assert len(_SpyReducer.seen_max) == n_fits and len(_SpyScaler.seen_max) == n_fits
     assert max(_SpyReducer.seen_max + _SpyScaler.seen_max) < MARK / 10
 
@@ -200,7 +200,7 @@ def test_the_floor_is_the_measured_one_where_the_dataset_has_it() -> None:
 
 def test_row_caps_name_every_models_rows() -> None:
     caps = row_caps(FAST)
-    assert caps["GP-SE"] == {"fit": 3000, "tune": FAST.tune_max_train, "loco": FAST.tune_max_train}
+    assert caps["GP-SE"] == {"fit": 2000, "tune": FAST.tune_max_train, "loco": FAST.tune_max_train}
     assert caps["Ridge"]["fit"] is None and set(caps) == set(MODELS)
 
 
@@ -304,7 +304,7 @@ def test_gp_cells_carry_the_sweeps_deterministic_fit_cap() -> None:
     assert fixed_params("Ridge", params) == {}
     assert make_model("GP-Matern32-ARD", fixed_params("GP-Matern32-ARD", params), 0).get_params()["max_evals_full"] == 5
     big = params.scaled(10)  # the budget check's 10x also gives the GPs ten times the evaluations
-    assert (big.gp_evals, big.gp_evals_ard, big.trials) == (120.0, 50.0, 120)
+    assert (big.gp_evals, big.gp_evals_ard, big.trials) == (120.0, 50.0, 10 * params.trials)
 
 
 def test_fit_cell_records_the_gp_cap(dataset: Dataset) -> None:

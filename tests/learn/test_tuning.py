@@ -134,3 +134,27 @@ def test_a_binding_trial_cap_is_recorded(monkeypatch: pytest.MonkeyPatch) -> Non
     result = tune("Spins", _folds(), trials=2, seconds=60.0, trial_seconds=0.01, startup_trials=2, seed=0)
     assert result.trials_run == 2 and result.time_capped
     assert all(h["state"] == TRIAL_TIME_CAP for h in result.history)
+
+
+@pytest.mark.parametrize("model", ["SVR-Gauss", "SVR-Poly"])
+def test_kernel_svr_folds_match_libsvm_kernels(monkeypatch: pytest.MonkeyPatch, model: str) -> None:
+    """The tuning fits' kernel from the fold's inner products gives libsvm's own kernel's CV RMSE."""
+    from dataclasses import replace
+
+    from ladpipe.learn.tuning import cross_validate
+
+    rng = np.random.default_rng(1)
+    X = rng.standard_normal((160, 6))
+    y = np.sin(X[:, 0]) + 0.3 * X[:, 1] ** 2 + 0.05 * rng.standard_normal(160)
+    w = rng.choice([1.0, 2.0], 160)
+    folds = [FoldData(X[:100], y[:100], w[:100], X[100:], y[100:]),
+             FoldData(X[60:], y[60:], w[60:], X[:60], y[:60])]
+    for point in ({"C": 3.0, "epsilon": 0.01, "gamma": 0.2, "degree": 3, "coef0": 0.5},
+                  {"C": 0.1, "epsilon": 0.1, "gamma": 0.02, "degree": 2, "coef0": 1.0}):
+        fast = cross_validate(model, point, folds, seed=0)
+        spec = models_module.MODELS[model]
+        assert spec.kernel_svr
+        monkeypatch.setitem(models_module.MODELS, model, replace(spec, kernel_svr=False))
+        native = cross_validate(model, point, folds, seed=0)
+        monkeypatch.setitem(models_module.MODELS, model, spec)
+        assert fast == pytest.approx(native, rel=1e-6)

@@ -32,9 +32,11 @@ def test_reblocked_std_matches_the_learner_one_tick_and_in_batches() -> None:
     ((spec, arrays),) = convert_model(gp, X.shape[1])
     head = ops.GaussianProcess(spec, arrays)
     assert spec["std_blocks"] == 2
-    assert all(B.shape[0] <= ops.STD_BLOCK_ROWS and B.dtype == np.float64 for B in head.blocks)
+    assert [B.shape[0] for B in head.blocks] == [512, 188] and all(B.dtype == np.float64 for B in head.blocks)
     n = X.shape[0]
-    assert sum(B.size for B in head.blocks) < n * (n + ops.STD_BLOCK_ROWS) / 2  # the zeros above are cut
+    assert sum(B.size for B in head.blocks) < n * (n + 512) / 2  # each block is cut at its own last row
+    fine = ops.std_blocks([arrays["linv_000"], arrays["linv_001"]], n, np.float64, 128)
+    assert [B.shape[0] for B in fine] == [128] * 4 + [128, 60] and sum(B.size for B in fine) < n * (n + 128) / 2
     query = X[:40] + 0.05  # near the data, where prior - |v|^2 cancels most
     _, want = gp.predict(query, return_std=True)
     _, batch = head(query, True)

@@ -199,3 +199,33 @@ def test_bad_policy_arguments(tmp_path: Path) -> None:
     (tmp_path / "junk").mkdir()
     with pytest.raises(VerificationError):
         simulate_experiment(tmp_path / "o", policy=tmp_path / "junk", sessions=RUN, config=CFG)
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def test_two_worker_processes_write_the_same_bytes_as_one(artifacts: dict[str, Path], tmp_path: Path) -> None:
+    """Training (random goals, the demonstrator), help and no-help tracks, a repeat and the policy's sessions:
+    logs, PNGs and sessions.yaml are byte for byte those of the one-process loop."""
+    run = ["train-A", "test-C-track1-help", "test-C-track1-nohelp", "test-C-track2-policy", "test-C-track1-policy-r2"]
+    one, two = (
+        simulate_experiment(
+            tmp_path / name, minutes=0.2, seed=7, config=CFG, policy=artifacts["ridge"], repeats=2, sessions=run,
+            jobs=jobs,
+        ).parent
+        for name, jobs in (("one", 1), ("two", 2))
+    )
+    a, b = _files(one), _files(two)
+    assert len(a) == 2 * len(run) + 1 and sorted(a) == sorted(b)
+    assert [name for name in a if a[name] != b[name]] == []
+    assert [s.id for s in read_sessions(two / "sessions.yaml")] == run, "plan order, whichever finished first"
+
+
+def test_an_error_in_a_worker_is_its_one_line_and_leaves_no_partial_file(tmp_path: Path) -> None:
+    (tmp_path / "test-C-track2-nohelp.mcap").mkdir()  # the worker's log write fails on it
+    with pytest.raises(UsageError, match="is a folder, not a file") as exc:
+        simulate_experiment(tmp_path, seed=7, config=CFG, sessions=[RUN[0], "test-C-track2-nohelp"], jobs=2)
+    assert exc.value.path == str(tmp_path / "test-C-track2-nohelp.mcap") and "\n" not in exc.value.line()
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert "sessions.yaml" not in left and not [n for n in left if n.endswith(".tmp")], left

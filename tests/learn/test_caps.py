@@ -1,0 +1,48 @@
+"""What the row caps cost: each capped model's best cell, refit on more rows, in metrics.json and the report."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from ladpipe.dataset.model import Dataset
+from ladpipe.learn import models as models_module
+from ladpipe.learn.config import SweepParams
+from ladpipe.learn.sweep import budget_given, sweep_dataset
+
+FAST = SweepParams(trials=2, startup_trials=1, bootstrap=20, baseline_reducer="SubSamp4", baseline_model="LR",
+                   cap_check_rows=200)
+
+
+@pytest.mark.parametrize("model", ["GP-SE", "RandomForest"])
+def test_capped_models_report_what_the_cap_cost(tmp_path: Path, dataset: Dataset, monkeypatch: pytest.MonkeyPatch,
+                                                model: str) -> None:
+    spec = models_module.MODELS[model]
+    monkeypatch.setitem(models_module.MODELS, model, replace(spec, max_train=60))  # 240 training rows
+    sweep_dataset(dataset, tmp_path, FAST, ["SubSamp4", "FullScan"], ["LR", model], jobs=1, progress=False)
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    cost = metrics["cap_cost"]
+    assert set(cost) == {model}  # LR is not capped
+    c = cost[model]
+    cells = {r["cell"]: r for r in json.loads((tmp_path / "table.json").read_text())["rows"]}
+    best = min((r for r in cells.values() if r["model"] == model), key=lambda r: r["cv_rmse"])
+    assert c["cell"] == best["cell"] and c["rows_capped"] == 60 and c["rows_more"] == 200 and c["n_train"] == 240
+    assert c["test_rmse_capped"] == best["test_rmse"]
+    assert c["test_rmse_more"] > 0 and c["test_rmse_more"] != c["test_rmse_capped"]
+    # a rerun reuses the check (same cell key and rows)
+    path = tmp_path / "cells" / f"{c['cell']}.capcost.json"
+    stamp = path.stat().st_mtime_ns
+    sweep_dataset(dataset, tmp_path, FAST, ["SubSamp4", "FullScan"], ["LR", model], jobs=1, progress=False)
+    assert path.stat().st_mtime_ns == stamp
+
+
+def test_budget_given_names_every_model_and_its_bounds() -> None:
+    given = budget_given(SweepParams())
+    assert set(given) == set(models_module.MODELS)
+    assert "8 TPE trials" in given["Ridge"] and "3 block folds" in given["Ridge"]
+    assert "8 full-size evaluations" in given["GP-Matern32-ARD"] and "<= 2,000 rows" in given["GP-SE"]
+    assert "16 trees per tuning fit, 100 in the final fit" in given["RandomForest"]
+    assert "50,000 iterations" in given["SVR-Gauss"]
