@@ -78,3 +78,9 @@ def sim_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
         out, minutes=0.2, seed=1, fmt="mcap", plots=False, sessions=["test-C-track2-help"]
     )
     return next(out.glob("test-C-track2-help.*"))
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Slow tests first (a stable sort): with `-n 2 --dist loadfile` the end-to-end files start at once on both
+    workers and the many short files fill in behind them, instead of one long file running alone at the end."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

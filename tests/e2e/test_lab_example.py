@@ -18,6 +18,8 @@ ROOT = Path(__file__).resolve().parents[2]
 LAB = ROOT / "examples" / "lab"
 PROTOCOL = LAB / "my-lab.yaml"
 
+pytestmark = pytest.mark.slow
+
 
 def _run(args: list[str], cwd: Path) -> str:
     env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
