@@ -39,6 +39,9 @@ sweep:                   # owned by ladpipe.learn (ladpipe/learn/config.py docum
   allow_failed: false    # a failed cell makes `ladpipe sweep` exit 1 (after writing the tables); true keeps the rest
   cap_check_rows: 8000   # what a capped model's row cap costs: its best cell refit on this many rows (all if fewer)
                          # the shipped cell: the lowest cv_rmse (training courses only), metrics.json `selected`
+  fit_max_train: {}      # per model, the rows of its final fit: overrides the code's caps (GPs 2,000, SVRs and forest
+                         # 3,000; null = every row), e.g. `dvc exp run -S '+sweep.fit_max_train.GP-Matern32-ARD=8000'`
+                         # where the report says a cap costs RMSE; only that model's cells rerun
 
 cluster:                 # where the sweep's cells run; results do not depend on it (not a sweep stage param)
   executor: local        # local (joblib, 2 cells at a time) | dask

@@ -1,11 +1,12 @@
 """What the row caps cost: each capped model's best cell refit on more of the training rows.
 
-A model whose final fit sees a seeded subsample of the training rows (``ModelSpec.max_train``: the GPs, SVRs and
-the forest) is refit, for its cell with the lowest CV RMSE (the training courses decide, as for the shipped cell),
-on ``cap_check_rows`` rows (every training row when there are fewer) with the cell's hyper-parameters, and both
-fits are scored on the test course. A GP keeps the capped fit's kernel hyper-parameters and conditions on the
-larger set (:meth:`ladpipe.learn.gp.GaussianProcess.fit_fixed`): optimising its marginal likelihood at that size
-is the cost the cap avoids. The difference is what the cap costs in RMSE; the report states it beside the caps.
+A model whose final fit sees a seeded subsample of the training rows (:meth:`SweepParams.fit_cap`: by default the
+GPs, SVRs and the forest, ``ModelSpec.max_train``; ``sweep.fit_max_train`` overrides it) is refit, for its cell with
+the lowest CV RMSE (the training courses decide, as for the shipped cell), on ``cap_check_rows`` rows (every
+training row when there are fewer) with the cell's hyper-parameters, and both fits are scored on the test course. A
+GP keeps the capped fit's kernel hyper-parameters and conditions on the larger set
+(:meth:`ladpipe.learn.gp.GaussianProcess.fit_fixed`): optimising its marginal likelihood at that size is the cost
+the cap avoids. The difference is what the cap costs in RMSE; the report states it beside the caps.
 """
 
 from __future__ import annotations
@@ -25,12 +26,12 @@ from ladpipe.learn.models import MODELS
 __all__ = ["cap_cost", "capped_cells"]
 
 
-def capped_cells(docs: list[dict[str, Any]], n_train: int) -> dict[str, dict[str, Any]]:
+def capped_cells(docs: list[dict[str, Any]], n_train: int, params: SweepParams) -> dict[str, dict[str, Any]]:
     """Per capped model (its final fit saw fewer than ``n_train`` rows), the finished cell with the lowest CV RMSE."""
     best: dict[str, dict[str, Any]] = {}
     for doc in docs:
         model = str(doc.get("model"))
-        cap = MODELS[model].max_train if model in MODELS else None
+        cap = params.fit_cap(model) if model in MODELS else None
         cv = (doc.get("metrics") or {}).get("cv_rmse")
         if doc.get("status") != "ok" or cap is None or cap >= n_train or not isinstance(cv, int | float):
             continue
@@ -61,7 +62,7 @@ def cap_cost(dataset: Dataset, doc: dict[str, Any], params: SweepParams, cache_d
     train = dataset.subset(dataset.train_mask)
     test = dataset.subset(dataset.test_mask)
     n = int(train.X.shape[0])
-    capped_rows = int(MODELS[model].max_train or n)
+    capped_rows = int(params.fit_cap(model) or n)
     more = min(n, params.cap_check_rows)
     out: dict[str, Any] = {"cell": doc["cell"], "rows_capped": capped_rows, "rows_more": more, "n_train": n,
                            "test_rmse_capped": (doc.get("metrics") or {}).get("test_rmse")}
@@ -73,8 +74,7 @@ def cap_cost(dataset: Dataset, doc: dict[str, Any], params: SweepParams, cache_d
                              seed=params.seed, cache_dir=cache_dir)
     else:
         pipe = fit_pipeline(doc["reducer"], model, doc.get("hyper") or {}, train.X, train.y, w=train.weight,
-                            n_scan=train.n_scan, seed=params.seed, cache_dir=cache_dir, max_train=more,
-                            model_cap=False)
+                            n_scan=train.n_scan, seed=params.seed, cache_dir=cache_dir, max_train=more)
     y = target(test.y)
     pred = np.asarray(pipe.predict(test.X), dtype=np.float64).reshape(y.shape)
     value = rmse(y, pred)

@@ -4,7 +4,7 @@ The fitted cell is always ``Pipeline([("reduce", reducer), ("scale", StandardSca
 the reducer (``ladpipe.learn.reducers`` / ``autoencoder``, plain numpy fitted state), a standard scaler on
 the reduced features, and the model (``ladpipe.learn.models``). The reducer and the scaler are fitted on
 training rows only (the fold's training rows while tuning); the test course is touched only by ``predict``.
-The model may see a seeded subsample of those rows (``ModelSpec.max_train``; ``tune_max_train`` while tuning).
+The model may see a seeded subsample of those rows (``SweepParams.fit_cap``; ``tune_max_train`` while tuning).
 For ``GradBoost`` the model step is the fitted ``HistGradientBoostingRegressor`` itself (splits on raw values).
 """
 
@@ -107,16 +107,15 @@ def fit_features(reducer: str, X: FloatArray, *, n_scan: int, seed: int, cache_d
 
 def fit_pipeline(reducer: str, model: str, hyper: Mapping[str, Any], X: FloatArray, y: FloatArray, *,
                  w: FloatArray, n_scan: int, seed: int, cache_dir: Path | None = None,
-                 max_train: int | None = None, model_cap: bool = True) -> Pipeline:
+                 max_train: int | None = None) -> Pipeline:
     """Fit reduce -> scale -> model on these (training) rows and return the fitted Pipeline.
 
-    The model sees at most ``max_train`` (and, unless ``model_cap`` is false, the model's own ``max_train``)
-    seeded random rows; the scaler sees them all, the reducer all or its own sample cap (autoencoders).
+    The model sees at most ``max_train`` seeded random rows (None: all; callers pass the model's cap,
+    :meth:`SweepParams.fit_cap`); the scaler sees them all, the reducer all or its own sample cap (autoencoders).
     """
     y = target(y)
     red, scaler, Z = fit_features(reducer, X, n_scan=n_scan, seed=seed, cache_dir=cache_dir)
-    caps = [c for c in (MODELS[model].max_train if model_cap else None, max_train) if c is not None]
-    rows = subsample(np.arange(X.shape[0], dtype=np.int64), min(caps) if caps else None, seed)
+    rows = subsample(np.arange(X.shape[0], dtype=np.int64), max_train, seed)
     n_targets = 1 if y.ndim == 1 else y.shape[1]
     est = _fit(make_model(model, hyper, seed, n_targets), Z[rows], y[rows], w[rows])
     if isinstance(est, BinnedGradientBoosting):  # its booster splits on raw features: a stock, exportable model
@@ -181,7 +180,7 @@ def fit_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams | N
     info["hyper"] = dict(hyper)
     phases.mark("tune")
     pipe = fit_pipeline(reducer, model, hyper, train.X, train.y, w=train.weight, n_scan=train.n_scan,
-                        seed=params.seed, cache_dir=cache_dir)
+                        seed=params.seed, cache_dir=cache_dir, max_train=params.fit_cap(model))
     phases.mark("fit")
     phases.record(info)
     info["fitted"] = fitted_summary(pipe)
@@ -214,7 +213,8 @@ def fitted_summary(pipe: Pipeline) -> dict[str, Any]:
     if hasattr(est, "fit_fixed"):  # ladpipe's GP: its hyper-parameters, for the row-cap check (ladpipe.learn.caps)
         doc["gp"] = jsonable({"lengthscale": np.atleast_1d(est.lengthscale_).tolist(), "signal_var": est.signal_var_,
                               "noise_var": est.noise_var_, "y_mean": np.atleast_1d(est.y_mean_).tolist(),
-                              "y_scale": np.atleast_1d(est.y_scale_).tolist()})
+                              "y_scale": np.atleast_1d(est.y_scale_).tolist(),
+                              "n_train": int(est.X_train_.shape[0])})  # the rows it conditions on (its cap)
     return doc
 
 
@@ -263,7 +263,7 @@ def _loco(dataset: Dataset, reducer: str, model: str, hyper: Mapping[str, Any], 
     for course, tr, te in leave_one_group_out(train.course):
         pipe = fit_pipeline(reducer, model, hyper, train.X[tr], train.y[tr], w=train.weight[tr],
                             n_scan=train.n_scan, seed=params.seed, cache_dir=cache_dir,
-                            max_train=params.tune_max_train)
+                            max_train=min(c for c in (params.fit_cap(model), params.tune_max_train) if c is not None))
         y = target(train.y[te])
         out[course] = rmse(y, np.asarray(pipe.predict(train.X[te]), dtype=np.float64))
     if out:

@@ -6,7 +6,7 @@ and reported together.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +19,9 @@ __all__ = ["SweepParams", "load_sweep_params"]
 
 #: Settings that choose what runs or how the sweep ends, never what a cell computes (not in a cell's key).
 _NOT_IN_RESULTS = ("reducers", "models", "allow_failed", "cap_check_rows")
+#: In a cell's key only through its own model's cap (:meth:`SweepParams.fit_cap`): raising the ARD GP's cap reruns
+#: only the ARD GP's cells.
+_PER_MODEL = ("fit_max_train",)
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,15 @@ class SweepParams:
     loco: bool = False                        # also leave-one-course-out over the training courses
     allow_failed: bool = False                # a failed cell fails the sweep (exit 1) unless this is true
     cap_check_rows: int = 8000                # rows of the refit that measures what a model's row cap costs
+    # Per model, the rows of its final fit, overriding ModelSpec.max_train (an int, or None for every training row);
+    # a lab with more data raises a cap the report says costs RMSE (ladpipe.learn.caps).
+    fit_max_train: dict[str, int | None] = field(default_factory=dict)
+
+    def fit_cap(self, model: str) -> int | None:
+        """The rows ``model``'s final fit sees at most (None: every training row)."""
+        from ladpipe.learn.models import MODELS
+
+        return self.fit_max_train[model] if model in self.fit_max_train else MODELS[model].max_train
 
     def scaled(self, factor: float) -> SweepParams:
         """The same settings with ``factor`` times the tuning budget (trials, seconds, GP evaluations)."""
@@ -58,7 +70,7 @@ class SweepParams:
     def budget_key(self) -> dict[str, Any]:
         """What a cell's result depends on (reducer/model lists and the failure policy excluded)."""
         doc = asdict(self)
-        for key in _NOT_IN_RESULTS:
+        for key in (*_NOT_IN_RESULTS, *_PER_MODEL):
             doc.pop(key)
         return doc
 
@@ -72,6 +84,26 @@ def _names(value: Any, key: str, problems: list[str]) -> tuple[str, ...] | None:
         return tuple(value)
     problems.append(f"sweep.{key} must be null, a list of names or a comma-separated string")
     return None
+
+
+def _caps(value: Any, problems: list[str]) -> dict[str, int | None]:
+    """``fit_max_train``: a mapping of model name to a positive row count or null (every row)."""
+    from ladpipe.learn.models import MODELS
+
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        problems.append("sweep.fit_max_train must be a mapping of model name to rows (or null for every row)")
+        return {}
+    caps: dict[str, int | None] = {}
+    for name, rows in value.items():
+        if name not in MODELS:
+            problems.append(f"sweep.fit_max_train names an unknown model {name!r} (one of {', '.join(MODELS)})")
+        elif rows is not None and (isinstance(rows, bool) or not isinstance(rows, int) or rows < 1):
+            problems.append(f"sweep.fit_max_train.{name} must be a positive row count or null, got {rows!r}")
+        else:
+            caps[str(name)] = rows
+    return dict(sorted(caps.items()))
 
 
 def load_sweep_params(path: Path | None) -> SweepParams:
@@ -99,6 +131,9 @@ def params_from_mapping(section: dict[str, Any], path: Path | None = None) -> Sw
             continue
         if key in ("reducers", "models"):
             values[key] = _names(raw, key, problems)
+            continue
+        if key == "fit_max_train":
+            values[key] = _caps(raw, problems)
             continue
         default = getattr(SweepParams(), key)
         kind = type(default)

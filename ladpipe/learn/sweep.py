@@ -67,8 +67,8 @@ def select_names(spec: str | Sequence[str] | None, known: Iterable[str], kind: s
 
 
 def cell_key(data_hash: str, reducer: str, model: str, params: SweepParams) -> str:
-    """The content key of one cell's result."""
-    return digest([data_hash, reducer, model, params.budget_key(), code_version()])
+    """The content key of one cell's result (of the per-model row caps, only this model's)."""
+    return digest([data_hash, reducer, model, params.budget_key(), params.fit_cap(model), code_version()])
 
 
 def cluster_settings(params_path: Path | None, executor: str | None, scheduler: str | None
@@ -326,7 +326,7 @@ def _cap_costs(dataset: Dataset, docs: list[dict[str, Any]], params: SweepParams
 
     found: dict[str, dict[str, Any]] = {}
     tasks = []
-    for model, doc in capped_cells(docs, int(dataset.train_mask.sum())).items():
+    for model, doc in capped_cells(docs, int(dataset.train_mask.sum()), params).items():
         path = cells_dir / f"{doc['cell']}.capcost.json"
         key = digest([doc.get("key"), params.cap_check_rows])
         old = _read_cell(path)
@@ -463,11 +463,11 @@ def _summary(doc: dict[str, Any] | None, floor: dict[str, Any], **label: Any) ->
 
 
 def row_caps(params: SweepParams) -> dict[str, dict[str, int | None]]:
-    """Each model's row caps: final fit (``ModelSpec.max_train``), tuning folds and leave-one-course-out fits
-    (``tune_max_train``); None = every training row."""
-    return {name: {"fit": spec.max_train, "tune": params.tune_max_train,
-                   "loco": min(c for c in (spec.max_train, params.tune_max_train) if c is not None)}
-            for name, spec in MODELS.items()}
+    """Each model's row caps: final fit (:meth:`SweepParams.fit_cap`), tuning folds and leave-one-course-out
+    fits (``tune_max_train``); None = every training row."""
+    return {name: {"fit": params.fit_cap(name), "tune": params.tune_max_train,
+                   "loco": min(c for c in (params.fit_cap(name), params.tune_max_train) if c is not None)}
+            for name in MODELS}
 
 
 def budget_given(params: SweepParams) -> dict[str, str]:
@@ -480,7 +480,8 @@ def budget_given(params: SweepParams) -> dict[str, str]:
     trials = f"{params.trials} TPE trials ({params.startup_trials} random, median pruning after them) over {folds}"
     out: dict[str, str] = {}
     for name, spec in MODELS.items():
-        rows = "all rows" if spec.max_train is None else f"<= {spec.max_train:,} rows"
+        cap = params.fit_cap(name)
+        rows = "all rows" if cap is None else f"<= {cap:,} rows"
         if spec.tuning == "marginal-likelihood":
             evals = params.gp_evals_ard if "ARD" in name else params.gp_evals
             text = (f"marginal likelihood, each fit capped at {evals:g} full-size evaluations; one fit per fold of "
@@ -531,7 +532,7 @@ def write_tables(out: Path, docs: list[dict[str, Any]], dataset: Dataset, params
         "cap_cost": cap_costs or {},
     }
     meta = {"params": params.budget_key(), "dataset_hash": dataset_digest(dataset), "code_version": code_version(),
-            "models": {name: {"tuning": spec.tuning, "max_train": spec.max_train, "note": spec.note}
+            "models": {name: {"tuning": spec.tuning, "max_train": params.fit_cap(name), "note": spec.note}
                        for name, spec in MODELS.items()},
             "row_caps": row_caps(params), "given": budget_given(params), "n_train": int(dataset.train_mask.sum()),
             "floor": floor,

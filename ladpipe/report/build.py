@@ -176,7 +176,8 @@ def _caps_line(meta: Mapping[str, Any], models: Sequence[str], cap_cost: Mapping
     if costs:
         text += (" What the caps cost (each capped model's best cell by CV, refit on more rows with the same "
                  "hyper-parameters, test RMSE; a GP keeps its kernel and conditions on the larger set): "
-                 + "; ".join(costs) + ".")
+                 + "; ".join(costs) + ". A cap is lifted per model in params.yaml, sweep.fit_max_train "
+                 "(only that model's cells rerun).")
     return text
 
 

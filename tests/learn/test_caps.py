@@ -11,7 +11,7 @@ import pytest
 from ladpipe.dataset.model import Dataset
 from ladpipe.learn import models as models_module
 from ladpipe.learn.config import SweepParams
-from ladpipe.learn.sweep import budget_given, sweep_dataset
+from ladpipe.learn.sweep import budget_given, cell_key, sweep_dataset
 
 FAST = SweepParams(trials=2, startup_trials=1, bootstrap=20, baseline_reducer="SubSamp4", baseline_model="LR",
                    cap_check_rows=200)
@@ -46,3 +46,25 @@ def test_budget_given_names_every_model_and_its_bounds() -> None:
     assert "8 full-size evaluations" in given["GP-Matern32-ARD"] and "<= 2,000 rows" in given["GP-SE"]
     assert "16 trees per tuning fit, 100 in the final fit" in given["RandomForest"]
     assert "50,000 iterations" in given["SVR-Gauss"]
+
+
+def test_fit_max_train_moves_one_models_cap_and_only_its_cells(tmp_path: Path, dataset: Dataset) -> None:
+    """sweep.fit_max_train: the GP's final fit sees the rows it names, the table and the cap cost say so, and only
+    that model's cells change key (a rerun recomputes them alone)."""
+    lifted = replace(FAST, fit_max_train={"GP-SE": 90})
+    assert cell_key("d", "SubSamp4", "LR", lifted) == cell_key("d", "SubSamp4", "LR", FAST)
+    assert cell_key("d", "SubSamp4", "GP-SE", lifted) != cell_key("d", "SubSamp4", "GP-SE", FAST)
+    sweep_dataset(dataset, tmp_path, lifted, ["SubSamp4"], ["LR", "GP-SE"], jobs=1, progress=False)
+    table = json.loads((tmp_path / "table.json").read_text())
+    assert table["meta"]["row_caps"]["GP-SE"]["fit"] == 90 and table["meta"]["models"]["GP-SE"]["max_train"] == 90
+    assert "final fit on <= 90 rows" in table["meta"]["given"]["GP-SE"]
+    cell = json.loads((tmp_path / "cells" / "SubSamp4__GP-SE.json").read_text())
+    assert cell["fitted"]["gp"]["n_train"] == 90, cell["fitted"]
+    assert json.loads((tmp_path / "metrics.json").read_text())["cap_cost"]["GP-SE"]["rows_capped"] == 90
+    ridge = (tmp_path / "cells" / "SubSamp4__LR.json").stat().st_mtime_ns
+    sweep_dataset(dataset, tmp_path, replace(FAST, fit_max_train={"GP-SE": None}), ["SubSamp4"], ["LR", "GP-SE"],
+                  jobs=1, progress=False)
+    assert (tmp_path / "cells" / "SubSamp4__LR.json").stat().st_mtime_ns == ridge  # LR's cell is reused
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert "GP-SE" not in metrics["cap_cost"]  # every training row: nothing capped
+    assert json.loads((tmp_path / "cells" / "SubSamp4__GP-SE.json").read_text())["fitted"]["gp"]["n_train"] == 240

@@ -47,3 +47,21 @@ def test_project_time_caps_are_the_defaults() -> None:
 def test_project_params_yaml_parses() -> None:
     root = Path(__file__).resolve().parents[2]
     assert isinstance(load_sweep_params(root / "params.yaml"), SweepParams)
+
+
+def test_fit_max_train_overrides_one_model_and_names_every_problem(tmp_path: Path) -> None:
+    p = tmp_path / "params.yaml"
+    p.write_text("sweep:\n  fit_max_train: {GP-Matern32-ARD: 8000, RandomForest: null}\n")
+    params = load_sweep_params(p)
+    assert params.fit_cap("GP-Matern32-ARD") == 8000 and params.fit_cap("RandomForest") is None
+    assert params.fit_cap("GP-SE") == SweepParams().fit_cap("GP-SE") == 2000  # the others keep the code's caps
+    assert params.fit_cap("Ridge") is None
+    assert "fit_max_train" not in params.budget_key()  # in a cell's key only through its own model's cap
+    p.write_text("sweep:\n  fit_max_train: {GP-Huge: 10, Ridge: -1, SVR-Gauss: 2.5}\n")
+    with pytest.raises(UsageError) as err:
+        load_sweep_params(p)
+    text = str(err.value)
+    assert "'GP-Huge'" in text and "fit_max_train.Ridge" in text and "fit_max_train.SVR-Gauss" in text
+    p.write_text("sweep:\n  fit_max_train: [GP-SE]\n")
+    with pytest.raises(UsageError, match="must be a mapping"):
+        load_sweep_params(p)
