@@ -288,12 +288,16 @@ def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Se
                 bar.set_postfix_str(f"{item['cell']} {item['status']}")
             bar.update(1)
     else:
-        for _ in _parallel([delayed(_warm_reducer)(dataset, r, params, cache_dir) for r in warm], jobs):
-            bar.update(1)
-        tasks = [delayed(_run_cell)(dataset, r, m, params=params, key=key, cells_dir=cells_dir,
-                                    cache_dir=cache_dir) for r, m, key in todo]
+        # One queue, in dispatch order: the autoencoders' fits first, then the other cells longest first, then the
+        # autoencoder cells (their fits are cached by then), so no worker idles at a barrier after the warm-up.
+        # A cell that found its autoencoder missing would fit and cache the same one: the order is a speed-up only.
+        # (-7 % sweep wall on 6 reducers x 3 models, 3 same-run pairs: benchmarks/results/sweep_queue.md)
+        tasks = [delayed(_warm_reducer)(dataset, r, params, cache_dir) for r in warm]
+        tasks += [delayed(_run_cell)(dataset, r, m, params=params, key=key, cells_dir=cells_dir, cache_dir=cache_dir)
+                  for r, m, key in sorted(todo, key=lambda c: c[0] in warm)]  # stable: longest first within each
         for doc in _parallel(tasks, jobs):
-            bar.set_postfix_str(f"{doc['cell']} {doc['status']}")
+            if isinstance(doc, dict):
+                bar.set_postfix_str(f"{doc['cell']} {doc['status']}")
             bar.update(1)
     bar.close()
     docs = [d for r in reducers for m in models if (d := _read_cell(cells_dir / f"{cell_name(r, m)}.json"))]
