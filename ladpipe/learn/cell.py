@@ -263,7 +263,7 @@ def _loco(dataset: Dataset, reducer: str, model: str, hyper: Mapping[str, Any], 
     for course, tr, te in leave_one_group_out(train.course):
         pipe = fit_pipeline(reducer, model, hyper, train.X[tr], train.y[tr], w=train.weight[tr],
                             n_scan=train.n_scan, seed=params.seed, cache_dir=cache_dir,
-                            max_train=min(c for c in (params.fit_cap(model), params.tune_max_train) if c is not None))
+                            max_train=params.loco_cap(model))
         y = target(train.y[te])
         out[course] = rmse(y, np.asarray(pipe.predict(train.X[te]), dtype=np.float64))
     if out:

@@ -61,6 +61,10 @@ class SweepParams:
 
         return self.fit_max_train[model] if model in self.fit_max_train else MODELS[model].max_train
 
+    def loco_cap(self, model: str) -> int:
+        """The rows each leave-one-course-out fit of ``model`` sees at most: as in tuning, within its own cap."""
+        return min(c for c in (self.fit_cap(model), self.tune_max_train) if c is not None)
+
     def scaled(self, factor: float) -> SweepParams:
         """The same settings with ``factor`` times the tuning budget (trials, seconds, GP evaluations)."""
         return replace(self, trials=max(1, round(self.trials * factor)), seconds=self.seconds * factor,

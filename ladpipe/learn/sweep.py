@@ -469,8 +469,7 @@ def _summary(doc: dict[str, Any] | None, floor: dict[str, Any], **label: Any) ->
 def row_caps(params: SweepParams) -> dict[str, dict[str, int | None]]:
     """Each model's row caps: final fit (:meth:`SweepParams.fit_cap`), tuning folds and leave-one-course-out
     fits (``tune_max_train``); None = every training row."""
-    return {name: {"fit": params.fit_cap(name), "tune": params.tune_max_train,
-                   "loco": min(c for c in (params.fit_cap(name), params.tune_max_train) if c is not None)}
+    return {name: {"fit": params.fit_cap(name), "tune": params.tune_max_train, "loco": params.loco_cap(name)}
             for name in MODELS}
 
 
