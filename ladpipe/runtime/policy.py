@@ -204,7 +204,7 @@ class AssistPolicy:
             else {t: float(s) for t, s in zip(self.targets, std[0], strict=True) if math.isfinite(float(s))}
         )
         if std is not None and (reason := self.uncertain(std[0])) is not None:
-            return Prediction(user.linear, user.angular, {}, stds or None, reason)
+            return self._passthrough(user, reason, stds or None)
         clipped = np.clip(out, self.lo, self.hi)
         targets = {t: float(v) for t, v in zip(self.targets, clipped, strict=True)}
         command = {"linear": user.linear, "angular": user.angular}
@@ -220,8 +220,8 @@ class AssistPolicy:
             clamped=bool(np.any(clipped != out)),
         )
 
-    def _passthrough(self, user: Command, reason: str) -> Prediction:
-        return Prediction(user.linear, user.angular, {}, None, reason)
+    def _passthrough(self, user: Command, reason: str, std: dict[str, float] | None = None) -> Prediction:
+        return Prediction(user.linear, user.angular, {}, std, reason)
 
     def _stale(self, obs: Observation, role: str, stamp_ns: int | None) -> bool:
         """Not usable by the sampling rule training used (``ladpipe.runtime.sampling.fresh``: older than the
