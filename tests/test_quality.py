@@ -38,3 +38,44 @@ def test_runtime_never_unpickles() -> None:
     hits = [f"{p.relative_to(REPO)}:{i}: {line.strip()}" for p in sorted((REPO / "ladpipe" / "runtime").rglob("*.py"))
             for i, line in enumerate(p.read_text().splitlines(), 1) if banned.search(line)]
     assert not hits, hits
+
+
+def _lock() -> dict[str, str]:
+    pins: dict[str, str] = {}
+    for line in (REPO / "requirements-lock.txt").read_text(encoding="utf-8").splitlines():
+        if line.strip() and not line.startswith("#"):
+            name, _, version = line.partition("==")
+            pins[re.sub(r"[-_.]+", "-", name).lower()] = version.strip()
+    return pins
+
+
+def test_judging_tools_are_pinned_and_locked() -> None:
+    """ruff, mypy and pytest are pinned exactly in pyproject.toml, at the versions the lock records."""
+    import tomllib
+
+    project = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    pins = {}
+    for req in project["optional-dependencies"]["dev"]:
+        pin = re.fullmatch(r"([A-Za-z0-9_.-]+)==([^\s;]+)", req)
+        if pin:
+            pins[pin.group(1)] = pin.group(2)
+    lock = _lock()
+    for tool in ("ruff", "mypy", "pytest"):
+        assert tool in pins, f"{tool} is not pinned with == in pyproject.toml's dev extra"
+        assert lock.get(tool) == pins[tool], f"{tool}: pyproject pins {pins[tool]}, the lock {lock.get(tool)}"
+
+
+def test_environment_is_the_lock() -> None:
+    """The test run uses the locked environment (README: pip install -c requirements-lock.txt ...)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    wrong = []
+    for name, pinned in sorted(_lock().items()):
+        try:
+            have = version(name)
+        except PackageNotFoundError:
+            wrong.append(f"{name}: not installed (lock {pinned})")
+            continue
+        if have.split("+")[0] != pinned:
+            wrong.append(f"{name}: {have} installed, lock {pinned}")
+    assert not wrong, "install with -c requirements-lock.txt (README): " + "; ".join(wrong[:10])

@@ -243,7 +243,8 @@ def _parallel(tasks: list[Any], jobs: int) -> Iterator[Any]:
         return (fn(*args, **kwargs) for fn, args, kwargs in tasks)
     from joblib import Parallel
 
-    return iter(Parallel(n_jobs=jobs, return_as="generator_unordered")(tasks))
+    results: Iterator[Any] = Parallel(n_jobs=jobs, return_as="generator_unordered")(tasks)
+    return results
 
 
 def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Sequence[str], models: Sequence[str],
