@@ -90,6 +90,15 @@ def test_every_stage_ran(clone: tuple[Path, str]) -> None:
     assert set(lock["stages"]) == set(STAGES)
 
 
+def test_git_sees_only_the_lock_and_metrics(clone: tuple[Path, str]) -> None:
+    """After `dvc repro`, `git add -A` may take dvc.lock and the cache: false metrics, nothing else (no cache)."""
+    work, _ = clone
+    status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=all"], cwd=work,
+                            capture_output=True, text=True, check=True).stdout
+    changed = sorted(line[3:] for line in status.splitlines())
+    assert changed == ["dvc.lock", "reports/report.json", "reports/sweep/metrics.json"], changed
+
+
 def _columns_match(parquet: Path, schema_file: Path) -> None:
     expected = json.loads(schema_file.read_text())["columns"]
     # Parquet names a list's child "element" on the way back; Arrow writes "item": the same type
