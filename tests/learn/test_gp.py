@@ -155,7 +155,10 @@ def test_multi_output_shares_hyperparameters() -> None:
 def test_time_budget_keeps_the_best_point_so_far() -> None:
     X, y = _smooth(300)
     GaussianProcess(n_restarts=0).fit(X[:20], y[:20])  # warm-up: torch's first calls are not what is tested
-    gp = GaussianProcess(n_restarts=50, time_budget_s=0.3, pilot_size=100).fit(X, y)
+    # the budget is a fifth of what the unbounded fit takes on this machine, so it runs out however fast the host
+    unbounded = GaussianProcess(n_restarts=50, pilot_size=100).fit(X, y)
+    assert not unbounded.fit_report_[0]["out_of_time"]
+    gp = GaussianProcess(n_restarts=50, time_budget_s=unbounded.fit_time_s_ / 5, pilot_size=100).fit(X, y)
     assert gp.fit_report_[0]["out_of_time"]
     assert gp.fit_report_[0]["runs"] < 51
     assert gp.fit_time_s_ < 5.0
