@@ -464,6 +464,7 @@ def _summary(doc: dict[str, Any] | None, floor: dict[str, Any], **label: Any) ->
     return {"cell": doc["cell"], "reducer": doc["reducer"], "model": doc["model"], **label,
             "cv_rmse": m.get("cv_rmse"), "loco_rmse": (m.get("loco_rmse") or {}).get("mean"),
             "test_rmse": m.get("test_rmse"), "test_rmse_ci": m.get("test_rmse_ci"),
+            "test_rmse_by_session": m.get("test_rmse_by_session"),
             "test_over_floor": _ratio(m.get("test_rmse"), floor["test"])}
 
 
