@@ -396,22 +396,51 @@ def replay(
     key: Annotated[Path | None, typer.Option(help="Ed25519 public key (PEM) the artifact is signed by.")] = None,
     trust: Annotated[Path | None, typer.Option(help=_TRUST_HELP)] = None,
     allow_unsigned: Annotated[bool, typer.Option(help=_UNSIGNED_HELP)] = False,
+    demonstrator: Annotated[
+        str | None,
+        typer.Option(help="Whose reactions the log holds (their training delay scores the replay); default: the "
+                     "log's entry in a sessions.yaml beside it, else the one delay training used."),
+    ] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="Write every tick to this Parquet file.")] = None,
+    mcap: Annotated[
+        Path | None, typer.Option("--mcap", help="Write the log plus the policy's output to this MCAP file.")
+    ] = None,
 ) -> None:
     """Run a log through the artifact as the wheelchair would, at the grid rate.
 
-    Example: ladpipe replay models/assist-policy data/raw/test-C-track1-help.mcap --json
+    The RMSE compares the chair's command at each tick with the demonstrator's in reaction to that tick's inputs
+    (at the tick plus the demonstrator's training delay), as the sweep scores; rmse_same_tick with the command at
+    the tick itself.
+
+    Example: ladpipe replay models/assist-policy data/raw/test-C-track1-help.mcap --out ticks.parquet --mcap a.mcap
     """
     from ladpipe.runtime.replay import replay_log
 
-    result = replay_log(artifact_dir, log, public_key=key, trust=trust, allow_unsigned=allow_unsigned)
+    if demonstrator is None:
+        demonstrator = _demonstrator_of(log)
+    result = replay_log(artifact_dir, log, public_key=key, trust=trust, allow_unsigned=allow_unsigned,
+                        demonstrator=demonstrator, ticks_out=out, mcap_out=mcap)
     for mount in result["mounts"].values():
         if "warning" in mount:
             typer.echo(f"warning: {log}: {mount['warning']}", err=True)
     if as_json:
         typer.echo(json.dumps(result, indent=2))
         return
-    for name in ("ticks", "rmse", "fallbacks", "latency_ms", "mounts"):
+    for name in ("ticks", "reference", "rmse", "rmse_same_tick", "fallbacks", "latency_ms", "mounts"):
         typer.echo(f"{name}: {result.get(name)}")
+
+
+def _demonstrator_of(log: Path) -> str | None:
+    """The demonstrator a sessions.yaml beside ``log`` names for it (``None`` without one)."""
+    manifest = log.parent / "sessions.yaml"
+    if not manifest.is_file():
+        return None
+    from ladpipe.sessions import read_sessions
+
+    for sess in read_sessions(manifest):
+        if sess.log.resolve() == log.resolve():
+            return sess.demonstrator
+    return None
 
 
 @app.command()

@@ -210,7 +210,6 @@ def policy_meta(
     from ladpipe.learn.cell import cell_name
 
     model = {"cell": cell_name(str(reducer["name"]), str(model["name"])), "chosen_by": "given", **model}
-    tol = protocol.max_age_ms
     return {
         "name": name,
         "version": version,
@@ -228,16 +227,11 @@ def policy_meta(
             "n_features": len(spec.names),
             "transform": "ladpipe.runtime.features: merge_scans -> invert -> feature_vector",
             "scanners": scanners if spec.scan else [],
-            "max_age_ms": {
-                "scans": float(tol.get("scans", 150.0)),
-                "gaze": float(protocol.gaze_max_age_ms),
-                "user_cmd": float(tol.get("user_cmd", 100.0)),
-            },
-            "gaze_min_confidence": float(protocol.gaze_min_confidence),
         },
         "target": {"names": list(protocol.target), "bypass": dict(protocol.bypass)},
-        # how the chair samples its inputs (ladpipe.runtime.sampling): latest at or before the tick, max ages,
-        # and no delay, since the policy acts on the current inputs
+        # how the chair samples its inputs (ladpipe.runtime.sampling), the one statement of every input rule:
+        # latest at or before the tick, each max age, the gaze rule, and no delay (the policy acts on the
+        # current inputs)
         "sampling": compile_plan(protocol).to_dict(),
         "alignment": alignment or {"chair_delay_ms": 0.0},
         "limits": limits,

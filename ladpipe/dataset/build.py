@@ -13,7 +13,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ladpipe.dataset.filters import GAZE_REASONS, drop_reason
+from ladpipe.dataset.filters import GAZE_REASONS, drop_reasons
 from ladpipe.dataset.floor import measured_floor, noise_floor
 from ladpipe.dataset.layout import (
     DATA_FILE,
@@ -136,7 +136,8 @@ def build_dataset(
     if not paths:
         raise DataError("no synced sessions (*.parquet)", path=synced, fix="run `ladpipe sync` first")
     spec = feature_spec(protocol)
-    has_gaze = "gaze" in protocol.topics
+    plan = compile_plan(protocol)
+    has_gaze = plan.gaze is not None
     has_help = "help" in protocol.topics
     needed = list(
         dict.fromkeys(
@@ -175,7 +176,7 @@ def build_dataset(
             missing[role] = missing.get(role, 0.0) + (1.0 - float(c)) * sess.frame.height
         kept_ticks += sess.frame.height
         _check(sess, protocol, needed)
-        frame = sess.frame.with_columns(drop_reason(protocol, needed, gaze=has_gaze))
+        frame = sess.frame.with_columns(drop_reasons(sess.frame, plan, needed))
         reasons = frame.get_column("_drop").drop_nulls().value_counts(sort=True, name="n")
         dropped = {str(r): int(c) for r, c in reasons.sort("_drop").iter_rows()}
         gaze_failed = sum(dropped.get(r, 0) for r in GAZE_REASONS)

@@ -4,43 +4,24 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import polars as pl
 
-from ladpipe.protocol import Protocol
+from ladpipe.runtime.sampling import GAZE_REASONS, SamplingPlan
+from ladpipe.sync.plan import gaze_codes
 
-__all__ = ["GAZE_REASONS", "drop_reason"]
-
-GAZE_REASONS = ("gaze_missing", "gaze_invalid", "gaze_stale", "gaze_low_confidence")
+__all__ = ["GAZE_REASONS", "drop_reasons"]
 
 
-def drop_reason(protocol: Protocol, needed: Sequence[str], *, gaze: bool) -> pl.Expr:
-    """A string expression: the first reason a tick is dropped, null where it is kept.
+def drop_reasons(frame: pl.DataFrame, plan: SamplingPlan, needed: Sequence[str]) -> pl.Series:
+    """Per tick of a synced ``frame``, the first reason it is dropped (null where it is kept), named ``_drop``.
 
-    Gaze (when the protocol has a gaze stream): missing (no estimate within the sync tolerance), invalid
-    (flagged
-    invalid or not a finite angle), stale (older than ``filters.gaze.max_age_ms``), low confidence (below
-    ``filters.gaze.min_confidence``, where the stream reports one). Then any needed column that is null
-    (``missing_<column>``: its stream had no sample within tolerance), or a non-finite scalar
-    (``nonfinite_<column>``).
+    Gaze (where the plan has a gaze rule): the plan's :class:`~ladpipe.runtime.sampling.GazeRule`, the very rule
+    the chair falls back by (missing: no estimate within the gaze stream's maximum age; invalid; stale; low
+    confidence). Then any needed column that is null (``missing_<column>``: its stream had no sample within its
+    maximum age), or a non-finite scalar (``nonfinite_<column>``).
     """
     cases: list[tuple[pl.Expr, str]] = []
-    if gaze:
-        max_age = round(protocol.gaze_max_age_ms * 1e6)
-        conf = pl.col("gaze_confidence")
-        cases += [
-            (pl.col("age_gaze_ns").is_null(), "gaze_missing"),
-            (
-                ~pl.col("gaze_valid").fill_null(True)
-                | pl.col("gaze_yaw").is_null()
-                | ~pl.col("gaze_yaw").is_finite(),
-                "gaze_invalid",
-            ),
-            (pl.col("age_gaze_ns").abs() > max_age, "gaze_stale"),
-            (
-                conf.is_not_null() & (conf.is_nan() | (conf < protocol.gaze_min_confidence)),
-                "gaze_low_confidence",
-            ),
-        ]
     for name in needed:
         cases.append((pl.col(name).is_null(), f"missing_{name}"))
     for name in needed:
@@ -49,4 +30,10 @@ def drop_reason(protocol: Protocol, needed: Sequence[str], *, gaze: bool) -> pl.
     expr: pl.Expr = pl.lit(None, dtype=pl.String)
     for cond, reason in reversed(cases):
         expr = pl.when(cond.fill_null(False)).then(pl.lit(reason)).otherwise(expr)
-    return expr.alias("_drop")
+    rest = frame.select(expr.alias("_drop")).to_series()
+    if plan.gaze is None:
+        return rest
+    codes = gaze_codes(plan.gaze, frame, frame.get_column("age_gaze_ns"))
+    gaze = pl.Series("_drop", np.asarray(codes, dtype=np.uint32)).replace_strict(
+        {0: None, **dict(enumerate(GAZE_REASONS, 1))}, return_dtype=pl.String)
+    return gaze.zip_with(gaze.is_not_null(), rest)

@@ -70,6 +70,10 @@ class Prediction:
     std: dict[str, float] | None
     fallback: str | None
     clamped: bool = False
+    #: The model's own output per target (unclamped) wherever the inputs were usable, also where the
+    #: uncertainty fallback then passed the driver's command through: what the sweep scores. ``None`` where no
+    #: feature vector could be built.
+    model: dict[str, float] | None = None
 
     @property
     def assisted(self) -> bool:

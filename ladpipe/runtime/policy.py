@@ -24,7 +24,7 @@ from ladpipe.errors import VerificationError
 from ladpipe.runtime.features import FeatureSpec, ScannerGeometry, feature_vector, invert, merge_scans
 from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
 from ladpipe.runtime.ops import Program, build_program
-from ladpipe.runtime.sampling import fresh
+from ladpipe.runtime.sampling import GAZE_REASONS, SamplingPlan, fresh
 from ladpipe.runtime.verify import verify_artifact
 
 __all__ = ["AssistPolicy", "load_arrays"]
@@ -76,9 +76,23 @@ class AssistPolicy:
                 path=path,
                 fix="re-export the artifact with `ladpipe train`",
             )
-        ages = feats.get("max_age_ms", {})
-        self.max_age_ns = {k: int(float(v) * 1e6) for k, v in ages.items()}
-        self.gaze_min_confidence = float(feats.get("gaze_min_confidence", 0.0))
+        try:
+            self.plan = SamplingPlan.from_dict(manifest["sampling"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise VerificationError(
+                f"the manifest's sampling plan is malformed: {err!r}",
+                path=path,
+                fix="re-export the artifact with `ladpipe train`",
+            ) from err
+        #: Each stream role's maximum age, from the plan the protocol compiled to (what sync sampled by).
+        self.max_age_ns = {st.role: st.max_age_ns for st in self.plan.streams}
+        self.gaze_rule = self.plan.gaze
+        if "gaze_yaw" in self.spec.scalars and self.gaze_rule is None:
+            raise VerificationError(
+                "the feature spec uses gaze_yaw but the sampling plan has no gaze rule",
+                path=path,
+                fix="re-export the artifact with `ladpipe train`",
+            )
         self.targets: list[str] = list(manifest["target"]["names"])
         self.bypass: dict[str, str] = dict(manifest["target"].get("bypass", {}))
         limits = manifest.get("limits", {})
@@ -203,8 +217,9 @@ class AssistPolicy:
             if std is None
             else {t: float(s) for t, s in zip(self.targets, std[0], strict=True) if math.isfinite(float(s))}
         )
+        model = {t: float(v) for t, v in zip(self.targets, out, strict=True)}
         if std is not None and (reason := self.uncertain(std[0])) is not None:
-            return self._passthrough(user, reason, stds or None)
+            return self._passthrough(user, reason, stds or None, model)
         clipped = np.clip(out, self.lo, self.hi)
         targets = {t: float(v) for t, v in zip(self.targets, clipped, strict=True)}
         command = {"linear": user.linear, "angular": user.angular}
@@ -218,10 +233,12 @@ class AssistPolicy:
             stds or None,
             None,
             clamped=bool(np.any(clipped != out)),
+            model=model,
         )
 
-    def _passthrough(self, user: Command, reason: str, std: dict[str, float] | None = None) -> Prediction:
-        return Prediction(user.linear, user.angular, {}, std, reason)
+    def _passthrough(self, user: Command, reason: str, std: dict[str, float] | None = None,
+                     model: dict[str, float] | None = None) -> Prediction:
+        return Prediction(user.linear, user.angular, {}, std, reason, model=model)
 
     def _stale(self, obs: Observation, role: str, stamp_ns: int | None) -> bool:
         """Not usable by the sampling rule training used (``ladpipe.runtime.sampling.fresh``: older than the
@@ -261,18 +278,9 @@ class AssistPolicy:
             geoms.append(geom)
         return invert(merge_scans(ranges, geoms, beams=self.spec.beams))
 
-    def _scalar(self, name: str, obs: Observation) -> float | str:  # noqa: PLR0911  one reason per check
+    def _scalar(self, name: str, obs: Observation) -> float | str:
         if name == "gaze_yaw":
-            gaze = obs.gaze
-            if gaze is None:
-                return "gaze missing"
-            if not isinstance(gaze, Gaze) or gaze.valid is not True or not _real(gaze.yaw):
-                return "gaze not valid"
-            if not (_real(gaze.confidence) and gaze.confidence >= self.gaze_min_confidence):
-                return f"gaze confidence {gaze.confidence:.2f} below {self.gaze_min_confidence:.2f}"
-            if self._stale(obs, "gaze", gaze.stamp_ns):
-                return "gaze stale"
-            return float(gaze.yaw)
+            return self._gaze(obs)
         if name in ("user_lin", "user_ang"):
             assert obs.user is not None
             return float(obs.user.linear if name == "user_lin" else obs.user.angular)
@@ -280,6 +288,34 @@ class AssistPolicy:
         if not _real(value):
             return f"feature {name} missing"
         return float(value)  # type: ignore[arg-type]
+
+
+    def _gaze(self, obs: Observation) -> float | str:
+        """The gaze yaw, or why the plan's gaze rule (``ladpipe.runtime.sampling.GazeRule``, the rule the
+        dataset's filter drops by) refuses it."""
+        rule = self.gaze_rule
+        assert rule is not None  # __init__ refuses a gaze feature without a rule
+        gaze = obs.gaze
+        if gaze is None:
+            return "gaze missing"
+        if not isinstance(gaze, Gaze):
+            return "gaze not valid"
+        yaw = float(gaze.yaw) if _real(gaze.yaw) else math.nan
+        conf = gaze.confidence
+        confidence = math.inf if conf is None else (float(conf) if _real(conf) else math.nan)
+        if gaze.stamp_ns is None:
+            age = None
+        elif _time(gaze.stamp_ns):
+            age = [int(obs.t_ns) - int(gaze.stamp_ns)]  # type: ignore[arg-type]  # predict checked the clock
+        else:
+            age = [-1]  # a stamp that is not a time is never fresh
+        code = int(rule.reasons([yaw], [gaze.valid is True], [confidence], age)[0])
+        if code == 0:
+            return yaw
+        reason = GAZE_REASONS[code - 1]
+        if reason == "gaze_low_confidence":
+            return f"gaze confidence {confidence:.2f} below {rule.min_confidence:.2f}"
+        return {"gaze_missing": "gaze missing", "gaze_invalid": "gaze not valid", "gaze_stale": "gaze stale"}[reason]
 
 
 def _real(value: object) -> bool:

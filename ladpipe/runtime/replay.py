@@ -17,19 +17,20 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
-from ladpipe.errors import DataError, FormatError
+from ladpipe.errors import DataError, FormatError, UsageError
 from ladpipe.runtime.features import ScannerGeometry
 from ladpipe.runtime.fields import ColumnReader
 from ladpipe.runtime.frames import TF_TOPICS, BrokenChainError, Pose2D, TfTree, frame_id
 from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
 from ladpipe.runtime.policy import AssistPolicy
-from ladpipe.runtime.sampling import LiveSampler, SamplingPlan
+from ladpipe.runtime.sampling import LiveSampler, SamplingPlan, latest_at_or_before
 
-__all__ = ["replay_log"]
+__all__ = ["reaction_delay", "replay_log"]
 
 class _State:
     """What the chair holds at a tick: the latest message per topic (``ladpipe.runtime.sampling``'s live
@@ -53,6 +54,10 @@ class _State:
         self.geometry: dict[str, ScannerGeometry] = {}
         self.fallback_geometry = dict(zip(self.scan_topics, policy.scanners, strict=False))
         self.mounts: dict[str, dict[str, Any]] = {}  # per scanner: where its mount came from, for the summary
+        #: Every demonstrator command received (log time, (lin, ang)): the references are looked up afterwards,
+        #: at the tick and in reaction to it (a replay may look ahead; the chair never does).
+        self.demo_t: list[int] = []
+        self.demo: list[tuple[float, float]] = []
 
     @property
     def topics(self) -> list[str]:
@@ -61,6 +66,10 @@ class _State:
                                    *self.tf_topics]))
 
     def update(self, topic: str, t_ns: int, msg: Any) -> None:
+        if topic == self.role_topic.get("assist_cmd"):
+            a = self.readers["assist_cmd"].read(msg)
+            self.demo_t.append(t_ns)
+            self.demo.append((a.get("assist_lin", float("nan")), a.get("assist_ang", float("nan"))))
         if topic in self.tf_topics:
             try:
                 moved = self.tf.add(msg["transforms"] or [])
@@ -131,20 +140,78 @@ class _State:
             user = Command(u.get("user_lin", float("nan")), u.get("user_ang", float("nan")), u_held[0])
         return Observation(scans=scans, gaze=gaze, user=user, t_ns=t_ns)
 
-    def demonstrator(self, t_ns: int) -> tuple[float, float] | None:
-        """The demonstrator's command usable at ``t_ns`` under the plan's maximum age, for the RMSE."""
-        a = self._read("assist_cmd", self.sampler.get(self.role_topic.get("assist_cmd", ""), t_ns))
-        if a is None or "assist_ang" not in a:
-            return None
-        return a.get("assist_lin", float("nan")), a["assist_ang"]
+    def demonstrator(self, times: npt.NDArray[np.int64]) -> list[tuple[float, float] | None]:
+        """The demonstrator's command usable at each of ``times`` by the plan's rule (latest at or before, at
+        most the stream's maximum age old), ``None`` where none is."""
+        stream = self.plan.stream("assist_cmd")
+        if stream is None or not self.demo_t:
+            return [None] * len(times)
+        idx, _ = latest_at_or_before(np.asarray(self.demo_t, dtype=np.int64), times, stream.max_age_ns)
+        return [None if i < 0 else self.demo[i] for i in idx]
+
+    def ages(self, obs: Observation) -> dict[str, int | None]:
+        """Each input's age at the tick (the oldest scanner's for the scans), ``None`` where it is missing."""
+        t = obs.t_ns or 0
+        scans = [s.stamp_ns for s in obs.scans if s is not None and s.stamp_ns is not None]
+        return {
+            "scans": t - min(scans) if len(scans) == len(obs.scans) and scans else None,
+            "gaze": None if obs.gaze is None or obs.gaze.stamp_ns is None else t - obs.gaze.stamp_ns,
+            "user_cmd": None if obs.user is None or obs.user.stamp_ns is None else t - obs.user.stamp_ns,
+        }
 
     def help(self, t_ns: int) -> bool:
         h = self._read("help", self.sampler.get(self.role_topic.get("help", ""), t_ns))
         return bool(h and h.get("help"))
 
 
+def reaction_delay(policy: AssistPolicy, demonstrator: str | None) -> tuple[str | None, int]:
+    """Whose reactions a replayed log holds and that demonstrator's training delay (ns): the manifest's
+    ``alignment.training.delay_ms`` (per demonstrator, or one figure). Without ``demonstrator`` the delay must
+    be the same for every demonstrator training saw."""
+    training = (policy.manifest.get("alignment") or {}).get("training") or {}
+    delays = training.get("delay_ms")
+    if isinstance(delays, dict):
+        known = {str(k): float(v) for k, v in delays.items() if v is not None}
+        if demonstrator is not None:
+            if demonstrator not in known:
+                raise UsageError(
+                    f"demonstrator {demonstrator!r} is not one the policy was trained on "
+                    f"({', '.join(known) or 'none'})",
+                    path=policy.path,
+                    fix="pass --demonstrator with a name from the manifest's alignment.training.delay_ms",
+                )
+            return demonstrator, round(known[demonstrator] * 1e6)
+        if len(set(known.values())) > 1:
+            listed = ", ".join(f"{k} ({v:g} ms)" for k, v in known.items())
+            raise UsageError(
+                f"the policy was trained on demonstrators with different delays: {listed}; whose reactions "
+                "does this log hold?",
+                path=policy.path,
+                fix="pass --demonstrator NAME, or replay through the log's sessions.yaml entry",
+            )
+        if known:
+            return (next(iter(known)) if len(known) == 1 else None), round(next(iter(known.values())) * 1e6)
+        return demonstrator, 0
+    if isinstance(delays, int | float) and not isinstance(delays, bool):
+        return demonstrator, round(float(delays) * 1e6)
+    return demonstrator, 0
+
+
 def _rmse(a: list[float], b: list[float]) -> float | None:
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2))) if a else None
+
+
+class Tick(NamedTuple):
+    """What replay saw at one tick: the observation's input ages, the prediction, the help state and the
+    demonstrator's command at the tick and in reaction to it (at the tick plus its delay)."""
+
+    t_ns: int
+    ages: dict[str, int | None]
+    prediction: Prediction
+    latency_ns: int
+    help: bool
+    at_tick: tuple[float, float] | None
+    in_reaction: tuple[float, float] | None
 
 
 def replay_log(
@@ -155,11 +222,20 @@ def replay_log(
     trust: str | Path | None = None,
     allow_unsigned: bool = False,
     msg_dirs: Sequence[str | Path] | None = None,
+    demonstrator: str | None = None,
+    ticks_out: str | Path | None = None,
+    mcap_out: str | Path | None = None,
 ) -> dict[str, Any]:
     """Replay ``log`` through the policy in ``artifact_dir`` (loaded as :meth:`AssistPolicy.load` does:
     signed by ``public_key`` or a key of the trust store, unless ``allow_unsigned``); returns a JSON-friendly
     summary. The log is read through :class:`ladpipe.ingest.messages.LogMessages`, so it is every log
-    ``ladpipe ingest`` reads, decoded the same way (``msg_dirs``: custom ``.msg`` folders, as for ingest)::
+    ``ladpipe ingest`` reads, decoded the same way (``msg_dirs``: custom ``.msg`` folders, as for ingest).
+
+    The headline RMSE (``rmse``) compares what the chair does at tick ``t`` with what the demonstrator did in
+    reaction to the inputs of ``t``: its command as of ``t + d``, ``d`` the training delay of ``demonstrator``
+    (:func:`reaction_delay`), sampled by the plan's rule: the pairing the sweep's test RMSE scores.
+    ``rmse_same_tick`` compares with the command at ``t`` itself. ``ticks_out``: every tick as Parquet;
+    ``mcap_out``: the log's messages plus the policy's output (:mod:`ladpipe.runtime.record`)::
 
         from ladpipe.runtime.replay import replay_log
         summary = replay_log("models/assist-policy", "data/raw/test-C-track2-help.mcap", public_key="lab.key.pub")
@@ -171,22 +247,18 @@ def replay_log(
         trust=None if trust is None else Path(trust),
         allow_unsigned=allow_unsigned,
     )
+    who, delay_ns = reaction_delay(policy, demonstrator)
     state = _State(policy)
-    period = round(1e9 / float(policy.manifest["protocol"]["rate_hz"]))
+    period = state.plan.period_ns
     next_tick: int | None = None
-    preds: list[Prediction] = []
-    latency_ns: list[int] = []
-    demo: list[tuple[float, float] | None] = []
-    helps: list[bool] = []
+    seen: list[tuple[int, dict[str, int | None], Prediction, int, bool]] = []
 
     def tick(t_ns: int) -> None:
         obs = state.observation(t_ns)
         t0 = time.perf_counter_ns()
         pred = policy.predict(obs)
-        latency_ns.append(time.perf_counter_ns() - t0)
-        preds.append(pred)
-        demo.append(state.demonstrator(t_ns))
-        helps.append(state.help(t_ns))
+        latency = time.perf_counter_ns() - t0
+        seen.append((t_ns, state.ages(obs), pred, latency, state.help(t_ns)))
 
     from ladpipe.ingest.messages import LogMessages  # the readers ingest uses (pyarrow): loaded only here
 
@@ -201,13 +273,24 @@ def replay_log(
             state.update(topic, t_ns, msg)
             if next_tick is None and state.ready():
                 next_tick = (t_ns // period + 1) * period
-    if not preds:
+    if not seen:
         raise DataError(
             f"no tick to replay: the log never carries all of the protocol's inputs ({', '.join(state.topics)})",
             path=log,
             fix="replay a log recorded with this protocol's topics",
         )
-    summary = _summary(policy, preds, latency_ns, demo, helps)
+    times = np.array([s[0] for s in seen], dtype=np.int64)
+    at_tick = state.demonstrator(times)
+    in_reaction = state.demonstrator(times + np.int64(delay_ns))
+    ticks = [Tick(*s, a, r) for s, a, r in zip(seen, at_tick, in_reaction, strict=True)]
+    summary = _summary(policy, ticks)
+    summary["reference"] = {
+        "demonstrator": who,
+        "delay_ms": delay_ns / 1e6,
+        "rmse": "the chair's command at t against the demonstrator's as of t + delay (what it did in reaction "
+        "to the inputs of t: the sweep's pairing)",
+        "rmse_same_tick": "against the demonstrator's command at t itself",
+    }
     summary["log"] = {"path": str(log), "complete": messages.complete, "warnings": list(messages.warnings)}
     for topic, mount in state.mounts.items():
         if mount["source"] != "tf":
@@ -217,44 +300,61 @@ def replay_log(
                 + ("used the artifact manifest's mount" if mount["source"] else "its scans were not used")
             )
     summary["mounts"] = dict(sorted(state.mounts.items()))
+    if ticks_out is not None or mcap_out is not None:
+        from ladpipe.runtime.record import write_annotated_mcap, write_ticks
+
+        if ticks_out is not None:
+            summary["ticks_out"] = str(write_ticks(Path(ticks_out), policy.targets, ticks))
+        if mcap_out is not None:
+            summary["mcap_out"] = str(write_annotated_mcap(Path(mcap_out), log, ticks))
     return summary
 
 
-def _summary(
-    policy: AssistPolicy,
-    preds: list[Prediction],
-    latency_ns: list[int],
-    demo: list[tuple[float, float] | None],
-    helps: list[bool],
-) -> dict[str, Any]:
+def _errors(ticks: list[Tick], pick: Any, index: int) -> dict[str, Any]:
+    """RMSEs of one target component against one reference (``pick``: the tick's reference): over every tick
+    with a reference, the assisted ones, the help ones, and the model's own output wherever it had one."""
+    sent: list[tuple[float, float]] = []
+    on: list[tuple[float, float]] = []
+    hp: list[tuple[float, float]] = []
+    model: list[tuple[float, float]] = []
+    target = ("assist_lin", "assist_ang")[index]
+    for tk in ticks:
+        ref = pick(tk)
+        if ref is None:
+            continue
+        pair = (float(tk.prediction.as_array()[index]), float(ref[index]))
+        sent.append(pair)
+        if tk.prediction.assisted:
+            on.append(pair)
+        if tk.help:
+            hp.append(pair)
+        if tk.prediction.model is not None and target in tk.prediction.model:
+            model.append((tk.prediction.model[target], float(ref[index])))
+
+    def r(pairs: list[tuple[float, float]]) -> float | None:
+        return _rmse([a for a, _ in pairs], [b for _, b in pairs])
+
+    return {
+        "all": r(sent), "n": len(sent),
+        "assisted": r(on), "n_assisted": len(on),
+        "help": r(hp), "n_help": len(hp),
+        "model": r(model), "n_model": len(model),
+    }
+
+
+def _summary(policy: AssistPolicy, ticks: list[Tick]) -> dict[str, Any]:
+    preds = [tk.prediction for tk in ticks]
     reasons = Counter(p.fallback for p in preds if p.fallback is not None)
     angular = np.array([p.angular for p in preds]) if preds else np.zeros(0)
     assisted = np.array([p.angular for p in preds if p.assisted])
     rmse: dict[str, Any] = {}
+    same_tick: dict[str, Any] = {}
     for target, index in (("assist_lin", 0), ("assist_ang", 1)):
         if target not in policy.targets:
             continue
-        sent = [p.as_array()[index] for p, d in zip(preds, demo, strict=True) if d is not None]
-        ref = [d[index] for d in demo if d is not None]
-        on = [
-            (p.as_array()[index], d[index])
-            for p, d in zip(preds, demo, strict=True)
-            if d is not None and p.assisted
-        ]
-        hp = [
-            (p.as_array()[index], d[index])
-            for p, d, h in zip(preds, demo, helps, strict=True)
-            if d is not None and h
-        ]
-        rmse[target] = {
-            "all": _rmse(sent, ref),
-            "n": len(ref),
-            "assisted": _rmse([a for a, _ in on], [b for _, b in on]),
-            "n_assisted": len(on),
-            "help": _rmse([a for a, _ in hp], [b for _, b in hp]),
-            "n_help": len(hp),
-        }
-    lat = np.asarray(latency_ns, dtype=np.float64) / 1e6
+        rmse[target] = _errors(ticks, lambda tk: tk.in_reaction, index)
+        same_tick[target] = _errors(ticks, lambda tk: tk.at_tick, index)
+    lat = np.asarray([tk.latency_ns for tk in ticks], dtype=np.float64) / 1e6
     latency = (
         {f"p{q}": float(np.percentile(lat, q)) for q in (50, 90, 99)} | {"max": float(lat.max())}
         if lat.size
@@ -285,5 +385,6 @@ def _summary(
             else {}
         ),
         "rmse": rmse or None,
+        "rmse_same_tick": same_tick or None,
         "latency_ms": latency,
     }

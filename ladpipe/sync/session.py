@@ -10,7 +10,6 @@ stage can estimate the delay over every session first (``ladpipe.sync.alignment`
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -33,7 +32,7 @@ from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock
 from ladpipe.sync.diagnostics import topic_quality
 from ladpipe.sync.grid import make_grid
 from ladpipe.sync.ingested import IngestedSession, read_fields
-from ladpipe.sync.plan import compile_plan, demonstrator_roles
+from ladpipe.sync.plan import compile_plan, demonstrator_roles, gaze_codes
 from ladpipe.sync.schema import AGE_ROLES, KEY_COLUMNS, STREAM_COLUMNS, synced_schema
 from ladpipe.sync.streams import ROLE_FIELDS, SCAN_FIELDS
 from ladpipe.sync.tf import mount_poses, read_transforms
@@ -411,7 +410,7 @@ def sample_session(loaded: LoadedSession, delay_ns: int, alignment: dict[str, An
         values["yaw"] = pa.array(yaw, pa.float64(), mask=values["_qw"].is_null().to_numpy(zero_copy_only=False))
     for name in STREAM_COLUMNS:
         columns[name] = values[name].cast(types[name]) if name in values else pa.nulls(n, types[name])
-    columns["gaze_ok"] = _gaze_ok(columns, ages.get("gaze"), protocol, n)
+    columns["gaze_ok"] = _gaze_ok(columns, ages.get("gaze"), loaded.plan, n)
     for role in AGE_ROLES:
         columns[f"age_{role}_ns"] = ages.get(role, pa.nulls(n, pa.int64()))
     table = pa.Table.from_pydict(columns, schema=synced_schema(protocol.scan_beams))
@@ -455,14 +454,10 @@ def delay_inputs(loaded: LoadedSession) -> DelayInputs | None:
             continue
         v = s.frame.get_column(name).cast(pl.Float64).to_numpy()
         max_age = s.plan.max_age_ns
-        if name == "gaze_yaw":
-            usable[name] = _gaze_usable(
-                s.frame.get_column("gaze_yaw"),
-                s.frame.get_column("gaze_valid"),
-                s.frame.get_column("gaze_confidence"),
-                protocol,
-            )
-            max_age = round(protocol.gaze_max_age_ms * 1e6)
+        if name == "gaze_yaw" and loaded.plan.gaze is not None:
+            rule = loaded.plan.gaze
+            usable[name] = gaze_codes(rule, s.frame, None) == 0
+            max_age = rule.max_age_ns
         scalars[name] = (s.times, v, max_age)
     sectors = []
     if "scan" in protocol.features:
@@ -503,33 +498,13 @@ def _scan_sectors(stream: _Stream, geometry: ScannerGeometry, beams: int) -> npt
     return out
 
 
-def _gaze_usable(yaw: pl.Series, valid: pl.Series, confidence: pl.Series, protocol: Protocol) -> npt.NDArray[np.bool_]:
-    """Each gaze estimate the demonstrator (and a model) can use, its age aside: a finite yaw, not flagged
-    invalid, confident enough where a confidence is reported (a NaN confidence is not)."""
-    frame = pl.DataFrame({"yaw": yaw, "valid": valid, "conf": confidence})
-    ok = (
-        pl.col("yaw").is_not_null()
-        & pl.col("yaw").is_finite()
-        & pl.col("valid").fill_null(True)
-        & (pl.col("conf").fill_null(math.inf).fill_nan(-math.inf) >= protocol.gaze_min_confidence)
-    )
-    out: npt.NDArray[np.bool_] = frame.select(ok.fill_null(False)).to_series().to_numpy()
-    return out
-
-
-def _gaze_ok(columns: dict[str, Any], age: pa.Array | None, protocol: Protocol, n: int) -> pa.Array:
-    """Gaze usable at a tick: present, fresh enough (``filters.gaze.max_age_ms``) and usable."""
-    if age is None or "gaze" not in protocol.topics:
+def _gaze_ok(columns: dict[str, Any], age: pa.Array | None, plan: SamplingPlan, n: int) -> pa.Array:
+    """Gaze usable at a tick by the plan's gaze rule (present, valid, fresh, confident)."""
+    if age is None or plan.gaze is None:
         return pa.nulls(n, pa.bool_())
-    ages = pl.Series(pl.from_arrow(age))
-    fresh = (ages.is_not_null() & (ages <= round(protocol.gaze_max_age_ms * 1e6))).fill_null(False).to_numpy()
-    usable = _gaze_usable(
-        pl.Series(pl.from_arrow(columns["gaze_yaw"])),
-        pl.Series(pl.from_arrow(columns["gaze_valid"])),
-        pl.Series(pl.from_arrow(columns["gaze_confidence"])),
-        protocol,
-    )
-    return pa.array(fresh & usable, pa.bool_())
+    gaze = pl.DataFrame({c: pl.from_arrow(columns[c]) for c in ("gaze_yaw", "gaze_valid", "gaze_confidence")})
+    codes = gaze_codes(plan.gaze, gaze, pl.Series(pl.from_arrow(age)))
+    return pa.array(codes == 0, pa.bool_())
 
 
 def _diagnostics(

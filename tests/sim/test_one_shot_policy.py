@@ -63,7 +63,7 @@ def _export(out: Path, *, always_fallback: bool) -> Path:
     pipe.fit(X, y)
     meta = copy.deepcopy(_one_shot_meta(n))
     if always_fallback:  # every staggered scan is "stale" at a tick: the runtime never assists
-        meta["features"]["max_age_ms"]["scans"] = 0.0
+        next(st for st in meta["sampling"]["streams"] if st["role"] == "scans")["max_age_ns"] = 0
     return export_policy(pipe, out, meta=meta, probe=X[:8])
 
 

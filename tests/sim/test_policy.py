@@ -37,7 +37,7 @@ def _export(out: Path, *, always_fallback: bool) -> Path:
     ).fit(problem["X"], problem["y"][:, 0])
     meta = copy.deepcopy(example_meta("SubSamp16", "Ridge", 200, limits=(-0.5, 0.5)))
     if always_fallback:  # no gaze estimate is ever trusted: the runtime passes the driver's command through
-        meta["features"]["gaze_min_confidence"] = 2.0
+        meta["sampling"]["gaze"]["min_confidence"] = 2.0
     return export_policy(pipe, out, meta=meta, probe=problem["X"][:8])
 
 
