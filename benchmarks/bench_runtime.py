@@ -105,7 +105,7 @@ def _std_variant(policy: Any, dtype: type[np.floating[Any]] = np.float64, rows: 
         if not (isinstance(head, ops.GaussianProcess) and head.has_std):
             heads.append(head)
             continue
-        arrays = load_arrays(policy.path / spec["file"])
+        arrays = load_arrays((policy.path / spec["file"]).read_bytes(), policy.path / spec["file"])
         stored = [arrays[f"linv_{i:03d}"] for i in range(int(spec["std_blocks"]))]
         gp = copy.copy(head)
         gp.blocks = ops.std_blocks(stored, head.X_train.shape[0], dtype, rows)

@@ -297,7 +297,11 @@ def train(
 
 
 _TRUST_HELP = "Trust store: a folder of the lab's public keys (*.pub) or one key (default: $LADPIPE_TRUSTED_KEYS)."
-_UNSIGNED_HELP = "Accept an unsigned artifact (the lab's own tests only; the chair requires a trusted signature)."
+_UNSIGNED_HELP = ("Accept an unsigned artifact (the lab's own tests only; the chair requires a trusted signature). "
+                  "It never switches configured keys off: a signed artifact is still checked, and an unsigned one "
+                  "loaded where trusted keys are configured is announced on stderr.")
+_ROLLBACK_HELP = ("Accept a version older than the highest this chair accepted for the name (or another artifact "
+                  "under that version); it is not recorded ($LADPIPE_STATE_DIR/accepted.json).")
 
 
 export_app = typer.Typer(help="Write ladpipe data in other tools' formats.", no_args_is_help=True)
@@ -328,6 +332,7 @@ def verify(
     ] = None,
     trust: Annotated[Path | None, typer.Option(help=_TRUST_HELP)] = None,
     allow_unsigned: Annotated[bool, typer.Option(help=_UNSIGNED_HELP)] = False,
+    allow_rollback: Annotated[bool, typer.Option(help=_ROLLBACK_HELP)] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Check an artifact's manifest, every file's sha256 and its signature by a trusted key, then that its
@@ -337,9 +342,12 @@ def verify(
     """
     from ladpipe.runtime import AssistPolicy
 
-    manifest = AssistPolicy.load(artifact_dir, public_key=key, trust=trust, allow_unsigned=allow_unsigned).manifest
+    policy = AssistPolicy.load(
+        artifact_dir, public_key=key, trust=trust, allow_unsigned=allow_unsigned, allow_rollback=allow_rollback
+    )
+    manifest = policy.manifest
     doc = {"ok": True, "name": manifest["name"], "version": manifest["version"], "files": len(manifest["files"]),
-           "content_hash": manifest.get("content_hash"), "signature_checked": not allow_unsigned or key is not None}
+           "content_hash": manifest.get("content_hash"), "signature_checked": policy.signed_by is not None}
     _emit(as_json, doc, f"ok: {manifest['name']} {manifest['version']} ({len(manifest['files'])} files verified)")
 
 
@@ -396,6 +404,7 @@ def replay(
     key: Annotated[Path | None, typer.Option(help="Ed25519 public key (PEM) the artifact is signed by.")] = None,
     trust: Annotated[Path | None, typer.Option(help=_TRUST_HELP)] = None,
     allow_unsigned: Annotated[bool, typer.Option(help=_UNSIGNED_HELP)] = False,
+    allow_rollback: Annotated[bool, typer.Option(help=_ROLLBACK_HELP)] = False,
 ) -> None:
     """Run a log through the artifact as the wheelchair would, at the grid rate.
 
@@ -403,7 +412,8 @@ def replay(
     """
     from ladpipe.runtime.replay import replay_log
 
-    result = replay_log(artifact_dir, log, public_key=key, trust=trust, allow_unsigned=allow_unsigned)
+    result = replay_log(artifact_dir, log, public_key=key, trust=trust, allow_unsigned=allow_unsigned,
+                        allow_rollback=allow_rollback)
     for mount in result["mounts"].values():
         if "warning" in mount:
             typer.echo(f"warning: {log}: {mount['warning']}", err=True)

@@ -24,6 +24,19 @@ if "ingested_fixture" not in sys.modules:
     _spec.loader.exec_module(_module)
 
 
+@pytest.fixture(autouse=True)
+def _chair_state(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Every test its own accepted-versions state (``$LADPIPE_STATE_DIR``, inherited by subprocesses) and no
+    trust store from the caller's shell: what one test accepts never makes another refuse a rollback."""
+    from ladpipe.runtime.accepted import STATE_ENV
+    from ladpipe.runtime.signature import TRUST_ENV
+
+    state = tmp_path_factory.mktemp("chair-state")
+    monkeypatch.setenv(STATE_ENV, str(state))
+    monkeypatch.delenv(TRUST_ENV, raising=False)
+    return state
+
+
 @pytest.fixture
 def realdata() -> Path:
     """The folder of third-party recordings; skips the test where ../shared is absent."""

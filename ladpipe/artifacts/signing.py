@@ -9,7 +9,7 @@ from pathlib import Path
 from ladpipe.errors import UsageError
 from ladpipe.io import atomic_path
 from ladpipe.runtime.format import MANIFEST, SIGNATURE
-from ladpipe.runtime.verify import verify_artifact
+from ladpipe.runtime.verify import read_artifact
 
 __all__ = ["generate_keypair", "sign_artifact"]
 
@@ -53,7 +53,7 @@ def sign_artifact(artifact_dir: str | Path, key: str | Path, *, generate: bool =
 
     if generate and not key.exists():
         generate_keypair(key)
-    verify_artifact(artifact_dir, allow_unsigned=True)  # what is about to be signed
+    read_artifact(artifact_dir)  # what is about to be signed, whole (a signature it has is about to be replaced)
     try:
         private = serialization.load_pem_private_key(key.read_bytes(), password=None)
     except (OSError, ValueError, TypeError) as err:

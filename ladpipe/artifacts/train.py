@@ -23,6 +23,7 @@ from ladpipe.artifacts.provenance import created_utc, git_info, library_versions
 from ladpipe.errors import DataError, UsageError
 from ladpipe.io import jsonable
 from ladpipe.runtime.features import FeatureSpec
+from ladpipe.runtime.format import SEMVER
 from ladpipe.sync.plan import compile_plan
 
 __all__ = ["PolicyParams", "load_policy_params", "policy_meta", "train_and_export"]
@@ -30,7 +31,6 @@ __all__ = ["PolicyParams", "load_policy_params", "policy_meta", "train_and_expor
 #: ``policy.max_std_share`` where params.yaml leaves it out: the chair falls back where a GP's std is above
 #: half its prior std (the training data explain less than three quarters of the prior variance there).
 DEFAULT_MAX_STD_SHARE = 0.5
-_SEMVER = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)(-[0-9A-Za-z.-]+)?(\+[0-9A-Za-z.-]+)?$")
 
 
 class PolicyParams:
@@ -54,7 +54,7 @@ class PolicyParams:
                 self.max_std_share = float(share)
         if not re.fullmatch(r"[a-z0-9][a-z0-9-]*[a-z0-9]", self.name):
             problems.append(f"policy.name {self.name!r} must be lower-case letters, digits and dashes")
-        if not _SEMVER.match(self.version):
+        if not SEMVER.fullmatch(self.version):
             problems.append(f"policy.version {self.version!r} is not a semantic version (X.Y.Z)")
         if self.limits is not None and not (
             isinstance(self.limits, dict)

@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import re
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -20,10 +23,13 @@ __all__ = [
     "HASH_KEY",
     "MANIFEST",
     "MAX_MANIFEST_BYTES",
+    "SEMVER",
     "SIGNATURE",
     "SUPPORTED_VERSIONS",
     "canonical_json",
     "content_hash",
+    "read_regular",
+    "sha256_bytes",
     "sha256_file",
 ]
 
@@ -37,6 +43,8 @@ ALLOWED_SUFFIXES = (".npz",)
 MAX_MANIFEST_BYTES = 4 * 1024 * 1024
 #: The one manifest key the content hash cannot cover: the hash itself.
 HASH_KEY = "content_hash"
+#: A manifest's ``version``: a semantic version (major, minor, patch, pre-release, build), the groups in order.
+SEMVER = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)(?:-([0-9A-Za-z.-]+))?(?:\+([0-9A-Za-z.-]+))?$")
 
 
 def canonical_json(obj: Any) -> bytes:
@@ -60,3 +68,26 @@ def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
         while block := fh.read(chunk):
             digest.update(block)
     return digest.hexdigest()
+
+
+def sha256_bytes(data: bytes) -> str:
+    """Hex sha256 of bytes already in memory (what :func:`read_regular` returned)."""
+    return hashlib.sha256(data).hexdigest()
+
+
+def read_regular(path: Path, limit: int) -> bytes:
+    """The bytes of the regular file ``path``, read once: a check over them holds for whatever parses them,
+    however the file changes afterwards. A link (``path`` itself) is not followed.
+
+    Raises :class:`OSError` (missing, a link, not a regular file, unreadable) or :class:`ValueError` (more
+    than ``limit`` bytes); the caller names the file and the fix.
+    """
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
+    with os.fdopen(fd, "rb") as fh:
+        info = os.fstat(fh.fileno())
+        if not stat.S_ISREG(info.st_mode):
+            raise OSError("not a regular file")
+        data = fh.read(limit + 1)
+    if len(data) > limit:
+        raise ValueError(f"more than {limit} bytes")
+    return data

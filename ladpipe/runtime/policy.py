@@ -1,6 +1,8 @@
 """``AssistPolicy``: load a verified artifact and turn raw observations into a safe assistance command.
 
-Safety rules: the artifact is verified before any array is parsed; every input is checked (present, finite,
+Safety rules: the artifact is verified before any array is parsed, and the arrays are parsed from the very
+bytes that were hashed; a version older than the chair accepted is refused (:mod:`ladpipe.runtime.accepted`);
+every input is checked (present, finite,
 fresh, the right shape, gaze trusted) and any failure passes the driver's command through with the reason; so
 does an input where the model is extrapolating (a GP's std above the manifest's ``uncertainty.max_std_share``
 of its prior std: the training data explain too little there); the policy's outputs are clamped to the
@@ -10,6 +12,7 @@ stop.
 
 from __future__ import annotations
 
+import io
 import math
 import numbers
 import zipfile
@@ -21,11 +24,12 @@ import numpy as np
 import numpy.typing as npt
 
 from ladpipe.errors import VerificationError
+from ladpipe.runtime.accepted import accept
 from ladpipe.runtime.features import FeatureSpec, ScannerGeometry, feature_vector, invert, merge_scans
 from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
 from ladpipe.runtime.ops import Program, build_program
 from ladpipe.runtime.sampling import fresh
-from ladpipe.runtime.verify import verify_artifact
+from ladpipe.runtime.verify import read_artifact, signature_keys
 
 __all__ = ["AssistPolicy", "load_arrays"]
 
@@ -34,10 +38,11 @@ _NUMERIC_KINDS = "biuf"
 _COMPONENT = {"assist_lin": "linear", "assist_ang": "angular"}
 
 
-def load_arrays(path: Path) -> dict[str, npt.NDArray[Any]]:
-    """Every array of a verified ``.npz``, refusing object arrays (``allow_pickle=False``)."""
+def load_arrays(data: bytes, path: Path) -> dict[str, npt.NDArray[Any]]:
+    """Every array of a verified ``.npz`` held in ``data`` (the bytes that were hashed, never the file read
+    again), refusing object arrays (``allow_pickle=False``); ``path`` names the file in messages."""
     try:
-        with np.load(path, allow_pickle=False) as npz:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
             arrays = {key: npz[key] for key in npz.files}
     except (OSError, ValueError, zipfile.BadZipFile) as err:
         raise VerificationError(
@@ -67,6 +72,8 @@ class AssistPolicy:
         self.manifest = manifest
         self.program = program
         self.path = path
+        #: The trusted key the artifact's signature held under (``None``: loaded unsigned).
+        self.signed_by: Path | None = None
         feats = manifest["features"]
         self.spec = FeatureSpec.from_dict(feats["spec"])
         self.scanners = [geometry_from_dict(s) for s in feats.get("scanners", [])]
@@ -101,14 +108,20 @@ class AssistPolicy:
         public_key: str | Path | None = None,
         trust: str | Path | None = None,
         allow_unsigned: bool = False,
+        allow_rollback: bool = False,
         with_std: bool = True,
     ) -> AssistPolicy:
         """Verify ``path`` (hashes, format, paths, and a signature by ``public_key`` or a trusted key unless
-        ``allow_unsigned``, see :func:`verify_artifact`), then load it. ``with_std=False`` skips the std,
-        and with it the uncertainty fallback."""
+        ``allow_unsigned``, see :func:`ladpipe.runtime.verify_artifact`), then load it from the bytes that were
+        verified. Under a trusted signature, a version older than the highest accepted for its name (or
+        another artifact under that version) is refused unless ``allow_rollback``, and a higher one is
+        recorded (:mod:`ladpipe.runtime.accepted`). ``with_std=False`` skips the std, and with it the
+        uncertainty fallback."""
         root = Path(path)
-        manifest = verify_artifact(root, public_key=public_key, trust=trust, allow_unsigned=allow_unsigned)
-        arrays = {entry["path"]: load_arrays(root / entry["path"]) for entry in manifest["files"]}
+        keys = signature_keys(root, public_key, trust=trust, allow_unsigned=allow_unsigned)
+        verified = read_artifact(root, keys)
+        manifest = verified.manifest
+        arrays = {name: load_arrays(data, root / name) for name, data in verified.files.items()}
         try:
             program = build_program(manifest["pipeline"], arrays)
         except (KeyError, TypeError, ValueError) as err:
@@ -119,6 +132,9 @@ class AssistPolicy:
             ) from err
         policy = cls(manifest, program, root)
         policy.with_std = with_std
+        policy.signed_by = verified.signed_by
+        if verified.signed_by is not None:  # only a trusted signature vouches for the name and version
+            accept(manifest, root, allow_rollback=allow_rollback)
         return policy
 
     @property

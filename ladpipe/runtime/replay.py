@@ -154,10 +154,12 @@ def replay_log(
     public_key: str | Path | None = None,
     trust: str | Path | None = None,
     allow_unsigned: bool = False,
+    allow_rollback: bool = False,
     msg_dirs: Sequence[str | Path] | None = None,
 ) -> dict[str, Any]:
     """Replay ``log`` through the policy in ``artifact_dir`` (loaded as :meth:`AssistPolicy.load` does:
-    signed by ``public_key`` or a key of the trust store, unless ``allow_unsigned``); returns a JSON-friendly
+    signed by ``public_key`` or a key of the trust store, unless ``allow_unsigned``; not older than the chair
+    accepted, unless ``allow_rollback``); returns a JSON-friendly
     summary. The log is read through :class:`ladpipe.ingest.messages.LogMessages`, so it is every log
     ``ladpipe ingest`` reads, decoded the same way (``msg_dirs``: custom ``.msg`` folders, as for ingest)::
 
@@ -170,6 +172,7 @@ def replay_log(
         public_key=None if public_key is None else Path(public_key),
         trust=None if trust is None else Path(trust),
         allow_unsigned=allow_unsigned,
+        allow_rollback=allow_rollback,
     )
     state = _State(policy)
     period = round(1e9 / float(policy.manifest["protocol"]["rate_hz"]))

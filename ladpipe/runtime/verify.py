@@ -4,7 +4,9 @@ Checks, in order: the manifest is a small regular file; its signature (when a pu
 raw bytes; it is strict JSON (no NaN, no repeated key, not nested deeper than :data:`MAX_DEPTH`); the format
 name and version; every listed path stays inside the folder and is an allowed data file; every field against
 the manifest schema (:mod:`ladpipe.runtime.manifest`); no unlisted file or link is present; every file's size
-and sha256; the content hash (every field but the hash itself). Only then may arrays be loaded.
+and sha256; the content hash (every field but the hash itself). Only then may arrays be loaded, and only from
+the bytes that were checked (:class:`VerifiedArtifact`): each file is read once, so a file swapped after its
+check cannot be what is parsed.
 """
 
 from __future__ import annotations
@@ -12,6 +14,9 @@ from __future__ import annotations
 import json
 import os
 import re
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import Any
 
@@ -24,14 +29,33 @@ from ladpipe.runtime.format import (
     SIGNATURE,
     SUPPORTED_VERSIONS,
     content_hash,
-    sha256_file,
+    read_regular,
+    sha256_bytes,
 )
 from ladpipe.runtime.manifest import manifest_schema, schema_problems
-from ladpipe.runtime.signature import TRUST_ENV, trusted_keys, verify_signature
+from ladpipe.runtime.signature import (
+    TRUST_ENV,
+    PublicKey,
+    load_public_key,
+    trust_store,
+    trusted_keys,
+    verify_signature,
+)
 
-__all__ = ["verify_artifact"]
+__all__ = ["VerifiedArtifact", "read_artifact", "signature_keys", "verify_artifact"]
 
 _FIX = "fetch the artifact again (dvc artifacts get / dvc pull) or re-export it with `ladpipe train`"
+
+
+@dataclass(frozen=True)
+class VerifiedArtifact:
+    """A verified artifact in memory: its manifest, the bytes of every file it lists (the very bytes that were
+    hashed: parse these, never the folder again, which may have changed since) and the trusted key whose
+    signature held (``None`` where an unsigned artifact was allowed)."""
+
+    manifest: dict[str, Any]
+    files: dict[str, bytes]
+    signed_by: Path | None
 
 
 def verify_artifact(
@@ -45,37 +69,70 @@ def verify_artifact(
 
     The manifest must be signed by ``public_key`` or by a key of the trust store (``trust``, else the folder
     or key that ``LADPIPE_TRUSTED_KEYS`` names); without one, verification fails. ``allow_unsigned`` is the
-    explicit way out for the lab's own tests and the simulator's closed loop: then only ``public_key``, when
-    given, is checked::
+    explicit way out for the lab's own tests and the simulator's closed loop: it lets an artifact without a
+    signature through, but never switches a configured key off: a signed artifact must still be signed by
+    ``public_key`` or a trusted key, and an unsigned one loaded where trusted keys are configured says so on
+    stderr::
 
         from ladpipe.runtime import verify_artifact
         manifest = verify_artifact("models/assist-policy", public_key="keys/lab.pem.pub")
         print(manifest["name"], manifest["version"], manifest["content_hash"])
     """
+    keys = signature_keys(artifact_dir, public_key, trust=trust, allow_unsigned=allow_unsigned)
+    return read_artifact(artifact_dir, keys).manifest
+
+
+def read_artifact(artifact_dir: str | Path, keys: Sequence[PublicKey] = ()) -> VerifiedArtifact:
+    """Verify ``artifact_dir`` (its signature under one of ``keys``, when any are given; see
+    :func:`signature_keys` for the chair's choice of keys) and return it in memory, every file read once."""
     root = Path(artifact_dir)
     manifest_path = root / MANIFEST
     raw = _read_manifest_bytes(root, manifest_path)
-    keys = [Path(public_key)] if public_key is not None else [] if allow_unsigned else trusted_keys(trust)
-    if keys:
-        verify_signature(raw, root / SIGNATURE, keys)
-    elif not allow_unsigned:
-        raise VerificationError(
-            "no trusted key to check the artifact's signature with",
-            path=root,
-            fix=f"pass --trust (or set {TRUST_ENV}) to the lab's public keys; --allow-unsigned is for lab tests",
-        )
+    signed_by = verify_signature(raw, root / SIGNATURE, list(keys)).path if keys else None
     manifest = _parse(raw, manifest_path)
     _check_format(manifest, manifest_path)
     listed = _check_listing(manifest, manifest_path)  # the paths first: their refusals name the danger
     _check_schema(manifest, manifest_path)
     problems = _unlisted(root, listed)
-    problems += _check_files(root, manifest["files"])
+    files, file_problems = _read_files(root, manifest["files"])
+    problems += file_problems
     if not problems and manifest.get("content_hash") != content_hash(manifest):
         problems.append(f"content hash {manifest.get('content_hash')} does not match the manifest's content")
     if problems:
         more = f" (+{len(problems) - 1} more)" if len(problems) > 1 else ""
         raise VerificationError(f"{problems[0]}{more}", path=root, fix=_FIX)
-    return manifest
+    return VerifiedArtifact(manifest, files, signed_by)
+
+
+def signature_keys(
+    artifact_dir: str | Path,
+    public_key: str | Path | None = None,
+    *,
+    trust: str | Path | None = None,
+    allow_unsigned: bool = False,
+) -> list[PublicKey]:
+    """The keys ``artifact_dir``'s signature must hold under: ``public_key``, else the trust store's; ``[]``
+    where an unsigned artifact is allowed through.
+
+    A configured key is never switched off by ``allow_unsigned``: a signed artifact is checked against it, and
+    an unsigned one loaded where a trust store is configured is announced on stderr (one warning line).
+    """
+    root = Path(artifact_dir)
+    if public_key is not None:
+        return [load_public_key(Path(public_key), follow=True)]
+    keys = trusted_keys(trust)
+    if not keys and not allow_unsigned:
+        raise VerificationError(
+            "no trusted key to check the artifact's signature with",
+            path=root,
+            fix=f"pass --trust (or set {TRUST_ENV}) to the lab's public keys; --allow-unsigned is for lab tests",
+        )
+    signature = root / SIGNATURE
+    if keys and allow_unsigned and not (signature.exists() or signature.is_symlink()):
+        print(f"warning: {root}: not signed, loaded anyway (--allow-unsigned) although the trust store "
+              f"{trust_store(trust)} is configured", file=sys.stderr)
+        return []
+    return keys
 
 
 def _read_manifest_bytes(root: Path, manifest_path: Path) -> bytes:
@@ -83,16 +140,14 @@ def _read_manifest_bytes(root: Path, manifest_path: Path) -> bytes:
         raise VerificationError(
             "not an artifact folder", path=root, fix="pass the folder holding manifest.json"
         )
-    if manifest_path.is_symlink() or not manifest_path.is_file():
+    try:
+        return read_regular(manifest_path, MAX_MANIFEST_BYTES)
+    except OSError as err:
         raise VerificationError(
             "manifest.json is missing or not a regular file", path=manifest_path, fix=_FIX
-        )
-    size = manifest_path.stat().st_size
-    if size > MAX_MANIFEST_BYTES:
-        raise VerificationError(
-            f"manifest.json is {size} bytes, more than {MAX_MANIFEST_BYTES}", path=manifest_path, fix=_FIX
-        )
-    return manifest_path.read_bytes()
+        ) from err
+    except ValueError as err:
+        raise VerificationError(f"manifest.json is {err}", path=manifest_path, fix=_FIX) from err
 
 
 def _parse(raw: bytes, manifest_path: Path) -> dict[str, Any]:
@@ -228,21 +283,28 @@ def _unlisted(root: Path, listed: set[str]) -> list[str]:
     return problems
 
 
-def _check_files(root: Path, files: list[dict[str, Any]]) -> list[str]:
+def _read_files(root: Path, files: list[dict[str, Any]]) -> tuple[dict[str, bytes], list[str]]:
+    """Every listed file's bytes, read once and checked against its size and sha256, and the problems found."""
     problems: list[str] = []
+    data: dict[str, bytes] = {}
     for entry in files:
-        path = root / entry["path"]
-        if path.is_symlink() or not path.is_file():
-            problems.append(f"listed file {entry['path']!r} is missing")
+        rel, size = entry["path"], entry["size"]
+        try:
+            blob = read_regular(root / rel, size)
+        except OSError:
+            problems.append(f"listed file {rel!r} is missing")
             continue
-        size = path.stat().st_size
-        if size != entry["size"]:
-            problems.append(f"file {entry['path']!r} is {size} bytes, the manifest says {entry['size']}")
+        except ValueError:
+            problems.append(f"file {rel!r} is more than {size} bytes, the manifest says {size}")
             continue
-        digest = sha256_file(path)
+        if len(blob) != size:
+            problems.append(f"file {rel!r} is {len(blob)} bytes, the manifest says {size}")
+            continue
+        digest = sha256_bytes(blob)
         if digest != entry["sha256"]:
             problems.append(
-                f"file {entry['path']!r} has sha256 {digest[:12]}..., the manifest says "
-                f"{str(entry['sha256'])[:12]}..."
+                f"file {rel!r} has sha256 {digest[:12]}..., the manifest says {str(entry['sha256'])[:12]}..."
             )
-    return problems
+            continue
+        data[rel] = blob
+    return data, problems

@@ -158,7 +158,7 @@ def _rewrite_head(root: Path, edit: Any) -> None:
     """Edit the GP head's arrays and spec, then make the hashes match again (a consistent but wrong artifact)."""
     manifest = json.loads((root / "manifest.json").read_text())
     spec = next(h for h in manifest["pipeline"]["heads"] if h["op"] == "gp")
-    arrays = dict(load_arrays(root / spec["file"]))
+    arrays = dict(load_arrays((root / spec["file"]).read_bytes(), root / spec["file"]))
     edit(spec, arrays)
     write_npz(root / spec["file"], arrays)
     for f in manifest["files"]:
@@ -177,7 +177,7 @@ def test_tampered_eigen_arrays_are_refused(gp_pipeline: tuple[Any, dict[str, Any
 
     flipped = copy("flipped")  # a changed byte without a new hash: the file's sha256 no longer matches
     npz = flipped / "head0-gp.npz"
-    arrays = dict(load_arrays(npz))
+    arrays = dict(load_arrays(npz.read_bytes(), npz))
     arrays["eig_values"] = arrays["eig_values"] * 1.01
     write_npz(npz, arrays)
     with pytest.raises(VerificationError, match=r"file .head0-gp\.npz. has sha256"):
