@@ -128,8 +128,14 @@ def _load(state: Path) -> dict[str, dict[str, str]]:
         raw = read_regular(state, _MAX_STATE_BYTES)
     except FileNotFoundError:
         return {}
-    except (OSError, ValueError) as err:
-        raise FormatError(f"cannot read the accepted versions: {err}", path=state, fix=_STATE_FIX) from err
+    except OSError as err:
+        raise VerificationError(
+            f"cannot read the accepted versions ({err.strerror or err})",
+            path=state,
+            fix=f"set {STATE_ENV} to a folder the chair can read and write",
+        ) from err
+    except ValueError as err:
+        raise FormatError(f"the accepted versions are {err}", path=state, fix=_STATE_FIX) from err
     try:
         doc = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError) as err:
