@@ -96,6 +96,8 @@ def _arguments(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--policy", type=Path, required=True, help="artifact folder (dvc artifacts get ...)")
     parser.add_argument("--key", type=Path, default=None,
                         help="the lab's public key (else the trust store $LADPIPE_TRUSTED_KEYS); unsigned is refused")
+    parser.add_argument("--allow-rollback", action="store_true",
+                        help="run a version older than the highest this chair accepted (not recorded)")
     parser.add_argument("--output-topic", default="/assist_policy/cmd_vel", help="where the command goes")
     parser.add_argument("--fallback-topic", default="/assist_policy/fallback", help="why it passed through")
     return parser.parse_args(argv)
@@ -113,7 +115,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     from std_msgs.msg import String
 
     args = _arguments(argv)
-    loop = AssistLoop(AssistPolicy.load(args.policy, public_key=args.key))
+    loop = AssistLoop(AssistPolicy.load(args.policy, public_key=args.key, allow_rollback=args.allow_rollback))
     rclpy.init()
     node = Node("ladpipe_assist")
     command = node.create_publisher(Twist, args.output_topic, 10)

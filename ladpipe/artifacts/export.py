@@ -22,6 +22,7 @@ from ladpipe.errors import DataError
 from ladpipe.io import atomic_dir, write_npz
 from ladpipe.runtime.format import FORMAT_NAME, FORMAT_VERSION, MANIFEST, content_hash, sha256_file
 from ladpipe.runtime.policy import AssistPolicy
+from ladpipe.runtime.verify import read_artifact
 
 __all__ = ["PARITY_RTOL", "export_policy", "parity_error"]
 
@@ -98,7 +99,8 @@ def export_policy(
         (tmp / MANIFEST).write_text(
             json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False) + "\n", encoding="utf-8"
         )
-        policy = AssistPolicy.load(tmp, allow_unsigned=True)  # signed later, with `ladpipe sign`
+        # checked whole and loaded as the chair parses it; signed later, with `ladpipe sign`
+        policy = AssistPolicy.from_verified(read_artifact(tmp), tmp)
         got, _ = policy.predict_features(probe)
         err = parity_error(expected, got)
         if not err <= PARITY_RTOL:

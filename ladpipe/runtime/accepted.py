@@ -97,9 +97,15 @@ def _needs_record(
     allowed."""
     name, version, digest = manifest["name"], manifest["version"], manifest["content_hash"]
     seen = accepted.get(name)
+    try:
+        new = version_key(version)
+    except ValueError as err:
+        raise VerificationError(
+            f"version {version!r} is not a semantic version", path=artifact, fix="re-export it as X.Y.Z"
+        ) from err
     if seen is None:
         return True
-    new, old = version_key(version), version_key(seen["version"])
+    old = version_key(seen["version"])  # checked when the record was read
     if new > old:
         return True
     if allow:

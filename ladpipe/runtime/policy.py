@@ -29,7 +29,7 @@ from ladpipe.runtime.features import FeatureSpec, ScannerGeometry, feature_vecto
 from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
 from ladpipe.runtime.ops import Program, build_program
 from ladpipe.runtime.sampling import fresh
-from ladpipe.runtime.verify import read_artifact, signature_keys
+from ladpipe.runtime.verify import VerifiedArtifact, read_artifact, signature_keys
 
 __all__ = ["AssistPolicy", "load_arrays"]
 
@@ -120,21 +120,29 @@ class AssistPolicy:
         root = Path(path)
         keys = signature_keys(root, public_key, trust=trust, allow_unsigned=allow_unsigned)
         verified = read_artifact(root, keys)
+        policy = cls.from_verified(verified, root, with_std=with_std)
+        if verified.signed_by is not None:  # only a trusted signature vouches for the name and version
+            accept(verified.manifest, root, allow_rollback=allow_rollback)
+        return policy
+
+    @classmethod
+    def from_verified(cls, verified: VerifiedArtifact, path: Path, *, with_std: bool = True) -> AssistPolicy:
+        """The policy in ``verified`` (:func:`ladpipe.runtime.verify.read_artifact`), its arrays parsed from the
+        bytes that were hashed; ``path`` is the folder it came from. No signature or version is checked here:
+        :meth:`load` is the chair's door; this one is for a folder its own process has just written."""
         manifest = verified.manifest
-        arrays = {name: load_arrays(data, root / name) for name, data in verified.files.items()}
+        arrays = {name: load_arrays(data, path / name) for name, data in verified.files.items()}
         try:
             program = build_program(manifest["pipeline"], arrays)
         except (KeyError, TypeError, ValueError) as err:
             raise VerificationError(
                 f"the manifest's pipeline is malformed: {err!r}",
-                path=root,
+                path=path,
                 fix="re-export the artifact with `ladpipe train`",
             ) from err
-        policy = cls(manifest, program, root)
+        policy = cls(manifest, program, path)
         policy.with_std = with_std
         policy.signed_by = verified.signed_by
-        if verified.signed_by is not None:  # only a trusted signature vouches for the name and version
-            accept(manifest, root, allow_rollback=allow_rollback)
         return policy
 
     @property

@@ -351,3 +351,32 @@ def test_allow_unsigned_never_switches_configured_keys_off(
     code, out, err = _cli(["verify", str(unsigned), "--allow-unsigned"], capsys)
     assert code == 0 and err == ""
 
+
+
+def test_a_version_that_is_not_semver_is_one_line(
+    policy_dir: Path, lab: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The schema's pattern lets a trailing newline through (Python's ``$``); ordering it must not crash."""
+    key, store = lab
+    odd = _release(policy_dir, tmp_path / "odd", "0.1.0\n", key)
+    code, _, err = _cli(["verify", str(odd), "--trust", str(store)], capsys)
+    _one_error(code, err, "is not a semantic version")
+
+
+def test_the_lab_export_is_not_a_chair_load(
+    problem: dict[str, Any], lab: tuple[Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Exporting where a trust store is configured: the fresh, unsigned folder is checked and loaded without
+    a warning and without touching the accepted versions (it is not the chair accepting anything)."""
+    from sklearn.linear_model import Ridge
+
+    from ladpipe.artifacts.example import example_meta
+    from ladpipe.artifacts.export import export_policy
+
+    monkeypatch.setenv(TRUST_ENV, str(lab[1]))
+    model = Ridge(alpha=1.0).fit(problem["X"], problem["y"][:, 0])
+    out = export_policy(model, tmp_path / "fresh", meta=example_meta("Raw", "Ridge", 200), probe=problem["X"][:8])
+    assert (out / "manifest.json").is_file()
+    assert capsys.readouterr().err == ""
+    assert not state_path().exists()
