@@ -15,6 +15,7 @@ import base64
 import binascii
 import os
 import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -80,6 +81,7 @@ def load_public_key(key: Path, *, follow: bool = False) -> PublicKey:
     """The ed25519 public key in a PEM file (``ladpipe sign --generate`` writes ``KEY.pub``), read once; a
     link is refused unless ``follow`` (a key named on its own, not one found in a trust folder)."""
     try:
+        from cryptography.exceptions import UnsupportedAlgorithm
         from cryptography.hazmat.primitives import serialization
         from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
     except ImportError as err:  # pragma: no cover - depends on the install
@@ -91,10 +93,16 @@ def load_public_key(key: Path, *, follow: bool = False) -> PublicKey:
     if key.is_symlink() and not follow:
         raise VerificationError("it is a link, not a key file", path=key, fix=_KEY_FIX)
     try:
-        loaded = serialization.load_pem_public_key(read_regular(key.resolve() if follow else key, MAX_KEY_BYTES))
+        pem = read_regular(key.resolve() if follow else key, MAX_KEY_BYTES)
     except (OSError, ValueError) as err:
-        why = (err.strerror if isinstance(err, OSError) else None) or (str(err).splitlines() or [repr(err)])[0]
+        why = (err.strerror if isinstance(err, OSError) else None) or str(err) or type(err).__name__
         raise VerificationError(f"cannot read the public key: {why}", path=key, fix=_KEY_FIX) from err
+    try:
+        with warnings.catch_warnings():  # a DSA key's deprecation warning would be a second line
+            warnings.simplefilter("ignore")
+            loaded = serialization.load_pem_public_key(pem)
+    except (ValueError, UnsupportedAlgorithm) as err:
+        raise VerificationError("not a PEM public key", path=key, fix=_KEY_FIX) from err
     if not isinstance(loaded, Ed25519PublicKey):
         raise VerificationError(
             f"the public key is not an ed25519 key ({type(loaded).__name__.removeprefix('_')})",

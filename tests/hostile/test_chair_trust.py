@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import subprocess
+import sys
 import threading
 import time
 from collections import Counter
@@ -234,6 +236,13 @@ def test_the_state_lives_in_the_state_dir_and_a_broken_one_is_one_line(
         code, _, err = _cli(["verify", str(signed), "--trust", str(store)], capsys)
         _one_error(code, err, str(state_dir / STATE_FILE), "delete it")
     (state_dir / STATE_FILE).unlink()
+    older = _release(policy_dir, tmp_path / "older", "0.2.0", key)
+    AssistPolicy.load(signed, trust=store)
+    done = subprocess.run(  # a process the chair starts finds the same record through the environment
+        [sys.executable, "-m", "ladpipe.cli", "verify", str(older), "--trust", str(store)],
+        capture_output=True, text=True, check=False, timeout=120,
+    )
+    _one_error(done.returncode, done.stderr.strip(), "older than 0.3.0", str(state_dir))
     monkeypatch.setenv(STATE_ENV, str(tmp_path / "a-file"))
     (tmp_path / "a-file").write_text("")
     code, _, err = _cli(["verify", str(signed), "--trust", str(store)], capsys)
@@ -263,17 +272,19 @@ def test_junk_and_rsa_keys_are_skipped_with_a_warning_each(
     (store / "junk.pub").write_bytes(b"not a key\n")
     (store / "empty.pub").write_bytes(b"")
     _rsa_pub(store / "rsa.pub")
+    (store / "private.pub").write_bytes(key.read_bytes())  # the lab's private key, misnamed
     (store / "folder.pub").mkdir()
     os.mkfifo(store / "fifo.pub")  # never opened for a blocking read
     (store / "README").write_text("only *.pub files are keys\n")  # not a candidate: no warning
     tally["cases tried"] += 1
     code, out, err = _cli(["verify", str(policy_dir), "--trust", str(store)], capsys)
     assert code == 0 and out.startswith("ok: assist-policy")
-    skipped = {"junk.pub", "empty.pub", "rsa.pub", "folder.pub", "fifo.pub"}
+    skipped = {"junk.pub", "empty.pub", "rsa.pub", "private.pub", "folder.pub", "fifo.pub"}
     lines = err.splitlines()
     assert len(lines) == len(skipped) and all(line.startswith("warning: ") for line in lines), err
     assert {Path(line.split(": ")[1]).name for line in lines} == skipped
-    assert "not an ed25519 key" in next(line for line in lines if "rsa.pub" in line)
+    assert "not an ed25519 key (RSAPublicKey)" in next(line for line in lines if "rsa.pub" in line)
+    assert "not a PEM public key" in next(line for line in lines if "private.pub" in line)
     tally["clean errors"] += 1
 
 
