@@ -14,7 +14,9 @@ writer claimed, and recording them would let anyone who can write a folder lock 
 releases.
 
 The record is :data:`STATE_FILE` in ``$LADPIPE_STATE_DIR`` (default ``$XDG_STATE_HOME/ladpipe``, else
-``~/.local/state/ladpipe``), JSON written atomically under a lock. Deleting an entry forgets that name.
+``~/.local/state/ladpipe``), JSON written atomically under a lock. Deleting an entry forgets that name. A
+record that cannot be read or written refuses the load (one line naming the file): a chair that could not
+remember what it accepted would accept any rollback after its next start.
 """
 
 from __future__ import annotations
@@ -73,21 +75,21 @@ def accept(manifest: dict[str, Any], artifact: Path, *, allow_rollback: bool = F
         return
     try:
         state.parent.mkdir(parents=True, exist_ok=True)
+        with _locked(state):
+            accepted = _load(state)  # again, under the lock: another load may have recorded meanwhile
+            if _needs_record(accepted, manifest, artifact, state, allow_rollback):
+                accepted[manifest["name"]] = {
+                    "version": manifest["version"],
+                    "content_hash": manifest["content_hash"],
+                    "accepted": dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+                }
+                _store(state, accepted)
     except OSError as err:
         raise VerificationError(
             f"cannot record the accepted version ({err.strerror or type(err).__name__})",
             path=state,
             fix=f"set {STATE_ENV} to a folder the chair can write",
         ) from err
-    with _locked(state):
-        accepted = _load(state)  # again, under the lock: another load may have recorded meanwhile
-        if _needs_record(accepted, manifest, artifact, state, allow_rollback):
-            accepted[manifest["name"]] = {
-                "version": manifest["version"],
-                "content_hash": manifest["content_hash"],
-                "accepted": dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
-            }
-            _store(state, accepted)
 
 
 def _needs_record(

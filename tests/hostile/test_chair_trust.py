@@ -243,6 +243,11 @@ def test_the_state_lives_in_the_state_dir_and_a_broken_one_is_one_line(
         capture_output=True, text=True, check=False, timeout=120,
     )
     _one_error(done.returncode, done.stderr.strip(), "older than 0.3.0", str(state_dir))
+    blocked = tmp_path / "blocked"
+    (blocked / f"{STATE_FILE}.lock").mkdir(parents=True)  # the lock cannot be taken: nothing can be recorded
+    monkeypatch.setenv(STATE_ENV, str(blocked))
+    code, _, err = _cli(["verify", str(signed), "--trust", str(store)], capsys)
+    _one_error(code, err, "cannot record the accepted version", STATE_ENV)
     monkeypatch.setenv(STATE_ENV, str(tmp_path / "a-file"))
     (tmp_path / "a-file").write_text("")
     code, _, err = _cli(["verify", str(signed), "--trust", str(store)], capsys)
