@@ -304,7 +304,7 @@ class AssistPolicy:
 
     def _scalar(self, name: str, obs: Observation) -> float | str:
         if name == "gaze_yaw":
-            return self._gaze(obs)
+            return self.gaze(obs)
         if name in ("user_lin", "user_ang"):
             assert obs.user is not None
             return float(obs.user.linear if name == "user_lin" else obs.user.angular)
@@ -314,7 +314,7 @@ class AssistPolicy:
         return float(value)  # type: ignore[arg-type]
 
 
-    def _gaze(self, obs: Observation) -> float | str:
+    def gaze(self, obs: Observation) -> float | str:
         """The gaze yaw, or why the plan's gaze rule (``ladpipe.runtime.sampling.GazeRule``, the rule the
         dataset's filter drops by) refuses it."""
         rule = self.gaze_rule

@@ -13,9 +13,10 @@ reads every log ingest reads, and decodes it the same way.
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -30,7 +31,7 @@ from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, 
 from ladpipe.runtime.policy import AssistPolicy
 from ladpipe.runtime.sampling import LiveSampler, SamplingPlan, latest_at_or_before
 
-__all__ = ["reaction_delay", "replay_log"]
+__all__ = ["Tick", "observe_at", "reaction_delay", "replay_log"]
 
 class _State:
     """What the chair holds at a tick: the latest message per topic (``ladpipe.runtime.sampling``'s live
@@ -229,8 +230,9 @@ def replay_log(
 ) -> dict[str, Any]:
     """Replay ``log`` through the policy in ``artifact_dir`` (loaded as :meth:`AssistPolicy.load` does:
     signed by ``public_key`` or a key of the trust store, unless ``allow_unsigned``; not older than the chair
-    accepted, unless ``allow_rollback``); returns a JSON-friendly summary. The log is read through :class:`ladpipe.ingest.messages.LogMessages`, so it is every log
-    ``ladpipe ingest`` reads, decoded the same way (``msg_dirs``: custom ``.msg`` folders, as for ingest).
+    accepted, unless ``allow_rollback``); returns a JSON-friendly summary. The log is read through
+    :class:`ladpipe.ingest.messages.LogMessages`, so it is every log ``ladpipe ingest`` reads, decoded the same
+    way (``msg_dirs``: custom ``.msg`` folders, as for ingest).
 
     The headline RMSE (``rmse``) compares what the chair does at tick ``t`` with what the demonstrator did in
     reaction to the inputs of ``t``: its command as of ``t + d``, ``d`` the training delay of ``demonstrator``
@@ -251,8 +253,6 @@ def replay_log(
     )
     who, delay_ns = reaction_delay(policy, demonstrator)
     state = _State(policy)
-    period = state.plan.period_ns
-    next_tick: int | None = None
     seen: list[tuple[int, dict[str, int | None], Prediction, int, bool]] = []
 
     def tick(t_ns: int) -> None:
@@ -262,19 +262,8 @@ def replay_log(
         latency = time.perf_counter_ns() - t0
         seen.append((t_ns, state.ages(obs), pred, latency, state.help(t_ns)))
 
-    from ladpipe.ingest.messages import LogMessages  # the readers ingest uses (pyarrow): loaded only here
-
     log = Path(log)
-    if not log.exists():
-        raise FormatError("log not found", path=log, fix="pass a .mcap, .bag, .db3 or ROS 2 bag folder")
-    with LogMessages(log, state.topics, msg_dirs=msg_dirs) as messages:
-        for topic, t_ns, msg in messages:
-            while next_tick is not None and next_tick < t_ns:  # a message at the tick's time is in it
-                tick(next_tick)
-                next_tick += period
-            state.update(topic, t_ns, msg)
-            if next_tick is None and state.ready():
-                next_tick = (t_ns // period + 1) * period
+    messages = _walk(state, log, None, tick, msg_dirs)
     if not seen:
         raise DataError(
             f"no tick to replay: the log never carries all of the protocol's inputs ({', '.join(state.topics)})",
@@ -310,6 +299,45 @@ def replay_log(
         if mcap_out is not None:
             summary["mcap_out"] = str(write_annotated_mcap(Path(mcap_out), log, ticks))
     return summary
+
+
+def _walk(state: _State, log: Path, times: Sequence[int] | None, on_tick: Callable[[int], None],
+          msg_dirs: Sequence[str | Path] | None) -> Any:
+    """Feed the log's messages to ``state`` in log-time order, calling ``on_tick`` at each tick (every grid
+    period once every scanner and the joystick have spoken, or at each of the sorted ``times``) after every
+    message at or before it; returns the finished :class:`LogMessages` (for ``complete`` and ``warnings``)."""
+    from ladpipe.ingest.messages import LogMessages  # the readers ingest uses (pyarrow): loaded only here
+
+    if not log.exists():
+        raise FormatError("log not found", path=log, fix="pass a .mcap, .bag, .db3 or ROS 2 bag folder")
+    period = state.plan.period_ns
+    given = iter(times) if times is not None else None
+    next_tick: int | None = None if given is None else next(given, None)
+    with LogMessages(log, state.topics, msg_dirs=msg_dirs) as messages:
+        for topic, t_ns, msg in messages:
+            while next_tick is not None and next_tick < t_ns:  # a message at the tick's time is in it
+                on_tick(next_tick)
+                next_tick = next_tick + period if given is None else next(given, None)
+            state.update(topic, t_ns, msg)
+            if given is None and next_tick is None and state.ready():
+                next_tick = (t_ns // period + 1) * period
+        while given is not None and next_tick is not None:  # asked-for times after the last message
+            on_tick(next_tick)
+            next_tick = next(given, None)
+    return messages
+
+
+def observe_at(policy: AssistPolicy, log: str | Path, times: Sequence[int],
+               msg_dirs: Sequence[str | Path] | None = None) -> list[Observation]:
+    """What the chair holds at each of ``times`` (sorted, ns on the log clock) replaying ``log``: the
+    observation :meth:`AssistPolicy.predict` would get then. For comparing the chair's inputs with training's
+    at the instants training sampled."""
+    if any(b < a for a, b in itertools.pairwise(times)):
+        raise ValueError("observe_at needs sorted times")
+    state = _State(policy)
+    out: list[Observation] = []
+    _walk(state, Path(log), times, lambda t: out.append(state.observation(t)), msg_dirs)
+    return out
 
 
 def _errors(ticks: list[Tick], pick: Any, index: int) -> dict[str, Any]:
