@@ -141,13 +141,22 @@ class _State:
             user = Command(u.get("user_lin", float("nan")), u.get("user_ang", float("nan")), u_held[0])
         return Observation(scans=scans, gaze=gaze, user=user, t_ns=t_ns)
 
-    def demonstrator(self, times: npt.NDArray[np.int64]) -> list[tuple[float, float] | None]:
-        """The demonstrator's command usable at each of ``times`` by the plan's rule (latest at or before, at
-        most the stream's maximum age old), ``None`` where none is."""
+    def demonstrator(self, times: npt.NDArray[np.int64], *, nearest: bool = False) -> list[tuple[float, float] | None]:
+        """The demonstrator's command at each of ``times``, ``None`` where none is within the stream's maximum
+        age: the latest at or before (the plan's rule, as sync takes the target at a tick), or with ``nearest``
+        the message nearest in time (the earlier on a tie)."""
         stream = self.plan.stream("assist_cmd")
         if stream is None or not self.demo_t:
             return [None] * len(times)
-        idx, _ = latest_at_or_before(np.asarray(self.demo_t, dtype=np.int64), times, stream.max_age_ns)
+        t = np.asarray(self.demo_t, dtype=np.int64)
+        idx, _ = latest_at_or_before(t, times, stream.max_age_ns)
+        if nearest:
+            before = np.searchsorted(t, times, side="right") - 1
+            after = np.minimum(before + 1, t.size - 1)
+            gap_before = np.where(before >= 0, times - t[np.maximum(before, 0)], np.iinfo(np.int64).max)
+            gap_after = np.where(t[after] > times, t[after] - times, np.iinfo(np.int64).max)
+            idx = np.where(gap_after < gap_before, after, before)
+            idx[np.minimum(gap_before, gap_after) > stream.max_age_ns] = -1
         return [None if i < 0 else self.demo[i] for i in idx]
 
     def ages(self, obs: Observation) -> dict[str, int | None]:
@@ -235,9 +244,13 @@ def replay_log(
     way (``msg_dirs``: custom ``.msg`` folders, as for ingest).
 
     The headline RMSE (``rmse``) compares what the chair does at tick ``t`` with what the demonstrator did in
-    reaction to the inputs of ``t``: its command as of ``t + d``, ``d`` the training delay of ``demonstrator``
-    (:func:`reaction_delay`), sampled by the plan's rule: the pairing the sweep's test RMSE scores.
-    ``rmse_same_tick`` compares with the command at ``t`` itself. ``ticks_out``: every tick as Parquet;
+    reaction to the inputs of ``t``: its command nearest to ``t + d``, ``d`` the training delay of
+    ``demonstrator`` (:func:`reaction_delay`), within the stream's maximum age: training pairs each command at
+    ``s`` with the inputs as of ``s - d``, and of the commands the demonstrator sent, the one nearest ``t + d``
+    reacted to the inputs nearest ``t`` (the latest one at or before ``t + d`` would have reacted, on average,
+    to inputs half a command period older than the chair's, and where inputs arrive exactly at a tick, to
+    inputs a whole period older whenever ``d`` is estimated a little short). ``rmse_same_tick`` compares with
+    the command at ``t`` itself (the latest at or before it). ``ticks_out``: every tick as Parquet;
     ``mcap_out``: the log's messages plus the policy's output (:mod:`ladpipe.runtime.record`)::
 
         from ladpipe.runtime.replay import replay_log
@@ -272,15 +285,16 @@ def replay_log(
         )
     times = np.array([s[0] for s in seen], dtype=np.int64)
     at_tick = state.demonstrator(times)
-    in_reaction = state.demonstrator(times + np.int64(delay_ns))
+    in_reaction = state.demonstrator(times + np.int64(delay_ns), nearest=True)
     ticks = [Tick(*s, a, r) for s, a, r in zip(seen, at_tick, in_reaction, strict=True)]
     summary = _summary(policy, ticks)
     summary["reference"] = {
         "demonstrator": who,
         "delay_ms": delay_ns / 1e6,
-        "rmse": "the chair's command at t against the demonstrator's as of t + delay (what it did in reaction "
-        "to the inputs of t: the sweep's pairing)",
-        "rmse_same_tick": "against the demonstrator's command at t itself",
+        "rmse": "the chair's command at t against the demonstrator's command nearest t + delay (what it did in "
+        "reaction to the inputs of t: the sweep's pairing); model: the policy's own output wherever its inputs "
+        "were usable, as the sweep scores it",
+        "rmse_same_tick": "against the demonstrator's command at t itself (the latest at or before t)",
     }
     summary["log"] = {"path": str(log), "complete": messages.complete, "warnings": list(messages.warnings)}
     for topic, mount in state.mounts.items():
