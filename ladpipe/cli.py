@@ -309,15 +309,22 @@ def export_lerobot(
     dataset_dir: Annotated[Path, typer.Argument(help="Dataset folder written by `ladpipe dataset`.")],
     out: Annotated[Path, typer.Argument(help="Folder for the LeRobot v3.0 dataset (replaced whole).")],
     robot_type: Annotated[str, typer.Option(help="info.json's robot_type.")] = "smart-wheelchair",
+    protocol: Annotated[
+        str | None,
+        typer.Option(help="The protocol the dataset was built with (name or file; default: the one its "
+                          "info.json names), for the sampling plan the export records."),
+    ] = None,
 ) -> None:
-    """Write a dataset as a LeRobot v3.0 dataset: one episode per session, the course split as splits.
+    """Write a dataset as a LeRobot v3.0 dataset: an episode per run of consecutive grid ticks of a session
+    (sessions split where ticks were dropped), the course split as splits.
 
     Example: ladpipe export lerobot data/dataset exports/lerobot
     """
     from ladpipe.interop import export_lerobot as run_export
 
-    done = run_export(dataset_dir, out, robot_type=robot_type)
-    typer.echo(f"lerobot {done.episodes} episodes, {done.frames} frames, splits {done.splits} -> {done.root}")
+    done = run_export(dataset_dir, out, robot_type=robot_type, protocol=protocol)
+    typer.echo(f"lerobot {done.episodes} episodes from {done.sessions} sessions, {done.frames} frames, "
+               f"splits {done.splits} -> {done.root}")
 
 
 @app.command()
