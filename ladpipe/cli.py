@@ -17,7 +17,7 @@ from typing import Annotated, Any
 import typer
 
 from ladpipe import __version__
-from ladpipe.errors import LadpipeError
+from ladpipe.errors import LadpipeError, UsageError
 
 __all__ = ["app", "main"]
 
@@ -351,18 +351,38 @@ def verify(
 
 
 @app.command()
+def keygen(
+    key: Annotated[Path, typer.Argument(help="Where to write the private key (PEM, mode 0600), outside the "
+                                             "repository; the public key goes to KEY.pub.")],
+) -> None:
+    """Create the lab's ed25519 signing key pair: KEY and KEY.pub. Touches no artifact; never replaces a key.
+
+    Example: ladpipe keygen ~/.config/ladpipe/lab.key
+    """
+    from ladpipe.artifacts import generate_keypair
+
+    pub = generate_keypair(key)
+    typer.echo(f"key -> {key} (keep it private), public key -> {pub} (for the chair's trust store)")
+
+
+@app.command()
 def sign(
     artifact_dir: Annotated[Path, typer.Argument(help="Artifact folder with manifest.json.")],
-    key: Annotated[Path, typer.Option(help="Ed25519 private key (PEM). Created with --generate.")],
-    generate: Annotated[bool, typer.Option(help="Create the key pair (KEY and KEY.pub) if missing.")] = False,
+    key: Annotated[Path, typer.Option(help="Ed25519 private key (PEM). Created with `ladpipe keygen KEY`.")],
+    generate: Annotated[bool, typer.Option(hidden=True, help="Removed: use `ladpipe keygen KEY`.")] = False,
 ) -> None:
-    """Sign an artifact's manifest with the lab's ed25519 key.
+    """Sign an artifact's manifest with the lab's ed25519 key. For the DVC-tracked policy use `ladpipe release`,
+    which signs it and records the signed bytes in dvc.lock (signed here, its stage is left out of date).
 
-    Example: ladpipe sign models/assist-policy --key ~/.config/ladpipe/lab.key --generate
+    Example: ladpipe sign exports/assist-policy --key ~/.config/ladpipe/lab.key
     """
     from ladpipe.artifacts import sign_artifact
 
-    sig = sign_artifact(artifact_dir, key, generate=generate)
+    if generate:
+        raise UsageError("--generate was removed: it created a key and signed the artifact in place in one step",
+                         path=key, fix="create the key with `ladpipe keygen KEY`; release the DVC-tracked "
+                                       "policy with `ladpipe release`, which signs it")
+    sig = sign_artifact(artifact_dir, key)
     typer.echo(f"signed -> {sig}")
 
 

@@ -82,7 +82,7 @@ RESULT_COMMANDS = ("ingest", "sync", "dataset", "sweep", "train", "verify", "rep
 
 
 @pytest.mark.parametrize(
-    "command", [*RESULT_COMMANDS, "simulate", "sign", "release", "replay", "export lerobot"]
+    "command", [*RESULT_COMMANDS, "simulate", "keygen", "sign", "release", "replay", "export lerobot"]
 )
 def test_help_has_an_example_and_plain_metavars(command: str) -> None:
     proc = subprocess.run([sys.executable, "-m", "ladpipe.cli", *command.split(), "--help"], capture_output=True,

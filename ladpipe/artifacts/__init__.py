@@ -1,9 +1,9 @@
 """ladpipe.artifacts: export fitted pipelines as verified, versioned, signable policy artifacts.
 
-``train_and_export`` is the ``policy`` stage; ``export_policy`` writes any fitted pipeline; ``sign_artifact``
-adds an ed25519 signature; ``release`` signs, records the signed bytes in DVC and tags ``<name>@vX.Y.Z`` for
-``dvc artifacts get``. The
-wheelchair side (loading, verifying, predicting) is :mod:`ladpipe.runtime`.
+``train_and_export`` is the ``policy`` stage; ``export_policy`` writes any fitted pipeline; ``generate_keypair``
+makes the lab's ed25519 key pair (``ladpipe keygen``); ``sign_artifact`` adds a signature; ``release`` signs,
+records the signed bytes in DVC and tags ``<name>@vX.Y.Z`` for ``dvc artifacts get``. The wheelchair side
+(loading, verifying, predicting) is :mod:`ladpipe.runtime`.
 """
 
 from __future__ import annotations

@@ -8,6 +8,10 @@ takes the version; the whole tag is a git revision, for ``dvc get URL PATH --rev
 without ``dvc commit`` the lock would still name the unsigned folder and ``dvc push`` would ship that. So a release
 starts from a workspace where every stage is up to date and git has nothing uncommitted, signs, commits the
 stages' new hashes (the signature is the only change), commits ``dvc.lock``, tags that commit and pushes.
+
+A stage whose output is modified while its dependencies, parameters and command are not was changed by hand
+(most often: the policy signed with ``ladpipe sign`` in place). ``dvc repro`` would rerun it and every stage after
+it; ``dvc checkout --force`` restores the bytes ``dvc.lock`` records, and the refusal says so.
 """
 
 from __future__ import annotations
@@ -16,13 +20,15 @@ import json
 import os
 import subprocess
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from ladpipe.errors import UsageError
 from ladpipe.runtime.format import MANIFEST
 
-__all__ = ["KEY_ENV", "Release", "release", "release_tag", "resolve_key", "tag_release"]
+__all__ = ["KEY_ENV", "Release", "hand_changed", "release", "release_tag", "resolve_key", "stale_error", "tag_release"]
 
 #: The environment variable naming the lab's private signing key (``params.yaml``'s ``release.key`` otherwise).
 KEY_ENV = "LADPIPE_SIGNING_KEY"
@@ -73,7 +79,7 @@ def resolve_key(repo: Path, key: Path | None, params_path: Path | None = None) -
         )
     if not chosen.is_file():
         raise UsageError("the signing key does not exist", path=chosen,
-                         fix="create one outside the repository: `ladpipe sign ARTIFACT --key KEY --generate`")
+                         fix="create one outside the repository: `ladpipe keygen KEY`")
     if chosen.resolve().is_relative_to(repo.resolve()):
         raise UsageError("the private key lies inside the repository", path=chosen,
                          fix="move it outside the repository (e.g. ~/.config/ladpipe/lab.key) and point to it")
@@ -97,7 +103,7 @@ def release(repo: Path, artifact_dir: Path, key: Path, *, push: bool = True, git
                          fix="commit them first (git add -A && git commit), so the tag names what you release")
     stale = json.loads(_dvc(repo, "status", "--json") or "{}")
     if stale:
-        raise UsageError(f"stages not up to date: {', '.join(sorted(stale))}", path=repo, fix="run `dvc repro` first")
+        raise stale_error(stale, repo)
     signature = sign_artifact(artifact_dir, key)
     _dvc(repo, "commit", "--force")  # the signature is the only change: every stage's lock entry takes it
     _git(repo, "add", "dvc.lock")
@@ -108,6 +114,59 @@ def release(repo: Path, artifact_dir: Path, key: Path, *, push: bool = True, git
     if git_remote:
         _git(repo, "push", git_remote, "HEAD", tag, fix=f"then `git push {git_remote} HEAD {tag}`")
     return Release(tag, _git(repo, "rev-parse", "HEAD").strip(), signature, push)
+
+
+def _changes(entries: Any) -> tuple[dict[str, str], dict[str, Any], bool]:
+    """One stage's ``dvc status --json`` entries as (changed outputs, changed dependencies, anything else
+    changed: its command, a new or removed dependency list)."""
+    outs: dict[str, str] = {}
+    deps: dict[str, Any] = {}
+    other = False
+    for entry in entries if isinstance(entries, list) else [entries]:
+        if not isinstance(entry, dict):
+            other = True  # "changed command", "always changed", ...
+            continue
+        for kind, what in entry.items():
+            if kind == "changed outs" and isinstance(what, dict):
+                outs.update({str(k): str(v) for k, v in what.items()})
+            elif kind == "changed deps" and isinstance(what, dict):
+                deps.update({str(k): v for k, v in what.items()})
+            else:
+                other = True
+    return outs, deps, other
+
+
+def hand_changed(status: Mapping[str, Any]) -> list[str]:
+    """The outputs in ``dvc status --json``'s answer that were changed by hand: modified where their stage's
+    dependencies, parameters and command are all unchanged."""
+    found: set[str] = set()
+    for entries in status.values():
+        outs, deps, other = _changes(entries)
+        if not deps and not other:
+            found.update(path for path, how in outs.items() if how == "modified")
+    return sorted(found)
+
+
+def stale_error(status: Mapping[str, Any], repo: Path) -> UsageError:
+    """Why a release cannot start from this ``dvc status --json`` answer, and the fix: ``dvc checkout --force`` for
+    outputs changed by hand (``dvc repro`` would retrain), then ``dvc repro`` for stages stale on their own."""
+    stages = ", ".join(sorted(status))
+    by_hand = hand_changed(status)
+    if not by_hand:
+        return UsageError(f"stages not up to date: {stages}", path=repo, fix="run `dvc repro` first")
+    own = []  # stages stale for a reason other than a hand-changed output (theirs or an upstream one)
+    for stage, entries in sorted(status.items()):
+        outs, deps, other = _changes(entries)
+        if other or set(deps) - set(by_hand) or set(outs) - set(by_hand):
+            own.append(stage)
+    paths = " ".join(by_hand)
+    # --force: without it dvc refuses to remove files it has no copy of, such as a hand-made signature
+    checkout = f"`dvc checkout --force {paths}` discards the change and restores what dvc.lock records"
+    then = f", then run `dvc repro` for {', '.join(own)}" if own else ", then run `ladpipe release`"
+    was = "was" if len(by_hand) == 1 else "were"
+    return UsageError(
+        f"stages not up to date: {stages}: {', '.join(by_hand)} {was} changed by hand while the inputs of the "
+        "stage that wrote it did not change (signed with `ladpipe sign`, say)", path=repo, fix=checkout + then)
 
 
 def _git(repo: Path, *args: str, fix: str = "see git's message") -> str:

@@ -1,5 +1,11 @@
-"""Sign an artifact's manifest with the lab's ed25519 key (``ladpipe sign``); the chair checks it with the
-public key (``ladpipe verify --key``, ``AssistPolicy.load(public_key=...)``)."""
+"""The lab's ed25519 key pair (``ladpipe keygen``) and signing an artifact's manifest with it (``ladpipe sign``,
+and ``ladpipe release`` for the DVC-tracked policy); the chair checks the signature with the public key
+(``ladpipe verify --key``, ``AssistPolicy.load(public_key=...)``).
+
+Creating a key touches no artifact: signing ``models/assist-policy`` by hand changes a DVC output after its stage
+ran, which leaves the stage (and every stage after it) out of date until ``dvc checkout`` restores it;
+``ladpipe release`` signs and records the signed bytes in ``dvc.lock`` in one step.
+"""
 
 from __future__ import annotations
 
@@ -14,16 +20,18 @@ from ladpipe.runtime.verify import verify_artifact
 __all__ = ["generate_keypair", "sign_artifact"]
 
 
-def generate_keypair(key: Path) -> Path:
+def generate_keypair(key: str | Path) -> Path:
     """Write a new private key ``key`` (PEM, mode 0600) and its public key ``key.pub``; returns the public
-    path."""
+    path. Refuses when either exists: a lab key replaced by accident orphans every signature made with it."""
     from cryptography.hazmat.primitives import serialization
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-    if key.exists() or key.is_symlink():
-        raise UsageError(
-            "the key already exists", path=key, fix="drop --generate to use it, or pick a new path"
-        )
+    key = Path(key)
+    pub_path = key.with_name(key.name + ".pub")
+    for path in (key, pub_path):
+        if path.exists() or path.is_symlink():
+            raise UsageError("the key already exists, and keygen never replaces a key", path=path,
+                             fix="sign with it as it is, or pick a new path for a new key")
     private = Ed25519PrivateKey.generate()
     pem = private.private_bytes(
         serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
@@ -33,26 +41,24 @@ def generate_keypair(key: Path) -> Path:
     )
     with atomic_path(key, mode=0o600) as tmp:
         tmp.write_bytes(pem)
-    pub_path = key.with_name(key.name + ".pub")
     with atomic_path(pub_path) as tmp:
         tmp.write_bytes(pub)
     return pub_path
 
 
-def sign_artifact(artifact_dir: str | Path, key: str | Path, *, generate: bool = False) -> Path:
+def sign_artifact(artifact_dir: str | Path, key: str | Path) -> Path:
     """Verify ``artifact_dir``, then write ``manifest.json.sig`` signed with private key ``key``; returns
-    it. ``generate``: create the key pair (``key``, ``key.pub``) first when ``key`` does not exist::
+    it::
 
-        from ladpipe.artifacts import sign_artifact
-        sig = sign_artifact("models/assist-policy", "keys/lab.pem", generate=True)
-        print(sig, "verify with keys/lab.pem.pub")
+        from ladpipe.artifacts import generate_keypair, sign_artifact
+        pub = generate_keypair("/secure/lab.key")           # once
+        sig = sign_artifact("exports/assist-policy", "/secure/lab.key")
+        print(sig, "verify with", pub)
     """
     artifact_dir, key = Path(artifact_dir), Path(key)
     from cryptography.hazmat.primitives import serialization
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-    if generate and not key.exists():
-        generate_keypair(key)
     verify_artifact(artifact_dir, allow_unsigned=True)  # what is about to be signed
     try:
         private = serialization.load_pem_private_key(key.read_bytes(), password=None)
@@ -61,10 +67,10 @@ def sign_artifact(artifact_dir: str | Path, key: str | Path, *, generate: bool =
         raise UsageError(
             f"cannot read the private key ({why})",
             path=key,
-            fix="create one with `ladpipe sign ARTIFACT --key KEY --generate`",
+            fix="create one with `ladpipe keygen KEY`",
         ) from err
     if not isinstance(private, Ed25519PrivateKey):
-        raise UsageError("the private key is not an ed25519 key", path=key, fix="create one with --generate")
+        raise UsageError("the private key is not an ed25519 key", path=key, fix="create one with `ladpipe keygen KEY`")
     signature = private.sign((artifact_dir / MANIFEST).read_bytes())
     out = artifact_dir / SIGNATURE
     with atomic_path(out) as tmp:

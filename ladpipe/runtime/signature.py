@@ -43,7 +43,7 @@ def trusted_keys(trust: str | Path | None = None) -> list[Path]:
 
 
 def load_public_key_bytes(key: Path) -> bytes:
-    """The raw 32-byte ed25519 public key from a PEM file (``ladpipe sign --generate`` writes ``KEY.pub``)."""
+    """The raw 32-byte ed25519 public key from a PEM file (``ladpipe keygen KEY`` writes ``KEY.pub``)."""
     try:
         from cryptography.hazmat.primitives import serialization
         from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
@@ -59,13 +59,13 @@ def load_public_key_bytes(key: Path) -> bytes:
         raise VerificationError(
             f"cannot read the public key: {err}",
             path=key,
-            fix="pass the KEY.pub written by `ladpipe sign --generate`",
+            fix="pass the KEY.pub written by `ladpipe keygen KEY`",
         ) from err
     if not isinstance(loaded, Ed25519PublicKey):
         raise VerificationError(
             "the public key is not an ed25519 key",
             path=key,
-            fix="pass the KEY.pub written by `ladpipe sign --generate`",
+            fix="pass the KEY.pub written by `ladpipe keygen KEY`",
         )
     return loaded.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
 

@@ -19,7 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ladpipe.artifacts.signing import sign_artifact
+from ladpipe.artifacts.signing import generate_keypair, sign_artifact
 from ladpipe.cli import main
 from ladpipe.errors import LadpipeError, VerificationError
 from ladpipe.runtime import AssistPolicy, Command, Gaze, Observation, Scan, verify_artifact
@@ -177,7 +177,8 @@ def test_hostile_manifest_json_is_one_line(
 def test_generated_private_key_is_owner_only(policy_dir: Path, tmp_path: Path) -> None:
     """Issue 18: atomic_path's chmod made the generated private key 0644."""
     key = tmp_path / "keys" / "lab.key"
-    sign_artifact(policy_dir, key, generate=True)
+    generate_keypair(key)
+    sign_artifact(policy_dir, key)
     assert stat.S_IMODE(key.stat().st_mode) == 0o600
     assert stat.S_IMODE(key.with_name("lab.key.pub").stat().st_mode) & 0o044  # the public key is readable
 
@@ -315,10 +316,12 @@ def test_the_chair_requires_a_trusted_signature(
         AssistPolicy.load(policy_dir)
     store = tmp_path / "trusted"
     store.mkdir()
-    sign_artifact(policy_dir, tmp_path / "lab.key", generate=True)
+    generate_keypair(tmp_path / "lab.key")
+    sign_artifact(policy_dir, tmp_path / "lab.key")
     with pytest.raises(VerificationError, match="no public key"):
         AssistPolicy.load(policy_dir, trust=store)
-    sign_artifact(policy_dir, tmp_path / "other.key", generate=True)  # re-signed by a key not in the store
+    generate_keypair(tmp_path / "other.key")
+    sign_artifact(policy_dir, tmp_path / "other.key")  # re-signed by a key not in the store
     (store / "lab.key.pub").write_bytes((tmp_path / "lab.key.pub").read_bytes())
     with pytest.raises(VerificationError, match="bad signature"):
         AssistPolicy.load(policy_dir, trust=store)

@@ -144,7 +144,7 @@ def test_unwritable_outputs_are_one_line(
     target = blocker if where == "is-a-file" else blocker / "sub"
     for argv in (
         ["ingest", str(small_log), "--out", str(target)],
-        ["sign", str(tmp_path), "--key", str(target / "k.pem"), "--generate"],
+        ["keygen", str(target / "k.pem")],
     ):
         tally["cases tried"] += 1
         code = _cli([*argv, "--no-progress"] if argv[0] == "ingest" else argv)

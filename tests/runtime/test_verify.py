@@ -119,8 +119,9 @@ def test_object_array_is_refused_even_with_a_matching_hash(policy_dir: Path) -> 
 
 def test_signature_round_trip_and_bad_signature(policy_dir: Path, tmp_path: Path) -> None:
     key = tmp_path / "lab.key"
-    sign_artifact(policy_dir, key, generate=True)
-    pub = key.with_name("lab.key.pub")
+    pub = generate_keypair(key)
+    assert pub == key.with_name("lab.key.pub")
+    sign_artifact(policy_dir, key)
     assert verify_artifact(policy_dir, public_key=pub)["name"] == "assist-policy"
     other = tmp_path / "other.key"
     generate_keypair(other)
@@ -155,9 +156,49 @@ def test_cli_sign_then_verify_with_key(
     policy_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     key = tmp_path / "k.pem"
+    with pytest.raises(SystemExit) as made:
+        main(["keygen", str(key)])
+    assert made.value.code in (0, None)
+    assert not (policy_dir / "manifest.json.sig").exists()  # keygen touches no artifact
     with pytest.raises(SystemExit) as signed:
-        main(["sign", str(policy_dir), "--key", str(key), "--generate"])
+        main(["sign", str(policy_dir), "--key", str(key)])
     assert signed.value.code in (0, None)
     with pytest.raises(SystemExit) as ok:
         main(["verify", str(policy_dir), "--key", str(tmp_path / "k.pem.pub")])
     assert ok.value.code in (0, None)
+
+
+def test_keygen_never_replaces_a_key(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A lab key replaced by accident orphans every signature made with it: keygen refuses an existing KEY or
+    KEY.pub, one line, and leaves both as they were."""
+    key = tmp_path / "keys" / "lab.key"
+    with pytest.raises(SystemExit) as made:
+        main(["keygen", str(key)])
+    assert made.value.code in (0, None)
+    out = capsys.readouterr().out
+    assert str(key) in out and str(key) + ".pub" in out
+    private, public = key.read_bytes(), (tmp_path / "keys" / "lab.key.pub").read_bytes()
+    assert private.startswith(b"-----BEGIN PRIVATE KEY-----") and public.startswith(b"-----BEGIN PUBLIC KEY-----")
+    (tmp_path / "lone.key.pub").write_bytes(public)  # a public key whose private key lives elsewhere
+    for target in (key, tmp_path / "lone.key"):
+        with pytest.raises(SystemExit) as refused:
+            main(["keygen", str(target)])
+        err = capsys.readouterr().err.strip()
+        assert refused.value.code == 1 and err.startswith("error: ") and "\n" not in err
+        assert "already exists" in err
+    assert key.read_bytes() == private and (tmp_path / "keys" / "lab.key.pub").read_bytes() == public
+    assert not (tmp_path / "lone.key").exists()
+
+
+def test_sign_generate_is_refused_with_the_new_steps(
+    policy_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``sign --generate`` signed the DVC-tracked policy in place as a side effect of making a key; it now
+    names keygen and release, and neither makes a key nor signs."""
+    key = tmp_path / "k.pem"
+    with pytest.raises(SystemExit) as refused:
+        main(["sign", str(policy_dir), "--key", str(key), "--generate"])
+    err = capsys.readouterr().err.strip()
+    assert refused.value.code == 1 and err.startswith("error: ") and "\n" not in err
+    assert "`ladpipe keygen KEY`" in err and "`ladpipe release`" in err
+    assert not key.exists() and not (policy_dir / "manifest.json.sig").exists()
