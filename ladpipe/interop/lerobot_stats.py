@@ -11,7 +11,8 @@ count-weighted means, the pooled variance, and each quantile the count-weighted 
 (not the quantile of the pooled frames). The one difference: LeRobot accumulates ``mean`` and ``std`` in the
 feature's dtype (float32 for vectors) as ``sqrt(E[x^2] - E[x]^2)``, which loses a column's std where it is far
 below the column's mean; here they are float64 moments of the same values (the mean agrees with LeRobot's to
-float32 rounding). Extremes, counts and quantiles are LeRobot's to the bit.
+float32 rounding). An episode's extremes, count and quantiles are LeRobot's to the bit; aggregated ones agree to
+float rounding (LeRobot folds the episodes in one at a time, here they are summed at once).
 """
 
 from __future__ import annotations
