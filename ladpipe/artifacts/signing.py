@@ -47,13 +47,12 @@ def generate_keypair(key: str | Path) -> Path:
 
 
 def sign_artifact(artifact_dir: str | Path, key: str | Path) -> Path:
-    """Verify ``artifact_dir``, then write ``manifest.json.sig`` signed with private key ``key``; returns
-    it::
+    """Verify ``artifact_dir``, then write ``manifest.json.sig`` signed with private key ``key`` (made once by
+    :func:`generate_keypair`, ``ladpipe keygen``); returns it::
 
-        from ladpipe.artifacts import generate_keypair, sign_artifact
-        pub = generate_keypair("/secure/lab.key")           # once
+        from ladpipe.artifacts import sign_artifact
         sig = sign_artifact("exports/assist-policy", "/secure/lab.key")
-        print(sig, "verify with", pub)
+        print(sig, "verify with /secure/lab.key.pub")
     """
     artifact_dir, key = Path(artifact_dir), Path(key)
     from cryptography.hazmat.primitives import serialization
