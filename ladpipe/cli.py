@@ -17,7 +17,7 @@ from typing import Annotated, Any
 import typer
 
 from ladpipe import __version__
-from ladpipe.errors import LadpipeError
+from ladpipe.errors import LadpipeError, UsageError
 
 __all__ = ["app", "main"]
 
@@ -313,15 +313,22 @@ def export_lerobot(
     dataset_dir: Annotated[Path, typer.Argument(help="Dataset folder written by `ladpipe dataset`.")],
     out: Annotated[Path, typer.Argument(help="Folder for the LeRobot v3.0 dataset (replaced whole).")],
     robot_type: Annotated[str, typer.Option(help="info.json's robot_type.")] = "smart-wheelchair",
+    protocol: Annotated[
+        str | None,
+        typer.Option(help="The protocol the dataset was built with (name or file; default: the one its "
+                          "info.json names), for the sampling plan the export records."),
+    ] = None,
 ) -> None:
-    """Write a dataset as a LeRobot v3.0 dataset: one episode per session, the course split as splits.
+    """Write a dataset as a LeRobot v3.0 dataset: an episode per run of consecutive grid ticks of a session
+    (sessions split where ticks were dropped), the course split as splits.
 
     Example: ladpipe export lerobot data/dataset exports/lerobot
     """
     from ladpipe.interop import export_lerobot as run_export
 
-    done = run_export(dataset_dir, out, robot_type=robot_type)
-    typer.echo(f"lerobot {done.episodes} episodes, {done.frames} frames, splits {done.splits} -> {done.root}")
+    done = run_export(dataset_dir, out, robot_type=robot_type, protocol=protocol)
+    typer.echo(f"lerobot {done.episodes} episodes from {done.sessions} sessions, {done.frames} frames, "
+               f"splits {done.splits} -> {done.root}")
 
 
 @app.command()
@@ -352,18 +359,38 @@ def verify(
 
 
 @app.command()
+def keygen(
+    key: Annotated[Path, typer.Argument(help="Where to write the private key (PEM, mode 0600), outside the "
+                                             "repository; the public key goes to KEY.pub.")],
+) -> None:
+    """Create the lab's ed25519 signing key pair: KEY and KEY.pub. Touches no artifact; never replaces a key.
+
+    Example: ladpipe keygen ~/.config/ladpipe/lab.key
+    """
+    from ladpipe.artifacts import generate_keypair
+
+    pub = generate_keypair(key)
+    typer.echo(f"key -> {key} (keep it private), public key -> {pub} (for the chair's trust store)")
+
+
+@app.command()
 def sign(
     artifact_dir: Annotated[Path, typer.Argument(help="Artifact folder with manifest.json.")],
-    key: Annotated[Path, typer.Option(help="Ed25519 private key (PEM). Created with --generate.")],
-    generate: Annotated[bool, typer.Option(help="Create the key pair (KEY and KEY.pub) if missing.")] = False,
+    key: Annotated[Path, typer.Option(help="Ed25519 private key (PEM). Created with `ladpipe keygen KEY`.")],
+    generate: Annotated[bool, typer.Option(hidden=True, help="Removed: use `ladpipe keygen KEY`.")] = False,
 ) -> None:
-    """Sign an artifact's manifest with the lab's ed25519 key.
+    """Sign an artifact's manifest with the lab's ed25519 key. For the DVC-tracked policy use `ladpipe release`,
+    which signs it and records the signed bytes in dvc.lock (signed here, its stage is left out of date).
 
-    Example: ladpipe sign models/assist-policy --key ~/.config/ladpipe/lab.key --generate
+    Example: ladpipe sign exports/assist-policy --key ~/.config/ladpipe/lab.key
     """
     from ladpipe.artifacts import sign_artifact
 
-    sig = sign_artifact(artifact_dir, key, generate=generate)
+    if generate:
+        raise UsageError("--generate was removed: it created a key and signed the artifact in place in one step",
+                         path=key, fix="create the key with `ladpipe keygen KEY`; release the DVC-tracked "
+                                       "policy with `ladpipe release`, which signs it")
+    sig = sign_artifact(artifact_dir, key)
     typer.echo(f"signed -> {sig}")
 
 

@@ -30,7 +30,7 @@ TRUST_ENV = "LADPIPE_TRUSTED_KEYS"
 
 #: A public key file is a few hundred bytes of PEM; anything larger is not one.
 MAX_KEY_BYTES = 64 * 1024
-_KEY_FIX = "pass the KEY.pub written by `ladpipe sign --generate`"
+_KEY_FIX = "pass the KEY.pub written by `ladpipe keygen KEY`"
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,7 @@ def trusted_keys(trust: str | Path | None = None) -> list[PublicKey]:
 
 
 def load_public_key(key: Path, *, follow: bool = False) -> PublicKey:
-    """The ed25519 public key in a PEM file (``ladpipe sign --generate`` writes ``KEY.pub``), read once; a
+    """The ed25519 public key in a PEM file (``ladpipe keygen KEY`` writes ``KEY.pub``), read once; a
     link is refused unless ``follow`` (a key named on its own, not one found in a trust folder)."""
     try:
         from cryptography.exceptions import UnsupportedAlgorithm
