@@ -14,7 +14,7 @@ import yaml
 
 from ladpipe.errors import ProtocolError
 
-__all__ = ["PIPELINES_DIR", "ROLES", "Alignment", "Protocol", "Split", "load_protocol"]
+__all__ = ["PIPELINES_DIR", "ROLES", "Alignment", "Flag", "Marker", "Protocol", "Split", "Trials", "load_protocol"]
 
 PIPELINES_DIR = Path(__file__).resolve().parent.parent / "pipelines"
 
@@ -68,6 +68,51 @@ class Alignment:
 
 
 @dataclass(frozen=True)
+class Marker:
+    """What marks a trial's start or finish in its log.
+
+    ``first_motion`` (start: the first odometry pose ``Trials.motion_m`` from the first one, or turned
+    ``Trials.motion_rad``), ``log_start`` / ``log_end`` (the odometry's first / last message: the recorder ran
+    for the trial alone), ``topic`` (the first message on ``topic``; for the finish, the first after the start)
+    or ``region`` (finish: the first odometry pose within ``radius`` of ``x``, ``y`` after the start)."""
+
+    kind: str
+    topic: str | None = None
+    region: tuple[float, float, float] | None = None  #: x, y, radius (m, odometry frame)
+
+
+@dataclass(frozen=True)
+class Flag:
+    """A topic whose rising edges count events (a bumper, a safety stop): ``value`` is a field expression
+    (``ladpipe.runtime.fields``), ``data`` (std_msgs/Bool) by default."""
+
+    topic: str
+    value: str = "data"
+
+
+@dataclass(frozen=True)
+class Trials:
+    """How a recorded trial is measured for Table II (protocol key ``trials``; every key optional).
+
+    ``command``: the role whose angular command's jerk is reported (the executed ``joint_cmd``; ``user_cmd``
+    where the protocol has none); ``fallback``: a topic of the policy's fallback reasons (std_msgs/String, empty
+    when its prediction was used); ``bootstrap`` resamples (seeded by ``seed``) give the improvements' 95 %
+    intervals; a trial lasting ``timeout_s`` or longer counts as unfinished."""
+
+    start: Marker = field(default_factory=lambda: Marker("first_motion"))
+    finish: Marker = field(default_factory=lambda: Marker("log_end"))
+    motion_m: float = 0.01
+    motion_rad: float = 0.02
+    timeout_s: float | None = None
+    safety_stop: Flag | None = None
+    collision: Flag | None = None
+    fallback: str | None = None
+    command: str | None = None
+    bootstrap: int = 2000
+    seed: int = 0
+
+
+@dataclass(frozen=True)
 class Protocol:
     """A validated protocol. ``topics`` maps a role to its topic (``scans`` to several)."""
 
@@ -97,6 +142,8 @@ class Protocol:
     scan_mounts: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     #: Roles built from the target at the same instant (the 2016 joint command): never features at the tick.
     target_derived: tuple[str, ...] = ()
+    #: How recorded trials are measured (Table II).
+    trials: Trials = field(default_factory=Trials)
     source: str = ""
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
@@ -193,6 +240,7 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         else:
             tol[str(k)] = float(v)
     alignment = _alignment(doc.get("alignment"), problems)
+    trials = _trials(doc.get("trials"), topics, problems)
     derived = doc.get("target_derived") or []
     derived = [derived] if isinstance(derived, str) else list(derived)
     for role in derived:
@@ -238,6 +286,7 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         mappings=mappings,
         scan_mounts=mounts,
         target_derived=tuple(str(r) for r in derived),
+        trials=trials,
         source=str(path),
         raw=doc,
     )
@@ -268,6 +317,95 @@ def _alignment(doc: Any, problems: list[str]) -> Alignment:
         else:
             fixed = float(delay)
     return Alignment(delay_ms=fixed, **values)
+
+
+_START_KINDS = ("first_motion", "log_start")
+_FINISH_KINDS = ("log_end",)
+
+
+def _marker(doc: Any, key: str, kinds: tuple[str, ...], problems: list[str]) -> Marker:
+    """``<kind>``, ``{topic: <name>}`` or (finish) ``{region: {x, y, radius}}``."""
+    if isinstance(doc, str) and doc in kinds:
+        return Marker(doc)
+    if isinstance(doc, dict) and set(doc) == {"topic"} and isinstance(doc["topic"], str) and doc["topic"]:
+        return Marker("topic", topic=doc["topic"])
+    region = doc.get("region") if isinstance(doc, dict) and set(doc) == {"region"} else None
+    if key == "finish" and isinstance(region, dict):
+        values = [v for k in ("x", "y", "radius") if isinstance(v := region.get(k), int | float)]
+        if len(values) == 3 and not any(isinstance(v, bool) for v in values) and values[2] > 0:
+            return Marker("region", region=(float(values[0]), float(values[1]), float(values[2])))
+    forms = [*kinds, "{topic: <name>}", *(["{region: {x: <m>, y: <m>, radius: <m>}}"] if key == "finish" else [])]
+    problems.append(f"'trials.{key}' must be one of {', '.join(forms)}, got {doc!r}")
+    return Marker(kinds[0])
+
+
+def _flag(doc: Any, key: str, problems: list[str]) -> Flag | None:
+    """A topic name, or ``{topic: <name>, value: <expression>}``; absent: not recorded."""
+    from ladpipe.runtime.fields import ExpressionError, parse
+
+    if doc is None:
+        return None
+    if isinstance(doc, str) and doc:
+        return Flag(doc)
+    if isinstance(doc, dict) and isinstance(doc.get("topic"), str) and set(doc) <= {"topic", "value"}:
+        value = str(doc.get("value", "data"))
+        try:
+            parse(value)
+        except ExpressionError as err:
+            problems.append(f"'trials.{key}.value': {err}")
+            return None
+        return Flag(str(doc["topic"]), value)
+    problems.append(f"'trials.{key}' must be a topic or {{topic: <name>, value: <expression>}}, got {doc!r}")
+    return None
+
+
+def _trials(doc: Any, topics: dict[str, Any], problems: list[str]) -> Trials:
+    """The ``trials`` section; absent keys take :class:`Trials`' defaults."""
+    if doc is None:
+        doc = {}
+    if not isinstance(doc, dict):
+        problems.append("'trials' must be a mapping (see pipelines/generalisation-2019.yaml)")
+        return Trials()
+    known = set(Trials.__dataclass_fields__)
+    unknown = sorted(set(doc) - known)
+    if unknown:
+        problems.append(f"unknown 'trials' keys {unknown} (known: {', '.join(sorted(known))})")
+    numbers: dict[str, Any] = {}
+    for key in ("motion_m", "motion_rad", "timeout_s"):
+        v = doc.get(key, getattr(Trials, key))
+        if v is None and key == "timeout_s":
+            continue
+        if isinstance(v, bool) or not isinstance(v, int | float) or v <= 0:
+            problems.append(f"'trials.{key}' must be a positive number, got {v!r}")
+        else:
+            numbers[key] = float(v)
+    for key in ("bootstrap", "seed"):
+        v = doc.get(key, getattr(Trials, key))
+        if isinstance(v, bool) or not isinstance(v, int) or v < (1 if key == "bootstrap" else 0):
+            problems.append(f"'trials.{key}' must be a {'positive' if key == 'bootstrap' else 'non-negative'} "
+                            f"whole number, got {v!r}")
+        else:
+            numbers[key] = v
+    command = doc.get("command")
+    if command is not None and command not in ("joint_cmd", "user_cmd"):
+        problems.append(f"'trials.command' must be joint_cmd or user_cmd, got {command!r}")
+        command = None
+    if command is not None and command not in topics:
+        problems.append(f"'trials.command' names role {command!r}, which 'topics' does not give")
+        command = None
+    fallback = doc.get("fallback")
+    if fallback is not None and not (isinstance(fallback, str) and fallback):
+        problems.append(f"'trials.fallback' must be a topic name, got {fallback!r}")
+        fallback = None
+    return Trials(
+        start=_marker(doc.get("start", "first_motion"), "start", _START_KINDS, problems),
+        finish=_marker(doc.get("finish", "log_end"), "finish", _FINISH_KINDS, problems),
+        safety_stop=_flag(doc.get("safety_stop"), "safety_stop", problems),
+        collision=_flag(doc.get("collision"), "collision", problems),
+        fallback=fallback,
+        command=command,
+        **numbers,
+    )
 
 
 #: The columns a role's mapping may set: the short name in the protocol -> the synced column.

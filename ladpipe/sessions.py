@@ -1,7 +1,8 @@
 """The sessions manifest (``sessions.yaml``): which log is which session, on which course, day and role.
 
 Schema: ``schemas/sessions.schema.json``. Splits are defined over these keys. Extra keys (``track``, ``lap``,
-``sim``) are kept as they are.
+``sim``) are kept as they are. An evaluated trial names its ``condition`` (:data:`CONDITIONS`): Table II
+(``ladpipe.trials``) compares the conditions per track.
 """
 
 from __future__ import annotations
@@ -15,9 +16,11 @@ import yaml
 from ladpipe.errors import DataError
 from ladpipe.io import atomic_path
 
-__all__ = ["ROLES", "Session", "no_demonstrator", "read_sessions", "write_sessions"]
+__all__ = ["CONDITIONS", "ROLES", "Session", "no_demonstrator", "read_sessions", "write_sessions"]
 
 ROLES = ("train", "test", "practice")
+#: Who helped in an evaluated trial: nobody, a human (the demonstrator), or the learned policy.
+CONDITIONS = ("nohelp", "human", "policy")
 REQUIRED = ("id", "log", "course", "day", "driver", "demonstrator", "role")
 
 
@@ -41,6 +44,12 @@ class Session:
     track: str | None = None
     lap: int | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def condition(self) -> str | None:
+        """The trial's condition (:data:`CONDITIONS`), ``None`` for a session that is not an evaluated trial."""
+        value = self.extra.get("condition")
+        return None if value is None else str(value)
 
     def keys(self) -> dict[str, Any]:
         """The session keys carried into every downstream table."""
@@ -109,6 +118,10 @@ def read_sessions(path: str | Path) -> list[Session]:
             continue
         if entry["role"] not in ROLES:
             problems.append(f"session {entry['id']!r}: role {entry['role']!r} not in {list(ROLES)}")
+        if entry.get("condition") is not None and entry["condition"] not in CONDITIONS:
+            problems.append(
+                f"session {entry['id']!r}: condition {entry['condition']!r} not in {list(CONDITIONS)}"
+            )
         if entry["id"] in seen:
             problems.append(f"session id {entry['id']!r} appears twice")
         seen.add(str(entry["id"]))

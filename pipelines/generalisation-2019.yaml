@@ -44,3 +44,13 @@ split:
   train: [A, B]
   test: [C]
   exclude_roles: [practice]
+# Table II from recorded trials (sessions with a `condition`: nohelp, human, policy), measured from their logs.
+# The simulator starts its recorder with the trial and stops it at the finish, and records no bumper or safety
+# topic; a lab with a start signal, a finish region or a bumper names them here (see README: Table II).
+trials:
+  start: first_motion      # or {topic: /trial/start}, or log_start
+  finish: log_end          # or {topic: /trial/finish}, or {region: {x: 11.0, y: 11.0, radius: 0.5}} (odometry)
+  fallback: /policy/fallback   # the on-board policy's fallback reasons (std_msgs/String, "" when it predicted)
+  command: joint_cmd       # the jerk of the command the chair executed
+  bootstrap: 2000          # resamples for the improvements' 95 % intervals
+  seed: 0

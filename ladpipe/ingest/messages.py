@@ -134,6 +134,14 @@ class LogMessages:
             shutil.rmtree(self._tmp, ignore_errors=True)
             self._tmp = None
 
+    @property
+    def folder(self) -> Path:
+        """The temporary session folder ingest wrote (``ingest.json`` and a Parquet file per topic read), for
+        readers of whole streams (``ladpipe.sync.ingested.IngestedSession``); valid inside the ``with`` block."""
+        if self._tmp is None:
+            raise FormatError("messages read outside their `with` block", path=self.path, fix="use `with`")
+        return self._tmp / "session"
+
     def counts(self) -> dict[str, int]:
         """Messages per topic read (topics the log lacks are absent)."""
         import pyarrow.parquet as pq

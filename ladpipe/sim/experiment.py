@@ -39,6 +39,8 @@ __all__ = ["CONDITIONS", "PROTOCOLS", "PlannedSession", "plan_one_shot", "plan_s
 PROTOCOLS = ("generalisation-2019", "one-shot-2016", "one-shot-2016-literal")
 #: Who helps in a session: nobody, the (simulated) human demonstrator, or the learned policy.
 CONDITIONS = ("nohelp", "demonstrator", "policy")
+#: A test session's ``condition`` in sessions.yaml (``ladpipe.sessions.CONDITIONS``), by who helps.
+TRIAL_CONDITIONS = {"nohelp": "nohelp", "demonstrator": "human", "policy": "policy"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -299,7 +301,7 @@ def _simulate_one(job: _Job, p: PlannedSession, onboard: PolicyAssistant | None)
         role=p.role,
         track=p.track,
         lap=p.lap,
-        extra={"sim": truth},
+        extra={"condition": TRIAL_CONDITIONS[p.condition], "sim": truth} if p.role == "test" else {"sim": truth},
     )
 
 

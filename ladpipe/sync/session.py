@@ -44,6 +44,7 @@ __all__ = [
     "delay_inputs",
     "demonstrator_roles",
     "load_session",
+    "merged_scans",
     "sample_session",
 ]
 
@@ -283,7 +284,7 @@ def _gather_ranges(path: Path, idx: npt.NDArray[np.int64], n_beams: int) -> npt.
     return np.asarray(values, dtype=np.float32).reshape(idx.size, n_beams)
 
 
-def _merged_scans(
+def merged_scans(
     loaded: LoadedSession, query: npt.NDArray[np.int64]
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_], npt.NDArray[np.float32], pa.Array]:
     """Each scanner's latest scan at or before each query time, merged and inverted (only the chosen ones)."""
@@ -389,7 +390,7 @@ def sample_session(loaded: LoadedSession, delay_ns: int, alignment: dict[str, An
     for name, _ in KEY_COLUMNS:
         value = _key_value(sess, name)
         columns[name] = pa.array([value] * n, types[name]) if value is not None else pa.nulls(n, types[name])
-    inverted, present, min_range, scan_age = _merged_scans(loaded, query)
+    inverted, present, min_range, scan_age = merged_scans(loaded, query)
     columns["scan"] = _fixed_list(inverted, present)
     columns["min_range"] = pa.array(
         np.where(present, min_range, np.nan), pa.float32(), mask=~present | ~np.isfinite(min_range)
