@@ -161,8 +161,8 @@ stages:
       - ladpipe/sim
       - pipelines
       - ladpipe/sync
-      - ladpipe/ingest/__init__.py
-      - ladpipe/ingest/keys.py
+      - ladpipe/ingest       # the trials' logs are read through the ingest front door
+      - ladpipe/trials
     outs:
       - reports/site
     metrics:

@@ -435,6 +435,34 @@ def report(
     _emit(as_json, doc, f"report -> {path}")
 
 
+@app.command()
+def trials(
+    manifests: Annotated[list[Path], typer.Argument(help="sessions.yaml files; the sessions with a condition.")],
+    protocol: Annotated[str, typer.Option(help="Protocol name or YAML path.")] = "generalisation-2019",
+    as_json: Annotated[bool, typer.Option("--json", help="Print every trial's figures and the rows as JSON.")] = False,
+) -> None:
+    """Table II from recorded trials: completion time, path, clearance, safety events, help, fallbacks and
+    jerk per trial, and per track and condition with the improvement over no help.
+
+    Example: ladpipe trials data/closed_loop/sessions.yaml --protocol generalisation-2019 --json
+    """
+    from ladpipe.protocol import load_protocol
+    from ladpipe.trials import trials_table
+
+    table = trials_table(manifests, load_protocol(protocol))
+    if as_json:
+        typer.echo(json.dumps(table.to_dict(), indent=2, sort_keys=True))
+        return
+    for r in table.rows:
+        mean, imp = r["completion_s_mean"], r["improvement"]
+        typer.echo(
+            f"{r['track']} {r['condition']}: {r['finished']} of {r['n']} finished, "
+            + ("–" if mean is None else f"{mean:.1f} s")
+            + ("" if imp is None else f", improvement {100 * imp:+.1f} % "
+               f"[{100 * r['improvement_low']:+.1f}, {100 * r['improvement_high']:+.1f}]")
+        )
+
+
 _METAVARS = {"path": "PATH", "float": "FLOAT", "int": "INT", "str": "TEXT"}
 
 

@@ -97,7 +97,7 @@ class Trials:
     ``command``: the role whose angular command's jerk is reported (the executed ``joint_cmd``; ``user_cmd``
     where the protocol has none); ``fallback``: a topic of the policy's fallback reasons (std_msgs/String, empty
     when its prediction was used); ``bootstrap`` resamples (seeded by ``seed``) give the improvements' 95 %
-    intervals; a trial lasting ``timeout_s`` or longer counts as unfinished."""
+    intervals; a trial recorded for ``timeout_s`` or longer by its finish counts as unfinished (stopped)."""
 
     start: Marker = field(default_factory=lambda: Marker("first_motion"))
     finish: Marker = field(default_factory=lambda: Marker("log_end"))

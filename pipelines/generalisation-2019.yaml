@@ -50,6 +50,7 @@ split:
 trials:
   start: first_motion      # or {topic: /trial/start}, or log_start
   finish: log_end          # or {topic: /trial/finish}, or {region: {x: 11.0, y: 11.0, radius: 0.5}} (odometry)
+  timeout_s: 360           # a track recorded this long was stopped, not finished (the simulator's track timeout)
   fallback: /policy/fallback   # the on-board policy's fallback reasons (std_msgs/String, "" when it predicted)
   command: joint_cmd       # the jerk of the command the chair executed
   bootstrap: 2000          # resamples for the improvements' 95 % intervals

@@ -78,7 +78,7 @@ def test_ingest_loads_numpy_with_one_blas_thread(preset: str | None) -> None:
         assert threads == "1"
 
 
-RESULT_COMMANDS = ("ingest", "sync", "dataset", "sweep", "train", "verify", "report")
+RESULT_COMMANDS = ("ingest", "sync", "dataset", "sweep", "train", "verify", "report", "trials")
 
 
 @pytest.mark.parametrize(

@@ -570,87 +570,126 @@ def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, pr
 # ---------------------------------------------------------------------------------------------------- Table II
 
 
-_CONDITIONS = (("nohelp", "no help"), ("demonstrator", "human help"), ("policy", "machine help"))
+_CONDITIONS = {"nohelp": "no help", "human": "human help", "policy": "machine help"}
+#: The report.json key of each help condition's improvement (``completion_improvement_<key>_<track>``).
+_METRIC_KEYS = {"human": "demonstrator", "policy": "policy"}
 
 
-def _mean_std(row: Mapping[str, Any], cond: str) -> str:
-    mean, n = row.get(f"{cond}_mean_s"), row.get(f"{cond}_finished") or 0
+def _spread(row: Mapping[str, Any], name: str, digits: int = 2) -> str:
+    mean, std = row.get(f"{name}_mean"), row.get(f"{name}_std")
     if mean is None:
         return "–"
-    return f"{mean:.1f} s" + (f" ± {row[f'{cond}_std_s']:.1f} (n={n})" if n > 1 else "")
+    return f"{mean:.{digits}f}" + (f" ± {std:.{digits}f}" if std and row.get("n", 0) > 1 else "")
+
+
+def _improvement(row: Mapping[str, Any]) -> str:
+    if row.get("improvement") is None:
+        return "–"
+    return f"{_pct(row['improvement'])} [{_pct(row['improvement_low'])}, {_pct(row['improvement_high'])}]"
 
 
 def table2_table(rows: Sequence[Mapping[str, Any]]) -> Table:
-    """Table II from :func:`ladpipe.sim.table2` rows: times per condition, improvements, safety counts."""
-    conds = [(c, label) for c, label in _CONDITIONS if any(r.get(f"{c}_n") for r in rows)]
-    header = ["track", *[label for _, label in conds]]
-    header += [f"improvement ({label})" for c, label in conds if c != "nohelp"]
-    header += ["safety stops", "collisions", "policy fallbacks"]
+    """Table II from :func:`ladpipe.trials.trials_table` rows: per track and condition, the trials' completion
+    time, the improvement over no help, path, clearance, help requests, safety events, fallbacks and jerk."""
+    header = ["track", "condition", "trials", "completion (s)", "improvement [95 % CI]", "path (m)",
+              "min clearance (m)", "mean clearance (m)", "help requests", "safety stops", "collisions",
+              "fallbacks", "angular jerk (rad/s³)"]
     body = []
     for r in rows:
-        cells = [str(r["track"]), *[_mean_std(r, c) for c, _ in conds]]
-        cells += [_pct(r.get(f"improvement_{c}")) for c, _ in conds if c != "nohelp"]
-        cells.append(" / ".join(_fmt(r.get(f"{c}_safety_stops")) for c, _ in conds))
-        cells.append(" / ".join(_fmt(r.get(f"{c}_collisions")) for c, _ in conds))
-        fb, ticks = r.get("policy_fallbacks"), r.get("policy_help_ticks")
-        cells.append("–" if fb is None else f"{fb} of {ticks} help ticks")
-        body.append(cells)
+        completion = _spread(r, "completion_s", 1)
+        fb = _spread(r, "fallbacks", 1)
+        if r.get("help_ticks") is not None and fb != "–":
+            fb = f"{fb} (of {r['help_ticks']} help ticks)"
+        body.append(
+            [
+                str(r["track"]),
+                _CONDITIONS.get(str(r["condition"]), str(r["condition"])),
+                f"{r['finished']} of {r['n']}" if r["finished"] != r["n"] else str(r["n"]),
+                completion,
+                _improvement(r),
+                _spread(r, "path_m", 1),
+                _spread(r, "clearance_min_m"),
+                _spread(r, "clearance_mean_m"),
+                _spread(r, "help_requests", 1),
+                _spread(r, "safety_stops", 1),
+                _spread(r, "collisions", 1),
+                fb,
+                _spread(r, "jerk_rms"),
+            ]
+        )
+    jerk = next((r.get("jerk_topic") for r in rows if r.get("jerk_topic")), None)
     return Table(
         header,
         body,
-        caption="Completion time on the unseen course per condition (mean ± sample std "
-        "over repeated runs); improvement = 1 - mean / mean without help. Safety stops and collisions "
-        "are listed per condition in the column order.",
+        caption="Per track and condition, over the recorded trials (mean ± sample std; trials: finished of "
+        "run where not all finished): completion time; improvement = 1 - mean / mean without help on the same "
+        "track, with its seeded 95 % bootstrap interval; odometry path length; the merged scan's nearest return "
+        "(minimum and mean over the grid's ticks); rising edges of help, safety-stop and collision topics (– "
+        "where not recorded); the policy's fallbacks while help was held; the RMS angular jerk of "
+        + (f"{jerk} (the executed command)." if jerk else "the command."),
     )
 
 
 def _table2_section(doc: Document, inputs: ReportInputs, out: Path, summary: dict[str, Any]) -> None:
-    from ladpipe.sim import table2
+    from ladpipe.protocol import load_protocol
+    from ladpipe.trials import cross_check, trials_table
 
     doc.add(Heading("Track completion times (Table II)"))
     source = inputs.closed_loop if inputs.closed_loop.exists() else inputs.sessions
     if not source.exists():
         doc.add(Paragraph(f"No sessions manifest at {inputs.sessions}."))
         return
+    params = _read_yaml(inputs.params) if inputs.params.exists() else {}
     try:
-        rows = table2(source)
-    except DataError as err:
+        protocol = load_protocol(str(params.get("protocol") or "generalisation-2019"))
+        table = trials_table([source], protocol)
+    except LadpipeError as err:
         doc.add(Paragraph(f"No Table II: {err.line()}"))
         return
-    if source == inputs.sessions:
-        doc.add(
-            Paragraph(
-                "Machine help not simulated yet (the closed-loop stage writes "
-                f"{inputs.closed_loop}); the table compares driving with and without human help."
-            )
+    rows = table.rows
+    conditions = {str(r["condition"]) for r in rows}
+    doc.add(
+        Paragraph(
+            f"From the logs of the {len(table.trials)} trials in {source} (each session's `condition`), measured "
+            f"as protocol {protocol.name} says (its `trials` section: start {protocol.trials.start.kind}, finish "
+            f"{protocol.trials.finish.kind})."
+            + ("" if "policy" in conditions else " No machine-help trials (the closed-loop stage writes "
+               f"{inputs.closed_loop}).")
         )
-    else:
-        doc.add(
-            Paragraph(
-                f"From {source}: the learned policy drove the test tracks through `ladpipe.runtime`, "
-                "exactly as on the chair, whenever the driver pressed the help button."
-            )
-        )
+    )
     doc.add(table2_table(rows))
+    check = cross_check(table, [source])
+    if check is not None:
+        doc.add(
+            Paragraph(
+                f"Cross-check: the log-derived completion times of {check['n']} simulated trials differ from the "
+                f"simulator's own by at most {check['max_abs_diff_s']:.2f} s."
+            )
+        )
+        summary["completion_vs_sim_max_abs_diff_s"] = check["max_abs_diff_s"]
     for r in rows:
-        for cond in ("demonstrator", "policy"):
-            if r.get(f"improvement_{cond}") is not None:
-                summary[f"completion_improvement_{cond}_{r['track']}"] = r[f"improvement_{cond}"]
+        key = _METRIC_KEYS.get(str(r["condition"]))
+        if key is not None and r.get("improvement") is not None:
+            name = f"completion_improvement_{key}_{r['track']}"
+            summary[name] = r["improvement"]
+            summary[f"{name}_low"], summary[f"{name}_high"] = r["improvement_low"], r["improvement_high"]
+    tracks = list(dict.fromkeys(str(r["track"]) for r in rows if r["track"] != "all"))
     bars = [
         (
-            str(r["track"]),
+            track,
             {
-                label: (float(r[f"{c}_mean_s"]), float(r.get(f"{c}_std_s") or 0.0))
-                for c, label in _CONDITIONS
-                if r.get(f"{c}_mean_s") is not None
+                _CONDITIONS.get(str(r["condition"]), str(r["condition"])): (
+                    float(r["completion_s_mean"]), float(r.get("completion_s_std") or 0.0)
+                )
+                for r in rows
+                if r["track"] == track and r.get("completion_s_mean") is not None
             },
         )
-        for r in rows
-        if r["track"] != "all"
+        for track in tracks
     ]
     img = plot_completion(bars, out / "table2.png")
     doc.add(Image(img, "Track completion times per condition (mean; error bars one sample standard deviation "
-                       "over the repeated runs)."))
+                       "over the repeated trials)."))
 
 
 # ------------------------------------------------------------ quality, provenance

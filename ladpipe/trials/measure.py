@@ -9,8 +9,8 @@ start and the finish and which topics record collisions, safety stops and the po
 
 Figures, over the trial from its start to its finish:
 
-- ``completion_s``: finish minus start (``None`` where the finish was never reached, or the trial lasted the
-  protocol's ``timeout_s``);
+- ``completion_s``: finish minus start (``None`` where the finish was never reached, or had been recorded for
+  the protocol's ``timeout_s`` by then: the trial was stopped);
 - ``path_m``: the length of the odometry's path;
 - ``clearance_min_m`` / ``clearance_mean_m``: the nearest return of the merged scan (360 beams from the base
   frame's origin, :func:`ladpipe.sync.session.merged_scans`) at each tick of the protocol's grid: its minimum
@@ -157,6 +157,13 @@ def _finish(marker: Marker, odom: _Odom, start_ns: int, sess: IngestedSession) -
     return end, True
 
 
+def _recorded_s(odom: _Odom, finish_ns: int) -> float:
+    """How long the trial had been recorded at its finish: from the odometry's first message, plus one
+    odometry period (N messages cover N periods), so a recorder stopped at the timeout reads the timeout."""
+    period = float(np.median(np.diff(odom.t))) if odom.t.size > 1 else 0.0
+    return (finish_ns - int(odom.t[0]) + period) * 1e-9
+
+
 def _rising_edges(t: I64, value: B, start_ns: int, finish_ns: int) -> int:
     """Rising edges of a state sampled at ``t``, within ``[start, finish]`` (the state before the start counts
     as the first previous value)."""
@@ -252,7 +259,7 @@ def measure_trial(session: Session, protocol: Protocol) -> TrialFigures:
         start_ns = _start(tr.start, odom, sess, protocol)
         finish_ns, finished = _finish(tr.finish, odom, start_ns, sess)
         completion = (finish_ns - start_ns) * 1e-9
-        if tr.timeout_s is not None and completion >= tr.timeout_s:
+        if tr.timeout_s is not None and _recorded_s(odom, finish_ns) >= tr.timeout_s:
             finished = False
         inside = (odom.t >= start_ns) & (odom.t <= finish_ns)
         path_m = float(np.sum(np.hypot(np.diff(odom.x[inside]), np.diff(odom.y[inside]))))

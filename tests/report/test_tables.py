@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from ladpipe.protocol import load_protocol
 from ladpipe.report import Document, grid_table, render_html, render_markdown, table2_table
 from ladpipe.report.document import Heading, Image, Paragraph, Table
 from ladpipe.report.figures import plot_completion
-from ladpipe.sessions import Session, write_sessions
-from ladpipe.sim import table2
+from ladpipe.trials import TrialFigures
+from ladpipe.trials.table import _rows
 
 ROWS = [
     {"reducer": "FullScan", "model": "Ridge", "test_rmse": 0.30},
@@ -28,60 +31,32 @@ def test_grid_table_means_and_marks() -> None:
     assert t.rows[2] == ["mean", "0.2000", "0.2000", ""]
 
 
-def test_table2_from_simulated_sessions(tmp_path: Path) -> None:
-    sessions = [
-        Session(
-            "nh",
-            tmp_path / "a.mcap",
-            "C",
-            1,
-            "P1",
-            "none",
-            "test",
-            track="track1",
-            extra={"sim": {"condition": "nohelp", "completion_s": 100.0, "safety_stops": 3}},
-        ),
-        Session(
-            "d",
-            tmp_path / "b.mcap",
-            "C",
-            1,
-            "P1",
-            "D1",
-            "test",
-            track="track1",
-            extra={"sim": {"condition": "demonstrator", "completion_s": 80.0}},
-        ),
-        Session(
-            "p1",
-            tmp_path / "c.mcap",
-            "C",
-            2,
-            "P1",
-            "policy",
-            "test",
-            track="track1",
-            extra={"sim": {"condition": "policy", "completion_s": 90.0, "fallbacks": 2, "policy_help_ticks": 40}},
-        ),
-        Session(
-            "p2",
-            tmp_path / "d.mcap",
-            "C",
-            2,
-            "P1",
-            "policy",
-            "test",
-            track="track1",
-            extra={"sim": {"condition": "policy", "completion_s": 92.0}},
-        ),
+BASE = TrialFigures(
+    session="", track="track1", condition="nohelp", day=1, start_ns=0, finish_ns=0, finished=True,
+    completion_s=None, path_m=50.0, clearance_min_m=0.4, clearance_mean_m=0.9, safety_stops=None,
+    collisions=None, help_requests=0, fallbacks=None, help_ticks=None, jerk_rms=2.0, jerk_topic="/cmd_vel",
+)
+
+
+def _trial(session: str, condition: str, completion: float, **figures: Any) -> TrialFigures:
+    return dataclasses.replace(BASE, session=session, condition=condition, completion_s=completion, **figures)
+
+
+def test_table2_from_trial_rows() -> None:
+    trials = [
+        _trial("nh", "nohelp", 100.0),
+        _trial("d", "human", 80.0, help_requests=5),
+        _trial("p1", "policy", 90.0, fallbacks=2, help_ticks=40),
+        _trial("p2", "policy", 92.0, fallbacks=4, help_ticks=60),
     ]
-    write_sessions(tmp_path / "sessions.yaml", sessions)
-    t = table2_table(table2(tmp_path / "sessions.yaml"))
-    assert t.header[:4] == ["track", "no help", "human help", "machine help"]
-    row = t.rows[0]
-    assert row[:4] == ["track1", "100.0 s", "80.0 s", "91.0 s ± 1.4 (n=2)"]
-    assert row[4:6] == ["+20.0 %", "+9.0 %"]
-    assert row[6] == "3 / 0 / 0" and row[-1] == "2 of 40 help ticks"
+    t = table2_table(_rows(trials, load_protocol("generalisation-2019")))
+    assert t.header[:5] == ["track", "condition", "trials", "completion (s)", "improvement [95 % CI]"]
+    assert [r[1] for r in t.rows] == ["no help", "human help", "machine help"]
+    assert t.rows[0][2:5] == ["1", "100.0", "–"]
+    assert t.rows[1][4] == "+20.0 % [+20.0 %, +20.0 %]" and t.rows[1][8] == "5.0"
+    assert t.rows[2][2:4] == ["2", "91.0 ± 1.4"] and t.rows[2][4].startswith("+9.0 % [")
+    assert t.rows[2][11] == "3.0 ± 1.4 (of 100 help ticks)" and t.rows[0][9] == "–"
+    assert "/cmd_vel" in (t.caption or "")
 
 
 def test_markdown_and_html_render_every_block(tmp_path: Path) -> None:
