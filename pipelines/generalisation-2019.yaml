@@ -45,12 +45,14 @@ split:
   test: [C]
   exclude_roles: [practice]
 # Table II from recorded trials (sessions with a `condition`: nohelp, human, policy), measured from their logs.
-# The simulator starts its recorder with the trial and stops it at the finish, and records no bumper or safety
-# topic; a lab with a start signal, a finish region or a bumper names them here (see README: Table II).
+# The simulator's recorder runs for the trial alone (it stops at the finish); a lab with a start signal or a finish
+# region names them here (see README: Table II).
 trials:
   start: first_motion      # or {topic: /trial/start}, or log_start
   finish: log_end          # or {topic: /trial/finish}, or {region: {x: 11.0, y: 11.0, radius: 0.5}} (odometry)
   timeout_s: 360           # a track recorded this long was stopped, not finished (the simulator's track timeout)
+  safety_stop: /safety_stop    # std_msgs/Bool, true while the safety layer halts a moving command: rising edges
+  collision: /bumper           # std_msgs/Bool, true while the footprint touches something: rising edges
   fallback: /policy/fallback   # the on-board policy's fallback reasons (std_msgs/String, "" when it predicted)
   command: joint_cmd       # the jerk of the command the chair executed
   bootstrap: 2000          # resamples for the improvements' 95 % intervals

@@ -41,3 +41,9 @@ split:
   practice_laps: [1]               # discarded
   train_laps: [2]                  # the one-shot demonstration
   test_laps: [3, 4, 5, 6, 7, 8, 9, 10, 11, 12]
+# Table II from the test laps (sessions with a `condition`), measured from their logs (see README: Table II).
+trials:
+  timeout_s: 120               # a lap recorded this long was stopped, not finished (the simulator's lap timeout)
+  safety_stop: /safety_stop
+  collision: /bumper
+  fallback: /policy/fallback

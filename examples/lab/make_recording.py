@@ -4,9 +4,16 @@ Writes ROS 1 bags (``.bag``, format 2.0, lz4 chunks) of a chair with one front l
 ``/tf_static``), the driver on a ``sensor_msgs/Joy`` joystick (``axes[1]`` forward and ``axes[0]`` turn, both
 normalised; the help button is ``buttons[0]``), the gaze estimate as a direction vector
 (``geometry_msgs/Vector3Stamped``, NaN while the tracker has lost the face), and the remote expert's command as a
-``geometry_msgs/TwistStamped`` stamped by her own PC's clock. The motion comes from ladpipe's simulator; only the
-recording's shape is the lab's. ``my-lab.yaml`` beside this file is the protocol that maps it; nothing in
-ladpipe needs editing.
+``geometry_msgs/TwistStamped`` stamped by her own PC's clock, the base's safety state as a ``std_msgs/UInt8``
+(2 while the safety layer halts the chair) and its bumper as a ``std_msgs/Bool``. The motion comes from ladpipe's
+simulator; only the recording's shape is the lab's. ``my-lab.yaml`` beside this file is the protocol that maps
+it; nothing in ladpipe needs editing.
+
+The test tracks are the lab's recorded trials for Table II (``ladpipe trials OUT_DIR/sessions.yaml --protocol
+examples/lab/my-lab.yaml``): each names its ``condition``, and nothing in the manifest comes from the
+simulator. Both tracks are driven with the expert's help (``human``) and without (``nohelp``); the ``policy``
+trial of track 1 is a stand-in: the driver alone again (fresh noise), since this example has no policy on the
+chair to record.
 
     python examples/lab/make_recording.py OUT_DIR [--minutes 2] [--seed 0]
     ladpipe ingest OUT_DIR/sessions.yaml --out lab/ingested
@@ -37,11 +44,26 @@ TOPICS = (
     Topic("/teleop/cmd_vel", "geometry_msgs/msg/TwistStamped"),
     Topic("/base/cmd_vel", "geometry_msgs/msg/Twist"),
     Topic("/odom", "nav_msgs/msg/Odometry"),
+    Topic("/base/safety_state", "std_msgs/msg/UInt8"),
+    Topic("/base/bumper", "std_msgs/msg/Bool"),
 )
 #: Full joystick deflection in m/s and rad/s (the protocol's scales).
 JOY_LIN, JOY_ANG = 0.6, 0.8
 SCANNER = "front_left"
-SESSIONS = ("train-A", "train-B", "test-C-track1-help", "test-C-track2-help")
+#: Recorded session -> the plan's session it drives; ``None``: the same id.
+SESSIONS: dict[str, str | None] = {
+    "train-A": None,
+    "train-B": None,
+    "test-C-track1-help": None,
+    "test-C-track2-help": None,
+    "test-C-track1-nohelp": None,
+    "test-C-track2-nohelp": None,
+    "test-C-track1-policy": "test-C-track1-nohelp-r2",  # a stand-in: no policy drives in this example
+}
+#: Test sessions' conditions, by how they are driven.
+CONDITIONS = {"help": "human", "nohelp": "nohelp", "policy": "policy"}
+#: The safety state the base publishes while its safety layer halts the chair (0 otherwise).
+HALTED = 2
 
 
 def lab_messages(records: Iterable[tuple[int, str, Any]]) -> Iterator[tuple[int, str, Any]]:
@@ -75,6 +97,10 @@ def lab_messages(records: Iterable[tuple[int, str, Any]]) -> Iterator[tuple[int,
             yield log_ns, "/base/cmd_vel", msg
         elif topic == "/odom":
             yield log_ns, topic, msg
+        elif topic == "/safety_stop":
+            yield log_ns, "/base/safety_state", t["std_msgs/msg/UInt8"](data=HALTED if msg.data else 0)
+        elif topic == "/bumper":
+            yield log_ns, "/base/bumper", msg
 
 
 def _stamp(t: Any, ns: int) -> Any:
@@ -86,23 +112,25 @@ def make_recordings(out: Path, minutes: float = 2.0, seed: int = 0) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     cfg = SimConfig()
     manifest = []
-    for p in plan_sessions(minutes, seed, cfg):
-        if p.spec.id not in SESSIONS:
-            continue
+    planned = {p.spec.id: p for p in plan_sessions(minutes, seed, cfg, repeats=2)}
+    for sid, source in SESSIONS.items():
+        p = planned[source or sid]
         trace = run_session(p.spec, load_course(p.spec.course), cfg)
-        log = out / f"{p.spec.id}.bag"
+        log = out / f"{sid}.bag"
         write_log(log, "bag", list(TOPICS), lab_messages(iter_messages(trace, cfg)), {})
+        condition = CONDITIONS[sid.rsplit("-", 1)[1]] if p.role == "test" else None
         manifest.append(
             Session(
-                id=p.spec.id,
+                id=sid,
                 log=log.resolve(),
                 course=p.spec.course,
                 day=1,
                 driver="P07",
-                demonstrator="OT2",
+                demonstrator="OT2" if p.spec.help_allowed else "none",
                 role=p.role,
                 track=p.track,
                 lap=p.lap,
+                extra={} if condition is None else {"condition": condition},
             )
         )
     dest = out / "sessions.yaml"

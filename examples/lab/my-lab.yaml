@@ -1,6 +1,7 @@
 # A lab's chair (examples/lab/make_recording.py writes such recordings): one front laser scanner mounted by
 # /tf_static, a Joy joystick with the help button on it, a gaze direction vector, the remote expert's TwistStamped
-# command on her own PC's clock. Only this file maps it; the rest is the 2019 protocol.
+# command on her own PC's clock, the base's safety state and bumper. Only this file maps it; the rest is the 2019
+# protocol.
 name: my-lab
 version: 1
 rate_hz: 4.0
@@ -31,3 +32,8 @@ split:
   train: [A, B]
   test: [C]
   exclude_roles: [practice]
+# Table II from the lab's trials (sessions with a condition): the base's own safety state and bumper.
+trials:
+  timeout_s: 360
+  safety_stop: {topic: /base/safety_state, value: "data > 1"}   # std_msgs/UInt8: 2 while halted
+  collision: /base/bumper

@@ -12,7 +12,8 @@ publishes on ``/policy/cmd_vel`` (chair clock) ``latency_s`` after the tick, and
 command replaces the driver's on the axes it drives, held between ticks, through the same safety layer.
 
 The truth also counts safety stops (the safety layer halting a moving command, rising edges) and collisions
-(the physics refusing a move into a wall, rising edges).
+(the physics refusing a move into a wall, rising edges); the trace keeps both states per step, which the chair
+publishes (``/safety_stop``, ``/bumper``) as a real chair's safety layer and bumper would.
 
 Clocks. Log time is the chair's clock. Chair-local messages are stamped at acquisition (scans, odometry, gaze
 at
@@ -105,6 +106,9 @@ class Trace:
     policy_fallback: list[str] = field(default_factory=list)
     #: Topics this session does not publish (the 2016 chair has no gaze estimator and no help button).
     omit: tuple[str, ...] = ()
+    #: (N,) per step: the safety layer halted a moving command; the footprint touched a wall (the bumper).
+    safety_stop: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    contact: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
 def _goal_iter(spec: SessionSpec, course: Course, rng: np.random.Generator) -> Iterator[int]:
@@ -220,6 +224,8 @@ def run_session(
     p_help_ticks = p_clamped = 0
     stops = contacts = 0
     hips = np.zeros((n_steps, 2)) if negotiation is not None else np.zeros((0, 2))
+    stop_state = np.zeros(n_steps, dtype=bool)
+    contact_state = np.zeros(n_steps, dtype=bool)
     engaged = 0
     was_stopped = was_contact = False
 
@@ -334,7 +340,7 @@ def run_session(
         lin_c, ang_c = safe_command(lin_c, ang_c, clear, ch)
         stopped = moving and lin_c == 0.0
         stops += stopped and not was_stopped
-        was_stopped = stopped
+        was_stopped = stop_state[k] = stopped
         joint[k] = (lin_c, ang_c)
         # Physics: acceleration limits, integration, and no passing through walls.
         v += max(-ch.lin_accel * dt, min(ch.lin_accel * dt, lin_c - v))
@@ -356,7 +362,7 @@ def run_session(
         else:
             v = w = 0.0
         contacts += contact and not was_contact
-        was_contact = contact
+        was_contact = contact_state[k] = contact
         twist[k] = (
             v + float(r_odom.normal(0.0, ch.odom_lin_std)),
             w + float(r_odom.normal(0.0, ch.odom_ang_std)),
@@ -402,6 +408,8 @@ def run_session(
         policy_stamp=np.asarray(p_stamp, dtype=np.int64),
         policy_cmd=np.asarray(p_cmd, dtype=np.float64).reshape(-1, 2),
         policy_fallback=p_fb,
+        safety_stop=stop_state[:n],
+        contact=contact_state[:n],
     )
     duration = n * dt
     trace.truth = {

@@ -57,6 +57,8 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/help_button", "std_msgs/msg/Bool"),
     Topic("/cmd_vel", "geometry_msgs/msg/Twist"),
     Topic("/odom", "nav_msgs/msg/Odometry"),
+    Topic("/safety_stop", "std_msgs/msg/Bool"),
+    Topic("/bumper", "std_msgs/msg/Bool"),
 )
 #: The on-board policy's commands (``simulate --policy``): TwistStamped, stamped with its tick (chair clock),
 #: logged when sent; one per grid tick.
@@ -219,6 +221,16 @@ def _help(tr: Trace, b: _Builder) -> Iterator[tuple[int, str, Any]]:
         yield t, "/help_button", b.Bool(data=v)
 
 
+def _changes(steps: list[int], state: Any, topic: str, b: _Builder) -> Iterator[tuple[int, str, Any]]:
+    """A per-step state published at the first step and whenever it changes (an event topic: a bumper, the
+    safety layer's stop)."""
+    last: bool | None = None
+    for t, v in zip(steps, state.tolist(), strict=True):
+        if v != last:
+            yield t, topic, b.Bool(data=bool(v))
+            last = v
+
+
 def _odom(tr: Trace, b: _Builder) -> Iterator[tuple[int, str, Any]]:
     for t, (x, y, yaw), (v, w) in zip(tr.step_ns.tolist(), tr.pose.tolist(), tr.twist.tolist(), strict=True):
         pose = b.PoseCov(pose=b.Pose(position=b.Point(x=x, y=y, z=0.0), orientation=b.quat(yaw)), covariance=b.pose_cov)
@@ -257,6 +269,8 @@ def iter_messages(tr: Trace, cfg: SimConfig) -> Iterator[tuple[int, str, Any]]:
         *([] if "/help_button" in tr.omit else [_help(tr, b)]),
         _twists(steps, tr.joint, "/cmd_vel", b),
         _odom(tr, b),
+        *([] if "/safety_stop" in tr.omit else [_changes(steps, tr.safety_stop, "/safety_stop", b)]),
+        *([] if "/bumper" in tr.omit else [_changes(steps, tr.contact, "/bumper", b)]),
         _policy(tr, b),
         _policy_fallback(tr, b),
     ]

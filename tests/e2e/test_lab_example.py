@@ -29,7 +29,8 @@ def _run(args: list[str], cwd: Path) -> str:
 
 
 @pytest.fixture(scope="module")
-def lab(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def recordings(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The lab's bags and sessions.yaml in ``<work>/raw``; returns ``<work>``."""
     work = tmp_path_factory.mktemp("lab")
     spec = importlib.util.spec_from_file_location("make_recording", LAB / "make_recording.py")
     assert spec is not None and spec.loader is not None
@@ -37,6 +38,12 @@ def lab(tmp_path_factory: pytest.TempPathFactory) -> Path:
     sys.modules["make_recording"] = module
     spec.loader.exec_module(module)
     module.make_recordings(work / "raw", minutes=0.75, seed=1)
+    return work
+
+
+@pytest.fixture(scope="module")
+def lab(recordings: Path) -> Path:
+    work = recordings
     params: dict[str, Any] = yaml.safe_load((ROOT / "params.yaml").read_text())
     params["protocol"] = str(PROTOCOL)
     small = {"reducers": ["SubSamp16"], "models": ["Ridge"], "trials": 3, "startup_trials": 2, "bootstrap": 50}
@@ -77,3 +84,27 @@ def test_replay_reads_the_lab_bag_through_the_protocol_mapping(lab: Path) -> Non
     assert summary["assisted"] > 0.5 * summary["ticks"]  # Joy axes and the gaze vector read by the mapping
     assert summary["rmse"]["assist_ang"]["n"] > 0  # the expert's TwistStamped found by its type
     assert summary["mounts"]["/base_scan"]["source"] == "tf"
+
+
+def test_table2_from_the_lab_trials_without_any_simulator_key(recordings: Path) -> None:
+    manifest = (recordings / "raw" / "sessions.yaml").read_text()
+    assert "sim" not in manifest
+    doc = json.loads(_run(["ladpipe", "trials", "raw/sessions.yaml", "--protocol", str(PROTOCOL), "--json"],
+                          recordings))
+    trials = {t["session"]: t for t in doc["trials"]}
+    assert {t["condition"] for t in trials.values()} == {"nohelp", "human", "policy"}
+    for t in trials.values():
+        assert t["finished"] and 60.0 < t["completion_s"] < 360.0
+        assert t["jerk_topic"] == "/base/cmd_vel" and t["jerk_rms"] > 0
+        assert t["clearance_min_m"] > 0 and t["path_m"] > 20.0
+        assert t["safety_stops"] is not None and t["collisions"] is not None  # the base's own topics
+        assert t["fallbacks"] is None  # no policy on this chair: no fallback topic
+    assert trials["test-C-track1-help"]["help_requests"] > 0 == trials["test-C-track1-nohelp"]["help_requests"]
+    assert any(t["safety_stops"] for t in trials.values())  # the UInt8 safety state read by the expression
+    rows = {(r["track"], r["condition"]): r for r in doc["rows"]}
+    assert rows[("track1", "human")]["improvement"] == pytest.approx(
+        1 - trials["test-C-track1-help"]["completion_s"] / trials["test-C-track1-nohelp"]["completion_s"]
+    )
+    low, high = rows[("all", "human")]["improvement_low"], rows[("all", "human")]["improvement_high"]
+    assert low <= rows[("all", "human")]["improvement"] <= high
+    assert rows[("track1", "policy")]["improvement"] is not None  # the stand-in: the driver alone again

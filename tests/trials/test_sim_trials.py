@@ -80,7 +80,8 @@ def test_log_derived_figures_match_the_simulators_truth(loop: Path) -> None:
         assert abs(t.completion_s - sim["completion_s"]) <= TICK_S, t.session  # type: ignore[operator]
         assert 20.0 < t.path_m < 200.0 and 0.0 < t.clearance_min_m <= t.clearance_mean_m  # type: ignore[operator]
         assert t.jerk_topic == "/cmd_vel" and t.jerk_rms is not None and t.jerk_rms > 0
-        assert t.safety_stops is None and t.collisions is None  # the simulator records neither
+        assert (t.safety_stops, t.collisions) == (sim["safety_stops"], sim["collisions"])  # /safety_stop, /bumper
+    assert any(t.safety_stops for t in table.trials)  # track 1 passes close enough to halt the chair
     by_id = {t.session: t for t in table.trials}
     assert by_id["test-C-track1-nohelp"].help_requests == 0 < by_id["test-C-track1-help"].help_requests  # type: ignore[operator]
     pol, sim = by_id["test-C-track1-policy"], truth["test-C-track1-policy"]
