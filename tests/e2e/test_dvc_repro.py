@@ -3,6 +3,7 @@ run does nothing, a model parameter reruns only what depends on it, and the repo
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -149,6 +150,32 @@ def test_outputs_match_their_schemas(clone: tuple[Path, str]) -> None:
     assert manifest["pipeline"]["model"]["cell"] == by_cv and "cv_rmse" in manifest["pipeline"]["model"]["chosen_by"]
     assert report["baseline_cell"] == "SubSamp16__GP-SE"
     assert "completion_improvement_policy_track1" in report  # Table II's machine-help column
+
+
+def test_table2_comes_from_the_logs_not_the_simulators_keys(clone: tuple[Path, str], tmp_path: Path) -> None:
+    """The closed loop's trials measured from their logs: within a tick of the simulator's completion times,
+    and the same Table II from a manifest without a single ``sim:`` key."""
+    from ladpipe.report import build_report
+    from ladpipe.report.build import ReportInputs
+
+    work, _ = clone
+    report = json.loads((work / "reports/report.json").read_text())
+    assert report["completion_vs_sim_max_abs_diff_s"] <= 0.25  # one tick of the 4 Hz grid
+    doc = yaml.safe_load((work / "data/closed_loop/sessions.yaml").read_text())
+    for entry in doc["sessions"]:
+        del entry["sim"]
+        entry["log"] = str(work / "data/closed_loop" / entry["log"])
+    stripped = tmp_path / "sessions.yaml"
+    stripped.write_text(yaml.safe_dump(doc, sort_keys=False))
+    defaults = ReportInputs()
+    inputs = ReportInputs(**{name: work / getattr(defaults, name) for name in defaults.__dataclass_fields__})
+    build_report(tmp_path / "site", inputs=dataclasses.replace(inputs, closed_loop=stripped))
+    again = json.loads((tmp_path / "site" / "report.json").read_text())
+    keys = sorted(k for k in report if k.startswith("completion_improvement_"))
+    assert keys and keys == sorted(k for k in again if k.startswith("completion_improvement_"))
+    for key in keys:
+        assert abs(report[key] - again[key]) <= 0.01, key
+    assert "completion_vs_sim_max_abs_diff_s" not in again
 
 
 def test_policy_verifies_and_replays(clone: tuple[Path, str]) -> None:
