@@ -1,4 +1,7 @@
-"""Table II of the 2019 paper from a simulated ``sessions.yaml``: track completion times per condition.
+"""The simulator's own Table II: track completion times per condition from a simulated ``sessions.yaml``'s truth.
+
+The report's Table II comes from the trials' logs (:mod:`ladpipe.trials`), as a lab's own would; this summary of
+the simulator's ground truth is what those log-derived figures are checked against.
 
 :func:`table2` reads the ``sim:`` truth of each test session (``condition`` nohelp / demonstrator / policy,
 ``completion_s``, ``safety_stops``, ``collisions``, ``fallbacks``) and returns one row per track, plus an
