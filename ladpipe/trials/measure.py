@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 import polars as pl
 
-from ladpipe.errors import DataError
+from ladpipe.errors import DataError, LadpipeError
 from ladpipe.protocol import Flag, Marker, Protocol
 from ladpipe.runtime.frames import TF_TOPICS, quaternion_yaw
 from ladpipe.runtime.sampling import latest_at_or_before
@@ -129,7 +129,7 @@ def _start(marker: Marker, odom: _Odom, sess: IngestedSession, protocol: Protoco
         times = _topic_times(sess, marker.topic)
         if times is None or times.size == 0:
             raise DataError(
-                f"session {sess.name!r}: no {marker.topic} message marks the trial's start",
+                f"no {marker.topic} message marks the trial's start",
                 path=sess.folder,
                 fix=f"record {marker.topic}, or set trials: start: first_motion in {protocol.source or 'the protocol'}",
             )
@@ -239,10 +239,8 @@ def _loaded(sess: IngestedSession, protocol: Protocol) -> Any:
 def measure_trial(session: Session, protocol: Protocol) -> TrialFigures:
     """The figures of one trial (``session`` with a ``condition``) from its log, as ``protocol`` says."""
     from ladpipe.ingest.messages import LogMessages
-    from ladpipe.sync.session import merged_scans
 
     tr = protocol.trials
-    role = command_role(protocol)
     wanted = [*protocol.scan_topics, *TF_TOPICS]
     wanted += [str(protocol.topics[r]) for r in _ROLES if r not in ("scans", "tf_static") and r in protocol.topics]
     wanted += [str(protocol.topics["tf_static"])] if "tf_static" in protocol.topics else []
@@ -250,57 +248,68 @@ def measure_trial(session: Session, protocol: Protocol) -> TrialFigures:
     wanted += [f.topic for f in (tr.safety_stop, tr.collision) if f is not None]
     wanted += [tr.fallback] if tr.fallback is not None else []
     with LogMessages(session.log, wanted) as log:
-        sess = IngestedSession.read(log.folder)
-        loaded = _loaded(sess, protocol)
-        streams = {s.role: s for s in loaded.streams}
-        odom = _odom(streams["odom"].frame)
-        if odom.t.size == 0:
-            raise DataError(f"session {session.id!r}: no odometry", path=session.log, fix="record the odometry")
-        start_ns = _start(tr.start, odom, sess, protocol)
-        finish_ns, finished = _finish(tr.finish, odom, start_ns, sess)
-        completion = (finish_ns - start_ns) * 1e-9
-        if tr.timeout_s is not None and _recorded_s(odom, finish_ns) >= tr.timeout_s:
-            finished = False
-        inside = (odom.t >= start_ns) & (odom.t <= finish_ns)
-        path_m = float(np.sum(np.hypot(np.diff(odom.x[inside]), np.diff(odom.y[inside]))))
-        ticks = _ticks(start_ns, finish_ns, protocol.period_ns)
-        clear_min = clear_mean = None
-        if "scans" in streams:
-            _, present, min_range, _ = merged_scans(loaded, ticks)
-            near = min_range[present & np.isfinite(min_range)].astype(np.float64)
-            if near.size:
-                clear_min, clear_mean = float(near.min()), float(near.mean())
-        help_state = None
-        help_requests = None
-        if "help" in streams:
-            h = streams["help"]
-            value = h.frame.get_column("help").cast(pl.Float64).fill_null(0.0).to_numpy() != 0.0
-            help_state = (h.times, value)
-            help_requests = _rising_edges(h.times, value, start_ns, finish_ns)
-        fallbacks, help_ticks = _fallbacks(sess, tr.fallback, help_state, start_ns, finish_ns)
-        jerk = None
-        if role in streams:
-            c = streams[role]
-            ang = c.frame.get_column(f"{role.split('_')[0]}_ang").cast(pl.Float64).to_numpy()
-            jerk = _jerk_rms(c.times, ang, ticks, c.plan.max_age_ns, protocol.period_ns)
-        return TrialFigures(
-            session=session.id,
-            track=str(session.track if session.track is not None else session.course),
-            condition=str(session.condition),
-            day=session.day,
-            start_ns=start_ns,
-            finish_ns=finish_ns,
-            finished=finished,
-            completion_s=completion if finished else None,
-            path_m=path_m,
-            clearance_min_m=clear_min,
-            clearance_mean_m=clear_mean,
-            safety_stops=_flag(sess, tr.safety_stop, start_ns, finish_ns),
-            collisions=_flag(sess, tr.collision, start_ns, finish_ns),
-            help_requests=help_requests,
-            fallbacks=fallbacks,
-            help_ticks=help_ticks,
-            jerk_rms=jerk,
-            jerk_topic=str(protocol.topics[role]) if role in streams else None,
-        )
+        try:
+            return _figures(session, protocol, IngestedSession.read(log.folder))
+        except LadpipeError as err:
+            if err.path is None or not Path(err.path).is_relative_to(log.folder):
+                raise
+            # the temporary folder is gone when the user reads the message: name the log instead
+            raise DataError(f"trial {session.id!r}: {err.what}", path=session.log, fix=err.fix) from err
+
+
+def _clearance(loaded: Any, ticks: I64) -> tuple[float | None, float | None]:
+    """The minimum and mean over ``ticks`` of the merged scan's nearest return."""
+    from ladpipe.sync.session import merged_scans
+
+    _, present, min_range, _ = merged_scans(loaded, ticks)
+    near = min_range[present & np.isfinite(min_range)].astype(np.float64)
+    return (float(near.min()), float(near.mean())) if near.size else (None, None)
+
+
+def _figures(session: Session, protocol: Protocol, sess: IngestedSession) -> TrialFigures:
+    """The figures of ``session`` from its log ingested into ``sess``."""
+    tr = protocol.trials
+    role = command_role(protocol)
+    loaded = _loaded(sess, protocol)
+    streams = {s.role: s for s in loaded.streams}
+    odom = _odom(streams["odom"].frame)
+    start_ns = _start(tr.start, odom, sess, protocol)
+    finish_ns, finished = _finish(tr.finish, odom, start_ns, sess)
+    completion = (finish_ns - start_ns) * 1e-9
+    if tr.timeout_s is not None and _recorded_s(odom, finish_ns) >= tr.timeout_s:
+        finished = False
+    inside = (odom.t >= start_ns) & (odom.t <= finish_ns)
+    path_m = float(np.sum(np.hypot(np.diff(odom.x[inside]), np.diff(odom.y[inside]))))
+    ticks = _ticks(start_ns, finish_ns, protocol.period_ns)
+    clear_min, clear_mean = _clearance(loaded, ticks) if "scans" in streams else (None, None)
+    help_state = None
+    if "help" in streams:
+        h = streams["help"]
+        help_state = (h.times, h.frame.get_column("help").cast(pl.Float64).fill_null(0.0).to_numpy() != 0.0)
+    fallbacks, help_ticks = _fallbacks(sess, tr.fallback, help_state, start_ns, finish_ns)
+    jerk = None
+    if role in streams:
+        c = streams[role]
+        ang = c.frame.get_column(f"{role.split('_')[0]}_ang").cast(pl.Float64).to_numpy()
+        jerk = _jerk_rms(c.times, ang, ticks, c.plan.max_age_ns, protocol.period_ns)
+    return TrialFigures(
+        session=session.id,
+        track=str(session.track if session.track is not None else session.course),
+        condition=str(session.condition),
+        day=session.day,
+        start_ns=start_ns,
+        finish_ns=finish_ns,
+        finished=finished,
+        completion_s=completion if finished else None,
+        path_m=path_m,
+        clearance_min_m=clear_min,
+        clearance_mean_m=clear_mean,
+        safety_stops=_flag(sess, tr.safety_stop, start_ns, finish_ns),
+        collisions=_flag(sess, tr.collision, start_ns, finish_ns),
+        help_requests=None if help_state is None else _rising_edges(*help_state, start_ns, finish_ns),
+        fallbacks=fallbacks,
+        help_ticks=help_ticks,
+        jerk_rms=jerk,
+        jerk_topic=str(protocol.topics[role]) if role in streams else None,
+    )
 

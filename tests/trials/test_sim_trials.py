@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 import yaml
 
+from ladpipe.errors import DataError
 from ladpipe.protocol import Marker, Protocol, load_protocol
 from ladpipe.report import build_report
 from ladpipe.report.build import ReportInputs
@@ -114,6 +115,9 @@ def test_markers_finish_region_topic_and_timeout(loop: Path) -> None:
     assert stopped.path_m == pytest.approx(logged.path_m, rel=0.01)
     assert stopped.start_ns < logged.start_ns  # the log's start comes before the first motion
     assert not measure_trial(nohelp, _protocol(timeout_s=logged.completion_s)).finished
+    with pytest.raises(DataError) as err:  # one line naming the log, not the temporary folder it was read into
+        measure_trial(nohelp, _protocol(start=Marker("topic", topic="/go")))
+    assert err.value.path == str(nohelp.log) and "no /go message marks the trial's start" in err.value.line()
 
 
 def _report(tmp: Path, closed_loop: Path) -> dict[str, Any]:
