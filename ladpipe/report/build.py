@@ -573,12 +573,18 @@ def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, pr
 _CONDITIONS = {"nohelp": "no help", "human": "human help", "policy": "machine help"}
 #: The report.json key of each help condition's improvement (``completion_improvement_<key>_<track>``).
 _METRIC_KEYS = {"human": "demonstrator", "policy": "policy"}
+#: Figures that count events per trial.
+_COUNTS = ("help_requests", "safety_stops", "collisions", "fallbacks")
 
 
 def _spread(row: Mapping[str, Any], name: str, digits: int = 2) -> str:
+    """``mean ± std`` of a figure over a row's trials; a count that is the same in every trial as a whole
+    number."""
     mean, std = row.get(f"{name}_mean"), row.get(f"{name}_std")
     if mean is None:
         return "–"
+    if name in _COUNTS and not std and float(mean).is_integer():
+        return str(int(mean))
     return f"{mean:.{digits}f}" + (f" ± {std:.{digits}f}" if std and row.get("n", 0) > 1 else "")
 
 

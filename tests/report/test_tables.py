@@ -53,7 +53,7 @@ def test_table2_from_trial_rows() -> None:
     assert t.header[:5] == ["track", "condition", "trials", "completion (s)", "improvement [95 % CI]"]
     assert [r[1] for r in t.rows] == ["no help", "human help", "machine help"]
     assert t.rows[0][2:5] == ["1", "100.0", "–"]
-    assert t.rows[1][4] == "+20.0 % [+20.0 %, +20.0 %]" and t.rows[1][8] == "5.0"
+    assert t.rows[1][4] == "+20.0 % [+20.0 %, +20.0 %]" and t.rows[1][8] == "5"
     assert t.rows[2][2:4] == ["2", "91.0 ± 1.4"] and t.rows[2][4].startswith("+9.0 % [")
     assert t.rows[2][11] == "3.0 ± 1.4 (of 100 help ticks)" and t.rows[0][9] == "–"
     assert "/cmd_vel" in (t.caption or "")
