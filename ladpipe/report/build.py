@@ -601,6 +601,7 @@ def table2_table(rows: Sequence[Mapping[str, Any]]) -> Table:
               "min clearance (m)", "mean clearance (m)", "help requests", "safety stops", "collisions",
               "fallbacks", "angular jerk (rad/s³)"]
     body = []
+    days = len({r.get("day") for r in rows}) > 1
     for r in rows:
         completion = _spread(r, "completion_s", 1)
         fb = _spread(r, "fallbacks", 1)
@@ -608,7 +609,7 @@ def table2_table(rows: Sequence[Mapping[str, Any]]) -> Table:
             fb = f"{fb} (of {r['help_ticks']} help ticks)"
         body.append(
             [
-                str(r["track"]),
+                f"{r['track']} (day {r['day']})" if days else str(r["track"]),
                 _CONDITIONS.get(str(r["condition"]), str(r["condition"])),
                 f"{r['finished']} of {r['n']}" if r["finished"] != r["n"] else str(r["n"]),
                 completion,
@@ -629,8 +630,8 @@ def table2_table(rows: Sequence[Mapping[str, Any]]) -> Table:
         body,
         caption="Per track and condition, over the recorded trials (mean ± sample std; trials: finished of "
         "run where not all finished): completion time; improvement = 1 - mean / mean without help on the same "
-        "track, with its seeded 95 % bootstrap interval; odometry path length; the merged scan's nearest return "
-        "(minimum and mean over the grid's ticks); rising edges of help, safety-stop and collision topics (– "
+        "track and day, with its seeded 95 % bootstrap interval; odometry path length; the merged scan's nearest "
+        "return (minimum and mean over the grid's ticks); rising edges of help, safety-stop and collision topics (– "
         "where not recorded); the policy's fallbacks while help was held; the RMS angular jerk of "
         + (f"{jerk} (the executed command)." if jerk else "the command."),
     )
@@ -673,25 +674,26 @@ def _table2_section(doc: Document, inputs: ReportInputs, out: Path, summary: dic
             )
         )
         summary["completion_vs_sim_max_abs_diff_s"] = check["max_abs_diff_s"]
+    days = len({r["day"] for r in rows}) > 1
     for r in rows:
         key = _METRIC_KEYS.get(str(r["condition"]))
         if key is not None and r.get("improvement") is not None:
-            name = f"completion_improvement_{key}_{r['track']}"
+            name = f"completion_improvement_{key}_{r['track']}" + (f"_day{r['day']}" if days else "")
             summary[name] = r["improvement"]
             summary[f"{name}_low"], summary[f"{name}_high"] = r["improvement_low"], r["improvement_high"]
-    tracks = list(dict.fromkeys(str(r["track"]) for r in rows if r["track"] != "all"))
+    groups = list(dict.fromkeys((str(r["track"]), int(r["day"])) for r in rows if r["track"] != "all"))
     bars = [
         (
-            track,
+            f"{track} (day {day})" if days else track,
             {
                 _CONDITIONS.get(str(r["condition"]), str(r["condition"])): (
                     float(r["completion_s_mean"]), float(r.get("completion_s_std") or 0.0)
                 )
                 for r in rows
-                if r["track"] == track and r.get("completion_s_mean") is not None
+                if (r["track"], r["day"]) == (track, day) and r.get("completion_s_mean") is not None
             },
         )
-        for track in tracks
+        for track, day in groups
     ]
     img = plot_completion(bars, out / "table2.png")
     doc.add(Image(img, "Track completion times per condition (mean; error bars one sample standard deviation "

@@ -1,11 +1,13 @@
 """Table II: the trials' figures per track and condition, and the improvement over driving without help.
 
 Every session of the given sessions.yaml files that names a ``condition`` is a trial
-(:func:`ladpipe.trials.measure.measure_trial`). Rows are per track (its ``track``, or its ``course`` where it has
-none) and condition, then an ``all`` group pooling the tracks when there are several. Each row holds the number
+(:func:`ladpipe.trials.measure.measure_trial`). Rows are per day, track (its ``track``, or its ``course`` where
+it has none) and condition, then an ``all`` group pooling the day's tracks when there are several: as in the
+paper, each day's help is compared with that day's driving without help, since a driver's form changes from day
+to day. Each row holds the number
 of trials (``n``) and of finished ones (``finished``), every figure's mean and sample standard deviation
 (``<figure>_mean``, ``<figure>_std``; ``ddof=1``, 0 for one trial; over the trials that have the figure) and, for
-help conditions, ``improvement = 1 - mean(completion) / mean(completion without help)`` on the same track (the
+help conditions, ``improvement = 1 - mean(completion) / mean(completion without help)`` on the same track and day (the
 paper's "improvement due to help": positive is faster) with a 95 % percentile bootstrap interval
 (``improvement_low``, ``improvement_high``): both conditions' finished trials resampled with replacement,
 ``trials.bootstrap`` times, seeded by ``trials.seed``, so the interval is the same on every run.
@@ -77,9 +79,11 @@ def improvement(
     return point, float(low), float(high)
 
 
-def _row(track: str, cond: str, runs: list[TrialFigures], alone: list[float], protocol: Protocol) -> dict[str, Any]:
+def _row(
+    track: str, day: int, cond: str, runs: list[TrialFigures], *, alone: list[float], protocol: Protocol
+) -> dict[str, Any]:
     times = [float(r.completion_s) for r in runs if r.completion_s is not None]
-    row: dict[str, Any] = {"track": track, "condition": cond, "n": len(runs), "finished": len(times)}
+    row: dict[str, Any] = {"track": track, "day": day, "condition": cond, "n": len(runs), "finished": len(times)}
     for name in FIGURES:
         values = [float(v) for r in runs if (v := getattr(r, name)) is not None]
         row[f"{name}_mean"], row[f"{name}_std"] = _mean_std(values)
@@ -96,17 +100,19 @@ def _row(track: str, cond: str, runs: list[TrialFigures], alone: list[float], pr
 
 
 def _rows(trials: list[TrialFigures], protocol: Protocol) -> list[dict[str, Any]]:
-    tracks = sorted({t.track for t in trials})
-    groups = [(track, [t for t in trials if t.track == track]) for track in tracks]
-    if len(tracks) > 1:
-        groups.append(("all", trials))
     rows = []
-    for track, mine in groups:
-        alone = [float(t.completion_s) for t in mine if t.condition == "nohelp" and t.completion_s is not None]
-        for cond in CONDITIONS:
-            runs = [t for t in mine if t.condition == cond]
-            if runs:
-                rows.append(_row(track, cond, runs, alone, protocol))
+    for day in sorted({t.day for t in trials}):
+        today = [t for t in trials if t.day == day]
+        tracks = sorted({t.track for t in today})
+        groups = [(track, [t for t in today if t.track == track]) for track in tracks]
+        if len(tracks) > 1:
+            groups.append(("all", today))
+        for track, mine in groups:
+            alone = [float(t.completion_s) for t in mine if t.condition == "nohelp" and t.completion_s is not None]
+            for cond in CONDITIONS:
+                runs = [t for t in mine if t.condition == cond]
+                if runs:
+                    rows.append(_row(track, day, cond, runs, alone=alone, protocol=protocol))
     return rows
 
 

@@ -57,6 +57,9 @@ def test_table2_from_trial_rows() -> None:
     assert t.rows[2][2:4] == ["2", "91.0 ± 1.4"] and t.rows[2][4].startswith("+9.0 % [")
     assert t.rows[2][11] == "3.0 ± 1.4 (of 100 help ticks)" and t.rows[0][9] == "–"
     assert "/cmd_vel" in (t.caption or "")
+    later = [dataclasses.replace(x, day=2) for x in trials[:2]]
+    two_days = table2_table(_rows([*trials, *later], load_protocol("generalisation-2019")))
+    assert [r[0] for r in two_days.rows] == ["track1 (day 1)"] * 3 + ["track1 (day 2)"] * 2
 
 
 def test_markdown_and_html_render_every_block(tmp_path: Path) -> None:

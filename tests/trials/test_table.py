@@ -72,6 +72,19 @@ def test_rows_per_track_and_condition_then_all() -> None:
     assert rows[6]["improvement"] == pytest.approx(1 - 91.0 / 150.0)
 
 
+def test_each_days_help_is_compared_with_that_days_driving_alone() -> None:
+    trials = [
+        _trial("a1", "track1", "nohelp", 100.0, day=1),
+        _trial("h1", "track1", "human", 90.0, day=1),
+        _trial("a2", "track1", "nohelp", 200.0, day=2),
+        _trial("p2", "track1", "policy", 150.0, day=2),
+    ]
+    rows = {(r["day"], r["condition"]): r for r in _rows(trials, PROTOCOL)}
+    assert set(rows) == {(1, "nohelp"), (1, "human"), (2, "nohelp"), (2, "policy")}
+    assert rows[(1, "human")]["improvement"] == pytest.approx(0.1)
+    assert rows[(2, "policy")]["improvement"] == pytest.approx(0.25)
+
+
 def _session(sid: str, **extra: object) -> Session:
     return Session(sid, Path(f"{sid}.mcap"), "C", 1, "P1", "none", "test", track="track1", extra=dict(extra))
 
