@@ -117,7 +117,8 @@ def make_recordings(out: Path, minutes: float = 2.0, seed: int = 0) -> Path:
         p = planned[source or sid]
         trace = run_session(p.spec, load_course(p.spec.course), cfg)
         log = out / f"{sid}.bag"
-        write_log(log, "bag", list(TOPICS), lab_messages(iter_messages(trace, cfg)), {})
+        topics = [t for t in TOPICS if t.name != "/teleop/cmd_vel" or trace.assist_log.size]  # the expert's, if there
+        write_log(log, "bag", topics, lab_messages(iter_messages(trace, cfg)), {})
         condition = CONDITIONS[sid.rsplit("-", 1)[1]] if p.role == "test" else None
         manifest.append(
             Session(
