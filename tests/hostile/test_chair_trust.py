@@ -299,7 +299,9 @@ def test_a_linked_key_is_not_followed_out_of_the_store(
 ) -> None:
     """A link in the trust folder may point anywhere: it is skipped, so only files in the folder are keys."""
     outsider = tmp_path / "elsewhere" / "outsider.key"
-    sign_artifact(policy_dir, outsider, generate=True)
+    outsider.parent.mkdir()
+    generate_keypair(outsider)
+    sign_artifact(policy_dir, outsider)
     store = tmp_path / "trusted"
     store.mkdir()
     (store / "outsider.pub").symlink_to(outsider.with_name("outsider.key.pub"))
