@@ -42,7 +42,7 @@ def cautious_policy(tmp_path_factory: pytest.TempPathFactory) -> Path:
         [("reduce", SubSample(n_bins=16, n_scan=360)), ("scale", StandardScaler()), ("model", Ridge(alpha=1.0))]
     ).fit(problem["X"], problem["y"][:, 0])
     meta = copy.deepcopy(example_meta("SubSamp16", "Ridge", 200, limits=(-0.5, 0.5)))
-    meta["features"]["gaze_min_confidence"] = 2.0
+    meta["sampling"]["gaze"]["min_confidence"] = 2.0
     return export_policy(pipe, tmp_path_factory.mktemp("policy") / "assist-policy", meta=meta, probe=problem["X"][:8])
 
 
