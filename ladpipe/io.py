@@ -1,4 +1,11 @@
-"""Atomic file output: never leave a half-written file over a good one."""
+"""Output folders and files: written beside their destination and swapped in whole, and only where ladpipe
+owns the destination.
+
+Ownership: every folder ladpipe writes carries :data:`MARKER`. An output folder may be absent, empty or
+marked; anything else (a user's folder, an output of an earlier ladpipe without the marker) is refused, as is
+an output that is, holds or lies inside one of the command's inputs (:func:`claim`). Names that come from
+inputs and become paths (session ids, courses) pass :func:`safe_name` first.
+"""
 
 from __future__ import annotations
 
@@ -8,22 +15,42 @@ import errno
 import fcntl
 import glob
 import json
+import math
 import os
+import re
 import shutil
 import sys
 import tempfile
 import time
 import zipfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-import numpy.typing as npt
+from ladpipe.errors import DataError, UsageError
 
-from ladpipe.errors import UsageError
+if TYPE_CHECKING:
+    import numpy.typing as npt
 
-__all__ = ["STALE_AFTER_S", "atomic_dir", "atomic_path", "clean_stale", "jsonable", "write_json", "write_npz"]
+__all__ = [
+    "MARKER",
+    "MARKER_TEXT",
+    "NAME_MAX",
+    "NAME_RULE",
+    "STALE_AFTER_S",
+    "atomic_dir",
+    "atomic_path",
+    "claim",
+    "clean_stale",
+    "exclusive",
+    "is_marker",
+    "jsonable",
+    "name_problem",
+    "owned_dir",
+    "safe_name",
+    "write_json",
+    "write_npz",
+]
 
 
 def _default_mode() -> int:
@@ -51,6 +78,123 @@ def _writable(dest: Path) -> None:
         ) from err
 
 
+MARKER = ".ladpipe-output"
+"""The file in every folder ladpipe writes: the folder is ladpipe's to replace or write into."""
+
+MARKER_TEXT = b"ladpipe wrote this folder and may replace it whole; without this file it refuses to write here.\n"
+
+NAME_MAX = 100
+"""The longest name from an input that becomes a file or folder name."""
+
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+NAME_RULE = f"letters, digits, '_', '-' and '.', not starting with '.' or '-', at most {NAME_MAX} characters"
+
+
+def name_problem(name: object) -> str | None:
+    """Why ``name`` cannot be one component of an output path (None if it can): only ASCII letters, digits,
+    ``_``, ``-`` and ``.``, so no separator, no ``..``, no hidden or option-like name, nothing a file system
+    or a DVC remote spells differently."""
+    if not isinstance(name, str) or not name:
+        return "is empty"
+    if len(name) > NAME_MAX:
+        return f"is {len(name)} characters long"
+    if not _NAME.fullmatch(name):
+        return "is not one plain name"
+    return None
+
+
+def safe_name(name: str, *, what: str, path: str | Path | None = None) -> str:
+    """``name``, checked by :func:`name_problem`; a :class:`DataError` naming ``what`` it is otherwise."""
+    problem = name_problem(name)
+    if problem is not None:
+        raise DataError(f"{what} {name!r} {problem}", path=path, fix=f"it names an output file: use {NAME_RULE}")
+    return name
+
+
+def is_marker(path: Path) -> bool:
+    """Whether ``path`` is a regular file holding exactly :data:`MARKER_TEXT` (a DVC cache link to one too)."""
+    try:
+        return path.is_file() and path.stat().st_size == len(MARKER_TEXT) and path.read_bytes() == MARKER_TEXT
+    except OSError:
+        return False
+
+
+def _foreign(dest: Path) -> str | None:
+    """The first name in the folder ``dest`` when it holds anything and no marker; None if ladpipe may write."""
+    try:
+        if not dest.is_dir() or is_marker(dest / MARKER):
+            return None
+        names = [p.name for p in dest.iterdir()]
+    except OSError as err:
+        raise UsageError(
+            f"cannot read the output folder ({err.strerror or type(err).__name__})",
+            path=dest,
+            fix="choose an output folder you can read and write",
+        ) from err
+    return min(names) if names else None
+
+
+def claim(dest: Path, *, inputs: Iterable[str | Path] = ()) -> None:
+    """Refuse ``dest`` as an output folder unless it is absent, empty or marked by ladpipe (:data:`MARKER`),
+    and is none of ``inputs``, holds none and lies inside none. Touches nothing.
+
+    A folder without the marker may be a user's (a project, a thesis) or an output of a ladpipe that wrote
+    no marker: either way replacing it could delete what nobody can restore, so the user decides.
+    """
+    if dest.exists() and not dest.is_dir():
+        raise UsageError("is a file, not a folder", path=dest, fix="remove it or choose another output folder")
+    here = dest.resolve()
+    for item in inputs:
+        there = Path(item).resolve()
+        how = "is" if here == there else "holds" if here in there.parents else "lies inside" if there in (
+            here.parents) else None
+        if how is not None:
+            raise UsageError(
+                f"the output folder {how} the input {item}",
+                path=dest,
+                fix="choose an output folder apart from the inputs",
+            )
+    name = _foreign(dest)
+    if name is not None:
+        raise UsageError(
+            f"the output folder holds {name!r}, which ladpipe did not write (the folder has no {MARKER})",
+            path=dest,
+            fix="choose an empty or new folder, or delete this one yourself if it is an older ladpipe's output",
+        )
+
+
+def owned_dir(dest: Path, *, inputs: Iterable[str | Path] = ()) -> Path:
+    """``dest`` claimed (:func:`claim`), created and marked, for a stage that writes into it in place."""
+    claim(dest, inputs=inputs)
+    _mark(dest)
+    return dest
+
+
+def _mark(dest: Path) -> None:
+    marker = dest / MARKER
+    _writable(marker)
+    if not is_marker(marker):
+        with atomic_path(marker) as tmp:
+            tmp.write_bytes(MARKER_TEXT)
+
+
+@contextlib.contextmanager
+def exclusive(lock: Path, *, what: str) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on the file ``lock`` (created if missing) for the block; while another
+    process holds it, say so on stderr (``what`` is held) and wait for it."""
+    _writable(lock)
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, _default_mode())
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"waiting: {lock.parent}: another run is writing {what}", file=sys.stderr, flush=True)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
 @contextlib.contextmanager
 def atomic_path(dest: Path, *, mode: int | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``dest``; rename it over ``dest`` only if the block succeeds.
@@ -75,24 +219,29 @@ def atomic_path(dest: Path, *, mode: int | None = None) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def atomic_dir(dest: Path) -> Iterator[Path]:
+def atomic_dir(dest: Path, *, inputs: Iterable[str | Path] = ()) -> Iterator[Path]:
     """Yield a temporary folder beside ``dest``; swap it in for ``dest`` only if the block succeeds.
+
+    ``dest`` must be ladpipe's (:func:`claim`, with the command's ``inputs``), before anything is written
+    and again just before the swap; the temporary folder starts with the marker, so what is swapped in is
+    ladpipe's to replace next time.
 
     The temporary folder is ``.<name>.<random>.tmp``, locked (``flock``) by its writer while it lives, so
     a later run can tell what a crashed one left (unlocked, see :func:`clean_stale`) from what a running
     one is writing, and removes only the former. Writers racing for one ``dest`` each move what is there
     aside under their own name and retry, so none fails and the last to finish wins.
     """
+    claim(dest, inputs=inputs)
     _writable(dest)
-    if dest.exists() and not dest.is_dir():
-        raise UsageError("is a file, not a folder", path=dest, fix="remove it or choose another output folder")
     clean_stale(dest)
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent))
     lock = os.open(tmp, os.O_RDONLY | os.O_DIRECTORY)
     fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
     try:
+        (tmp / MARKER).write_bytes(MARKER_TEXT)
         yield tmp
         tmp.chmod(_default_mode() | 0o111)  # mkdtemp makes 0700
+        claim(dest)  # still ladpipe's (or gone): the swap deletes what is there
         _swap_in(tmp, dest)
     finally:
         os.close(lock)
@@ -103,6 +252,8 @@ def atomic_dir(dest: Path) -> Iterator[Path]:
 def jsonable(obj: Any) -> Any:  # noqa: PLR0911  one return per JSON type
     """``obj`` as plain JSON values: numpy scalars as Python ones, small arrays as lists (larger ones as
     ``array[shape]``), NaN and infinities as null, anything else as its ``str``; dict keys as strings."""
+    import numpy as np  # here, not above: the ingest front door imports this module before numpy is needed
+
     if isinstance(obj, dict):
         return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
@@ -112,7 +263,7 @@ def jsonable(obj: Any) -> Any:  # noqa: PLR0911  one return per JSON type
     if isinstance(obj, np.generic):
         return jsonable(obj.item())
     if isinstance(obj, float):
-        return obj if np.isfinite(obj) else None
+        return obj if math.isfinite(obj) else None
     if obj is None or isinstance(obj, bool | int | str):
         return obj
     return str(obj)
@@ -240,6 +391,8 @@ def write_npz(path: Path, arrays: Mapping[str, npt.NDArray[Any]]) -> None:
     """Write ``arrays`` (sorted by name, uncompressed, fixed timestamps) so ``np.load(allow_pickle=False)``
     reads
     them back and the same arrays always give the same bytes."""
+    import numpy as np
+
     with zipfile.ZipFile(path, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
         for name in sorted(arrays):
             a = np.asarray(arrays[name])

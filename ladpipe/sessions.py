@@ -13,12 +13,14 @@ from typing import Any
 import yaml
 
 from ladpipe.errors import DataError
-from ladpipe.io import atomic_path
+from ladpipe.io import NAME_RULE, atomic_path, name_problem
 
 __all__ = ["ROLES", "Session", "no_demonstrator", "read_sessions", "write_sessions"]
 
 ROLES = ("train", "test", "practice")
 REQUIRED = ("id", "log", "course", "day", "driver", "demonstrator", "role")
+#: Keys whose values name output folders and files (a session's folder, a course's or track's figure).
+NAMES = ("id", "course", "track")
 
 
 def no_demonstrator(keys: dict[str, Any]) -> bool:
@@ -109,6 +111,11 @@ def read_sessions(path: str | Path) -> list[Session]:
             continue
         if entry["role"] not in ROLES:
             problems.append(f"session {entry['id']!r}: role {entry['role']!r} not in {list(ROLES)}")
+        for key in NAMES:
+            value = str(entry.get(key))
+            problem = None if entry.get(key) is None and key != "id" else name_problem(value)
+            if problem is not None:
+                problems.append(f"entry {i}: {key} {value!r} {problem}: it names output files, so use {NAME_RULE}")
         if entry["id"] in seen:
             problems.append(f"session id {entry['id']!r} appears twice")
         seen.add(str(entry["id"]))

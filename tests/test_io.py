@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ladpipe.io import atomic_dir, atomic_path, jsonable
+from ladpipe.io import MARKER, atomic_dir, atomic_path, jsonable
 
 
 def test_atomic_path_keeps_old_on_failure(tmp_path: Path) -> None:
@@ -24,15 +24,15 @@ def test_atomic_path_keeps_old_on_failure(tmp_path: Path) -> None:
 
 def test_atomic_dir_swaps_on_success(tmp_path: Path) -> None:
     dest = tmp_path / "d"
-    dest.mkdir()
-    (dest / "old").write_text("x")
+    with atomic_dir(dest) as tmp:
+        (tmp / "old").write_text("x")
     with atomic_dir(dest) as tmp:
         (tmp / "new").write_text("y")
-    assert sorted(p.name for p in dest.iterdir()) == ["new"]
+    assert sorted(p.name for p in dest.iterdir()) == [MARKER, "new"]
     with pytest.raises(RuntimeError), atomic_dir(dest) as tmp:
         (tmp / "half").write_text("z")
         raise RuntimeError("boom")
-    assert sorted(p.name for p in dest.iterdir()) == ["new"]
+    assert sorted(p.name for p in dest.iterdir()) == [MARKER, "new"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]
 
 

@@ -9,7 +9,7 @@ differently from what was evaluated is never written.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,13 +43,15 @@ def export_policy(
     *,
     meta: Mapping[str, Any],
     probe: npt.NDArray[np.float64],
+    inputs: Sequence[str | Path] = (),
 ) -> Path:
     """Export ``pipeline`` (fitted, taking ``probe.shape[1]`` features) to ``out`` with the manifest fields in
     ``meta`` (name, version, created, git, protocol, features, target, limits, uncertainty, reducer, model,
-    dataset, split, metrics, libraries). ``probe`` rows are used for the parity check."""
+    dataset, split, metrics, libraries). ``probe`` rows are used for the parity check; ``inputs``, the
+    command's inputs, which ``out`` must be apart from (:func:`ladpipe.io.claim`)."""
     n_in = int(probe.shape[1])
     steps, heads = convert_pipeline(pipeline, n_in)
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, inputs=inputs) as tmp:
         specs: dict[str, list[dict[str, Any]]] = {"steps": [], "heads": []}
         for kind, items in (("steps", steps), ("heads", heads)):
             for i, (spec, arrays) in enumerate(items):

@@ -21,7 +21,7 @@ import yaml
 from ladpipe.artifacts.export import export_policy
 from ladpipe.artifacts.provenance import created_utc, git_info, library_versions
 from ladpipe.errors import DataError, UsageError
-from ladpipe.io import jsonable
+from ladpipe.io import claim, jsonable
 from ladpipe.runtime.features import FeatureSpec
 from ladpipe.sync.plan import compile_plan
 
@@ -289,6 +289,8 @@ def train_and_export(
     from ladpipe.learn import MODELS, REDUCERS, fit_cell, load_sweep_params
     from ladpipe.learn.cell import cell_name
 
+    inputs = [dataset_dir, params_path, sweep_dir]
+    claim(out, inputs=inputs)  # before the fit: a refused folder costs no time
     pp, protocol_name = load_policy_params(params_path)
     red_name, model_name, chosen_by = _pick_cell(reducer, model, pp, sweep_dir)
     unknown = [n for n, table in ((red_name, REDUCERS), (model_name, MODELS)) if n not in table]
@@ -352,4 +354,4 @@ def train_and_export(
     )
     rng = np.random.default_rng(0)
     rows = np.sort(rng.choice(ds.X.shape[0], size=min(256, ds.X.shape[0]), replace=False))
-    return export_policy(pipe, out, meta=meta, probe=ds.X[rows])
+    return export_policy(pipe, out, meta=meta, probe=ds.X[rows], inputs=inputs)

@@ -320,7 +320,7 @@ def _write(
             }
         )
         lo += r["rows"]
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, inputs=[synced]) as tmp:
         pq.write_table(data.to_arrow(), tmp / DATA_FILE, compression="zstd", row_group_size=65536)
         digest = sha256_file(tmp / DATA_FILE)
         info = _info(

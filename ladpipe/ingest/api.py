@@ -17,6 +17,7 @@ from ladpipe.errors import UsageError
 from ladpipe.ingest.digest import Hasher
 from ladpipe.ingest.formats import open_log, session_name, storage_files
 from ladpipe.ingest.info import inspect_log
+from ladpipe.io import claim, owned_dir, safe_name
 
 if TYPE_CHECKING:
     from ladpipe.ingest.session import IngestResult
@@ -44,7 +45,8 @@ def _jobs(inputs: list[Path]) -> list[_Job]:
                 keys.update(s.extra)
                 jobs.append(_Job(s.id, s.log, keys))
         else:
-            jobs.append(_Job(session_name(item), item, dict.fromkeys(SESSION_KEYS)))
+            name = safe_name(session_name(item), what="session (the log's name)", path=item)
+            jobs.append(_Job(name, item, dict.fromkeys(SESSION_KEYS)))
     seen: dict[str, Path] = {}
     for job in jobs:
         if job.session in seen:
@@ -78,7 +80,10 @@ def ingest_inputs(
     root, dirs = Path(out), [Path(p) for p in msg_dirs or []]
     if not inputs:
         raise UsageError("no input given", fix="pass a log, a ROS 2 bag folder or a sessions.yaml")
-    jobs = _jobs([Path(p) for p in inputs])
+    given = [Path(p) for p in inputs]
+    jobs = _jobs(given)
+    claim_inputs = [*given, *(job.log for job in jobs)]
+    claim(root, inputs=claim_inputs)  # refused before any log is read; marked once they all open
     hasher = Hasher([job.log for job in jobs], storage_files)
     sources = []
     try:
@@ -86,6 +91,7 @@ def ingest_inputs(
 
         for job in jobs:
             sources.append(open_log(job.log))
+        owned_dir(root, inputs=claim_inputs)
         results = []
         for i, (job, source) in enumerate(zip(jobs, sources, strict=True)):
             storage_files(job.log)  # a bad folder listing fails here, as before (not in the hasher)

@@ -25,7 +25,7 @@ from ladpipe.ingest.model import Batch, Connection, LogSource
 from ladpipe.ingest.parquet import TopicWriter, WriteQueue
 from ladpipe.ingest.progress import progress_bar
 from ladpipe.ingest.types import TypeRegistry, normalize_type
-from ladpipe.io import atomic_dir, write_json
+from ladpipe.io import atomic_dir, exclusive, write_json
 
 __all__ = ["SCHEMA_VERSION", "IngestResult", "ingest_source"]
 
@@ -174,10 +174,13 @@ def ingest_source(
 
     ``digest`` gives the SHA-256 of the log's files (hashed alongside, see :mod:`ladpipe.ingest.digest`).
     A folder there that another log wrote (another path and other bytes) is an error unless ``replace``.
+    One session is ingested by one run at a time (a lock file ``.<session>.lock`` beside its folder): a
+    second run waits, then finds what the first wrote, so two logs under one id never silently become one.
     """
     state = source.state
     with ExitStack() as stack:
-        tmp = stack.enter_context(atomic_dir(dest))
+        stack.enter_context(exclusive(dest.parent / f".{dest.name}.lock", what=f"session {session!r}"))
+        tmp = stack.enter_context(atomic_dir(dest, inputs=[source.path]))
         tmp.chmod(0o755)
         queue = WriteQueue()
         stack.callback(queue.close)

@@ -92,7 +92,7 @@ def export_lerobot(dataset_dir: Path, out: Path, *, robot_type: str = "smart-whe
                     "target_units": {t["name"]: t.get("unit", "") for t in data.info.get("target", [])},
                     "stats_over": "train split episodes"},
     }
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, inputs=[dataset_dir]) as tmp:
         _write_table(tmp / DATA_PATH.format(chunk_index=0, file_index=0), columns, features)
         _write_table(tmp / EPISODES_PATH.format(chunk_index=0, file_index=0), episodes, None)
         _write_tasks(tmp / TASKS_PATH, tasks)

@@ -19,6 +19,7 @@ import json
 import os
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from collections.abc import Iterable, Iterator, Sequence
@@ -30,7 +31,7 @@ import yaml
 
 from ladpipe.dataset.model import Dataset
 from ladpipe.errors import LadpipeError, UsageError
-from ladpipe.io import atomic_path, write_json
+from ladpipe.io import atomic_path, owned_dir, write_json
 from ladpipe.learn.cache import code_version, dataset_digest, digest
 from ladpipe.learn.cell import _training_folds, cell_name, evaluate_cell, fit_reducer
 from ladpipe.learn.config import SweepParams, load_sweep_params
@@ -117,7 +118,8 @@ def run_sweep(dataset_dir: str | Path, out: str | Path, *, params_path: str | Pa
 
     dataset = load_dataset(dataset_dir)
     return sweep_dataset(dataset, out, params, reducer_names, model_names, executor=executor,
-                         scheduler=scheduler, jobs=jobs, allow_failed=allow_failed or params.allow_failed)
+                         scheduler=scheduler, jobs=jobs, allow_failed=allow_failed or params.allow_failed,
+                         inputs=[dataset_dir, params_path])
 
 
 def _warm_reducer(dataset: Dataset, reducer: str, params: SweepParams, cache_dir: Path) -> str:
@@ -236,21 +238,51 @@ def _read_cell(path: Path) -> dict[str, Any] | None:
 
 
 def _parallel(tasks: list[Any], jobs: int) -> Iterator[Any]:
-    """Run joblib ``delayed`` tasks: in-process for one job, else loky processes."""
+    """Run joblib ``delayed`` tasks: in-process for one job, else loky processes that exit with this one."""
     if not tasks:
         return iter(())
     if jobs <= 1:
         return (fn(*args, **kwargs) for fn, args, kwargs in tasks)
-    from joblib import Parallel
+    from joblib import Parallel, delayed
 
-    results: Iterator[Any] = Parallel(n_jobs=jobs, return_as="generator_unordered")(tasks)
+    parent = os.getpid()
+    guarded = [delayed(_in_worker)(parent, fn, args, kwargs) for fn, args, kwargs in tasks]
+    results: Iterator[Any] = Parallel(n_jobs=jobs, return_as="generator_unordered")(guarded)
     return results
+
+
+_WATCHED: list[int] = []
+WATCH_S = 0.5
+"""How often a worker checks that the sweep that started it is alive."""
+
+
+def _in_worker(parent: int, fn: Any, args: Any, kwargs: Any) -> Any:
+    """Run one task in a loky worker, first making sure the worker dies with ``parent``.
+
+    loky keeps its workers after the tasks (for reuse) and nothing stops them when the sweep is killed
+    (SIGKILL, the OOM killer, a CI timeout): they would go on fitting and writing cell records. A daemon
+    thread in each worker exits the process once its parent is gone (``getppid`` changes on reparenting).
+    """
+    if not _WATCHED:
+        _WATCHED.append(parent)
+        threading.Thread(target=_watch, args=(parent,), name="ladpipe-parent-watch", daemon=True).start()
+    return fn(*args, **kwargs)
+
+
+def _watch(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(WATCH_S)
+    os._exit(1)
 
 
 def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Sequence[str], models: Sequence[str],
                   *, executor: str = "local", scheduler: str | None = None, jobs: int = 2,
-                  progress: bool = True, connect_timeout: float = 5.0, allow_failed: bool | None = None) -> Path:
+                  progress: bool = True, connect_timeout: float = 5.0, allow_failed: bool | None = None,
+                  inputs: Sequence[str | Path] = ()) -> Path:
     """Run (or reuse) every ``reducers x models`` cell on ``dataset`` and write the results under ``out``.
+
+    ``out`` is written in place (cells resume), so it must be ladpipe's: absent, empty or marked, and apart
+    from the command's ``inputs`` (:func:`ladpipe.io.owned_dir`).
 
     The tables are written in any case; then, if a cell failed, :class:`CellsFailedError` is raised unless
     ``allow_failed`` (None: ``params.allow_failed``).
@@ -263,7 +295,7 @@ def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Se
 
     if not dataset.train_mask.any():
         raise UsageError("the dataset has no training rows", fix="check the protocol's split")
-    cells_dir, cache_dir = out / "cells", out / ".cache"
+    cells_dir, cache_dir = owned_dir(out, inputs=inputs) / "cells", out / ".cache"
     cells_dir.mkdir(parents=True, exist_ok=True)
     data_hash = dataset_digest(dataset)
     todo: list[tuple[str, str, str]] = []

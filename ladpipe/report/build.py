@@ -21,7 +21,7 @@ import yaml
 
 from ladpipe import __version__
 from ladpipe.errors import DataError, LadpipeError
-from ladpipe.io import atomic_dir, atomic_path
+from ladpipe.io import atomic_dir, atomic_path, safe_name
 from ladpipe.report.document import Document, Heading, Image, Paragraph, Table, render_html, render_markdown
 from ladpipe.report.figures import TrackTrace, plot_completion, plot_grid, plot_paths, plot_tracks
 from ladpipe.report.timing import timing_section
@@ -433,7 +433,7 @@ def _tracks_section(
         t = (test.t_ns[m][order] - test.t_ns[m].min()) / 1e9
         trace = TrackTrace(track or "?", t, y[m][order], {k: v[m][order] for k, v in preds.items()})
         traces.append(trace)
-        plots[f"track_{track or 'x'}"] = _plot_rows(trace)
+        plots[f"track_{safe_name(track or 'x', what='track')}"] = _plot_rows(trace)
     if traces:
         img = plot_tracks(traces, out / "fig3_tracks.png")
         doc.add(Image(img, "Demonstrated (black) and predicted assistance on each test track of the unseen course."))
@@ -554,7 +554,7 @@ def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, pr
             points=(xs, ys),
             demonstrated=joined["demo"].to_numpy(),
             predicted=predicted,
-            path=out / f"fig6_course_{course}.png",
+            path=out / f"fig6_course_{safe_name(str(course), what='course', path=inputs.dataset)}.png",
             title=f"course {course}",
         )
         doc.add(
@@ -763,7 +763,7 @@ def build_report(
     inputs = inputs or ReportInputs.from_params(params_path)
     summary: dict[str, Any] = {"ladpipe_version": __version__}
     plots: dict[str, list[dict[str, Any]]] = {}
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, inputs=[getattr(inputs, f) for f in ReportInputs.__dataclass_fields__]) as tmp:
         doc = Document("ladpipe generalisation report")
         doc.add(
             Paragraph(

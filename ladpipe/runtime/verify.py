@@ -3,7 +3,8 @@
 Checks, in order: the manifest is a small regular file; its signature (when a public key is given) over the
 raw bytes; it is strict JSON (no NaN, no repeated key, not nested deeper than :data:`MAX_DEPTH`); the format
 name and version; every listed path stays inside the folder and is an allowed data file; every field against
-the manifest schema (:mod:`ladpipe.runtime.manifest`); no unlisted file or link is present; every file's size
+the manifest schema (:mod:`ladpipe.runtime.manifest`); no unlisted file or link is present (but the output
+marker, :data:`ladpipe.io.MARKER`, whose bytes are fixed); every file's size
 and sha256; the content hash (every field but the hash itself). Only then may arrays be loaded.
 """
 
@@ -16,6 +17,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from ladpipe.errors import VerificationError
+from ladpipe.io import MARKER, is_marker
 from ladpipe.runtime.format import (
     ALLOWED_SUFFIXES,
     FORMAT_NAME,
@@ -218,6 +220,8 @@ def _unlisted(root: Path, listed: set[str]) -> list[str]:
         for name in sorted(filenames):
             rel = f"{rel_dir}/{name}" if rel_dir != "." else name
             if rel in (MANIFEST, SIGNATURE) and not Path(dirpath, name).is_symlink():
+                continue
+            if rel == MARKER and is_marker(Path(dirpath, name)):  # ladpipe's output marker: fixed bytes
                 continue
             if rel not in listed:
                 problems.append(

@@ -18,6 +18,7 @@ import pyarrow.parquet as pq
 
 from ladpipe.errors import DataError, FormatError
 from ladpipe.ingest.keys import topic_key
+from ladpipe.io import safe_name
 from ladpipe.protocol import Protocol
 from ladpipe.runtime.fields import parse
 from ladpipe.sync.fields import compile_expr, field_paths
@@ -53,7 +54,10 @@ class IngestedSession:
                 fix="rerun `ladpipe ingest` for this session",
             )
         keys = dict(doc.get("keys") or {})
-        name = str(doc.get("session") or keys.get("session") or folder.name)
+        name = safe_name(str(doc.get("session") or keys.get("session") or folder.name), what="session", path=path)
+        for key in ("course", "track"):  # they name the report's figures
+            if keys.get(key) is not None:
+                safe_name(str(keys[key]), what=key, path=path)
         return cls(name=name, folder=folder, keys=keys, topics=dict(doc.get("topics") or {}), doc=doc)
 
     def has_file(self, topic: str) -> bool:

@@ -129,7 +129,7 @@ def sync_all(ingested: str | Path, out: str | Path, protocol: Protocol | str | P
     loaded = [load_session(sess, protocol) for sess in find_sessions(ingested)]
     delays = estimate_delays(loaded, protocol)
     names: list[str] = []
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, inputs=[ingested]) as tmp:
         for ls in loaded:
             delay_ns, record = delays[ls.sess.name]
             write_synced(sample_session(ls, delay_ns, record), tmp, ls.sess.name)

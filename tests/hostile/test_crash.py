@@ -40,6 +40,9 @@ main(["ingest", sys.argv[3], "--out", sys.argv[4], "--no-progress"])
 """
 
 
+OWN_ROOT = sorted([ladpipe.io.MARKER, ".s.lock", "s"])  # the marker, session s's lock file, session s
+
+
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     return subprocess.run([sys.executable, *args], check=False, capture_output=True, text=True, env=env, timeout=120)
@@ -85,7 +88,7 @@ def test_crash_at_every_rename_leaves_the_good_session_and_a_rerun_cleans_up(
             tally["tracebacks"] += "Traceback" in done.stderr
             _committed_ok(out, counts)  # sync sees exactly the good session, never the hidden one
             ingest_inputs([small_log], out, strict=False, msg_dirs=[], progress=False)
-            assert sorted(p.name for p in out.iterdir()) == ["s"], f"left over after crash {k} {when}"
+            assert sorted(p.name for p in out.iterdir()) == OWN_ROOT, f"left over after crash {k} {when}"
             _committed_ok(out, counts)
 
 
@@ -112,7 +115,7 @@ def test_concurrent_writers_into_one_out_never_fail(small_log: Path, tmp_path: P
             tally["cases tried"] += 1
             tally["tracebacks"] += "Traceback" in err
             assert p.returncode == 0, err
-    assert sorted(p.name for p in out.iterdir()) == ["s"]
+    assert sorted(p.name for p in out.iterdir()) == OWN_ROOT
     [session] = find_sessions(out)
     assert json.loads((session.folder / "ingest.json").read_text())["complete"] is True
 
