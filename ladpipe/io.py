@@ -171,11 +171,20 @@ def owned_dir(dest: Path, *, inputs: Iterable[str | Path] = ()) -> Path:
 
 
 def _mark(dest: Path) -> None:
+    """Create ``dest`` and its marker; the marker is written beside ``dest`` and renamed in, so a run claiming
+    ``dest`` meanwhile sees it empty or marked, never holding a half-written file."""
     marker = dest / MARKER
     _writable(marker)
-    if not is_marker(marker):
-        with atomic_path(marker) as tmp:
-            tmp.write_bytes(MARKER_TEXT)
+    if is_marker(marker):
+        return
+    fd, name = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".mark", dir=dest.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(MARKER_TEXT)
+        Path(name).chmod(_default_mode())
+        Path(name).replace(marker)
+    finally:
+        Path(name).unlink(missing_ok=True)
 
 
 @contextlib.contextmanager

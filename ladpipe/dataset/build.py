@@ -28,7 +28,7 @@ from ladpipe.dataset.layout import (
 from ladpipe.dataset.split import session_split
 from ladpipe.dataset.stats import feature_stats
 from ladpipe.errors import DataError, FormatError, UsageError
-from ladpipe.io import atomic_dir, write_json
+from ladpipe.io import atomic_dir, claim, write_json
 from ladpipe.protocol import Protocol, load_protocol
 from ladpipe.runtime.features import FeatureSpec, feature_matrix
 from ladpipe.runtime.format import sha256_file
@@ -129,6 +129,7 @@ def build_dataset(
         print((folder / "info.json").read_text())
     """
     synced, out = Path(synced), Path(out)
+    claim(out, inputs=[synced])  # refused before any work (atomic_dir checks again at the swap)
     protocol = protocol if isinstance(protocol, Protocol) else load_protocol(protocol)
     if not math.isfinite(help_weight) or help_weight <= 0:
         raise UsageError(f"help weight must be a positive number, got {help_weight}", fix="e.g. --help-weight 2")

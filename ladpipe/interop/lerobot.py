@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ladpipe.errors import DataError
-from ladpipe.io import atomic_dir, write_json
+from ladpipe.io import atomic_dir, claim, write_json
 
 __all__ = ["CODEBASE_VERSION", "LeRobotExport", "export_lerobot"]
 
@@ -57,6 +57,7 @@ def export_lerobot(dataset_dir: Path, out: Path, *, robot_type: str = "smart-whe
     from ladpipe.dataset.layout import SESSIONS_FILE
     from ladpipe.dataset.load import read_json_file
 
+    claim(out, inputs=[dataset_dir])  # refused before any work (atomic_dir checks again at the swap)
     data = load_dataset(dataset_dir)
     sessions = read_json_file(dataset_dir / SESSIONS_FILE)["sessions"]
     rate = float(data.info["rate_hz"])

@@ -31,7 +31,7 @@ import yaml
 
 from ladpipe.dataset.model import Dataset
 from ladpipe.errors import LadpipeError, UsageError
-from ladpipe.io import atomic_path, owned_dir, write_json
+from ladpipe.io import atomic_path, claim, owned_dir, write_json
 from ladpipe.learn.cache import code_version, dataset_digest, digest
 from ladpipe.learn.cell import _training_folds, cell_name, evaluate_cell, fit_reducer
 from ladpipe.learn.config import SweepParams, load_sweep_params
@@ -109,6 +109,7 @@ def run_sweep(dataset_dir: str | Path, out: str | Path, *, params_path: str | Pa
         print(table.read_text())
     """
     dataset_dir, out, params_path = Path(dataset_dir), Path(out), Path(params_path)
+    claim(out, inputs=[dataset_dir, params_path])  # refused before any work (marked when the cells start)
     params = load_sweep_params(params_path)
     executor, scheduler = cluster_settings(params_path, executor, scheduler)
     reducer_names = select_names(reducers if reducers is not None else params.reducers, REDUCERS, "reducer")

@@ -21,7 +21,7 @@ import yaml
 
 from ladpipe import __version__
 from ladpipe.errors import DataError, LadpipeError
-from ladpipe.io import atomic_dir, atomic_path, safe_name
+from ladpipe.io import atomic_dir, atomic_path, claim, safe_name
 from ladpipe.report.document import Document, Heading, Image, Paragraph, Table, render_html, render_markdown
 from ladpipe.report.figures import TrackTrace, plot_completion, plot_grid, plot_paths, plot_tracks
 from ladpipe.report.timing import timing_section
@@ -761,9 +761,11 @@ def build_report(
     out, params_path = Path(out), Path(params_path)
     metrics_path = None if metrics_path is None else Path(metrics_path)
     inputs = inputs or ReportInputs.from_params(params_path)
+    read = [getattr(inputs, f) for f in ReportInputs.__dataclass_fields__]
+    claim(out, inputs=read)  # refused before any work (atomic_dir checks again at the swap)
     summary: dict[str, Any] = {"ladpipe_version": __version__}
     plots: dict[str, list[dict[str, Any]]] = {}
-    with atomic_dir(out, inputs=[getattr(inputs, f) for f in ReportInputs.__dataclass_fields__]) as tmp:
+    with atomic_dir(out, inputs=read) as tmp:
         doc = Document("ladpipe generalisation report")
         doc.add(
             Paragraph(

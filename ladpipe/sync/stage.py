@@ -15,7 +15,7 @@ from typing import Any
 
 import pyarrow.parquet as pq
 
-from ladpipe.io import atomic_dir, write_json
+from ladpipe.io import atomic_dir, claim, write_json
 from ladpipe.protocol import Protocol, load_protocol
 from ladpipe.sessions import no_demonstrator
 from ladpipe.sync.alignment import DelayCurve, delay_curve, pool_curves
@@ -125,6 +125,7 @@ def sync_all(ingested: str | Path, out: str | Path, protocol: Protocol | str | P
         print(len(paths), "sessions synced")
     """
     ingested, out = Path(ingested), Path(out)
+    claim(out, inputs=[ingested])  # refused before any work (atomic_dir checks again at the swap)
     protocol = protocol if isinstance(protocol, Protocol) else load_protocol(protocol)
     loaded = [load_session(sess, protocol) for sess in find_sessions(ingested)]
     delays = estimate_delays(loaded, protocol)
