@@ -75,14 +75,23 @@ def _unchanged(before: dict[str, bytes | None], root: Path, tally: Counter[str])
     assert after == before, f"{root} changed"
 
 
+def _two_logs(root: Path, n: int) -> tuple[Path, Path]:
+    """Two different logs of about ``n`` ticks, both named ``run.mcap`` (so both are session ``run``)."""
+    ts = store()
+    a = write_mcap((root / "a").mkdir() or root / "a" / "run.mcap", ts, messages(ts, n))
+    b = write_mcap((root / "b").mkdir() or root / "b" / "run.mcap", ts, messages(ts, n + 10, seed=1))
+    return a, b
+
+
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """Two different small logs, both named ``run.mcap`` (so both are session ``run``)."""
-    root = tmp_path_factory.mktemp("logs")
-    ts = store()
-    a = write_mcap((root / "a").mkdir() or root / "a" / "run.mcap", ts, messages(ts, 30))
-    b = write_mcap((root / "b").mkdir() or root / "b" / "run.mcap", ts, messages(ts, 40, seed=1))
-    return a, b
+    return _two_logs(tmp_path_factory.mktemp("logs"), 30)
+
+
+@pytest.fixture(scope="module")
+def long_logs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """Long enough that two ingests started together overlap (with 30 ticks the first is done first)."""
+    return _two_logs(tmp_path_factory.mktemp("long"), 3000)
 
 
 @pytest.fixture
@@ -249,9 +258,13 @@ def _ingest(log: Path, out: Path) -> subprocess.Popen[str]:
 
 
 def test_two_ingests_of_different_logs_under_one_session_never_lose_one_silently(
-    tmp_path: Path, logs: tuple[Path, Path], tally: Counter[str]
+    tmp_path: Path, long_logs: tuple[Path, Path], tally: Counter[str]
 ) -> None:
-    """Started together: one commits, the other says so in one line (it waited for the first's lock)."""
+    """Started together: one commits, the other says so in one line (it waited for the first's lock).
+
+    Before the lock both exited 0 and one log's data was gone, in each of 3 rounds.
+    """
+    logs = long_logs
     counts = {}
     for log in logs:
         probe = tmp_path / f"probe-{log.parent.name}"
