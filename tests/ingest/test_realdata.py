@@ -11,6 +11,7 @@ import pytest
 from ladpipe.errors import FormatError
 from ladpipe.ingest import ingest_inputs, inspect_log
 from ladpipe.ingest.mcapfile import McapSource
+from ladpipe.io import MARKER
 
 REAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "realdata"
 pytestmark = [
@@ -166,7 +167,8 @@ def test_broken_give_clean_errors(rel: str, needle: str, tmp_path: Path) -> None
         ingest_inputs([REAL / rel], tmp_path / "out", strict=False, msg_dirs=[], progress=False)
     assert needle in info.value.line()
     assert "\n" not in info.value.line()
-    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+    left = [p.name for p in (tmp_path / "out").glob(".*")] + [p.name for p in (tmp_path / "out").glob("*")]
+    assert sorted(n for n in left if n != MARKER and not n.endswith(".lock")) == []  # ladpipe's marker, locks only
 
 
 def test_msg_dir_fixes_unknown_type(tmp_path: Path) -> None:

@@ -15,6 +15,7 @@ from ingested_fixture import T0_NS, SessionSpec, write_session
 from ladpipe.cli import main
 from ladpipe.dataset import build_dataset, load_dataset
 from ladpipe.interop import export_lerobot
+from ladpipe.io import MARKER
 from ladpipe.protocol import load_protocol
 from ladpipe.sync import sync_all
 
@@ -67,7 +68,7 @@ def _columns(path: Path) -> dict[str, Any]:
 
 def test_layout_and_info(dataset: Path, exported: Path) -> None:
     files = sorted(str(p.relative_to(exported)) for p in exported.rglob("*") if p.is_file())
-    assert files == sorted(LEROBOT_PATHS.values())
+    assert files == sorted([MARKER, *LEROBOT_PATHS.values()])  # LeRobot's files and ladpipe's output marker
     info = json.loads((exported / LEROBOT_PATHS["info"]).read_text())
     ds = load_dataset(dataset)
     assert info["codebase_version"] == "v3.0"

@@ -18,6 +18,7 @@ import yaml
 from ingested_fixture import SCANNERS, T0_NS, SessionSpec, ang_assist, ang_user, box_range, write_session
 
 from ladpipe.errors import DataError, FormatError
+from ladpipe.io import MARKER
 from ladpipe.protocol import PIPELINES_DIR, Alignment, Protocol, load_protocol
 from ladpipe.runtime.features import bin_angles
 from ladpipe.sync import sync_all
@@ -171,7 +172,7 @@ def test_missing_stream_names_protocol_and_session_and_keeps_earlier_output(tmp_
     with pytest.raises(DataError, match=r"generalisation-2019.*/gaze.*nogaze"):
         sync_all(tmp_path / "ing", tmp_path / "out", PROTOCOL)
     assert (tmp_path / "out" / "good.parquet").read_bytes() == before
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["good.parquet", "good.sync.json"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted([MARKER, "good.parquet", "good.sync.json"])
 
 
 def test_empty_topic_and_no_overlap_are_clear_errors(tmp_path: Path) -> None:
