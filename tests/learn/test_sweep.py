@@ -237,7 +237,7 @@ def test_dask_without_scheduler_is_a_usage_error(tmp_path: Path) -> None:
     from ladpipe.learn.sweep import run_sweep
 
     with pytest.raises(UsageError, match="--scheduler"):
-        run_sweep(tmp_path, tmp_path / "out", params_path=tmp_path / "p.yaml", reducers=None, models=None,
+        run_sweep(tmp_path / "dataset", tmp_path / "out", params_path=tmp_path / "p.yaml", reducers=None, models=None,
                   executor="dask", scheduler=None, jobs=1)
 
 
