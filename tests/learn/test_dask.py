@@ -159,7 +159,7 @@ def test_the_cli_reports_an_unreachable_scheduler_in_one_line(tmp_path: Path, da
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     with pytest.raises(SystemExit) as info:
-        main(["sweep", "--dataset", str(tmp_path), "--out", str(tmp_path / "out"), "--params",
+        main(["sweep", "--dataset", str(tmp_path / "dataset"), "--out", str(tmp_path / "out"), "--params",
               str(tmp_path / "none.yaml"), "--reducers", "SubSamp4", "--models", "LR", "--executor", "dask",
               "--scheduler", f"tcp://127.0.0.1:{port}"])
     assert info.value.code == 1
