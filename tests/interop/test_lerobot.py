@@ -138,10 +138,10 @@ def test_cli_and_bad_input(dataset: Path, tmp_path: Path, capsys: pytest.Capture
     assert "3 episodes" in capsys.readouterr().out
     before = (out / LEROBOT_PATHS["info"]).read_bytes()
     with pytest.raises(SystemExit) as exit_info:
-        main(["export", "lerobot", str(tmp_path), str(out)])
+        main(["export", "lerobot", str((tmp_path / "not-a-dataset").mkdir() or tmp_path / "not-a-dataset"), str(out)])
     assert exit_info.value.code == 1
     err = capsys.readouterr().err.strip()
-    assert err.startswith("error: ") and "\n" not in err
+    assert err.startswith("error: ") and "\n" not in err and "not-a-dataset" in err
     assert (out / LEROBOT_PATHS["info"]).read_bytes() == before  # the good export is kept
 
 
