@@ -192,7 +192,7 @@ def exclusive(lock: Path, *, what: str) -> Iterator[None]:
     """Hold an exclusive ``flock`` on the file ``lock`` (created if missing) for the block; while another
     process holds it, say so on stderr (``what`` is held) and wait for it."""
     _writable(lock)
-    fd = os.open(lock, os.O_RDWR | os.O_CREAT, _default_mode())
+    fd = os.open(lock, os.O_RDONLY | os.O_CREAT, _default_mode())  # flock needs no write access
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

@@ -262,18 +262,32 @@ def _in_worker(parent: int, fn: Any, args: Any, kwargs: Any) -> Any:
 
     loky keeps its workers after the tasks (for reuse) and nothing stops them when the sweep is killed
     (SIGKILL, the OOM killer, a CI timeout): they would go on fitting and writing cell records. A daemon
-    thread in each worker exits the process once its parent is gone (``getppid`` changes on reparenting).
+    thread in each worker exits the process once ``parent`` is gone: a child of it is reparented when it
+    dies (``getppid`` changes); a worker started some other way polls for the process itself.
     """
     if not _WATCHED:
         _WATCHED.append(parent)
-        threading.Thread(target=_watch, args=(parent,), name="ladpipe-parent-watch", daemon=True).start()
+        direct = os.getppid() == parent
+        if not direct and not _exists(parent):
+            os._exit(1)  # the sweep died before this worker's first task
+        threading.Thread(target=_watch, args=(parent, direct), name="ladpipe-parent-watch", daemon=True).start()
     return fn(*args, **kwargs)
 
 
-def _watch(parent: int) -> None:
-    while os.getppid() == parent:
+def _watch(parent: int, direct: bool) -> None:
+    while os.getppid() == parent if direct else _exists(parent):
         time.sleep(WATCH_S)
     os._exit(1)
+
+
+def _exists(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Sequence[str], models: Sequence[str],
