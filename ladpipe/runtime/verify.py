@@ -221,8 +221,8 @@ def _unlisted(root: Path, listed: set[str]) -> list[str]:
             rel = f"{rel_dir}/{name}" if rel_dir != "." else name
             if rel in (MANIFEST, SIGNATURE) and not Path(dirpath, name).is_symlink():
                 continue
-            if rel == MARKER and is_marker(Path(dirpath, name)):  # ladpipe's output marker: fixed bytes
-                continue
+            if rel == MARKER and not Path(dirpath, name).is_symlink() and is_marker(Path(dirpath, name)):
+                continue  # ladpipe's output marker: fixed bytes, never loaded
             if rel not in listed:
                 problems.append(
                     f"unlisted file {rel!r} in the artifact (only the manifest's files may be present)"

@@ -347,3 +347,25 @@ def test_a_killed_sweep_takes_its_workers_with_it(tmp_path: Path, tally: Counter
         for p in workers:
             if _alive(p.pid):
                 p.kill()
+
+
+@pytest.mark.parametrize("content", ["own", "other", "link"])
+def test_the_artifact_verifier_allows_the_marker_and_only_with_its_own_bytes(
+    policy_dir: Path, content: str, capsys: pytest.CaptureFixture[str], tally: Counter[str]
+) -> None:
+    """The marker is the one file outside the manifest an artifact may hold: its fixed bytes, in a regular file
+    (a link is refused, as for every file of an artifact)."""
+    marker = policy_dir / MARKER
+    assert marker.read_bytes() == MARKER_TEXT  # export wrote it
+    if content == "other":
+        marker.write_bytes(b"import os\n")
+    elif content == "link":
+        real = policy_dir.parent / "marker-copy"
+        real.write_bytes(MARKER_TEXT)
+        marker.unlink()
+        marker.symlink_to(real)
+    code, err = _cli(["verify", str(policy_dir), "--allow-unsigned"], capsys, tally)
+    if content != "own":
+        _refused(code, err, tally, f"unlisted file '{MARKER}'")
+    else:
+        assert code == 0, err
