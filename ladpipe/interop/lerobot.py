@@ -32,7 +32,7 @@ import numpy.typing as npt
 
 from ladpipe.errors import DataError, ProtocolError
 from ladpipe.interop.lerobot_stats import aggregate_stats, episode_stats, stats_json
-from ladpipe.io import atomic_dir, write_json
+from ladpipe.io import atomic_dir, claim, write_json
 
 __all__ = ["CODEBASE_VERSION", "LeRobotExport", "export_lerobot"]
 
@@ -93,6 +93,7 @@ def export_lerobot(dataset_dir: Path, out: Path, *, robot_type: str = "smart-whe
     from ladpipe.dataset.layout import SESSIONS_FILE
     from ladpipe.dataset.load import read_json_file
 
+    claim(out, inputs=[dataset_dir])  # refused before any work (atomic_dir checks again at the swap)
     data = load_dataset(dataset_dir)
     sessions = read_json_file(dataset_dir / SESSIONS_FILE)["sessions"]
     rate = float(data.info["rate_hz"])
@@ -136,7 +137,7 @@ def export_lerobot(dataset_dir: Path, out: Path, *, robot_type: str = "smart-whe
                     "alignment": _alignment(data.info, delays), "sampling": sampling,
                     "filters": data.info.get("filters")},
     }
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, inputs=[dataset_dir]) as tmp:
         _write_table(tmp / DATA_PATH.format(chunk_index=0, file_index=0), columns, features)
         _write_table(tmp / EPISODES_PATH.format(chunk_index=0, file_index=0), table, None)
         _write_tasks(tmp / TASKS_PATH, tasks)

@@ -3,10 +3,10 @@
 Checks, in order: the manifest is a small regular file; its signature (when a public key is given) over the
 raw bytes; it is strict JSON (no NaN, no repeated key, not nested deeper than :data:`MAX_DEPTH`); the format
 name and version; every listed path stays inside the folder and is an allowed data file; every field against
-the manifest schema (:mod:`ladpipe.runtime.manifest`); no unlisted file or link is present; every file's size
-and sha256; the content hash (every field but the hash itself). Only then may arrays be loaded, and only from
-the bytes that were checked (:class:`VerifiedArtifact`): each file is read once, so a file swapped after its
-check cannot be what is parsed.
+the manifest schema (:mod:`ladpipe.runtime.manifest`); no unlisted file or link is present (but the output
+marker, :data:`ladpipe.io.MARKER`, whose bytes are fixed); every file's size and sha256; the content hash (every
+field but the hash itself). Only then may arrays be loaded, and only from the bytes that were checked
+(:class:`VerifiedArtifact`): each file is read once, so a file swapped after its check cannot be what is parsed.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from ladpipe.errors import VerificationError
+from ladpipe.io import MARKER, is_marker
 from ladpipe.runtime.format import (
     ALLOWED_SUFFIXES,
     FORMAT_NAME,
@@ -274,6 +275,8 @@ def _unlisted(root: Path, listed: set[str]) -> list[str]:
             rel = f"{rel_dir}/{name}" if rel_dir != "." else name
             if rel in (MANIFEST, SIGNATURE) and not Path(dirpath, name).is_symlink():
                 continue
+            if rel == MARKER and not Path(dirpath, name).is_symlink() and is_marker(Path(dirpath, name)):
+                continue  # ladpipe's output marker: fixed bytes, never loaded
             if rel not in listed:
                 problems.append(
                     f"unlisted file {rel!r} in the artifact (only the manifest's files may be present)"

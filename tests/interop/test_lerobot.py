@@ -20,6 +20,7 @@ from ingested_fixture import T0_NS, SessionSpec, write_session
 from ladpipe.cli import main
 from ladpipe.dataset import build_dataset, load_dataset
 from ladpipe.interop import export_lerobot
+from ladpipe.io import MARKER
 from ladpipe.protocol import PIPELINES_DIR, load_protocol
 from ladpipe.sync import sync_all
 from ladpipe.sync.plan import compile_plan
@@ -89,7 +90,7 @@ def _session_order(ds: Any) -> np.ndarray[Any, np.dtype[np.intp]]:
 
 def test_layout_and_info(dataset: Path, exported: Path) -> None:
     files = sorted(str(p.relative_to(exported)) for p in exported.rglob("*") if p.is_file())
-    assert files == sorted(LEROBOT_PATHS.values())
+    assert files == sorted([MARKER, *LEROBOT_PATHS.values()])  # LeRobot's files and ladpipe's output marker
     info = json.loads((exported / LEROBOT_PATHS["info"]).read_text())
     ds = load_dataset(dataset)
     runs = {name: _runs(ds.t_ns[ds.session == name], 250_000_000) for name in SESSIONS}
@@ -253,7 +254,9 @@ def test_cli_and_bad_input(dataset: Path, tmp_path: Path, capsys: pytest.Capture
     assert exit_info.value.code == 0
     assert "5 episodes from 3 sessions" in capsys.readouterr().out
     before = (out / LEROBOT_PATHS["info"]).read_bytes()
-    for bad in (["export", "lerobot", str(tmp_path), str(out)],
+    not_a_dataset = tmp_path / "not-a-dataset"
+    not_a_dataset.mkdir()
+    for bad in (["export", "lerobot", str(not_a_dataset), str(out)],
                 ["export", "lerobot", str(dataset), str(out), "--protocol", "one-shot-2016"]):
         with pytest.raises(SystemExit) as exit_info:
             main(bad)
