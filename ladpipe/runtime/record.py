@@ -2,12 +2,13 @@
 
 ``write_ticks``: one row per tick (its time, each input's age, the command sent, the model's own output and std
 per target, assisted or the fallback reason, the help state, the demonstrator's command at the tick and in
-reaction to it). ``write_annotated_mcap``: every message of the log, copied byte for byte through the readers
-ingest uses (``ladpipe.ingest.formats.open_log``; ROS 1 messages stay ROS 1, CDR stays CDR), plus what the ROS 2
-node publishes on the chair (``/assist_policy/cmd_vel`` as ``geometry_msgs/msg/Twist``, ``/assist_policy/fallback``
-as ``std_msgs/msg/String``, empty while assisting) at each tick's time on the log's clock, so the policy's output
-opens beside the scans in Foxglove or any MCAP viewer. Both are written to a temporary path and renamed.
-pyarrow for the first (the base install has it), the ``mcap`` writer for the second (the lab install).
+reaction to it, and whether that command reacted to exactly the chair's inputs). ``write_annotated_mcap``: every
+message of the log, copied byte for byte through the readers ingest uses (``ladpipe.ingest.formats.open_log``;
+ROS 1 messages stay ROS 1, CDR stays CDR), plus what the ROS 2 node publishes on the chair
+(``/assist_policy/cmd_vel`` as ``geometry_msgs/msg/Twist``, ``/assist_policy/fallback`` as ``std_msgs/msg/String``,
+empty while assisting) at each tick's time on the log's clock, so the policy's output opens beside the scans in
+Foxglove or any MCAP viewer. Both are written to a temporary path and renamed. pyarrow for the first (the base
+install has it), the ``mcap`` writer for the second (the lab install).
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ def write_ticks(path: Path, targets: Sequence[str], ticks: Sequence[Tick]) -> Pa
         "fallback": pa.array([tk.prediction.fallback for tk in ticks], pa.string()),
         "clamped": pa.array([tk.prediction.clamped for tk in ticks], pa.bool_()),
         "help": pa.array([tk.help for tk in ticks], pa.bool_()),
+        "reaction_exact": pa.array([tk.exact for tk in ticks], pa.bool_()),
         "latency_ns": pa.array([tk.latency_ns for tk in ticks], pa.int64()),
     }
     for t in targets:

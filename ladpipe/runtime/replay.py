@@ -59,6 +59,10 @@ class _State:
         #: at the tick and in reaction to it (a replay may look ahead; the chair never does).
         self.demo_t: list[int] = []
         self.demo: list[tuple[float, float]] = []
+        #: Every input message's log time per input topic (scanners, gaze, joystick), to tell which commands
+        #: reacted to the very messages the chair acted on.
+        self.inputs = [*self.scan_topics, *(self.role_topic[r] for r in ("gaze", "user_cmd") if r in self.role_topic)]
+        self.arrivals: dict[str, list[int]] = {topic: [] for topic in self.inputs}
 
     @property
     def topics(self) -> list[str]:
@@ -67,6 +71,8 @@ class _State:
                                    *self.tf_topics]))
 
     def update(self, topic: str, t_ns: int, msg: Any) -> None:
+        if topic in self.arrivals:
+            self.arrivals[topic].append(t_ns)
         if topic == self.role_topic.get("assist_cmd"):
             a = self.readers["assist_cmd"].read(msg)
             self.demo_t.append(t_ns)
@@ -141,23 +147,56 @@ class _State:
             user = Command(u.get("user_lin", float("nan")), u.get("user_ang", float("nan")), u_held[0])
         return Observation(scans=scans, gaze=gaze, user=user, t_ns=t_ns)
 
-    def demonstrator(self, times: npt.NDArray[np.int64], *, nearest: bool = False) -> list[tuple[float, float] | None]:
-        """The demonstrator's command at each of ``times``, ``None`` where none is within the stream's maximum
-        age: the latest at or before (the plan's rule, as sync takes the target at a tick), or with ``nearest``
-        the message nearest in time (the earlier on a tie)."""
+    def demonstrator(self, times: npt.NDArray[np.int64]) -> list[tuple[float, float] | None]:
+        """The demonstrator's command at each of ``times`` by the plan's rule (the latest at or before, at most
+        the stream's maximum age old, as sync takes the target at a tick), ``None`` where none is."""
         stream = self.plan.stream("assist_cmd")
         if stream is None or not self.demo_t:
             return [None] * len(times)
-        t = np.asarray(self.demo_t, dtype=np.int64)
-        idx, _ = latest_at_or_before(t, times, stream.max_age_ns)
-        if nearest:
-            before = np.searchsorted(t, times, side="right") - 1
-            after = np.minimum(before + 1, t.size - 1)
-            gap_before = np.where(before >= 0, times - t[np.maximum(before, 0)], np.iinfo(np.int64).max)
-            gap_after = np.where(t[after] > times, t[after] - times, np.iinfo(np.int64).max)
-            idx = np.where(gap_after < gap_before, after, before)
-            idx[np.minimum(gap_before, gap_after) > stream.max_age_ns] = -1
+        idx, _ = latest_at_or_before(np.asarray(self.demo_t, dtype=np.int64), times, stream.max_age_ns)
         return [None if i < 0 else self.demo[i] for i in idx]
+
+    def used(self, obs: Observation) -> tuple[int | None, ...]:
+        """The log time of each input message ``obs`` holds, in :attr:`inputs` order (``None``: none)."""
+        scans = [None if s is None else s.stamp_ns for s in obs.scans]
+        extra = []
+        if "gaze" in self.role_topic:
+            extra.append(None if obs.gaze is None else obs.gaze.stamp_ns)
+        if "user_cmd" in self.role_topic:
+            extra.append(None if obs.user is None else obs.user.stamp_ns)
+        return (*scans, *extra)
+
+    def reaction(self, ticks: Sequence[int], used: Sequence[tuple[int | None, ...]],
+                 delay_ns: int) -> list[tuple[tuple[float, float] | None, bool]]:
+        """Per tick, the demonstrator's command in reaction to the inputs the chair acted on, and whether it
+        reacted to exactly those: of the commands within the stream's maximum age of ``tick + delay``, the
+        nearest ``tick + delay`` whose inputs (each input's latest message at or before the command's time minus
+        the delay: the pairing training makes) are the very messages the chair held; where none is, the nearest
+        ``tick + delay`` (the earlier on a tie)."""
+        stream = self.plan.stream("assist_cmd")
+        if stream is None or not self.demo_t:
+            return [(None, False)] * len(ticks)
+        t = np.asarray(self.demo_t, dtype=np.int64)
+        arrivals = [np.asarray(self.arrivals[topic], dtype=np.int64) for topic in self.inputs]
+        out: list[tuple[tuple[float, float] | None, bool]] = []
+        for tick, stamps in zip(ticks, used, strict=True):
+            due = tick + delay_ns
+            lo = int(np.searchsorted(t, due - stream.max_age_ns, side="left"))
+            hi = int(np.searchsorted(t, due + stream.max_age_ns, side="right"))
+            best, key = None, None
+            held = sum(stamp is not None for stamp in stamps)
+            for i in range(lo, hi):
+                seen_at = int(t[i]) - delay_ns
+                same = 0
+                for times, stamp in zip(arrivals, stamps, strict=True):
+                    k = int(np.searchsorted(times, seen_at, side="right")) - 1
+                    same += stamp is not None and k >= 0 and int(times[k]) == stamp
+                score = (same == held, -abs(int(t[i]) - due), -int(t[i]))
+                if key is None or score > key:
+                    best, key = i, score
+            exact = key is not None and key[0]
+            out.append((None, False) if best is None else (self.demo[best], exact))
+        return out
 
     def ages(self, obs: Observation) -> dict[str, int | None]:
         """Each input's age at the tick (the oldest scanner's for the scans), ``None`` where it is missing."""
@@ -222,6 +261,9 @@ class Tick(NamedTuple):
     help: bool
     at_tick: tuple[float, float] | None
     in_reaction: tuple[float, float] | None
+    #: Whether ``in_reaction`` reacted to exactly the input messages the chair acted on (else it is the
+    #: command that reacted to the most of them: no command did to all).
+    exact: bool = False
 
 
 def replay_log(
@@ -244,14 +286,15 @@ def replay_log(
     way (``msg_dirs``: custom ``.msg`` folders, as for ingest).
 
     The headline RMSE (``rmse``) compares what the chair does at tick ``t`` with what the demonstrator did in
-    reaction to the inputs of ``t``: its command nearest to ``t + d``, ``d`` the training delay of
-    ``demonstrator`` (:func:`reaction_delay`), within the stream's maximum age: training pairs each command at
-    ``s`` with the inputs as of ``s - d``, and of the commands the demonstrator sent, the one nearest ``t + d``
-    reacted to the inputs nearest ``t`` (the latest one at or before ``t + d`` would have reacted, on average,
-    to inputs half a command period older than the chair's, and where inputs arrive exactly at a tick, to
-    inputs a whole period older whenever ``d`` is estimated a little short). ``rmse_same_tick`` compares with
-    the command at ``t`` itself (the latest at or before it). ``ticks_out``: every tick as Parquet;
-    ``mcap_out``: the log's messages plus the policy's output (:mod:`ladpipe.runtime.record`)::
+    reaction to the inputs of ``t``. Training pairs each command sent at ``s`` with the inputs as of ``s - d``
+    (``d`` the training delay of ``demonstrator``, :func:`reaction_delay`); the reference for ``t`` is, of the
+    commands within the stream's maximum age of ``t + d``, the one whose inputs so paired are the very messages
+    the chair acted on at ``t`` (:meth:`_State.reaction`), so it scores what the sweep scores. The latest
+    command at or before ``t + d`` instead reacted to inputs up to a command period older than the chair's
+    (a whole period wherever inputs arrive exactly at a tick and ``d`` is estimated a hair short).
+    ``rmse_same_tick`` compares with the command at ``t`` itself (the latest at or before it).
+    ``ticks_out``: every tick as Parquet; ``mcap_out``: the log's messages plus the policy's output
+    (:mod:`ladpipe.runtime.record`)::
 
         from ladpipe.runtime.replay import replay_log
         summary = replay_log("models/assist-policy", "data/raw/test-C-track2-help.mcap", public_key="lab.key.pub")
@@ -264,9 +307,11 @@ def replay_log(
         allow_unsigned=allow_unsigned,
         allow_rollback=allow_rollback,
     )
+    _check_outputs(Path(log), Path(artifact_dir), ticks_out, mcap_out)
     who, delay_ns = reaction_delay(policy, demonstrator)
     state = _State(policy)
     seen: list[tuple[int, dict[str, int | None], Prediction, int, bool]] = []
+    used: list[tuple[int | None, ...]] = []
 
     def tick(t_ns: int) -> None:
         obs = state.observation(t_ns)
@@ -274,6 +319,7 @@ def replay_log(
         pred = policy.predict(obs)
         latency = time.perf_counter_ns() - t0
         seen.append((t_ns, state.ages(obs), pred, latency, state.help(t_ns)))
+        used.append(state.used(obs))
 
     log = Path(log)
     messages = _walk(state, log, None, tick, msg_dirs)
@@ -285,15 +331,17 @@ def replay_log(
         )
     times = np.array([s[0] for s in seen], dtype=np.int64)
     at_tick = state.demonstrator(times)
-    in_reaction = state.demonstrator(times + np.int64(delay_ns), nearest=True)
-    ticks = [Tick(*s, a, r) for s, a, r in zip(seen, at_tick, in_reaction, strict=True)]
+    in_reaction = state.reaction(times.tolist(), used, delay_ns)
+    ticks = [Tick(*s, a, r, exact) for s, a, (r, exact) in zip(seen, at_tick, in_reaction, strict=True)]
     summary = _summary(policy, ticks)
     summary["reference"] = {
         "demonstrator": who,
         "delay_ms": delay_ns / 1e6,
-        "rmse": "the chair's command at t against the demonstrator's command nearest t + delay (what it did in "
-        "reaction to the inputs of t: the sweep's pairing); model: the policy's own output wherever its inputs "
-        "were usable, as the sweep scores it",
+        "rmse": "the chair's command at t against the demonstrator's in reaction to the inputs of t: the command "
+        "near t + delay whose inputs as of its time minus the delay (the sweep's pairing) are the chair's at t; "
+        "model: the policy's own output wherever its inputs were usable, as the sweep scores it; exact: that, on "
+        "the ticks whose reference reacted to exactly the chair's inputs (elsewhere no command did, and the "
+        "nearest in inputs stands in)",
         "rmse_same_tick": "against the demonstrator's command at t itself (the latest at or before t)",
     }
     summary["log"] = {"path": str(log), "complete": messages.complete, "warnings": list(messages.warnings)}
@@ -313,6 +361,22 @@ def replay_log(
         if mcap_out is not None:
             summary["mcap_out"] = str(write_annotated_mcap(Path(mcap_out), log, ticks))
     return summary
+
+
+def _check_outputs(log: Path, artifact: Path, *outs: str | Path | None) -> None:
+    """Refuse an output file that is, or lies inside, the log or the artifact, or is named twice."""
+    given = [Path(o) for o in outs if o is not None]
+    if len(given) == 2 and given[0].resolve() == given[1].resolve():
+        raise UsageError("--out and --mcap name the same file", path=given[0], fix="give each its own file")
+    for out in given:
+        where = out.resolve()
+        for source in (log.resolve(), artifact.resolve()):
+            if where == source or source in where.parents:
+                raise UsageError(
+                    f"the output would overwrite an input ({source})",
+                    path=out,
+                    fix="write the replay's output to a file of its own",
+                )
 
 
 def _walk(state: _State, log: Path, times: Sequence[int] | None, on_tick: Callable[[int], None],
@@ -356,11 +420,13 @@ def observe_at(policy: AssistPolicy, log: str | Path, times: Sequence[int],
 
 def _errors(ticks: list[Tick], pick: Any, index: int) -> dict[str, Any]:
     """RMSEs of one target component against one reference (``pick``: the tick's reference): over every tick
-    with a reference, the assisted ones, the help ones, and the model's own output wherever it had one."""
+    with a reference, the assisted ones, the help ones, the model's own output wherever it had one, and that
+    output where the reference reacted to exactly the chair's inputs (``exact``: the sweep's pairing itself)."""
     sent: list[tuple[float, float]] = []
     on: list[tuple[float, float]] = []
     hp: list[tuple[float, float]] = []
     model: list[tuple[float, float]] = []
+    exact: list[tuple[float, float]] = []
     target = ("assist_lin", "assist_ang")[index]
     for tk in ticks:
         ref = pick(tk)
@@ -374,6 +440,8 @@ def _errors(ticks: list[Tick], pick: Any, index: int) -> dict[str, Any]:
             hp.append(pair)
         if tk.prediction.model is not None and target in tk.prediction.model:
             model.append((tk.prediction.model[target], float(ref[index])))
+            if tk.exact:
+                exact.append(model[-1])
 
     def r(pairs: list[tuple[float, float]]) -> float | None:
         return _rmse([a for a, _ in pairs], [b for _, b in pairs])
@@ -383,6 +451,7 @@ def _errors(ticks: list[Tick], pick: Any, index: int) -> dict[str, Any]:
         "assisted": r(on), "n_assisted": len(on),
         "help": r(hp), "n_help": len(hp),
         "model": r(model), "n_model": len(model),
+        "exact": r(exact), "n_exact": len(exact),
     }
 
 

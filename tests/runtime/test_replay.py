@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
 import pytest
 
 from ladpipe.cli import main
-from ladpipe.errors import FormatError
+from ladpipe.errors import FormatError, UsageError
 from ladpipe.runtime.replay import replay_log
 
 
@@ -90,3 +91,48 @@ def test_mounts_come_from_tf_and_a_fallback_is_said(
         main(["replay", str(built_policy), str(bare), "--allow-unsigned"])
     err = capsys.readouterr().err
     assert err.count("warning:") == len(mounts) and "no transform from frame" in err
+
+
+def test_replay_writes_every_tick_and_an_annotated_log(built_policy: Path, sim_log: Path, tmp_path: Path) -> None:
+    """--out: one Parquet row per tick with what the chair sent; --mcap: the log's messages untouched plus the
+    ROS 2 node's two topics, whose commands (read back with mcap's own reader and decoder) are the replay's."""
+    import pyarrow.parquet as pq
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from ladpipe.runtime.record import COMMAND_TOPIC, FALLBACK_TOPIC
+
+    result = replay_log(built_policy, sim_log, allow_unsigned=True, ticks_out=tmp_path / "ticks.parquet",
+                        mcap_out=tmp_path / "annotated.mcap")
+    ticks = pq.read_table(tmp_path / "ticks.parquet").to_pydict()
+    assert len(ticks["t_ns"]) == result["ticks"] and sum(ticks["assisted"]) == result["assisted"]
+    assert all(b - a == 250_000_000 for a, b in itertools.pairwise(ticks["t_ns"]))
+    assert {"age_scans_ns", "age_gaze_ns", "age_user_cmd_ns", "model_assist_ang", "std_assist_ang",
+            "demonstrator_ang_at_tick", "demonstrator_ang_in_reaction", "reaction_exact"} <= set(ticks)
+    assert all(a is None or 0 <= a <= 150_000_000 for a, ok in zip(ticks["age_scans_ns"], ticks["assisted"],
+                                                                   strict=True) if ok)
+    with sim_log.open("rb") as fh:
+        original = [(c.topic, m.log_time, m.data) for _, c, m in make_reader(fh).iter_messages(log_time_order=False)]
+    with (tmp_path / "annotated.mcap").open("rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        copied, commands, reasons = [], [], []
+        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=True):
+            if channel.topic == COMMAND_TOPIC[0]:
+                assert schema is not None and schema.name == COMMAND_TOPIC[1]
+                commands.append((message.log_time, decoded.linear.x, decoded.angular.z))
+            elif channel.topic == FALLBACK_TOPIC[0]:
+                reasons.append(decoded.data)
+            else:
+                copied.append((channel.topic, message.log_time, message.data))
+    assert sorted(copied) == sorted(original)  # every message of the log, byte for byte
+    assert commands == list(zip(ticks["t_ns"], ticks["linear"], ticks["angular"], strict=True))
+    assert reasons == [r or "" for r in ticks["fallback"]]
+
+
+def test_replay_never_writes_over_its_inputs(built_policy: Path, sim_log: Path, tmp_path: Path) -> None:
+    before = sim_log.read_bytes()
+    for kwargs in ({"mcap_out": sim_log}, {"ticks_out": built_policy / "manifest.json"},
+                   {"ticks_out": tmp_path / "a", "mcap_out": tmp_path / "a"}):
+        with pytest.raises(UsageError):
+            replay_log(built_policy, sim_log, allow_unsigned=True, **kwargs)  # type: ignore[arg-type]
+    assert sim_log.read_bytes() == before

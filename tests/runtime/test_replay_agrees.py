@@ -66,7 +66,10 @@ def test_replay_scores_the_test_session_as_the_lab_does(lab: dict[str, Any]) -> 
     chair = result["rmse"]["assist_ang"]
     same_tick = result["rmse_same_tick"]["assist_ang"]
     print(f"lab {lab_rmse:.4f} on {int(rows.sum())} rows; replay in reaction {chair['model']:.4f} "
-          f"({chair['n_model']} ticks), same tick {same_tick['model']:.4f}; delay {delay} ms")
+          f"({chair['n_model']} ticks), exactly in reaction {chair['exact']:.4f} ({chair['n_exact']} ticks), "
+          f"same tick {same_tick['model']:.4f}; delay {delay} ms")
+    assert chair["n_exact"] > 0.3 * chair["n_model"]
+    assert chair["exact"] == pytest.approx(lab_rmse, rel=0.10)
     assert chair["model"] == pytest.approx(lab_rmse, rel=0.10)
     assert same_tick["model"] > 1.2 * chair["model"]  # the same-tick pairing misses the reaction delay
 
