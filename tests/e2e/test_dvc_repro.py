@@ -181,11 +181,20 @@ def test_table2_comes_from_the_logs_not_the_simulators_keys(clone: tuple[Path, s
 def test_policy_verifies_and_replays(clone: tuple[Path, str]) -> None:
     work, _ = clone
     _run(["ladpipe", "verify", "models/assist-policy", "--allow-unsigned"], work)
-    log = "data/raw/test-C-track1-help.mcap"
-    out = _run(["ladpipe", "replay", "models/assist-policy", log, "--json", "--allow-unsigned"], work)
-    result = json.loads(out.stdout)
-    assert result["ticks"] > 100
-    assert result["rmse"]
+    sweep = json.loads((work / "reports/sweep/metrics.json").read_text())["selected"]["test_rmse_by_session"]
+    sse = n = 0.0
+    for session in sorted(sweep):
+        out = _run(["ladpipe", "replay", "models/assist-policy", f"data/raw/{session}.mcap", "--json",
+                    "--allow-unsigned"], work)
+        result = json.loads(out.stdout)
+        assert result["ticks"] > 100 and result["reference"]["demonstrator"] == "D1"
+        chair = result["rmse"]["assist_ang"]
+        assert chair["n_exact"] > 0.3 * chair["n_model"]
+        sse += chair["exact"] ** 2 * chair["n_exact"]
+        n += chair["n_exact"]
+    # the chair scores the shipped policy on the test course as the sweep scored it, pooled over its sessions
+    lab = json.loads((work / "reports/sweep/metrics.json").read_text())["selected"]["test_rmse"]
+    assert (sse / n) ** 0.5 == pytest.approx(lab, rel=0.10)
 
 
 def test_second_repro_does_nothing(clone: tuple[Path, str]) -> None:
