@@ -84,6 +84,14 @@ def _check(sess: _Session, protocol: Protocol, needed: list[str]) -> None:
         if c not in sess.frame.columns
         or (sess.frame.height and sess.frame.get_column(c).null_count() == sess.frame.height)
     ]
+    unusable = {t: n for t, n in ((sess.diagnostics or {}).get("unusable_scans") or {}).items() if n}
+    if "scan" in missing and unusable:
+        raise DataError(
+            f"session {sess.name!r}: no tick has a usable scan (scans with no real reading or an impossible "
+            f"geometry, per scanner: {unusable})",
+            path=sess.path,
+            fix="check the scanners' recording: their ranges, angle_increment and range limits",
+        )
     if missing:
         raise DataError(
             f"protocol {protocol.name!r} needs {', '.join(missing)} but session {sess.name!r} has no "
@@ -249,6 +257,7 @@ def _sync_summary(diag: dict[str, Any] | None) -> dict[str, Any] | None:
         "topics": topics,
         "clock_offsets": diag.get("clock_offsets", {}),
         "coverage": diag.get("coverage"),
+        "unusable_scans": diag.get("unusable_scans"),
         "gaze_failure_share": diag.get("gaze_failure_share"),
         "help_share": diag.get("help_share"),
     }

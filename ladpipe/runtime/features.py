@@ -31,6 +31,8 @@ __all__ = [
     "bin_angles",
     "feature_matrix",
     "feature_vector",
+    "geometry_problem",
+    "has_reading",
     "invert",
     "merge_scans",
     "reduce_directions",
@@ -54,6 +56,35 @@ class ScannerGeometry:
 
     def beam_angles(self) -> npt.NDArray[np.float64]:
         return self.angle_min + self.angle_increment * np.arange(self.n_beams, dtype=np.float64)
+
+
+def geometry_problem(g: ScannerGeometry) -> str | None:
+    """Why scans of this layout and mount cannot be merged (``None`` when they can): no beam, a NaN, infinite or
+    zero angle increment, a non-finite start angle, mount or range limits, or ``range_max <= range_min``. The
+    one scanner rule: sync treats such a scanner's scans as missing and the chair falls back on them."""
+    numbers = (g.angle_min, g.angle_increment, g.range_min, g.range_max, g.mount_x, g.mount_y, g.mount_yaw)
+    if not all(isinstance(v, int | float) and np.isfinite(v) for v in numbers):
+        return "its geometry holds a value that is not a finite number"
+    if g.n_beams < 1:
+        return "it has no beam"
+    if g.angle_increment == 0.0:
+        return "its angle increment is 0"
+    if not 0.0 <= g.range_min < g.range_max:
+        return f"its range limits are impossible (range_min {g.range_min}, range_max {g.range_max})"
+    return None
+
+
+def has_reading(ranges: FloatArray, g: ScannerGeometry) -> npt.NDArray[np.bool_]:
+    """Per scan (rows of ``ranges``, or one scan), whether it holds any real reading: a return within
+    ``[range_min, range_max]``, or +/-Inf (REP 117: nothing in range, or too close to measure). A scan of NaNs
+    or out-of-range values only (a dead or blinded scanner) holds none and is missing, in sync as on the chair;
+    so is every scan of a scanner whose geometry is impossible (:func:`geometry_problem`)."""
+    r = np.atleast_2d(np.asarray(ranges, dtype=np.float64))
+    if geometry_problem(g) is not None or r.shape[-1] == 0:
+        return np.zeros(r.shape[0], dtype=bool)
+    ok: npt.NDArray[np.bool_] = np.any(np.isinf(r) | (np.isfinite(r) & (r >= g.range_min) & (r <= g.range_max)),
+                                       axis=-1)
+    return ok
 
 
 def bin_angles(beams: int = 360) -> npt.NDArray[np.float64]:

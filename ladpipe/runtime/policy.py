@@ -25,7 +25,15 @@ import numpy.typing as npt
 
 from ladpipe.errors import VerificationError
 from ladpipe.runtime.accepted import accept
-from ladpipe.runtime.features import FeatureSpec, ScannerGeometry, feature_vector, invert, merge_scans
+from ladpipe.runtime.features import (
+    FeatureSpec,
+    ScannerGeometry,
+    feature_vector,
+    geometry_problem,
+    has_reading,
+    invert,
+    merge_scans,
+)
 from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
 from ladpipe.runtime.ops import Program, build_program
 from ladpipe.runtime.sampling import GAZE_REASONS, SamplingPlan, fresh
@@ -294,9 +302,11 @@ class AssistPolicy:
             if r.dtype.kind not in "iuf":
                 return f"scan {i} ranges are {r.dtype}, not numbers"
             r = r.astype(np.float64)
+            if (problem := geometry_problem(geom)) is not None:
+                return f"scan {i} unusable: {problem}"
             if r.shape != (geom.n_beams,):
                 return f"scan {i} has shape {r.shape}, expected ({geom.n_beams},)"
-            if not np.any(np.isinf(r) | (np.isfinite(r) & (r >= geom.range_min) & (r <= geom.range_max))):
+            if not has_reading(r, geom)[0]:
                 return f"scan {i} has no valid beam"
             ranges.append(r)
             geoms.append(geom)

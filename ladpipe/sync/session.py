@@ -22,7 +22,7 @@ import pyarrow.parquet as pq
 
 from ladpipe.errors import DataError, FormatError
 from ladpipe.protocol import Protocol
-from ladpipe.runtime.features import ScannerGeometry, invert, merge_scans, reduce_directions
+from ladpipe.runtime.features import ScannerGeometry, has_reading, invert, merge_scans, reduce_directions
 from ladpipe.runtime.fields import split_candidates
 from ladpipe.runtime.frames import TF_TOPICS, Pose2D, frame_id, quaternion_yaw
 from ladpipe.runtime.sampling import DELAYED, SamplingPlan, StreamPlan, latest_at_or_before
@@ -284,9 +284,10 @@ def _gather_ranges(path: Path, idx: npt.NDArray[np.int64], n_beams: int) -> npt.
 
 
 def merged_scans(
-    loaded: LoadedSession, query: npt.NDArray[np.int64]
+    loaded: LoadedSession, query: npt.NDArray[np.int64], unusable: dict[str, int] | None = None
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_], npt.NDArray[np.float32], pa.Array]:
-    """Each scanner's latest scan at or before each query time, merged and inverted (only the chosen ones)."""
+    """Each scanner's latest scan at or before each query time, merged and inverted (only the chosen ones);
+    ``unusable`` (if given) receives, per scanner, the query times whose scan held no real reading."""
     scans = [s for s in loaded.streams if s.role == "scans"]
     n = query.size
     present = np.ones(n, dtype=bool)
@@ -309,6 +310,17 @@ def merged_scans(
         for k, s in enumerate(scans)
     ]
     geometry = [loaded.geometry[s.topic] for s in scans]
+    # the one scanner rule (ladpipe.runtime.features.has_reading): a scan with no real reading, or any scan of
+    # an impossible geometry, is missing, as the chair falls back on it
+    usable = np.ones(rows.size, dtype=bool)
+    for k, s in enumerate(scans):
+        ok = has_reading(gathered[k], geometry[k])
+        if unusable is not None:
+            unusable[s.topic] = int(np.count_nonzero(~ok))
+        usable &= ok
+    present[rows[~usable]] = False
+    gathered = [g[usable] for g in gathered]
+    rows = rows[usable]
     for lo in range(0, rows.size, MERGE_BATCH):
         sel = rows[lo : lo + MERGE_BATCH]
         merged = np.atleast_2d(merge_scans([g[lo : lo + MERGE_BATCH] for g in gathered], geometry, beams))
@@ -389,7 +401,8 @@ def sample_session(loaded: LoadedSession, delay_ns: int, alignment: dict[str, An
     for name, _ in KEY_COLUMNS:
         value = _key_value(sess, name)
         columns[name] = pa.array([value] * n, types[name]) if value is not None else pa.nulls(n, types[name])
-    inverted, present, min_range, scan_age = merged_scans(loaded, query)
+    unusable: dict[str, int] = {}
+    inverted, present, min_range, scan_age = merged_scans(loaded, query, unusable)
     columns["scan"] = _fixed_list(inverted, present)
     columns["min_range"] = pa.array(
         np.where(present, min_range, np.nan), pa.float32(), mask=~present | ~np.isfinite(min_range)
@@ -427,6 +440,7 @@ def sample_session(loaded: LoadedSession, delay_ns: int, alignment: dict[str, An
             if t in loaded.geometry
         ],
     )
+    diagnostics["unusable_scans"] = unusable
     diagnostics["alignment"] = {"delay_ms": delay_ns / 1e6, **(alignment or {})}
     diagnostics["sampling"] = loaded.plan.with_delay(delay_ns).to_dict()
     return SyncResult(table, diagnostics)

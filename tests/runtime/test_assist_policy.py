@@ -100,6 +100,27 @@ def test_scan_without_a_valid_beam_falls_back(built_policy: Path, problem: dict[
     assert (pred.linear, pred.angular) == (float(problem["user_lin"][0]), float(problem["user_ang"][0]))
 
 
+@pytest.mark.parametrize(("change", "reason"), [
+    ({"angle_increment": math.nan}, "not a finite number"),
+    ({"angle_increment": 0.0}, "angle increment is 0"),
+    ({"mount_x": math.inf}, "not a finite number"),
+    ({"range_max": 0.0}, "range limits are impossible"),
+    ({"n_beams": 0}, "no beam"),
+])
+def test_impossible_scanner_geometry_falls_back(
+    built_policy: Path, problem: dict[str, Any], change: dict[str, Any], reason: str
+) -> None:
+    """The one scanner rule (ladpipe.runtime.features.geometry_problem): such a scan is missing, as in sync."""
+    policy = AssistPolicy.load(built_policy, allow_unsigned=True)
+    obs = _obs(problem, 0)
+    geometry = dataclasses.replace(policy.scanners[1], **change)
+    scans = list(obs.scans)
+    scans[1] = dataclasses.replace(scans[1], geometry=geometry)
+    pred = policy.predict(dataclasses.replace(obs, scans=scans))
+    assert pred.fallback is not None and pred.fallback.startswith("scan 1 unusable: ") and reason in pred.fallback
+    assert (pred.linear, pred.angular) == (float(problem["user_lin"][0]), float(problem["user_ang"][0]))
+
+
 def test_minus_inf_is_the_nearest_range_not_clear_space(built_policy: Path, problem: dict[str, Any]) -> None:
     """REP 117: -Inf is an object too close to measure; +Inf (no return) is clear space."""
     policy = AssistPolicy.load(built_policy, allow_unsigned=True)
