@@ -34,7 +34,8 @@ def test_mypy_strict_clean() -> None:
 
 
 def test_runtime_never_unpickles() -> None:
-    banned = re.compile(r"import pickle|joblib|skops|torch\.load|allow_pickle=True|np\.load\([^)]*\)(?<!False\))")
+    banned = re.compile(r"import pickle|joblib|skops|torch\.load|allow_pickle=True"
+                        r"|np\.load\((?:[^()]|\([^()]*\))*\)(?<!allow_pickle=False\))")  # one nested call allowed
     hits = [f"{p.relative_to(REPO)}:{i}: {line.strip()}" for p in sorted((REPO / "ladpipe" / "runtime").rglob("*.py"))
             for i, line in enumerate(p.read_text().splitlines(), 1) if banned.search(line)]
     assert not hits, hits

@@ -5,6 +5,7 @@ training courses even where the test course would have picked another."""
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -15,6 +16,7 @@ import pytest
 from ladpipe.artifacts.train import train_and_export
 from ladpipe.dataset import build_dataset, load_dataset
 from ladpipe.ingest import ingest_inputs
+from ladpipe.io import MARKER
 from ladpipe.learn.config import SweepParams
 from ladpipe.learn.evaluate import rmse
 from ladpipe.learn.sweep import sweep_dataset
@@ -63,6 +65,7 @@ def test_the_shipped_cell_is_chosen_by_cv_even_where_the_test_course_disagrees(r
     sweep = tmp_path / "sweep"
     cells = sweep / "cells"
     cells.mkdir(parents=True)
+    shutil.copy2(run["sweep"] / MARKER, sweep / MARKER)  # a sweep folder ladpipe wrote, its records edited
     docs = {p.stem: json.loads(p.read_text()) for p in (run["sweep"] / "cells").glob("*.json")}
     by_cv = sorted(docs, key=lambda c: docs[c]["metrics"]["cv_rmse"])
     cv_best, cv_worst = by_cv[0], by_cv[-1]
