@@ -17,7 +17,7 @@ from typing import Annotated, Any
 import typer
 
 from ladpipe import __version__
-from ladpipe.errors import LadpipeError
+from ladpipe.errors import LadpipeError, os_error
 
 __all__ = ["app", "main"]
 
@@ -473,6 +473,9 @@ def main(argv: list[str] | None = None) -> None:
             raise
         typer.echo(f"error: this command needs the lab's pipeline install ({err.name} is missing) "
                    "(pip install 'ladpipe[pipeline]')", err=True)
+        sys.exit(1)
+    except OSError as err:  # a full disk, a file that went away: what the system said, one line
+        typer.echo(f"error: {os_error(err).line()}", err=True)
         sys.exit(1)
     finally:
         if argv is None:  # the console script: the process ends here

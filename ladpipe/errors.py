@@ -7,6 +7,8 @@ as one line, ``error: <file>: <what> (<fix>)``, and exits 1. Library errors are 
 
 from __future__ import annotations
 
+import errno
+import os
 from pathlib import Path
 
 __all__ = [
@@ -16,6 +18,7 @@ __all__ = [
     "ProtocolError",
     "UsageError",
     "VerificationError",
+    "os_error",
 ]
 
 
@@ -52,3 +55,24 @@ class DataError(LadpipeError):
 
 class VerificationError(LadpipeError):
     """An artifact that fails verification: hash, format version, path, or signature."""
+
+
+#: Errors of a disk that takes no more bytes: no space, quota, a file-size limit, read-only.
+NO_ROOM = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS})
+
+
+def os_error(err: OSError, path: str | Path | None = None) -> LadpipeError:
+    """``err`` as one line naming its file (``err``'s own, else ``path``, the output being written), what the
+    system said and the fix: a full disk asks for space, a missing file for the path, a denied one for access."""
+    name = err.filename if err.filename is not None else path
+    text = str(err).splitlines()[0] if str(err) else type(err).__name__
+    reason = os.strerror(err.errno) if err.errno else text
+    if err.errno in NO_ROOM:
+        fix = "free space on that disk (or raise the quota) or write the output elsewhere, then rerun"
+    elif err.errno == errno.ENOENT:
+        fix = "check the path"
+    elif err.errno in (errno.EACCES, errno.EPERM):
+        fix = "check the file's permissions or choose another path"
+    else:
+        fix = "check the path and the disk"
+    return LadpipeError(reason, path=str(name) if name is not None else "(no file named)", fix=fix)

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ladpipe.errors import UsageError
+from ladpipe.errors import NO_ROOM, UsageError, os_error
 
 __all__ = ["STALE_AFTER_S", "atomic_dir", "atomic_path", "clean_stale", "jsonable", "write_json", "write_npz"]
 
@@ -67,7 +67,8 @@ def atomic_path(dest: Path, *, mode: int | None = None) -> Iterator[Path]:
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        yield tmp
+        with _named(dest):
+            yield tmp
         tmp.chmod(_default_mode() if mode is None else mode)  # mkstemp makes 0600
         tmp.replace(dest)
     finally:
@@ -91,13 +92,26 @@ def atomic_dir(dest: Path) -> Iterator[Path]:
     lock = os.open(tmp, os.O_RDONLY | os.O_DIRECTORY)
     fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
     try:
-        yield tmp
+        with _named(dest):
+            yield tmp
         tmp.chmod(_default_mode() | 0o111)  # mkdtemp makes 0700
         _swap_in(tmp, dest)
     finally:
         os.close(lock)
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _named(dest: Path) -> Iterator[None]:
+    """A full disk while ``dest`` is written becomes one error naming ``dest``: the libraries that write
+    (pyarrow, zipfile, ``Path.write_text``) raise it without a file name."""
+    try:
+        yield
+    except OSError as err:
+        if err.errno not in NO_ROOM:
+            raise
+        raise os_error(err, dest) from err
 
 
 def jsonable(obj: Any) -> Any:  # noqa: PLR0911  one return per JSON type
