@@ -6,13 +6,13 @@ project's ``pipelines/`` folder) and validates every field, collecting all probl
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from ladpipe.errors import ProtocolError
+from ladpipe.yamlfile import read_yaml
 
 __all__ = ["PIPELINES_DIR", "ROLES", "Alignment", "Protocol", "Split", "load_protocol"]
 
@@ -128,21 +128,78 @@ def load_protocol(spec: str | Path) -> Protocol:
     """Load and validate a protocol from a path or a name in ``pipelines/``."""
     path = _resolve(spec)
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+        doc = read_yaml(path, ProtocolError, fix="see pipelines/generalisation-2019.yaml")
     except FileNotFoundError as err:
         known = sorted(p.stem for p in PIPELINES_DIR.glob("*.yaml"))
         raise ProtocolError(
             "protocol file not found", path=path, fix=f"known protocols: {', '.join(known)}"
-        ) from err
-    except (OSError, yaml.YAMLError) as err:
-        raise ProtocolError(
-            f"does not parse as YAML: {str(err).splitlines()[0]}", path=path, fix="fix the YAML syntax"
         ) from err
     if not isinstance(doc, dict):
         raise ProtocolError(
             "a protocol must be a YAML mapping", path=path, fix="see pipelines/generalisation-2019.yaml"
         )
     return _validate(doc, path)
+
+
+#: Bounds on the numbers a protocol gives, so that no value asks for unbounded work (a grid tick every
+#: microsecond, a million candidate delays, a scan of a million beams) or means nothing (NaN, infinity).
+MAX_RATE_HZ = 100.0
+MAX_AGE_MS = 3_600_000.0
+MAX_DELAY_MS = 10_000.0
+MAX_DELAY_CANDIDATES = 2_000
+MAX_BEAMS = 4096
+MAX_TOPIC_CHARS = 200
+
+
+def _number(value: Any, key: str, low: float, high: float, problems: list[str], *, low_ok: bool = True) -> float | None:
+    """``value`` as a float in ``[low, high]`` (``(low, high]`` without ``low_ok``), or None after a problem."""
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if ok and (value > high or value < low or (value == low and not low_ok)):
+        ok = False
+    if not ok:
+        side = "at least" if low_ok else "more than"
+        problems.append(f"'{key}' must be a number {side} {low:g} and at most {high:g}, got {value!r}")
+        return None
+    return float(value)
+
+
+def _section(doc: dict[str, Any], key: str, problems: list[str]) -> dict[str, Any]:
+    """The mapping under ``key`` (empty where absent), or empty after a problem where it is something else."""
+    value = doc.get(key)
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        problems.append(f"'{key}' must be a mapping, got {type(value).__name__}")
+        return {}
+    return value
+
+
+def _names(value: Any, key: str, problems: list[str]) -> tuple[str, ...]:
+    """A list of names (a bare name counts as a list of one)."""
+    items = [value] if isinstance(value, str) else value
+    if not isinstance(items, list) or not all(isinstance(x, str) for x in items):
+        problems.append(f"'{key}' must be a list of names, got {value!r}")
+        return ()
+    return tuple(items)
+
+
+def _labels(value: Any, key: str, problems: list[str]) -> tuple[str, ...]:
+    """A list of key values such as courses (names or whole numbers; a bare one counts as a list of one)."""
+    items = value if isinstance(value, list) else [value]
+    if not all(isinstance(x, str | int) and not isinstance(x, bool) for x in items):
+        problems.append(f"'{key}' must be a list of names, got {value!r}")
+        return ()
+    return tuple(str(x) for x in items)
+
+
+def _topic_problem(role: str, topic: Any) -> str | None:
+    """Why ``topic`` cannot be a ROS topic name, or None."""
+    if not isinstance(topic, str) or not topic:
+        return f"role {role!r}: the topic must be a name, got {topic!r}"
+    if len(topic) > MAX_TOPIC_CHARS or not topic.isprintable():
+        shown = topic[:40] + "..." if len(topic) > 40 else topic
+        return f"role {role!r}: topic {shown!r} must be at most {MAX_TOPIC_CHARS} printable characters"
+    return None
 
 
 def _validate(doc: dict[str, Any], path: Path) -> Protocol:
@@ -156,7 +213,7 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
     if not isinstance(topics, dict):
         problems.append("'topics' must map roles to topic names")
         topics = {}
-    unknown_roles = sorted(set(topics) - set(ROLES))
+    unknown_roles = sorted(set(map(str, topics)) - set(ROLES))
     if unknown_roles:
         problems.append(f"unknown topic roles {unknown_roles} (known: {list(ROLES)})")
     scans = topics.get("scans", [])
@@ -164,76 +221,95 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         topics["scans"] = scans = [scans]
     if not scans:
         problems.append("'topics.scans' must list at least one LaserScan topic")
+    elif not isinstance(scans, list | dict):  # a mapping: _split_mappings says scans take topic names
+        problems.append(f"'topics.scans' must list LaserScan topics, got {scans!r}")
+        topics["scans"] = scans = []
     topics, mappings = _split_mappings(topics, problems)
-    rate = doc["rate_hz"]
-    if not isinstance(rate, int | float) or rate <= 0:
-        problems.append(f"'rate_hz' must be a positive number, got {rate!r}")
-        rate = 1.0
+    for role, value in topics.items():
+        for topic in value if role == "scans" else [value]:
+            if (problem := _topic_problem(str(role), topic)) is not None:
+                problems.append(problem)
+    rate = _number(doc["rate_hz"], "rate_hz", 0.0, MAX_RATE_HZ, problems, low_ok=False) or 1.0
     clock = doc.get("clock", "log_time")
     if clock not in ("log_time", "header_stamp"):
         problems.append(f"'clock' must be log_time or header_stamp, got {clock!r}")
-    features = tuple(doc["features"] or ())
-    target = tuple([doc["target"]] if isinstance(doc["target"], str) else doc["target"] or ())
+    features = _names(doc["features"] or [], "features", problems)
+    target = _names(doc["target"] or [], "target", problems)
     for name in (*features, *target):
         if name not in COLUMNS and not name.startswith("scan"):
             problems.append(f"unknown feature/target column {name!r} (known: {list(COLUMNS)})")
     if not target:
         problems.append("'target' must name at least one column")
-    states = tuple(doc.get("states", ["help"]))
+    states = _names(doc.get("states", ["help"]), "states", problems)
     if "tolerance_ms" in doc and "max_age_ms" in doc:
         problems.append("give 'max_age_ms' only ('tolerance_ms' is its old name)")
-    ages = doc.get("max_age_ms", doc.get("tolerance_ms")) or {}
+    ages = _section(doc, "max_age_ms" if "max_age_ms" in doc else "tolerance_ms", problems)
     tol: dict[str, float] = {}
-    if not isinstance(ages, dict):
-        problems.append("'max_age_ms' must map roles to milliseconds")
-        ages = {}
     for k, v in ages.items():
-        if isinstance(v, bool) or not isinstance(v, int | float) or v < 0:
-            problems.append(f"'max_age_ms.{k}' must be a non-negative number of ms, got {v!r}")
-        else:
-            tol[str(k)] = float(v)
+        age = _number(v, f"max_age_ms.{k}", 0.0, MAX_AGE_MS, problems)
+        if age is not None:
+            tol[str(k)] = age
     alignment = _alignment(doc.get("alignment"), problems)
     derived = doc.get("target_derived") or []
-    derived = [derived] if isinstance(derived, str) else list(derived)
+    derived = list(_names(derived, "target_derived", problems))
     for role in derived:
         if role not in ROLES:
             problems.append(f"'target_derived' names unknown role {role!r} (known: {list(ROLES)})")
-    scan = doc.get("scan") or {}
+    scan = _section(doc, "scan", problems)
     mounts = _mounts(scan.get("mounts"), problems)
-    filters = (doc.get("filters") or {}).get("gaze") or {}
-    split_doc = doc.get("split") or {}
+    beams = scan.get("beams", 360)
+    if isinstance(beams, bool) or not isinstance(beams, int) or not 1 <= beams <= MAX_BEAMS:
+        problems.append(f"'scan.beams' must be a whole number from 1 to {MAX_BEAMS}, got {beams!r}")
+        beams = 360
+    directions = scan.get("directions")
+    if directions is not None and (
+        isinstance(directions, bool) or not isinstance(directions, int) or not 1 <= directions <= beams
+    ):
+        problems.append(f"'scan.directions' must be a whole number from 1 to scan.beams ({beams}), got {directions!r}")
+        directions = None
+    base_frame = scan.get("base_frame", "base_link")
+    if not isinstance(base_frame, str) or not base_frame:
+        problems.append(f"'scan.base_frame' must be a frame name, got {base_frame!r}")
+    gaze = _section(_section(doc, "filters", problems), "gaze", problems)
+    gaze_age = _number(gaze.get("max_age_ms", 150), "filters.gaze.max_age_ms", 0.0, MAX_AGE_MS, problems)
+    min_conf = _number(gaze.get("min_confidence", 0.0), "filters.gaze.min_confidence", -1e9, 1e9, problems)
+    bypass = _section(doc, "bypass", problems)
+    version = doc.get("version", 1)
+    if isinstance(version, bool) or not isinstance(version, int):
+        problems.append(f"'version' must be a whole number, got {version!r}")
+    split_doc = _section(doc, "split", problems)
     try:
         split = Split(
             key=str(split_doc.get("key", "course")),
-            train=tuple(str(x) for x in split_doc.get("train", ("A", "B"))),
-            test=tuple(str(x) for x in split_doc.get("test", ("C",))),
-            exclude_roles=tuple(str(x) for x in split_doc.get("exclude_roles", ("practice",))),
+            train=_labels(split_doc.get("train", ["A", "B"]), "split.train", problems),
+            test=_labels(split_doc.get("test", ["C"]), "split.test", problems),
+            exclude_roles=_names(split_doc.get("exclude_roles", ["practice"]), "split.exclude_roles", problems),
             practice_laps=tuple(int(x) for x in split_doc.get("practice_laps", ())),
             train_laps=tuple(int(x) for x in split_doc.get("train_laps", ())),
             test_laps=tuple(int(x) for x in split_doc.get("test_laps", ())),
         )
-    except (TypeError, ValueError) as err:
+    except (TypeError, ValueError, OverflowError) as err:
         problems.append(f"bad 'split': {err}")
         split = Split()
     if problems:
         raise ProtocolError("; ".join(problems), path=path, fix="see pipelines/generalisation-2019.yaml")
     return Protocol(
         name=str(doc["name"]),
-        version=int(doc.get("version", 1)),
+        version=int(version),
         rate_hz=float(rate),
         clock=str(clock),
         topics=dict(topics),
         states=states,
         max_age_ms=tol,
-        scan_beams=int(scan.get("beams", 360)),
-        base_frame=str(scan.get("base_frame", "base_link")),
+        scan_beams=int(beams),
+        base_frame=str(base_frame),
         features=features,
         target=target,
-        bypass={str(k): str(v) for k, v in (doc.get("bypass") or {}).items()},
-        gaze_max_age_ms=float(filters.get("max_age_ms", 150)),
-        gaze_min_confidence=float(filters.get("min_confidence", 0.0)),
+        bypass={str(k): str(v) for k, v in bypass.items()},
+        gaze_max_age_ms=float(gaze_age or 0.0),
+        gaze_min_confidence=float(min_conf or 0.0),
         split=split,
-        scan_directions=scan.get("directions"),
+        scan_directions=directions,
         alignment=alignment,
         mappings=mappings,
         scan_mounts=mounts,
@@ -254,19 +330,21 @@ def _alignment(doc: Any, problems: list[str]) -> Alignment:
     if unknown:
         problems.append(f"unknown 'alignment' keys {unknown} (known: delay_ms, max_ms, step_ms)")
     values: dict[str, float] = {}
-    for key, low in (("max_ms", 0.0), ("step_ms", 0.0)):
-        v = doc.get(key, getattr(Alignment, key))
-        if isinstance(v, bool) or not isinstance(v, int | float) or v <= low:
-            problems.append(f"'alignment.{key}' must be a positive number of ms, got {v!r}")
-        else:
-            values[key] = float(v)
+    for key in ("max_ms", "step_ms"):
+        v = _number(doc.get(key, getattr(Alignment, key)), f"alignment.{key}", 0.0, MAX_DELAY_MS, problems,
+                    low_ok=False)
+        if v is not None:
+            values[key] = v
+    if len(values) == 2 and values["max_ms"] / values["step_ms"] > MAX_DELAY_CANDIDATES:
+        problems.append(f"'alignment' asks for {values['max_ms'] / values['step_ms']:.0f} candidate delays "
+                        f"(max_ms / step_ms), more than {MAX_DELAY_CANDIDATES}: take a larger step_ms")
     delay = doc.get("delay_ms", "auto")
     fixed: float | None = None
     if delay != "auto":
-        if isinstance(delay, bool) or not isinstance(delay, int | float) or delay < 0:
-            problems.append(f"'alignment.delay_ms' must be auto or a non-negative number of ms, got {delay!r}")
+        if isinstance(delay, str):
+            problems.append(f"'alignment.delay_ms' must be auto or a number of ms, got {delay!r}")
         else:
-            fixed = float(delay)
+            fixed = _number(delay, "alignment.delay_ms", 0.0, MAX_DELAY_MS, problems)
     return Alignment(delay_ms=fixed, **values)
 
 
@@ -328,7 +406,8 @@ def _mounts(doc: Any, problems: list[str]) -> dict[str, tuple[float, float, floa
     out: dict[str, tuple[float, float, float]] = {}
     for topic, pose in doc.items():
         values = [pose.get(k) for k in ("x", "y", "yaw")] if isinstance(pose, dict) else []
-        numbers = [float(v) for v in values if isinstance(v, int | float) and not isinstance(v, bool)]
+        numbers = [float(v) for v in values if isinstance(v, int | float) and not isinstance(v, bool)
+                   and math.isfinite(v)]
         if len(numbers) != 3:
             problems.append(f"'scan.mounts.{topic}' must be {{x: <m>, y: <m>, yaw: <rad>}}, got {pose!r}")
             continue

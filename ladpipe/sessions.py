@@ -6,6 +6,7 @@ Schema: ``schemas/sessions.schema.json``. Splits are defined over these keys. Ex
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,6 +15,7 @@ import yaml
 
 from ladpipe.errors import DataError
 from ladpipe.io import atomic_path
+from ladpipe.yamlfile import read_yaml
 
 __all__ = ["ROLES", "Session", "no_demonstrator", "read_sessions", "write_sessions"]
 
@@ -82,13 +84,9 @@ def read_sessions(path: str | Path) -> list[Session]:
     """
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as err:
-        raise DataError(
-            f"cannot read sessions manifest: {str(err).splitlines()[0]}",
-            path=path,
-            fix="check the path and YAML syntax",
-        ) from err
+        doc = read_yaml(path, DataError, fix="see README: sessions.yaml")
+    except FileNotFoundError as err:
+        raise DataError("sessions manifest not found", path=path, fix="check the path") from err
     entries = doc.get("sessions", doc) if isinstance(doc, dict) else doc
     if not isinstance(entries, list) or not entries:
         raise DataError(
@@ -107,29 +105,104 @@ def read_sessions(path: str | Path) -> list[Session]:
         if missing:
             problems.append(f"entry {i} lacks {missing}")
             continue
-        if entry["role"] not in ROLES:
-            problems.append(f"session {entry['id']!r}: role {entry['role']!r} not in {list(ROLES)}")
-        if entry["id"] in seen:
-            problems.append(f"session id {entry['id']!r} appears twice")
-        seen.add(str(entry["id"]))
-        extra = {k: v for k, v in entry.items() if k not in (*REQUIRED, "track", "lap")}
-        sessions.append(
-            Session(
-                id=str(entry["id"]),
-                log=(path.parent / str(entry["log"])),
-                course=str(entry["course"]),
-                day=int(entry["day"]),
-                driver=str(entry["driver"]),
-                demonstrator=str(entry["demonstrator"]),
-                role=str(entry["role"]),
-                track=None if entry.get("track") is None else str(entry["track"]),
-                lap=None if entry.get("lap") is None else int(entry["lap"]),
-                extra=extra,
-            )
-        )
+        session = _session(entry, path, f"entry {i}", problems)
+        if session is None:
+            continue
+        if session.id in seen:
+            problems.append(f"session id {session.id!r} appears twice")
+        seen.add(session.id)
+        sessions.append(session)
     if problems:
         raise DataError("; ".join(problems), path=path, fix="each session needs " + ", ".join(REQUIRED))
     return sessions
+
+
+#: The longest session id: it names a folder and files (``<id>.sync.json``) on every file system.
+MAX_ID_CHARS = 100
+
+
+def _session(entry: dict[Any, Any], path: Path, where: str, problems: list[str]) -> Session | None:
+    """``entry`` as a :class:`Session`, or None after adding what is wrong with it to ``problems``."""
+    found: list[str] = []
+    sid = _text(entry["id"], "id", found)
+    if sid is not None and (problem := _id_problem(sid)):
+        found.append(problem)
+    label = f"session {sid!r}" if sid is not None and len(sid) <= MAX_ID_CHARS else where
+    log = _text(entry["log"], "log", found)
+    if log is not None and "\x00" in log:
+        found.append("'log' holds a NUL character")
+    course, driver = _text(entry["course"], "course", found), _text(entry["driver"], "driver", found)
+    demonstrator = "none" if entry["demonstrator"] is None else _text(entry["demonstrator"], "demonstrator", found)
+    day = _whole(entry["day"], "day", found)
+    role = entry["role"]
+    if not isinstance(role, str) or role not in ROLES:
+        found.append(f"role {role!r} not in {list(ROLES)}")
+    track = None if entry.get("track") is None else _text(entry["track"], "track", found)
+    lap = None if entry.get("lap") is None else _whole(entry["lap"], "lap", found)
+    extra: dict[str, Any] = {}
+    for key, value in entry.items():
+        if key in (*REQUIRED, "track", "lap"):
+            continue
+        if not isinstance(key, str):
+            found.append(f"key {key!r} is not a name")
+        elif (problem := _plain(value)) is not None:
+            found.append(f"'{key}' {problem}")
+        else:
+            extra[key] = value
+    if found or sid is None or log is None or course is None or driver is None or demonstrator is None or day is None:
+        problems.extend(f"{label}: {p}" for p in found)  # each None above added its problem
+        return None
+    return Session(id=sid, log=path.parent / log, course=course, day=day, driver=driver,
+                   demonstrator=demonstrator, role=str(role), track=track, lap=lap, extra=extra)
+
+
+def _text(value: Any, key: str, found: list[str]) -> str | None:
+    """A name-like value (a string, or a whole number written bare) as a string."""
+    if isinstance(value, str) and value:
+        return value
+    if isinstance(value, int) and not isinstance(value, bool):
+        return str(value)
+    found.append(f"'{key}' must be a name (text), got {_shown(value)}")
+    return None
+
+
+def _whole(value: Any, key: str, found: list[str]) -> int | None:
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if isinstance(value, str) and value.strip().isdigit() and len(value) < 10:
+        return int(value)
+    found.append(f"'{key}' must be a whole number, got {_shown(value)}")
+    return None
+
+
+def _id_problem(sid: str) -> str | None:
+    """Why ``sid`` cannot name a folder of its own (too long, a path, hidden, a control character), or None."""
+    if len(sid) > MAX_ID_CHARS:
+        return f"'id' is {len(sid)} characters, more than {MAX_ID_CHARS}: {sid[:40]!r}..."
+    if any(c in sid for c in "/\\") or sid in (".", "..") or sid.startswith(".") or not sid.isprintable():
+        return f"'id' {sid!r} must be one plain file name (no '/', '\\', leading '.' or control characters)"
+    return None
+
+
+def _plain(value: Any, depth: int = 0) -> str | None:
+    """Why ``value`` is not plain JSON data (text, finite numbers, booleans, null, lists, mappings), or None:
+    extra keys travel into JSON files, where dates, bytes and NaN have no place."""
+    if value is None or isinstance(value, str | bool | int):
+        return None
+    if isinstance(value, float):
+        return None if math.isfinite(value) else f"is {value} (only finite numbers are kept)"
+    if isinstance(value, list):
+        return next((p for v in value if (p := _plain(v, depth + 1)) is not None), None)
+    if isinstance(value, dict):
+        if any(not isinstance(k, str) for k in value):
+            return "has a key that is not text"
+        return next((p for v in value.values() if (p := _plain(v, depth + 1)) is not None), None)
+    return f"is a {type(value).__name__} ({_shown(value)}): quote it to keep it as text"
+
+
+def _shown(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def write_sessions(path: Path, sessions: list[Session]) -> None:

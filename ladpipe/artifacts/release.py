@@ -62,9 +62,10 @@ def resolve_key(repo: Path, key: Path | None, params_path: Path | None = None) -
     ``git add -A`` from being published)."""
     chosen = key or (Path(os.environ[KEY_ENV]) if os.environ.get(KEY_ENV) else None)
     if chosen is None and params_path is not None and params_path.is_file():
-        import yaml
+        from ladpipe.yamlfile import read_yaml
 
-        section = (yaml.safe_load(params_path.read_text(encoding="utf-8")) or {}).get("release") or {}
+        doc = read_yaml(params_path, UsageError, fix="fix the YAML") or {}
+        section = (doc.get("release") or {}) if isinstance(doc, dict) else {}
         chosen = Path(str(section["key"])).expanduser() if section.get("key") else None
     if chosen is None:
         raise UsageError(

@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import yaml
 
 from ladpipe.artifacts.export import export_policy
 from ladpipe.artifacts.provenance import created_utc, git_info, library_versions
@@ -24,6 +23,7 @@ from ladpipe.errors import DataError, UsageError
 from ladpipe.io import jsonable
 from ladpipe.runtime.features import FeatureSpec
 from ladpipe.sync.plan import compile_plan
+from ladpipe.yamlfile import read_yaml
 
 __all__ = ["PolicyParams", "load_policy_params", "policy_meta", "train_and_export"]
 
@@ -72,12 +72,7 @@ def load_policy_params(path: Path) -> tuple[PolicyParams, str]:
     """The policy section and the protocol name of ``params.yaml`` (defaults where the file is absent)."""
     if not path.exists():
         return PolicyParams({}), "generalisation-2019"
-    try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except (OSError, yaml.YAMLError) as err:
-        raise UsageError(
-            f"cannot read params: {str(err).splitlines()[0]}", path=path, fix="fix the YAML"
-        ) from err
+    doc = read_yaml(path, UsageError, fix="fix the YAML") or {}
     section = doc.get("policy") or {}
     if not isinstance(section, dict):
         raise UsageError(

@@ -10,11 +10,10 @@ from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
-import yaml
-
 from ladpipe.errors import FormatError
 from ladpipe.ingest.formats import folder_storage
 from ladpipe.ingest.model import Batch, Connection, LogSource, SourceState
+from ladpipe.yamlfile import read_yaml
 
 __all__ = ["Ros2Folder", "folder_files"]
 
@@ -25,11 +24,11 @@ def folder_files(path: Path) -> list[Path]:
     """The storage files of a bag folder, in order."""
     meta = path / "metadata.yaml"
     if meta.is_file():
+        doc = read_yaml(meta, FormatError, fix="check its YAML") or {}
         try:
-            doc = yaml.safe_load(meta.read_text(encoding="utf-8")) or {}
             info = doc.get("rosbag2_bagfile_information", {})
             names = [str(n) for n in info.get("relative_file_paths", [])]
-        except (OSError, yaml.YAMLError, AttributeError) as err:
+        except (AttributeError, TypeError) as err:
             raise FormatError(f"cannot read metadata.yaml: {err}", path=meta, fix="check its YAML") from err
         if names:
             files = [path / n for n in names]

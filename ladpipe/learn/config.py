@@ -10,10 +10,9 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from ladpipe.errors import UsageError
 from ladpipe.learn.folds import FOLD_KINDS
+from ladpipe.yamlfile import read_yaml
 
 __all__ = ["SweepParams", "load_sweep_params"]
 
@@ -114,11 +113,7 @@ def load_sweep_params(path: Path | None) -> SweepParams:
     """Read ``path``'s ``sweep:`` section (defaults where absent; a missing file gives all defaults)."""
     if path is None or not path.exists():
         return SweepParams()
-    try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except (OSError, yaml.YAMLError) as err:
-        raise UsageError(f"cannot read params: {str(err).splitlines()[0]}", path=path,
-                         fix="fix the YAML") from err
+    doc = read_yaml(path, UsageError, fix="fix the YAML") or {}
     section = (doc.get("sweep") or {}) if isinstance(doc, dict) else {}
     if not isinstance(section, dict):
         raise UsageError("'sweep' must be a mapping", path=path, fix="see the sweep: section of params.yaml")

@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from ladpipe.dataset.model import Dataset
 from ladpipe.errors import LadpipeError, UsageError
@@ -42,6 +41,7 @@ from ladpipe.learn.reducers import NoScan, ScanPCA
 from ladpipe.learn.registry import EXPENSIVE, REDUCERS, make_reducer
 from ladpipe.learn.threads import single_thread
 from ladpipe.learn.tuning import time_cap_bound
+from ladpipe.yamlfile import read_yaml
 
 __all__ = ["EXECUTORS", "budget_given", "cell_key", "check_failed", "cluster_settings", "expected_seconds",
            "measured_floor", "row_caps", "run_sweep", "select_names", "selection_rule", "sweep_dataset", "write_tables"]
@@ -76,11 +76,7 @@ def cluster_settings(params_path: Path | None, executor: str | None, scheduler: 
     """The executor and scheduler: the CLI's if given, else ``params.yaml``'s ``cluster:`` section, else local."""
     section: Any = {}
     if params_path is not None and params_path.exists():
-        try:
-            doc = yaml.safe_load(params_path.read_text(encoding="utf-8")) or {}
-        except (OSError, yaml.YAMLError) as err:
-            raise UsageError(f"cannot read params: {str(err).splitlines()[0]}", path=params_path,
-                             fix="fix the YAML") from err
+        doc = read_yaml(params_path, UsageError, fix="fix the YAML") or {}
         section = (doc.get("cluster") or {}) if isinstance(doc, dict) else {}
     if not isinstance(section, dict) or set(section) - {"executor", "scheduler"}:
         raise UsageError("'cluster' must be a mapping with executor and scheduler", path=params_path,

@@ -17,7 +17,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import yaml
 
 from ladpipe import __version__
 from ladpipe.errors import DataError, LadpipeError
@@ -25,6 +24,7 @@ from ladpipe.io import atomic_dir, atomic_path
 from ladpipe.report.document import Document, Heading, Image, Paragraph, Table, render_html, render_markdown
 from ladpipe.report.figures import TrackTrace, plot_completion, plot_grid, plot_paths, plot_tracks
 from ladpipe.report.timing import timing_section
+from ladpipe.yamlfile import read_yaml
 
 __all__ = ["ReportInputs", "build_report", "grid_table", "table2_table"]
 
@@ -53,9 +53,9 @@ class ReportInputs:
 
 def _read_yaml(path: Path) -> dict[str, Any]:
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as err:
-        raise DataError(f"cannot read: {str(err).splitlines()[0]}", path=path, fix="check the file") from err
+        doc = read_yaml(path, DataError, fix="check the file")
+    except FileNotFoundError as err:
+        raise DataError("not found", path=path, fix="check the file") from err
     return doc if isinstance(doc, dict) else {}
 
 

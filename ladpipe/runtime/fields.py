@@ -47,6 +47,12 @@ FUNCTIONS: dict[str, tuple[int, Callable[..., float]]] = {
     "max": (2, max),
 }
 
+#: The longest expression text, the most tokens and the deepest nesting (parentheses, signs, calls) it may have:
+#: the parser and both evaluators recurse over the tree, and a protocol's expression is a line, not a program.
+MAX_CHARS = 1000
+MAX_TOKENS = 200
+MAX_NESTING = 32
+
 _TOKEN = re.compile(
     r"\s*(?:(?P<num>\d+\.\d*(?:[eE][-+]?\d+)?|\.\d+(?:[eE][-+]?\d+)?|\d+(?:[eE][-+]?\d+)?)"
     r"|(?P<name>[A-Za-z_][A-Za-z_0-9]*)|(?P<op><=|>=|==|!=|[-+*/()<>\[\].,]))"
@@ -164,8 +170,11 @@ class _Parser:
     def __init__(self, text: str) -> None:
         self.text = text
         self.tokens: list[tuple[str, str, int]] = []
+        self.depth = 0
         pos = 0
         while pos < len(text):
+            if len(self.tokens) >= MAX_TOKENS:
+                raise ExpressionError(f"more than {MAX_TOKENS} tokens in {_shown(text)}: split it into shorter ones")
             if text[pos:].strip() == "":
                 break
             m = _TOKEN.match(text, pos)
@@ -211,12 +220,18 @@ class _Parser:
         return out
 
     def unary(self) -> Expr:
-        tok = self.peek()
-        if tok is not None and tok[1] in ("-", "+"):
-            self.take()
-            arg = self.unary()
-            return Neg(arg) if tok[1] == "-" else arg
-        return self.atom()
+        self.depth += 1
+        try:
+            if self.depth > MAX_NESTING:
+                raise ExpressionError(f"nested deeper than {MAX_NESTING} levels in {_shown(self.text)}")
+            tok = self.peek()
+            if tok is not None and tok[1] in ("-", "+"):
+                self.take()
+                arg = self.unary()
+                return Neg(arg) if tok[1] == "-" else arg
+            return self.atom()
+        finally:
+            self.depth -= 1
 
     def atom(self) -> Expr:
         kind, value, pos = self.take()
@@ -259,10 +274,16 @@ class _Parser:
         return Field(tuple(path))
 
 
+def _shown(text: str) -> str:
+    return repr(text) if len(text) <= 60 else repr(text[:57] + "...")
+
+
 def parse(text: str) -> Expr:
     """Parse a field expression; :class:`ExpressionError` says what is wrong and where."""
     if not isinstance(text, str) or not text.strip():
         raise ExpressionError(f"an expression must be a non-empty string, got {text!r}")
+    if len(text) > MAX_CHARS:
+        raise ExpressionError(f"an expression of {len(text)} characters, more than {MAX_CHARS}: {_shown(text)}")
     p = _Parser(text)
     out = p.expression()
     extra = p.peek()
