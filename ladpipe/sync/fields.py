@@ -15,17 +15,32 @@ import polars as pl
 
 from ladpipe.runtime.fields import Call, Compare, Expr, Field, Neg, Num, Op
 
-__all__ = ["compile_expr", "field_paths", "resolve_field"]
+__all__ = ["NotANumberError", "compile_expr", "field_paths", "is_number", "resolve_field"]
+
+
+class NotANumberError(ValueError):
+    """A field that an expression uses as a number holds text, bytes, a list or a nested message."""
+
+
+def is_number(dtype: Any) -> bool:
+    """Whether a column of ``dtype`` can be used as a number (booleans count as 0/1; all-null columns too)."""
+    return bool(dtype.is_numeric()) or dtype in (pl.Boolean, pl.Null)
 
 
 def resolve_field(schema: pl.Schema, field: Field) -> pl.Expr | None:
     """A column expression for ``field`` in a frame with ``schema``, or ``None`` where it is not there."""
+    found = _resolve(schema, field)
+    return None if found is None else found[0]
+
+
+def _resolve(schema: pl.Schema, field: Field) -> tuple[pl.Expr, Any] | None:
+    """``field``'s column expression and its type."""
     names = [p for p in field.path if isinstance(p, str)]
     if len(names) == len(field.path):
         dotted = ".".join(names)
         for flat in (dotted, dotted.replace(".", "_")):
             if flat in schema:
-                return pl.col(flat)
+                return pl.col(flat), schema[flat]
     head = field.path[0]
     if not isinstance(head, str) or head not in schema:
         return None
@@ -47,7 +62,7 @@ def resolve_field(schema: pl.Schema, field: Field) -> pl.Expr | None:
             return None
         expr = expr.struct.field(part)
         dtype = fields[part]
-    return expr
+    return expr, dtype
 
 
 _BINARY: dict[str, Callable[[pl.Expr, pl.Expr], pl.Expr]] = {
@@ -75,11 +90,16 @@ _CALLS: dict[str, Callable[..., pl.Expr]] = {
 def compile_expr(expr: Expr, schema: pl.Schema) -> pl.Expr | None:
     """``expr`` as a polars expression over ``schema`` (``None`` where a field it reads is missing): a bare
     field keeps its column's type; operands of arithmetic, comparisons and functions are Float64 (booleans as
-    0/1), comparisons and ``isfinite`` give booleans."""
+    0/1), comparisons and ``isfinite`` give booleans. An operand field that is not a number raises
+    :class:`NotANumberError`."""
     if isinstance(expr, Field):
         return resolve_field(schema, expr)
     if isinstance(expr, Num):
         return pl.lit(expr.value, dtype=pl.Float64)
+    for child in _children(expr):
+        found = _resolve(schema, child) if isinstance(child, Field) else None
+        if found is not None and not is_number(found[1]):
+            raise NotANumberError(f"'{child}' is a {found[1]} field, not a number")
     args = [compile_expr(a, schema) for a in _children(expr)]
     if any(a is None for a in args):
         return None

@@ -20,7 +20,7 @@ from ladpipe.errors import DataError, FormatError
 from ladpipe.ingest.keys import topic_key
 from ladpipe.protocol import Protocol
 from ladpipe.runtime.fields import parse
-from ladpipe.sync.fields import compile_expr, field_paths
+from ladpipe.sync.fields import NotANumberError, compile_expr, field_paths, is_number
 
 __all__ = ["IngestedSession", "find_sessions", "read_fields"]
 
@@ -110,12 +110,14 @@ def read_fields(
     required: tuple[str, ...] = (),
     role: str | None = None,
     protocol: Protocol | None = None,
+    text: tuple[str, ...] = ("frame_id",),
 ) -> pl.DataFrame:
     """Read ``log_time_ns``, ``stamp_ns`` and named columns; each column tries its candidate field expressions
     (``ladpipe.runtime.fields``) in order and takes the first whose fields the table has.
 
     Columns in ``required`` must resolve; others come back as null columns when absent. A column that does not
-    resolve is one error naming the protocol, the role and the fields the topic has.
+    resolve, or that is not a number (all but those in ``text``), is one error naming the protocol, the role and
+    the fields the topic has.
     """
     try:
         lazy = pl.scan_parquet(path)
@@ -133,22 +135,31 @@ def read_fields(
         else pl.lit(None, dtype=pl.Int64).alias("stamp_ns")
     )
     missing: list[str] = []
+    wrong: list[str] = []
     for name, candidates in fields.items():
-        expr = next(
-            (e for e in (compile_expr(parse(c), schema) for c in candidates) if e is not None), None
-        )
+        try:
+            expr = next(
+                (e for e in (compile_expr(parse(c), schema) for c in candidates) if e is not None), None
+            )
+        except NotANumberError as err:
+            wrong.append(f"{name}: {err}")
+            continue
         if expr is None:
             if name in required:
                 missing.append(f"{name} ({' or '.join(candidates)})")
             expr = pl.lit(None)
+        elif name not in text and not is_number(lazy.select(expr).collect_schema().dtypes()[0]):
+            wrong.append(f"{name}: {' or '.join(candidates)} is not a number")
+            continue
         exprs.append(expr.alias(name))
-    if missing:
+    if missing or wrong:
         where = f"role {role!r} of protocol {protocol.source or protocol.name}: " if role and protocol else ""
+        what = f"lacks field(s) {', '.join(missing)}" if missing else f"gives {'; '.join(wrong)}"
         raise DataError(
-            f"session {session!r}: {where}topic table lacks field(s) {', '.join(missing)}; the topic has: "
+            f"session {session!r}: {where}topic table {what}; the topic has: "
             f"{', '.join(field_paths(schema)) or 'no fields'}",
             path=path,
-            fix="map the role's columns to the topic's fields in the protocol, e.g. "
+            fix="map the role's columns to the topic's numeric fields in the protocol, e.g. "
             "user_cmd: {topic: /joy, lin: 'axes[1]', ang: 'axes[0]'}",
         )
     try:

@@ -250,6 +250,14 @@ def _scan_geometry(frame: pl.DataFrame, path: Path, session: str) -> tuple[Scann
             path=path,
             fix="the scanner's frame must be named so its mount can be found in /tf_static",
         )
+    numbers = {k: float(row[k]) for k in ("angle_min", "angle_increment", "range_min", "range_max")}
+    odd = [f"{k} {v}" for k, v in numbers.items() if not math.isfinite(v)]
+    if odd:
+        raise DataError(
+            f"session {session!r}: scans give {', '.join(odd)}, not a finite number",
+            path=path,
+            fix="the scanner's driver must fill in its geometry: fix its configuration or re-record the session",
+        )
     first = pq.read_table(path, columns=["ranges"]).slice(0, 1).column(0).to_pylist()[0] or []
     return ScannerGeometry(
         float(row["angle_min"]),
