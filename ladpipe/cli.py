@@ -174,6 +174,11 @@ def sync(
     protocol: Annotated[
         str, typer.Option(help="Protocol name in pipelines/ or a path.")
     ] = "generalisation-2019",
+    allow_clock_faults: Annotated[
+        bool,
+        typer.Option("--allow-clock-faults", help="Drop the messages a clock fault spoils (counted in "
+                     "<session>.sync.json) instead of failing the session."),
+    ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
     """Merge scanners, invert readings, estimate the demonstrator's delay, sample every stream causally.
@@ -184,7 +189,7 @@ def sync(
     from ladpipe.protocol import load_protocol
     from ladpipe.sync import sync_all
 
-    paths = sync_all(ingested, out, load_protocol(protocol))
+    paths = sync_all(ingested, out, load_protocol(protocol), allow_clock_faults=allow_clock_faults)
     _emit(as_json, {"out": out, "sessions": paths}, f"synced {len(paths)} sessions -> {out}")
 
 

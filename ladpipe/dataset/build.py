@@ -246,6 +246,8 @@ def _sync_summary(diag: dict[str, Any] | None) -> dict[str, Any] | None:
     return {
         "topics": topics,
         "clock_offsets": diag.get("clock_offsets", {}),
+        "clock_faults": diag.get("clock_faults", []),
+        "clock_dropped": diag.get("clock_dropped", {}),
         "coverage": diag.get("coverage"),
         "gaze_failure_share": diag.get("gaze_failure_share"),
         "help_share": diag.get("help_share"),

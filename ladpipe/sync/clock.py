@@ -19,7 +19,17 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["ClockFit", "fit_clock"]
+__all__ = [
+    "JUMP_NS",
+    "MAX_DRIFT_PPM",
+    "MAX_RESIDUAL_NS",
+    "MAX_SILENCE_NS",
+    "ClockFit",
+    "fit_clock",
+    "fit_problems",
+    "outside_span",
+    "stamp_jumps",
+]
 
 #: A stream whose median delay exceeds this is treated as stamped by another computer (when not configured).
 REMOTE_THRESHOLD_NS = 50_000_000
@@ -77,3 +87,54 @@ def fit_clock(stamp_ns: npt.NDArray[np.int64], log_ns: npt.NDArray[np.int64]) ->
         residual_std_ns=float(np.std(resid)),
         n=int(stamp.size),
     )
+
+
+#: Limits of a believable clock fit: a stamping clock drifting more than this against the recorder's, or
+#: scattering about its line more than this (transport jitter is milliseconds), has been reset or is broken.
+MAX_DRIFT_PPM = 1000.0
+MAX_RESIDUAL_NS = 250_000_000
+#: A stamp this far off its stream's clock line has jumped (a clock stepped, a bogus stamp).
+JUMP_NS = 1_000_000_000
+#: Messages this long apart from the rest of their stream lie outside the recording (a bogus log time).
+MAX_SILENCE_NS = 600 * 1_000_000_000
+
+
+def outside_span(log_ns: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
+    """Rows whose log time lies apart from the stream's main run of messages (the run with the most rows,
+    split wherever the stream falls silent for more than :data:`MAX_SILENCE_NS`)."""
+    bad = np.zeros(log_ns.size, bool)
+    if log_ns.size < 2:
+        return bad
+    order = np.argsort(log_ns, kind="stable")
+    run = np.concatenate([[0], np.cumsum(np.diff(log_ns[order]) > MAX_SILENCE_NS)])
+    if run[-1] == 0:
+        return bad
+    bad[order] = run != np.bincount(run).argmax()
+    return bad
+
+
+def stamp_jumps(stamp_ns: npt.NDArray[np.int64], log_ns: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
+    """Stamped rows more than :data:`JUMP_NS` off the line that the stream's consistent majority follows
+    (``log - stamp`` against log time, fitted to the rows near its median)."""
+    ok = stamp_ns > 0
+    bad = np.zeros(stamp_ns.size, bool)
+    if np.count_nonzero(ok) < 2:
+        return bad
+    x = (log_ns - log_ns[ok].min()).astype(np.float64)
+    d = log_ns.astype(np.float64) - stamp_ns.astype(np.float64)
+    near = ok & (np.abs(d - np.median(d[ok])) <= JUMP_NS)
+    if np.count_nonzero(near) >= 2 and np.ptp(x[near]) > 0:
+        slope, intercept = np.polyfit(x[near], d[near], 1)
+        near = np.abs(d - (intercept + slope * x)) <= JUMP_NS
+    bad[:] = ok & ~near
+    return bad
+
+
+def fit_problems(fit: ClockFit) -> list[str]:
+    """What in ``fit`` is past :data:`MAX_DRIFT_PPM` or :data:`MAX_RESIDUAL_NS` (empty where it holds)."""
+    out = []
+    if abs(fit.drift) * 1e6 > MAX_DRIFT_PPM:
+        out.append(f"drift {abs(fit.drift) * 1e6:.0f} ppm (limit {MAX_DRIFT_PPM:g})")
+    if fit.residual_std_ns > MAX_RESIDUAL_NS:
+        out.append(f"residual {fit.residual_std_ns / 1e9:.3g} s (limit {MAX_RESIDUAL_NS / 1e9:g} s)")
+    return out

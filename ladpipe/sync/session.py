@@ -29,7 +29,7 @@ from ladpipe.runtime.frames import TF_TOPICS, Pose2D, frame_id, quaternion_yaw
 from ladpipe.runtime.sampling import DELAYED, SamplingPlan, StreamPlan, latest_at_or_before
 from ladpipe.sessions import no_demonstrator
 from ladpipe.sync.alignment import DelayInputs
-from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock
+from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock, fit_problems, outside_span, stamp_jumps
 from ladpipe.sync.diagnostics import topic_quality
 from ladpipe.sync.grid import make_grid
 from ladpipe.sync.ingested import IngestedSession, read_fields
@@ -106,19 +106,45 @@ def _timed(
     protocol: Protocol,
     remote: tuple[str, ...] | None,
 ) -> tuple[pl.DataFrame, dict[str, Any]]:
-    """Add ``t_ns`` on the protocol's clock; report the stamp clock fit (and correction, if remote)."""
+    """Add ``t_ns`` on the protocol's clock and ``_clock_ok`` (False for the rows a clock fault spoils); report
+    the stamp clock fit (and correction, if remote) and the faults.
+
+    Faults: log times apart from the recording; stamps that jump off their clock line, and a clock line past
+    the limits, on the streams whose stamps say something about the clock used (every stamped stream on
+    ``header_stamp``; on ``log_time`` the ones stamped on the recorder's own clock, where a jump means the log
+    clock went back or forth).
+    """
     log = raw.get_column("log_time_ns").to_numpy()
     stamp_col = raw.get_column("stamp_ns")
     has_stamp = stamp_col.null_count() < raw.height
     stamp = stamp_col.fill_null(0).to_numpy() if has_stamp else None
-    fit: ClockFit | None = fit_clock(stamp, log) if stamp is not None else None
+    apart = outside_span(log)
+    jumps = stamp_jumps(stamp, log) & ~apart if stamp is not None else np.zeros(log.size, bool)
+    shown = stamp if stamp is not None else log
+    clean = ~(apart | jumps)
+    fit: ClockFit | None = fit_clock(stamp[clean], log[clean]) if stamp is not None else None
     is_remote = fit is not None and (
         role in remote if remote is not None else abs(fit.median_delay_ns) > REMOTE_THRESHOLD_NS
     )
+    checked = fit is not None and (protocol.clock == "header_stamp" or not is_remote)
+    faults = []
+    if apart.any():
+        faults.append(f"{int(apart.sum())} log time(s) apart from the recording (e.g. {int(log[apart][0])} ns)")
+    if checked and jumps.any():
+        k = int(np.argmax(jumps))
+        faults.append(f"{int(jumps.sum())} header stamp(s) jump off the log clock (e.g. {int(shown[k])} ns at "
+                      f"log time {int(log[k])} ns)")
+    elif not checked:
+        jumps[:] = False
+    if checked and fit is not None and (problems := fit_problems(fit)):
+        faults.append(f"its header stamps fit the log clock with {' and '.join(problems)}")
+    keep = ~(apart | jumps)
     info: dict[str, Any] = {
         "stamped": has_stamp,
         "remote": is_remote,
         "fit": None if fit is None else fit.to_dict(),
+        "faults": faults,
+        "dropped": int(np.count_nonzero(~keep)),
     }
     if protocol.clock == "header_stamp" and stamp is not None:
         t = fit.correct(stamp, log) if (is_remote and fit is not None) else stamp
@@ -127,7 +153,7 @@ def _timed(
     else:
         t = log
         info["used"] = "log_time"
-    return raw.with_columns(pl.Series("t_ns", t, dtype=pl.Int64)), info
+    return raw.with_columns(pl.Series("t_ns", t, dtype=pl.Int64), pl.Series("_clock_ok", keep)), info
 
 
 def _absent_demonstrator(sess: IngestedSession, protocol: Protocol, role: str, topic: str) -> bool:
@@ -140,10 +166,14 @@ def _absent_demonstrator(sess: IngestedSession, protocol: Protocol, role: str, t
     )
 
 
-def load_session(sess: IngestedSession, protocol: Protocol) -> LoadedSession:
+def load_session(sess: IngestedSession, protocol: Protocol, *, allow_clock_faults: bool = False) -> LoadedSession:
     """The session's streams (sorted on the protocol's clock), each scanner's geometry (mount from
-    /tf_static) and frame id."""
+    /tf_static) and frame id.
+
+    A clock fault (see :func:`_timed`) fails the session with one error naming every faulty topic; with
+    ``allow_clock_faults`` the messages it spoils are dropped instead (counted in the diagnostics)."""
     plan = compile_plan(protocol)
+    faults: list[str] = []
     remote = _remote_roles(protocol)
     streams: list[_Stream] = []
     geometry: dict[str, ScannerGeometry] = {}
@@ -172,13 +202,23 @@ def load_session(sess: IngestedSession, protocol: Protocol) -> LoadedSession:
                 else None,
             )
             frame, clock = _timed(raw, role, protocol, remote)
-            if role == "scans":
+            faults.extend(f"{topic}: {f}" for f in clock["faults"])
+            if role == "scans":  # _idx: the row in the topic's file, where its ranges are read
+                frame = frame.with_columns(pl.int_range(0, pl.len(), dtype=pl.Int64).alias("_idx"))
+                frame = frame.filter(pl.col("_clock_ok")) if clock["dropped"] else frame
                 _check_constant_geometry(frame, path, sess.name, topic)
                 geometry[topic], frames[topic] = _scan_geometry(frame, path, sess.name)
-                frame = frame.select("t_ns", pl.int_range(0, pl.len(), dtype=pl.Int64).alias("_idx"))
+                frame = frame.select("t_ns", "_idx")
             else:
-                frame = frame.select("t_ns", *fields)
+                frame = frame.filter(pl.col("_clock_ok")).select("t_ns", *fields)
             streams.append(_Stream(role, topic, path, sp, _sorted(frame), quality, clock))
+    if faults and not allow_clock_faults:
+        raise DataError(
+            f"session {sess.name!r}: clock fault: {'; '.join(faults)}",
+            path=sess.folder,
+            fix="check the recording's clocks; `ladpipe sync --allow-clock-faults` drops the messages they spoil "
+            "and keeps the rest (counted in <session>.sync.json)",
+        )
     from_tf = {t: f for t, f in frames.items() if t not in protocol.scan_mounts}
     poses = {t: Pose2D(*protocol.scan_mounts[t]) for t in frames if t in protocol.scan_mounts}
     if from_tf:
@@ -572,6 +612,8 @@ def _diagnostics(
             - {s.topic for s in streams}
         ),
         "clock_offsets": {s.topic: s.clock["fit"] for s in streams if s.clock["remote"]},
+        "clock_faults": [f"{s.topic}: {f}" for s in streams for f in s.clock["faults"]],
+        "clock_dropped": {s.topic: s.clock["dropped"] for s in streams if s.clock["dropped"]},
         "gaze_failure_share": None
         if table.column("gaze_ok").null_count == n
         else round(float(1.0 - np.mean(gaze_ok.astype(bool))), 6),

@@ -104,21 +104,26 @@ def estimate_delays(loaded: list[LoadedSession], protocol: Protocol) -> dict[str
     return out
 
 
-def sync_session(sess: IngestedSession, protocol: Protocol, *, delay_ns: int | None = None) -> SyncResult:
+def sync_session(
+    sess: IngestedSession, protocol: Protocol, *, delay_ns: int | None = None, allow_clock_faults: bool = False
+) -> SyncResult:
     """One ingested session onto the protocol's grid, with ``delay_ns`` or else the delay
     :func:`estimate_delays` gives it on its own (the protocol's fixed delay, or this session's estimate)."""
-    loaded = load_session(sess, protocol)
+    loaded = load_session(sess, protocol, allow_clock_faults=allow_clock_faults)
     if delay_ns is not None:
         return sample_session(loaded, delay_ns, {"source": "given"})
     delay, record = estimate_delays([loaded], protocol)[sess.name]
     return sample_session(loaded, delay, record)
 
 
-def sync_all(ingested: str | Path, out: str | Path, protocol: Protocol | str | Path) -> list[Path]:
+def sync_all(
+    ingested: str | Path, out: str | Path, protocol: Protocol | str | Path, *, allow_clock_faults: bool = False
+) -> list[Path]:
     """Sync every session folder of ``ingested`` into ``out/<session>.parquet`` (+ ``.sync.json``).
 
-    The whole folder is replaced at once: on any error the previous ``out`` stays as it was. ``protocol``: a
-    loaded :class:`Protocol`, a name in ``pipelines/`` or a protocol file::
+    The whole folder is replaced at once: on any error the previous ``out`` stays as it was. A session with a
+    clock fault is an error unless ``allow_clock_faults``: then what the fault spoils is dropped and counted.
+    ``protocol``: a loaded :class:`Protocol`, a name in ``pipelines/`` or a protocol file::
 
         from ladpipe.sync import sync_all
         paths = sync_all("data/ingested", "data/synced", "generalisation-2019")
@@ -126,7 +131,7 @@ def sync_all(ingested: str | Path, out: str | Path, protocol: Protocol | str | P
     """
     ingested, out = Path(ingested), Path(out)
     protocol = protocol if isinstance(protocol, Protocol) else load_protocol(protocol)
-    loaded = [load_session(sess, protocol) for sess in find_sessions(ingested)]
+    loaded = [load_session(sess, protocol, allow_clock_faults=allow_clock_faults) for sess in find_sessions(ingested)]
     delays = estimate_delays(loaded, protocol)
     names: list[str] = []
     with atomic_dir(out) as tmp:
