@@ -99,6 +99,7 @@ class Db3Source:
                 path=self.path,
                 fix="pass a ROS 2 .db3 storage file",
             )
+        self._listed: set[int] = set()  # every id of the topics table, also those skipped
         self._conns = self._connections("message_definitions" in tables)
         indexes = self._db.execute("SELECT sql FROM sqlite_master WHERE type='index' AND tbl_name='messages'")
         self._ordered = any("timestamp" in (row[0] or "") for row in indexes)
@@ -114,6 +115,7 @@ class Db3Source:
                 defs[typ] = (enc, text or "")
         conns: dict[int, Connection] = {}
         for cid, name, typ, ser in self._db.execute(f"SELECT id, name, type, {fmt} FROM topics ORDER BY id"):
+            self._listed.add(int(cid))
             if ser != "cdr":
                 if ser in _NON_ROS:
                     self.state.warn(
@@ -162,6 +164,8 @@ class Db3Source:
 
         order = "timestamp, id" if self._ordered else "id"
         wanted = np.fromiter(self._conns, dtype=np.int64)
+        listed = np.fromiter(self._listed, dtype=np.int64)
+        unlisted: dict[int, int] = {}
         try:
             with (
                 adbc_driver_sqlite.connect(_uri(self._file)) as db,
@@ -174,10 +178,16 @@ class Db3Source:
                 with pa.RecordBatchReader._import_from_c(stream.address) as reader:
                     for rb in reader:
                         if rb.num_rows:
-                            yield _batch(rb, wanted)
+                            yield _batch(rb, wanted, listed, unlisted)
         except (adbc_driver_manager.Error, pa.ArrowException, OSError) as err:
             reason = str(err).splitlines()[0].removeprefix("INVALID_ARGUMENT: ").removeprefix("[SQLite] ")
             self.state.warn(f"sqlite3 storage is damaged after some messages ({reason}); kept what was read")
+        if unlisted:
+            ids = ", ".join(str(k) for k in sorted(unlisted)[:5]) + (", ..." if len(unlisted) > 5 else "")
+            self.state.warn(
+                f"{sum(unlisted.values())} message(s) name topic id(s) {ids} that the topics table does not list "
+                "(no topic or type to decode them by); skipped"
+            )
 
 
 def _uri(path: Path) -> str:
@@ -185,11 +195,18 @@ def _uri(path: Path) -> str:
     return f"file:{quote(str(path))}?mode=ro&immutable=1"
 
 
-def _batch(rb: pa.RecordBatch, wanted: npt.NDArray[np.int64]) -> Batch:
-    """One Arrow batch of (topic_id, timestamp, data) as a :class:`Batch` over the blob buffer (no copy)."""
+def _batch(
+    rb: pa.RecordBatch, wanted: npt.NDArray[np.int64], listed: npt.NDArray[np.int64], unlisted: dict[int, int]
+) -> Batch:
+    """One Arrow batch of (topic_id, timestamp, data) as a :class:`Batch` over the blob buffer (no copy); rows
+    of topic ids the topics table does not list are counted into ``unlisted`` (per id)."""
     import pyarrow as pa
 
     conn = rb.column(0).to_numpy().astype(np.int64, copy=False)
+    stray = ~np.isin(conn, listed)
+    if stray.any():
+        for cid, n in zip(*np.unique(conn[stray], return_counts=True), strict=True):
+            unlisted[int(cid)] = unlisted.get(int(cid), 0) + int(n)
     time = rb.column(1).to_numpy().astype(np.int64, copy=False)
     data = rb.column(2)
     if not pa.types.is_binary(data.type):

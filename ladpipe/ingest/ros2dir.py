@@ -63,6 +63,9 @@ class Ros2Folder:
 
         self.path = str(path)
         self.state = SourceState()
+        self._own: list[str] = []  # warnings the ingest gave the folder itself (not one of its files)
+        self._own_incomplete = False
+        self._synced = (0, True)  # the folder's warnings and completeness as the last sync left them
         self._files = folder_files(path)
         self._sources: list[LogSource] = []
         try:
@@ -81,9 +84,14 @@ class Ros2Folder:
         self.state.file_compression = "+".join(sorted({s.state.file_compression for s in self._sources} - {""}))
 
     def _sync_state(self) -> None:
+        """The folder's state: its files' warnings and completeness, plus what was recorded on it directly."""
+        count, complete = self._synced
+        self._own.extend(self.state.warnings[count:])
+        self._own_incomplete |= complete and not self.state.complete
         warnings = [f"{Path(s.path).name}: {w}" for s in self._sources for w in s.state.warnings]
-        self.state.warnings = warnings
-        self.state.complete = all(s.state.complete for s in self._sources)
+        self.state.warnings = warnings + self._own
+        self.state.complete = all(s.state.complete for s in self._sources) and not self._own_incomplete
+        self._synced = (len(self.state.warnings), self.state.complete)
         self.state.skipped_chunks = sum(s.state.skipped_chunks for s in self._sources)
 
     @property

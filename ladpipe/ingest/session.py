@@ -63,6 +63,13 @@ class _Session:
         self.by_conn: dict[int, TopicWriter | None] = {}
         self.types: dict[str, str] = {}
         self.keys: dict[str, str] = {}
+        #: Connections skipped for carrying a second type on a topic: messages skipped.
+        self.other_type: dict[int, int] = {}
+
+    def skipped(self, topic: str) -> int:
+        """Messages on ``topic`` skipped for being of another type than its first."""
+        conns = self.source.connections
+        return sum(n for cid, n in self.other_type.items() if conns[cid].topic == topic)
 
     def writer(self, cid: int) -> TopicWriter | None:
         if cid in self.by_conn:
@@ -73,10 +80,10 @@ class _Session:
         if existing is not None:
             if self.types[conn.topic] != typename:
                 self.source.state.warn(
-                    f"topic {conn.topic} also carries {typename} (first seen as "
-                    f"{self.types[conn.topic]}); those messages are skipped",
-                    incomplete=False,
+                    f"topic {conn.topic} also carries {typename} (first seen as {self.types[conn.topic]}); "
+                    "those messages are skipped (counted in ingest.json: topics.<topic>.skipped)"
                 )
+                self.other_type[cid] = 0
                 self.by_conn[cid] = None
                 return None
             self.by_conn[cid] = existing
@@ -122,9 +129,12 @@ class _Session:
             order = np.argsort(conn, kind="stable")
             groups = np.split(order, np.flatnonzero(np.diff(conn[order])) + 1)
         for rows in groups:
-            w = self.writer(int(conn[rows[0]]))
+            cid = int(conn[rows[0]])
+            w = self.writer(cid)
             if w is not None:
                 w.add(batch.buf, batch.start[rows], batch.length[rows], batch.time[rows])
+            elif cid in self.other_type:
+                self.other_type[cid] += len(rows)
 
     def finish(self, sha: str) -> None:
         """Empty topics (known connections without messages) get an empty file when their type resolves."""
@@ -215,6 +225,7 @@ def ingest_source(
                 "type": run.types[t],
                 "count": w.count,
                 "dropped": w.decoder.dropped,
+                "skipped": run.skipped(t),
                 "first_ns": w.first_ns,
                 "last_ns": w.last_ns,
                 "file": f"{run.keys[t]}.parquet",
