@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from ladpipe.errors import ProtocolError
+from ladpipe.ingest.keys import topic_problem
 from ladpipe.yamlfile import read_yaml
 
 __all__ = ["PIPELINES_DIR", "ROLES", "Alignment", "Protocol", "Split", "load_protocol"]
@@ -148,7 +149,6 @@ MAX_AGE_MS = 3_600_000.0
 MAX_DELAY_MS = 10_000.0
 MAX_DELAY_CANDIDATES = 2_000
 MAX_BEAMS = 4096
-MAX_TOPIC_CHARS = 200
 
 
 def _number(value: Any, key: str, low: float, high: float, problems: list[str], *, low_ok: bool = True) -> float | None:
@@ -192,16 +192,6 @@ def _labels(value: Any, key: str, problems: list[str]) -> tuple[str, ...]:
     return tuple(str(x) for x in items)
 
 
-def _topic_problem(role: str, topic: Any) -> str | None:
-    """Why ``topic`` cannot be a ROS topic name, or None."""
-    if not isinstance(topic, str) or not topic:
-        return f"role {role!r}: the topic must be a name, got {topic!r}"
-    if len(topic) > MAX_TOPIC_CHARS or not topic.isprintable():
-        shown = topic[:40] + "..." if len(topic) > 40 else topic
-        return f"role {role!r}: topic {shown!r} must be at most {MAX_TOPIC_CHARS} printable characters"
-    return None
-
-
 def _validate(doc: dict[str, Any], path: Path) -> Protocol:
     problems: list[str] = []
     for key in ("name", "rate_hz", "topics", "features", "target"):
@@ -227,8 +217,8 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
     topics, mappings = _split_mappings(topics, problems)
     for role, value in topics.items():
         for topic in value if role == "scans" else [value]:
-            if (problem := _topic_problem(str(role), topic)) is not None:
-                problems.append(problem)
+            if (problem := topic_problem(topic)) is not None:
+                problems.append(f"role {role!r}: {problem}")
     rate = _number(doc["rate_hz"], "rate_hz", 0.0, MAX_RATE_HZ, problems, low_ok=False) or 1.0
     clock = doc.get("clock", "log_time")
     if clock not in ("log_time", "header_stamp"):

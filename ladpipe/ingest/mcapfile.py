@@ -78,6 +78,9 @@ def _string(buf: bytes | memoryview, pos: int) -> tuple[str, int]:
     return bytes(buf[pos + 4 : pos + 4 + n]).decode("utf-8", "replace"), pos + 4 + n
 
 
+#: Log times from here on do not fit the int64 nanoseconds of every table (MCAP stores them as u64).
+_BEYOND_INT64 = 1 << 63
+
 class McapSource:
     """An MCAP file as batches of raw messages (see module doc)."""
 
@@ -91,6 +94,7 @@ class McapSource:
         self._schemas: dict[int, tuple[str, str, str]] = {}
         self._channels: dict[int, Connection] = {}
         self._pending_channels: dict[int, tuple[int, str, str]] = {}
+        self._beyond_int64: dict[int, int] = {}  # per channel: messages logged at 2**63 ns or later (skipped)
         self._map: FileView | None = None
         self._f: BinaryIO = path.open("rb")
         self._size = path.stat().st_size
@@ -319,6 +323,13 @@ class McapSource:
                 counts = np.bincount(batch.conn)
                 found[: len(counts)] += counts
                 yield batch.sort()
+        if self._beyond_int64:
+            self.state.warn(
+                f"{sum(self._beyond_int64.values())} message(s) have a log time of 2**63 ns or later (past the year "
+                "2262, which no recorder's clock gives); skipped"
+            )
+            for cid, n in self._beyond_int64.items():  # counted: the statistics' check below is not about them
+                found[cid] += n
         missing = sum(max(0, n - int(found[c])) for c, n in self.expected.items() if c in self._channels)
         if missing:
             self.state.warn(
@@ -416,6 +427,11 @@ class McapSource:
             return None
         if not tiles(off, reclen + 9, len(buf)):
             return None
+        beyond = time < 0  # a u64 log time of 2**63 or later, read as int64
+        if beyond.any():
+            for cid, n in zip(*np.unique(conn[beyond], return_counts=True), strict=True):
+                self._beyond_int64[int(cid)] = self._beyond_int64.get(int(cid), 0) + int(n)
+            conn, time, start, length, off = (a[~beyond] for a in (conn, time, start, length, off))
         order = np.lexsort((off, time))
         return Batch(buf, conn[order], time[order], start[order], length[order])
 
@@ -435,6 +451,10 @@ class McapSource:
                 break
             if op == OP_MESSAGE and not collect_only:
                 cid, _seq, log_time = unpack_msg(data, body)
+                if log_time >= _BEYOND_INT64:
+                    self._beyond_int64[cid] = self._beyond_int64.get(cid, 0) + 1
+                    pos = end
+                    continue
                 conn.append(cid)
                 time.append(log_time)
                 start.append(body + 22)

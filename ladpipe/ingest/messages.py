@@ -23,6 +23,7 @@ import numpy as np
 
 from ladpipe.errors import FormatError
 from ladpipe.ingest.formats import open_log, session_name
+from ladpipe.ingest.keys import items_per_row
 from ladpipe.ingest.model import Batch, Connection, LogSource
 
 __all__ = ["LogMessages", "Message"]
@@ -139,6 +140,19 @@ class LogMessages:
         import pyarrow.parquet as pq
 
         return {t: pq.ParquetFile(f).metadata.num_rows for t, f in self._files.items()}
+
+    def fields(self, topic: str) -> list[str]:
+        """The top-level fields of ``topic``'s messages (empty where the log lacks the topic)."""
+        import pyarrow.parquet as pq
+
+        if topic not in self._files:
+            return []
+        return [n for n in pq.read_schema(self._files[topic]).names if n not in ("log_time_ns", "stamp_ns")]
+
+    def items_per_message(self, topic: str, field: str) -> float:
+        """The most items the list field ``field`` of ``topic`` holds per message, on average over each stored
+        row group (:func:`ladpipe.ingest.keys.items_per_row`): known before a message is read."""
+        return items_per_row(self._files[topic], field) if topic in self._files else 0.0
 
     def __iter__(self) -> Iterator[Message]:
         if self._tmp is None:

@@ -20,7 +20,7 @@ import numpy as np
 from ladpipe import __version__
 from ladpipe.errors import FormatError
 from ladpipe.ingest.decode import TopicDecoder
-from ladpipe.ingest.keys import topic_key
+from ladpipe.ingest.keys import topic_key, topic_problem
 from ladpipe.ingest.model import Batch, Connection, LogSource
 from ladpipe.ingest.parquet import TopicWriter, WriteQueue
 from ladpipe.ingest.progress import progress_bar
@@ -63,8 +63,18 @@ class _Session:
         self.by_conn: dict[int, TopicWriter | None] = {}
         self.types: dict[str, str] = {}
         self.keys: dict[str, str] = {}
-        #: Connections skipped for carrying a second type on a topic: messages skipped.
+        #: Connections skipped for carrying a second type on a topic, or a name that cannot name a file:
+        #: messages skipped.
         self.other_type: dict[int, int] = {}
+        self.unnamed: dict[int, int] = {}
+
+    def unnamed_topics(self) -> dict[str, int]:
+        """Messages skipped per topic whose name cannot name a file."""
+        out: dict[str, int] = {}
+        for cid, n in self.unnamed.items():
+            topic = self.source.connections[cid].topic
+            out[topic] = out.get(topic, 0) + n
+        return out
 
     def skipped(self, topic: str) -> int:
         """Messages on ``topic`` skipped for being of another type than its first."""
@@ -75,6 +85,12 @@ class _Session:
         if cid in self.by_conn:
             return self.by_conn[cid]
         conn = self.source.connections[cid]
+        if (problem := topic_problem(conn.topic)) is not None:
+            self.source.state.warn(f"{problem}, so it cannot name a file; its messages are skipped (counted in "
+                                   "ingest.json: unnamed_topics)")
+            self.unnamed[cid] = 0
+            self.by_conn[cid] = None
+            return None
         typename = normalize_type(conn.msgtype) if conn.msgtype else ""
         existing = self.writers.get(conn.topic)
         if existing is not None:
@@ -135,6 +151,8 @@ class _Session:
                 w.add(batch.buf, batch.start[rows], batch.length[rows], batch.time[rows])
             elif cid in self.other_type:
                 self.other_type[cid] += len(rows)
+            elif cid in self.unnamed:
+                self.unnamed[cid] += len(rows)
 
     def finish(self, sha: str) -> None:
         """Empty topics (known connections without messages) get an empty file when their type resolves."""
@@ -239,6 +257,7 @@ def ingest_source(
             "complete": state.complete,
             "warnings": list(state.warnings),
             "topics": topics,
+            "unnamed_topics": run.unnamed_topics(),
             "ladpipe_version": __version__,
             "schema_version": SCHEMA_VERSION,
         }

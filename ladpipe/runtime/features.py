@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 __all__ = [
+    "MAX_SCANNER_BEAMS",
     "FeatureSpec",
     "ScannerGeometry",
     "bin_angles",
@@ -37,6 +38,10 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.floating]
+
+#: The most beams one LaserScan may have (real scanners give a few thousand): checked before a scanner's
+#: readings are gathered, so a bogus scan cannot ask for unbounded memory.
+MAX_SCANNER_BEAMS = 16_384
 
 
 @dataclass(frozen=True)

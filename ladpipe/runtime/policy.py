@@ -178,13 +178,14 @@ class AssistPolicy:
         if not isinstance(obs, Observation):
             return Prediction(0.0, 0.0, {}, None, f"no observation ({type(obs).__name__}): stop")
         user = obs.user
-        if not isinstance(user, Command) or not (_real(user.linear) and _real(user.angular)):
+        lin, ang = (_number(user.linear), _number(user.angular)) if isinstance(user, Command) else (None, None)
+        if user is None or lin is None or ang is None:
             return Prediction(0.0, 0.0, {}, None, "driver command missing or not finite: stop")
-        if self.max_age_ns and not _time(obs.t_ns):
-            return Prediction(0.0, 0.0, {}, None, f"no valid clock (t_ns={obs.t_ns!r}) to age the inputs: stop")
+        if self.max_age_ns and _ns(obs.t_ns) is None:
+            return Prediction(0.0, 0.0, {}, None, f"no valid clock (t_ns={_shown(obs.t_ns)}) to age the inputs: stop")
         if self._stale(obs, "user_cmd", user.stamp_ns):
             return Prediction(0.0, 0.0, {}, None, "driver command stale: stop")
-        user = Command(float(user.linear), float(user.angular), user.stamp_ns)
+        user = Command(lin, ang, user.stamp_ns)
         try:
             return self._assist(obs, user)
         except (TypeError, ValueError, AttributeError, IndexError, KeyError, OverflowError) as err:
@@ -230,9 +231,10 @@ class AssistPolicy:
         limit = self.max_age_ns.get(role)
         if limit is None or stamp_ns is None:
             return False
-        if not _time(stamp_ns) or not _time(obs.t_ns):
+        now, then = _ns(obs.t_ns), _ns(stamp_ns)
+        if now is None or then is None:
             return True
-        return not fresh(int(obs.t_ns), int(stamp_ns), limit)  # type: ignore[arg-type]
+        return not fresh(now, then, limit)
 
     def _scan(self, obs: Observation) -> npt.NDArray[np.float32] | str:  # noqa: PLR0911  one reason per check
         if not isinstance(obs.scans, list | tuple):
@@ -266,27 +268,49 @@ class AssistPolicy:
             gaze = obs.gaze
             if gaze is None:
                 return "gaze missing"
-            if not isinstance(gaze, Gaze) or gaze.valid is not True or not _real(gaze.yaw):
+            if not isinstance(gaze, Gaze) or gaze.valid is not True or (yaw := _number(gaze.yaw)) is None:
                 return "gaze not valid"
-            if not (_real(gaze.confidence) and gaze.confidence >= self.gaze_min_confidence):
-                return f"gaze confidence {gaze.confidence:.2f} below {self.gaze_min_confidence:.2f}"
+            confidence = _number(gaze.confidence)
+            if confidence is None or confidence < self.gaze_min_confidence:
+                return f"gaze confidence {_shown(gaze.confidence)} below {self.gaze_min_confidence:.2f}"
             if self._stale(obs, "gaze", gaze.stamp_ns):
                 return "gaze stale"
-            return float(gaze.yaw)
+            return yaw
         if name in ("user_lin", "user_ang"):
             assert obs.user is not None
             return float(obs.user.linear if name == "user_lin" else obs.user.angular)
-        value = obs.extra.get(name) if isinstance(obs.extra, Mapping) else None
-        if not _real(value):
+        value = _number(obs.extra.get(name)) if isinstance(obs.extra, Mapping) else None
+        if value is None:
             return f"feature {name} missing"
-        return float(value)  # type: ignore[arg-type]
+        return value
 
 
-def _real(value: object) -> bool:
-    """A finite real number (not a bool, a string or an array)."""
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+def _number(value: object) -> float | None:
+    """``value`` as a finite float, or None: not a real number (a bool, a string, an array), not finite, too
+    large for a float, or an object whose conversion fails."""
+    if not isinstance(value, numbers.Real) or isinstance(value, bool):
+        return None
+    try:
+        out = float(value)
+    except Exception:  # any object may come in: its own __float__ may raise anything
+        return None
+    return out if math.isfinite(out) else None
 
 
-def _time(value: object) -> bool:
+def _ns(value: object) -> int | None:
     """A clock reading in integer nanoseconds (numpy integers too; not NaN, a float, a bool or None)."""
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if not isinstance(value, numbers.Integral) or isinstance(value, bool):
+        return None
+    try:
+        return int(value)
+    except Exception:  # any object may come in: its own __int__ may raise anything
+        return None
+
+
+def _shown(value: object) -> str:
+    """``repr(value)``, cut short, or its type where even that fails."""
+    try:
+        text = repr(value)
+    except Exception:  # any object may come in
+        return f"<{type(value).__name__}>"
+    return text if len(text) <= 40 else text[:37] + "..."

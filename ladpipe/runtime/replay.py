@@ -22,12 +22,12 @@ from typing import Any
 import numpy as np
 
 from ladpipe.errors import DataError, FormatError
-from ladpipe.runtime.features import ScannerGeometry
+from ladpipe.runtime.features import MAX_SCANNER_BEAMS, ScannerGeometry
 from ladpipe.runtime.fields import ColumnReader
 from ladpipe.runtime.frames import TF_TOPICS, BrokenChainError, Pose2D, TfTree, frame_id
 from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
 from ladpipe.runtime.policy import AssistPolicy
-from ladpipe.runtime.sampling import LiveSampler, SamplingPlan
+from ladpipe.runtime.sampling import MAX_SILENCE_NS, LiveSampler, SamplingPlan
 
 __all__ = ["replay_log"]
 
@@ -143,6 +143,35 @@ class _State:
         return bool(h and h.get("help"))
 
 
+#: The fields of a LaserScan that replay reads.
+SCAN_FIELDS = ("header", "angle_min", "angle_increment", "range_min", "range_max", "ranges")
+
+
+def _check_scanners(messages: Any, topics: list[str], log: Path) -> None:
+    """One error where a scan topic's messages are no LaserScans or have more beams than a scanner gives
+    (before any is read: a million-beam scan would take gigabytes once decoded)."""
+    for topic in topics:
+        fields = messages.fields(topic)
+        if not fields:
+            continue
+        missing = [f for f in SCAN_FIELDS if f not in fields]
+        if missing:
+            raise FormatError(
+                f"scan topic {topic} carries {messages.types.get(topic) or 'messages'} without "
+                f"{', '.join(missing)}: not a sensor_msgs/msg/LaserScan",
+                path=log,
+                fix="replay a log whose scan topics are the artifact's LaserScan topics",
+            )
+        beams = messages.items_per_message(topic, "ranges")
+        if beams > MAX_SCANNER_BEAMS:
+            raise FormatError(
+                f"scan topic {topic} has about {beams:.0f} beams per scan, more than the {MAX_SCANNER_BEAMS} "
+                "a scanner gives",
+                path=log,
+                fix="check the scanner's driver; replay a log recorded with it configured",
+            )
+
+
 def _rmse(a: list[float], b: list[float]) -> float | None:
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2))) if a else None
 
@@ -193,8 +222,13 @@ def replay_log(
     log = Path(log)
     if not log.exists():
         raise FormatError("log not found", path=log, fix="pass a .mcap, .bag, .db3 or ROS 2 bag folder")
+    silences = 0
     with LogMessages(log, state.topics, msg_dirs=msg_dirs) as messages:
+        _check_scanners(messages, state.scan_topics, log)
         for topic, t_ns, msg in messages:
+            if next_tick is not None and t_ns - next_tick > MAX_SILENCE_NS:  # a far-off log time: no ticks between
+                silences += 1
+                next_tick = (t_ns // period + 1) * period
             while next_tick is not None and next_tick < t_ns:  # a message at the tick's time is in it
                 tick(next_tick)
                 next_tick += period
@@ -208,7 +242,8 @@ def replay_log(
             fix="replay a log recorded with this protocol's topics",
         )
     summary = _summary(policy, preds, latency_ns, demo, helps)
-    summary["log"] = {"path": str(log), "complete": messages.complete, "warnings": list(messages.warnings)}
+    summary["log"] = {"path": str(log), "complete": messages.complete, "warnings": list(messages.warnings),
+                      "silences_skipped": silences}
     for topic, mount in state.mounts.items():
         if mount["source"] != "tf":
             mount["warning"] = (

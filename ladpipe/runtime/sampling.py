@@ -20,6 +20,7 @@ import numpy.typing as npt
 __all__ = [
     "AT_TICK",
     "DELAYED",
+    "MAX_SILENCE_NS",
     "LiveSampler",
     "SamplingPlan",
     "StreamPlan",
@@ -33,6 +34,8 @@ I64 = npt.NDArray[np.int64]
 AT_TICK = "tick"
 #: A stream taken as of the tick minus the demonstrator's reaction delay (what the demonstrator saw).
 DELAYED = "delayed"
+#: Messages this long apart from the rest of a recording are not part of it (a bogus or far-off log time).
+MAX_SILENCE_NS = 600 * 1_000_000_000
 
 
 def fresh(now_ns: int, sample_ns: int, max_age_ns: int) -> bool:

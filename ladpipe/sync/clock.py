@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ladpipe.runtime.sampling import MAX_SILENCE_NS
+
 __all__ = [
     "JUMP_NS",
     "MAX_DRIFT_PPM",
@@ -95,8 +97,6 @@ MAX_DRIFT_PPM = 1000.0
 MAX_RESIDUAL_NS = 250_000_000
 #: A stamp this far off its stream's clock line has jumped (a clock stepped, a bogus stamp).
 JUMP_NS = 1_000_000_000
-#: Messages this long apart from the rest of their stream lie outside the recording (a bogus log time).
-MAX_SILENCE_NS = 600 * 1_000_000_000
 
 
 def outside_span(log_ns: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:

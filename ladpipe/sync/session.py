@@ -22,8 +22,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ladpipe.errors import DataError, FormatError
+from ladpipe.ingest.keys import items_per_row
 from ladpipe.protocol import Protocol
-from ladpipe.runtime.features import ScannerGeometry, invert, merge_scans, reduce_directions
+from ladpipe.runtime.features import MAX_SCANNER_BEAMS, ScannerGeometry, invert, merge_scans, reduce_directions
 from ladpipe.runtime.fields import split_candidates
 from ladpipe.runtime.frames import TF_TOPICS, Pose2D, frame_id, quaternion_yaw
 from ladpipe.runtime.sampling import DELAYED, SamplingPlan, StreamPlan, latest_at_or_before
@@ -297,6 +298,14 @@ def _scan_geometry(frame: pl.DataFrame, path: Path, session: str) -> tuple[Scann
             f"session {session!r}: scans give {', '.join(odd)}, not a finite number",
             path=path,
             fix="the scanner's driver must fill in its geometry: fix its configuration or re-record the session",
+        )
+    beams = items_per_row(path, "ranges")
+    if beams > MAX_SCANNER_BEAMS:
+        raise DataError(
+            f"session {session!r}: scans have about {beams:.0f} beams, more than the {MAX_SCANNER_BEAMS} a "
+            "scanner gives",
+            path=path,
+            fix="check the scanner's driver configuration, or re-record the session",
         )
     first = pq.read_table(path, columns=["ranges"]).slice(0, 1).column(0).to_pylist()[0] or []
     return ScannerGeometry(

@@ -135,7 +135,7 @@ PROTOCOL_CASES: dict[str, tuple[str, Any, str]] = {
     "states as mapping": ("states", {"help": 1}, "'states' must be a list of names"),
     "300-character topic": ("topics.gaze", "/" + "g" * 299, "at most 200 printable characters"),
     "NUL in a topic": ("topics.user_cmd", "/user\0cmd", "at most 200 printable characters"),
-    "topic as list": ("topics.gaze", ["/gaze"], "the topic must be a name"),
+    "topic as list": ("topics.gaze", ["/gaze"], "a topic must be a name"),
     "scans as number": ("topics.scans", 7, "'topics.scans' must list LaserScan topics"),
     "deep parentheses": ("topics.user_cmd", {"topic": "/joy", "lin": "(" * 250 + "axes[1]" + ")" * 250},
                          "role 'user_cmd', column 'lin'"),
