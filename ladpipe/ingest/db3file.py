@@ -182,12 +182,7 @@ class Db3Source:
         except (adbc_driver_manager.Error, pa.ArrowException, OSError) as err:
             reason = str(err).splitlines()[0].removeprefix("INVALID_ARGUMENT: ").removeprefix("[SQLite] ")
             self.state.warn(f"sqlite3 storage is damaged after some messages ({reason}); kept what was read")
-        if unlisted:
-            ids = ", ".join(str(k) for k in sorted(unlisted)[:5]) + (", ..." if len(unlisted) > 5 else "")
-            self.state.warn(
-                f"{sum(unlisted.values())} message(s) name topic id(s) {ids} that the topics table does not list "
-                "(no topic or type to decode them by); skipped"
-            )
+        self.state.warn_unplaced(unlisted, "topic id(s)", "the topics table does not list")
 
 
 def _uri(path: Path) -> str:

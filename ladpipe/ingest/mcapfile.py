@@ -95,6 +95,8 @@ class McapSource:
         self._channels: dict[int, Connection] = {}
         self._pending_channels: dict[int, tuple[int, str, str]] = {}
         self._beyond_int64: dict[int, int] = {}  # per channel: messages logged at 2**63 ns or later (skipped)
+        self._not_ros: set[int] = set()  # channels skipped for a non-ROS encoding (warned once each)
+        self._undescribed: dict[int, int] = {}  # per channel id no usable channel record describes: messages
         self._map: FileView | None = None
         self._f: BinaryIO = path.open("rb")
         self._size = path.stat().st_size
@@ -172,6 +174,7 @@ class McapSource:
                 f"topic {topic}: message encoding {menc!r} is not ROS (cdr or ros1); skipped",
                 incomplete=False,
             )
+            self._not_ros.add(cid)
             return
         fmt = _FORMATS.get(senc, "none")
         if fmt == "msg" and any(line.strip() == "---" for line in data.splitlines()):
@@ -323,6 +326,7 @@ class McapSource:
                 counts = np.bincount(batch.conn)
                 found[: len(counts)] += counts
                 yield batch.sort()
+        self.state.warn_unplaced(self._undescribed, "channel id(s)", "no readable channel record describes")
         if self._beyond_int64:
             self.state.warn(
                 f"{sum(self._beyond_int64.values())} message(s) have a log time of 2**63 ns or later (past the year "
@@ -466,6 +470,9 @@ class McapSource:
             pos = end
         known = self._channels
         keep = [i for i, c in enumerate(conn) if c in known]
+        for c in conn:
+            if c not in known and c not in self._not_ros:
+                self._undescribed[c] = self._undescribed.get(c, 0) + 1
         if len(keep) != len(conn):
             conn, time = [conn[i] for i in keep], [time[i] for i in keep]
             start, length = [start[i] for i in keep], [length[i] for i in keep]

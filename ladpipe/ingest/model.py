@@ -71,6 +71,15 @@ class SourceState:
         for name in compressions:
             self.chunks[name] = self.chunks.get(name, 0) + 1
 
+    def warn_unplaced(self, counts: dict[int, int], ids: str, unknown_to: str) -> None:
+        """Warn (the log is incomplete) of messages skipped for naming ``ids`` (``"topic id(s)"``) that
+        ``unknown_to`` (``"the topics table does not list"``); ``counts``: messages per id."""
+        if not counts:
+            return
+        shown = ", ".join(str(k) for k in sorted(counts)[:5]) + (", ..." if len(counts) > 5 else "")
+        self.warn(f"{sum(counts.values())} message(s) name {ids} {shown} that {unknown_to} (no topic or type to "
+                  "decode them by); skipped")
+
     def warn(self, text: str, *, incomplete: bool = True) -> None:
         """Record a warning; by default it also marks the log incomplete."""
         self.warnings.append(text)

@@ -89,3 +89,31 @@ def test_a_second_type_on_a_topic_is_counted(
     assert doc["complete"] is False and doc["topics"]["/user/cmd_vel"]["skipped"] == second
     err = _ingest([str(bag), "--out", str(tmp_path / "strict"), "--strict"], capsys, tally, 1)
     assert "also carries std_msgs/msg/Bool" in err and not (tmp_path / "strict" / "bag").exists()
+
+
+@pytest.mark.parametrize("chunked", [True, False])
+def test_mcap_messages_of_an_undescribed_channel_are_counted(
+    chunked: bool, tmp_path: Path, capsys: pytest.CaptureFixture[str], tally: Counter[str]
+) -> None:
+    """The MCAP side of the same hole: messages on a channel id no channel record describes."""
+    from mcap.writer import Writer
+
+    ts = store()
+    typ = "std_msgs/msg/Bool"
+    log = tmp_path / "stray.mcap"
+    with log.open("wb") as f:
+        w = Writer(f, use_chunking=chunked)
+        w.start("ros2", "test")
+        sid = w.register_schema(typ, "ros2msg", ts.generate_msgdef(typ, ros_version=2)[0].encode())
+        cid = w.register_channel("/help_button", "cdr", sid)
+        data = bytes(ts.serialize_cdr(ts.types[typ](data=True), typ))
+        for i in range(10):
+            w.add_message(cid, log_time=1_000 + i, data=data, publish_time=1_000 + i)
+            w.add_message(cid + 7, log_time=1_000 + i, data=data, publish_time=1_000 + i)
+        w.finish()  # type: ignore[no-untyped-call]
+    err = _ingest([str(log), "--out", str(tmp_path / "out")], capsys, tally, 0)
+    assert f"10 message(s) name channel id(s) {cid + 7} that no readable channel record describes" in err, err
+    doc = json.loads((tmp_path / "out" / "stray" / "ingest.json").read_text())
+    assert doc["complete"] is False and doc["topics"]["/help_button"]["count"] == 10
+    err = _ingest([str(log), "--out", str(tmp_path / "strict"), "--strict"], capsys, tally, 1)
+    assert "channel id(s)" in err
