@@ -29,7 +29,7 @@ __all__ = [
     "ClockFit",
     "fit_clock",
     "fit_problems",
-    "outside_span",
+    "recording_span",
     "stamp_jumps",
 ]
 
@@ -99,18 +99,16 @@ MAX_RESIDUAL_NS = 250_000_000
 JUMP_NS = 1_000_000_000
 
 
-def outside_span(log_ns: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
-    """Rows whose log time lies apart from the stream's main run of messages (the run with the most rows,
-    split wherever the stream falls silent for more than :data:`MAX_SILENCE_NS`)."""
-    bad = np.zeros(log_ns.size, bool)
-    if log_ns.size < 2:
-        return bad
-    order = np.argsort(log_ns, kind="stable")
-    run = np.concatenate([[0], np.cumsum(np.diff(log_ns[order]) > MAX_SILENCE_NS)])
-    if run[-1] == 0:
-        return bad
-    bad[order] = run != np.bincount(run).argmax()
-    return bad
+def recording_span(logs: list[npt.NDArray[np.int64]]) -> tuple[int, int]:
+    """The first and last log time of the recording: the run of its streams' messages, all together, that
+    holds the most of them, split wherever the whole recording falls silent for more than
+    :data:`MAX_SILENCE_NS` (so a sparse stream, such as a button pressed twice, stays inside it)."""
+    t = np.sort(np.concatenate(logs)) if logs else np.zeros(0, np.int64)
+    if t.size == 0:
+        return 0, -1
+    run = np.concatenate([[0], np.cumsum(np.diff(t) > MAX_SILENCE_NS)])
+    main = run == np.bincount(run).argmax()
+    return int(t[main][0]), int(t[main][-1])
 
 
 def stamp_jumps(stamp_ns: npt.NDArray[np.int64], log_ns: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:

@@ -30,7 +30,7 @@ from ladpipe.runtime.frames import TF_TOPICS, Pose2D, frame_id, quaternion_yaw
 from ladpipe.runtime.sampling import DELAYED, SamplingPlan, StreamPlan, latest_at_or_before
 from ladpipe.sessions import no_demonstrator
 from ladpipe.sync.alignment import DelayInputs
-from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock, fit_problems, outside_span, stamp_jumps
+from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock, fit_problems, recording_span, stamp_jumps
 from ladpipe.sync.diagnostics import topic_quality
 from ladpipe.sync.grid import make_grid
 from ladpipe.sync.ingested import IngestedSession, read_fields
@@ -106,20 +106,21 @@ def _timed(
     role: str,
     protocol: Protocol,
     remote: tuple[str, ...] | None,
+    span: tuple[int, int],
 ) -> tuple[pl.DataFrame, dict[str, Any]]:
     """Add ``t_ns`` on the protocol's clock and ``_clock_ok`` (False for the rows a clock fault spoils); report
     the stamp clock fit (and correction, if remote) and the faults.
 
-    Faults: log times apart from the recording; stamps that jump off their clock line, and a clock line past
-    the limits, on the streams whose stamps say something about the clock used (every stamped stream on
-    ``header_stamp``; on ``log_time`` the ones stamped on the recorder's own clock, where a jump means the log
-    clock went back or forth).
+    Faults: log times outside the recording's ``span`` (:func:`ladpipe.sync.clock.recording_span`); stamps that
+    jump off their clock line, and a clock line past the limits, on the streams whose stamps say something
+    about the clock used (every stamped stream on ``header_stamp``; on ``log_time`` the ones stamped on the
+    recorder's own clock, where a jump means the log clock went back or forth).
     """
     log = raw.get_column("log_time_ns").to_numpy()
     stamp_col = raw.get_column("stamp_ns")
     has_stamp = stamp_col.null_count() < raw.height
     stamp = stamp_col.fill_null(0).to_numpy() if has_stamp else None
-    apart = outside_span(log)
+    apart = (log < span[0]) | (log > span[1])
     jumps = stamp_jumps(stamp, log) & ~apart if stamp is not None else np.zeros(log.size, bool)
     shown = stamp if stamp is not None else log
     clean = ~(apart | jumps)
@@ -130,7 +131,8 @@ def _timed(
     checked = fit is not None and (protocol.clock == "header_stamp" or not is_remote)
     faults = []
     if apart.any():
-        faults.append(f"{int(apart.sum())} log time(s) apart from the recording (e.g. {int(log[apart][0])} ns)")
+        faults.append(f"{int(apart.sum())} log time(s) apart from the recording (e.g. {int(log[apart][0])} ns, the "
+                      f"recording spans {span[0]}-{span[1]} ns)")
     if checked and jumps.any():
         k = int(np.argmax(jumps))
         faults.append(f"{int(jumps.sum())} header stamp(s) jump off the log clock (e.g. {int(shown[k])} ns at "
@@ -179,6 +181,7 @@ def load_session(sess: IngestedSession, protocol: Protocol, *, allow_clock_fault
     streams: list[_Stream] = []
     geometry: dict[str, ScannerGeometry] = {}
     frames: dict[str, str] = {}
+    read: list[tuple[StreamPlan, str, Path, dict[str, tuple[str, ...]], pl.DataFrame]] = []
     for sp in plan.streams:
         role = sp.role
         for topic in sp.topics:
@@ -196,23 +199,27 @@ def load_session(sess: IngestedSession, protocol: Protocol, *, allow_clock_fault
                     path=path,
                     fix="drop the empty session from sessions.yaml or re-record it",
                 )
-            quality = topic_quality(
-                raw.get_column("log_time_ns").to_numpy(),
-                raw.get_column("stamp_ns").fill_null(0).to_numpy()
-                if raw.get_column("stamp_ns").null_count() < raw.height
-                else None,
-            )
-            frame, clock = _timed(raw, role, protocol, remote)
-            faults.extend(f"{topic}: {f}" for f in clock["faults"])
-            if role == "scans":  # _idx: the row in the topic's file, where its ranges are read
-                frame = frame.with_columns(pl.int_range(0, pl.len(), dtype=pl.Int64).alias("_idx"))
-                frame = frame.filter(pl.col("_clock_ok")) if clock["dropped"] else frame
-                _check_constant_geometry(frame, path, sess.name, topic)
-                geometry[topic], frames[topic] = _scan_geometry(frame, path, sess.name)
-                frame = frame.select("t_ns", "_idx")
-            else:
-                frame = frame.filter(pl.col("_clock_ok")).select("t_ns", *fields)
-            streams.append(_Stream(role, topic, path, sp, _sorted(frame), quality, clock))
+            read.append((sp, topic, path, fields, raw))
+    span = recording_span([raw.get_column("log_time_ns").to_numpy() for *_, raw in read])
+    for sp, topic, path, fields, raw in read:
+        role = sp.role
+        quality = topic_quality(
+            raw.get_column("log_time_ns").to_numpy(),
+            raw.get_column("stamp_ns").fill_null(0).to_numpy()
+            if raw.get_column("stamp_ns").null_count() < raw.height
+            else None,
+        )
+        frame, clock = _timed(raw, role, protocol, remote, span)
+        faults.extend(f"{topic}: {f}" for f in clock["faults"])
+        if role == "scans":  # _idx: the row in the topic's file, where its ranges are read
+            frame = frame.with_columns(pl.int_range(0, pl.len(), dtype=pl.Int64).alias("_idx"))
+            frame = frame.filter(pl.col("_clock_ok")) if clock["dropped"] else frame
+            _check_constant_geometry(frame, path, sess.name, topic)
+            geometry[topic], frames[topic] = _scan_geometry(frame, path, sess.name)
+            frame = frame.select("t_ns", "_idx")
+        else:
+            frame = frame.filter(pl.col("_clock_ok")).select("t_ns", *fields)
+        streams.append(_Stream(role, topic, path, sp, _sorted(frame), quality, clock))
     if faults and not allow_clock_faults:
         raise DataError(
             f"session {sess.name!r}: clock fault: {'; '.join(faults)}",

@@ -145,3 +145,25 @@ def test_clean_clocks_sync_with_nothing_dropped(tmp_path: Path) -> None:
     [path, _] = sync_all(tmp_path / "ing", tmp_path / "synced", protocol)
     diag = json.loads(path.with_suffix(".sync.json").read_text())
     assert diag["clock_faults"] == [] and diag["clock_dropped"] == {}
+
+
+def test_a_sparse_stream_stays_inside_the_recording(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tally: Counter[str]
+) -> None:
+    """The recording's span is that of all its streams together: a topic that speaks twice, far apart (a button
+    pressed twice), is no fault; a message apart from every stream is."""
+    import ladpipe.sync.clock
+
+    monkeypatch.setattr(ladpipe.sync.clock, "MAX_SILENCE_NS", 5 * S)  # the 10 minutes, scaled to a 20 s session
+    folder = _sessions(tmp_path)
+    path = folder / f"{key('/help_button')}.parquet"
+    table = pq.read_table(path)
+    pq.write_table(table.take(pa.array([10, 170])), path)  # 16 s apart, longer than the silence limit
+    argv = ["--ingested", str(tmp_path / "ing"), "--out", str(tmp_path / "synced"),
+            "--protocol", str(_protocol(tmp_path))]
+    _sync(argv, capsys, tally, 0)
+    diag = json.loads((tmp_path / "synced" / "train-A.sync.json").read_text())
+    assert diag["clock_faults"] == [] and diag["clock_dropped"] == {}
+    _edit(folder, "/help_button", "log_time_ns", lambda t: np.array([t[0], t[-1] + 60 * S]))
+    err = _sync(argv, capsys, tally, 1)
+    assert "/help_button: 1 log time(s) apart from the recording" in err, err

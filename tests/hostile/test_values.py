@@ -162,7 +162,12 @@ def test_a_million_beams_per_scan_is_refused_before_it_is_loaded(
         main(main_ok)
     assert exc.value.code in (0, None)
     capsys.readouterr()
-    err = _cli(["sync", "--ingested", str(ingested), "--out", str(tmp_path / "synced")], capsys, tally)
+    doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text())
+    del doc["topics"]["joint_cmd"]  # the test mix has no /cmd_vel
+    protocol = tmp_path / "lab.yaml"
+    protocol.write_text(yaml.safe_dump(doc))
+    err = _cli(["sync", "--ingested", str(ingested), "--out", str(tmp_path / "synced"), "--protocol", str(protocol)],
+               capsys, tally)
     assert "beams, more than the 16384" in err, err
 
 
