@@ -116,11 +116,23 @@ def test_enospc_writing_json_is_one_line(
     assert not (out / "s").exists()  # no session folder claims to be complete
 
 
-def test_a_vanished_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str], tally: Counter[str]) -> None:
-    """An ``OSError`` from outside ladpipe's own checks reaches the CLI boundary as one line naming its file."""
+def test_an_io_error_reading_an_input_is_one_line_naming_it(
+    stages: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tally: Counter[str]
+) -> None:
+    """An ``OSError`` that no stage turned into its own error (a failing disk: EIO) reaches the CLI boundary as
+    one line naming its file."""
+    import ladpipe.ingest.api
+
+    log = stages / "s.mcap"
+
+    def failing(*args: object, **kwargs: object) -> None:
+        raise OSError(errno.EIO, os.strerror(errno.EIO), str(log))
+
+    monkeypatch.setattr(ladpipe.ingest.api, "ingest_inputs", failing)
     tally["cases tried"] += 1
     with pytest.raises(SystemExit) as exc:
-        main(["verify", str(tmp_path / "gone"), "--allow-unsigned"])
+        main(["ingest", str(log), "--out", str(stages / "eio"), "--no-progress"])
     err = capsys.readouterr().err.strip()
-    assert exc.value.code == 1 and err.startswith("error: ") and len(err.splitlines()) == 1, err
+    assert exc.value.code == 1 and len(err.splitlines()) == 1, err
+    assert err == f"error: {log}: Input/output error (check the path and the disk)", err
     tally["clean errors"] += 1
