@@ -9,6 +9,11 @@ gives
 the offset, assuming the fastest messages arrive with next to no delay. Correcting a remote stamp adds that
 line
 back, which puts it on the recorder's clock while keeping its own timing.
+
+The checks that a clock can be trusted: log times inside the recording's span (:func:`recording_span`), stamps
+on their stream's line (:func:`stamp_jumps`), and the line itself within :data:`MAX_DRIFT_PPM` and
+:data:`MAX_RESIDUAL_NS` (:func:`fit_problems`). Sync fails a session on what they find, or drops the messages
+they spoil where the user allows it.
 """
 
 from __future__ import annotations
