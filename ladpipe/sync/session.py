@@ -139,6 +139,11 @@ def _timed(
                       f"log time {int(log[k])} ns)")
     elif not checked:
         jumps[:] = False
+    if checked and jumps.any() and protocol.clock == "log_time":  # the log clock went back or forth: every
+        # stream's messages logged while it was off are as doubtful as this one's
+        info_window: list[int] | None = [int(log[jumps].min()), int(log[jumps].max())]
+    else:
+        info_window = None
     if checked and fit is not None and (problems := fit_problems(fit)):
         faults.append(f"its header stamps fit the log clock with {' and '.join(problems)}")
     keep = ~(apart | jumps)
@@ -148,6 +153,7 @@ def _timed(
         "fit": None if fit is None else fit.to_dict(),
         "faults": faults,
         "dropped": int(np.count_nonzero(~keep)),
+        "log_window": info_window,
     }
     if protocol.clock == "header_stamp" and stamp is not None:
         t = fit.correct(stamp, log) if (is_remote and fit is not None) else stamp
@@ -220,6 +226,13 @@ def load_session(sess: IngestedSession, protocol: Protocol, *, allow_clock_fault
         else:
             frame = frame.filter(pl.col("_clock_ok")).select("t_ns", *fields)
         streams.append(_Stream(role, topic, path, sp, _sorted(frame), quality, clock))
+    windows = [s.clock["log_window"] for s in streams if s.clock["log_window"] is not None]
+    for s in streams if windows and allow_clock_faults else []:
+        t = pl.col("t_ns")
+        inside = pl.any_horizontal([(t >= lo) & (t <= hi) for lo, hi in windows])
+        kept = s.frame.filter(~inside)
+        s.clock["dropped"] += s.frame.height - kept.height
+        s.frame = kept
     if faults and not allow_clock_faults:
         raise DataError(
             f"session {sess.name!r}: clock fault: {'; '.join(faults)}",

@@ -92,6 +92,7 @@ def test_demonstrator_stamps_jumping_back_fail_the_session_or_drop_just_them(
     got = pl.read_parquet(out / "train-A.parquet").select("t_ns", "assist_ang")
     want = pl.read_parquet(clean / "synced" / "train-A.parquet").select("t_ns", pl.col("assist_ang").alias("want"))
     both = got.join(want, on="t_ns").drop_nulls("assist_ang")
+    assert both["want"].null_count() == 0
     assert both.height > 40 and (both["assist_ang"] == both["want"]).all()  # every kept target is the right one
     assert diag["grid"]["end_ns"] <= T0_NS + 12 * S + S // 10  # the grid ends where the good stamps do
 
@@ -105,13 +106,31 @@ def test_recorder_clock_stepping_back_fails_the_session(
 ) -> None:
     """Issue 28: on log_time, the recorder's clock stepped back 5 s put 119 of 218 ticks on the wrong
     messages with ``out_of_order_log: 0`` (ingest stores rows in log-time order)."""
+    protocol = _protocol(tmp_path)
+    clean = tmp_path / "clean"
+    _sessions(clean)
+    sync_all(clean / "ing", clean / "synced", load_protocol(protocol))
     folder = _sessions(tmp_path)
     for name in json.loads((folder / "ingest.json").read_text())["topics"]:
         if name != "/tf_static":
             _edit(folder, name, "log_time_ns", lambda t: np.where(t > T0_NS + 8 * S, t - 5 * S, t))
-    err = _sync(["--ingested", str(tmp_path / "ing"), "--out", str(tmp_path / "synced"),
-                 "--protocol", str(_protocol(tmp_path))], capsys, tally, 1)
+    out = tmp_path / "synced"
+    argv = ["--ingested", str(tmp_path / "ing"), "--out", str(out), "--protocol", str(protocol)]
+    err = _sync(argv, capsys, tally, 1)
     assert "clock fault" in err and "/scan_front_left: " in err and "jump off the log clock" in err, err
+
+    # allowed: the doubtful window (where the log clock ran twice) goes from every stream, stamped or not; what
+    # is left runs on the stepped clock throughout, so each tick holds the clean session's values 5 s later
+    _sync([*argv, "--allow-clock-faults"], capsys, tally, 0)
+    diag = json.loads((out / "train-A.sync.json").read_text())
+    assert set(diag["clock_dropped"]) >= {"/user/cmd_vel", "/scan_front_left", "/help_button"}
+    got = pl.read_parquet(out / "train-A.parquet").select("t_ns", "user_ang", "assist_ang")
+    want = pl.read_parquet(clean / "synced" / "train-A.parquet").select(
+        (pl.col("t_ns") - 5 * S).alias("t_ns"), pl.col("user_ang").alias("u"), pl.col("assist_ang").alias("a"))
+    assert got["t_ns"].min() > T0_NS + 8 * S and got.height > 10
+    both = got.join(want, on="t_ns", how="left")
+    assert both.select(pl.all().null_count()).sum_horizontal().item() == 0  # every tick has both values
+    assert (both["user_ang"] == both["u"]).all() and (both["assist_ang"] == both["a"]).all()
 
 
 def test_a_log_time_far_past_the_recording_fails_the_session_or_is_dropped(
