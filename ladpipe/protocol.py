@@ -153,14 +153,24 @@ MAX_BEAMS = 4096
 
 def _number(value: Any, key: str, low: float, high: float, problems: list[str], *, low_ok: bool = True) -> float | None:
     """``value`` as a float in ``[low, high]`` (``(low, high]`` without ``low_ok``), or None after a problem."""
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-    if ok and (value > high or value < low or (value == low and not low_ok)):
-        ok = False
-    if not ok:
+    number = _finite(value)
+    if number is None or number > high or number < low or (number == low and not low_ok):
         side = "at least" if low_ok else "more than"
-        problems.append(f"'{key}' must be a number {side} {low:g} and at most {high:g}, got {value!r}")
+        shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+        problems.append(f"'{key}' must be a number {side} {low:g} and at most {high:g}, got {shown}")
         return None
-    return float(value)
+    return number
+
+
+def _finite(value: Any) -> float | None:
+    """``value`` as a finite float, or None: not a number (a bool, text), NaN, infinite or too large."""
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:
+        return None
+    return number if math.isfinite(number) else None
 
 
 def _section(doc: dict[str, Any], key: str, problems: list[str]) -> dict[str, Any]:
@@ -396,8 +406,7 @@ def _mounts(doc: Any, problems: list[str]) -> dict[str, tuple[float, float, floa
     out: dict[str, tuple[float, float, float]] = {}
     for topic, pose in doc.items():
         values = [pose.get(k) for k in ("x", "y", "yaw")] if isinstance(pose, dict) else []
-        numbers = [float(v) for v in values if isinstance(v, int | float) and not isinstance(v, bool)
-                   and math.isfinite(v)]
+        numbers = [n for n in map(_finite, values) if n is not None]
         if len(numbers) != 3:
             problems.append(f"'scan.mounts.{topic}' must be {{x: <m>, y: <m>, yaw: <rad>}}, got {pose!r}")
             continue

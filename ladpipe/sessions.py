@@ -167,11 +167,12 @@ def _text(value: Any, key: str, found: list[str]) -> str | None:
 
 
 def _whole(value: Any, key: str, found: list[str]) -> int | None:
-    if isinstance(value, int) and not isinstance(value, bool):
+    """A whole number that fits every table's integer column (a digit string counts)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) < 2**31:
         return value
-    if isinstance(value, str) and value.strip().isdigit() and len(value) < 10:
+    if isinstance(value, str) and value.strip().isdigit() and len(value.strip()) < 10:
         return int(value)
-    found.append(f"'{key}' must be a whole number, got {_shown(value)}")
+    found.append(f"'{key}' must be a whole number below 2**31, got {_shown(value)}")
     return None
 
 
@@ -184,19 +185,20 @@ def _id_problem(sid: str) -> str | None:
     return None
 
 
-def _plain(value: Any, depth: int = 0) -> str | None:
+def _plain(value: Any) -> str | None:
     """Why ``value`` is not plain JSON data (text, finite numbers, booleans, null, lists, mappings), or None:
-    extra keys travel into JSON files, where dates, bytes and NaN have no place."""
-    if value is None or isinstance(value, str | bool | int):
+    extra keys travel into JSON files and tables, where dates, bytes, NaN and huge numbers have no place."""
+    if value is None or isinstance(value, str | bool):
         return None
+    if isinstance(value, int):
+        return None if abs(value) < 2**63 else f"is a whole number too large for any table ({_shown(value)})"
     if isinstance(value, float):
         return None if math.isfinite(value) else f"is {value} (only finite numbers are kept)"
-    if isinstance(value, list):
-        return next((p for v in value if (p := _plain(v, depth + 1)) is not None), None)
-    if isinstance(value, dict):
-        if any(not isinstance(k, str) for k in value):
+    if isinstance(value, list | dict):
+        if isinstance(value, dict) and any(not isinstance(k, str) for k in value):
             return "has a key that is not text"
-        return next((p for v in value.values() if (p := _plain(v, depth + 1)) is not None), None)
+        items = value.values() if isinstance(value, dict) else value
+        return next((p for v in items if (p := _plain(v)) is not None), None)
     return f"is a {type(value).__name__} ({_shown(value)}): quote it to keep it as text"
 
 

@@ -63,6 +63,8 @@ SESSION_CASES: dict[str, tuple[bytes, str]] = {
     "deep nesting": (_manifest(tail=f", deep: {'[' * 500}{']' * 500}"), "nested deeper than"),
     "billion laughs": (_manifest(tail=", sim: *i", head=LAUGHS), "aliases expand it past"),
     "bad syntax": (_manifest(tail=", ]"), "does not parse as YAML"),
+    "day of 400 digits": (_manifest("day: 2", "day: " + "9" * 400), "'day' must be a whole number below 2**31"),
+    "extra of 400 digits": (_manifest(tail=", seed: " + "9" * 400), "'seed' is a whole number too large"),
 }
 
 
@@ -110,6 +112,8 @@ PROTOCOL_CASES: dict[str, tuple[str, Any, str]] = {
     "rate 1e6": ("rate_hz", 1e6, "at most 100"),
     "rate zero": ("rate_hz", 0, "more than 0"),
     "rate text": ("rate_hz", "fast", "'rate_hz' must be a number"),
+    "rate of 400 digits": ("rate_hz", 10**400, "'rate_hz' must be a number"),
+    "mount of 400 digits": ("scan.mounts", {"/scan_back": {"x": 10**400, "y": 0.0, "yaw": 3.14}}, "scan.mounts"),
     "max age nan": ("max_age_ms.scans", float("nan"), "'max_age_ms.scans' must be"),
     "max age inf": ("max_age_ms.gaze", float("inf"), "'max_age_ms.gaze' must be"),
     "delay nan": ("alignment.delay_ms", float("nan"), "'alignment.delay_ms' must be"),
