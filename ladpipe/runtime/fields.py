@@ -267,8 +267,8 @@ class _Parser:
                 path.append(name)
             else:
                 kind, number, pos = self.take()
-                if kind != "num" or not number.isdigit():
-                    raise ExpressionError(f"an index must be a whole number, at {pos} in {self.text!r}")
+                if kind != "num" or not number.isdigit() or len(number) > 9:
+                    raise ExpressionError(f"an index must be a whole number below 10**9, at {pos} in {self.text!r}")
                 path.append(int(number))
                 self.take("]")
         return Field(tuple(path))

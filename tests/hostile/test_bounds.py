@@ -145,6 +145,7 @@ PROTOCOL_CASES: dict[str, tuple[str, Any, str]] = {
                          "role 'user_cmd', column 'lin'"),
     "long sum": ("topics.user_cmd", {"topic": "/joy", "lin": "+".join(["x"] * 150)}, "more than 200 tokens"),
     "many signs": ("topics.user_cmd", {"topic": "/joy", "lin": "-" * 100 + "axes[1]"}, "nested deeper than 32"),
+    "huge index": ("topics.user_cmd", {"topic": "/joy", "lin": "axes[" + "9" * 30 + "]"}, "below 10**9"),
     "long expression": ("topics.user_cmd", {"topic": "/joy", "lin": "axes[1]" + " " * 5000}, "characters, more than"),
 }
 
