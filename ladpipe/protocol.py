@@ -221,6 +221,7 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         topics["scans"] = scans = [scans]
     if not scans:
         problems.append("'topics.scans' must list at least one LaserScan topic")
+        topics["scans"] = scans = []
     elif not isinstance(scans, list | dict):  # a mapping: _split_mappings says scans take topic names
         problems.append(f"'topics.scans' must list LaserScan topics, got {scans!r}")
         topics["scans"] = scans = []
@@ -274,6 +275,13 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
     gaze_age = _number(gaze.get("max_age_ms", 150), "filters.gaze.max_age_ms", 0.0, MAX_AGE_MS, problems)
     min_conf = _number(gaze.get("min_confidence", 0.0), "filters.gaze.min_confidence", -1e9, 1e9, problems)
     bypass = _section(doc, "bypass", problems)
+    for k, v in bypass.items():
+        if k not in COLUMNS or v not in COLUMNS:
+            problems.append(f"'bypass.{k}' must map a column to a column (known: {list(COLUMNS)}), got {v!r}")
+    remote = doc.get("remote_clock")
+    for role in _names(remote, "remote_clock", problems) if remote is not None else ():
+        if role not in ROLES:
+            problems.append(f"'remote_clock' names unknown role {role!r} (known: {list(ROLES)})")
     version = doc.get("version", 1)
     if isinstance(version, bool) or not isinstance(version, int):
         problems.append(f"'version' must be a whole number, got {version!r}")
@@ -326,7 +334,7 @@ def _alignment(doc: Any, problems: list[str]) -> Alignment:
     if not isinstance(doc, dict):
         problems.append("'alignment' must be a mapping such as {delay_ms: auto} or {delay_ms: 270}")
         return Alignment()
-    unknown = sorted(set(doc) - {"delay_ms", "max_ms", "step_ms"})
+    unknown = sorted(set(map(str, doc)) - {"delay_ms", "max_ms", "step_ms"})
     if unknown:
         problems.append(f"unknown 'alignment' keys {unknown} (known: delay_ms, max_ms, step_ms)")
     values: dict[str, float] = {}

@@ -145,6 +145,9 @@ PROTOCOL_CASES: dict[str, tuple[str, Any, str]] = {
                          "role 'user_cmd', column 'lin'"),
     "long sum": ("topics.user_cmd", {"topic": "/joy", "lin": "+".join(["x"] * 150)}, "more than 200 tokens"),
     "many signs": ("topics.user_cmd", {"topic": "/joy", "lin": "-" * 100 + "axes[1]"}, "nested deeper than 32"),
+    "remote clock as number": ("remote_clock", 5, "'remote_clock' must be a list of names"),
+    "remote clock unknown role": ("remote_clock", ["assist"], "'remote_clock' names unknown role 'assist'"),
+    "bypass to a number": ("bypass", {"assist_lin": 5}, "'bypass.assist_lin' must map a column to a column"),
     "huge index": ("topics.user_cmd", {"topic": "/joy", "lin": "axes[" + "9" * 30 + "]"}, "below 10**9"),
     "long expression": ("topics.user_cmd", {"topic": "/joy", "lin": "axes[1]" + " " * 5000}, "characters, more than"),
 }
