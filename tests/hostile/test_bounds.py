@@ -8,6 +8,8 @@ and the problem, exit 1, no output written, in well under a second.
 
 from __future__ import annotations
 
+import copy
+import random
 import time
 from collections import Counter
 from pathlib import Path
@@ -192,3 +194,65 @@ def test_the_shipped_protocols_and_a_lab_manifest_still_load(tmp_path: Path) -> 
     good, s2, s3 = read_sessions(manifest)
     assert (good.day, s2.track, s2.lap, s2.extra) == (1, "1", 2, {"sim": {"noise_std": 0.1, "laps": [1, 2]}})
     assert (s3.course, s3.day, s3.demonstrator) == ("3", 4, "none")
+
+
+HOSTILE_VALUES: list[Any] = [None, True, 0, -1, 1e308, float("nan"), float("inf"), "x", "", [], {}, [1, "a"],
+                             {"a": 1}, 10**30, [[]], {"topic": 1}, "axes[", 3.5, "../x", "x" * 300, {1: 2}]
+
+
+def _paths(doc: Any, pre: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    """Every key path in ``doc`` (mapping keys and list indices)."""
+    items = doc.items() if isinstance(doc, dict) else enumerate(doc) if isinstance(doc, list) else ()
+    return [p for k, v in items for p in ((*pre, k), *_paths(v, (*pre, k)))]
+
+
+def _mutated(base: Any, paths: list[tuple[Any, ...]], rng: random.Random) -> Any:
+    doc = copy.deepcopy(base)
+    for _ in range(rng.randint(1, 3)):
+        *parents, last = rng.choice(paths)
+        cur = doc
+        try:
+            for k in parents:
+                cur = cur[k]
+            cur[last] = rng.choice(HOSTILE_VALUES)
+        except (KeyError, IndexError, TypeError):
+            pass  # an earlier mutation replaced a parent
+    return doc
+
+
+def test_every_mutation_of_a_protocol_loads_or_is_one_line(tmp_path: Path, tally: Counter[str]) -> None:
+    """Up to three fields of the shipped protocol (and fields it leaves to defaults) set to hostile values:
+    the protocol loads, or is refused with one :class:`ProtocolError` line; nothing else is raised."""
+    from ladpipe.errors import ProtocolError
+    from ladpipe.protocol import load_protocol
+
+    base = _protocol_doc()
+    paths = [*_paths(base), ("scan", "directions"), ("alignment", "max_ms"), ("split", "practice_laps"),
+             ("remote_clock",), ("target_derived",), ("topics", "user_cmd"), ("filters", "gaze", "min_confidence")]
+    rng, path = random.Random(28), tmp_path / "lab.yaml"
+    for _ in range(300):
+        path.write_text(yaml.safe_dump(_mutated(base, paths, rng)))
+        tally["cases tried"] += 1
+        try:
+            load_protocol(path)
+        except ProtocolError as err:
+            assert "\n" not in str(err), str(err)
+            tally["clean errors"] += 1
+
+
+def test_every_mutation_of_a_session_entry_loads_or_is_one_line(tmp_path: Path, tally: Counter[str]) -> None:
+    from ladpipe.errors import DataError
+    from ladpipe.sessions import read_sessions
+
+    base = {"sessions": [{"id": "a", "log": "a.mcap", "course": "A", "day": 1, "driver": "d", "demonstrator": "m",
+                          "role": "train", "track": "1", "lap": 2, "sim": {"x": [1, 2]}, "note": "n"}]}
+    paths = _paths(base)
+    rng, path = random.Random(28), tmp_path / "sessions.yaml"
+    for _ in range(300):
+        path.write_text(yaml.safe_dump(_mutated(base, paths, rng)))
+        tally["cases tried"] += 1
+        try:
+            read_sessions(path)
+        except DataError as err:
+            assert "\n" not in str(err), str(err)
+            tally["clean errors"] += 1
