@@ -29,7 +29,7 @@ from ladpipe.ingest.chunks import (
     tiles,
 )
 from ladpipe.ingest.fileview import FileView
-from ladpipe.ingest.model import Batch, Connection, SourceState
+from ladpipe.ingest.model import Batch, Connection, SourceState, clock_steps
 
 __all__ = ["MAGIC", "McapSource"]
 
@@ -436,6 +436,8 @@ class McapSource:
             for cid, n in zip(*np.unique(conn[beyond], return_counts=True), strict=True):
                 self._beyond_int64[int(cid)] = self._beyond_int64.get(int(cid), 0) + int(n)
             conn, time, start, length, off = (a[~beyond] for a in (conn, time, start, length, off))
+        written = np.argsort(off, kind="stable")
+        self.state.clock_steps.extend(clock_steps(conn[written], time[written]))
         order = np.lexsort((off, time))
         return Batch(buf, conn[order], time[order], start[order], length[order])
 
@@ -476,10 +478,12 @@ class McapSource:
         if len(keep) != len(conn):
             conn, time = [conn[i] for i in keep], [time[i] for i in keep]
             start, length = [start[i] for i in keep], [length[i] for i in keep]
-        return Batch(
+        batch = Batch(
             np.frombuffer(data, dtype=np.uint8),
             np.array(conn, dtype=np.int64),
             np.array(time, dtype=np.int64),
             np.array(start, dtype=np.int64),
             np.array(length, dtype=np.int64),
         )
+        self.state.clock_steps.extend(clock_steps(batch.conn, batch.time))  # records walk in written order
+        return batch

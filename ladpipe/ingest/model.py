@@ -9,7 +9,11 @@ from typing import Literal, Protocol
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["Batch", "Connection", "LogSource", "SourceState"]
+__all__ = ["CLOCK_STEP_NS", "Batch", "Connection", "LogSource", "SourceState", "clock_steps"]
+
+#: A log time this much earlier than the one before it on its connection, in the order the recorder wrote
+#: them, is the recorder's clock stepping back (not the jitter of a busy recorder).
+CLOCK_STEP_NS = 1_000_000_000
 
 Encoding = Literal["cdr", "ros1"]
 
@@ -65,6 +69,8 @@ class SourceState:
     skipped_chunks: int = 0
     chunks: dict[str, int] = field(default_factory=dict)  # chunks by compression ("none"), found at open
     file_compression: str = ""  # a whole-file compression (ROS 2 ``.db3.zstd`` / ``.mcap.zstd``)
+    #: (connection, log time before, log time after) where the log clock went back, in the order written
+    clock_steps: list[tuple[int, int, int]] = field(default_factory=list)
 
     def count_chunks(self, compressions: Iterable[str]) -> None:
         """Count the log's chunks by their compression (for ``ladpipe inspect``)."""
@@ -85,6 +91,17 @@ class SourceState:
         self.warnings.append(text)
         if incomplete:
             self.complete = False
+
+
+def clock_steps(conn: npt.NDArray[np.int64], time: npt.NDArray[np.int64]) -> list[tuple[int, int, int]]:
+    """``(connection, log time before, log time after)`` wherever a connection's log time goes back by more
+    than :data:`CLOCK_STEP_NS` from one message to its next, in the order given (the order they were written)."""
+    if len(time) < 2:
+        return []
+    order = np.argsort(conn, kind="stable")
+    c, t = conn[order], time[order]
+    hit = np.flatnonzero((c[1:] == c[:-1]) & (t[:-1] - t[1:] > CLOCK_STEP_NS))
+    return [(int(c[i]), int(t[i]), int(t[i + 1])) for i in hit]
 
 
 class LogSource(Protocol):

@@ -91,6 +91,11 @@ class Ros2Folder:
         warnings = [f"{Path(s.path).name}: {w}" for s in self._sources for w in s.state.warnings]
         self.state.warnings = warnings + self._own
         self.state.complete = all(s.state.complete for s in self._sources) and not self._own_incomplete
+        self.state.clock_steps = [
+            (i * _SHIFT + c, before, after)
+            for i, s in enumerate(self._sources)
+            for c, before, after in s.state.clock_steps
+        ]
         self._synced = (len(self.state.warnings), self.state.complete)
         self.state.skipped_chunks = sum(s.state.skipped_chunks for s in self._sources)
 

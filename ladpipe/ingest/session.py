@@ -76,6 +76,15 @@ class _Session:
             out[topic] = out.get(topic, 0) + n
         return out
 
+    def clock_steps(self) -> dict[str, list[tuple[int, int]]]:
+        """Per topic written, ``(log time before, log time after)`` wherever the log clock went back."""
+        out: dict[str, list[tuple[int, int]]] = {}
+        for cid, before, after in self.source.state.clock_steps:
+            conn = self.source.connections.get(cid)
+            if conn is not None and conn.topic in self.writers:
+                out.setdefault(conn.topic, []).append((before, after))
+        return out
+
     def skipped(self, topic: str) -> int:
         """Messages on ``topic`` skipped for being of another type than its first."""
         conns = self.source.connections
@@ -237,6 +246,15 @@ def ingest_source(
             _check_same_log(dest, source.path, sha)
         run.finish(sha)
         _check_strict(source, strict)
+        steps = run.clock_steps()
+        if steps:
+            worst = max(before - after for topic_steps in steps.values() for before, after in topic_steps)
+            state.warn(
+                f"the recorder's log clock went back {sum(map(len, steps.values()))} time(s) while it recorded (by up "
+                f"to {worst / 1e9:.3g} s, on {', '.join(sorted(steps))}); sync fails the session unless "
+                "--allow-clock-faults (counted in ingest.json: topics.<topic>.log_clock_back)"
+            )
+            _check_strict(source, strict)
         topics = {
             t: {
                 "key": run.keys[t],
@@ -244,6 +262,7 @@ def ingest_source(
                 "count": w.count,
                 "dropped": w.decoder.dropped,
                 "skipped": run.skipped(t),
+                "log_clock_back": [list(step) for step in steps.get(t, [])],
                 "first_ns": w.first_ns,
                 "last_ns": w.last_ns,
                 "file": f"{run.keys[t]}.parquet",

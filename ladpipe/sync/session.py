@@ -139,11 +139,9 @@ def _timed(
                       f"log time {int(log[k])} ns)")
     elif not checked:
         jumps[:] = False
-    if checked and jumps.any() and protocol.clock == "log_time":  # the log clock went back or forth: every
-        # stream's messages logged while it was off are as doubtful as this one's
-        info_window: list[int] | None = [int(log[jumps].min()), int(log[jumps].max())]
-    else:
-        info_window = None
+    windows: list[list[int]] = []  # log-time windows every stream's messages are doubtful in (on log_time)
+    if checked and jumps.any() and protocol.clock == "log_time":  # the log clock went back or forth
+        windows.append([int(log[jumps].min()), int(log[jumps].max())])
     if checked and fit is not None and (problems := fit_problems(fit)):
         faults.append(f"its header stamps fit the log clock with {' and '.join(problems)}")
     keep = ~(apart | jumps)
@@ -153,7 +151,7 @@ def _timed(
         "fit": None if fit is None else fit.to_dict(),
         "faults": faults,
         "dropped": int(np.count_nonzero(~keep)),
-        "log_window": info_window,
+        "log_windows": windows,
     }
     if protocol.clock == "header_stamp" and stamp is not None:
         t = fit.correct(stamp, log) if (is_remote and fit is not None) else stamp
@@ -216,6 +214,12 @@ def load_session(sess: IngestedSession, protocol: Protocol, *, allow_clock_fault
             else None,
         )
         frame, clock = _timed(raw, role, protocol, remote, span)
+        steps = (sess.topics.get(topic) or {}).get("log_clock_back") or []
+        if steps and protocol.clock == "log_time":  # seen by ingest, in the order the recorder wrote
+            worst = max(before - after for before, after in steps)
+            clock["faults"].append(f"the recorder's log clock went back {len(steps)} time(s) (by up to "
+                                   f"{worst / 1e9:.3g} s)")
+            clock["log_windows"].extend([int(after), int(before)] for before, after in steps)
         faults.extend(f"{topic}: {f}" for f in clock["faults"])
         if role == "scans":  # _idx: the row in the topic's file, where its ranges are read
             frame = frame.with_columns(pl.int_range(0, pl.len(), dtype=pl.Int64).alias("_idx"))
@@ -226,7 +230,7 @@ def load_session(sess: IngestedSession, protocol: Protocol, *, allow_clock_fault
         else:
             frame = frame.filter(pl.col("_clock_ok")).select("t_ns", *fields)
         streams.append(_Stream(role, topic, path, sp, _sorted(frame), quality, clock))
-    windows = [s.clock["log_window"] for s in streams if s.clock["log_window"] is not None]
+    windows = [w for s in streams for w in s.clock["log_windows"]]
     for s in streams if windows and allow_clock_faults else []:
         t = pl.col("t_ns")
         inside = pl.any_horizontal([(t >= lo) & (t <= hi) for lo, hi in windows])

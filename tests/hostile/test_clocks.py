@@ -186,3 +186,34 @@ def test_a_sparse_stream_stays_inside_the_recording(
     _edit(folder, "/help_button", "log_time_ns", lambda t: np.array([t[0], t[-1] + 60 * S]))
     err = _sync(argv, capsys, tally, 1)
     assert "/help_button: 1 log time(s) apart from the recording" in err, err
+
+
+def test_a_log_clock_step_that_ingest_recorded_fails_the_session_or_drops_its_window(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], tally: Counter[str]
+) -> None:
+    """A recorder whose streams carry no header stamps: only ingest, reading in the order the recorder wrote,
+    saw its clock step back (``topics.<topic>.log_clock_back``); sync acts on that record."""
+    protocol = _protocol(tmp_path)
+    folder = _sessions(tmp_path)
+    doc = json.loads((folder / "ingest.json").read_text())
+    for name, entry in doc["topics"].items():
+        if name == "/tf_static":
+            continue
+        t = pq.read_table(folder / entry["file"]).column("log_time_ns").to_numpy()
+        entry["log_clock_back"] = [[int(t[t <= T0_NS + 8 * S].max()), int(t[t > T0_NS + 8 * S].min()) - 5 * S]]
+        _edit(folder, name, "log_time_ns", lambda t: np.where(t > T0_NS + 8 * S, t - 5 * S, t))
+        _edit(folder, name, "stamp_ns", np.zeros_like)  # no stamps to see it by
+    (folder / "ingest.json").write_text(json.dumps(doc))
+    out = tmp_path / "synced"
+    argv = ["--ingested", str(tmp_path / "ing"), "--out", str(out), "--protocol", str(protocol)]
+    err = _sync(argv, capsys, tally, 1)
+    assert "/user/cmd_vel: the recorder's log clock went back 1 time(s) (by up to 4.98 s)" in err, err
+    _sync([*argv, "--allow-clock-faults"], capsys, tally, 0)
+    synced = pl.read_parquet(out / "train-A.parquet")
+    inside = synced.filter((pl.col("t_ns") > T0_NS + 3 * S + S // 2) & (pl.col("t_ns") <= T0_NS + 8 * S))
+    outside = synced.filter((pl.col("t_ns") < T0_NS + 3 * S) | (pl.col("t_ns") > T0_NS + 8 * S))
+    assert inside.height > 10 and outside.height > 20
+    for column in ("user_ang", "assist_ang"):  # the window the clock ran twice has no sample of either run
+        assert inside[column].null_count() == inside.height and outside[column].null_count() == 0
+    diag = json.loads((out / "train-A.sync.json").read_text())
+    assert diag["clock_dropped"]["/user/cmd_vel"] > 0 and diag["clock_dropped"]["/help_button"] > 0

@@ -117,3 +117,25 @@ def test_mcap_messages_of_an_undescribed_channel_are_counted(
     assert doc["complete"] is False and doc["topics"]["/help_button"]["count"] == 10
     err = _ingest([str(log), "--out", str(tmp_path / "strict"), "--strict"], capsys, tally, 1)
     assert "channel id(s)" in err
+
+
+@pytest.mark.parametrize("chunked", [True, False])
+def test_a_recorder_clock_stepping_back_is_recorded_per_topic(
+    chunked: bool, tmp_path: Path, capsys: pytest.CaptureFixture[str], tally: Counter[str]
+) -> None:
+    """Issue 28: ingest stores rows in log-time order, so a recorder clock stepped back 5 s left
+    ``out_of_order_log: 0`` downstream; the order the recorder wrote in shows it, and ingest records it."""
+    from ingest.logs import write_mcap
+
+    ts = store()
+    step_at = 1_700_000_000_000_000_000 + 50 * 20_000_000
+    msgs = [(a, b, t - 5_000_000_000 if t > step_at else t, c) for a, b, t, c in messages(ts, 100)]
+    log = write_mcap(tmp_path / "step.mcap", ts, msgs, chunked=chunked)
+    err = _ingest([str(log), "--out", str(tmp_path / "out")], capsys, tally, 0)
+    assert "the recorder's log clock went back" in err and "/user/cmd_vel" in err, err
+    doc = json.loads((tmp_path / "out" / "step" / "ingest.json").read_text())
+    assert doc["complete"] is False
+    [[before, after]] = doc["topics"]["/user/cmd_vel"]["log_clock_back"]
+    assert before - after == 5_000_000_000 - 20_000_000 and before <= step_at < after + 5_000_000_000
+    err = _ingest([str(log), "--out", str(tmp_path / "strict"), "--strict"], capsys, tally, 1)
+    assert "log clock went back" in err
