@@ -31,6 +31,7 @@ from ladpipe.errors import DataError, UsageError
 
 if TYPE_CHECKING:
     import numpy.typing as npt
+from ladpipe.errors import NO_ROOM, os_error
 
 __all__ = [
     "MARKER",
@@ -220,7 +221,8 @@ def atomic_path(dest: Path, *, mode: int | None = None) -> Iterator[Path]:
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        yield tmp
+        with _named(dest):
+            yield tmp
         tmp.chmod(_default_mode() if mode is None else mode)  # mkstemp makes 0600
         tmp.replace(dest)
     finally:
@@ -248,7 +250,8 @@ def atomic_dir(dest: Path, *, inputs: Iterable[str | Path] = ()) -> Iterator[Pat
     fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
     try:
         (tmp / MARKER).write_bytes(MARKER_TEXT)
-        yield tmp
+        with _named(dest):
+            yield tmp
         tmp.chmod(_default_mode() | 0o111)  # mkdtemp makes 0700
         claim(dest)  # still ladpipe's (or gone): the swap deletes what is there
         _swap_in(tmp, dest)
@@ -256,6 +259,18 @@ def atomic_dir(dest: Path, *, inputs: Iterable[str | Path] = ()) -> Iterator[Pat
         os.close(lock)
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _named(dest: Path) -> Iterator[None]:
+    """A full disk while ``dest`` is written becomes one error naming ``dest``: the libraries that write
+    (pyarrow, zipfile, ``Path.write_text``) raise it without a file name."""
+    try:
+        yield
+    except OSError as err:
+        if err.errno not in NO_ROOM:
+            raise
+        raise os_error(err, dest) from err
 
 
 def jsonable(obj: Any) -> Any:  # noqa: PLR0911  one return per JSON type

@@ -7,6 +7,7 @@ Schema: ``schemas/sessions.schema.json``. Splits are defined over these keys. Ex
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,8 @@ from typing import Any
 import yaml
 
 from ladpipe.errors import DataError
-from ladpipe.io import NAME_RULE, atomic_path, name_problem
+from ladpipe.io import NAME_MAX, NAME_RULE, atomic_path, name_problem
+from ladpipe.yamlfile import read_yaml
 
 __all__ = ["CONDITIONS", "ROLES", "Session", "no_demonstrator", "read_sessions", "write_sessions"]
 
@@ -93,13 +95,9 @@ def read_sessions(path: str | Path) -> list[Session]:
     """
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as err:
-        raise DataError(
-            f"cannot read sessions manifest: {str(err).splitlines()[0]}",
-            path=path,
-            fix="check the path and YAML syntax",
-        ) from err
+        doc = read_yaml(path, DataError, fix="see README: sessions.yaml")
+    except FileNotFoundError as err:
+        raise DataError("sessions manifest not found", path=path, fix="check the path") from err
     entries = doc.get("sessions", doc) if isinstance(doc, dict) else doc
     if not isinstance(entries, list) or not entries:
         raise DataError(
@@ -118,38 +116,101 @@ def read_sessions(path: str | Path) -> list[Session]:
         if missing:
             problems.append(f"entry {i} lacks {missing}")
             continue
-        if entry["role"] not in ROLES:
-            problems.append(f"session {entry['id']!r}: role {entry['role']!r} not in {list(ROLES)}")
-        if entry.get("condition") is not None and entry["condition"] not in CONDITIONS:
-            problems.append(
-                f"session {entry['id']!r}: condition {entry['condition']!r} not in {list(CONDITIONS)}"
-            )
-        for key in NAMES:
-            value = str(entry.get(key))
-            problem = None if entry.get(key) is None and key != "id" else name_problem(value)
-            if problem is not None:
-                problems.append(f"entry {i}: {key} {value!r} {problem}: it names output files, so use {NAME_RULE}")
-        if entry["id"] in seen:
-            problems.append(f"session id {entry['id']!r} appears twice")
-        seen.add(str(entry["id"]))
-        extra = {k: v for k, v in entry.items() if k not in (*REQUIRED, "track", "lap")}
-        sessions.append(
-            Session(
-                id=str(entry["id"]),
-                log=(path.parent / str(entry["log"])),
-                course=str(entry["course"]),
-                day=int(entry["day"]),
-                driver=str(entry["driver"]),
-                demonstrator=str(entry["demonstrator"]),
-                role=str(entry["role"]),
-                track=None if entry.get("track") is None else str(entry["track"]),
-                lap=None if entry.get("lap") is None else int(entry["lap"]),
-                extra=extra,
-            )
-        )
+        session = _session(entry, path, f"entry {i}", problems)
+        if session is None:
+            continue
+        if session.id in seen:
+            problems.append(f"session id {session.id!r} appears twice")
+        seen.add(session.id)
+        sessions.append(session)
     if problems:
         raise DataError("; ".join(problems), path=path, fix="each session needs " + ", ".join(REQUIRED))
     return sessions
+
+
+#: The longest session id: it names a folder and files (``<id>.sync.json``) on every file system.
+
+
+def _session(entry: dict[Any, Any], path: Path, where: str, problems: list[str]) -> Session | None:
+    """``entry`` as a :class:`Session`, or None after adding what is wrong with it to ``problems``."""
+    found: list[str] = []
+    sid = _text(entry["id"], "id", found)
+    label = f"session {sid!r}" if sid is not None and len(sid) <= NAME_MAX else where
+    log = _text(entry["log"], "log", found)
+    if log is not None and "\x00" in log:
+        found.append("'log' holds a NUL character")
+    course, driver = _text(entry["course"], "course", found), _text(entry["driver"], "driver", found)
+    demonstrator = "none" if entry["demonstrator"] is None else _text(entry["demonstrator"], "demonstrator", found)
+    day = _whole(entry["day"], "day", found)
+    role = entry["role"]
+    if not isinstance(role, str) or role not in ROLES:
+        found.append(f"role {role!r} not in {list(ROLES)}")
+    track = None if entry.get("track") is None else _text(entry["track"], "track", found)
+    lap = None if entry.get("lap") is None else _whole(entry["lap"], "lap", found)
+    for key, value in zip(NAMES, (sid, course, track), strict=True):
+        if value is not None and (problem := name_problem(value)) is not None:
+            shown = value if len(value) <= 40 else value[:40] + "..."
+            found.append(f"'{key}' {shown!r} {problem}: it names output files, so use {NAME_RULE}")
+    condition = entry.get("condition")
+    if condition is not None and condition not in CONDITIONS:
+        found.append(f"condition {condition!r} not in {list(CONDITIONS)}")
+    extra: dict[str, Any] = {}
+    for key, value in entry.items():
+        if key in (*REQUIRED, "track", "lap"):
+            continue
+        if not isinstance(key, str):
+            found.append(f"key {key!r} is not a name")
+        elif (problem := _plain(value)) is not None:
+            found.append(f"'{key}' {problem}")
+        else:
+            extra[key] = value
+    if found or sid is None or log is None or course is None or driver is None or demonstrator is None or day is None:
+        problems.extend(f"{label}: {p}" for p in found)  # each None above added its problem
+        return None
+    return Session(id=sid, log=path.parent / log, course=course, day=day, driver=driver,
+                   demonstrator=demonstrator, role=str(role), track=track, lap=lap, extra=extra)
+
+
+def _text(value: Any, key: str, found: list[str]) -> str | None:
+    """A name-like value (a string, or a whole number written bare) as a string."""
+    if isinstance(value, str) and value:
+        return value
+    if isinstance(value, int) and not isinstance(value, bool):
+        return str(value)
+    found.append(f"'{key}' must be a name (text), got {_shown(value)}")
+    return None
+
+
+def _whole(value: Any, key: str, found: list[str]) -> int | None:
+    """A whole number that fits every table's integer column (a digit string counts)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) < 2**31:
+        return value
+    if isinstance(value, str) and value.strip().isdigit() and len(value.strip()) < 10:
+        return int(value)
+    found.append(f"'{key}' must be a whole number below 2**31, got {_shown(value)}")
+    return None
+
+
+def _plain(value: Any) -> str | None:
+    """Why ``value`` is not plain JSON data (text, finite numbers, booleans, null, lists, mappings), or None:
+    extra keys travel into JSON files and tables, where dates, bytes, NaN and huge numbers have no place."""
+    if value is None or isinstance(value, str | bool):
+        return None
+    if isinstance(value, int):
+        return None if abs(value) < 2**63 else f"is a whole number too large for any table ({_shown(value)})"
+    if isinstance(value, float):
+        return None if math.isfinite(value) else f"is {value} (only finite numbers are kept)"
+    if isinstance(value, list | dict):
+        if isinstance(value, dict) and any(not isinstance(k, str) for k in value):
+            return "has a key that is not text"
+        items = value.values() if isinstance(value, dict) else value
+        return next((p for v in items if (p := _plain(v)) is not None), None)
+    return f"is a {type(value).__name__} ({_shown(value)}): quote it to keep it as text"
+
+
+def _shown(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def write_sessions(path: Path, sessions: list[Session]) -> None:

@@ -10,11 +10,10 @@ from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
-import yaml
-
 from ladpipe.errors import FormatError
 from ladpipe.ingest.formats import folder_storage
 from ladpipe.ingest.model import Batch, Connection, LogSource, SourceState
+from ladpipe.yamlfile import read_yaml
 
 __all__ = ["Ros2Folder", "folder_files"]
 
@@ -25,11 +24,11 @@ def folder_files(path: Path) -> list[Path]:
     """The storage files of a bag folder, in order."""
     meta = path / "metadata.yaml"
     if meta.is_file():
+        doc = read_yaml(meta, FormatError, fix="check its YAML") or {}
         try:
-            doc = yaml.safe_load(meta.read_text(encoding="utf-8")) or {}
             info = doc.get("rosbag2_bagfile_information", {})
             names = [str(n) for n in info.get("relative_file_paths", [])]
-        except (OSError, yaml.YAMLError, AttributeError) as err:
+        except (AttributeError, TypeError) as err:
             raise FormatError(f"cannot read metadata.yaml: {err}", path=meta, fix="check its YAML") from err
         if names:
             files = [path / n for n in names]
@@ -64,6 +63,9 @@ class Ros2Folder:
 
         self.path = str(path)
         self.state = SourceState()
+        self._own: list[str] = []  # warnings the ingest gave the folder itself (not one of its files)
+        self._own_incomplete = False
+        self._synced = (0, True)  # the folder's warnings and completeness as the last sync left them
         self._files = folder_files(path)
         self._sources: list[LogSource] = []
         try:
@@ -82,9 +84,19 @@ class Ros2Folder:
         self.state.file_compression = "+".join(sorted({s.state.file_compression for s in self._sources} - {""}))
 
     def _sync_state(self) -> None:
+        """The folder's state: its files' warnings and completeness, plus what was recorded on it directly."""
+        count, complete = self._synced
+        self._own.extend(self.state.warnings[count:])
+        self._own_incomplete |= complete and not self.state.complete
         warnings = [f"{Path(s.path).name}: {w}" for s in self._sources for w in s.state.warnings]
-        self.state.warnings = warnings
-        self.state.complete = all(s.state.complete for s in self._sources)
+        self.state.warnings = warnings + self._own
+        self.state.complete = all(s.state.complete for s in self._sources) and not self._own_incomplete
+        self.state.clock_steps = [
+            (i * _SHIFT + c, before, after)
+            for i, s in enumerate(self._sources)
+            for c, before, after in s.state.clock_steps
+        ]
+        self._synced = (len(self.state.warnings), self.state.complete)
         self.state.skipped_chunks = sum(s.state.skipped_chunks for s in self._sources)
 
     @property

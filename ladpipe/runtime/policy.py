@@ -224,13 +224,14 @@ class AssistPolicy:
         if not isinstance(obs, Observation):
             return Prediction(0.0, 0.0, {}, None, f"no observation ({type(obs).__name__}): stop")
         user = obs.user
-        if not isinstance(user, Command) or not (_real(user.linear) and _real(user.angular)):
+        lin, ang = (_number(user.linear), _number(user.angular)) if isinstance(user, Command) else (None, None)
+        if user is None or lin is None or ang is None:
             return Prediction(0.0, 0.0, {}, None, "driver command missing or not finite: stop")
-        if self.max_age_ns and not _time(obs.t_ns):
-            return Prediction(0.0, 0.0, {}, None, f"no valid clock (t_ns={obs.t_ns!r}) to age the inputs: stop")
+        if self.max_age_ns and _ns(obs.t_ns) is None:
+            return Prediction(0.0, 0.0, {}, None, f"no valid clock (t_ns={_shown(obs.t_ns)}) to age the inputs: stop")
         if self._stale(obs, "user_cmd", user.stamp_ns):
             return Prediction(0.0, 0.0, {}, None, "driver command stale: stop")
-        user = Command(float(user.linear), float(user.angular), user.stamp_ns)
+        user = Command(lin, ang, user.stamp_ns)
         try:
             return self._assist(obs, user)
         except (TypeError, ValueError, AttributeError, IndexError, KeyError, OverflowError) as err:
@@ -279,9 +280,10 @@ class AssistPolicy:
         limit = self.max_age_ns.get(role)
         if limit is None or stamp_ns is None:
             return False
-        if not _time(stamp_ns) or not _time(obs.t_ns):
+        now, then = _ns(obs.t_ns), _ns(stamp_ns)
+        if now is None or then is None:
             return True
-        return not fresh(int(obs.t_ns), int(stamp_ns), limit)  # type: ignore[arg-type]
+        return not fresh(now, then, limit)
 
     def _scan(self, obs: Observation) -> npt.NDArray[np.float32] | str:  # noqa: PLR0911  one reason per check
         if not isinstance(obs.scans, list | tuple):
@@ -318,10 +320,10 @@ class AssistPolicy:
         if name in ("user_lin", "user_ang"):
             assert obs.user is not None
             return float(obs.user.linear if name == "user_lin" else obs.user.angular)
-        value = obs.extra.get(name) if isinstance(obs.extra, Mapping) else None
-        if not _real(value):
+        value = _number(obs.extra.get(name)) if isinstance(obs.extra, Mapping) else None
+        if value is None:
             return f"feature {name} missing"
-        return float(value)  # type: ignore[arg-type]
+        return value
 
 
     def gaze(self, obs: Observation) -> float | str:
@@ -334,13 +336,15 @@ class AssistPolicy:
             return "gaze missing"
         if not isinstance(gaze, Gaze):
             return "gaze not valid"
-        yaw = float(gaze.yaw) if _real(gaze.yaw) else math.nan
-        conf = gaze.confidence
-        confidence = math.inf if conf is None else (float(conf) if _real(conf) else math.nan)
+        yaw = _number(gaze.yaw)
+        yaw = math.nan if yaw is None else yaw
+        conf = None if gaze.confidence is None else _number(gaze.confidence)
+        confidence = math.inf if gaze.confidence is None else (math.nan if conf is None else conf)
+        now, then = _ns(obs.t_ns), _ns(gaze.stamp_ns)
         if gaze.stamp_ns is None:
             age = None
-        elif _time(gaze.stamp_ns):
-            age = [int(obs.t_ns) - int(gaze.stamp_ns)]  # type: ignore[arg-type]  # predict checked the clock
+        elif now is not None and then is not None:
+            age = [now - then]
         else:
             age = [-1]  # a stamp that is not a time is never fresh
         code = int(rule.reasons([yaw], [gaze.valid is True], [confidence], age)[0])
@@ -348,15 +352,36 @@ class AssistPolicy:
             return yaw
         reason = GAZE_REASONS[code - 1]
         if reason == "gaze_low_confidence":
-            return f"gaze confidence {confidence:.2f} below {rule.min_confidence:.2f}"
+            return f"gaze confidence {_shown(gaze.confidence)} below {rule.min_confidence:.2f}"
         return {"gaze_missing": "gaze missing", "gaze_invalid": "gaze not valid", "gaze_stale": "gaze stale"}[reason]
 
 
-def _real(value: object) -> bool:
-    """A finite real number (not a bool, a string or an array)."""
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+def _number(value: object) -> float | None:
+    """``value`` as a finite float, or None: not a real number (a bool, a string, an array), not finite, too
+    large for a float, or an object whose conversion fails."""
+    if not isinstance(value, numbers.Real) or isinstance(value, bool):
+        return None
+    try:
+        out = float(value)
+    except Exception:  # any object may come in: its own __float__ may raise anything
+        return None
+    return out if math.isfinite(out) else None
 
 
-def _time(value: object) -> bool:
+def _ns(value: object) -> int | None:
     """A clock reading in integer nanoseconds (numpy integers too; not NaN, a float, a bool or None)."""
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if not isinstance(value, numbers.Integral) or isinstance(value, bool):
+        return None
+    try:
+        return int(value)
+    except Exception:  # any object may come in: its own __int__ may raise anything
+        return None
+
+
+def _shown(value: object) -> str:
+    """``repr(value)``, cut short, or its type where even that fails."""
+    try:
+        text = repr(value)
+    except Exception:  # any object may come in
+        return f"<{type(value).__name__}>"
+    return text if len(text) <= 40 else text[:37] + "..."

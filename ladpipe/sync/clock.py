@@ -9,6 +9,11 @@ gives
 the offset, assuming the fastest messages arrive with next to no delay. Correcting a remote stamp adds that
 line
 back, which puts it on the recorder's clock while keeping its own timing.
+
+The checks that a clock can be trusted: log times inside the recording's span (:func:`recording_span`), stamps
+on their stream's line (:func:`stamp_jumps`), and the line itself within :data:`MAX_DRIFT_PPM` and
+:data:`MAX_RESIDUAL_NS` (:func:`fit_problems`). Sync fails a session on what they find, or drops the messages
+they spoil where the user allows it.
 """
 
 from __future__ import annotations
@@ -19,7 +24,19 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["ClockFit", "fit_clock"]
+from ladpipe.runtime.sampling import MAX_SILENCE_NS
+
+__all__ = [
+    "JUMP_NS",
+    "MAX_DRIFT_PPM",
+    "MAX_RESIDUAL_NS",
+    "MAX_SILENCE_NS",
+    "ClockFit",
+    "fit_clock",
+    "fit_problems",
+    "recording_span",
+    "stamp_jumps",
+]
 
 #: A stream whose median delay exceeds this is treated as stamped by another computer (when not configured).
 REMOTE_THRESHOLD_NS = 50_000_000
@@ -77,3 +94,50 @@ def fit_clock(stamp_ns: npt.NDArray[np.int64], log_ns: npt.NDArray[np.int64]) ->
         residual_std_ns=float(np.std(resid)),
         n=int(stamp.size),
     )
+
+
+#: Limits of a believable clock fit: a stamping clock drifting more than this against the recorder's, or
+#: scattering about its line more than this (transport jitter is milliseconds), has been reset or is broken.
+MAX_DRIFT_PPM = 1000.0
+MAX_RESIDUAL_NS = 250_000_000
+#: A stamp this far off its stream's clock line has jumped (a clock stepped, a bogus stamp).
+JUMP_NS = 1_000_000_000
+
+
+def recording_span(logs: list[npt.NDArray[np.int64]]) -> tuple[int, int]:
+    """The first and last log time of the recording: the run of its streams' messages, all together, that
+    holds the most of them, split wherever the whole recording falls silent for more than
+    :data:`MAX_SILENCE_NS` (so a sparse stream, such as a button pressed twice, stays inside it)."""
+    t = np.sort(np.concatenate(logs)) if logs else np.zeros(0, np.int64)
+    if t.size == 0:
+        return 0, -1
+    run = np.concatenate([[0], np.cumsum(np.diff(t) > MAX_SILENCE_NS)])
+    main = run == np.bincount(run).argmax()
+    return int(t[main][0]), int(t[main][-1])
+
+
+def stamp_jumps(stamp_ns: npt.NDArray[np.int64], log_ns: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
+    """Stamped rows more than :data:`JUMP_NS` off the line that the stream's consistent majority follows
+    (``log - stamp`` against log time, fitted to the rows near its median)."""
+    ok = stamp_ns > 0
+    bad = np.zeros(stamp_ns.size, bool)
+    if np.count_nonzero(ok) < 2:
+        return bad
+    x = (log_ns - log_ns[ok].min()).astype(np.float64)
+    d = log_ns.astype(np.float64) - stamp_ns.astype(np.float64)
+    near = ok & (np.abs(d - np.median(d[ok])) <= JUMP_NS)
+    if np.count_nonzero(near) >= 2 and np.ptp(x[near]) > 0:
+        slope, intercept = np.polyfit(x[near], d[near], 1)
+        near = np.abs(d - (intercept + slope * x)) <= JUMP_NS
+    bad[:] = ok & ~near
+    return bad
+
+
+def fit_problems(fit: ClockFit) -> list[str]:
+    """What in ``fit`` is past :data:`MAX_DRIFT_PPM` or :data:`MAX_RESIDUAL_NS` (empty where it holds)."""
+    out = []
+    if abs(fit.drift) * 1e6 > MAX_DRIFT_PPM:
+        out.append(f"drift {abs(fit.drift) * 1e6:.0f} ppm (limit {MAX_DRIFT_PPM:g})")
+    if fit.residual_std_ns > MAX_RESIDUAL_NS:
+        out.append(f"residual {fit.residual_std_ns / 1e9:.3g} s (limit {MAX_RESIDUAL_NS / 1e9:g} s)")
+    return out
