@@ -177,7 +177,8 @@ def _text(value: Any, key: str, found: list[str]) -> str | None:
         return value
     if isinstance(value, int) and not isinstance(value, bool):
         return str(value)
-    found.append(f"'{key}' must be a name (text), got {_shown(value)}")
+    rule = f": it names output files, so use {NAME_RULE}" if key in NAMES else ""
+    found.append(f"'{key}' must be a name (text), got {_shown(value)}{rule}")
     return None
 
 

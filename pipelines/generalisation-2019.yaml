@@ -54,6 +54,6 @@ trials:
   safety_stop: /safety_stop    # std_msgs/Bool, true while the safety layer halts a moving command: rising edges
   collision: /bumper           # std_msgs/Bool, true while the footprint touches something: rising edges
   fallback: /policy/fallback   # the on-board policy's fallback reasons (std_msgs/String, "" when it predicted)
-  command: joint_cmd       # the jerk of the command the chair executed
+  # command: joint_cmd     # whose angular jerk (default: joint_cmd where the protocol has it, else user_cmd)
   bootstrap: 2000          # resamples for the improvements' 95 % intervals
   seed: 0
