@@ -27,7 +27,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ladpipe.errors import DataError, UsageError
+from ladpipe.errors import NO_ROOM, DataError, UsageError, os_error
 
 if TYPE_CHECKING:
     import numpy.typing as npt
@@ -220,7 +220,8 @@ def atomic_path(dest: Path, *, mode: int | None = None) -> Iterator[Path]:
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        yield tmp
+        with _named(dest):
+            yield tmp
         tmp.chmod(_default_mode() if mode is None else mode)  # mkstemp makes 0600
         tmp.replace(dest)
     finally:
@@ -247,8 +248,9 @@ def atomic_dir(dest: Path, *, inputs: Iterable[str | Path] = ()) -> Iterator[Pat
     lock = os.open(tmp, os.O_RDONLY | os.O_DIRECTORY)
     fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
     try:
-        (tmp / MARKER).write_bytes(MARKER_TEXT)
-        yield tmp
+        with _named(dest):
+            (tmp / MARKER).write_bytes(MARKER_TEXT)
+            yield tmp
         tmp.chmod(_default_mode() | 0o111)  # mkdtemp makes 0700
         claim(dest)  # still ladpipe's (or gone): the swap deletes what is there
         _swap_in(tmp, dest)
@@ -256,6 +258,18 @@ def atomic_dir(dest: Path, *, inputs: Iterable[str | Path] = ()) -> Iterator[Pat
         os.close(lock)
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _named(dest: Path) -> Iterator[None]:
+    """A full disk while ``dest`` is written becomes one error naming ``dest``: the libraries that write
+    (pyarrow, zipfile, ``Path.write_text``) raise it without a file name."""
+    try:
+        yield
+    except OSError as err:
+        if err.errno not in NO_ROOM:
+            raise
+        raise os_error(err, dest) from err
 
 
 def jsonable(obj: Any) -> Any:  # noqa: PLR0911  one return per JSON type

@@ -20,7 +20,7 @@ import numpy as np
 from ladpipe import __version__
 from ladpipe.errors import FormatError
 from ladpipe.ingest.decode import TopicDecoder
-from ladpipe.ingest.keys import topic_key
+from ladpipe.ingest.keys import topic_key, topic_problem
 from ladpipe.ingest.model import Batch, Connection, LogSource
 from ladpipe.ingest.parquet import TopicWriter, WriteQueue
 from ladpipe.ingest.progress import progress_bar
@@ -63,20 +63,43 @@ class _Session:
         self.by_conn: dict[int, TopicWriter | None] = {}
         self.types: dict[str, str] = {}
         self.keys: dict[str, str] = {}
+        #: Connections skipped for carrying a second type on a topic, or a name that cannot name a file:
+        #: messages skipped.
+        self.other_type: dict[int, int] = {}
+        self.unnamed: dict[int, int] = {}
+
+    def unnamed_topics(self) -> dict[str, int]:
+        """Messages skipped per topic whose name cannot name a file."""
+        out: dict[str, int] = {}
+        for cid, n in self.unnamed.items():
+            topic = self.source.connections[cid].topic
+            out[topic] = out.get(topic, 0) + n
+        return out
+
+    def skipped(self, topic: str) -> int:
+        """Messages on ``topic`` skipped for being of another type than its first."""
+        conns = self.source.connections
+        return sum(n for cid, n in self.other_type.items() if conns[cid].topic == topic)
 
     def writer(self, cid: int) -> TopicWriter | None:
         if cid in self.by_conn:
             return self.by_conn[cid]
         conn = self.source.connections[cid]
+        if (problem := topic_problem(conn.topic)) is not None:
+            self.source.state.warn(f"{problem}, so it cannot name a file; its messages are skipped (counted in "
+                                   "ingest.json: unnamed_topics)")
+            self.unnamed[cid] = 0
+            self.by_conn[cid] = None
+            return None
         typename = normalize_type(conn.msgtype) if conn.msgtype else ""
         existing = self.writers.get(conn.topic)
         if existing is not None:
             if self.types[conn.topic] != typename:
                 self.source.state.warn(
-                    f"topic {conn.topic} also carries {typename} (first seen as "
-                    f"{self.types[conn.topic]}); those messages are skipped",
-                    incomplete=False,
+                    f"topic {conn.topic} also carries {typename} (first seen as {self.types[conn.topic]}); "
+                    "those messages are skipped (counted in ingest.json: topics.<topic>.skipped)"
                 )
+                self.other_type[cid] = 0
                 self.by_conn[cid] = None
                 return None
             self.by_conn[cid] = existing
@@ -122,9 +145,14 @@ class _Session:
             order = np.argsort(conn, kind="stable")
             groups = np.split(order, np.flatnonzero(np.diff(conn[order])) + 1)
         for rows in groups:
-            w = self.writer(int(conn[rows[0]]))
+            cid = int(conn[rows[0]])
+            w = self.writer(cid)
             if w is not None:
                 w.add(batch.buf, batch.start[rows], batch.length[rows], batch.time[rows])
+            elif cid in self.other_type:
+                self.other_type[cid] += len(rows)
+            elif cid in self.unnamed:
+                self.unnamed[cid] += len(rows)
 
     def finish(self, sha: str) -> None:
         """Empty topics (known connections without messages) get an empty file when their type resolves."""
@@ -218,6 +246,7 @@ def ingest_source(
                 "type": run.types[t],
                 "count": w.count,
                 "dropped": w.decoder.dropped,
+                "skipped": run.skipped(t),
                 "first_ns": w.first_ns,
                 "last_ns": w.last_ns,
                 "file": f"{run.keys[t]}.parquet",
@@ -231,6 +260,7 @@ def ingest_source(
             "complete": state.complete,
             "warnings": list(state.warnings),
             "topics": topics,
+            "unnamed_topics": run.unnamed_topics(),
             "ladpipe_version": __version__,
             "schema_version": SCHEMA_VERSION,
         }

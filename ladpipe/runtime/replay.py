@@ -24,12 +24,12 @@ import numpy as np
 import numpy.typing as npt
 
 from ladpipe.errors import DataError, FormatError, UsageError
-from ladpipe.runtime.features import ScannerGeometry
+from ladpipe.runtime.features import MAX_SCANNER_BEAMS, ScannerGeometry
 from ladpipe.runtime.fields import ColumnReader
 from ladpipe.runtime.frames import TF_TOPICS, BrokenChainError, Pose2D, TfTree, frame_id
 from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
 from ladpipe.runtime.policy import AssistPolicy
-from ladpipe.runtime.sampling import LiveSampler, SamplingPlan, latest_at_or_before
+from ladpipe.runtime.sampling import MAX_SILENCE_NS, LiveSampler, SamplingPlan, latest_at_or_before
 
 __all__ = ["Tick", "observe_at", "reaction_delay", "replay_log"]
 
@@ -246,6 +246,35 @@ def reaction_delay(policy: AssistPolicy, demonstrator: str | None) -> tuple[str 
     return demonstrator, 0
 
 
+#: The fields of a LaserScan that replay reads.
+SCAN_FIELDS = ("header", "angle_min", "angle_increment", "range_min", "range_max", "ranges")
+
+
+def _check_scanners(messages: Any, topics: list[str], log: Path) -> None:
+    """One error where a scan topic's messages are no LaserScans or have more beams than a scanner gives
+    (before any is read: a million-beam scan would take gigabytes once decoded)."""
+    for topic in topics:
+        fields = messages.fields(topic)
+        if not fields:
+            continue
+        missing = [f for f in SCAN_FIELDS if f not in fields]
+        if missing:
+            raise FormatError(
+                f"scan topic {topic} carries {messages.types.get(topic) or 'messages'} without "
+                f"{', '.join(missing)}: not a sensor_msgs/msg/LaserScan",
+                path=log,
+                fix="replay a log whose scan topics are the artifact's LaserScan topics",
+            )
+        beams = messages.items_per_message(topic, "ranges")
+        if beams > MAX_SCANNER_BEAMS:
+            raise FormatError(
+                f"scan topic {topic} has about {beams:.0f} beams per scan, more than the {MAX_SCANNER_BEAMS} "
+                "a scanner gives",
+                path=log,
+                fix="check the scanner's driver; replay a log recorded with it configured",
+            )
+
+
 def _rmse(a: list[float], b: list[float]) -> float | None:
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2))) if a else None
 
@@ -322,7 +351,7 @@ def replay_log(
         used.append(state.used(obs))
 
     log = Path(log)
-    messages = _walk(state, log, None, tick, msg_dirs)
+    messages, silences = _walk(state, log, None, tick, msg_dirs)
     if not seen:
         raise DataError(
             f"no tick to replay: the log never carries all of the protocol's inputs ({', '.join(state.topics)})",
@@ -344,7 +373,8 @@ def replay_log(
         "nearest in inputs stands in)",
         "rmse_same_tick": "against the demonstrator's command at t itself (the latest at or before t)",
     }
-    summary["log"] = {"path": str(log), "complete": messages.complete, "warnings": list(messages.warnings)}
+    summary["log"] = {"path": str(log), "complete": messages.complete, "warnings": list(messages.warnings),
+                      "silences_skipped": silences}
     for topic, mount in state.mounts.items():
         if mount["source"] != "tf":
             mount["warning"] = (
@@ -380,10 +410,12 @@ def _check_outputs(log: Path, artifact: Path, *outs: str | Path | None) -> None:
 
 
 def _walk(state: _State, log: Path, times: Sequence[int] | None, on_tick: Callable[[int], None],
-          msg_dirs: Sequence[str | Path] | None) -> Any:
+          msg_dirs: Sequence[str | Path] | None) -> tuple[Any, int]:
     """Feed the log's messages to ``state`` in log-time order, calling ``on_tick`` at each tick (every grid
     period once every scanner and the joystick have spoken, or at each of the sorted ``times``) after every
-    message at or before it; returns the finished :class:`LogMessages` (for ``complete`` and ``warnings``)."""
+    message at or before it; returns the finished :class:`LogMessages` (for ``complete`` and ``warnings``)
+    and how many far-off log times (more than ``MAX_SILENCE_NS`` past the next grid tick) were jumped to
+    without ticking the silence between."""
     from ladpipe.ingest.messages import LogMessages  # the readers ingest uses (pyarrow): loaded only here
 
     if not log.exists():
@@ -391,8 +423,13 @@ def _walk(state: _State, log: Path, times: Sequence[int] | None, on_tick: Callab
     period = state.plan.period_ns
     given = iter(times) if times is not None else None
     next_tick: int | None = None if given is None else next(given, None)
+    silences = 0
     with LogMessages(log, state.topics, msg_dirs=msg_dirs) as messages:
+        _check_scanners(messages, state.scan_topics, log)
         for topic, t_ns, msg in messages:
+            if given is None and next_tick is not None and t_ns - next_tick > MAX_SILENCE_NS:
+                silences += 1  # a far-off log time: no ticks between
+                next_tick = (t_ns // period + 1) * period
             while next_tick is not None and next_tick < t_ns:  # a message at the tick's time is in it
                 on_tick(next_tick)
                 next_tick = next_tick + period if given is None else next(given, None)
@@ -402,7 +439,7 @@ def _walk(state: _State, log: Path, times: Sequence[int] | None, on_tick: Callab
         while given is not None and next_tick is not None:  # asked-for times after the last message
             on_tick(next_tick)
             next_tick = next(given, None)
-    return messages
+    return messages, silences
 
 
 def observe_at(policy: AssistPolicy, log: str | Path, times: Sequence[int],

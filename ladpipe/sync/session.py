@@ -10,6 +10,7 @@ stage can estimate the delay over every session first (``ladpipe.sync.alignment`
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -21,14 +22,15 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ladpipe.errors import DataError, FormatError
+from ladpipe.ingest.keys import items_per_row
 from ladpipe.protocol import Protocol
-from ladpipe.runtime.features import ScannerGeometry, invert, merge_scans, reduce_directions
+from ladpipe.runtime.features import MAX_SCANNER_BEAMS, ScannerGeometry, invert, merge_scans, reduce_directions
 from ladpipe.runtime.fields import split_candidates
 from ladpipe.runtime.frames import TF_TOPICS, Pose2D, frame_id, quaternion_yaw
 from ladpipe.runtime.sampling import DELAYED, SamplingPlan, StreamPlan, latest_at_or_before
 from ladpipe.sessions import no_demonstrator
 from ladpipe.sync.alignment import DelayInputs
-from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock
+from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock, fit_problems, recording_span, stamp_jumps
 from ladpipe.sync.diagnostics import topic_quality
 from ladpipe.sync.grid import make_grid
 from ladpipe.sync.ingested import IngestedSession, read_fields
@@ -105,20 +107,54 @@ def _timed(
     role: str,
     protocol: Protocol,
     remote: tuple[str, ...] | None,
+    span: tuple[int, int],
 ) -> tuple[pl.DataFrame, dict[str, Any]]:
-    """Add ``t_ns`` on the protocol's clock; report the stamp clock fit (and correction, if remote)."""
+    """Add ``t_ns`` on the protocol's clock and ``_clock_ok`` (False for the rows a clock fault spoils); report
+    the stamp clock fit (and correction, if remote) and the faults.
+
+    Faults: log times outside the recording's ``span`` (:func:`ladpipe.sync.clock.recording_span`); stamps that
+    jump off their clock line, and a clock line past the limits, on the streams whose stamps say something
+    about the clock used (every stamped stream on ``header_stamp``; on ``log_time`` the ones stamped on the
+    recorder's own clock, where a jump means the log clock went back or forth).
+    """
     log = raw.get_column("log_time_ns").to_numpy()
     stamp_col = raw.get_column("stamp_ns")
     has_stamp = stamp_col.null_count() < raw.height
     stamp = stamp_col.fill_null(0).to_numpy() if has_stamp else None
-    fit: ClockFit | None = fit_clock(stamp, log) if stamp is not None else None
+    apart = (log < span[0]) | (log > span[1])
+    jumps = stamp_jumps(stamp, log) & ~apart if stamp is not None else np.zeros(log.size, bool)
+    shown = stamp if stamp is not None else log
+    clean = ~(apart | jumps)
+    fit: ClockFit | None = fit_clock(stamp[clean], log[clean]) if stamp is not None else None
     is_remote = fit is not None and (
         role in remote if remote is not None else abs(fit.median_delay_ns) > REMOTE_THRESHOLD_NS
     )
+    checked = fit is not None and (protocol.clock == "header_stamp" or not is_remote)
+    faults = []
+    if apart.any():
+        faults.append(f"{int(apart.sum())} log time(s) apart from the recording (e.g. {int(log[apart][0])} ns, the "
+                      f"recording spans {span[0]}-{span[1]} ns)")
+    if checked and jumps.any():
+        k = int(np.argmax(jumps))
+        faults.append(f"{int(jumps.sum())} header stamp(s) jump off the log clock (e.g. {int(shown[k])} ns at "
+                      f"log time {int(log[k])} ns)")
+    elif not checked:
+        jumps[:] = False
+    if checked and jumps.any() and protocol.clock == "log_time":  # the log clock went back or forth: every
+        # stream's messages logged while it was off are as doubtful as this one's
+        info_window: list[int] | None = [int(log[jumps].min()), int(log[jumps].max())]
+    else:
+        info_window = None
+    if checked and fit is not None and (problems := fit_problems(fit)):
+        faults.append(f"its header stamps fit the log clock with {' and '.join(problems)}")
+    keep = ~(apart | jumps)
     info: dict[str, Any] = {
         "stamped": has_stamp,
         "remote": is_remote,
         "fit": None if fit is None else fit.to_dict(),
+        "faults": faults,
+        "dropped": int(np.count_nonzero(~keep)),
+        "log_window": info_window,
     }
     if protocol.clock == "header_stamp" and stamp is not None:
         t = fit.correct(stamp, log) if (is_remote and fit is not None) else stamp
@@ -127,7 +163,7 @@ def _timed(
     else:
         t = log
         info["used"] = "log_time"
-    return raw.with_columns(pl.Series("t_ns", t, dtype=pl.Int64)), info
+    return raw.with_columns(pl.Series("t_ns", t, dtype=pl.Int64), pl.Series("_clock_ok", keep)), info
 
 
 def _absent_demonstrator(sess: IngestedSession, protocol: Protocol, role: str, topic: str) -> bool:
@@ -140,14 +176,19 @@ def _absent_demonstrator(sess: IngestedSession, protocol: Protocol, role: str, t
     )
 
 
-def load_session(sess: IngestedSession, protocol: Protocol) -> LoadedSession:
+def load_session(sess: IngestedSession, protocol: Protocol, *, allow_clock_faults: bool = False) -> LoadedSession:
     """The session's streams (sorted on the protocol's clock), each scanner's geometry (mount from
-    /tf_static) and frame id."""
+    /tf_static) and frame id.
+
+    A clock fault (see :func:`_timed`) fails the session with one error naming every faulty topic; with
+    ``allow_clock_faults`` the messages it spoils are dropped instead (counted in the diagnostics)."""
     plan = compile_plan(protocol)
+    faults: list[str] = []
     remote = _remote_roles(protocol)
     streams: list[_Stream] = []
     geometry: dict[str, ScannerGeometry] = {}
     frames: dict[str, str] = {}
+    read: list[tuple[StreamPlan, str, Path, dict[str, tuple[str, ...]], pl.DataFrame]] = []
     for sp in plan.streams:
         role = sp.role
         for topic in sp.topics:
@@ -165,20 +206,41 @@ def load_session(sess: IngestedSession, protocol: Protocol) -> LoadedSession:
                     path=path,
                     fix="drop the empty session from sessions.yaml or re-record it",
                 )
-            quality = topic_quality(
-                raw.get_column("log_time_ns").to_numpy(),
-                raw.get_column("stamp_ns").fill_null(0).to_numpy()
-                if raw.get_column("stamp_ns").null_count() < raw.height
-                else None,
-            )
-            frame, clock = _timed(raw, role, protocol, remote)
-            if role == "scans":
-                _check_constant_geometry(frame, path, sess.name, topic)
-                geometry[topic], frames[topic] = _scan_geometry(frame, path, sess.name)
-                frame = frame.select("t_ns", pl.int_range(0, pl.len(), dtype=pl.Int64).alias("_idx"))
-            else:
-                frame = frame.select("t_ns", *fields)
-            streams.append(_Stream(role, topic, path, sp, _sorted(frame), quality, clock))
+            read.append((sp, topic, path, fields, raw))
+    span = recording_span([raw.get_column("log_time_ns").to_numpy() for *_, raw in read])
+    for sp, topic, path, fields, raw in read:
+        role = sp.role
+        quality = topic_quality(
+            raw.get_column("log_time_ns").to_numpy(),
+            raw.get_column("stamp_ns").fill_null(0).to_numpy()
+            if raw.get_column("stamp_ns").null_count() < raw.height
+            else None,
+        )
+        frame, clock = _timed(raw, role, protocol, remote, span)
+        faults.extend(f"{topic}: {f}" for f in clock["faults"])
+        if role == "scans":  # _idx: the row in the topic's file, where its ranges are read
+            frame = frame.with_columns(pl.int_range(0, pl.len(), dtype=pl.Int64).alias("_idx"))
+            frame = frame.filter(pl.col("_clock_ok")) if clock["dropped"] else frame
+            _check_constant_geometry(frame, path, sess.name, topic)
+            geometry[topic], frames[topic] = _scan_geometry(frame, path, sess.name)
+            frame = frame.select("t_ns", "_idx")
+        else:
+            frame = frame.filter(pl.col("_clock_ok")).select("t_ns", *fields)
+        streams.append(_Stream(role, topic, path, sp, _sorted(frame), quality, clock))
+    windows = [s.clock["log_window"] for s in streams if s.clock["log_window"] is not None]
+    for s in streams if windows and allow_clock_faults else []:
+        t = pl.col("t_ns")
+        inside = pl.any_horizontal([(t >= lo) & (t <= hi) for lo, hi in windows])
+        kept = s.frame.filter(~inside)
+        s.clock["dropped"] += s.frame.height - kept.height
+        s.frame = kept
+    if faults and not allow_clock_faults:
+        raise DataError(
+            f"session {sess.name!r}: clock fault: {'; '.join(faults)}",
+            path=sess.folder,
+            fix="check the recording's clocks; `ladpipe sync --allow-clock-faults` drops the messages they spoil "
+            "and keeps the rest (counted in <session>.sync.json)",
+        )
     from_tf = {t: f for t, f in frames.items() if t not in protocol.scan_mounts}
     poses = {t: Pose2D(*protocol.scan_mounts[t]) for t in frames if t in protocol.scan_mounts}
     if from_tf:
@@ -249,6 +311,22 @@ def _scan_geometry(frame: pl.DataFrame, path: Path, session: str) -> tuple[Scann
             f"session {session!r}: scans carry no header.frame_id",
             path=path,
             fix="the scanner's frame must be named so its mount can be found in /tf_static",
+        )
+    numbers = {k: float(row[k]) for k in ("angle_min", "angle_increment", "range_min", "range_max")}
+    odd = [f"{k} {v}" for k, v in numbers.items() if not math.isfinite(v)]
+    if odd:
+        raise DataError(
+            f"session {session!r}: scans give {', '.join(odd)}, not a finite number",
+            path=path,
+            fix="the scanner's driver must fill in its geometry: fix its configuration or re-record the session",
+        )
+    beams = items_per_row(path, "ranges")
+    if beams > MAX_SCANNER_BEAMS:
+        raise DataError(
+            f"session {session!r}: scans have about {beams:.0f} beams, more than the {MAX_SCANNER_BEAMS} a "
+            "scanner gives",
+            path=path,
+            fix="check the scanner's driver configuration, or re-record the session",
         )
     first = pq.read_table(path, columns=["ranges"]).slice(0, 1).column(0).to_pylist()[0] or []
     return ScannerGeometry(
@@ -540,6 +618,8 @@ def _diagnostics(
             - {s.topic for s in streams}
         ),
         "clock_offsets": {s.topic: s.clock["fit"] for s in streams if s.clock["remote"]},
+        "clock_faults": [f"{s.topic}: {f}" for s in streams for f in s.clock["faults"]],
+        "clock_dropped": {s.topic: s.clock["dropped"] for s in streams if s.clock["dropped"]},
         "gaze_failure_share": None
         if table.column("gaze_ok").null_count == n
         else round(float(1.0 - np.mean(gaze_ok.astype(bool))), 6),
