@@ -1,4 +1,5 @@
-"""Arrow types of ROS messages: scalars as columns, nested messages as structs, arrays as lists."""
+"""Arrow types of ROS messages: scalars as columns, nested messages as structs, arrays as lists, byte arrays
+(``uint8[]``, ``char[]``: image pixels, point clouds, any blob) as binary, one value per message."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import pyarrow as pa
 from rosbags.interfaces import Nodetype
 from rosbags.typesys.store import Typestore
 
-__all__ = ["PRIMITIVES", "arrow_type", "from_numpy", "message_fields", "schema_json", "struct_type"]
+__all__ = ["BYTE_BASES", "PRIMITIVES", "arrow_type", "from_numpy", "message_fields", "schema_json", "struct_type"]
 
 PRIMITIVES: dict[str, pa.DataType] = {
     "bool": pa.bool_(),
@@ -29,6 +30,10 @@ PRIMITIVES: dict[str, pa.DataType] = {
     "string": pa.string(),
     "wstring": pa.string(),
 }
+
+#: Primitives whose arrays are stored as Arrow binary rather than a list of integers: a blob of bytes is read
+#: whole (an image, a point cloud), and a list would add an offset and a validity slot per byte.
+BYTE_BASES = ("uint8", "char")
 
 
 def from_numpy(values: npt.NDArray[Any], typ: pa.DataType) -> pa.Array:
@@ -61,7 +66,10 @@ def arrow_type(store: Typestore, desc: Any) -> pa.DataType:
         return PRIMITIVES[name]
     if node == Nodetype.NAME:
         return struct_type(store, detail)
-    return pa.list_(arrow_type(store, detail[0]))
+    sub = detail[0]
+    if sub[0] == Nodetype.BASE and sub[1][0] in BYTE_BASES:
+        return pa.binary()
+    return pa.list_(arrow_type(store, sub))
 
 
 def struct_type(store: Typestore, typename: str) -> pa.StructType:

@@ -19,7 +19,7 @@ import pyarrow as pa
 from rosbags.interfaces import Nodetype
 from rosbags.typesys.store import Typestore
 
-from ladpipe.ingest.arrowtypes import PRIMITIVES, arrow_type, from_numpy, message_fields, struct_type
+from ladpipe.ingest.arrowtypes import BYTE_BASES, PRIMITIVES, arrow_type, from_numpy, message_fields, struct_type
 
 __all__ = ["Plan", "UnplannableError", "decode_matrix", "plan"]
 
@@ -253,6 +253,9 @@ def _values(nodes: list[Node], segs: Segments, arrow: pa.DataType) -> pa.Array:
         arrs: list[Arr] = nodes  # type: ignore[assignment]
         blocks = [_field(segs, a.off, item * a.count) for a in arrs]
         data = np.ascontiguousarray(blocks[0] if k == 1 else np.concatenate(blocks, axis=1))
+        if head.base in BYTE_BASES:
+            offsets = _offsets([a.count for a in arrs], n)
+            return pa.Array.from_buffers(pa.binary(), n * k, [None, pa.py_buffer(offsets), pa.py_buffer(data)])
         flat = data.view(dtype).reshape(-1)
         values = from_numpy(flat, PRIMITIVES[head.base])
         return pa.ListArray.from_arrays(from_numpy(_offsets([a.count for a in arrs], n), pa.int32()), values)

@@ -11,7 +11,7 @@ from rosbags.interfaces import Nodetype
 from rosbags.typesys.base import normalize_fieldname
 from rosbags.typesys.store import Typestore
 
-from ladpipe.ingest.arrowtypes import message_fields
+from ladpipe.ingest.arrowtypes import BYTE_BASES, message_fields
 
 __all__ = ["GenericDecoder"]
 
@@ -24,6 +24,10 @@ def _identity(value: Any) -> Any:
 
 def _tolist(value: Any) -> Any:
     return value.tolist() if isinstance(value, np.ndarray) else list(value)
+
+
+def _tobytes(value: Any) -> bytes:
+    return value.tobytes() if isinstance(value, np.ndarray) else bytes(value)
 
 
 class GenericDecoder:
@@ -43,7 +47,7 @@ class GenericDecoder:
             return self._struct(detail)
         sub = detail[0]
         if sub[0] == Nodetype.BASE:
-            return _tolist
+            return _tobytes if sub[1][0] in BYTE_BASES else _tolist
         inner = self._field(sub)
         return lambda seq: [inner(x) for x in seq]
 
