@@ -232,7 +232,7 @@ def _offsets(sizes: list[int], n: int) -> npt.NDArray[np.int32]:
     return out.astype(np.int32)
 
 
-def _values(nodes: list[Node], segs: Segments, arrow: pa.DataType) -> pa.Array:
+def _values(nodes: list[Node], segs: Segments, arrow: pa.DataType) -> pa.Array:  # noqa: PLR0911  one exit per node kind
     """Decode like-typed nodes (the same field of each list element) into one array, row-major.
 
     ``segs`` are row matrices decoded as one (rows of the first, then the next). For ``n`` rows and ``k``
