@@ -16,14 +16,13 @@ from __future__ import annotations
 import struct
 from collections.abc import Iterator
 from pathlib import Path
-from typing import BinaryIO
 
 import numpy as np
 
 from ladpipe.errors import FormatError
 from ladpipe.ingest.bagfile import parse_header, records
 from ladpipe.ingest.fileview import FileView
-from ladpipe.ingest.model import Batch, Connection, SourceState
+from ladpipe.ingest.model import Batch, Connection, LogReader, Selection
 
 __all__ = ["MAGIC", "LegacyBagSource"]
 
@@ -33,22 +32,16 @@ SEGMENT = 4 << 20  # bytes of records per batch
 _U32 = struct.Struct("<I")
 
 
-class LegacyBagSource:
-    """A format 1.2 bag as batches of raw messages (see module doc)."""
+class LegacyBagSource(LogReader):
+    """A format 1.2 bag as batches of raw messages (see module doc). It has no chunks to skip: a selection
+    is applied to the records walked."""
 
     format = "bag-v1.2"
+    magic = MAGIC
+    label = "a ROS bag format 1.2"
 
-    def __init__(self, path: Path) -> None:
-        self.path = str(path)
-        self.state = SourceState()
-        self._f: BinaryIO = path.open("rb")
-        self._size = path.stat().st_size
-        if self._f.read(len(MAGIC)) != MAGIC:
-            self._f.close()
-            raise FormatError(
-                "not a ROS bag format 1.2 (bad magic)", path=path, fix="pass a .mcap, .bag or .db3 log"
-            )
-        self._conns: dict[int, Connection] = {}
+    def __init__(self, path: Path, *, shown: Path | None = None, cleanup: Path | None = None) -> None:
+        super().__init__(path, shown=shown, cleanup=cleanup)
         self._ids: dict[tuple[str, str], int] = {}
         self._map = FileView(self._f, self.path)
         self._start, self._index_pos = self._file_header()
@@ -70,17 +63,6 @@ class LegacyBagSource:
         index_pos = struct.unpack("<Q", fields.get("index_pos", b"").ljust(8, b"\0")[:8])[0]
         return len(MAGIC) + 8 + hl + dl, index_pos if 0 < index_pos <= self._size else 0
 
-    @property
-    def connections(self) -> dict[int, Connection]:
-        return self._conns
-
-    @property
-    def size(self) -> int:
-        return self._size
-
-    def close(self) -> None:
-        self._f.close()
-
     def _conn(self, fields: dict[str, bytes], definition: str) -> int:
         """The connection id of a (topic, md5) pair, created at its first record."""
         topic = fields.get("topic", b"").decode("utf-8", "replace")
@@ -92,7 +74,12 @@ class LegacyBagSource:
             self._conns[cid] = Connection(cid, topic, msgtype, "ros1", definition, "msg" if definition else "none")
         return cid
 
-    def batches(self) -> Iterator[Batch]:
+    def first_time(self) -> int | None:
+        """The first message's time in the first segment of records."""
+        times = self._segment(self._start)[0].time
+        return int(times.min()) if len(times) else None
+
+    def _batches(self, selection: Selection) -> Iterator[Batch]:
         pos, size = self._start, self._size
         while pos < size:
             batch, end, cut = self._segment(pos)

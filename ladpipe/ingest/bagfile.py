@@ -13,7 +13,6 @@ import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
 
 import numpy as np
 import numpy.typing as npt
@@ -29,7 +28,7 @@ from ladpipe.ingest.chunks import (
     tiles,
 )
 from ladpipe.ingest.fileview import FileView
-from ladpipe.ingest.model import Batch, Connection, SourceState
+from ladpipe.ingest.model import Batch, Connection, LogReader, Selection
 
 __all__ = ["BagSource", "parse_header", "records"]
 
@@ -90,43 +89,28 @@ class _Chunk:
     compression: str
     size: int
     start_time: int = 0
+    end_time: int | None = None  # from the bag's chunk info (None without one)
     index: list[tuple[int, int, int]] | None = None  # (conn, count, file offset of entries)
     partial: bool = False
 
 
-class BagSource:
-    """A ROS 1 bag as batches of raw messages (see module doc)."""
+class BagSource(LogReader):
+    """A ROS 1 bag as batches of raw messages (see module doc). A selection skips the chunks whose index
+    records list no selected connection, or whose chunk info puts them outside the time range; a chunk
+    without index records is read."""
 
     format = "bag"
+    magic = MAGIC
+    label = "a ROS 1 bag v2.0"
 
-    def __init__(self, path: Path) -> None:
-        self.path = str(path)
-        self.state = SourceState()
+    def __init__(self, path: Path, *, shown: Path | None = None, cleanup: Path | None = None) -> None:
+        super().__init__(path, shown=shown, cleanup=cleanup)
         self._map: FileView | None = None
-        self._f: BinaryIO = path.open("rb")
-        self._size = path.stat().st_size
-        if self._f.read(13) != MAGIC:
-            self._f.close()
-            raise FormatError(
-                "not a ROS 1 bag v2.0 (bad magic)", path=path, fix="pass a .mcap, .bag or .db3 log"
-            )
-        self._conns: dict[int, Connection] = {}
         self._chunks: list[_Chunk] = []
         self.expected: dict[int, int] = {}
         self._scan()
         self.state.count_chunks(c.compression for c in self._chunks)
         self._map = FileView(self._f, self.path)
-
-    @property
-    def connections(self) -> dict[int, Connection]:
-        return self._conns
-
-    @property
-    def size(self) -> int:
-        return self._size
-
-    def close(self) -> None:
-        self._f.close()
 
     def _read(self, pos: int, n: int) -> bytes:
         self._f.seek(pos)
@@ -218,17 +202,17 @@ class BagSource:
                 self._connection(fields, self._read(data_off, dl))
             pos = end
         for chunk in self._chunks:
-            chunk.start_time = (infos or {}).get(chunk.pos, 0)
+            chunk.start_time, chunk.end_time = (infos or {}).get(chunk.pos, (0, None))
         if infos and len(infos) == len(self._chunks):
             self._chunks.sort(key=lambda c: (c.start_time, c.pos))
 
-    def _read_index(self, index_pos: int) -> dict[int, int] | None:
-        """The index after the chunks: connections, and each chunk's start time by position.
+    def _read_index(self, index_pos: int) -> dict[int, tuple[int, int | None]] | None:
+        """The index after the chunks: connections, and each chunk's start and end time by position.
 
         None if nothing there parses as an index record (the bag's ``index_pos`` is damaged). Each chunk
         info's message counts add up to :attr:`expected`, checked against what the chunks held.
         """
-        infos: dict[int, int] = {}
+        infos: dict[int, tuple[int, int | None]] = {}
         pos, seen = index_pos, False
         while pos < self._size:
             rec = self._record(pos)
@@ -243,7 +227,9 @@ class BagSource:
             if op == OP_CONN:
                 self._connection(fields, self._read(data_off, dl))
             elif op == OP_CHUNKINFO and "chunk_pos" in fields and "start_time" in fields:
-                infos[struct.unpack("<Q", fields["chunk_pos"][:8].ljust(8, b"\0"))[0]] = _time(fields["start_time"])
+                last = _time(fields["end_time"]) if len(fields.get("end_time", b"")) >= 8 else None
+                infos[struct.unpack("<Q", fields["chunk_pos"][:8].ljust(8, b"\0"))[0]] = (
+                    _time(fields["start_time"]), last)
                 counts = np.frombuffer(self._read(data_off, dl)[: dl - dl % 8], dtype="<u4").reshape(-1, 2)
                 for conn, count in counts.tolist():
                     self.expected[conn] = self.expected.get(conn, 0) + count
@@ -292,9 +278,44 @@ class BagSource:
             "kept every complete message"
         )
 
-    def batches(self) -> Iterator[Batch]:
+    def first_time(self) -> int | None:
+        """The earliest chunk start the index lists, else the first message of the first chunk."""
+        starts = [c.start_time for c in self._chunks if c.end_time is not None]
+        if starts:
+            return min(starts)
+        for chunk in self._chunks[:1]:
+            _chunk, data, _entries, _error = self._load(chunk)
+            if data is None:
+                return None
+            times = self._walk(data).time
+            return int(times.min()) if len(times) else None
+        return None
+
+    def _skip(self, chunk: _Chunk, selection: Selection) -> int | None:
+        """The message count of ``chunk`` if its index records show it holds no selected message (None:
+        read it)."""
+        if not chunk.index or chunk.partial or any(conn not in self._conns for conn, _n, _pos in chunk.index):
+            return None
+        total = sum(n for _conn, n, _pos in chunk.index)
+        if chunk.end_time is not None and not selection.overlaps(chunk.start_time, chunk.end_time):
+            return total
+        if any(n and selection.wants(self._conns[conn].topic) for conn, n, _pos in chunk.index):
+            return None
+        return total
+
+    def _batches(self, selection: Selection) -> Iterator[Batch]:
         found = 0
-        for chunk, data, entries, error in prefetch(self._load, self._chunks):
+        chunks = self._chunks
+        if not selection.everything:
+            kept = []
+            for chunk in chunks:
+                skipped = self._skip(chunk, selection)
+                if skipped is None:
+                    kept.append(chunk)
+                else:
+                    found += skipped
+            chunks = kept
+        for chunk, data, entries, error in prefetch(self._load, chunks):
             if error == "unknown":
                 raise FormatError(
                     f"chunk at byte {chunk.pos} uses unknown compression {chunk.compression!r}",

@@ -8,9 +8,7 @@ are fetched as Arrow batches by the ADBC sqlite driver on a background thread, w
 
 from __future__ import annotations
 
-import shutil
 import sqlite3
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -18,75 +16,38 @@ from urllib.parse import quote
 
 import numpy as np
 import numpy.typing as npt
-import zstandard
 
 from ladpipe.errors import FormatError
 from ladpipe.ingest.chunks import background
-from ladpipe.ingest.formats import SQLITE_MAGIC
-from ladpipe.ingest.model import Batch, Connection, LogSource, SourceState
+from ladpipe.ingest.model import Batch, Connection, LogReader, Selection
 
 if TYPE_CHECKING:
     import pyarrow as pa
 
-__all__ = ["Db3Source", "open_storage"]
+__all__ = ["MAGIC", "Db3Source"]
+
+MAGIC = b"SQLite format 3\x00"
 
 FETCH = 8_192  # rows per Arrow batch (3 MB of benchmark messages); one batch waits ahead of the decoder
 _NON_ROS = ("json", "protobuf", "flatbuffer", "cbor", "msgpack")
 
 
-def open_storage(path: Path) -> LogSource:
-    """Open a ``.db3``, or a zstd-compressed ``.db3.zstd`` / ``.mcap.zstd`` (decompressed to a temp file)."""
-    with path.open("rb") as f:
-        magic = f.read(16)
-    if magic.startswith(SQLITE_MAGIC):
-        return Db3Source(path)
-    tmpdir = Path(tempfile.mkdtemp(prefix="ladpipe-"))
-    inner = tmpdir / path.name.removesuffix(".zstd")
-    try:
-        with path.open("rb") as src, inner.open("wb") as dst:
-            zstandard.ZstdDecompressor().copy_stream(src, dst)
-        with inner.open("rb") as f:
-            magic = f.read(16)
-    except (zstandard.ZstdError, OSError) as err:
-        shutil.rmtree(tmpdir, ignore_errors=True)
-        raise FormatError(
-            f"zstd-compressed file does not decompress: {err}",
-            path=path,
-            fix="the file is damaged; re-copy it",
-        ) from err
-    source: LogSource
-    if magic.startswith(SQLITE_MAGIC):
-        source = Db3Source(inner, shown=path, cleanup=tmpdir)
-    elif magic.startswith(b"\x89MCAP"):
-        from ladpipe.ingest.mcapfile import McapSource
-
-        source = McapSource(inner)
-        source.path = str(path)
-        source.cleanup = tmpdir
-    else:
-        shutil.rmtree(tmpdir, ignore_errors=True)
-        raise FormatError(
-            "zstd file holds neither sqlite3 nor MCAP", path=path, fix="pass a ROS 2 storage file"
-        )
-    source.state.file_compression = "zstd"
-    return source
-
-
-class Db3Source:
-    """A ROS 2 sqlite3 storage file as batches of raw messages."""
+class Db3Source(LogReader):
+    """A ROS 2 sqlite3 storage file as batches of raw messages. A selection becomes the query's ``WHERE``
+    on topic id and timestamp, so sqlite reads only the rows selected."""
 
     format = "db3"
+    magic = MAGIC
+    label = "a ROS 2 sqlite3 storage file"
 
     def __init__(self, path: Path, *, shown: Path | None = None, cleanup: Path | None = None) -> None:
-        self.path = str(shown or path)
-        self.state = SourceState()
-        self._cleanup = cleanup
-        self._size = path.stat().st_size
+        super().__init__(path, shown=shown, cleanup=cleanup)
         self._file = path
         try:
             self._db = sqlite3.connect(_uri(path), uri=True)
             tables = {r[0] for r in self._db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
         except sqlite3.Error as err:
+            self._f.close()
             raise FormatError(
                 f"cannot open sqlite3 storage: {err}",
                 path=self.path,
@@ -94,6 +55,7 @@ class Db3Source:
             ) from err
         if not {"topics", "messages"} <= tables:
             self._db.close()
+            self._f.close()
             raise FormatError(
                 "sqlite3 file without topics/messages tables: not a ROS 2 bag",
                 path=self.path,
@@ -134,24 +96,35 @@ class Db3Source:
             conns[cid] = Connection(cid, name, typ, "cdr", text, kind)  # type: ignore[arg-type]
         return conns
 
-    @property
-    def connections(self) -> dict[int, Connection]:
-        return self._conns
-
-    @property
-    def size(self) -> int:
-        return self._size
-
     def close(self) -> None:
         self._db.close()
-        if self._cleanup is not None:
-            shutil.rmtree(self._cleanup, ignore_errors=True)
+        super().close()
 
-    def batches(self) -> Iterator[Batch]:
+    def first_time(self) -> int | None:
+        try:
+            row = self._db.execute("SELECT MIN(timestamp) FROM messages").fetchone()
+        except sqlite3.Error:
+            return None
+        return None if row is None or row[0] is None else int(row[0])
+
+    def _batches(self, selection: Selection) -> Iterator[Batch]:
         """Messages in log-time order, fetched on a background thread (the driver reads without the GIL)."""
-        return background(self._fetch(), depth=1)
+        return background(self._fetch(selection), depth=1)
 
-    def _fetch(self) -> Iterator[Batch]:
+    def _where(self, selection: Selection) -> str:
+        """The query's condition for ``selection``: its topics' rows in its time range, and every row of a
+        topic id the topics table does not list (counted as unplaced, as without a selection)."""
+        if selection.everything:
+            return ""
+        wanted = [f"topic_id IN ({', '.join(str(c) for c in sorted(selection.ids(self._conns)))})"]
+        if selection.start is not None:
+            wanted.append(f"timestamp >= {int(selection.start.ns)}")
+        if selection.end is not None:
+            wanted.append(f"timestamp <= {int(selection.end.ns)}")
+        listed = ", ".join(str(c) for c in sorted(self._listed))
+        return f" WHERE ({' AND '.join(wanted)}) OR topic_id NOT IN ({listed})"
+
+    def _fetch(self, selection: Selection) -> Iterator[Batch]:
         """The messages as Arrow batches from the ADBC sqlite driver: no Python object per row.
 
         The stdlib's ``sqlite3`` builds a tuple and a bytes object per row, holding the GIL: on the
@@ -173,7 +146,9 @@ class Db3Source:
                 adbc_driver_manager.AdbcStatement(conn) as stmt,
             ):
                 stmt.set_options(**{adbc_driver_sqlite.StatementOptions.BATCH_ROWS.value: str(FETCH)})
-                stmt.set_sql_query(f"SELECT topic_id, timestamp, data FROM messages ORDER BY {order}")
+                stmt.set_sql_query(
+                    f"SELECT topic_id, timestamp, data FROM messages{self._where(selection)} ORDER BY {order}"
+                )
                 stream, _ = stmt.execute_query()
                 with pa.RecordBatchReader._import_from_c(stream.address) as reader:
                     for rb in reader:

@@ -15,7 +15,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 from ladpipe.ingest.fileview import FileView
-from ladpipe.ingest.formats import folder_storage
+from ladpipe.ingest.storage import folder_storage
 
 __all__ = ["HASH_BLOCK", "HashCancelledError", "Hasher", "hash_ahead", "sha256_files"]
 

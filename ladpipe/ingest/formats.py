@@ -1,22 +1,24 @@
-"""Format detection: a path -> the reader for it, or one clear error."""
+"""Format detection: a path -> the reader for it, picked by the magic bytes each reader declares, or one
+clear error. A zstd-compressed ROS 2 storage file (``.db3.zstd``, ``.mcap.zstd``) is decompressed to a
+temporary file first, then picked the same way."""
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ladpipe.errors import FormatError
+from ladpipe.ingest.storage import STORAGE_SUFFIXES, storage_files
 
 if TYPE_CHECKING:
-    from ladpipe.ingest.model import LogSource
+    from ladpipe.ingest.model import LogReader, LogSource
 
-__all__ = ["STORAGE_SUFFIXES", "folder_storage", "open_log", "session_name", "storage_files"]
+__all__ = ["STORAGE_SUFFIXES", "open_log", "readers", "session_name", "storage_files"]
 
-SQLITE_MAGIC = b"SQLite format 3\x00"
+#: zstd's frame magic: a whole storage file compressed (a wrapper around a format, not a format).
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
-BAG_MAGIC = b"#ROSBAG V2.0\n"
-LEGACY_MAGIC = b"#ROSRECORD V1.2"
-STORAGE_SUFFIXES = (".db3", ".mcap", ".db3.zstd", ".mcap.zstd")  # the files of a ROS 2 bag folder
 _SUFFIXES = (".mcap.zstd", ".db3.zstd", ".mcap", ".db3", ".bag", ".zstd")
 FIX = "pass a .mcap, .bag or .db3 log or a ROS 2 bag folder"
 
@@ -30,6 +32,16 @@ def session_name(path: Path) -> str:
     return path.stem or name
 
 
+def readers() -> dict[bytes, type[LogReader]]:
+    """Each format's magic bytes -> its reader (imported on first use: they load numpy)."""
+    from ladpipe.ingest.bag12 import LegacyBagSource
+    from ladpipe.ingest.bagfile import BagSource
+    from ladpipe.ingest.db3file import Db3Source
+    from ladpipe.ingest.mcapfile import McapSource
+
+    return {cls.magic: cls for cls in (McapSource, BagSource, LegacyBagSource, Db3Source)}
+
+
 def _magic(path: Path) -> bytes:
     try:
         with path.open("rb") as f:
@@ -40,20 +52,6 @@ def _magic(path: Path) -> bytes:
         ) from err
 
 
-def folder_storage(folder: Path) -> list[Path]:
-    """The storage files in a ROS 2 bag folder, by name (what its metadata.yaml lists, when it has none)."""
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.name.endswith(STORAGE_SUFFIXES))
-
-
-def storage_files(path: Path) -> list[Path]:
-    """The files whose bytes make up the log at ``path`` (for its sha256)."""
-    if path.is_dir():
-        from ladpipe.ingest.ros2dir import folder_files
-
-        return folder_files(path)
-    return [path]
-
-
 def open_log(path: Path) -> LogSource:
     """Open any supported log; raise FormatError naming the file, the problem and the fix."""
     if not path.exists():
@@ -61,24 +59,47 @@ def open_log(path: Path) -> LogSource:
     if path.is_dir():
         from ladpipe.ingest.ros2dir import Ros2Folder
 
-        return Ros2Folder(path)
+        return Ros2Folder(path, open_log)
     magic = _magic(path)
     if not magic:
         raise FormatError("file is empty", path=path, fix=FIX)
-    if magic.startswith(b"\x89MCAP"):
-        from ladpipe.ingest.mcapfile import McapSource
+    if magic.startswith(ZSTD_MAGIC):
+        return _open_zstd(path)
+    reader = _reader(magic)
+    if reader is None:
+        raise FormatError("not a ROS log (neither MCAP, ROS 1 bag nor ROS 2 sqlite3)", path=path, fix=FIX)
+    return reader(path)
 
-        return McapSource(path)
-    if magic.startswith(BAG_MAGIC):
-        from ladpipe.ingest.bagfile import BagSource
 
-        return BagSource(path)
-    if magic.startswith(LEGACY_MAGIC):
-        from ladpipe.ingest.bag12 import LegacyBagSource
+def _reader(magic: bytes) -> type[LogReader] | None:
+    return next((cls for m, cls in readers().items() if magic.startswith(m)), None)
 
-        return LegacyBagSource(path)
-    if magic.startswith(SQLITE_MAGIC) or magic.startswith(ZSTD_MAGIC):
-        from ladpipe.ingest.db3file import open_storage
 
-        return open_storage(path)
-    raise FormatError("not a ROS log (neither MCAP, ROS 1 bag nor ROS 2 sqlite3)", path=path, fix=FIX)
+def _open_zstd(path: Path) -> LogReader:
+    """A zstd-compressed ``.db3`` / ``.mcap``, decompressed to a temporary file the reader deletes on close."""
+    import zstandard
+
+    tmpdir = Path(tempfile.mkdtemp(prefix="ladpipe-"))
+    inner = tmpdir / path.name.removesuffix(".zstd")
+    try:
+        with path.open("rb") as src, inner.open("wb") as dst:
+            zstandard.ZstdDecompressor().copy_stream(src, dst)
+        magic = _magic(inner)
+    except (zstandard.ZstdError, OSError) as err:
+        shutil.rmtree(tmpdir, ignore_errors=True)
+        raise FormatError(
+            f"zstd-compressed file does not decompress: {err}",
+            path=path,
+            fix="the file is damaged; re-copy it",
+        ) from err
+    reader = _reader(magic)
+    if reader is None or reader.format not in ("db3", "mcap"):
+        shutil.rmtree(tmpdir, ignore_errors=True)
+        raise FormatError("zstd file holds neither sqlite3 nor MCAP", path=path, fix="pass a ROS 2 storage file")
+    try:
+        source = reader(inner, shown=path, cleanup=tmpdir)
+    except BaseException:
+        shutil.rmtree(tmpdir, ignore_errors=True)
+        raise
+    source.state.file_compression = "zstd"
+    return source

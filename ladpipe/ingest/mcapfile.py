@@ -8,14 +8,13 @@ every complete message; a chunk whose CRC fails is skipped; both are recorded in
 
 from __future__ import annotations
 
-import shutil
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
 
 import numpy as np
+import numpy.typing as npt
 
 from ladpipe.errors import FormatError
 from ladpipe.ingest.chunks import (
@@ -29,7 +28,7 @@ from ladpipe.ingest.chunks import (
     tiles,
 )
 from ladpipe.ingest.fileview import FileView
-from ladpipe.ingest.model import Batch, Connection, SourceState
+from ladpipe.ingest.model import Batch, Connection, LogReader, Selection
 
 __all__ = ["MAGIC", "McapSource"]
 
@@ -52,6 +51,7 @@ class _Unit:
     pos: int
     end: int
     start_time: int = 0
+    end_time: int = 0
     data_off: int = 0
     data_len: int = 0
     usize: int = 0
@@ -81,28 +81,27 @@ def _string(buf: bytes | memoryview, pos: int) -> tuple[str, int]:
 #: Log times from here on do not fit the int64 nanoseconds of every table (MCAP stores them as u64).
 _BEYOND_INT64 = 1 << 63
 
-class McapSource:
-    """An MCAP file as batches of raw messages (see module doc)."""
+class McapSource(LogReader):
+    """An MCAP file as batches of raw messages (see module doc). A selection skips the chunks whose message
+    indexes list no selected message (by channel and log time); a chunk without a usable index is read."""
 
     format = "mcap"
+    magic = MAGIC
+    label = "an MCAP file"
 
-    def __init__(self, path: Path, *, all_channels: bool = False) -> None:
-        self.path = str(path)
+    def __init__(
+        self, path: Path, *, all_channels: bool = False, shown: Path | None = None, cleanup: Path | None = None
+    ) -> None:
+        super().__init__(path, shown=shown, cleanup=cleanup)
         self._all = all_channels
-        self.state = SourceState()
-        self.cleanup: Path | None = None
         self._schemas: dict[int, tuple[str, str, str]] = {}
-        self._channels: dict[int, Connection] = {}
+        self._stats_start: int | None = None  # the statistics record's first message time
+        self._all_known = False  # every channel is known: the summary lists them, or every chunk was walked
         self._pending_channels: dict[int, tuple[int, str, str]] = {}
         self._beyond_int64: dict[int, int] = {}  # per channel: messages logged at 2**63 ns or later (skipped)
         self._not_ros: set[int] = set()  # channels skipped for a non-ROS encoding (warned once each)
         self._undescribed: dict[int, int] = {}  # per channel id no usable channel record describes: messages
         self._map: FileView | None = None
-        self._f: BinaryIO = path.open("rb")
-        self._size = path.stat().st_size
-        if self._f.read(8) != MAGIC:
-            self._f.close()
-            raise FormatError("not an MCAP file (bad magic)", path=path, fix="pass a .mcap, .bag or .db3 log")
         if self._size < 8 + 9:
             self._f.close()
             raise FormatError(
@@ -115,19 +114,6 @@ class McapSource:
         self._scan()
         self.state.count_chunks(u.compression or "none" for u in self._units if u.compression is not None)
         self._map = FileView(self._f, self.path)
-
-    @property
-    def connections(self) -> dict[int, Connection]:
-        return self._channels
-
-    @property
-    def size(self) -> int:
-        return self._size
-
-    def close(self) -> None:
-        self._f.close()
-        if self.cleanup is not None:
-            shutil.rmtree(self.cleanup, ignore_errors=True)
 
     # -- records -------------------------------------------------------------------------------------------
     def _schema(self, body: bytes | memoryview) -> None:
@@ -154,7 +140,7 @@ class McapSource:
         except struct.error:
             self.state.warn("a channel record is damaged (its lengths overrun it); skipped it")
             return
-        if cid in self._channels:
+        if cid in self._conns:
             return
         if schema_id and schema_id not in self._schemas:
             self._pending_channels[cid] = (schema_id, topic, menc)
@@ -179,7 +165,7 @@ class McapSource:
         fmt = _FORMATS.get(senc, "none")
         if fmt == "msg" and any(line.strip() == "---" for line in data.splitlines()):
             fmt = "srv"
-        self._channels[cid] = Connection(
+        self._conns[cid] = Connection(
             cid,
             topic,
             name or "",
@@ -247,14 +233,14 @@ class McapSource:
 
     def _chunk_unit(self, pos: int, end: int, *, partial: bool = False) -> None:
         head = self._read(pos + 9, 32 + 256)
-        start_time, _end_time, usize, crc, clen = _CHUNK.unpack_from(head, 0)
+        start_time, end_time, usize, crc, clen = _CHUNK.unpack_from(head, 0)
         compression = head[32 : 32 + clen].decode("ascii", "replace")
         data_off = pos + 9 + 32 + clen + 8
         (data_len,) = struct.unpack_from("<Q", self._read(data_off - 8, 8), 0)
         if partial:
             data_len = max(0, min(data_len, self._size - data_off))
         self._units.append(
-            _Unit(pos, end, start_time, data_off, data_len, usize, crc, compression, end, partial)
+            _Unit(pos, end, start_time, end_time, data_off, data_len, usize, crc, compression, end, partial)
         )
 
     def _summary(self, *, damaged: bool = False) -> None:
@@ -288,6 +274,8 @@ class McapSource:
             if op == OP_CHUNKINDEX and ln >= 32:
                 self._listed_chunk(*struct.unpack_from("<QQ", body, 16))
             elif op == OP_STATISTICS and ln >= 46:
+                count, first = struct.unpack_from("<Q", body, 0)[0], struct.unpack_from("<Q", body, 26)[0]
+                self._stats_start = first if count and first < _BEYOND_INT64 else None
                 (n,) = struct.unpack_from("<I", body, 42)
                 pairs = bytes(body[46 : 46 + n - n % 10])
                 self.expected = dict(struct.iter_unpack("<HQ", pairs))
@@ -295,6 +283,7 @@ class McapSource:
                 self._schema(memoryview(buf)[pos + 9 : pos + 9 + ln])
             elif op == OP_CHANNEL:
                 self._channel(memoryview(buf)[pos + 9 : pos + 9 + ln])
+                self._all_known = True
             pos += 9 + ln
 
     def _listed_chunk(self, pos: int, length: int) -> None:
@@ -311,7 +300,45 @@ class McapSource:
         self._chunk_unit(pos, pos + length)
 
     # -- messages --------------------------------------------------------------------------------------------
-    def batches(self) -> Iterator[Batch]:
+    def first_time(self) -> int | None:
+        """The statistics' first message time, else the earliest chunk start or top-level message."""
+        if self._stats_start is not None:
+            return self._stats_start
+        times = [u.start_time for u in self._units if u.compression is not None and not u.partial]
+        for u in self._units:
+            if u.compression is None and u.end - u.pos >= 9 + 14:
+                times.append(struct.unpack_from("<Q", self._pread(u.pos + 9 + 6, 8), 0)[0])
+        times = [t for t in times if t < _BEYOND_INT64]
+        return min(times) if times else None
+
+    def _skip(self, unit: _Unit, selection: Selection, found: npt.NDArray[np.int64]) -> bool:
+        """Whether ``unit``'s message indexes show it holds no selected message (its messages then count
+        as found for the statistics' check); a unit without a trustworthy index is never skipped."""
+        if unit.compression is None or not unit.has_index or unit.partial:
+            return False
+        idx = self._pread(unit.end, unit.index_end - unit.end)
+        counts: dict[int, int] = {}
+        pos = 0
+        while pos + 9 <= len(idx):
+            op, ln = _U8Q.unpack_from(idx, pos)
+            if op == OP_MSGINDEX:
+                if ln < 6 or pos + 15 > len(idx):
+                    return False
+                cid, nbytes = struct.unpack_from("<HI", idx, pos + 9)
+                if nbytes % 16 or 6 + nbytes > ln or pos + 15 + nbytes > len(idx) or cid not in self._conns:
+                    return False  # damaged, or a channel not yet known: read the chunk
+                times = np.frombuffer(idx, dtype="<u8", count=nbytes // 8, offset=pos + 15)[::2]
+                if len(times) and selection.wants(self._conns[cid].topic) and (
+                    selection.overlaps(int(times.min()), int(times.max()))
+                ):
+                    return False
+                counts[cid] = counts.get(cid, 0) + len(times)
+            pos += 9 + ln
+        for cid, n in counts.items():
+            found[cid] += n
+        return True
+
+    def _batches(self, selection: Selection) -> Iterator[Batch]:
         units = self._units
         if units and all(u.compression is not None for u in units):
             ordered = sorted(units, key=lambda u: (u.start_time, u.pos))
@@ -319,6 +346,10 @@ class McapSource:
                 self._collect_channels()
             units = ordered
         found = np.zeros(1 << 16, dtype=np.int64)  # messages per channel id (u16)
+        if not selection.everything:
+            if not self._all_known:  # a skipped chunk may be the one defining a later chunk's channel
+                self._collect_channels()
+            units = [u for u in units if not self._skip(u, selection, found)]
         for loaded in prefetch(self._load, units):
             batch = self._unit_batch(loaded)
             del loaded
@@ -334,7 +365,7 @@ class McapSource:
             )
             for cid, n in self._beyond_int64.items():  # counted: the statistics' check below is not about them
                 found[cid] += n
-        missing = sum(max(0, n - int(found[c])) for c, n in self.expected.items() if c in self._channels)
+        missing = sum(max(0, n - int(found[c])) for c, n in self.expected.items() if c in self._conns)
         if missing:
             self.state.warn(
                 f"the log's statistics count {missing} more messages than its chunks hold; kept the "
@@ -342,10 +373,12 @@ class McapSource:
             )
 
     def _collect_channels(self) -> None:
+        if self._all_known:
+            return
         for loaded in prefetch(self._load, self._units):
-            data = self._unit_data(loaded)
-            if data is not None:
-                self._walk(data, collect_only=True)
+            if loaded.data is not None:  # a bad chunk is reported by the pass that reads its messages
+                self._walk(loaded.data, collect_only=True)
+        self._all_known = True
 
     def _load(self, unit: _Unit) -> _Loaded:
         """Read and decompress one unit, check its CRC (on the prefetch thread: no state changes here)."""
@@ -408,7 +441,7 @@ class McapSource:
                 if nbytes % 16 or 6 + nbytes > ln or pos + 15 + nbytes > len(idx):
                     return None  # a damaged index record: the chunk is walked instead
                 pairs = np.frombuffer(idx, dtype="<i8", count=nbytes // 8, offset=pos + 15).reshape(-1, 2)
-                if cid not in self._channels and len(pairs):
+                if cid not in self._conns and len(pairs):
                     return None
                 conns.append(np.full(len(pairs), cid, dtype=np.int64))
                 times.append(pairs[:, 0])
@@ -468,7 +501,7 @@ class McapSource:
             elif op == OP_CHANNEL:
                 self._channel(mv[body:end])
             pos = end
-        known = self._channels
+        known = self._conns
         keep = [i for i, c in enumerate(conn) if c in known]
         for c in conn:
             if c not in known and c not in self._not_ros:

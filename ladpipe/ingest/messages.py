@@ -4,8 +4,10 @@
 :func:`~ladpipe.ingest.session.ingest_source` (the same format detection, record walks, salvage of cut-off
 files, type registry and decoders as ``ladpipe ingest``), then streams the Parquet rows back, merged across
 topics by log time. So replay and ingest cannot disagree about a log: every message replay sees is a row
-``ladpipe ingest`` writes, field for field (nested messages as dicts, arrays as lists), and a log ingest
-refuses, replay refuses with the same one-line error. The folder is deleted on exit.
+``ladpipe ingest`` writes, field for field (nested messages as dicts, arrays as lists, byte arrays as bytes),
+and a log ingest refuses, replay refuses with the same one-line error. Only the wanted topics are read: the
+reader skips the chunks that hold none of them, as ``ladpipe ingest --topics`` does. The folder is deleted
+on exit.
 """
 
 from __future__ import annotations
@@ -19,12 +21,10 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, NamedTuple
 
-import numpy as np
-
 from ladpipe.errors import FormatError
 from ladpipe.ingest.formats import open_log, session_name
 from ladpipe.ingest.keys import items_per_row
-from ladpipe.ingest.model import Batch, Connection, LogSource
+from ladpipe.ingest.model import Selection
 
 __all__ = ["LogMessages", "Message"]
 
@@ -38,39 +38,6 @@ class Message(NamedTuple):
     topic: str
     log_time_ns: int
     row: dict[str, Any]
-
-
-class _Topics:
-    """A :class:`LogSource` limited to some topics: the other connections and their messages are dropped
-    before decoding (so a topic replay never reads cannot stop it, and costs no decoding)."""
-
-    def __init__(self, source: LogSource, topics: set[str]) -> None:
-        self._source = source
-        self.path, self.format, self.state = source.path, source.format, source.state
-        self._wanted = topics
-
-    @property
-    def connections(self) -> dict[int, Connection]:
-        return {c: conn for c, conn in self._source.connections.items() if conn.topic in self._wanted}
-
-    @property
-    def size(self) -> int:
-        return self._source.size
-
-    def batches(self) -> Iterator[Batch]:
-        for batch in self._source.batches():
-            ids = np.fromiter(self.connections, dtype=np.int64)  # readers may learn connections as they go
-            keep = np.isin(batch.conn, ids)
-            if bool(keep.all()):
-                yield batch
-            else:
-                yield Batch(
-                    batch.buf, batch.conn[keep], batch.time[keep], batch.start[keep], batch.length[keep],
-                    batch.nbytes_read,
-                )
-
-    def close(self) -> None:
-        self._source.close()
 
 
 class LogMessages:
@@ -104,7 +71,7 @@ class LogMessages:
         try:
             dest = self._tmp / "session"
             result = ingest_source(
-                _Topics(source, set(self.topics)),
+                source,
                 dest,
                 session=session_name(self.path),
                 keys={},
@@ -112,6 +79,7 @@ class LogMessages:
                 msg_dirs=self.msg_dirs,
                 strict=False,
                 progress=False,
+                selection=Selection(frozenset(self.topics), origin="replay"),
             )
             doc = json.loads((dest / "ingest.json").read_text(encoding="utf-8"))
         except BaseException:

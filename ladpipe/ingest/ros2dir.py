@@ -6,61 +6,23 @@ only names the files: connections, definitions and counts come from the storage 
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
 
 from ladpipe.errors import FormatError
-from ladpipe.ingest.formats import folder_storage
-from ladpipe.ingest.model import Batch, Connection, LogSource, SourceState
-from ladpipe.yamlfile import read_yaml
+from ladpipe.ingest.model import Batch, Connection, LogSource, Selection, SourceState
+from ladpipe.ingest.storage import folder_files
 
-__all__ = ["Ros2Folder", "folder_files"]
+__all__ = ["Ros2Folder"]
 
 _SHIFT = 1 << 32
 
 
-def folder_files(path: Path) -> list[Path]:
-    """The storage files of a bag folder, in order."""
-    meta = path / "metadata.yaml"
-    if meta.is_file():
-        doc = read_yaml(meta, FormatError, fix="check its YAML") or {}
-        try:
-            info = doc.get("rosbag2_bagfile_information", {})
-            names = [str(n) for n in info.get("relative_file_paths", [])]
-        except (AttributeError, TypeError) as err:
-            raise FormatError(f"cannot read metadata.yaml: {err}", path=meta, fix="check its YAML") from err
-        if names:
-            files = [path / n for n in names]
-            if info.get("compression_mode", "") == "FILE":
-                files = [
-                    f if f.exists() or f.name.endswith(".zstd") else f.with_name(f.name + ".zstd")
-                    for f in files
-                ]
-            missing = [f.name for f in files if not f.exists()]
-            if missing:
-                raise FormatError(
-                    f"storage files listed in metadata.yaml are missing: {missing}",
-                    path=path,
-                    fix="copy the whole bag folder",
-                )
-            return files
-    files = folder_storage(path)
-    if not files:
-        raise FormatError(
-            "folder holds no ROS 2 storage file (.db3, .mcap, .db3.zstd)",
-            path=path,
-            fix="pass a ROS 2 bag folder or a log file",
-        )
-    return files
-
-
 class Ros2Folder:
-    """A ROS 2 bag folder as one source."""
+    """A ROS 2 bag folder as one source; ``open_log`` opens each of its storage files."""
 
-    def __init__(self, path: Path) -> None:
-        from ladpipe.ingest.formats import open_log
-
+    def __init__(self, path: Path, open_log: Callable[[Path], LogSource]) -> None:
         self.path = str(path)
         self.state = SourceState()
         self._own: list[str] = []  # warnings the ingest gave the folder itself (not one of its files)
@@ -106,10 +68,17 @@ class Ros2Folder:
     def size(self) -> int:
         return sum(s.size for s in self._sources)
 
-    def batches(self) -> Iterator[Batch]:
+    def first_time(self) -> int | None:
+        times = [t for s in self._sources if (t := s.first_time()) is not None]
+        return min(times) if times else None
+
+    def batches(self, selection: Selection | None = None) -> Iterator[Batch]:
+        """Each file's batches in turn; relative bounds count from the folder's first message."""
+        if selection is not None and selection.relative:
+            selection = selection.resolve(self.first_time())
         self._sync_state()
         for i, s in enumerate(self._sources):
-            for batch in s.batches():
+            for batch in s.batches(selection):
                 batch.conn = batch.conn + i * _SHIFT
                 self._sync_state()
                 yield batch

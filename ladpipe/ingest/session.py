@@ -21,7 +21,7 @@ from ladpipe import __version__
 from ladpipe.errors import FormatError
 from ladpipe.ingest.decode import TopicDecoder
 from ladpipe.ingest.keys import topic_key, topic_problem
-from ladpipe.ingest.model import Batch, Connection, LogSource
+from ladpipe.ingest.model import Batch, Connection, LogSource, Selection
 from ladpipe.ingest.parquet import TopicWriter, WriteQueue
 from ladpipe.ingest.progress import progress_bar
 from ladpipe.ingest.types import TypeRegistry, normalize_type
@@ -56,8 +56,10 @@ class _Session:
         msg_dirs: list[Path],
         base_meta: dict[str, str],
         queue: WriteQueue,
+        selection: Selection,
     ) -> None:
         self.source, self.tmp, self.base_meta, self.queue = source, tmp, base_meta, queue
+        self.selection = selection
         self.registries = {enc: TypeRegistry(msg_dirs, ros1=enc == "ros1") for enc in ("cdr", "ros1")}
         self.writers: dict[str, TopicWriter] = {}
         self.by_conn: dict[int, TopicWriter | None] = {}
@@ -157,7 +159,7 @@ class _Session:
     def finish(self, sha: str) -> None:
         """Empty topics (known connections without messages) get an empty file when their type resolves."""
         for cid, conn in sorted(self.source.connections.items()):
-            if cid in self.by_conn or conn.topic in self.writers:
+            if cid in self.by_conn or conn.topic in self.writers or not self.selection.wants(conn.topic):
                 continue
             try:
                 self.writer(cid)
@@ -197,8 +199,12 @@ def ingest_source(
     strict: bool,
     progress: bool,
     replace: bool = False,
+    selection: Selection | None = None,
 ) -> IngestResult:
     """Ingest an open log into ``dest`` (the session folder), atomically.
+
+    ``selection``: the topics and log-time range to ingest (everything by default); the reader skips the
+    chunks that hold none of it, and ingest.json records it (``selection``).
 
     ``digest`` gives the SHA-256 of the log's files (hashed alongside, see :mod:`ladpipe.ingest.digest`).
     A folder there that another log wrote (another path and other bytes) is an error unless ``replace``.
@@ -206,6 +212,9 @@ def ingest_source(
     second run waits, then finds what the first wrote, so two logs under one id never silently become one.
     """
     state = source.state
+    selection = Selection() if selection is None else selection
+    first_ns = source.first_time() if selection.start is not None or selection.end is not None else None
+    resolved = selection.resolve(first_ns)
     with ExitStack() as stack:
         stack.enter_context(exclusive(dest.parent / f".{dest.name}.lock", what=f"session {session!r}"))
         tmp = stack.enter_context(atomic_dir(dest, inputs=[source.path]))
@@ -222,11 +231,11 @@ def ingest_source(
                 "schema_version": str(SCHEMA_VERSION),
             }
         )
-        run = _Session(source, tmp, msg_dirs=msg_dirs, base_meta=base_meta, queue=queue)
+        run = _Session(source, tmp, msg_dirs=msg_dirs, base_meta=base_meta, queue=queue, selection=resolved)
         bar = stack.enter_context(progress_bar(f"ingest {session}", source.size, enabled=progress))
         stack.enter_context(_young_gc_only())
         since_gc = 0
-        for batch in source.batches():
+        for batch in source.batches(resolved):
             _check_strict(source, strict)
             run.add(batch)
             bar(batch.nbytes_read)
@@ -260,6 +269,7 @@ def ingest_source(
             "complete": state.complete,
             "warnings": list(state.warnings),
             "topics": topics,
+            "selection": selection.to_json(first_ns),
             "unnamed_topics": run.unnamed_topics(),
             "ladpipe_version": __version__,
             "schema_version": SCHEMA_VERSION,

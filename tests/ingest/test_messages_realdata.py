@@ -16,8 +16,8 @@ import pytest
 
 from ladpipe.errors import FormatError
 from ladpipe.ingest import ingest_inputs, inspect_log
-from ladpipe.ingest.formats import STORAGE_SUFFIXES
 from ladpipe.ingest.messages import LogMessages
+from ladpipe.ingest.storage import STORAGE_SUFFIXES
 
 from .logs import same
 
