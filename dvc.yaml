@@ -8,6 +8,7 @@ stages:
       - ladpipe/sim
       - ladpipe/__init__.py
       - ladpipe/errors.py
+      - ladpipe/yamlfile.py
       - ladpipe/io.py
       - ladpipe/sessions.py
       - ladpipe/runtime
@@ -20,14 +21,20 @@ stages:
     outs:
       - data/raw
   ingest:
-    cmd: ladpipe ingest data/raw/sessions.yaml --out data/ingested --no-progress
+    cmd: ladpipe ingest data/raw/sessions.yaml --out data/ingested --no-progress --protocol ${protocol}
     deps:
       - data/raw
       - ladpipe/ingest
+      - pipelines
       - ladpipe/__init__.py
       - ladpipe/errors.py
       - ladpipe/io.py
+      - ladpipe/protocol.py
       - ladpipe/sessions.py
+      - ladpipe/yamlfile.py
+      - ladpipe/runtime
+    params:
+      - protocol
     outs:
       - data/ingested
   sync:
@@ -38,6 +45,7 @@ stages:
       - pipelines
       - ladpipe/__init__.py
       - ladpipe/errors.py
+      - ladpipe/yamlfile.py
       - ladpipe/io.py
       - ladpipe/protocol.py
       - ladpipe/sessions.py
@@ -59,6 +67,7 @@ stages:
       - pipelines
       - ladpipe/__init__.py
       - ladpipe/errors.py
+      - ladpipe/yamlfile.py
       - ladpipe/io.py
       - ladpipe/protocol.py
       - ladpipe/sessions.py
@@ -79,6 +88,7 @@ stages:
       - ladpipe/learn
       - ladpipe/__init__.py
       - ladpipe/errors.py
+      - ladpipe/yamlfile.py
       - ladpipe/io.py
       - ladpipe/protocol.py
       - ladpipe/sessions.py
@@ -109,6 +119,7 @@ stages:
       - ladpipe/runtime
       - ladpipe/__init__.py
       - ladpipe/errors.py
+      - ladpipe/yamlfile.py
       - ladpipe/io.py
       - ladpipe/protocol.py
       - ladpipe/sessions.py
@@ -132,6 +143,7 @@ stages:
       - ladpipe/runtime
       - ladpipe/__init__.py
       - ladpipe/errors.py
+      - ladpipe/yamlfile.py
       - ladpipe/io.py
       - ladpipe/sessions.py
     params:
@@ -153,6 +165,7 @@ stages:
       - ladpipe/report
       - ladpipe/__init__.py
       - ladpipe/errors.py
+      - ladpipe/yamlfile.py
       - ladpipe/io.py
       - ladpipe/protocol.py
       - ladpipe/sessions.py

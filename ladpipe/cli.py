@@ -145,16 +145,30 @@ def ingest(
     replace: Annotated[
         bool, typer.Option(help="Overwrite a session folder that a different log wrote.")
     ] = False,
+    protocol: Annotated[
+        str | None, typer.Option(help="Ingest only the topics this protocol reads (name in pipelines/ or a path).")
+    ] = None,
+    topics: Annotated[
+        list[str] | None, typer.Option("--topics", help="Ingest only this topic (repeat for more).")
+    ] = None,
+    start: Annotated[
+        str | None, typer.Option(help="First log time: seconds from the log's start, @<epoch s> or ISO 8601.")
+    ] = None,
+    end: Annotated[
+        str | None, typer.Option(help="Last log time: seconds from the log's start, @<epoch s> or ISO 8601.")
+    ] = None,
 ) -> None:
     """Ingest ROS logs into one Parquet file per (session, topic).
 
-    Example: ladpipe ingest data/raw/sessions.yaml --out data/ingested
+    Example: ladpipe ingest data/raw/sessions.yaml --out data/ingested --protocol generalisation-2019
     """
     _no_blas_threads()
     from ladpipe.ingest import ingest_inputs
+    from ladpipe.ingest.api import selection
 
+    chosen = selection(protocol=protocol, topics=topics, start=start, end=end)
     results = ingest_inputs(
-        inputs, out, strict=strict, msg_dirs=msg_dir or [], progress=progress, replace=replace
+        inputs, out, strict=strict, msg_dirs=msg_dir or [], progress=progress, replace=replace, selection=chosen
     )
     if as_json:
         _emit(True, {"sessions": [vars(r) for r in results]}, "")

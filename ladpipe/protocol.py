@@ -160,6 +160,17 @@ class Protocol:
         value = self.topics[role]
         return str(value)
 
+    def read_topics(self) -> tuple[str, ...]:
+        """Every topic a stage reads for this protocol: each role's, the transforms (``/tf_static``,
+        ``/tf``: scanner mounts) and the trials' markers and flags; what ``ladpipe ingest --protocol`` keeps."""
+        from ladpipe.runtime.frames import TF_TOPICS
+
+        roles = [t for value in self.topics.values() for t in (value if isinstance(value, list) else [value])]
+        trials = self.trials
+        extra = [trials.start.topic, trials.finish.topic, trials.fallback,
+                 *(f.topic for f in (trials.safety_stop, trials.collision) if f is not None)]
+        return tuple(dict.fromkeys([*map(str, roles), *TF_TOPICS, *(t for t in extra if t)]))
+
     def stream_roles(self) -> list[str]:
         """Roles resampled onto the grid (everything but ``tf_static``), in a stable order."""
         return [r for r in ROLES if r in self.topics and r != "tf_static"]

@@ -20,9 +20,10 @@ from ladpipe.ingest.info import inspect_log
 from ladpipe.io import claim, owned_dir, safe_name
 
 if TYPE_CHECKING:
+    from ladpipe.ingest.model import Bound, Selection
     from ladpipe.ingest.session import IngestResult
 
-__all__ = ["SESSION_KEYS", "ingest_inputs", "inspect_log"]
+__all__ = ["SESSION_KEYS", "ingest_inputs", "inspect_log", "parse_bound", "selection"]
 
 SESSION_KEYS = ("course", "day", "driver", "demonstrator", "role", "track", "lap")
 
@@ -58,6 +59,63 @@ def _jobs(inputs: list[Path]) -> list[_Job]:
     return jobs
 
 
+def parse_bound(text: str, *, option: str) -> Bound:
+    """A ``--start``/``--end`` value: seconds from the log's first message (``12.5``), or an absolute log
+    time: ``@`` and seconds since the epoch (``@1700000000.25``) or an ISO 8601 time with its zone
+    (``2024-05-01T12:00:00Z``)."""
+    import datetime as dt
+    import math
+
+    from ladpipe.ingest.model import Bound
+
+    raw = text.strip()
+    try:
+        if raw.startswith("@"):
+            seconds, relative = float(raw[1:]), False
+        elif any(c in raw for c in "T:") and not raw.replace(".", "").isdigit():
+            when = dt.datetime.fromisoformat(raw.replace("Z", "+00:00"))
+            if when.tzinfo is None:
+                raise ValueError("no time zone")
+            seconds, relative = when.timestamp(), False
+        else:
+            seconds, relative = float(raw), True
+    except ValueError as err:
+        raise UsageError(
+            f"{option} {text!r} is not a time ({err})",
+            fix=f"give {option} as seconds from the log's start (12.5), @<epoch seconds> or an ISO 8601 time "
+            "with its zone (2024-05-01T12:00:00Z)",
+        ) from err
+    if not math.isfinite(seconds) or abs(seconds) >= 2**63 / 1e9 or (not relative and seconds < 0):
+        raise UsageError(f"{option} {text!r} is not a log time", fix="give a time between the epoch and 2262")
+    return Bound(round(seconds * 1e9), relative)
+
+
+def selection(
+    *, protocol: str | None = None, topics: Sequence[str] | None = None, start: str | None = None,
+    end: str | None = None,
+) -> Selection:
+    """What ``ladpipe ingest`` reads: the topics ``protocol`` reads (:meth:`ladpipe.protocol.Protocol.read_topics`)
+    or ``topics`` (every topic without either), logged from ``start`` to ``end`` (:func:`parse_bound`)."""
+    from ladpipe.ingest.model import Selection
+
+    if protocol is not None and topics:
+        raise UsageError("--protocol and --topics both select topics", fix="give one of them")
+    wanted: frozenset[str] | None = None
+    origin = ""
+    if protocol is not None:
+        from ladpipe.protocol import load_protocol
+
+        loaded = load_protocol(protocol)
+        wanted, origin = frozenset(loaded.read_topics()), f"protocol {loaded.name}"
+    elif topics:
+        wanted, origin = frozenset(topics), "--topics"
+    lo = None if start is None else parse_bound(start, option="--start")
+    hi = None if end is None else parse_bound(end, option="--end")
+    if lo is not None and hi is not None and lo.relative == hi.relative and hi.ns < lo.ns:
+        raise UsageError(f"--end {end} is before --start {start}", fix="give an --end after the --start")
+    return Selection(wanted, lo, hi, origin)
+
+
 def ingest_inputs(
     inputs: Sequence[str | Path],
     out: str | Path,
@@ -66,12 +124,14 @@ def ingest_inputs(
     msg_dirs: Sequence[str | Path] | None = None,
     progress: bool = False,
     replace: bool = False,
+    selection: Selection | None = None,
 ) -> list[IngestResult]:
     """Ingest logs, ROS 2 bag folders and sessions.yaml manifests into ``out/<session>/``.
 
     Every input is opened (and so checked) before anything is written. ``strict``: refuse a cut-off or
     damaged log instead of keeping its complete messages; ``msg_dirs``: folders of custom ``.msg`` files; a
-    session folder that a different log wrote is an error unless ``replace``::
+    session folder that a different log wrote is an error unless ``replace``; ``selection``: the topics and
+    time range to ingest (:func:`selection`; everything by default)::
 
         from ladpipe.ingest import ingest_inputs
         results = ingest_inputs(["data/raw/sessions.yaml"], "data/ingested")
@@ -106,6 +166,7 @@ def ingest_inputs(
                     strict=strict,
                     progress=progress,
                     replace=replace,
+                    selection=selection,
                 )
             )
         return results

@@ -248,6 +248,10 @@ def ingest_source(
         if not replace:
             _check_same_log(dest, source.path, sha)
         run.finish(sha)
+        present = {conn.topic for conn in source.connections.values()}
+        absent = sorted(t for t in selection.topics or () if t not in present)
+        if absent and selection.origin != "replay":
+            state.warn(f"selected topic(s) {', '.join(absent)} are not in the log", incomplete=False)
         _check_strict(source, strict)
         topics = {
             t: {
