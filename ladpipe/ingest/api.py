@@ -64,30 +64,33 @@ def parse_bound(text: str, *, option: str) -> Bound:
     time: ``@`` and seconds since the epoch (``@1700000000.25``) or an ISO 8601 time with its zone
     (``2024-05-01T12:00:00Z``)."""
     import datetime as dt
-    import math
+    from decimal import Decimal, InvalidOperation
 
     from ladpipe.ingest.model import Bound
 
     raw = text.strip()
     try:
-        if raw.startswith("@"):
-            seconds, relative = float(raw[1:]), False
-        elif any(c in raw for c in "T:") and not raw.replace(".", "").isdigit():
+        if raw.startswith("@") or not any(c in raw for c in "T:"):
+            relative = not raw.startswith("@")
+            seconds = Decimal(raw.removeprefix("@"))  # exact: a float would miss nanoseconds at epoch scale
+            if not seconds.is_finite():
+                raise ValueError("not a finite number")
+            ns = int((seconds * 10**9).to_integral_value())
+        else:
             when = dt.datetime.fromisoformat(raw.replace("Z", "+00:00"))
             if when.tzinfo is None:
                 raise ValueError("no time zone")
-            seconds, relative = when.timestamp(), False
-        else:
-            seconds, relative = float(raw), True
-    except ValueError as err:
+            relative = False
+            ns = (when - dt.datetime(1970, 1, 1, tzinfo=dt.UTC)) // dt.timedelta(microseconds=1) * 1000
+    except (ValueError, InvalidOperation) as err:
         raise UsageError(
-            f"{option} {text!r} is not a time ({err})",
+            f"{option} {text!r} is not a time ({err or 'not a number'})",
             fix=f"give {option} as seconds from the log's start (12.5), @<epoch seconds> or an ISO 8601 time "
             "with its zone (2024-05-01T12:00:00Z)",
         ) from err
-    if not math.isfinite(seconds) or abs(seconds) >= 2**63 / 1e9 or (not relative and seconds < 0):
+    if abs(ns) >= 2**63 or (not relative and ns < 0):
         raise UsageError(f"{option} {text!r} is not a log time", fix="give a time between the epoch and 2262")
-    return Bound(round(seconds * 1e9), relative)
+    return Bound(ns, relative)
 
 
 def selection(

@@ -134,6 +134,38 @@ def messages(ts: Typestore, n: int, seed: int = 0) -> list[Message]:
     return out
 
 
+CAMERA = "/camera/image_raw"
+COMPRESSED = "/camera/image_raw/compressed"
+
+
+def camera_messages(ts: Typestore, seconds: float, *, width: int = 64, height: int = 48, rate_hz: float = 15.0,
+                    seed: int = 0) -> list[Message]:
+    """The wheelchair's mix (:func:`messages`, 50 Hz for ``seconds``) plus a camera: ``rgb8``
+    ``sensor_msgs/msg/Image`` frames of random pixels (incompressible: the worst case for binary's overhead)
+    at ``rate_hz`` and a ``CompressedImage`` at a third of it, interleaved by log time as a recorder writes
+    them."""
+    T, rng = ts.types, np.random.default_rng(seed)
+    ros1 = "seq" in [f[0] for f in ts.fielddefs["std_msgs/msg/Header"][1]]
+    out = messages(ts, round(seconds * 50), seed)
+    start, period = 1_700_000_000_000_000_000, round(1e9 / rate_hz)
+    for k in range(int(seconds * rate_hz)):
+        t = start + k * period + 7
+        kw = {"seq": k} if ros1 else {}
+        header = T["std_msgs/msg/Header"](
+            **kw, stamp=T["builtin_interfaces/msg/Time"](sec=t // 10**9, nanosec=t % 10**9), frame_id="camera"
+        )
+        pixels = rng.integers(0, 256, height * width * 3, dtype=np.uint8)
+        out.append((CAMERA, "sensor_msgs/msg/Image", t, T["sensor_msgs/msg/Image"](
+            header=header, height=height, width=width, encoding="rgb8", is_bigendian=0, step=width * 3,
+            data=pixels)))
+        if k % 3 == 0:
+            blob = rng.integers(0, 256, int(rng.integers(100, 900)), dtype=np.uint8)
+            out.append((COMPRESSED, "sensor_msgs/msg/CompressedImage", t + 1, T["sensor_msgs/msg/CompressedImage"](
+                header=header, format="jpeg", data=blob)))
+    out.sort(key=lambda m: m[2])
+    return out
+
+
 def _ros2_def(ts: Typestore, typ: str) -> str:
     return ts.generate_msgdef(typ, ros_version=2)[0]
 
@@ -269,6 +301,8 @@ def to_py(value: Any) -> Any:
             for f in dataclasses.fields(value)
             if f.name != "__msgtype__"
         }
+    if isinstance(value, np.ndarray) and value.dtype == np.uint8:
+        return value.tobytes()  # byte arrays ingest as binary
     if isinstance(value, np.ndarray):
         return [to_py(v) for v in value.tolist()]
     if isinstance(value, list):
