@@ -15,7 +15,7 @@ import sys
 __all__ = ["INGEST_VALUE_OPTIONS", "main", "named_inputs"]
 
 #: Options of `ladpipe ingest` that take a value (every other option is a flag).
-INGEST_VALUE_OPTIONS = frozenset({"--out", "--msg-dir"})
+INGEST_VALUE_OPTIONS = frozenset({"--out", "--msg-dir", "--protocol", "--topics", "--start", "--end"})
 
 
 def named_inputs(args: list[str]) -> list[str]:
