@@ -7,6 +7,12 @@ peak RSS does not grow with length.
 
     .venv/bin/python benchmarks/bench_ingest.py              # 5-minute log (quick)
     .venv/bin/python benchmarks/bench_ingest.py --minutes 60 --long-minutes 240
+    .venv/bin/python benchmarks/bench_ingest.py --camera-minutes 2.5 --minutes 0 --long-minutes 0
+
+The camera case (``--camera-minutes``) records a 320x240 rgb8 ``sensor_msgs/msg/Image`` at 15 Hz beside the
+generalisation-2019 protocol's topics (three 10 Hz scanners, the driver's and the executed Twists, help, gaze)
+in one MCAP with zstd chunks, and times ``ladpipe ingest --protocol generalisation-2019`` against ingesting
+every topic and against the ``mcap`` reader decoding the same topics through its topic filter.
 """
 
 from __future__ import annotations
@@ -37,6 +43,19 @@ STREAMS = [  # topic, type, rate (Hz)
     ("/help_button", "std_msgs/msg/Bool", 10),
     ("/gaze", GAZE_TYPE, 30),
 ]
+CAMERA = ("/camera/image_raw", "sensor_msgs/msg/Image", 15)
+CAMERA_STREAMS = [
+    ("/scan_front_left", "sensor_msgs/msg/LaserScan", 10),
+    ("/scan_front_right", "sensor_msgs/msg/LaserScan", 10),
+    ("/scan_back", "sensor_msgs/msg/LaserScan", 10),
+    ("/user/cmd_vel", "geometry_msgs/msg/Twist", 50),
+    ("/cmd_vel", "geometry_msgs/msg/Twist", 50),
+    ("/help_button", "std_msgs/msg/Bool", 10),
+    ("/gaze", GAZE_TYPE, 30),
+    CAMERA,
+]
+PROTOCOL = "generalisation-2019"
+WIDTH, HEIGHT = 320, 240
 T0 = 1_700_000_000_000_000_000
 PY = sys.executable
 LADPIPE = str(Path(PY).with_name("ladpipe"))
@@ -81,6 +100,10 @@ def _templates(ts: Typestore, ros1: bool) -> dict[str, tuple[bytes, dict[str, in
         ),
         "std_msgs/msg/Bool": T["std_msgs/msg/Bool"](data=False),
         GAZE_TYPE: T[GAZE_TYPE](header=hdr, yaw=123.25, pitch=0.0, confidence=1.0, valid=True),
+        "sensor_msgs/msg/Image": T["sensor_msgs/msg/Image"](
+            header=hdr, height=HEIGHT, width=WIDTH, encoding="rgb8", is_bigendian=0, step=WIDTH * 3,
+            data=np.zeros(WIDTH * HEIGHT * 3, np.uint8),
+        ),
     }
     out = {}
     for typ, msg in msgs.items():
@@ -94,12 +117,13 @@ def _templates(ts: Typestore, ros1: bool) -> dict[str, tuple[bytes, dict[str, in
     return out
 
 
-def _messages(minutes: float, templates: dict[str, tuple[bytes, dict[str, int]]]):  # type: ignore[no-untyped-def]
+def _messages(minutes: float, templates: dict[str, tuple[bytes, dict[str, int]]], streams=STREAMS):  # type: ignore[no-untyped-def]
     """Yield (topic, type, log_time, bytes) in log-time order, one second at a time."""
     rng = np.random.default_rng(0)
+    frame = np.add.outer(np.arange(HEIGHT), np.arange(WIDTH * 3)).astype(np.uint8)  # a gradient that moves
     for second in range(int(minutes * 60)):
         items = []
-        for topic, typ, rate in STREAMS:
+        for topic, typ, rate in streams:
             for k in range(rate):
                 t = T0 + second * 1_000_000_000 + k * (1_000_000_000 // rate) + hash(topic) % 997
                 items.append((t, topic, typ))
@@ -118,6 +142,9 @@ def _messages(minutes: float, templates: dict[str, tuple[bytes, dict[str, int]]]
             elif typ == "geometry_msgs/msg/Twist":
                 at = marks["f64"]
                 buf[at : at + 48] = rng.normal(size=6).tobytes()
+            elif typ == "sensor_msgs/msg/Image":  # the pixels are the message's last bytes
+                pixels = (frame + np.uint8(t // 50_000_000 % 256)) ^ rng.integers(0, 32, frame.shape, dtype=np.uint8)
+                buf[len(buf) - pixels.size :] = pixels.tobytes()
             elif typ == "std_msgs/msg/Bool":
                 buf[4 if len(buf) > 4 else 0] = second % 7 == 0
             else:
@@ -173,6 +200,81 @@ def _write_logs(root: Path, minutes: float, formats: list[str]) -> dict[str, Pat
                 w.write(conns[topic], t, raw)
         out["db3"] = next(path.glob("*.db3"))
     return out
+
+
+def write_camera_log(root: Path, minutes: float) -> Path:
+    """The camera case's MCAP (zstd chunks, the mcap writer's defaults), reused when ``root`` holds it."""
+    path, stamp = root / "camera.mcap", root / f".camera-minutes-{minutes:g}"
+    if stamp.exists() and path.exists():
+        return path
+    ts = _store(False)
+    with path.open("wb") as f:
+        w = McapWriter(f)
+        w.start("ros2", "bench")
+        ids: dict[str, int] = {}
+        for topic, typ, _ in CAMERA_STREAMS:
+            sid = w.register_schema(typ, "ros2msg", ts.generate_msgdef(typ, ros_version=2)[0].encode())
+            ids[topic] = w.register_channel(topic, "cdr", sid)
+        for topic, _typ, t, raw in _messages(minutes, _templates(ts, False), CAMERA_STREAMS):
+            w.add_message(ids[topic], log_time=t, data=raw, publish_time=t)
+        w.finish()
+    stamp.touch()
+    return path
+
+
+MCAP_TOPICS = """
+import sys
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+n = 0
+with open(sys.argv[1], "rb") as f:
+    reader = make_reader(f, decoder_factories=[DecoderFactory()])
+    for _ in reader.iter_decoded_messages(topics=sys.argv[2].split(",")):
+        n += 1
+print(n)
+"""
+
+
+def camera_case(root: Path, minutes: float, repeat: int, verbose: bool) -> None:
+    """Protocol-only ingest of the camera log against every topic and against mcap's topic filter."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from ladpipe.protocol import load_protocol
+
+    t0 = time.perf_counter()
+    log = write_camera_log(root, minutes)
+    topics = ",".join(load_protocol(PROTOCOL).read_topics())
+    pixels = int(minutes * 60) * CAMERA[2] * WIDTH * HEIGHT * 3
+    print(f"camera case: {minutes:g}-minute MCAP, {log.stat().st_size / 2**20:.0f} MiB with a {WIDTH}x{HEIGHT} "
+          f"rgb8 image at {CAMERA[2]} Hz ({pixels / 2**20:.0f} MiB of pixels); written in "
+          f"{time.perf_counter() - t0:.0f} s")
+    out = root / "out-camera"
+    cmds = {
+        "ladpipe ingest (every topic)": ingest_cmd(log, out),
+        f"ladpipe ingest --protocol {PROTOCOL}": [*ingest_cmd(log, out), "--protocol", PROTOCOL],
+        "mcap iter_decoded_messages(topics=...)": [PY, "-c", MCAP_TOPICS, str(log), topics],
+    }
+    runs: dict[str, list[tuple[float, float, float]]] = {name: [] for name in cmds}
+    written: dict[str, dict[str, int]] = {}
+    for _ in range(repeat):
+        for name, cmd in cmds.items():
+            shutil.rmtree(out, ignore_errors=True)
+            runs[name].append(run(cmd))
+            if name.startswith("ladpipe"):
+                written[name] = tree_bytes(out)
+    print(f"{'reader':<48}{'wall s':>8}{'CPU s':>8}{'RSS MiB':>9}{'out MiB':>9}")
+    res = {name: (min(r[0] for r in rs), min(r[1] for r in rs), max(r[2] for r in rs)) for name, rs in runs.items()}
+    for name, (wall, cpu, rss) in res.items():
+        size = f"{sum(written[name].values()) / 2**20:>9.1f}" if name in written else f"{'':>9}"
+        print(f"{name:<48}{wall:>8.2f}{cpu:>8.2f}{rss:>9.0f}{size}")
+        if verbose:
+            print("  wall " + " ".join(f"{r[0]:.2f}" for r in runs[name]))
+    every, only = res["ladpipe ingest (every topic)"], res[f"ladpipe ingest --protocol {PROTOCOL}"]
+    image = written["ladpipe ingest (every topic)"].get("camera__image_raw.parquet", 0)
+    print(f"  image topic's Parquet: {image / 2**20:.1f} MiB = {image / pixels:.3f}x its pixels (target <= 1.1)")
+    print(f"  -> --protocol is {every[0] / only[0]:.1f}x faster than every topic (target >= 10), writes "
+          f"{sum(written[f'ladpipe ingest --protocol {PROTOCOL}'].values()) / 2**20:.1f} MiB (target <= 20)")
+    mcap = res["mcap iter_decoded_messages(topics=...)"]
+    print(f"  -> --protocol is {mcap[0] / only[0]:.2f}x faster than mcap's topic filter (CPU {mcap[1] / only[1]:.2f}x)")
 
 
 ROSBAGS = """
@@ -251,11 +353,16 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, help="write logs here and keep them (reused if present)")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved runs per reader (min is reported)")
     ap.add_argument("--verbose", action="store_true", help="print every run's wall time")
+    ap.add_argument("--camera-minutes", type=float, default=0.0, help="length of the camera case's log (0: skip)")
     args = ap.parse_args()
     formats = args.formats.split(",")
     root = args.keep or Path(tempfile.mkdtemp(prefix="bench-ingest-"))
     root.mkdir(parents=True, exist_ok=True)
     try:
+        if args.camera_minutes > 0:
+            camera_case(root, args.camera_minutes, args.repeat, args.verbose)
+        if args.minutes <= 0:
+            return
         t0 = time.perf_counter()
         logs = write_logs(root, args.minutes, formats)
         n = int(args.minutes * 60) * sum(r for *_, r in STREAMS)

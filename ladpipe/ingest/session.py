@@ -250,7 +250,7 @@ def ingest_source(
         run.finish(sha)
         present = {conn.topic for conn in source.connections.values()}
         absent = sorted(t for t in selection.topics or () if t not in present)
-        if absent and selection.origin != "replay":
+        if absent and selection.origin == "--topics":  # a protocol's optional topics (/tf, flags) go unsaid
             state.warn(f"selected topic(s) {', '.join(absent)} are not in the log", incomplete=False)
         _check_strict(source, strict)
         topics = {
