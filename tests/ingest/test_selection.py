@@ -198,3 +198,69 @@ def test_start_and_end_are_from_the_log_start_or_absolute() -> None:
         selection(start="5", end="2")
     assert selection().everything
     assert selection(topics=["/a", "/b"]).topics == frozenset({"/a", "/b"})
+
+
+def _read_all(log: Path, chosen: Selection | None = None) -> tuple[list[tuple[str, int, bytes]], bool]:
+    """(topic, log time, raw bytes) of every message read, and whether the reader found the log complete."""
+    source = open_log(log)
+    try:
+        out = []
+        for b in source.batches(chosen):
+            conns = source.connections
+            for c, t, s, n in zip(b.conn.tolist(), b.time.tolist(), b.start.tolist(), b.length.tolist(), strict=True):
+                out.append((conns[c].topic, t, b.buf[s : s + n].tobytes()))
+        return sorted(out), source.state.complete
+    finally:
+        source.close()
+
+
+@pytest.mark.parametrize(
+    ("fmt", "cut"),
+    [(f, False) for f in ("mcap", "bag", "bag-lz4", "db3", "bag12")]
+    + [(f, True) for f in ("mcap", "bag", "bag-lz4", "bag12")],  # a cut sqlite file is no salvage case
+)
+def test_a_selection_reads_what_the_whole_log_holds_in_it(tmp_path: Path, fmt: str, cut: bool) -> None:
+    """Selected or not, a reader yields the same messages of the selection, byte for byte; on a log cut off
+    by a recorder that stopped (its indexes lost or partial) too."""
+    log, _msgs = _log(fmt, tmp_path)
+    if cut:
+        data = log.read_bytes()
+        log.write_bytes(data[: len(data) * 3 // 5])
+    everything, complete = _read_all(log)
+    assert complete is not cut
+    cases = [
+        Selection(frozenset({CAMERA})),
+        Selection(frozenset({"/gaze", "/tf"}), Bound(START + 700_000_000), Bound(START + 1_900_000_000)),
+        Selection(start=Bound(START + 1_500_000_000)),
+        Selection(end=Bound(START + 300_000_000)),
+        Selection(frozenset({"/nothing"})),
+    ]
+    for chosen in cases:
+        got, _ = _read_all(log, chosen)
+        lo = chosen.start.ns if chosen.start else -1
+        hi = chosen.end.ns if chosen.end else 2**63
+        assert got == [m for m in everything if chosen.wants(m[0]) and lo <= m[1] <= hi], chosen
+
+
+def test_a_damaged_message_index_makes_its_chunk_read_not_skipped(tmp_path: Path) -> None:
+    log, _msgs = _log("mcap", tmp_path)
+    everything, _ = _read_all(log)
+    data = bytearray(log.read_bytes())
+    pos, damaged = 8, 0
+    while pos + 9 <= len(data) and data[pos] != 0x0F:  # top-level records up to DataEnd
+        op, ln = data[pos], int.from_bytes(data[pos + 1 : pos + 9], "little")
+        if op == 0x07:  # a message index: its byte count no longer a multiple of 16
+            count = int.from_bytes(data[pos + 11 : pos + 15], "little")
+            data[pos + 11 : pos + 15] = (count + 1).to_bytes(4, "little")
+            damaged += 1
+        pos += 9 + ln
+    assert damaged
+    log.write_bytes(bytes(data))
+    chosen = Selection(frozenset({CAMERA}), end=Bound(START + 1_000_000_000))
+    got, _ = _read_all(log, chosen)
+    assert got == [m for m in everything if m[0] == CAMERA and m[1] <= START + 1_000_000_000]
+    source = open_log(log)
+    try:
+        assert sum(b.nbytes_read for b in source.batches(chosen)) == sum(b.nbytes_read for b in source.batches())
+    finally:
+        source.close()
