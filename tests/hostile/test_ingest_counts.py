@@ -69,6 +69,8 @@ def test_rows_of_an_unlisted_topic_id_are_counted(
     assert doc["complete"] is False
     err = _ingest([str(bag), "--out", str(tmp_path / "strict"), "--strict"], capsys, tally, 1)
     assert "topic id(s) 99" in err and not (tmp_path / "strict" / "bag").exists()
+    err = _ingest([str(bag), "--out", str(tmp_path / "some"), "--topics", "/gaze"], capsys, tally, 0)
+    assert f"{stray} message(s) name topic id(s) 99" in err  # a selection still sees the rows it cannot place
 
 
 def test_a_second_type_on_a_topic_is_counted(
