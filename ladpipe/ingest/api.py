@@ -15,8 +15,9 @@ from typing import TYPE_CHECKING, Any
 
 from ladpipe.errors import UsageError
 from ladpipe.ingest.digest import Hasher
-from ladpipe.ingest.formats import open_log, session_name, storage_files
+from ladpipe.ingest.formats import open_log, session_name
 from ladpipe.ingest.info import inspect_log
+from ladpipe.ingest.storage import storage_files
 from ladpipe.io import claim, owned_dir, safe_name
 
 if TYPE_CHECKING:

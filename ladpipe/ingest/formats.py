@@ -10,12 +10,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ladpipe.errors import FormatError
-from ladpipe.ingest.storage import STORAGE_SUFFIXES, storage_files
 
 if TYPE_CHECKING:
     from ladpipe.ingest.model import LogReader, LogSource
 
-__all__ = ["STORAGE_SUFFIXES", "open_log", "readers", "session_name", "storage_files"]
+__all__ = ["open_log", "readers", "session_name"]
 
 #: zstd's frame magic: a whole storage file compressed (a wrapper around a format, not a format).
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
