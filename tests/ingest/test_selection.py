@@ -264,3 +264,16 @@ def test_a_damaged_message_index_makes_its_chunk_read_not_skipped(tmp_path: Path
         assert sum(b.nbytes_read for b in source.batches(chosen)) == sum(b.nbytes_read for b in source.batches())
     finally:
         source.close()
+
+
+def test_replay_reads_its_topics_through_the_selection(tmp_path: Path) -> None:
+    """LogMessages (replay's door) asks the reader for its topics: the camera is never decoded or written."""
+    from ladpipe.ingest.messages import LogMessages
+
+    log, msgs = _log("mcap", tmp_path)
+    with LogMessages(log, ["/gaze", "/tf"]) as read:
+        assert read.counts() == {t: sum(1 for m in msgs if m[0] == t) for t in ("/gaze", "/tf")}
+        assert sorted(p.name for p in read.folder.glob("*.parquet")) == ["gaze.parquet", "tf.parquet"]
+        doc = json.loads((read.folder / "ingest.json").read_text())
+        assert doc["selection"]["origin"] == "replay" and doc["warnings"] == []
+        assert [m.topic for m in read][:2] == ["/gaze", "/tf"]
