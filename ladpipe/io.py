@@ -27,11 +27,10 @@ from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ladpipe.errors import DataError, UsageError
+from ladpipe.errors import NO_ROOM, DataError, UsageError, os_error
 
 if TYPE_CHECKING:
     import numpy.typing as npt
-from ladpipe.errors import NO_ROOM, os_error
 
 __all__ = [
     "MARKER",
@@ -249,8 +248,8 @@ def atomic_dir(dest: Path, *, inputs: Iterable[str | Path] = ()) -> Iterator[Pat
     lock = os.open(tmp, os.O_RDONLY | os.O_DIRECTORY)
     fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
     try:
-        (tmp / MARKER).write_bytes(MARKER_TEXT)
         with _named(dest):
+            (tmp / MARKER).write_bytes(MARKER_TEXT)
             yield tmp
         tmp.chmod(_default_mode() | 0o111)  # mkdtemp makes 0700
         claim(dest)  # still ladpipe's (or gone): the swap deletes what is there

@@ -19,7 +19,7 @@ import pyarrow as pa
 from rosbags.interfaces import Nodetype
 from rosbags.typesys.store import Typestore
 
-from ladpipe.ingest.arrowtypes import PRIMITIVES, arrow_type, from_numpy, message_fields, struct_type
+from ladpipe.ingest.arrowtypes import BYTE_BASES, PRIMITIVES, arrow_type, from_numpy, message_fields, struct_type
 
 __all__ = ["Plan", "UnplannableError", "decode_matrix", "plan"]
 
@@ -232,7 +232,7 @@ def _offsets(sizes: list[int], n: int) -> npt.NDArray[np.int32]:
     return out.astype(np.int32)
 
 
-def _values(nodes: list[Node], segs: Segments, arrow: pa.DataType) -> pa.Array:
+def _values(nodes: list[Node], segs: Segments, arrow: pa.DataType) -> pa.Array:  # noqa: PLR0911  one exit per node kind
     """Decode like-typed nodes (the same field of each list element) into one array, row-major.
 
     ``segs`` are row matrices decoded as one (rows of the first, then the next). For ``n`` rows and ``k``
@@ -253,6 +253,9 @@ def _values(nodes: list[Node], segs: Segments, arrow: pa.DataType) -> pa.Array:
         arrs: list[Arr] = nodes  # type: ignore[assignment]
         blocks = [_field(segs, a.off, item * a.count) for a in arrs]
         data = np.ascontiguousarray(blocks[0] if k == 1 else np.concatenate(blocks, axis=1))
+        if head.base in BYTE_BASES:
+            offsets = _offsets([a.count for a in arrs], n)
+            return pa.Array.from_buffers(pa.binary(), n * k, [None, pa.py_buffer(offsets), pa.py_buffer(data)])
         flat = data.view(dtype).reshape(-1)
         values = from_numpy(flat, PRIMITIVES[head.base])
         return pa.ListArray.from_arrays(from_numpy(_offsets([a.count for a in arrs], n), pa.int32()), values)

@@ -164,6 +164,7 @@ def test_a_million_beams_per_scan_is_refused_before_it_is_loaded(
     capsys.readouterr()
     doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text())
     del doc["topics"]["joint_cmd"]  # the test mix has no /cmd_vel
+    doc.pop("trials", None)  # its command is joint_cmd
     protocol = tmp_path / "lab.yaml"
     protocol.write_text(yaml.safe_dump(doc))
     err = _cli(["sync", "--ingested", str(ingested), "--out", str(tmp_path / "synced"), "--protocol", str(protocol)],
