@@ -357,6 +357,19 @@ def _features(data: pl.DataFrame, spec: FeatureSpec) -> np.ndarray[Any, np.dtype
     return feature_matrix(scan, scalars, spec)
 
 
+def _with_truth(trajectory: dict[str, Any], sim: Any) -> dict[str, Any]:
+    """A session's delay path, with the simulated demonstrator's wandering delay at its knots where known."""
+    wander = sim.get("demonstrator_delay_wander") if isinstance(sim, dict) else None
+    if wander is None:
+        return trajectory
+    from ladpipe.sim.reaction import delay_at  # the simulator's truth, nothing else of it
+
+    link = float(sim.get("assist_latency_s") or 0.0)
+    knots = np.asarray(trajectory["t_ns"], dtype=np.int64)
+    truth = 1e3 * (delay_at(wander, knots - round(link * 1e9)) + link)  # knots are the commands' log times
+    return {**trajectory, "truth_ms": [round(float(v), 1) for v in truth]}
+
+
 def _alignment(protocol: Protocol, rows_info: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """How features and target were paired: each session's reaction delay, where it came from, its curve."""
     sessions: dict[str, Any] = {}
@@ -375,6 +388,8 @@ def _alignment(protocol: Protocol, rows_info: dict[str, dict[str, Any]]) -> dict
             "estimate": rec.get("session"),
             "truth_ms": truth,
         }
+        if rec.get("trajectory") is not None:
+            sessions[name]["trajectory"] = _with_truth(rec["trajectory"], sim)
         if rec.get("pooled") and rec.get("demonstrator") is not None:
             by_demonstrator[str(rec["demonstrator"])] = rec["pooled"]
     a = protocol.alignment

@@ -133,6 +133,10 @@ class DemonstratorConfig:
     noise_std: float = 0.05  #: std of the demonstrator's angular noise (rad/s): the floor a model can reach
     noise_tau: float = 0.05  #: noise correlation time (s; AR(1))
     delay: float = 0.25  #: reaction delay: uses inputs logged at least this long before acting (s)
+    #: the delay wanders up to this either side of ``delay`` within a session (s; 0: steady, see ``reaction``)
+    delay_swing: float = 0.0
+    delay_slow_period: float = 40.0  #: period of the wandering delay's slow swing (s)
+    delay_fast_period: float = 11.0  #: ... and of its faster one (s)
     k_user: float = 0.6  #: weight of the driver's angular command, right turns un-attenuated
     right_gain: float = 0.3  #: the demonstrator's model of the driver's right-turn attenuation
     k_gaze: float = 1.1  #: weight of the gaze yaw (rad/s per rad)

@@ -44,6 +44,7 @@ from ladpipe.sim.course import Course
 from ladpipe.sim.driver import Driver
 from ladpipe.sim.gaze import gaze_sample, make_failures
 from ladpipe.sim.planner import Planner
+from ladpipe.sim.reaction import delay_at, wander
 from ladpipe.sim.safety import Clearance, clearance, safe_command
 from ladpipe.sim.scanner import ScannerArray
 from ladpipe.sim.shared import HapticNegotiation
@@ -152,7 +153,9 @@ def run_session(
     ``assistant`` (the demonstrator by default) or, with ``onboard``, the policy on her device at its ticks.
     """
     ss = np.random.SeedSequence(_seed_entropy(spec))
-    r_goal, r_drv, r_scan, r_gaze, r_dem, r_clock, r_odom = (np.random.default_rng(s) for s in ss.spawn(7))
+    r_goal, r_drv, r_scan, r_gaze, r_dem, r_clock, r_odom, r_wander = (
+        np.random.default_rng(s) for s in ss.spawn(8)
+    )
     rates, ch = cfg.rates, cfg.chair
     dt = 1.0 / rates.physics
     dt_ns = round(1e9 * dt)
@@ -161,6 +164,8 @@ def run_session(
     planner = Planner(course, ch, cfg.driver)
     driver = Driver(cfg.driver, ch, planner, _goal_iter(spec, course, r_goal), spec.help_allowed, r_drv, dt)
     present = (spec.help_allowed or negotiation is not None) and onboard is None
+    # the default demonstrator's delay may wander (``ladpipe.sim.reaction``); a given assistant keeps its own
+    wandering = wander(cfg.demonstrator, spec.start_ns, r_wander) if present and assistant is None else None
     if present and assistant is None:
         assistant = Demonstrator(cfg.demonstrator, scanners.geometries(), rates.physics, r_dem)
     offset_ns = int(r_clock.uniform(-cfg.clock.offset_range_s, cfg.clock.offset_range_s) * 1e9)
@@ -265,7 +270,7 @@ def run_session(
         helpv[k] = out.help
         # Demonstrator: acts on what was logged at least `delay` ago.
         if assistant is not None:
-            cutoff = t_ns - delay_ns
+            cutoff = t_ns - (delay_ns if wandering is None else round(float(delay_at(wandering, t_ns)) * 1e9))
             for j in range(n_sc):
                 while scan_ptr[j] < len(scan_ns[j]) and scan_ns[j][scan_ptr[j]] <= cutoff:
                     scan_ptr[j] += 1
@@ -417,6 +422,7 @@ def run_session(
         "noise_std": cfg.demonstrator.noise_std if present else None,
         "noise_tau_s": cfg.demonstrator.noise_tau if present else None,
         "demonstrator_delay_s": cfg.demonstrator.delay if present else None,
+        **({"demonstrator_delay_wander": wandering} if wandering is not None else {}),
         "assist_latency_s": rates.assist_latency,
         "gaze_latency_s": rates.gaze_latency,
         "clock_offset_s": offset_ns * 1e-9,

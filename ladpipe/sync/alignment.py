@@ -7,7 +7,8 @@ scalar feature with its positive part and tanh, and the merged inverted scan poo
 squares. Streams built from the target at the same instant (``target_derived``) are left out, or they would
 explain it at ``d = 0``. The score is the block cross-validated RMSE (contiguous blocks, fitted on the others),
 so the curve's minimum is the delay whose inputs predict best on data the fit has not seen; its uncertainty is
-the spread of that minimum over a block bootstrap.
+the spread of that minimum over a block bootstrap. Each row's out-of-fold error is also kept, under the basis
+plus hinges of the scan sectors, for a delay that varies in time (:mod:`ladpipe.sync.varying`).
 
 Sessions are pooled per demonstrator over the training sessions only (the test course only tests); each
 session's own curve is kept for the report.
@@ -24,7 +25,7 @@ import numpy.typing as npt
 
 from ladpipe.runtime.sampling import latest_at_or_before
 
-__all__ = ["DelayCurve", "DelayInputs", "delay_curve", "pool_curves"]
+__all__ = ["DelayCurve", "DelayInputs", "DelayPath", "delay_curve", "pool_curves"]
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -37,6 +38,9 @@ BLOCKS = 10
 RIDGE = 1e-3
 #: Block-bootstrap resamples for the interval of the minimum.
 BOOTSTRAP = 400
+#: Where the per-row errors for a varying delay add hinges ``max(s - c, 0) ** 2`` of each sector's inverted
+#: scan (1/m): locally the plain basis's misfit near obstacles can outweigh the delay's own signal.
+HINGES = (0.5, 0.8)
 
 
 @dataclass(frozen=True)
@@ -56,12 +60,30 @@ class DelayInputs:
 
 
 @dataclass(frozen=True)
+class DelayPath:
+    """A delay that varies in time: ``delay_ns`` at knot times ``knots_ns`` (the demonstrator's command times,
+    log clock), linear between them and constant beyond."""
+
+    knots_ns: I64
+    delay_ns: F64
+
+    def at(self, t_ns: I64) -> I64:
+        """The delay (ns) at each of ``t_ns``."""
+        out: I64 = np.rint(np.interp(t_ns, self.knots_ns, self.delay_ns)).astype(np.int64)
+        return out
+
+
+@dataclass(frozen=True)
 class DelayCurve:
-    """Cross-validated squared error per block (``(blocks, candidates)``) and rows per block."""
+    """Cross-validated squared error per block (``(blocks, candidates)``) and rows per block; for one session
+    also each evaluated row's time (ns) and out-of-fold squared error per candidate (``(rows, candidates)``),
+    from which :mod:`ladpipe.sync.varying` follows a delay that changes in time."""
 
     delays_ms: F64
     sse: F64
     rows: F64
+    row_t: I64 | None = None
+    row_sq: F64 | None = None
 
     @property
     def rmse(self) -> F64:
@@ -144,8 +166,9 @@ def _eval_rows(target_t: I64) -> I64:
     return np.arange(0, target_t.size, every, dtype=np.int64)
 
 
-def delay_curve(inputs: DelayInputs, delays_ns: Sequence[int]) -> DelayCurve | None:
-    """Block-CV error of explaining the demonstrator's command from inputs ``d`` earlier, per candidate ``d``.
+def delay_curve(inputs: DelayInputs, delays_ns: Sequence[int], base: DelayPath | None = None) -> DelayCurve | None:
+    """Block-CV error of explaining the demonstrator's command from inputs ``d`` earlier, per candidate ``d``
+    (with ``base``: ``d`` more than the path's delay at each command, ``d`` may be negative).
 
     ``None`` when the session has too few demonstrator messages with every input (under ``4 * BLOCKS``).
     """
@@ -154,8 +177,9 @@ def delay_curve(inputs: DelayInputs, delays_ns: Sequence[int]) -> DelayCurve | N
     y = inputs.target[rows]
     finite = np.all(np.isfinite(y), axis=1)
     designs, usable = [], finite.copy()
+    start = t if base is None else t - base.at(t)
     for d in delays_ns:
-        X, ok = _design(inputs, t - int(d))
+        X, ok = _design(inputs, start - int(d))
         designs.append(X)
         usable &= ok
     n = int(usable.sum())
@@ -164,15 +188,26 @@ def delay_curve(inputs: DelayInputs, delays_ns: Sequence[int]) -> DelayCurve | N
     y = y[usable]
     edges = (np.arange(BLOCKS + 1) * n) // BLOCKS
     sse = np.zeros((BLOCKS, len(designs)))
+    row_sq = np.zeros((n, len(designs)))
     counts = np.diff(edges).astype(np.float64) * y.shape[1]
+    sectors = inputs.sectors[0][1].shape[1] if inputs.sectors else 0
     for j, X in enumerate(designs):
-        sse[:, j] = _block_cv_sse(X[usable], y, edges)
-    return DelayCurve(np.asarray(delays_ns, dtype=np.float64) / 1e6, sse, counts)
+        sse[:, j], _ = _block_cv_sse(X[usable], y, edges)
+        _, row_sq[:, j] = _block_cv_sse(_with_hinges(X[usable], sectors), y, edges)
+    return DelayCurve(np.asarray(delays_ns, dtype=np.float64) / 1e6, sse, counts, t[usable], row_sq)
 
 
-def _block_cv_sse(X: F64, y: F64, edges: I64) -> F64:
+def _with_hinges(X: F64, sectors: int) -> F64:
+    """The basis plus :data:`HINGES` of its ``sectors`` scan-sector columns (they precede their squares, last)."""
+    if sectors == 0:
+        return X
+    sec = X[:, X.shape[1] - 2 * sectors : X.shape[1] - sectors]
+    return np.concatenate([X, *(np.maximum(sec - c, 0.0) ** 2 for c in HINGES)], axis=1)
+
+
+def _block_cv_sse(X: F64, y: F64, edges: I64) -> tuple[F64, F64]:
     """Squared error of each contiguous block ``edges[k]:edges[k+1]`` under a ridge fit on the other blocks
-    (normal equations per block)."""
+    (normal equations per block), and of each row."""
     mu, sd = X.mean(axis=0), X.std(axis=0)
     sd[sd == 0] = 1.0
     Z = np.concatenate([np.ones((X.shape[0], 1)), (X - mu) / sd], axis=1)
@@ -187,11 +222,13 @@ def _block_cv_sse(X: F64, y: F64, edges: I64) -> F64:
     penalty = RIDGE * X.shape[0] * np.eye(p)
     penalty[0, 0] = 0.0
     out = np.zeros(BLOCKS)
+    per_row = np.zeros(X.shape[0])
     for k in range(BLOCKS):
         w = np.linalg.solve(G_all - G[k] + penalty, B_all - B[k])
         r = y[blocks[k]] - Z[blocks[k]] @ w
         out[k] = float(np.sum(r * r))
-    return out
+        per_row[blocks[k]] = np.sum(r * r, axis=1)
+    return out, per_row
 
 
 def pool_curves(curves: Sequence[DelayCurve]) -> DelayCurve | None:

@@ -27,7 +27,7 @@ from ladpipe.runtime.fields import split_candidates
 from ladpipe.runtime.frames import TF_TOPICS, Pose2D, frame_id, quaternion_yaw
 from ladpipe.runtime.sampling import DELAYED, SamplingPlan, StreamPlan, latest_at_or_before
 from ladpipe.sessions import no_demonstrator
-from ladpipe.sync.alignment import DelayInputs
+from ladpipe.sync.alignment import DelayInputs, DelayPath
 from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock
 from ladpipe.sync.diagnostics import topic_quality
 from ladpipe.sync.grid import make_grid
@@ -329,17 +329,21 @@ def _key_value(sess: IngestedSession, name: str) -> Any:
     return sess.keys.get(name)
 
 
-def _grid(loaded: LoadedSession, delay_ns: int) -> pl.DataFrame:
+def _grid(loaded: LoadedSession, delay: int | DelayPath) -> pl.DataFrame:
     """Ticks at which every stream can have a sample: after each stream's first message (plus the delay for
-    the delayed ones) and up to its last."""
+    the delayed ones; a varying delay's largest) and up to its last (plus its smallest)."""
+    if isinstance(delay, DelayPath):
+        late, early = int(np.ceil(delay.delay_ns.max())), int(np.floor(delay.delay_ns.min()))
+    else:
+        late = early = delay
     starts, ends = [], []
     for s in loaded.streams:
         t = s.times
         if t.size == 0:
             continue
-        shift = delay_ns if s.plan.when == DELAYED else 0
-        starts.append(int(t[0]) + shift)
-        ends.append(int(t[-1]) + shift)
+        delayed = s.plan.when == DELAYED
+        starts.append(int(t[0]) + (late if delayed else 0))
+        ends.append(int(t[-1]) + (early if delayed else 0))
     sess = loaded.sess
     if not starts or max(starts) > min(ends):
         raise DataError(
@@ -364,26 +368,36 @@ def _take(frame: pl.DataFrame, columns: list[str], idx: npt.NDArray[np.int64]) -
     return {c: table.column(c).combine_chunks().take(where) for c in columns}
 
 
-def feature_times(loaded: LoadedSession, ticks: npt.NDArray[np.int64], delay_ns: int) -> npt.NDArray[np.int64]:
+def feature_times(
+    loaded: LoadedSession, ticks: npt.NDArray[np.int64], delay: int | DelayPath
+) -> npt.NDArray[np.int64]:
     """When the delayed streams are sampled for each tick: the target's own sample time minus the delay (the
-    tick minus the delay where the tick has no fresh target sample). Never after the tick."""
+    tick minus the delay where the tick has no fresh target sample; a varying delay taken at that time).
+    Never after the tick."""
     target = loaded.target_stream()
     anchor = ticks.copy()
     if target is not None:
         idx, _ = latest_at_or_before(target.times, ticks, target.plan.max_age_ns)
         have = idx >= 0
         anchor[have] = target.times[idx[have]]
-    out: npt.NDArray[np.int64] = anchor - np.int64(delay_ns)
+    if isinstance(delay, DelayPath):
+        varying: npt.NDArray[np.int64] = anchor - np.maximum(delay.at(anchor), 0)
+        return varying
+    out: npt.NDArray[np.int64] = anchor - np.int64(delay)
     return out
 
 
-def sample_session(loaded: LoadedSession, delay_ns: int, alignment: dict[str, Any] | None = None) -> SyncResult:
-    """Run the sampling plan over one loaded session with the demonstrator's delay ``delay_ns``."""
+def sample_session(
+    loaded: LoadedSession, delay: int | DelayPath, alignment: dict[str, Any] | None = None
+) -> SyncResult:
+    """Run the sampling plan over one loaded session with the demonstrator's delay: ``delay`` ns, or a
+    :class:`~ladpipe.sync.varying.DelayPath` (the sampling plan then records its mean)."""
     sess, protocol = loaded.sess, loaded.protocol
-    grid = _grid(loaded, delay_ns)
+    grid = _grid(loaded, delay)
     ticks = grid.get_column("t_ns").to_numpy()
     n = ticks.size
-    query = feature_times(loaded, ticks, delay_ns)
+    query = feature_times(loaded, ticks, delay)
+    delay_ns = round(float(delay.delay_ns.mean())) if isinstance(delay, DelayPath) else delay
     columns: dict[str, Any] = {"t_ns": ticks, "features_t_ns": query}
     types = {f.name: f.type for f in synced_schema(protocol.scan_beams)}
     for name, _ in KEY_COLUMNS:

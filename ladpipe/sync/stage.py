@@ -3,7 +3,10 @@
 Where the protocol leaves the reaction delay to be estimated (``alignment: {delay_ms: auto}``), every session
 is loaded first, each session's delay curve computed, and the curves pooled per demonstrator over the training
 sessions only; each session is then sampled with its demonstrator's delay (a demonstrator with no training
-session takes the pool of every training session).
+session takes the pool of every training session). Cross-validation on a demonstrator's training sessions
+decides whether that delay varies in time (:mod:`ladpipe.sync.varying`); where it does, every session of that
+demonstrator, test sessions too, is sampled along its own estimated path: the delay is how the demonstrator
+reacted in that session, not part of any model.
 """
 
 from __future__ import annotations
@@ -18,10 +21,11 @@ import pyarrow.parquet as pq
 from ladpipe.io import atomic_dir, claim, write_json
 from ladpipe.protocol import Protocol, load_protocol
 from ladpipe.sessions import no_demonstrator
-from ladpipe.sync.alignment import DelayCurve, delay_curve, pool_curves
+from ladpipe.sync.alignment import DelayCurve, DelayInputs, DelayPath, delay_curve, pool_curves
 from ladpipe.sync.ingested import IngestedSession, find_sessions
 from ladpipe.sync.schema import SYNCED_META_KEY, SYNCED_VERSION
 from ladpipe.sync.session import LoadedSession, SyncResult, delay_inputs, load_session, sample_session
+from ladpipe.sync.varying import Smoothing, choose_smoothing, delay_path
 
 __all__ = ["DIAGNOSTICS_SUFFIX", "candidate_delays", "estimate_delays", "sync_all", "sync_session", "write_synced"]
 
@@ -62,29 +66,41 @@ def candidate_delays(protocol: Protocol) -> list[int]:
     return [round(i * a.step_ms * 1e6) for i in range(k + 1)]
 
 
-def estimate_delays(loaded: list[LoadedSession], protocol: Protocol) -> dict[str, tuple[int, dict[str, Any]]]:
-    """Per session: the delay (ns) to sample it with and what the alignment record says about it."""
+def estimate_delays(
+    loaded: list[LoadedSession], protocol: Protocol
+) -> dict[str, tuple[int | DelayPath, dict[str, Any]]]:
+    """Per session: the delay (ns, or a path in time) to sample it with and what the alignment record says."""
     if not protocol.alignment.auto:
         assert protocol.alignment.delay_ms is not None
         fixed = round(protocol.alignment.delay_ms * 1e6)
         return {ls.sess.name: (fixed, {"source": "fixed by the protocol"}) for ls in loaded}
     delays = candidate_delays(protocol)
     curves: dict[str, DelayCurve] = {}
+    inputs: dict[str, DelayInputs] = {}
     for ls in loaded:
-        inputs = None if no_demonstrator(ls.sess.keys) else delay_inputs(ls)
-        curve = None if inputs is None else delay_curve(inputs, delays)
-        if curve is not None:
-            curves[ls.sess.name] = curve
+        own_inputs = None if no_demonstrator(ls.sess.keys) else delay_inputs(ls)
+        curve = None if own_inputs is None else delay_curve(own_inputs, delays)
+        if curve is not None and own_inputs is not None:
+            curves[ls.sess.name], inputs[ls.sess.name] = curve, own_inputs
     training = {ls.sess.name for ls in loaded if _is_training(ls) and ls.sess.name in curves}
     who = {ls.sess.name: str(ls.sess.keys.get("demonstrator")) for ls in loaded}
     pools: dict[str, dict[str, Any]] = {}
+    smoothing: dict[str, Smoothing] = {}
     for person in sorted({who[n] for n in training}):
-        pooled = pool_curves([curves[n] for n in sorted(training) if who[n] == person])
+        mine = [curves[n] for n in sorted(training) if who[n] == person]
+        pooled = pool_curves(mine)
         assert pooled is not None
-        pools[person] = {**pooled.summary(), "sessions": sorted(n for n in training if who[n] == person)}
+        chosen, why = choose_smoothing(mine)
+        pools[person] = {
+            **pooled.summary(),
+            "sessions": sorted(n for n in training if who[n] == person),
+            "varying": why,
+        }
+        if chosen is not None:
+            smoothing[person] = chosen
     everyone = pool_curves([curves[n] for n in sorted(training)])
     fallback = everyone.summary() if everyone is not None else None
-    out: dict[str, tuple[int, dict[str, Any]]] = {}
+    out: dict[str, tuple[int | DelayPath, dict[str, Any]]] = {}
     for ls in loaded:
         name = ls.sess.name
         own = curves[name].summary() if name in curves else None
@@ -99,8 +115,14 @@ def estimate_delays(loaded: list[LoadedSession], protocol: Protocol) -> dict[str
             used, source = {"delay_ms": 0.0}, "nothing to estimate from (no demonstrator stream): 0"
         record: dict[str, Any] = {"source": source, "demonstrator": who[name], "session": own}
         if pool is not None or fallback is not None:
-            record["pooled"] = {k: used[k] for k in ("delay_ms", "ci_ms", "rows", "sessions") if k in used}
-        out[name] = (round(float(used["delay_ms"]) * 1e6), record)
+            record["pooled"] = {k: used[k] for k in ("delay_ms", "ci_ms", "rows", "sessions", "varying") if k in used}
+        sm = smoothing.get(who[name]) if pool is not None else None
+        if sm is not None and name in curves:
+            path, record["trajectory"] = delay_path(curves[name], sm, inputs[name])
+            record["source"] = f"this session's own path in time (demonstrator {who[name]!r}'s delay varies)"
+            out[name] = (path, record)
+        else:
+            out[name] = (round(float(used["delay_ms"]) * 1e6), record)
     return out
 
 

@@ -1,0 +1,230 @@
+"""A reaction delay that may vary in time: a smooth path over the candidate delays, chosen by cross-validation.
+
+Each session's :class:`~ladpipe.sync.alignment.DelayCurve` keeps every evaluated row's out-of-fold squared
+error at every candidate delay. Summed into knots ``KNOT_S`` apart and smoothed over a Gaussian window, they
+give a local curve per knot; a dynamic-programming (Viterbi) path over the candidates minimises the local
+error plus ``penalty`` times the squared step between neighbouring knots, so the path follows the delay where
+the data pin it down and stays smooth where they do not. A steady delay is the limit of an infinite penalty.
+
+Which (window, penalty), and whether a varying delay at all, is chosen on the training sessions by a second
+cross-validation: the rows are cut into ``CHUNK_S`` chunks, the path is estimated from every other chunk and
+scored on the chunks in between (its value there comes from the neighbours only), and the other way round.
+The varying delay is taken only where its held-out error beats the steady one's by more than ``Z`` standard
+errors of the paired per-chunk differences, so a steady demonstrator keeps its steady estimate.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from scipy.ndimage import gaussian_filter1d
+
+from ladpipe.sync.alignment import DelayCurve, DelayInputs, DelayPath, delay_curve
+
+__all__ = ["Smoothing", "choose_smoothing", "delay_path"]
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+
+#: Spacing of the path's knots (s).
+KNOT_S = 0.5
+#: Length of the chunks the selection holds out in turn (s).
+CHUNK_S = 2.0
+#: Windows (Gaussian std, s) and penalties (relative squared error per squared candidate step) tried.
+WINDOWS_S = (0.5, 1.0, 2.0)
+PENALTIES = (0.01, 0.1)
+#: The fastest a path may change (s of delay per s): a jump faster than attention drifts is a local alias.
+MAX_RATE = 0.04
+#: Penalties are per squared step of this many ms, whatever the candidates' spacing.
+PENALTY_STEP_MS = 10.0
+#: Passes that refine the path: inputs re-sampled along it, offsets of up to ``OFFSET_MS`` either side in
+#: half the candidates' step, the basis refitted on inputs that are now nearly aligned (a sharper curve).
+REFITS = 2
+OFFSET_MS = 60.0
+#: Standard errors by which the varying delay must beat the steady one on held-out chunks.
+Z = 2.0
+#: Chunk-bootstrap resamples for the path's band.
+BOOTSTRAP = 100
+
+
+@dataclass(frozen=True)
+class Smoothing:
+    """How smooth the delay path is: the local window (Gaussian std, s) and the step penalty."""
+
+    window_s: float
+    penalty: float
+
+    def to_dict(self) -> dict[str, float]:
+        return {"window_s": self.window_s, "penalty": self.penalty}
+
+
+def _knots(t: I64) -> tuple[I64, I64]:
+    """Knot times covering ``t`` and each row's knot."""
+    step = round(KNOT_S * 1e9)
+    start = int(t[0])
+    idx = ((t - start) // step).astype(np.int64)
+    knots = start + step * np.arange(int(idx[-1]) + 1, dtype=np.int64) + step // 2
+    return knots, idx
+
+
+def _local(curve: DelayCurve, weight: F64, idx: I64, nk: int, window_s: float) -> F64:
+    """Weighted local mean squared error per knot and candidate, smoothed over the window."""
+    assert curve.row_sq is not None
+    sums = np.zeros((nk, curve.row_sq.shape[1]))
+    np.add.at(sums, idx, curve.row_sq * weight[:, None])
+    counts = np.zeros(nk)
+    np.add.at(counts, idx, weight)
+    sigma = window_s / KNOT_S
+    s = gaussian_filter1d(sums, sigma, axis=0, mode="constant")
+    c = gaussian_filter1d(counts, sigma, mode="constant")
+    out: F64 = s / np.maximum(c, 1e-12)[:, None]
+    return out
+
+
+def _viterbi(cost: F64, penalty: float, max_step: int) -> I64:
+    """The candidate index per knot minimising ``sum(cost) + penalty * sum(step**2)`` (steps in candidates,
+    at most ``max_step`` from one knot to the next)."""
+    nk, nc = cost.shape
+    j = np.arange(nc)
+    step = np.abs(j[:, None] - j[None, :])  # [from, to]
+    jump = np.where(step <= max_step, penalty * step**2.0, np.inf)
+    acc = cost[0].copy()
+    back = np.zeros((nk, nc), dtype=np.int64)
+    for k in range(1, nk):
+        total = acc[:, None] + jump
+        back[k] = np.argmin(total, axis=0)
+        acc = total[back[k], j] + cost[k]
+    path = np.zeros(nk, dtype=np.int64)
+    path[-1] = int(np.argmin(acc))
+    for k in range(nk - 1, 0, -1):
+        path[k - 1] = back[k, path[k]]
+    return path
+
+
+def _path_index(curve: DelayCurve, weight: F64, smoothing: Smoothing | None) -> F64:
+    """Candidate index (fractional) per knot; ``None`` smoothing: the steady minimum."""
+    assert curve.row_t is not None and curve.row_sq is not None
+    knots, idx = _knots(curve.row_t)
+    if smoothing is None:
+        total = (curve.row_sq * weight[:, None]).sum(axis=0)
+        return np.full(knots.size, float(np.argmin(total)))
+    local = _local(curve, weight, idx, knots.size, smoothing.window_s)
+    scale = float(np.min(local.mean(axis=0)))
+    cost = local / max(scale, 1e-12)
+    step_ms = float(curve.delays_ms[1] - curve.delays_ms[0]) if curve.delays_ms.size > 1 else 1.0
+    max_step = max(1, int(np.ceil(MAX_RATE * KNOT_S * 1e3 / step_ms - 1e-9)))
+    penalty = smoothing.penalty * (step_ms / PENALTY_STEP_MS) ** 2
+    path = _viterbi(cost, penalty, max_step).astype(np.float64)
+    out: F64 = gaussian_filter1d(path, 1.0, mode="nearest")
+    return out
+
+
+def _at_rows(curve: DelayCurve, index: F64) -> F64:
+    """Each row's squared error at the path's (fractional) candidate index, interpolated between candidates."""
+    assert curve.row_t is not None and curve.row_sq is not None
+    _, idx = _knots(curve.row_t)
+    f = index[idx]
+    lo = np.clip(np.floor(f).astype(np.int64), 0, curve.row_sq.shape[1] - 1)
+    hi = np.minimum(lo + 1, curve.row_sq.shape[1] - 1)
+    a = f - lo
+    r = np.arange(f.size)
+    out: F64 = (1 - a) * curve.row_sq[r, lo] + a * curve.row_sq[r, hi]
+    return out
+
+
+def _held_out(curve: DelayCurve, smoothing: Smoothing | None) -> F64:
+    """Squared error per chunk, each chunk scored by a path estimated from the chunks of the other parity."""
+    assert curve.row_t is not None
+    chunk = ((curve.row_t - curve.row_t[0]) // round(CHUNK_S * 1e9)).astype(np.int64)
+    out = np.zeros(int(chunk[-1]) + 1)
+    for parity in (0, 1):
+        fit = (chunk % 2 != parity).astype(np.float64)
+        err = _at_rows(curve, _path_index(curve, fit, smoothing))
+        held = chunk % 2 == parity
+        np.add.at(out, chunk[held], err[held])
+    return out
+
+
+def choose_smoothing(curves: Sequence[DelayCurve]) -> tuple[Smoothing | None, dict[str, Any]]:
+    """The smoothing whose held-out error over ``curves`` (one demonstrator's training sessions) is least,
+    or ``None`` (steady) unless it beats the steady delay by ``Z`` standard errors; and the record of why."""
+    usable = [c for c in curves if c.row_t is not None and c.row_t.size > 1]
+    if not usable:
+        return None, {"chosen": "steady", "why": "no session with rows to cross-validate"}
+    steady = np.concatenate([_held_out(c, None) for c in usable])
+    rows = float(sum(c.row_t.size for c in usable if c.row_t is not None))
+    tried = []
+    best: tuple[float, Smoothing, F64] | None = None
+    for w in WINDOWS_S:
+        for p in PENALTIES:
+            sm = Smoothing(w, p)
+            err = np.concatenate([_held_out(c, sm) for c in usable])
+            tried.append({**sm.to_dict(), "rmse": round(float(np.sqrt(err.sum() / rows)), 6)})
+            if best is None or err.sum() < best[0]:
+                best = (float(err.sum()), sm, err)
+    assert best is not None
+    diff = steady - best[2]
+    se = float(diff.std(ddof=1) * np.sqrt(diff.size)) if diff.size > 1 else float("inf")
+    z = float(diff.sum() / se) if se > 0 else 0.0
+    chosen = best[1] if z > Z else None
+    record = {
+        "chosen": "varying" if chosen is not None else "steady",
+        "rule": f"varying where its held-out error beats the steady delay's by more than {Z} standard errors "
+        f"(paired {CHUNK_S} s chunks, every other chunk held out)",
+        "steady_rmse": round(float(np.sqrt(steady.sum() / rows)), 6),
+        "best": {**best[1].to_dict(), "rmse": round(float(np.sqrt(best[0] / rows)), 6)},
+        "z": round(z, 3),
+        "tried": tried,
+    }
+    return chosen, record
+
+
+def delay_path(
+    curve: DelayCurve, smoothing: Smoothing, inputs: DelayInputs, seed: int = 0
+) -> tuple[DelayPath, dict[str, Any]]:
+    """The session's delay path from all its rows, refined :data:`REFITS` times, and its record with a 95 %
+    chunk-bootstrap band (of the last pass, given the one before)."""
+    assert curve.row_t is not None
+    knots, _ = _knots(curve.row_t)
+    base = DelayPath(knots, _to_ns(curve, _path_index(curve, np.ones(curve.row_t.size), smoothing)))
+    step = float(curve.delays_ms[1] - curve.delays_ms[0]) / 2 if curve.delays_ms.size > 1 else 5.0
+    k = int(np.floor(OFFSET_MS / step + 1e-9))
+    offsets = [round(i * step * 1e6) for i in range(-k, k + 1)]
+    draws = np.repeat(base.delay_ns[None, :], 1, axis=0)
+    for _ in range(REFITS):
+        around = delay_curve(inputs, offsets, base)
+        if around is None or around.row_t is None:
+            break
+        at, _ = _knots(around.row_t)
+        start = base.at(at).astype(np.float64)
+        refined = DelayPath(at, start + _to_ns(around, _path_index(around, np.ones(around.row_t.size), smoothing)))
+        chunk = ((around.row_t - around.row_t[0]) // round(CHUNK_S * 1e9)).astype(np.int64)
+        rng = np.random.default_rng(seed)
+        draws = np.stack(
+            [
+                start + _to_ns(around, _path_index(around, rng.poisson(1.0, int(chunk[-1]) + 1)[chunk], smoothing))
+                for _ in range(BOOTSTRAP)
+            ]
+        )
+        base = refined
+    lo, hi = np.percentile(draws, [2.5, 97.5], axis=0) / 1e6
+    record = {
+        "clock": "log time (ns) of the demonstrator's commands",
+        "t_ns": [int(t) for t in base.knots_ns],
+        "delay_ms": [round(float(d) / 1e6, 1) for d in base.delay_ns],
+        "band_ms": [[round(float(v), 1) for v in lo], [round(float(v), 1) for v in hi]],
+        "mean_ms": round(float(base.delay_ns.mean()) / 1e6, 1),
+        "smoothing": smoothing.to_dict(),
+        "refits": REFITS,
+    }
+    return base, record
+
+
+def _to_ns(curve: DelayCurve, index: F64) -> F64:
+    """Fractional candidate indices as delays (ns)."""
+    out: F64 = np.interp(index, np.arange(curve.delays_ms.size), curve.delays_ms) * 1e6
+    return out
