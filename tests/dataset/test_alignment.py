@@ -60,12 +60,14 @@ def test_estimated_delay_matches_the_simulated_demonstrator(aligned: Path, logs:
     true_ms = 1e3 * (truth["demonstrator_delay_s"] + truth["assist_latency_s"])
     pooled = info["alignment"]["demonstrators"]["D1"]
     assert pooled["sessions"] == ["train-A"]  # estimated on the training course only
+    assert pooled["varying"]["chosen"] == "steady"  # a steady demonstrator keeps one delay
     assert abs(pooled["delay_ms"] - true_ms) <= 5.0
     lo, hi = pooled["ci_ms"]
     assert lo - 2.0 <= true_ms <= hi + 2.0
     for name in SESSIONS:
         rec = info["alignment"]["sessions"][name]
         assert rec["delay_ms"] == pooled["delay_ms"]  # the test course gets the training courses' estimate
+        assert "trajectory" not in rec
         assert rec["truth_ms"] == pytest.approx(true_ms)
         curve = rec["estimate"]["curve"]
         assert len(curve["delay_ms"]) == len(curve["rmse"]) == 61

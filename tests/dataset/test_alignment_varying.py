@@ -1,0 +1,124 @@
+"""The truth test on a simulated demonstrator whose delay wanders within each session: sync follows it (each
+session's own path, the test course's too), the true function scores at the noise on the rows, and the path
+is within 20 ms RMS of the truth; the steady delay would not do (so this test can fail)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+import pytest
+import yaml
+
+from ladpipe import ingest, sim
+from ladpipe.dataset import build_dataset
+from ladpipe.protocol import PIPELINES_DIR, Alignment, load_protocol
+from ladpipe.sim.config import DemonstratorConfig, SimConfig
+from ladpipe.sim.reaction import delay_at
+from ladpipe.sync import sync_all
+from ladpipe.sync.alignment import DelayCurve
+from ladpipe.sync.varying import Smoothing, _path_index, _viterbi
+
+SESSIONS = ["train-A", "train-B"]
+SWING_S = 0.1
+
+
+@pytest.fixture(scope="module")
+def wandering(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    root = tmp_path_factory.mktemp("wander")
+    base = SimConfig()
+    wander = dataclasses.replace(base.demonstrator, delay=0.28, delay_swing=SWING_S)
+    cfg = dataclasses.replace(base, demonstrator=wander)
+    manifest = sim.simulate_experiment(root / "raw", minutes=3.0, seed=5, plots=False, sessions=SESSIONS, config=cfg)
+    ingest.ingest_inputs([manifest], root / "ingested", strict=True, msg_dirs=[], progress=False)
+    doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text())
+    doc["split"] = {"key": "course", "train": ["A"], "test": ["B"], "exclude_roles": ["practice"]}
+    (root / "proto.yaml").write_text(yaml.safe_dump(doc))
+    protocol = load_protocol(root / "proto.yaml")
+    sync_all(root / "ingested", root / "synced", protocol)
+    dataset = build_dataset(root / "synced", root / "dataset", protocol, help_weight=2.0)
+    truth = {s["id"]: s["sim"] for s in yaml.safe_load(manifest.read_text())["sessions"]}
+    return {"root": root, "protocol": protocol, "dataset": dataset, "truth": truth}
+
+
+def _truth_rmse(dataset: Path, split: str) -> float:
+    info = json.loads((dataset / "info.json").read_text())
+    df = pl.read_parquet(dataset / info["data_file"]).filter(pl.col("split") == split)
+    f = sim.demonstrator_function(
+        np.stack(df["scan"].to_numpy()), df["gaze_yaw"].to_numpy(), df["user_ang"].to_numpy(), DemonstratorConfig()
+    )
+    return float(np.sqrt(np.mean((f - df["assist_ang"].to_numpy()) ** 2)))
+
+
+def test_sessions_yaml_records_the_wandering_delay(wandering: dict[str, Any]) -> None:
+    for name in SESSIONS:
+        w = wandering["truth"][name]["demonstrator_delay_wander"]
+        assert w["swing_s"] == SWING_S and w["mean_s"] == wandering["truth"][name]["demonstrator_delay_s"]
+        d = delay_at(w, w["start_ns"] + np.arange(0, 180, 0.1) * 1e9)
+        assert d.min() >= 0.28 - SWING_S - 1e-12 and d.max() <= 0.28 + SWING_S + 1e-12
+        assert d.max() - d.min() >= 0.08 * 2  # the swing the issue asks for, both ways
+
+
+def test_each_session_follows_its_own_path(wandering: dict[str, Any]) -> None:
+    info = json.loads((wandering["dataset"] / "info.json").read_text())
+    choice = info["alignment"]["demonstrators"]["D1"]["varying"]
+    assert choice["chosen"] == "varying" and choice["z"] > 2.0
+    for name in SESSIONS:  # train-B is the test course: its path is its own, from its own rows
+        sim_truth = wandering["truth"][name]
+        path = info["alignment"]["sessions"][name]["trajectory"]
+        link = sim_truth["assist_latency_s"]
+        knots = np.asarray(path["t_ns"], dtype=np.int64)
+        truth_ms = 1e3 * (delay_at(sim_truth["demonstrator_delay_wander"], knots - round(link * 1e9)) + link)
+        est = np.asarray(path["delay_ms"])
+        assert path["truth_ms"] == pytest.approx(truth_ms, abs=0.06)
+        assert float(np.sqrt(np.mean((est - truth_ms) ** 2))) <= 20.0, name
+        lo, hi = (np.asarray(b) for b in path["band_ms"])
+        assert np.all(lo <= est + 0.1) and np.all(est <= hi + 0.1)
+        steady = info["alignment"]["demonstrators"]["D1"]["delay_ms"]
+        assert float(np.sqrt(np.mean((steady - truth_ms) ** 2))) > 40.0  # one delay would miss by far more
+
+
+def test_truth_scores_at_the_noise_floor_along_the_paths(wandering: dict[str, Any]) -> None:
+    info = json.loads((wandering["dataset"] / "info.json").read_text())
+    noise = wandering["truth"]["train-B"]["noise_std"]
+    for split in ("train", "test"):
+        r = _truth_rmse(wandering["dataset"], split)
+        assert r <= 1.3 * noise, (split, r)
+        assert info["floor"]["truth_rmse"][split] == pytest.approx(r, rel=1e-9)
+
+
+def test_one_steady_delay_fails_the_truth_test(wandering: dict[str, Any]) -> None:
+    root = wandering["root"]
+    steady_ms = json.loads((wandering["dataset"] / "info.json").read_text())["alignment"]["demonstrators"]["D1"]
+    fixed = dataclasses.replace(wandering["protocol"], alignment=Alignment(delay_ms=steady_ms["delay_ms"]))
+    sync_all(root / "ingested", root / "synced-steady", fixed)
+    dataset = build_dataset(root / "synced-steady", root / "dataset-steady", fixed, help_weight=2.0)
+    assert _truth_rmse(dataset, "test") > 1.3 * wandering["truth"]["train-B"]["noise_std"]
+
+
+def test_no_feature_comes_from_after_its_tick_along_a_path(wandering: dict[str, Any]) -> None:
+    for name in SESSIONS:
+        df = pl.read_parquet(wandering["root"] / "synced" / f"{name}.parquet")
+        t, ft = df["t_ns"].to_numpy(), df["features_t_ns"].to_numpy()
+        assert np.all(ft <= t - 150_000_000)  # at least the smallest delay before the tick
+        lag = t - ft
+        assert lag.max() - lag.min() >= 150_000_000  # the pairing moves with the demonstrator's delay
+
+
+def test_the_path_tracks_a_moving_minimum_and_stays_put_on_a_flat_one() -> None:
+    delays = np.arange(0, 610, 10, dtype=np.float64)
+    t = np.arange(0, 60_000_000_000, 40_000_000, dtype=np.int64)
+    true = 300 + 80 * np.sin(2 * np.pi * t / 30e9)
+    sq = 0.01 + 1e-5 * (delays[None, :] - true[:, None]) ** 2
+    curve = DelayCurve(delays, np.zeros((1, delays.size)), np.ones(1), t, sq)
+    index = _path_index(curve, np.ones(t.size), Smoothing(0.5, 0.1))
+    knots_ms = np.interp(index, np.arange(delays.size), delays)
+    knot_t = (np.arange(index.size) + 0.5) * 0.5e9
+    assert np.sqrt(np.mean((knots_ms - (300 + 80 * np.sin(2 * np.pi * knot_t / 30e9))) ** 2)) < 10.0
+    flat = np.full((20, 7), 1.0)
+    flat[:, 3] = 0.5
+    assert _viterbi(flat, 0.1, 2).tolist() == [3] * 20
