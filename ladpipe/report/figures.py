@@ -11,10 +11,12 @@ import numpy as np
 import numpy.typing as npt
 
 __all__ = [
+    "DelayTrack",
     "TrackTrace",
     "broken_at_gaps",
     "plot_alignment",
     "plot_completion",
+    "plot_delay_paths",
     "plot_distributions",
     "plot_grid",
     "plot_paths",
@@ -195,6 +197,17 @@ def plot_distributions(samples: dict[str, FloatArray], path: Path, *, xlabel: st
     return _save(fig, path)
 
 
+@dataclass(frozen=True)
+class DelayTrack:
+    """One session's delay path for the figure: knot times (s into the session), delay, band, truth (ms)."""
+
+    t_s: FloatArray
+    delay_ms: FloatArray
+    lo_ms: FloatArray
+    hi_ms: FloatArray
+    truth_ms: FloatArray | None
+
+
 def plot_alignment(curves: dict[str, tuple[FloatArray, FloatArray, float]], path: Path) -> Path:
     """The reaction-delay estimate per session: alignment score against the delay tried, the chosen delay marked."""
     plt = _pyplot()
@@ -204,6 +217,22 @@ def plot_alignment(curves: dict[str, tuple[FloatArray, FloatArray, float]], path
         ax.axvline(chosen_ms, color=line.get_color(), ls=":", lw=0.8)
     ax.set_xlabel("features delayed by (ms)")
     ax.set_ylabel("block-CV RMSE of the command (target units)")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=6)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_delay_paths(paths: dict[str, DelayTrack], path: Path) -> Path:
+    """Each session's reaction delay along the session: the estimated path, its band, and the truth if known."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    for name, track in paths.items():
+        (line,) = ax.plot(track.t_s, track.delay_ms, lw=1.0, label=name)
+        ax.fill_between(track.t_s, track.lo_ms, track.hi_ms, color=line.get_color(), alpha=0.2, lw=0)
+        if track.truth_ms is not None:
+            ax.plot(track.t_s, track.truth_ms, color=line.get_color(), ls="--", lw=0.8)
+    ax.set_xlabel("time into the session (s)")
+    ax.set_ylabel("reaction delay (ms)")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=6)
     fig.tight_layout()
     return _save(fig, path)

@@ -12,12 +12,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ladpipe.report.document import Document, Heading, Image, Paragraph
-from ladpipe.report.figures import FloatArray, plot_alignment, plot_distributions
+from ladpipe.report.figures import DelayTrack, FloatArray, plot_alignment, plot_delay_paths, plot_distributions
 
 if TYPE_CHECKING:
     from ladpipe.report.build import ReportInputs
 
-__all__ = ["alignment_curves", "delivery_latencies_ms", "sample_ages_ms", "timing_section"]
+__all__ = ["alignment_curves", "delay_paths", "delivery_latencies_ms", "sample_ages_ms", "timing_section"]
 
 
 def sample_ages_ms(synced: Path, sessions: list[str]) -> dict[str, FloatArray]:
@@ -73,6 +73,22 @@ def alignment_curves(info: dict[str, Any]) -> dict[str, tuple[FloatArray, FloatA
     return out
 
 
+def delay_paths(info: dict[str, Any]) -> dict[str, DelayTrack]:
+    """``info.json``'s per-session delay paths (sessions sampled along a delay that varies in time)."""
+    sessions = ((info.get("alignment") or {}).get("sessions") or {}) if isinstance(info, dict) else {}
+    out = {}
+    for name, entry in sorted(sessions.items()):
+        path = (entry or {}).get("trajectory") or {}
+        if not path.get("t_ns"):
+            continue
+        t = np.asarray(path["t_ns"], np.float64)
+        lo, hi = path["band_ms"]
+        truth = path.get("truth_ms")
+        out[name] = DelayTrack((t - t[0]) / 1e9, np.asarray(path["delay_ms"], np.float64), np.asarray(lo, np.float64),
+                               np.asarray(hi, np.float64), None if truth is None else np.asarray(truth, np.float64))
+    return out
+
+
 def alignment_lines(info: dict[str, Any]) -> list[str]:
     """What the dataset's alignment says in words: each demonstrator's delay and interval, the truth where the
     sessions are simulated, and a warning where a feature carries the target."""
@@ -87,6 +103,12 @@ def alignment_lines(info: dict[str, Any]) -> list[str]:
         lines.append(f"Demonstrator {who}: reaction delay estimated at {est.get('delay_ms')} ms (95 % block-bootstrap "
                      f"interval {lo}-{hi} ms) on the training sessions {', '.join(est.get('sessions') or [])}; the "
                      "target is taken at the tick, the features that much earlier.")
+        varying = est.get("varying") or {}
+        if varying.get("chosen") == "varying":
+            lines.append(f"Demonstrator {who}'s delay varies in time (cross-validated on the training sessions: "
+                         f"RMSE {varying.get('best', {}).get('rmse')} along a path against "
+                         f"{varying.get('steady_rmse')} with one delay, {varying.get('z')} standard errors): each of "
+                         "their sessions, the test course's too, is paired along its own estimated path.")
     truths = sorted({v["truth_ms"] for v in (a.get("sessions") or {}).values() if v.get("truth_ms") is not None})
     if truths:
         lines.append(f"The simulator's true delay (reaction plus link): {', '.join(f'{t:g}' for t in truths)} ms.")
@@ -128,3 +150,8 @@ def timing_section(doc: Document, inputs: ReportInputs, info: dict[str, Any], ou
         img = plot_alignment(curves, out / "alignment.png")
         doc.add(Image(img, "Reaction-delay estimate per session: block-CV RMSE of explaining the demonstrator's "
                            "command from inputs that much earlier, against the delay; dotted, the delay used."))
+    paths = delay_paths(info)
+    if paths:
+        img = plot_delay_paths(paths, out / "delay_paths.png")
+        doc.add(Image(img, "Reaction delay along each session where it varies: the estimated path (solid), its "
+                           "95 % chunk-bootstrap band (shaded) and, for simulated sessions, the truth (dashed)."))

@@ -16,6 +16,7 @@ from ladpipe.report.figures import TrackTrace, broken_at_gaps, plot_grid, plot_t
 from ladpipe.report.timing import (
     alignment_curves,
     alignment_lines,
+    delay_paths,
     delivery_latencies_ms,
     sample_ages_ms,
     timing_section,
@@ -83,6 +84,25 @@ def test_sample_ages_and_alignment(tmp_path: Path) -> None:
     timing_section(doc, ReportInputs(synced=synced, dataset=dataset, ingested=tmp_path / "ingested"), info, tmp_path)
     images = [b for b in doc.blocks if isinstance(b, Image)]
     assert [i.path.name for i in images] == ["sync_ages.png", "latencies.png", "alignment.png"]
+
+
+def test_delay_paths_drawn_where_the_delay_varies(tmp_path: Path) -> None:
+    path = {"t_ns": [10_000_000_000, 10_500_000_000, 11_000_000_000], "delay_ms": [250.0, 270.0, 260.0],
+            "band_ms": [[240.0, 255.0, 250.0], [262.0, 281.0, 270.0]], "truth_ms": [252.0, 268.0, 262.0]}
+    info = {"alignment": {"mode": "auto", "demonstrators": {"D1": {
+                "delay_ms": 262.0, "ci_ms": [250, 270], "sessions": ["s1"],
+                "varying": {"chosen": "varying", "best": {"rmse": 0.1}, "steady_rmse": 0.12, "z": 4.2}}},
+            "sessions": {"s1": {"delay_ms": 260.0, "trajectory": path}, "s2": {"delay_ms": 262.0}}}}
+    (track,) = delay_paths(info).values()
+    assert track.t_s.tolist() == [0.0, 0.5, 1.0] and track.delay_ms.tolist() == [250.0, 270.0, 260.0]
+    assert track.lo_ms.tolist() == [240.0, 255.0, 250.0] and track.truth_ms is not None
+    assert delay_paths({"alignment": {"sessions": {"s2": {"delay_ms": 262.0}}}}) == {}
+    assert "varies in time" in " ".join(alignment_lines(info))
+    doc = Document("T")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    timing_section(doc, ReportInputs(synced=empty, dataset=empty, ingested=empty), info, tmp_path)
+    assert [b.path.name for b in doc.blocks if isinstance(b, Image)] == ["delay_paths.png"]
 
 
 def test_parameters_as_rows() -> None:
