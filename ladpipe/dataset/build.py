@@ -23,6 +23,7 @@ from ladpipe.dataset.layout import (
     QUALITY_FILE,
     SESSIONS_FILE,
     STATS_FILE,
+    TRAINING_DELAY_FILE,
     UNITS,
 )
 from ladpipe.dataset.split import session_split
@@ -34,6 +35,7 @@ from ladpipe.runtime.features import FeatureSpec, feature_matrix
 from ladpipe.runtime.format import sha256_file
 from ladpipe.sessions import no_demonstrator
 from ladpipe.sync.plan import compile_plan
+from ladpipe.sync.stage import TRAINING_DELAY_DIR
 
 __all__ = ["build_dataset", "feature_spec"]
 
@@ -151,6 +153,7 @@ def build_dataset(
         )
     )
     kept: list[pl.DataFrame] = []
+    again: list[pl.DataFrame] = []  # test sessions sampled with the training delay, where a path was used
     quality: dict[str, Any] = {}
     rows_info: dict[str, dict[str, Any]] = {}
     courses: set[str] = set()
@@ -206,6 +209,11 @@ def build_dataset(
             "alignment": (sess.diagnostics or {}).get("alignment"),
         }
         kept.append(frame.with_columns(pl.lit(which).alias("split")))
+        steady = synced / TRAINING_DELAY_DIR / path.name
+        if which == "test" and steady.is_file():
+            other = _read_synced(steady).frame
+            other = other.with_columns(drop_reasons(other, plan, needed)).filter(pl.col("_drop").is_null())
+            again.append(other.drop("_drop").with_columns(pl.lit(which).alias("split")))
     if not kept:
         raise DataError(
             "every session is excluded by the protocol's split",
@@ -223,6 +231,7 @@ def build_dataset(
         courses=sorted(courses),
         help_weight=help_weight,
         synced=synced,
+        again=again,
     )
 
 
@@ -266,6 +275,7 @@ def _write(
     courses: list[str],
     help_weight: float,
     synced: Path,
+    again: list[pl.DataFrame],
 ) -> Path:
     fold_of = {c: i for i, c in enumerate(courses)}
     frame = pl.concat(kept, how="vertical_relaxed")
@@ -284,23 +294,7 @@ def _write(
             path=synced,
             fix=f"sessions.yaml needs a {empty} course listed in the protocol's split",
         )
-    help_col = frame.get_column("help") if has_help else pl.Series("help", [False] * frame.height)
-    frame = frame.with_columns(
-        help_col.fill_null(False).alias("help"),
-        pl.when(help_col.fill_null(False)).then(help_weight).otherwise(1.0).alias("weight"),
-        pl.col("course").cast(pl.String).replace_strict(fold_of, return_dtype=pl.Int64).alias("fold"),
-    )
-    columns = [
-        "t_ns",
-        *KEY_COLUMNS,
-        "split",
-        "fold",
-        "weight",
-        "help",
-        *(["scan"] if spec.scan else []),
-        *dict.fromkeys(c for c in (*spec.scalars, *protocol.target) if c != "help"),
-    ]
-    data = frame.select(columns)
+    data = _columns(frame, protocol, spec, fold_of, help_weight)
     X = _features(data, spec)
     y = data.select(protocol.target).cast(pl.Float64).to_numpy()
     y = y[:, 0] if y.shape[1] == 1 else y
@@ -334,6 +328,17 @@ def _write(
             courses=courses,
             rows_info=rows_info,
         )
+        if again:
+            steady = _columns(pl.concat(again, how="vertical_relaxed"), protocol, spec, fold_of, help_weight)
+            pq.write_table(steady.to_arrow(), tmp / TRAINING_DELAY_FILE, compression="zstd", row_group_size=65536)
+            info["alignment"]["test_with_training_delay"] = {
+                "file": TRAINING_DELAY_FILE,
+                "sha256": sha256_file(tmp / TRAINING_DELAY_FILE),
+                "rows": steady.height,
+                "sessions": steady.get_column("session").unique(maintain_order=True).to_list(),
+                "why": "the test sessions paired with the training courses' steady delay instead of their own "
+                "path, so the sweep's test RMSE under that estimate is on record too",
+            }
         write_json(tmp / INFO_FILE, info)
         write_json(tmp / STATS_FILE, stats)
         write_json(tmp / SESSIONS_FILE, {"format_version": FORMAT_VERSION, "sessions": sessions})
@@ -347,6 +352,30 @@ def _write(
         }
         write_json(tmp / QUALITY_FILE, {"format_version": FORMAT_VERSION, "totals": totals, "sessions": quality})
     return out
+
+
+def _columns(
+    frame: pl.DataFrame, protocol: Protocol, spec: FeatureSpec, fold_of: dict[str, int], help_weight: float
+) -> pl.DataFrame:
+    """The dataset's columns of kept rows: help filled, weights, course folds, features and targets."""
+    has_help = "help" in protocol.topics
+    help_col = frame.get_column("help") if has_help else pl.Series("help", [False] * frame.height)
+    frame = frame.with_columns(
+        help_col.fill_null(False).alias("help"),
+        pl.when(help_col.fill_null(False)).then(help_weight).otherwise(1.0).alias("weight"),
+        pl.col("course").cast(pl.String).replace_strict(fold_of, return_dtype=pl.Int64).alias("fold"),
+    )
+    columns = [
+        "t_ns",
+        *KEY_COLUMNS,
+        "split",
+        "fold",
+        "weight",
+        "help",
+        *(["scan"] if spec.scan else []),
+        *dict.fromkeys(c for c in (*spec.scalars, *protocol.target) if c != "help"),
+    ]
+    return frame.select(columns)
 
 
 def _features(data: pl.DataFrame, spec: FeatureSpec) -> np.ndarray[Any, np.dtype[np.float64]]:

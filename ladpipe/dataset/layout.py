@@ -10,6 +10,7 @@ __all__ = [
     "QUALITY_FILE",
     "SESSIONS_FILE",
     "STATS_FILE",
+    "TRAINING_DELAY_FILE",
     "UNITS",
 ]
 
@@ -17,6 +18,9 @@ FORMAT = "ladpipe-dataset"
 #: Bump on any change a reader must know about; ``load_dataset`` refuses other versions.
 FORMAT_VERSION = 1
 DATA_FILE = "data.parquet"
+#: The test sessions sampled with the training courses' steady delay, where their own delay path was used
+#: (``info.json`` ``alignment.test_with_training_delay``); absent otherwise.
+TRAINING_DELAY_FILE = "test-training-delay.parquet"
 INFO_FILE = "info.json"
 STATS_FILE = "stats.json"
 SESSIONS_FILE = "sessions.json"

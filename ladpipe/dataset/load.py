@@ -126,6 +126,47 @@ def load_dataset(path: str | Path) -> Dataset:
             fix="rebuild with `ladpipe dataset`",
         )
     _check_sessions(sessions, frame, path / SESSIONS_FILE)
+    steady = _training_delay_table(path, info, frame.columns)
+    other = None if steady is None else _dataset(steady, spec, targets, info)
+    return _dataset(frame, spec, targets, info, test_training_delay=other)
+
+
+def _training_delay_table(path: Path, info: dict[str, Any], columns: list[str]) -> pl.DataFrame | None:
+    """The test rows paired with the training courses' delay (``alignment.test_with_training_delay``), checked
+    against their hash; ``None`` where the dataset has none."""
+    entry = (info.get("alignment") or {}).get("test_with_training_delay")
+    if not entry:
+        return None
+    table_path = path / str(entry["file"])
+    if not table_path.is_file() or sha256_file(table_path) != entry.get("sha256"):
+        raise VerificationError(
+            "the test rows with the training delay are missing or do not match their hash in info.json",
+            path=table_path,
+            fix="rebuild with `ladpipe dataset`",
+        )
+    try:
+        frame = pl.from_arrow(pq.read_table(table_path))
+    except (OSError, pa.ArrowException) as err:
+        raise FormatError(f"cannot read dataset table: {err}", path=table_path, fix="rebuild it") from err
+    assert isinstance(frame, pl.DataFrame)
+    if frame.columns != columns or frame.height != entry.get("rows"):
+        raise FormatError(
+            "the test rows with the training delay do not match the dataset's columns or their row count",
+            path=table_path,
+            fix="rebuild with `ladpipe dataset`",
+        )
+    return frame
+
+
+def _dataset(
+    frame: pl.DataFrame,
+    spec: FeatureSpec,
+    targets: tuple[str, ...],
+    info: dict[str, Any],
+    *,
+    test_training_delay: Dataset | None = None,
+) -> Dataset:
+    """One table's rows as a :class:`Dataset`."""
     scan = (
         np.asarray(frame.get_column("scan").to_numpy(), dtype=np.float32).reshape(frame.height, spec.beams)
         if spec.scan
@@ -149,6 +190,7 @@ def load_dataset(path: str | Path) -> Dataset:
         n_scan=spec.n_scan,
         info=info,
         fold=frame.get_column("fold").to_numpy().astype(np.int64),
+        test_training_delay=test_training_delay,
     )
 
 

@@ -34,6 +34,9 @@ class Dataset:
     n_scan: int                             # how many leading features are scan bins
     info: dict[str, Any] = field(default_factory=dict)  # info.json: protocol, rate, units, noise floor, hash
     fold: npt.NDArray[np.int64] | None = None  # (n,) leave-one-course-out fold (index into info["split"]["folds"])
+    #: the test rows again, paired with the training courses' steady delay where the test sessions were paired
+    #: along their own delay path (scored beside the main test RMSE; never fitted on)
+    test_training_delay: Dataset | None = None
 
     def __post_init__(self) -> None:
         n = self.X.shape[0]

@@ -242,6 +242,11 @@ def evaluate_cell(dataset: Dataset, reducer: str, model: str, params: SweepParam
             "test_rmse_by_track": rmse_by(y, pred, test.track),
             "test_rmse_by_session": rmse_by(y, pred, test.session),
         })
+    steady = dataset.test_training_delay
+    if steady is not None and steady.X.shape[0]:  # the same test sessions, paired with the training delay
+        y_steady = target(steady.y)
+        pred_steady = np.asarray(pipe.predict(steady.X), dtype=np.float64).reshape(y_steady.shape)
+        metrics["test_rmse_training_delay"] = rmse(y_steady, pred_steady)
     phases.mark("evaluate")
     if params.loco:
         metrics["loco_rmse"] = _loco(dataset, reducer, model, info["hyper"], params=params, cache_dir=cache_dir)

@@ -508,11 +508,14 @@ def _summary(doc: dict[str, Any] | None, floor: dict[str, Any], **label: Any) ->
     if doc is None:
         return None
     m = doc.get("metrics") or {}
-    return {"cell": doc["cell"], "reducer": doc["reducer"], "model": doc["model"], **label,
-            "cv_rmse": m.get("cv_rmse"), "loco_rmse": (m.get("loco_rmse") or {}).get("mean"),
-            "test_rmse": m.get("test_rmse"), "test_rmse_ci": m.get("test_rmse_ci"),
-            "test_rmse_by_session": m.get("test_rmse_by_session"),
-            "test_over_floor": _ratio(m.get("test_rmse"), floor["test"])}
+    out = {"cell": doc["cell"], "reducer": doc["reducer"], "model": doc["model"], **label,
+           "cv_rmse": m.get("cv_rmse"), "loco_rmse": (m.get("loco_rmse") or {}).get("mean"),
+           "test_rmse": m.get("test_rmse"), "test_rmse_ci": m.get("test_rmse_ci"),
+           "test_rmse_by_session": m.get("test_rmse_by_session"),
+           "test_over_floor": _ratio(m.get("test_rmse"), floor["test"])}
+    if m.get("test_rmse_training_delay") is not None:  # test sessions paired along their own delay paths
+        out["test_rmse_training_delay"] = m["test_rmse_training_delay"]
+    return out
 
 
 def row_caps(params: SweepParams) -> dict[str, dict[str, int | None]]:

@@ -27,10 +27,21 @@ from ladpipe.sync.schema import SYNCED_META_KEY, SYNCED_VERSION
 from ladpipe.sync.session import LoadedSession, SyncResult, delay_inputs, load_session, sample_session
 from ladpipe.sync.varying import Smoothing, choose_smoothing, delay_path
 
-__all__ = ["DIAGNOSTICS_SUFFIX", "candidate_delays", "estimate_delays", "sync_all", "sync_session", "write_synced"]
+__all__ = [
+    "DIAGNOSTICS_SUFFIX",
+    "TRAINING_DELAY_DIR",
+    "candidate_delays",
+    "estimate_delays",
+    "sync_all",
+    "sync_session",
+    "write_synced",
+]
 
 #: ``<session>.sync.json`` beside ``<session>.parquet``: the session's sync diagnostics.
 DIAGNOSTICS_SUFFIX = ".sync.json"
+#: Subfolder holding each test session sampled along its own delay path once more, with the training courses'
+#: steady delay: the test score under the estimate training gave, kept on record beside the main one.
+TRAINING_DELAY_DIR = "training-delay"
 
 
 def write_synced(result: SyncResult, folder: Path, session: str) -> Path:
@@ -154,7 +165,13 @@ def sync_all(ingested: str | Path, out: str | Path, protocol: Protocol | str | P
     names: list[str] = []
     with atomic_dir(out, inputs=[ingested]) as tmp:
         for ls in loaded:
-            delay_ns, record = delays[ls.sess.name]
-            write_synced(sample_session(ls, delay_ns, record), tmp, ls.sess.name)
+            delay, record = delays[ls.sess.name]
+            write_synced(sample_session(ls, delay, record), tmp, ls.sess.name)
             names.append(ls.sess.name)
+            if isinstance(delay, DelayPath) and not _is_training(ls):
+                steady = round(float(record["pooled"]["delay_ms"]) * 1e6)
+                again = {**record, "source": "the training courses' steady estimate (on record beside the path)"}
+                again.pop("trajectory", None)
+                (tmp / TRAINING_DELAY_DIR).mkdir(exist_ok=True)
+                write_synced(sample_session(ls, steady, again), tmp / TRAINING_DELAY_DIR, ls.sess.name)
     return [out / f"{name}.parquet" for name in names]

@@ -15,7 +15,9 @@ import pytest
 import yaml
 
 from ladpipe import ingest, sim
-from ladpipe.dataset import build_dataset
+from ladpipe.dataset import build_dataset, load_dataset
+from ladpipe.learn.cell import evaluate_cell
+from ladpipe.learn.config import SweepParams
 from ladpipe.protocol import PIPELINES_DIR, Alignment, load_protocol
 from ladpipe.sim.config import DemonstratorConfig, SimConfig
 from ladpipe.sim.reaction import delay_at
@@ -98,6 +100,26 @@ def test_one_steady_delay_fails_the_truth_test(wandering: dict[str, Any]) -> Non
     sync_all(root / "ingested", root / "synced-steady", fixed)
     dataset = build_dataset(root / "synced-steady", root / "dataset-steady", fixed, help_weight=2.0)
     assert _truth_rmse(dataset, "test") > 1.3 * wandering["truth"]["train-B"]["noise_std"]
+
+
+def test_the_test_rows_with_the_training_delay_are_scored_beside(wandering: dict[str, Any]) -> None:
+    """The test course paired with the training courses' steady delay is a second table, scored by the same
+    fitted cell (never fitted on): its RMSE is on record and higher than along the session's own path."""
+    info = json.loads((wandering["dataset"] / "info.json").read_text())
+    entry = info["alignment"]["test_with_training_delay"]
+    assert entry["sessions"] == ["train-B"]
+    ds = load_dataset(wandering["dataset"])
+    steady = ds.test_training_delay
+    assert steady is not None and steady.X.shape[0] == entry["rows"] and set(steady.split) == {"test"}
+    synced = pl.read_parquet(wandering["root"] / "synced" / "training-delay" / "train-B.parquet")
+    lag = synced["t_ns"].to_numpy() - synced["features_t_ns"].to_numpy()
+    delay_ns = round(info["alignment"]["demonstrators"]["D1"]["delay_ms"] * 1e6)
+    assert np.all(lag >= delay_ns) and np.median(lag) < delay_ns + 20_000_000  # one delay: the training one
+    params = SweepParams(trials=2, startup_trials=2, bootstrap=20, loco=False)
+    metrics = evaluate_cell(ds, "SubSamp16", "Ridge", params)["metrics"]
+    print(f"SubSamp16 x Ridge test RMSE along the paths {metrics['test_rmse']:.4f}, with the training delay "
+          f"{metrics['test_rmse_training_delay']:.4f}")
+    assert metrics["test_rmse_training_delay"] > metrics["test_rmse"]
 
 
 def test_no_feature_comes_from_after_its_tick_along_a_path(wandering: dict[str, Any]) -> None:
