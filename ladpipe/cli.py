@@ -83,6 +83,10 @@ def simulate(
     noise: Annotated[
         float | None, typer.Option(help="Demonstrator noise (rad/s, std); default from the config.")
     ] = None,
+    delay_swing: Annotated[
+        float | None,
+        typer.Option(help="The demonstrator's reaction delay wanders up to this either side of its mean (s)."),
+    ] = None,
     plots: Annotated[bool, typer.Option(help="Write a PNG of each course with the driven path.")] = True,
     repeats: Annotated[
         int | None, typer.Option(help="Runs of each test track per condition (default 1; 3 with --policy).")
@@ -108,6 +112,7 @@ def simulate(
         protocol=protocol,
         policy=policy,
         noise=noise,
+        delay_swing=delay_swing,
         plots=plots,
         repeats=repeats,
         tests_only=tests_only,

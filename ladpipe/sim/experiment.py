@@ -144,6 +144,7 @@ def _check_args(  # noqa: PLR0917 (mirrors simulate_experiment)
     noise: float | None,
     repeats: int | None,
     jobs: int,
+    delay_swing: float | None = None,
 ) -> None:
     if fmt not in FORMATS:
         raise UsageError(f"unknown log format {fmt!r}", fix=f"use --format {' | '.join(FORMATS)}")
@@ -151,6 +152,10 @@ def _check_args(  # noqa: PLR0917 (mirrors simulate_experiment)
         raise UsageError(f"--minutes must be a positive number, got {minutes!r}", fix="e.g. --minutes 10")
     if noise is not None and not (math.isfinite(noise) and noise >= 0):
         raise UsageError(f"--noise must be a non-negative number, got {noise!r}", fix="e.g. --noise 0.05")
+    if delay_swing is not None and not (math.isfinite(delay_swing) and delay_swing >= 0):
+        raise UsageError(
+            f"--delay-swing must be a non-negative number of seconds, got {delay_swing!r}", fix="e.g. --delay-swing 0.1"
+        )
     if protocol not in PROTOCOLS:
         raise UsageError(f"unknown protocol {protocol!r}", fix=f"use one of {', '.join(PROTOCOLS)}")
     if repeats is not None and not (isinstance(repeats, int) and repeats >= 1):
@@ -193,6 +198,7 @@ def simulate_experiment(
     protocol: str = "generalisation-2019",
     policy: str | Path | None = None,
     noise: float | None = None,
+    delay_swing: float | None = None,
     plots: bool = True,
     config: SimConfig | None = None,
     sessions: list[str] | None = None,
@@ -207,7 +213,9 @@ def simulate_experiment(
     ``policy``: an artifact folder; adds the policy sessions (the policy assists through ``ladpipe.runtime``;
     under one-shot-2016 it takes the assistant's device in the haptic negotiation, and no-help laps are added).
     ``repeats``: runs of each test session per condition (default 1, or ``config.policy.repeats`` with a
-    policy). ``tests_only``: only the test sessions (identical to those of the full run). ``config`` overrides
+    policy). ``delay_swing``: the demonstrator's reaction delay wanders up to this many seconds either side of
+    its mean within each session (``ladpipe.sim.reaction``; sessions.yaml records it). ``tests_only``: only
+    the test sessions (identical to those of the full run). ``config`` overrides
     the simulator constants; ``sessions`` restricts the run to those session ids (tests). ``jobs``: sessions
     simulated at once, each in its own single-threaded worker process; the files are the same whatever the
     number, since a session's random streams come from its own spec (see :func:`_run_all`). Returns the path
@@ -219,10 +227,13 @@ def simulate_experiment(
     """
     out_dir = Path(out_dir)
     policy = None if policy is None else Path(policy)
-    _check_args(out_dir, minutes, fmt, protocol, policy, noise, repeats, jobs)
+    _check_args(out_dir, minutes, fmt, protocol, policy, noise, repeats, jobs, delay_swing)
     cfg = config or SimConfig()
     if noise is not None:
         cfg = dataclasses.replace(cfg, demonstrator=dataclasses.replace(cfg.demonstrator, noise_std=float(noise)))
+    if delay_swing is not None:
+        swing = dataclasses.replace(cfg.demonstrator, delay_swing=float(delay_swing))
+        cfg = dataclasses.replace(cfg, demonstrator=swing)
     n_rep = repeats if repeats is not None else (cfg.policy.repeats if policy is not None else 1)
     one_shot = protocol.startswith("one-shot-2016")
     if one_shot:

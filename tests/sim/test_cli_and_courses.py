@@ -24,6 +24,7 @@ CFG = SimConfig()
         (["--protocol", "one-shot-2016", "--policy", "."], "manifest.json is missing"),
         (["--repeats", "0"], "--repeats must be"),
         (["--noise", "-0.1"], "--noise must be"),
+        (["--delay-swing", "-0.1"], "--delay-swing must be"),
         (["--jobs", "0"], "--jobs must be a positive whole number"),
     ],
 )
