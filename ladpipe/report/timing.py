@@ -107,7 +107,7 @@ def alignment_lines(info: dict[str, Any]) -> list[str]:
         if varying.get("chosen") == "varying":
             lines.append(f"Demonstrator {who}'s delay varies in time (cross-validated on the training sessions: "
                          f"RMSE {varying.get('best', {}).get('rmse')} along a path against "
-                         f"{varying.get('steady_rmse')} with one delay, {varying.get('z')} standard errors): each of "
+                         f"{varying.get('steady_rmse')} with one delay, sign test z {varying.get('z')}): each of "
                          "their sessions, the test course's too, is paired along its own estimated path.")
     truths = sorted({v["truth_ms"] for v in (a.get("sessions") or {}).values() if v.get("truth_ms") is not None})
     if truths:

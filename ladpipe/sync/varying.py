@@ -9,8 +9,9 @@ the data pin it down and stays smooth where they do not. A steady delay is the l
 Which (window, penalty), and whether a varying delay at all, is chosen on the training sessions by a second
 cross-validation: the rows are cut into ``CHUNK_S`` chunks, the path is estimated from every other chunk and
 scored on the chunks in between (its value there comes from the neighbours only), and the other way round.
-The varying delay is taken only where its held-out error beats the steady one's by more than ``Z`` standard
-errors of the paired per-chunk differences, so a steady demonstrator keeps its steady estimate.
+The varying delay is taken only where its held-out error is lower in all and it wins on more chunks than it
+loses by more than ``Z`` binomial standard errors (a sign test: robust to the few chunks where either pairing
+fails badly), so a steady demonstrator keeps its steady estimate.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ PENALTY_STEP_MS = 10.0
 #: half the candidates' step, the basis refitted on inputs that are now nearly aligned (a sharper curve).
 REFITS = 2
 OFFSET_MS = 60.0
-#: Standard errors by which the varying delay must beat the steady one on held-out chunks.
+#: Binomial standard errors by which the varying delay must win more held-out chunks than it loses.
 Z = 2.0
 #: Chunk-bootstrap resamples for the path's band.
 BOOTSTRAP = 100
@@ -168,13 +169,14 @@ def choose_smoothing(curves: Sequence[DelayCurve]) -> tuple[Smoothing | None, di
                 best = (float(err.sum()), sm, err)
     assert best is not None
     diff = steady - best[2]
-    se = float(diff.std(ddof=1) * np.sqrt(diff.size)) if diff.size > 1 else float("inf")
-    z = float(diff.sum() / se) if se > 0 else 0.0
-    chosen = best[1] if z > Z else None
+    changed = diff[diff != 0]
+    n = changed.size
+    z = float((np.sum(changed > 0) - n / 2) / np.sqrt(n / 4)) if n else 0.0
+    chosen = best[1] if z > Z and diff.sum() > 0 else None
     record = {
         "chosen": "varying" if chosen is not None else "steady",
-        "rule": f"varying where its held-out error beats the steady delay's by more than {Z} standard errors "
-        f"(paired {CHUNK_S} s chunks, every other chunk held out)",
+        "rule": f"varying where its held-out error is lower in all and on more chunks than the steady delay's, "
+        f"by more than {Z} binomial standard errors (sign test over {CHUNK_S} s chunks, every other one held out)",
         "steady_rmse": round(float(np.sqrt(steady.sum() / rows)), 6),
         "best": {**best[1].to_dict(), "rmse": round(float(np.sqrt(best[0] / rows)), 6)},
         "z": round(z, 3),
