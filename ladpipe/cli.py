@@ -102,8 +102,10 @@ def simulate(
 
     Example: ladpipe simulate data/raw --minutes 2 --seed 1 --format bag
     """
+    from ladpipe.io import claim, mark_owned
     from ladpipe.sim import simulate_experiment
 
+    claim(out_dir)  # it writes sessions.yaml and logs into OUT_DIR: never into a folder of the user's
     manifest = simulate_experiment(
         out_dir,
         minutes=minutes,
@@ -118,6 +120,7 @@ def simulate(
         tests_only=tests_only,
         jobs=jobs,
     )
+    mark_owned(out_dir)
     typer.echo(f"wrote {manifest}")
 
 

@@ -45,6 +45,7 @@ __all__ = [
     "exclusive",
     "is_marker",
     "jsonable",
+    "mark_owned",
     "name_problem",
     "owned_dir",
     "safe_name",
@@ -168,6 +169,12 @@ def owned_dir(dest: Path, *, inputs: Iterable[str | Path] = ()) -> Path:
     claim(dest, inputs=inputs)
     _mark(dest)
     return dest
+
+
+def mark_owned(dest: Path) -> None:
+    """Mark ``dest`` as ladpipe's output, for a command that claimed it (:func:`claim`) and has written into it
+    in place, so that its next run may write there again."""
+    _mark(dest)
 
 
 def _mark(dest: Path) -> None:

@@ -369,3 +369,24 @@ def test_the_artifact_verifier_allows_the_marker_and_only_with_its_own_bytes(
         _refused(code, err, tally, f"unlisted file '{MARKER}'")
     else:
         assert code == 0, err
+
+
+def test_simulate_never_writes_into_a_users_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], tally: Counter[str]
+) -> None:
+    """`ladpipe simulate OUT_DIR` writes sessions.yaml and logs: into a folder ladpipe did not write, never (a
+    lab's own recordings and their sessions.yaml stay as they are); into its own output, again."""
+    mine = tmp_path / "recordings"
+    mine.mkdir()
+    (mine / "sessions.yaml").write_text("- {id: my-run, log: my-run.bag}\n")
+    (mine / "my-run.bag").write_bytes(b"#ROSBAG V2.0\n")
+    before = _tree(mine)
+    args = ["--minutes", "0.05", "--tests-only", "--no-plots", "--jobs", "1"]
+    code, err = _cli(["simulate", str(mine), *args], capsys, tally)
+    _refused(code, err, tally, str(mine), "ladpipe did not write")
+    _unchanged(before, mine, tally)
+    out = tmp_path / "sim"
+    for _ in range(2):  # its own output it may write again
+        code, err = _cli(["simulate", str(out), *args], capsys, tally)
+        assert code == 0, err
+    assert (out / "sessions.yaml").exists() and (out / MARKER).exists()
