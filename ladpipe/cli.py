@@ -44,9 +44,9 @@ def _emit(as_json: bool, doc: dict[str, Any], line: str) -> None:
 def _no_blas_threads() -> None:
     """Before numpy loads: one OpenBLAS thread, for commands that do no linear algebra.
 
-    OpenBLAS starts a thread per core when numpy is imported, and they spin a while before they sleep:
-    ``python -c "import numpy"`` costs 0.20-0.26 s CPU here, 0.11-0.13 s with one thread, and on two cores
-    that spinning competes with ingest's own threads. A value the user set is kept.
+    OpenBLAS starts a thread per core when numpy is imported, and they spin a while before they sleep (about
+    twice the CPU of importing numpy with one thread); on two cores that spinning competes with ingest's own
+    threads. A value the user set is kept.
     """
     if "numpy" not in sys.modules:
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -600,8 +600,7 @@ def main(argv: list[str] | None = None) -> None:
     finally:
         if argv is None:  # the console script: the process ends here
             # Everything still alive (numpy, pyarrow, the typer app) would be walked once more by the
-            # interpreter's final collection; frozen, it is not. `ladpipe ingest` of the benchmark's 60-minute
-            # MCAP: median of 6 runs 1.62 s -> 1.54 s.
+            # interpreter's final collection; frozen, it is not (benchmarks/results/startup.md).
             gc.freeze()
 
 

@@ -1,11 +1,11 @@
 """The ``ladpipe`` console script: ``ladpipe ingest`` starts hashing its input logs before the CLI loads.
 
-An ingest records each log's SHA-256 (its provenance), and hashing a log takes the time of reading it once
-(a 200 MB MCAP: 0.2-0.3 s here). The typer app and the pydantic models it builds its parameters with take
-~0.15 s to load, on one core while the other waits; so the logs named on the command line are hashed
-from the first moment, on a daemon thread (:func:`ladpipe.ingest.digest.hash_ahead`), and the ingest
-takes those hashes when it comes to them. The command line is only guessed at here: typer still parses
-it, and a wrong guess costs a wasted hash, never a wrong one.
+An ingest records each log's SHA-256 (its provenance), and hashing a log takes the time of reading it once,
+while the typer app and the pydantic models it builds its parameters with load on one core as the other
+waits; so the logs named on the command line are hashed from the first moment, on a daemon thread
+(:func:`ladpipe.ingest.digest.hash_ahead`), and the ingest takes those hashes when it comes to them. The
+command line is only guessed at here: typer still parses it, and a wrong guess costs a wasted hash, never a
+wrong one.
 """
 
 from __future__ import annotations

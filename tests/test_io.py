@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -41,8 +43,11 @@ def test_atomic_outputs_have_ordinary_modes(tmp_path: Path) -> None:
         tmp.write_text("x")
     with atomic_dir(tmp_path / "d") as tmp:
         (tmp / "g").write_text("y")
-    assert (tmp_path / "f").stat().st_mode & 0o644 == 0o644
-    assert (tmp_path / "d").stat().st_mode & 0o755 == 0o755
+    mask = os.umask(0)
+    os.umask(mask)
+    # exactly what open(..., "w") and mkdir give under this umask (a mode test with & would pass 0o777 too)
+    assert stat.S_IMODE((tmp_path / "f").stat().st_mode) == 0o666 & ~mask
+    assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == 0o777 & ~mask
 
 
 def test_jsonable_makes_numpy_and_non_finite_values_plain_json() -> None:

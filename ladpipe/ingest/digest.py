@@ -1,7 +1,7 @@
 """The SHA-256 of each input log, computed on a background thread from the moment ingest starts.
 
 Hashing releases the GIL, so it runs on the second core while the heavy modules (pyarrow, numpy,
-rosbags: 0.25-0.4 s here) are still importing and, for later logs, while earlier ones are ingested.
+rosbags) are still importing and, for later logs, while earlier ones are ingested.
 Only the standard library is imported here, so the hashing starts before anything heavy; the console
 script starts it even before the command line is parsed (:func:`hash_ahead`).
 """
@@ -50,7 +50,7 @@ def hash_ahead(paths: list[str]) -> None:
     """Start hashing these files now, on a daemon thread, for an ingest that will ask for them.
 
     For the console script, which knows the command line before the CLI's own modules load (typer and
-    pydantic take ~0.15 s here, on one core while the other idles). A folder stands for its storage files
+    pydantic load on one core while the other idles). A folder stands for its storage files
     (a ROS 2 bag); other paths that are not regular files are left out. A hash nobody asks for is wasted
     work, never a wrong one (:func:`sha256_files` takes one only for the same file, unchanged in size and
     time). The thread never delays the process's exit.

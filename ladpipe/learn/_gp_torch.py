@@ -2,67 +2,43 @@
 
 Private to ``gp.py``, which imports this module inside ``fit`` so that importing ``ladpipe.learn.gp`` (and the
 wheelchair runtime) never imports torch. torch provides the optimiser of the subset stages
-(``torch.optim.LBFGS``, strong Wolfe); the loss and its gradient are numpy, and the n x n work is LAPACK
-(potrf, potrs, potri) on preallocated buffers, in place.
-
-Why not torch.linalg for the n x n part (measured here, n = 3,000, one thread): ``cholesky_ex`` +
-``cholesky_solve`` + ``cholesky_inverse`` made 12 n x n layout copies per evaluation (row- to column-major and
-back, a ``tril``), 0.7 s of the 2.3 s CPU an evaluation cost; autograd through the kernel elementwise ops allocated
-fresh 72 MB temporaries (page faults) and cost another 0.5 to 1 s. In-place LAPACK on Fortran views of the
-buffers copies nothing.
+(``torch.optim.LBFGS``, strong Wolfe); the loss and its gradient are numpy, and the n x n work is in-place
+LAPACK (potrf, potrs, potri) on preallocated Fortran buffers, which copies nothing (torch.linalg's layout copies
+and autograd temporaries cost more than the factorisation itself).
 
 The signal variance is profiled out: with Ky = s2 A, A = K0 + r diag(1 / w), beta = A^-1 Y, the best s2 is
-sum(Y * beta) / (n k), and theta = [log lengthscale(s), log r]. Measured at n = 3,000 (19 features, one thread):
-RBF went from 5 full-size evaluations to 3 at the same likelihood; the s2-lengthscale ridge is gone (Matern's
-s2 is about 650 at lengthscale 46 there).
+sum(Y * beta) / (n k), and theta = [log lengthscale(s), log r]; this removes the s2-lengthscale ridge.
 
-One evaluation = one Cholesky + one inverse from it (about n^3 flops: 0.22 + 0.41 s at n = 3,000) + O(n^2 d) for
-the kernel. The gradient with respect to A, ``G = d loss / d A = (k A^-1 - beta beta^T / s2) / (2 n)``, is formed
-in closed form; with ``M = G * dK0/dD`` (elementwise, D the squared scaled distances) every hyper-parameter
-gradient is a trace against G or M. For ARD, D comes from Z = X / l and ``d loss / d Z = 4 (diag(M 1) Z - M Z)``:
-O(n^2 d) flops, O(n d) memory, never an n x n x d tensor. An evaluation without the gradient is the Cholesky
-alone (a third of the cost).
+One evaluation = one Cholesky + one inverse from it + O(n^2 d) for the kernel. The gradient with respect to A,
+``G = d loss / d A = (k A^-1 - beta beta^T / s2) / (2 n)``, is formed in closed form; with ``M = G * dK0/dD``
+(elementwise, D the squared scaled distances) every hyper-parameter gradient is a trace against G or M. For ARD,
+D comes from Z = X / l and ``d loss / d Z = 4 (diag(M 1) Z - M Z)``: O(n^2 d) flops, O(n d) memory, never an
+n x n x d tensor. An evaluation without the gradient is the Cholesky alone.
 
 The full-size stage (``_polish``) takes projected quasi-Newton steps from the dense inverse Hessian of the
 previous stage's L-BFGS memory (the loss is per sample, so the curvature carries over), and its last step
-without a gradient. Against L-BFGS there (measured, same data): RBF 3 evaluations (2 with gradient) instead of
-3, Matern ARD on 1,000 samples 7 to 9 monotone evaluations instead of 38 (L-BFGS overshot the box along flat
-irrelevant-lengthscale directions on every other step) at about the same likelihood.
-
-The polish's gradients take A^-1 in float32 (``spotri`` on the rounded factor: 0.17 s against 0.34 to 0.49 s
-for ``dpotri`` at n = 3,000, one thread) where a cheap bound on cond(A) allows it (``_Objective._inverse``); the
-loss, beta and the fitted factor stay float64, so every accepted point is judged exactly. Measured (RBF iso,
-3,000 x 19, 5 data seeds): identical evaluation counts and LML to 1e-4 nats; one full-size evaluation with a
-gradient 0.49 against 0.76 s CPU (the least of 6, alternating; medians 0.64 and 0.77, load 3).
-Not in the subset stages' L-BFGS: there float32 gradients (errors about 1e-4 nats, the size of its stopping
-tolerance) changed Matern iso's path (full-size evaluations 7 to 13 on one seed, -0.006 nats on another).
+without a gradient: fewer full-size evaluations than L-BFGS, which overshoots the box along flat
+irrelevant-lengthscale directions. Its gradients take A^-1 in float32 where a cheap bound on cond(A) allows it
+(``_Objective._inverse``); the loss, beta and the fitted factor stay float64, so every accepted point is judged
+exactly. The subset stages' L-BFGS keeps float64 gradients (float32 errors are the size of its tolerance).
 
 A subset-stage run of an isotropic kernel ends when its last ``_STALL_EVALS`` evaluations gained under
-``stage_tol_nats`` together. Matern iso's pilots drive the noise to the box's floor, creeping along the face
-with line searches that cross it (on 750 samples 14 of 29 evaluations gained 0.002 nats in all), which L-BFGS's
-own ``tolerance_change`` never caught. Measured (Matern iso, 3,000 x 19, data seeds 0 to 4, work in full-size
-evaluations, without -> with): 9.5 -> 8.3, 4.0 -> 8.6, 7.2 -> 7.2, 4.5 -> 4.5, 9.7 -> 8.0; LML -0.0008, +17.4
-(that seed left a worse optimum), 0, 0, -0.007 nats. Not for ARD: there the rule ended Matern ARD's
-1,000-sample pilot early (-0.98 nats).
+``stage_tol_nats`` together (Matern iso's pilots creep along the noise floor's face, which L-BFGS's own
+``tolerance_change`` never catches); not for ARD, whose pilots still gain slowly.
 
-Bounded log parameters. Unbounded, L-BFGS on Matern ARD at 67 features (the sweep's SubSamp64 cell) let
-irrelevant lengthscales drift to e^18 while the curvature along them flattened; one quasi-Newton step then put
-log lengthscales at -153 and +451, the gradient there was 1e119, that pair entered the curvature memory carried
-to the next stage, and the full-size run evaluated only NaN points while its line search extrapolated until a
-float overflowed (``OverflowError: (34, 'Numerical result out of range')``). Now every evaluation is made at
-theta projected onto a box (``bounds``, from gp.py: wide, relative to the data) and, outside it, adds a smooth
-quadratic exterior penalty ``_PENALTY * |theta - proj(theta)|^2``: inside the box the objective is exactly the
-marginal likelihood (no prior), outside it rises, so steps past the box come back. Non-finite results and
-Cholesky failures are a finite wall, and non-finite curvature memory is never carried. A point more than about
-2 log units outside (penalty over ``_FAR``: line searches extrapolating along the flat noise direction tried
-log r = 464 on Matern at 1,500 samples) is rejected without factoring, at the run's best loss plus the penalty.
+Bounded log parameters: every evaluation is made at theta projected onto a box (``bounds``, from gp.py: wide,
+relative to the data) and, outside it, adds a smooth quadratic exterior penalty
+``_PENALTY * |theta - proj(theta)|^2``: inside the box the objective is exactly the marginal likelihood (no
+prior), outside it rises, so steps past the box come back (unbounded, irrelevant ARD lengthscales drifted until
+a step overflowed). Non-finite results and Cholesky failures are a finite wall, and non-finite curvature memory
+is never carried. A point far outside (penalty over ``_FAR``) is rejected without factoring, at the run's best
+loss plus the penalty.
 
-Memory traffic (measured, n = 3,000, one thread, this machine): first touch of a fresh n x n buffer cost 0.2 s
-CPU under numpy's huge-page advice and 0.05 s without (:func:`small_pages`), as much as a third of a Cholesky;
-so the isotropic RBF objective keeps no D buffer (K comes straight from the rescaled D0), the best factor is
-never copied (a gradient-free best point's is still in C, the polish's last one; one with a gradient is
-recomputed once at the end, ``_Objective._refactor``), and constant factors are folded into the traces. RBF iso
-at 3,000 went from 3.8 to about 2.7 s CPU, and with the float32 gradient inverse to about 2.1 to 2.2 s (load 4.6).
+Memory traffic: first touch of a fresh n x n buffer costs a large share of a Cholesky under numpy's huge-page
+advice (:func:`small_pages` avoids it), so the isotropic RBF objective keeps no D buffer (K comes straight from
+the rescaled D0), the best factor is never copied (a gradient-free best point's is still in C, the polish's last
+one; one with a gradient is recomputed once at the end, ``_Objective._refactor``), and constant factors are
+folded into the traces. The measurements behind each choice are in ``benchmarks/results/gp_engine.md``.
 """
 
 from __future__ import annotations

@@ -1,36 +1,14 @@
 """Exact Gaussian-process regression with marginal-likelihood hyper-parameters, fast enough for the sweep.
 
-Engine chosen by measurement (``.venv/bin/python benchmarks/bench_gp.py``, this shared 2-core machine, one
-BLAS thread for both engines, same data and starting point, each fit in its own process; CPU seconds; dLML =
-ours - scikit-learn, both by :func:`log_marginal_likelihood`; default ``max_evals_full=20``). Two runs of the
-same code, load 4.6 falling to 1.3 and 1.3 to 1.0:
+The engine was chosen by measurement against scikit-learn's ``GaussianProcessRegressor`` and GPyTorch
+(``benchmarks/bench_gp.py``; the figures are in ``benchmarks/results/gp_engine.md``): one evaluation is an
+in-place LAPACK Cholesky plus inverse, with O(n^2) memory whatever the number of features (scikit-learn builds
+an n x n x d gradient tensor, which ARD on a 363-feature scan cannot afford). The signal variance is profiled
+out in closed form; restarts run on a small random subset and the best is refined on nested subsets that double
+up to all samples, carrying the curvature, so the full-size stage needs few evaluations. ARD fits on many
+features (67, 363) end near zero noise: the pilot cannot identify that many lengthscales.
 
-    case (19 features)          scikit-learn GPR           this module                    speed-up      dLML (nats)
-    RBF iso, n = 3,000          46.4 / 44.4 s, 20 evals    2.1 / 2.1 s, 3 full (work 3.8)  21.6x / 20.9x  -0.002
-    Matern 3/2 iso, n = 3,000   155.6 / 153.3 s, 66 evals  5.4 / 5.1 s, 6 full (work 8.3)  29.1x / 29.8x  -0.001
-    Matern 3/2 ARD, n = 1,000   44.2 / 41.7 s, 71 evals    1.4 / 1.4 s, 8 full (work 18.7) 31.9x / 29.9x  +0.420
-    Matern 3/2 ARD, n = 3,000   ~1,190 s (x27 extrapol.)   14.6 / 13.0 s, 7 full           ~82x / ~86x    n/a
-    ARD, 363 features, 3,000    ~77 GB: cannot run         25.1 / 22.0 s, 689 MiB peak RSS -              (poor fit)
-
-scikit-learn's own time varies with the load as much as ours: 44.4 to 57.4 s for RBF iso over six runs
-(48.3 and 49.4 s at load about 5, where ours took 2.5 to 2.7 s: 18x to 19x). The RBF fit's fixed cost is 2
-full-size evaluations with a gradient (about 0.45 s each: Cholesky 0.23 + float32 inverse 0.17 + elementwise)
-and one without (0.23 s), plus about 0.9 s for the 375/750/1,500-sample stages and 0.2 s of distances and
-set-up. With ``max_evals_full=8`` Matern ARD cost (earlier code, load 1 to 2) 3.0 to 3.6 s at 1,500 samples and
-11.2 to 13.4 s at 3,000, for 19, 67 or 363 features; at 19 features the LML is 0.7 nats (1,500) and 2.4 nats
-(3,000) below the default budget's. At 67 and 363 features the ARD fits end near zero noise (the pilot cannot
-identify that many lengthscales): treat those cells' GP-ARD figures with caution.
-
-- GPyTorch (not installed; the issue's figures at 3,000): CG mode 0.7 s/iteration but short of the optimum
-  (test RMSE 0.086 vs 0.076); exact mode 2.3 s/iteration, 255 s in all: slower than this engine's whole fit.
-- One evaluation here = in-place LAPACK Cholesky + inverse (0.45 to 0.7 s CPU at n = 3,000 against about 3 s for
-  scikit-learn's, which solves against the identity and builds the n x n x d gradient tensor); O(n^2) memory
-  whatever d. The signal variance is profiled out in closed form; restarts run on a small random subset and
-  the best is refined on nested subsets that double up to all samples, carrying the curvature, so that the
-  full-size stage needs 3 evaluations for RBF (two with a gradient, the last a Cholesky only).
-
-Only ``fit`` imports torch (lazily, through ``ladpipe.learn._gp_torch``); prediction is numpy (one row against
-3,000 training samples: 0.24 ms).
+Only ``fit`` imports torch (lazily, through ``ladpipe.learn._gp_torch``); prediction is numpy.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The course simulator: writes genuine ROS logs of the LAD generalisation experiment (issue 2).
+"""The course simulator: writes genuine ROS logs of the LAD generalisation experiment.
 
 Entry points: :func:`simulate_experiment` (the ``ladpipe simulate`` command), :func:`load_course` and
 :meth:`Course.ray_cast` (ground-truth geometry), :func:`demonstrator_function` (the true ``f(u, x)`` a model

@@ -175,7 +175,7 @@ class SessionPlanConfig:
 class PolicyConfig:
     """A learned policy driving the test tracks through ``ladpipe.runtime`` (``simulate --policy``)."""
 
-    #: Tick to command applied (s): the runtime's per-tick budget on the chair (p99 <= 2 ms, issue 6).
+    #: Tick to command applied (s): the runtime's per-tick budget on the chair.
     latency_s: float = 0.002
     #: Grid rate (Hz); ``None``: the artifact's protocol rate (4 Hz for generalisation-2019).
     rate_hz: float | None = None

@@ -1,4 +1,4 @@
-"""The 2016 one-shot experiment's plan: 12 laps of the ``lab`` loop under haptic shared control (issue 9).
+"""The 2016 one-shot experiment's plan: 12 laps of the ``lab`` loop under haptic shared control.
 
 One session per lap (``lap-01`` ... ``lap-12``; sessions.yaml key ``lap`` 1..12, ``track`` ``loop``): lap 1 is
 practice, lap 2 the one-shot demonstration (role ``train``), laps 3 to 12 the estimation trials (``test``).

@@ -1,4 +1,4 @@
-"""The 2016 one-shot experiment's shared control: haptic negotiation and the remote assistant (issue 9).
+"""The 2016 one-shot experiment's shared control: haptic negotiation and the remote assistant.
 
 :class:`HapticNegotiation` is the paper's model (section III-B, Fig. 2), per axis (linear, angular):
 
