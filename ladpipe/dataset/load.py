@@ -98,11 +98,7 @@ def load_dataset(path: str | Path) -> Dataset:
             path=path / INFO_FILE,
             fix="rebuild with `ladpipe dataset`",
         )
-    try:
-        frame = pl.from_arrow(pq.read_table(data_path))
-    except (OSError, pa.ArrowException) as err:
-        raise FormatError(f"cannot read dataset table: {err}", path=data_path, fix="rebuild it") from err
-    assert isinstance(frame, pl.DataFrame)
+    frame = _read_table(data_path)
     targets = tuple(str(t) for t in info["target_names"])
     need = [
         "t_ns",
@@ -131,6 +127,16 @@ def load_dataset(path: str | Path) -> Dataset:
     return _dataset(frame, spec, targets, info, test_training_delay=other)
 
 
+def _read_table(path: Path) -> pl.DataFrame:
+    """A dataset table as a polars frame; one line naming the file where it does not read."""
+    try:
+        frame = pl.from_arrow(pq.read_table(path))
+    except (OSError, pa.ArrowException) as err:
+        raise FormatError(f"cannot read dataset table: {err}", path=path, fix="rebuild it") from err
+    assert isinstance(frame, pl.DataFrame)
+    return frame
+
+
 def _training_delay_table(path: Path, info: dict[str, Any], columns: list[str]) -> pl.DataFrame | None:
     """The test rows paired with the training courses' delay (``alignment.test_with_training_delay``), checked
     against their hash; ``None`` where the dataset has none."""
@@ -144,11 +150,7 @@ def _training_delay_table(path: Path, info: dict[str, Any], columns: list[str]) 
             path=table_path,
             fix="rebuild with `ladpipe dataset`",
         )
-    try:
-        frame = pl.from_arrow(pq.read_table(table_path))
-    except (OSError, pa.ArrowException) as err:
-        raise FormatError(f"cannot read dataset table: {err}", path=table_path, fix="rebuild it") from err
-    assert isinstance(frame, pl.DataFrame)
+    frame = _read_table(table_path)
     if frame.columns != columns or frame.height != entry.get("rows"):
         raise FormatError(
             "the test rows with the training delay do not match the dataset's columns or their row count",
