@@ -27,7 +27,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ladpipe.errors import NO_ROOM, DataError, UsageError, os_error
+from ladpipe.errors import NO_ROOM, DataError, LadpipeError, UsageError, os_error
 
 if TYPE_CHECKING:
     import numpy.typing as npt
@@ -48,6 +48,7 @@ __all__ = [
     "mark_owned",
     "name_problem",
     "owned_dir",
+    "read_json",
     "safe_name",
     "write_json",
     "write_npz",
@@ -406,6 +407,26 @@ def _locked(folder: Path) -> bool:
     finally:
         os.close(fd)
     return False
+
+
+def read_json(path: Path, *, fix: str, missing_ok: bool = False, error: type[LadpipeError] = DataError) -> Any:
+    """The parsed JSON document at ``path``, the one reader of the JSON files stages write (beside
+    :func:`write_json`). A missing file gives ``None`` with ``missing_ok``; otherwise a missing, unreadable or
+    broken file is one ``error`` line naming it, with ``fix``."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError as err:
+        if missing_ok:
+            return None
+        raise error("not found", path=path, fix=fix) from err
+    except UnicodeDecodeError as err:
+        raise error(f"not UTF-8 text: {err}", path=path, fix=fix) from err
+    except OSError as err:
+        raise error(os_error(err, path).what, path=path, fix=fix) from err
+    try:
+        return json.loads(text)
+    except ValueError as err:
+        raise error(f"not valid JSON: {err}", path=path, fix=fix) from err
 
 
 def write_json(dest: Path, obj: Any) -> None:

@@ -58,3 +58,28 @@ def test_jsonable_makes_numpy_and_non_finite_values_plain_json() -> None:
                    "t": [True, None], "obj": "a"}
     assert type(out["n"]) is int
     json.dumps(out, allow_nan=False)
+
+
+def test_read_json_reads_and_names_the_file_on_every_failure(tmp_path: Path) -> None:
+    from ladpipe.errors import DataError, FormatError
+    from ladpipe.io import read_json, write_json
+
+    good = tmp_path / "good.json"
+    write_json(good, {"a": [1, 2]})
+    assert read_json(good, fix="f") == {"a": [1, 2]}
+    missing = tmp_path / "missing.json"
+    assert read_json(missing, fix="f", missing_ok=True) is None
+    with pytest.raises(DataError, match=r"missing\.json: not found"):
+        read_json(missing, fix="f")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json", encoding="utf-8")
+    with pytest.raises(FormatError, match=r"bad\.json: not valid JSON.*\(rerun it\)"):
+        read_json(bad, fix="rerun it", error=FormatError)
+    binary = tmp_path / "binary.json"
+    binary.write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(DataError, match=r"binary\.json: not UTF-8"):
+        read_json(binary, fix="f")
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    with pytest.raises(DataError, match="folder: Is a directory"):
+        read_json(folder, fix="f")
