@@ -5,17 +5,14 @@ stamps are on the chair's clock: sync's diagnostics say which), and the reaction
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from ladpipe.report.document import Document, Heading, Image, Paragraph
 from ladpipe.report.figures import DelayTrack, FloatArray, plot_alignment, plot_delay_paths, plot_distributions
-
-if TYPE_CHECKING:
-    from ladpipe.report.build import ReportInputs
+from ladpipe.report.inputs import ReportInputs, read_output
 
 __all__ = ["alignment_curves", "delay_paths", "delivery_latencies_ms", "sample_ages_ms", "timing_section"]
 
@@ -47,8 +44,8 @@ def delivery_latencies_ms(ingested: Path, synced: Path, sessions: list[str]) -> 
         diag_path, ingest_path = synced / f"{name}.sync.json", ingested / name / "ingest.json"
         if not (diag_path.is_file() and ingest_path.is_file()):
             continue
-        topics = json.loads(diag_path.read_text(encoding="utf-8")).get("topics") or {}
-        files = json.loads(ingest_path.read_text(encoding="utf-8")).get("topics") or {}
+        topics = read_output(diag_path).get("topics") or {}
+        files = read_output(ingest_path).get("topics") or {}
         for topic, entry in topics.items():
             clock = (entry or {}).get("clock") or {}
             if not clock.get("stamped") or clock.get("remote") or topic not in files:
@@ -126,7 +123,7 @@ def timing_section(doc: Document, inputs: ReportInputs, info: dict[str, Any], ou
     from ladpipe.dataset.layout import SESSIONS_FILE
 
     table = inputs.dataset / SESSIONS_FILE
-    rows = json.loads(table.read_text(encoding="utf-8")).get("sessions", []) if table.is_file() else []
+    rows = read_output(table).get("sessions", []) if table.is_file() else []
     ages = sample_ages_ms(inputs.synced, [str(r["session"]) for r in rows])
     if any(np.isfinite(v).any() for v in ages.values()):
         img = plot_distributions(ages, out / "sync_ages.png", xlabel="sample age at the tick (ms)",

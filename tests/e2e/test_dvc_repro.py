@@ -156,7 +156,7 @@ def test_table2_comes_from_the_logs_not_the_simulators_keys(clone: tuple[Path, s
     """The closed loop's trials measured from their logs: within a tick of the simulator's completion times,
     and the same Table II from a manifest without a single ``sim:`` key."""
     from ladpipe.report import build_report
-    from ladpipe.report.build import ReportInputs
+    from ladpipe.report.inputs import ReportInputs
 
     work, _ = clone
     report = json.loads((work / "reports/report.json").read_text())

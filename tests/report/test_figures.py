@@ -10,9 +10,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ladpipe.report.build import ReportInputs, _flat_params
 from ladpipe.report.document import Document, Image
 from ladpipe.report.figures import TrackTrace, broken_at_gaps, plot_grid, plot_tracks
+from ladpipe.report.inputs import ReportInputs
+from ladpipe.report.provenance import _flat_params
 from ladpipe.report.timing import (
     alignment_curves,
     alignment_lines,

@@ -13,7 +13,7 @@ from ladpipe.dataset.model import Dataset
 from ladpipe.learn.config import SweepParams
 from ladpipe.learn.sweep import write_tables
 from ladpipe.report import build_report
-from ladpipe.report.build import ReportInputs
+from ladpipe.report.inputs import ReportInputs
 
 
 def _dataset(info: dict[str, Any]) -> Dataset:

@@ -15,7 +15,7 @@ import yaml
 from ladpipe.errors import DataError
 from ladpipe.protocol import Marker, Protocol, load_protocol
 from ladpipe.report import build_report
-from ladpipe.report.build import ReportInputs
+from ladpipe.report.inputs import ReportInputs
 from ladpipe.sessions import read_sessions
 from ladpipe.sim import simulate_experiment
 from ladpipe.trials import measure_trial, trials_table
