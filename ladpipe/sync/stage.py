@@ -22,9 +22,10 @@ from ladpipe.io import atomic_dir, claim, write_json
 from ladpipe.protocol import Protocol, load_protocol
 from ladpipe.sessions import no_demonstrator
 from ladpipe.sync.alignment import DelayCurve, DelayInputs, DelayPath, delay_curve, pool_curves
+from ladpipe.sync.delay_inputs import delay_inputs
 from ladpipe.sync.ingested import IngestedSession, find_sessions
 from ladpipe.sync.schema import SYNCED_META_KEY, SYNCED_VERSION
-from ladpipe.sync.session import LoadedSession, SyncResult, delay_inputs, load_session, sample_session
+from ladpipe.sync.session import LoadedSession, SyncResult, load_session, sample_session
 from ladpipe.sync.varying import Smoothing, choose_smoothing, delay_path
 
 __all__ = [
