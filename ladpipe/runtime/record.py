@@ -16,15 +16,15 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from ladpipe.errors import UsageError
 from ladpipe.io import atomic_path
 
 if TYPE_CHECKING:
-    from ladpipe.runtime.replay import Tick
+    from ladpipe.runtime.observation import Prediction
 
-__all__ = ["COMMAND_TOPIC", "FALLBACK_TOPIC", "write_annotated_mcap", "write_ticks"]
+__all__ = ["COMMAND_TOPIC", "FALLBACK_TOPIC", "Tick", "write_annotated_mcap", "write_ticks"]
 
 #: The topics the ROS 2 node (examples/ros2_assist_node.py) publishes on, and their types.
 COMMAND_TOPIC = ("/assist_policy/cmd_vel", "geometry_msgs/msg/Twist")
@@ -32,6 +32,22 @@ FALLBACK_TOPIC = ("/assist_policy/fallback", "std_msgs/msg/String")
 
 _AGES = ("scans", "gaze", "user_cmd")
 _COMPONENTS = (("lin", 0), ("ang", 1))
+
+
+class Tick(NamedTuple):
+    """What replay saw at one tick: the observation's input ages, the prediction, the help state and the
+    demonstrator's command at the tick and in reaction to it (at the tick plus its delay)."""
+
+    t_ns: int
+    ages: dict[str, int | None]
+    prediction: Prediction
+    latency_ns: int
+    help: bool
+    at_tick: tuple[float, float] | None
+    in_reaction: tuple[float, float] | None
+    #: Whether ``in_reaction`` reacted to exactly the input messages the chair acted on (else it is the
+    #: command that reacted to the most of them: no command did to all).
+    exact: bool = False
 
 
 def write_ticks(path: Path, targets: Sequence[str], ticks: Sequence[Tick]) -> Path:

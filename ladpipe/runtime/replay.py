@@ -18,7 +18,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -29,9 +29,10 @@ from ladpipe.runtime.fields import ColumnReader
 from ladpipe.runtime.frames import TF_TOPICS, BrokenChainError, Pose2D, TfTree, frame_id
 from ladpipe.runtime.observation import Command, Gaze, Observation, Prediction, Scan
 from ladpipe.runtime.policy import AssistPolicy
+from ladpipe.runtime.record import Tick, write_annotated_mcap, write_ticks
 from ladpipe.runtime.sampling import MAX_SILENCE_NS, LiveSampler, SamplingPlan, latest_at_or_before
 
-__all__ = ["Tick", "observe_at", "reaction_delay", "replay_log"]
+__all__ = ["observe_at", "reaction_delay", "replay_log"]
 
 class _State:
     """What the chair holds at a tick: the latest message per topic (``ladpipe.runtime.sampling``'s live
@@ -279,22 +280,6 @@ def _rmse(a: list[float], b: list[float]) -> float | None:
     return float(np.sqrt(np.mean((np.asarray(a) - np.asarray(b)) ** 2))) if a else None
 
 
-class Tick(NamedTuple):
-    """What replay saw at one tick: the observation's input ages, the prediction, the help state and the
-    demonstrator's command at the tick and in reaction to it (at the tick plus its delay)."""
-
-    t_ns: int
-    ages: dict[str, int | None]
-    prediction: Prediction
-    latency_ns: int
-    help: bool
-    at_tick: tuple[float, float] | None
-    in_reaction: tuple[float, float] | None
-    #: Whether ``in_reaction`` reacted to exactly the input messages the chair acted on (else it is the
-    #: command that reacted to the most of them: no command did to all).
-    exact: bool = False
-
-
 def replay_log(
     artifact_dir: str | Path,
     log: str | Path,
@@ -383,13 +368,10 @@ def replay_log(
                 + ("used the artifact manifest's mount" if mount["source"] else "its scans were not used")
             )
     summary["mounts"] = dict(sorted(state.mounts.items()))
-    if ticks_out is not None or mcap_out is not None:
-        from ladpipe.runtime.record import write_annotated_mcap, write_ticks
-
-        if ticks_out is not None:
-            summary["ticks_out"] = str(write_ticks(Path(ticks_out), policy.targets, ticks))
-        if mcap_out is not None:
-            summary["mcap_out"] = str(write_annotated_mcap(Path(mcap_out), log, ticks))
+    if ticks_out is not None:
+        summary["ticks_out"] = str(write_ticks(Path(ticks_out), policy.targets, ticks))
+    if mcap_out is not None:
+        summary["mcap_out"] = str(write_annotated_mcap(Path(mcap_out), log, ticks))
     return summary
 
 
