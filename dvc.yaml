@@ -12,6 +12,7 @@ stages:
       - ladpipe/io.py
       - ladpipe/sessions.py
       - ladpipe/runtime
+      - ladpipe/blas.py
     params:
       - protocol
       - simulate.minutes
@@ -33,6 +34,7 @@ stages:
       - ladpipe/sessions.py
       - ladpipe/yamlfile.py
       - ladpipe/runtime
+      - ladpipe/blas.py
     params:
       - protocol
     outs:
@@ -52,6 +54,7 @@ stages:
       - ladpipe/ingest/__init__.py
       - ladpipe/ingest/keys.py
       - ladpipe/runtime
+      - ladpipe/blas.py
       - ladpipe/dataset
       - ladpipe/sim
     params:
@@ -72,6 +75,7 @@ stages:
       - ladpipe/protocol.py
       - ladpipe/sessions.py
       - ladpipe/runtime
+      - ladpipe/blas.py
       - ladpipe/sync
       - ladpipe/ingest/__init__.py
       - ladpipe/ingest/keys.py
@@ -94,6 +98,7 @@ stages:
       - ladpipe/sessions.py
       - ladpipe/dataset
       - ladpipe/runtime
+      - ladpipe/blas.py
       - pipelines
       - ladpipe/sync
       - ladpipe/ingest/__init__.py
@@ -117,6 +122,7 @@ stages:
       - ladpipe/learn
       - ladpipe/artifacts
       - ladpipe/runtime
+      - ladpipe/blas.py
       - ladpipe/__init__.py
       - ladpipe/errors.py
       - ladpipe/yamlfile.py
@@ -141,6 +147,7 @@ stages:
       - models/assist-policy
       - ladpipe/sim
       - ladpipe/runtime
+      - ladpipe/blas.py
       - ladpipe/__init__.py
       - ladpipe/errors.py
       - ladpipe/yamlfile.py
@@ -171,6 +178,7 @@ stages:
       - ladpipe/sessions.py
       - ladpipe/dataset
       - ladpipe/runtime
+      - ladpipe/blas.py
       - ladpipe/sim
       - pipelines
       - ladpipe/sync

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import gc
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Annotated, Any
@@ -17,6 +16,7 @@ from typing import Annotated, Any
 import typer
 
 from ladpipe import __version__
+from ladpipe.blas import OPENBLAS_ONLY, pin_blas_threads
 from ladpipe.errors import LadpipeError, UsageError, os_error
 
 __all__ = ["app", "main"]
@@ -39,17 +39,6 @@ app = typer.Typer(
 def _emit(as_json: bool, doc: dict[str, Any], line: str) -> None:
     """Print a command's result: ``doc`` as JSON with ``--json``, else the one-line summary ``line``."""
     typer.echo(json.dumps(doc, indent=2, sort_keys=True, default=str) if as_json else line)
-
-
-def _no_blas_threads() -> None:
-    """Before numpy loads: one OpenBLAS thread, for commands that do no linear algebra.
-
-    OpenBLAS starts a thread per core when numpy is imported, and they spin a while before they sleep (about
-    twice the CPU of importing numpy with one thread); on two cores that spinning competes with ingest's own
-    threads. A value the user set is kept.
-    """
-    if "numpy" not in sys.modules:
-        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
 def _version(value: bool) -> None:
@@ -130,7 +119,7 @@ def inspect(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
 ) -> None:
     """Show a log as `rosbag info` does: duration, start, end, size, compression; per topic count, type, rate."""
-    _no_blas_threads()
+    pin_blas_threads(OPENBLAS_ONLY)  # no linear algebra: OpenBLAS's threads would only spin
     from ladpipe.ingest.info import info_text, inspect_log
 
     info = inspect_log(log)
@@ -170,7 +159,7 @@ def ingest(
 
     Example: ladpipe ingest data/raw/sessions.yaml --out data/ingested --protocol generalisation-2019
     """
-    _no_blas_threads()
+    pin_blas_threads(OPENBLAS_ONLY)  # no linear algebra: OpenBLAS's threads would compete with ingest's
     from ladpipe.ingest import ingest_inputs
     from ladpipe.ingest.api import selection
 
@@ -207,7 +196,7 @@ def sync(
 
     Example: ladpipe sync --ingested data/ingested --out data/synced --protocol one-shot-2016
     """
-    _no_blas_threads()  # the delay estimate's small solves: one thread is 3x faster than contended threads
+    pin_blas_threads(OPENBLAS_ONLY)  # the delay estimate's small solves: faster on one thread than contended ones
     from ladpipe.protocol import load_protocol
     from ladpipe.sync import sync_all
 

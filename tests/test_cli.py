@@ -64,7 +64,8 @@ def test_ingest_loads_numpy_with_one_blas_thread(preset: str | None) -> None:
     import os
 
     code = (
-        "import os; from ladpipe import cli; cli._no_blas_threads(); import numpy, threadpoolctl; "
+        "import os; from ladpipe.blas import OPENBLAS_ONLY, pin_blas_threads; pin_blas_threads(OPENBLAS_ONLY); "
+        "import numpy, threadpoolctl; "
         "n = max(p['num_threads'] for p in threadpoolctl.threadpool_info() if p['internal_api'] == 'openblas'); "
         "print(os.environ['OPENBLAS_NUM_THREADS'], n)"
     )

@@ -27,7 +27,7 @@ PKG = REPO / "ladpipe"
 #: everything the pipeline does stands on it, so training and the chair share one feature transform.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors",),
-    ("ladpipe", "yamlfile", "io"),
+    ("ladpipe", "yamlfile", "io", "blas"),
     ("runtime",),
     ("protocol", "sessions"),
     ("sim", "ingest"),

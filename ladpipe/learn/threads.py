@@ -12,9 +12,9 @@ import contextlib
 import os
 from collections.abc import Iterator
 
-__all__ = ["single_thread"]
+from ladpipe.blas import BLAS_THREAD_VARS
 
-_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+__all__ = ["single_thread"]
 
 
 @contextlib.contextmanager
@@ -23,8 +23,8 @@ def single_thread() -> Iterator[None]:
     import sklearn.ensemble._hist_gradient_boosting.gradient_boosting  # noqa: F401  loads the OpenMP runtime
     from threadpoolctl import threadpool_limits
 
-    old = {k: os.environ.get(k) for k in _ENV}
-    os.environ.update(dict.fromkeys(_ENV, "1"))
+    old = {k: os.environ.get(k) for k in BLAS_THREAD_VARS}
+    os.environ.update(dict.fromkeys(BLAS_THREAD_VARS, "1"))
     try:
         with threadpool_limits(1):
             yield

@@ -4,21 +4,16 @@
 ``cryptography`` is imported only to check a signature; :mod:`ladpipe.runtime.replay` loads the log readers
 (:mod:`ladpipe.ingest.messages`, with pyarrow) only when it reads a log.
 
-Importing it first (before anything loads numpy) pins numpy's BLAS to one thread: a tick's linear algebra
-is one small matrix-vector product, and OpenBLAS's default of a thread per core makes it wait on threads that
-ROS drivers and a planner keep off the cores. A thread count the caller set in the environment is kept; a
-process that loaded numpy before this module must set ``OPENBLAS_NUM_THREADS=1`` itself.
+Importing it first (before anything loads numpy) pins numpy's BLAS to one thread
+(:func:`ladpipe.blas.pin_blas_threads`): a tick's linear algebra is one small matrix-vector product, and
+OpenBLAS's default of a thread per core makes it wait on threads that ROS drivers and a planner keep off the
+cores. A thread count the caller set in the environment is kept; a process that loaded numpy before this module
+must set ``OPENBLAS_NUM_THREADS=1`` itself.
 """
 
-import os
-import sys
+from ladpipe.blas import BLAS_THREAD_VARS, pin_blas_threads
 
-#: The environment variables that size the BLAS thread pools numpy may load (OpenBLAS, OpenMP, MKL).
-BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-if "numpy" not in sys.modules:  # they are read once, when numpy loads its BLAS
-    for _var in BLAS_THREAD_VARS:
-        os.environ.setdefault(_var, "1")
+pin_blas_threads()
 
 from ladpipe.runtime.features import ScannerGeometry  # noqa: E402  (after the thread settings)
 from ladpipe.runtime.format import FORMAT_NAME, FORMAT_VERSION  # noqa: E402
