@@ -3,7 +3,8 @@ a loop), and no lower layer imports a higher one.
 
 What counts as an import: every ``import`` and ``from ... import`` in a module, at module level and inside
 functions (a lazy import runs as surely as an eager one, only later), under ``if TYPE_CHECKING:`` too (a
-type-only import back is still a circle a reader and mypy must follow) and in a package's ``__getattr__``.
+type-only import back is still a circle a reader and mypy must follow) and in a package's ``__getattr__``;
+``importlib.import_module`` of a name, or of a name built on a package's prefix (any module of that package).
 ``from a.b import c`` imports the module ``a.b.c`` where there is one, else ``a.b``; importing ``a.b.c`` also runs
 the package ``a.b`` (its ``__init__``), counted too unless the importer lies inside ``a.b`` (its own package is
 already running by then). Only ladpipe's own modules are nodes.
@@ -50,7 +51,8 @@ ALLOWED: Mapping[tuple[str, str], str] = {
     ),
     ("ladpipe.protocol", "ladpipe.ingest.keys"): (
         "the protocol checks each topic by the rule that names ingest's files (topic_problem); the topic-name "
-        "rule moves below the protocol (beside it, or into the foundation) with its dvc.yaml deps"
+        "rule moves below the protocol (beside it, or into the foundation) with its dvc.yaml deps (today also a "
+        "loop: protocol -> ladpipe.ingest -> its __getattr__ -> ingest.api -> protocol)"
     ),
     ("ladpipe.runtime.replay", "ladpipe.ingest.messages"): (
         "replay reads a log through the one front door of log readers, which lives in ingest; the readers "
@@ -87,6 +89,11 @@ def _statements(module: str, path: Path, modules: Mapping[str, Path]) -> list[st
                 anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
                 base = ".".join([*anchor, *([base] if base else [])])
             named += [f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base for a in node.names]
+        elif isinstance(node, ast.Call) and ast.unparse(node.func) == "importlib.import_module" and node.args:
+            arg = node.args[0]
+            head = arg.values[0] if isinstance(arg, ast.JoinedStr) and arg.values else arg
+            if isinstance(head, ast.Constant) and isinstance(head.value, str):  # a name, or a package's prefix
+                named += [m for m in modules if m == head.value or (arg is not head and m.startswith(head.value))]
     return [n for n in dict.fromkeys(named) if n in modules]
 
 
@@ -209,6 +216,7 @@ def test_the_graph_reads_every_kind_of_import() -> None:
     graph = import_graph()
     assert "ladpipe.dataset.layout" in graph["ladpipe.report.timing"]  # inside a function
     assert "ladpipe.ingest.session" in graph["ladpipe.ingest"]  # in the package's __getattr__
+    assert "ladpipe.learn.tuning" in graph["ladpipe.learn"]  # importlib.import_module(f"ladpipe.learn.{...}")
     assert "ladpipe.runtime.observation" in graph["ladpipe.runtime.record"]  # under if TYPE_CHECKING
     assert "ladpipe.sync" in graph["ladpipe.dataset.build"]  # importing ladpipe.sync.plan runs ladpipe.sync
     assert "ladpipe.sync" not in graph["ladpipe.sync.stage"]  # its own package is already running
