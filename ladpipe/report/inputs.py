@@ -32,6 +32,7 @@ class ReportInputs:
 
     @classmethod
     def from_params(cls, params_path: Path) -> ReportInputs:
+        """The paths ``params.yaml``'s ``report`` section names, the defaults above for the rest."""
         doc = read_params(params_path)
         section = doc.get("report") or {}
         return cls(**{k: Path(v) for k, v in section.items() if k in cls.__dataclass_fields__}, params=params_path)
