@@ -1,8 +1,8 @@
 """One thread per cell: native thread pools (BLAS, OpenMP, torch) limited, including those loaded later.
 
 ``threadpoolctl`` only limits libraries that are already loaded, and scikit-learn's OpenMP runtime loads lazily
-(the first histogram gradient boosting fit). Unlimited OpenMP on a busy 2-core machine spins: one fit measured
-42 s against 3.4 s with one thread. So the environment variables are set too, and the OpenMP helpers imported
+(the first histogram gradient boosting fit), and unlimited OpenMP on a busy machine spins (see
+``benchmarks/results/threads.md``). So the environment variables are set too, and the OpenMP helpers imported
 before the limit is applied.
 """
 
