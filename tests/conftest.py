@@ -1,27 +1,15 @@
-"""Shared test helpers: where the repository and the third-party recordings lie; the hand-built
-ingested-session fixture of ``tests/sync`` importable as ``ingested_fixture`` from every test folder."""
+"""Fixtures every test folder shares: its own chair state, the third-party recordings, a small exported policy
+and one short simulated log. Helpers (functions, constants) live in ``tests.helpers``."""
 
 from __future__ import annotations
 
-import importlib.util
 import shutil
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
-REALDATA = SHARED / "realdata"
-
-_FIXTURE = REPO / "tests" / "sync" / "ingested_fixture.py"
-if "ingested_fixture" not in sys.modules:
-    _spec = importlib.util.spec_from_file_location("ingested_fixture", _FIXTURE)
-    assert _spec is not None and _spec.loader is not None
-    _module = importlib.util.module_from_spec(_spec)
-    sys.modules["ingested_fixture"] = _module
-    _spec.loader.exec_module(_module)
+from tests.helpers.paths import REALDATA
 
 
 @pytest.fixture(autouse=True)

@@ -10,13 +10,13 @@ import numpy as np
 import polars as pl
 import pyarrow.parquet as pq
 import pytest
-from ingested_fixture import T0_NS, SessionSpec, write_session
 
 from ladpipe.cli import main
 from ladpipe.dataset import build_dataset, load_dataset
 from ladpipe.errors import DataError, FormatError, LadpipeError, UsageError, VerificationError
 from ladpipe.protocol import load_protocol
 from ladpipe.sync import sync_all
+from tests.helpers.ingested import T0_NS, SessionSpec, write_session
 
 PROTOCOL = load_protocol("generalisation-2019")
 

@@ -5,13 +5,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import shutil
 import subprocess
-import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import jsonschema
 import pyarrow.parquet as pq
@@ -19,11 +16,11 @@ import pytest
 import yaml
 
 from ladpipe.ingest.arrowtypes import schema_json
+from tests.helpers.paths import REPO
+from tests.helpers.repro import STAGES, repro_clone, run_ok
 
-REPO = Path(__file__).resolve().parents[2]
 SCHEMAS = REPO / "schemas"
 ARTIFACTS = REPO / "tests" / "artifacts"  # kept by CI as test artifacts (git-ignored)
-STAGES = ("simulate", "ingest", "sync", "dataset", "sweep", "policy", "closed_loop", "report")
 SMALL = {
     "simulate": {"minutes": 0.5},
     "closed_loop": {"repeats": 1},
@@ -33,48 +30,6 @@ SMALL = {
 }
 
 pytestmark = pytest.mark.slow
-
-
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
-    env.pop("DVC_NO_ANALYTICS", None)
-    env["DVC_NO_ANALYTICS"] = "1"
-    return env
-
-
-def _run(cmd: list[str], cwd: Path, timeout: float = 1500) -> subprocess.CompletedProcess[str]:
-    proc = subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=timeout, check=False)
-    assert proc.returncode == 0, f"{' '.join(cmd)} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
-    return proc
-
-
-def _merge(base: dict[str, Any], change: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in change.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
-def repro_clone(work: Path, overrides: dict[str, Any]) -> tuple[Path, str]:
-    """Copy the working tree's files into ``work``, make it a git repository with ``overrides`` merged into
-    params.yaml, run `dvc repro` once; returns the folder and the run's log."""
-    if shutil.which("git") is None:
-        pytest.skip("git is not installed")
-    listed = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=REPO, capture_output=True,
-                            check=True).stdout.decode().split("\0")
-    for rel in filter(None, listed):
-        src = REPO / rel
-        if src.is_file():
-            (work / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, work / rel)
-    params = yaml.safe_load((work / "params.yaml").read_text())
-    (work / "params.yaml").write_text(yaml.safe_dump(_merge(params, overrides), sort_keys=False))
-    for cmd in (["git", "init", "-q"], ["git", "add", "-A"],
-                ["git", "-c", "user.name=ci", "-c", "user.email=ci@localhost", "commit", "-qm", "clone"]):
-        _run(cmd, work)
-    log = _run(["dvc", "repro"], work)
-    return work, log.stdout + log.stderr
 
 
 @pytest.fixture(scope="module")
@@ -180,11 +135,11 @@ def test_table2_comes_from_the_logs_not_the_simulators_keys(clone: tuple[Path, s
 
 def test_policy_verifies_and_replays(clone: tuple[Path, str]) -> None:
     work, _ = clone
-    _run(["ladpipe", "verify", "models/assist-policy", "--allow-unsigned"], work)
+    run_ok(["ladpipe", "verify", "models/assist-policy", "--allow-unsigned"], work)
     sweep = json.loads((work / "reports/sweep/metrics.json").read_text())["selected"]["test_rmse_by_session"]
     sse = n = 0.0
     for session in sorted(sweep):
-        out = _run(["ladpipe", "replay", "models/assist-policy", f"data/raw/{session}.mcap", "--json",
+        out = run_ok(["ladpipe", "replay", "models/assist-policy", f"data/raw/{session}.mcap", "--json",
                     "--allow-unsigned"], work)
         result = json.loads(out.stdout)
         assert result["ticks"] > 100 and result["reference"]["demonstrator"] == "D1"
@@ -200,19 +155,19 @@ def test_policy_verifies_and_replays(clone: tuple[Path, str]) -> None:
 def test_second_repro_does_nothing(clone: tuple[Path, str]) -> None:
     work, _ = clone
     t0 = time.perf_counter()
-    log = _run(["dvc", "repro"], work)
+    log = run_ok(["dvc", "repro"], work)
     assert "Running stage" not in log.stdout
     assert time.perf_counter() - t0 < 60
 
 
 def test_model_parameter_reruns_only_dependents(clone: tuple[Path, str]) -> None:
     work, _ = clone
-    _run(["dvc", "repro"], work)  # order-independent: start from an up-to-date workspace
+    run_ok(["dvc", "repro"], work)  # order-independent: start from an up-to-date workspace
     params = yaml.safe_load((work / "params.yaml").read_text())
     params["policy"]["model"] = "Ridge"
     params["policy"]["reducer"] = "PCA90"
     (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    log = _run(["dvc", "repro"], work).stdout
+    log = run_ok(["dvc", "repro"], work).stdout
     ran = {s for s in STAGES if f"Running stage '{s}'" in log}
     assert ran == {"policy", "closed_loop", "report"}, log
     manifest = json.loads((work / "models/assist-policy/manifest.json").read_text())

@@ -14,8 +14,7 @@ from typing import Any
 import pytest
 
 from ladpipe.artifacts.signing import generate_keypair
-
-from .test_dvc_repro import _env, _run, repro_clone
+from tests.helpers.repro import repro_clone, run_ok, tool_env
 
 pytestmark = pytest.mark.slow
 
@@ -40,20 +39,20 @@ def _git_identity(monkeypatch: pytest.MonkeyPatch) -> None:
 def baseline(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A repository after `dvc repro` with everything committed, as a lab's main branch is."""
     work, _ = repro_clone(tmp_path_factory.mktemp("baseline"), TINY)
-    _run(["git", "add", "-A"], work)
-    _run(["git", "-c", "user.name=ci", "-c", "user.email=ci@localhost", "commit", "-qm", "baseline"], work)
+    run_ok(["git", "add", "-A"], work)
+    run_ok(["git", "-c", "user.name=ci", "-c", "user.email=ci@localhost", "commit", "-qm", "baseline"], work)
     return work
 
 
 def _git(work: Path, *args: str) -> str:
-    return _run(["git", *args], work).stdout.strip()
+    return run_ok(["git", *args], work).stdout.strip()
 
 
 def test_metrics_and_plots_are_committed(baseline: Path) -> None:
     tracked = set(_git(baseline, "ls-files").splitlines())
     assert {"reports/sweep/metrics.json", "reports/report.json", "dvc.lock"} <= tracked
     assert not any(p.startswith(("data/raw/", "models/assist-policy/")) for p in tracked)  # DVC's outputs stay out
-    plots = json.loads(_run(["dvc", "plots", "show", "--json"], baseline).stdout)["data"]
+    plots = json.loads(run_ok(["dvc", "plots", "show", "--json"], baseline).stdout)["data"]
     assert set(plots) == {"reports/site/plots/track_track1.json", "reports/site/plots/track_track2.json"}
     for (plot,) in plots.values():
         spec = plot["content"]
@@ -63,11 +62,11 @@ def test_metrics_and_plots_are_committed(baseline: Path) -> None:
 
 def test_experiment_compares_with_the_baseline(baseline: Path, tmp_path: Path) -> None:
     work = tmp_path / "exp"
-    _run(["git", "clone", "-q", str(baseline), str(work)], tmp_path)
-    _run(["dvc", "cache", "dir", "--local", str(baseline / ".dvc" / "cache")], work)
-    _run(["dvc", "checkout"], work)
-    _run(["dvc", "exp", "run", "-S", "sweep.models=[Ridge]", "-n", "ridge-only"], work)
-    shown = json.loads(_run(["dvc", "exp", "show", "--json"], work).stdout)
+    run_ok(["git", "clone", "-q", str(baseline), str(work)], tmp_path)
+    run_ok(["dvc", "cache", "dir", "--local", str(baseline / ".dvc" / "cache")], work)
+    run_ok(["dvc", "checkout"], work)
+    run_ok(["dvc", "exp", "run", "-S", "sweep.models=[Ridge]", "-n", "ridge-only"], work)
+    shown = json.loads(run_ok(["dvc", "exp", "show", "--json"], work).stdout)
     rows = {(r.get("name") or r["rev"]): r for r in _exp_rows(shown)}
     assert "ridge-only" in rows, list(rows)
     base_metrics = _metrics(rows["main" if "main" in rows else "master"])
@@ -75,9 +74,9 @@ def test_experiment_compares_with_the_baseline(baseline: Path, tmp_path: Path) -
     assert base_metrics["reports/sweep/metrics.json"]["cells"] == 2
     assert exp_metrics["reports/sweep/metrics.json"]["cells"] == 1
     assert exp_metrics["reports/sweep/metrics.json"]["selected"]["model"] == "Ridge"
-    diff = json.loads(_run(["dvc", "metrics", "diff", "--json"], work).stdout)  # HEAD against the workspace
+    diff = json.loads(run_ok(["dvc", "metrics", "diff", "--json"], work).stdout)  # HEAD against the workspace
     assert diff["reports/sweep/metrics.json"]["cells"] == {"old": 2, "new": 1, "diff": -1}
-    table = _run(["dvc", "exp", "show", "--no-pager", "--md"], work).stdout
+    table = run_ok(["dvc", "exp", "show", "--no-pager", "--md"], work).stdout
     assert "ridge-only" in table and "!" not in table.split("\n", 2)[2]  # no metric column fails to load
 
 
@@ -126,47 +125,47 @@ def remote(request: pytest.FixtureRequest, tmp_path: Path, monkeypatch: pytest.M
 def test_release_ships_the_signed_policy(baseline: Path, tmp_path: Path, remote: list[str]) -> None:
     lab = tmp_path / "lab"
     origin = tmp_path / "origin.git"  # the lab's git server
-    _run(["git", "clone", "-q", str(baseline), str(lab)], tmp_path)
-    _run(["git", "clone", "-q", "--bare", str(baseline), str(origin)], tmp_path)
-    _run(["git", "remote", "set-url", "origin", str(origin)], lab)
-    _run(["dvc", "cache", "dir", "--local", str(baseline / ".dvc" / "cache")], lab)
-    _run(["dvc", "checkout"], lab)
+    run_ok(["git", "clone", "-q", str(baseline), str(lab)], tmp_path)
+    run_ok(["git", "clone", "-q", "--bare", str(baseline), str(origin)], tmp_path)
+    run_ok(["git", "remote", "set-url", "origin", str(origin)], lab)
+    run_ok(["dvc", "cache", "dir", "--local", str(baseline / ".dvc" / "cache")], lab)
+    run_ok(["dvc", "checkout"], lab)
     for command in remote:
-        _run(["dvc", "remote", *command.split()], lab)
-    _run(["git", "commit", "-qam", "the lab's DVC remote"], lab)
+        run_ok(["dvc", "remote", *command.split()], lab)
+    run_ok(["git", "commit", "-qam", "the lab's DVC remote"], lab)
     key = tmp_path / "keys" / "lab.key"  # outside the repository
     public = generate_keypair(key)
 
     inside = lab / "lab.key"
     inside.write_bytes(key.read_bytes())
-    refused = subprocess.run(["ladpipe", "release", "--key", str(inside)], cwd=lab, env=_env(),
+    refused = subprocess.run(["ladpipe", "release", "--key", str(inside)], cwd=lab, env=tool_env(),
                              capture_output=True, text=True, check=False)
     assert refused.returncode == 1 and "inside the repository" in refused.stderr, refused.stderr
     assert _git(lab, "status", "--porcelain") == ""  # *.key is ignored, so it could never be committed
     inside.unlink()
 
-    env = {**_env(), "LADPIPE_SIGNING_KEY": str(key)}
+    env = {**tool_env(), "LADPIPE_SIGNING_KEY": str(key)}
     done = subprocess.run(["ladpipe", "release", "--git-remote", "origin"], cwd=lab, env=env,
                           capture_output=True, text=True, check=False)
     assert done.returncode == 0, done.stderr
     assert "released assist-policy@v0.1.0" in done.stdout
     assert _git(lab, "cat-file", "-t", "assist-policy@v0.1.0") == "tag"  # annotated: DVC sees it
     assert _git(lab, "status", "--porcelain") == ""
-    assert json.loads(_run(["dvc", "status", "--json"], lab).stdout or "{}") == {}  # the lock has the signed bytes
-    assert "manifest.json.sig" in _run(["dvc", "ls", ".", "models/assist-policy", "--rev", "assist-policy@v0.1.0"],
+    assert json.loads(run_ok(["dvc", "status", "--json"], lab).stdout or "{}") == {}  # the lock has the signed bytes
+    assert "manifest.json.sig" in run_ok(["dvc", "ls", ".", "models/assist-policy", "--rev", "assist-policy@v0.1.0"],
                                        lab).stdout
 
     # the wheelchair: the README's command against the lab's git server, a fresh cache, the DVC remote
     chair = tmp_path / "chair"
     chair.mkdir()
-    _run(["dvc", "artifacts", "get", str(origin), "assist-policy", "--rev", "v0.1.0", "-o", "assist-policy"],
+    run_ok(["dvc", "artifacts", "get", str(origin), "assist-policy", "--rev", "v0.1.0", "-o", "assist-policy"],
          chair)
     got = chair / "assist-policy"
     assert (got / "manifest.json.sig").read_bytes() == (lab / "models/assist-policy/manifest.json.sig").read_bytes()
-    out = _run(["ladpipe", "verify", str(got), "--key", str(public)], chair).stdout
+    out = run_ok(["ladpipe", "verify", str(got), "--key", str(public)], chair).stdout
     assert out.startswith("ok: assist-policy 0.1.0")
     other = generate_keypair(tmp_path / "keys" / "other.key")
-    wrong = subprocess.run(["ladpipe", "verify", str(got), "--key", str(other)], env=_env(), capture_output=True,
+    wrong = subprocess.run(["ladpipe", "verify", str(got), "--key", str(other)], env=tool_env(), capture_output=True,
                            text=True, check=False)
     assert wrong.returncode == 1, wrong.stdout  # the signature really is checked
 

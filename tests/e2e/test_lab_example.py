@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -14,18 +12,13 @@ from typing import Any
 import pytest
 import yaml
 
-ROOT = Path(__file__).resolve().parents[2]
-LAB = ROOT / "examples" / "lab"
+from tests.helpers.paths import REPO
+from tests.helpers.repro import run_ok
+
+LAB = REPO / "examples" / "lab"
 PROTOCOL = LAB / "my-lab.yaml"
 
 pytestmark = pytest.mark.slow
-
-
-def _run(args: list[str], cwd: Path) -> str:
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
-    proc = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, check=False, timeout=900)
-    assert proc.returncode == 0, f"{' '.join(args)}: {proc.stderr[-2000:]}"
-    return proc.stdout
 
 
 @pytest.fixture(scope="module")
@@ -44,17 +37,17 @@ def recordings(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def lab(recordings: Path) -> Path:
     work = recordings
-    params: dict[str, Any] = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params: dict[str, Any] = yaml.safe_load((REPO / "params.yaml").read_text())
     params["protocol"] = str(PROTOCOL)
     small = {"reducers": ["SubSamp16"], "models": ["Ridge"], "trials": 3, "startup_trials": 2, "bootstrap": 50}
     params["sweep"].update(small, loco=False)
     (work / "params.yaml").write_text(yaml.safe_dump(params))
-    _run(["ladpipe", "ingest", "raw/sessions.yaml", "--out", "ingested", "--no-progress"], work)
-    _run(["ladpipe", "sync", "--ingested", "ingested", "--out", "synced", "--protocol", str(PROTOCOL)], work)
-    _run(["ladpipe", "dataset", "--synced", "synced", "--out", "dataset", "--protocol", str(PROTOCOL)], work)
-    _run(["ladpipe", "sweep", "--dataset", "dataset", "--out", "sweep", "--params", "params.yaml"], work)
-    _run(["ladpipe", "train", "--dataset", "dataset", "--out", "policy", "--params", "params.yaml",
-          "--sweep-dir", "sweep"], work)
+    run_ok(["ladpipe", "ingest", "raw/sessions.yaml", "--out", "ingested", "--no-progress"], work)
+    run_ok(["ladpipe", "sync", "--ingested", "ingested", "--out", "synced", "--protocol", str(PROTOCOL)], work)
+    run_ok(["ladpipe", "dataset", "--synced", "synced", "--out", "dataset", "--protocol", str(PROTOCOL)], work)
+    run_ok(["ladpipe", "sweep", "--dataset", "dataset", "--out", "sweep", "--params", "params.yaml"], work)
+    run_ok(["ladpipe", "train", "--dataset", "dataset", "--out", "policy", "--params", "params.yaml",
+            "--sweep-dir", "sweep"], work)
     return work
 
 
@@ -78,7 +71,8 @@ def test_the_policy_carries_the_lab_geometry(lab: Path) -> None:
 
 
 def test_replay_reads_the_lab_bag_through_the_protocol_mapping(lab: Path) -> None:
-    out = _run(["ladpipe", "replay", "policy", "raw/test-C-track1-help.bag", "--json", "--allow-unsigned"], lab)
+    out = run_ok(["ladpipe", "replay", "policy", "raw/test-C-track1-help.bag", "--json", "--allow-unsigned"],
+                 lab).stdout
     summary = json.loads(out)
     assert summary["ticks"] > 50
     assert summary["assisted"] > 0.5 * summary["ticks"]  # Joy axes and the gaze vector read by the mapping
@@ -89,8 +83,8 @@ def test_replay_reads_the_lab_bag_through_the_protocol_mapping(lab: Path) -> Non
 def test_table2_from_the_lab_trials_without_any_simulator_key(recordings: Path) -> None:
     manifest = (recordings / "raw" / "sessions.yaml").read_text()
     assert "sim" not in manifest
-    doc = json.loads(_run(["ladpipe", "trials", "raw/sessions.yaml", "--protocol", str(PROTOCOL), "--json"],
-                          recordings))
+    doc = json.loads(run_ok(["ladpipe", "trials", "raw/sessions.yaml", "--protocol", str(PROTOCOL), "--json"],
+                            recordings).stdout)
     trials = {t["session"]: t for t in doc["trials"]}
     assert {t["condition"] for t in trials.values()} == {"nohelp", "human", "policy"}
     for t in trials.values():

@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from .test_dvc_repro import STAGES, repro_clone
+from tests.helpers.repro import STAGES, repro_clone
 
 SMALL: dict[str, Any] = {
     "protocol": "one-shot-2016",

@@ -13,8 +13,9 @@ import pytest
 
 from ladpipe.runtime import AssistPolicy
 from ladpipe.runtime.replay import replay_log
+from tests.helpers.paths import REPO
 
-NODE = Path(__file__).resolve().parents[2] / "examples" / "ros2_assist_node.py"
+NODE = REPO / "examples" / "ros2_assist_node.py"
 
 
 @pytest.fixture(scope="module")

@@ -16,12 +16,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import yaml
-from ingested_fixture import T0_NS, SessionSpec, key, write_session
 
 from ladpipe.cli import main
 from ladpipe.dataset import build_dataset
 from ladpipe.protocol import PIPELINES_DIR, load_protocol
 from ladpipe.sync import sync_all
+from tests.helpers.ingested import T0_NS, SessionSpec, key, write_session
 
 S = 1_000_000_000
 

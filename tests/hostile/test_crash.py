@@ -11,13 +11,14 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
-from ingest.logs import messages, store, write_mcap
 
 import ladpipe.io
 from ladpipe.cli import main
 from ladpipe.errors import DataError
 from ladpipe.ingest import ingest_inputs
 from ladpipe.sync.ingested import find_sessions
+from tests.helpers.logs import messages, store, write_mcap
+from tests.helpers.paths import REPO
 
 _CRASH = """
 import os, pathlib, sys
@@ -44,7 +45,7 @@ OWN_ROOT = sorted([ladpipe.io.MARKER, ".s.lock", "s"])  # the marker, session s'
 
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
     return subprocess.run([sys.executable, *args], check=False, capture_output=True, text=True, env=env, timeout=120)
 
 
@@ -105,7 +106,7 @@ def test_sync_reads_only_committed_folders(small_log: Path, tmp_path: Path) -> N
 
 def test_concurrent_writers_into_one_out_never_fail(small_log: Path, tmp_path: Path, tally: Counter[str]) -> None:
     out = tmp_path / "out"
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
     run = "import sys; from ladpipe.cli import main; main(sys.argv[1:])"
     cmd = [sys.executable, "-c", run, "ingest", str(small_log), "--out", str(out), "--no-progress"]
     for _round in range(3):

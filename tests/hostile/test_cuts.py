@@ -12,11 +12,11 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from ingest.logs import messages, store, write_bag, write_mcap
 from mcap.stream_reader import StreamReader
 
 from ladpipe.errors import LadpipeError
 from ladpipe.ingest import inspect_log
+from tests.helpers.logs import messages, store, write_bag, write_mcap
 
 
 def _counts(path: Path) -> tuple[dict[str, int], bool]:

@@ -18,16 +18,16 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from ingest.logs import messages, store, write_mcap
-from ingested_fixture import SessionSpec, write_session
 
 from ladpipe.cli import main
 from ladpipe.dataset import build_dataset
 from ladpipe.ingest import ingest_inputs
 from ladpipe.protocol import load_protocol
 from ladpipe.sync import sync_all
+from tests.helpers.ingested import SessionSpec, write_session
+from tests.helpers.logs import messages, store, write_mcap
+from tests.helpers.paths import REPO
 
-REPO = Path(__file__).resolve().parents[2]
 LIMIT = 4096
 
 

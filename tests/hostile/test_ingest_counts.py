@@ -15,9 +15,9 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from ingest.logs import messages, store, write_rosbag2
 
 from ladpipe.cli import main
+from tests.helpers.logs import messages, store, write_mcap, write_rosbag2
 
 
 def _bag(tmp_path: Path) -> tuple[Path, Path]:
@@ -127,8 +127,6 @@ def test_a_recorder_clock_stepping_back_is_recorded_per_topic(
 ) -> None:
     """Issue 28: ingest stores rows in log-time order, so a recorder clock stepped back 5 s left
     ``out_of_order_log: 0`` downstream; the order the recorder wrote in shows it, and ingest records it."""
-    from ingest.logs import write_mcap
-
     ts = store()
     step_at = 1_700_000_000_000_000_000 + 50 * 20_000_000
     msgs = [(a, b, t - 5_000_000_000 if t > step_at else t, c) for a, b, t, c in messages(ts, 100)]

@@ -20,15 +20,15 @@ from pathlib import Path
 import psutil
 import pytest
 import yaml
-from ingest.logs import messages, store, write_mcap
-from ingested_fixture import SessionSpec, write_session
 
 from ladpipe.cli import main
 from ladpipe.io import MARKER, MARKER_TEXT, exclusive, owned_dir
 from ladpipe.sync.ingested import find_sessions
+from tests.helpers.ingested import SessionSpec, write_session
+from tests.helpers.logs import messages, store, write_mcap
+from tests.helpers.paths import REPO
 
-REPO = Path(__file__).resolve().parents[2]
-_ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests")])}
+_ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 _CLI = "import sys; from ladpipe.cli import main; main(sys.argv[1:])"
 
 
@@ -303,7 +303,7 @@ def test_a_second_ingest_of_a_session_waits_for_the_first(
 _SWEEP = """
 import sys
 from pathlib import Path
-from learn.conftest import make_dataset
+from tests.helpers.datasets import make_dataset
 from ladpipe.learn.config import SweepParams
 from ladpipe.learn.sweep import sweep_dataset
 long = SweepParams(trials=100_000, seconds=60.0, trial_seconds=60.0, startup_trials=2, bootstrap=50,

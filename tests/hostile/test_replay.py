@@ -5,11 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from ingest.logs import messages, store, write_mcap
 
 from ladpipe.cli import main
 from ladpipe.errors import DataError
 from ladpipe.runtime.replay import replay_log
+from tests.helpers.logs import messages, store, write_mcap
 
 
 def test_log_without_the_protocols_topics_is_an_error(

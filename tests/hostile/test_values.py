@@ -20,13 +20,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import yaml
-from ingest.logs import messages, store, write_mcap, write_rosbag2
-from ingested_fixture import SessionSpec, key, write_session
 
 from ladpipe.cli import main
 from ladpipe.protocol import PIPELINES_DIR
 from ladpipe.runtime import Command, Gaze, Observation, Scan
 from ladpipe.runtime.replay import replay_log
+from tests.helpers.ingested import SessionSpec, key, write_session
+from tests.helpers.logs import messages, store, write_mcap, write_rosbag2
 
 T = 10_000_000_000
 

@@ -12,8 +12,7 @@ from ladpipe.cli import main
 from ladpipe.errors import FormatError, UsageError
 from ladpipe.ingest import ingest_inputs
 from ladpipe.sessions import Session, write_sessions
-
-from .logs import messages, store, write_bag, write_mcap
+from tests.helpers.logs import messages, store, write_bag, write_mcap, write_rosbag2
 
 
 def _ingest(log: Path, out: Path, *, strict: bool = False) -> dict[str, object]:
@@ -144,8 +143,6 @@ def test_db3_damaged_page_keeps_messages_before_it(
     """A .db3 with a page of garbage: the messages fetched before it are kept, in order, and the log is incomplete."""
     from ladpipe.ingest import db3file
 
-    from .logs import write_rosbag2
-
     monkeypatch.setattr(db3file, "FETCH", 16)
     ts = store()
     msgs = messages(ts, 200)
@@ -171,8 +168,6 @@ def test_db3_damaged_page_keeps_messages_before_it(
 
 def test_db3_path_with_uri_characters(tmp_path: Path) -> None:
     """``?``, ``#`` and ``%`` in a folder name are not read as parts of the sqlite URI."""
-    from .logs import write_rosbag2
-
     ts = store()
     msgs = messages(ts, 30)
     folder = write_rosbag2(tmp_path / "run", ts, msgs).rename(tmp_path / "run?1#a%20b")

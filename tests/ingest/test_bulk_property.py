@@ -12,8 +12,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ladpipe.ingest.decode import TopicDecoder
 from ladpipe.ingest.generic import GenericDecoder
-
-from .logs import same
+from tests.helpers.logs import same
 
 PRIMS = {
     "bool": st.booleans(),

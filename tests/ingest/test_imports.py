@@ -6,7 +6,9 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-PKG = Path(__file__).resolve().parents[2] / "ladpipe" / "ingest"
+from tests.helpers.paths import REPO
+
+PKG = REPO / "ladpipe" / "ingest"
 
 
 def _imports(path: Path) -> set[str]:

@@ -9,10 +9,8 @@ import pytest
 
 from ladpipe.cli import main
 from ladpipe.ingest import inspect_log
-
-from .logs import messages, store, write_bag, write_mcap, write_rosbag2
-
-REAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "realdata"
+from tests.helpers.logs import messages, store, write_bag, write_mcap, write_rosbag2
+from tests.helpers.paths import REALDATA
 
 
 def _log(fmt: str, tmp_path: Path, compression: str) -> tuple[Path, list[tuple[str, str, int, object]]]:
@@ -72,7 +70,7 @@ def test_cli_text_reads_like_rosbag_info_and_json_keeps_the_design_shape(
 
 
 @pytest.mark.realdata
-@pytest.mark.skipif(not REAL.is_dir(), reason="../shared/realdata is not present")
+@pytest.mark.skipif(not REALDATA.is_dir(), reason="../shared/realdata is not present")
 @pytest.mark.parametrize(("rel", "chunks", "file"), [
     ("rosbag.js/fixtures/example-bz2.bag", {"bz2": 1}, None),
     ("rosbag.js/fixtures/example-lz4.bag", {"lz4": 1}, None),
@@ -80,5 +78,5 @@ def test_cli_text_reads_like_rosbag_info_and_json_keeps_the_design_shape(
     ("rosbag2/rosbag2_tests/resources/reindex_test_bags/file_compression", {}, "zstd"),
 ])
 def test_real_logs_compression(rel: str, chunks: dict[str, int], file: str | None) -> None:
-    info = inspect_log(REAL / rel)
+    info = inspect_log(REALDATA / rel)
     assert info["compression"] == {"chunks": chunks, "file": file}

@@ -12,8 +12,7 @@ import pytest
 from ladpipe.errors import FormatError
 from ladpipe.ingest import ingest_inputs
 from ladpipe.ingest.messages import LogMessages
-
-from .logs import messages, same, store, write_bag, write_bag12, write_mcap, write_rosbag2
+from tests.helpers.logs import messages, same, store, write_bag, write_bag12, write_mcap, write_rosbag2
 
 
 def _write(fmt: str, tmp_path: Path, n: int = 60) -> tuple[Path, list[tuple[str, str, int, object]]]:

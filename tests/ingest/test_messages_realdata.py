@@ -18,29 +18,28 @@ from ladpipe.errors import FormatError
 from ladpipe.ingest import ingest_inputs, inspect_log
 from ladpipe.ingest.messages import LogMessages
 from ladpipe.ingest.storage import STORAGE_SUFFIXES
+from tests.helpers.logs import same
+from tests.helpers.paths import REALDATA
 
-from .logs import same
-
-REAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "realdata"
 pytestmark = [
     pytest.mark.realdata,
-    pytest.mark.skipif(not REAL.is_dir(), reason="../shared/realdata is not present"),
+    pytest.mark.skipif(not REALDATA.is_dir(), reason="../shared/realdata is not present"),
 ]
 LOG_SUFFIXES = (".bag", ".zstd", *STORAGE_SUFFIXES)
 
 
 def _logs() -> list[str]:
-    """Every log under REAL, relative: bag folders (metadata.yaml, or storage files only) and loose files."""
-    if not REAL.is_dir():
+    """Every log under REALDATA, relative: bag folders (metadata.yaml, or storage files only) and loose files."""
+    if not REALDATA.is_dir():
         return []
-    folders = {p.parent for p in REAL.rglob("metadata.yaml")}
-    out = {str(f.relative_to(REAL)) for f in folders}
-    for p in REAL.rglob("*"):
+    folders = {p.parent for p in REALDATA.rglob("metadata.yaml")}
+    out = {str(f.relative_to(REALDATA)) for f in folders}
+    for p in REALDATA.rglob("*"):
         if not p.is_file() or not p.name.endswith(LOG_SUFFIXES) or any(f in p.parents for f in folders):
             continue
-        out.add(str(p.relative_to(REAL)))
+        out.add(str(p.relative_to(REALDATA)))
         if p.name.endswith(STORAGE_SUFFIXES) and "conformance" not in p.parts:
-            out.add(str(p.parent.relative_to(REAL)))  # a folder of bare storage files is a log too
+            out.add(str(p.parent.relative_to(REALDATA)))  # a folder of bare storage files is a log too
     return sorted(out)
 
 
@@ -54,7 +53,7 @@ def test_the_walk_finds_the_logs_sources_md_lists() -> None:
 
 @pytest.mark.parametrize("rel", _logs())
 def test_replay_reads_what_ingest_reads(rel: str, tmp_path: Path) -> None:
-    path = REAL / rel
+    path = REALDATA / rel
     try:
         [result] = ingest_inputs([path], tmp_path / "out", strict=False, msg_dirs=[], progress=False)
     except FormatError as err:

@@ -12,11 +12,11 @@ from ladpipe.errors import FormatError
 from ladpipe.ingest import ingest_inputs, inspect_log
 from ladpipe.ingest.mcapfile import McapSource
 from ladpipe.io import MARKER
+from tests.helpers.paths import REALDATA
 
-REAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "realdata"
 pytestmark = [
     pytest.mark.realdata,
-    pytest.mark.skipif(not REAL.is_dir(), reason="../shared/realdata is not present"),
+    pytest.mark.skipif(not REALDATA.is_dir(), reason="../shared/realdata is not present"),
 ]
 
 TURTLE = {
@@ -114,7 +114,7 @@ EXPECTED: dict[str, dict[str, int]] = {
 
 @pytest.mark.parametrize("rel", sorted(EXPECTED))
 def test_counts_match_sources(rel: str, tmp_path: Path) -> None:
-    path = REAL / rel
+    path = REALDATA / rel
     info = inspect_log(path)
     assert {
         t["name"]: t["count"] for t in info["topics"] if t["count"] or t["name"] in EXPECTED[rel]
@@ -131,7 +131,7 @@ def test_counts_match_sources(rel: str, tmp_path: Path) -> None:
 
 
 def _conformance() -> list[Path]:
-    return sorted((REAL / "mcap" / "conformance").rglob("*.mcap")) if REAL.is_dir() else []
+    return sorted((REALDATA / "mcap" / "conformance").rglob("*.mcap")) if REALDATA.is_dir() else []
 
 
 @pytest.mark.parametrize("path", _conformance(), ids=lambda p: p.stem)
@@ -164,7 +164,7 @@ def test_mcap_conformance(path: Path) -> None:
 )
 def test_broken_give_clean_errors(rel: str, needle: str, tmp_path: Path) -> None:
     with pytest.raises(FormatError, match=None) as info:
-        ingest_inputs([REAL / rel], tmp_path / "out", strict=False, msg_dirs=[], progress=False)
+        ingest_inputs([REALDATA / rel], tmp_path / "out", strict=False, msg_dirs=[], progress=False)
     assert needle in info.value.line()
     assert "\n" not in info.value.line()
     left = [p.name for p in (tmp_path / "out").glob(".*")] + [p.name for p in (tmp_path / "out").glob("*")]
@@ -183,7 +183,7 @@ def test_msg_dir_fixes_unknown_type(tmp_path: Path) -> None:
         "string<=22 bounded_string_value_default5\n"
     )
     [r] = ingest_inputs(
-        [REAL / "rosbag2/rosbag2_tests/resources/test_msgs_string"],
+        [REALDATA / "rosbag2/rosbag2_tests/resources/test_msgs_string"],
         tmp_path / "out",
         strict=False,
         msg_dirs=[tmp_path / "msgs"],
@@ -196,7 +196,7 @@ def test_talker_qos_mismatch_and_old_log_definition(tmp_path: Path) -> None:
     """rosbags yields 0 of 20 from this folder (QoS mismatch); ladpipe ignores QoS. /rosout's bytes do not
     match the Humble Log definition, so it is kept raw with a warning, not dropped."""
     [r] = ingest_inputs(
-        [REAL / "rosbag2/rosbag2_py/test/resources/sqlite3/talker"],
+        [REALDATA / "rosbag2/rosbag2_py/test/resources/sqlite3/talker"],
         tmp_path,
         strict=False,
         msg_dirs=[],
@@ -208,7 +208,7 @@ def test_talker_qos_mismatch_and_old_log_definition(tmp_path: Path) -> None:
 
 def test_basic_types_without_msg_infix(tmp_path: Path) -> None:
     [r] = ingest_inputs(
-        [REAL / "rosbag2/rosbag2_transport/test/resources/mcap/test_bag_for_seek"],
+        [REALDATA / "rosbag2/rosbag2_transport/test/resources/mcap/test_bag_for_seek"],
         tmp_path,
         strict=False,
         msg_dirs=[],
@@ -226,7 +226,7 @@ def test_bag12_laser_scans_match_rosbags_deserialiser(tmp_path: Path) -> None:
     import numpy as np
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    path = REAL / "scan_tools/laser_scan_sparsifier/demo/demo.bag"
+    path = REALDATA / "scan_tools/laser_scan_sparsifier/demo/demo.bag"
     raw = path.read_bytes()
     pos, records = len(b"#ROSRECORD V1.2\n"), []
     while pos < len(raw):  # the records, walked here independently of ladpipe's reader

@@ -12,8 +12,7 @@ from rosbags.typesys.store import Typestore
 
 from ladpipe.errors import FormatError
 from ladpipe.ingest import db3file, ingest_inputs, inspect_log, parquet, topic_key
-
-from .logs import Message, messages, same, store, to_py, write_bag, write_bag12, write_mcap, write_rosbag2
+from tests.helpers.logs import Message, messages, same, store, to_py, write_bag, write_bag12, write_mcap, write_rosbag2
 
 N = 45
 

@@ -12,8 +12,7 @@ import pytest
 from ladpipe.errors import FormatError
 from ladpipe.ingest import ingest_inputs, inspect_log
 from ladpipe.ingest.formats import open_log
-
-from .logs import messages, store, write_bag, write_mcap
+from tests.helpers.logs import messages, store, write_bag, write_mcap
 
 
 def _ingest(log: Path, out: Path, *, strict: bool = False) -> dict[str, object]:

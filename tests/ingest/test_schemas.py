@@ -6,7 +6,6 @@ After a deliberate schema change, bump SCHEMA_VERSION and rewrite each file with
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -14,10 +13,10 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from ladpipe.ingest import SCHEMA_VERSION
 from ladpipe.ingest.arrowtypes import schema_json
 from ladpipe.ingest.decode import TopicDecoder
+from tests.helpers.logs import GAZE, GAZE_TYPE
+from tests.helpers.paths import REPO
 
-from .logs import GAZE, GAZE_TYPE
-
-SCHEMAS = Path(__file__).resolve().parents[2] / "schemas" / "raw"
+SCHEMAS = REPO / "schemas" / "raw"
 COMMON = [
     "sensor_msgs/msg/LaserScan",
     "geometry_msgs/msg/Twist",

@@ -17,8 +17,7 @@ from ladpipe.ingest.api import parse_bound, selection
 from ladpipe.ingest.formats import open_log
 from ladpipe.ingest.model import Bound, Selection
 from ladpipe.protocol import load_protocol
-
-from .logs import (
+from tests.helpers.logs import (
     CAMERA,
     COMPRESSED,
     Message,

@@ -12,8 +12,7 @@ from rosbags.highlevel import AnyReader
 from ladpipe.ingest import ingest_inputs
 from ladpipe.sessions import read_sessions
 from ladpipe.sim import simulate_experiment
-
-from .logs import same, to_py
+from tests.helpers.logs import same, to_py
 
 
 @pytest.mark.parametrize("fmt", ["mcap", "bag", "db3"])

@@ -15,8 +15,7 @@ from ladpipe.ingest import digest, ingest_inputs, parquet
 from ladpipe.ingest.chunks import background
 from ladpipe.ingest.digest import HashCancelledError, Hasher, hash_ahead, sha256_files
 from ladpipe.ingest.parquet import WriteQueue
-
-from .logs import messages, store, write_mcap, write_rosbag2
+from tests.helpers.logs import messages, store, write_mcap, write_rosbag2
 
 
 def test_write_queue_keeps_each_key_on_one_lane_in_order() -> None:

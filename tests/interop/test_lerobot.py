@@ -15,7 +15,6 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import yaml
-from ingested_fixture import T0_NS, SessionSpec, write_session
 
 from ladpipe.cli import main
 from ladpipe.dataset import build_dataset, load_dataset
@@ -24,6 +23,7 @@ from ladpipe.io import MARKER
 from ladpipe.protocol import PIPELINES_DIR, load_protocol
 from ladpipe.sync import sync_all
 from ladpipe.sync.plan import compile_plan
+from tests.helpers.ingested import T0_NS, SessionSpec, write_session
 
 #: The 2019 protocol with its reaction delay fixed (250 ms: one grid period), so the export has a delay to record.
 DELAY_MS = 250.0

@@ -18,8 +18,7 @@ from ladpipe.dataset.model import Dataset
 from ladpipe.errors import UsageError
 from ladpipe.learn.config import SweepParams
 from ladpipe.learn.sweep import cluster_settings, sweep_dataset
-
-from .conftest import make_dataset
+from tests.helpers.datasets import make_dataset
 
 distributed = pytest.importorskip("distributed")
 

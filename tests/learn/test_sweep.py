@@ -23,8 +23,7 @@ from ladpipe.learn.models import MODELS, ModelSpec, make_model
 from ladpipe.learn.reducers import FullScan
 from ladpipe.learn.registry import REDUCERS
 from ladpipe.learn.sweep import expected_seconds, measured_floor, row_caps, select_names, sweep_dataset, write_tables
-
-from .conftest import make_dataset
+from tests.helpers.datasets import make_dataset
 
 FAST = SweepParams(trials=3, seconds=30.0, trial_seconds=30.0, bootstrap=50, startup_trials=2, loco=True,
                    baseline_reducer="SubSamp4", baseline_model="LR")

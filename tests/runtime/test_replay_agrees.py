@@ -6,7 +6,6 @@ makes equals the dataset filter's."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -27,8 +26,8 @@ from ladpipe.runtime.replay import observe_at, replay_log
 from ladpipe.sim import simulate_experiment
 from ladpipe.sync import sync_all
 from ladpipe.sync.plan import compile_plan
+from tests.helpers.paths import REPO
 
-REPO = Path(__file__).resolve().parents[2]
 TEST = "test-C-track1-help"
 SESSIONS = ["train-A", "train-B", TEST]
 PARAMS = SweepParams(trials=2, startup_trials=2, bootstrap=20, baseline_reducer="SubSamp16", baseline_model="Ridge")

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
+from tests.helpers.paths import REPO
+
 HEAVY = ("torch", "sklearn", "polars", "scipy", "optuna", "matplotlib", "dvc", "mcap")
 
 pytestmark = pytest.mark.slow

@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from simlog import SHORT
 
 from ladpipe.sessions import Session, read_sessions
 from ladpipe.sim import simulate_experiment
+from tests.helpers.simlog import SHORT
 
 SESSIONS = ["train-A", "test-C-track1-help", "test-C-track1-nohelp"]
 

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from simlog import read_log, yaw_of
 
 from ladpipe.sessions import Session
 from ladpipe.sim import SessionSpec, SimConfig, load_course, run_session
 from ladpipe.sim.gaze import make_failures
+from tests.helpers.simlog import read_log, yaw_of
 
 CFG = SimConfig()
 

@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 import pytest
-from simlog import read_log, times, yaw_of
 
 from ladpipe.runtime.features import ScannerGeometry, invert, merge_scans
 from ladpipe.sessions import Session
 from ladpipe.sim import SimConfig, demonstrator_function
+from tests.helpers.simlog import read_log, times, yaw_of
 
 CFG = SimConfig().demonstrator
 SCANS = ("/scan_front_left", "/scan_front_right", "/scan_back")

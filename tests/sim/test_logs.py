@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
-from simlog import SHORT, read_log, stamp_ns, times
 
 from ladpipe.sessions import Session
 from ladpipe.sim import TOPICS, SimConfig, simulate_experiment
+from tests.helpers.simlog import SHORT, read_log, stamp_ns, times
 
 CFG = SimConfig()
 

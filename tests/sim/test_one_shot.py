@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from simlog import read_log, times
 
 from ladpipe.protocol import load_protocol
 from ladpipe.sessions import Session, read_sessions
@@ -15,6 +14,7 @@ from ladpipe.sim import SimConfig, simulate_experiment
 from ladpipe.sim.config import SharedControlConfig
 from ladpipe.sim.one_shot import one_shot_config, plan_laps
 from ladpipe.sim.shared import HapticNegotiation
+from tests.helpers.simlog import read_log, times
 
 CFG = SimConfig()
 LAPS = ["lap-01", "lap-02", "lap-03"]

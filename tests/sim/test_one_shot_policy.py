@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from simlog import read_log
 
 from ladpipe.errors import UsageError
 from ladpipe.sessions import Session, read_sessions
@@ -16,6 +15,7 @@ from ladpipe.sim import SimConfig, simulate_experiment, table2
 from ladpipe.sim.experiment import plan_one_shot
 from ladpipe.sim.one_shot import one_shot_config
 from ladpipe.sim.table2 import lap_table
+from tests.helpers.simlog import read_log
 
 LAP = "lap-03"
 RUN = [f"{LAP}-nohelp", f"{LAP}-policy"]

@@ -11,11 +11,11 @@ from typing import Any
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from simlog import SHORT, read_log, stamp_ns, times
 
 from ladpipe.errors import DataError, UsageError, VerificationError
 from ladpipe.sessions import Session, read_sessions, write_sessions
 from ladpipe.sim import SessionSpec, load_course, plan_sessions, run_session, simulate_experiment, table2
+from tests.helpers.simlog import SHORT, read_log, stamp_ns, times
 
 #: Test tracks capped at 30 s: long enough for several help presses.
 CFG = dataclasses.replace(SHORT, plan=dataclasses.replace(SHORT.plan, track_timeout_s=30.0))

@@ -16,13 +16,13 @@ import pytest
 import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from ingested_fixture import T0_NS, VEC3, SessionSpec, header, ticks, write_session, write_topic
 
 from ladpipe.errors import DataError, ProtocolError
 from ladpipe.protocol import PIPELINES_DIR, Alignment, load_protocol
 from ladpipe.runtime.fields import ExpressionError, parse
 from ladpipe.sync import sync_all
 from ladpipe.sync.fields import compile_expr
+from tests.helpers.ingested import T0_NS, VEC3, SessionSpec, header, ticks, write_session, write_topic
 
 
 @pytest.mark.parametrize(
@@ -218,7 +218,7 @@ def test_an_unknown_field_names_the_protocol_role_and_the_topics_fields(tmp_path
 
 
 def test_mounts_from_the_protocol_where_the_log_has_no_tf(tmp_path: Path) -> None:
-    from ingested_fixture import SCANNERS
+    from tests.helpers.ingested import SCANNERS
 
     spec = SessionSpec(name="s1", seconds=5.0, omit=("/tf_static",))
     write_session(tmp_path / "ing", spec)

@@ -15,13 +15,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import yaml
-from ingested_fixture import SCANNERS, T0_NS, SessionSpec, ang_assist, ang_user, box_range, write_session
 
 from ladpipe.errors import DataError, FormatError
 from ladpipe.io import MARKER
 from ladpipe.protocol import PIPELINES_DIR, Alignment, Protocol, load_protocol
 from ladpipe.runtime.features import bin_angles
 from ladpipe.sync import sync_all
+from tests.helpers.ingested import SCANNERS, T0_NS, SessionSpec, ang_assist, ang_user, box_range, write_session
 
 
 def _protocol(tmp_path: Path, **changes: object) -> Protocol:
