@@ -9,19 +9,18 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import yaml
 
 from ladpipe.artifacts import sign_artifact, train_and_export
 from ladpipe.dataset import build_dataset, load_dataset
 from ladpipe.ingest import ingest_inputs, inspect_log
 from ladpipe.learn import run_sweep
-from ladpipe.protocol import PIPELINES_DIR
 from ladpipe.report import build_report
 from ladpipe.runtime import verify_artifact
 from ladpipe.runtime.replay import replay_log
 from ladpipe.sessions import read_sessions
 from ladpipe.sim import simulate_experiment
 from ladpipe.sync import sync_all
+from tests.helpers.pipeline import write_a_b_protocol
 
 STAGES: list[Callable[..., Any]] = [
     simulate_experiment, inspect_log, ingest_inputs, read_sessions, sync_all, build_dataset, load_dataset,
@@ -52,11 +51,9 @@ def test_stages_run_on_plain_strings(tmp_path: Path) -> None:
     assert inspect_log(str(first.log))["messages"] > 0
     results = ingest_inputs([str(manifest)], f"{root}/ingested")
     assert {r.session for r in results} == {"train-A", "train-B"} and all(r.complete for r in results)
-    doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text())
-    doc["split"] = {"key": "course", "train": ["A"], "test": ["B"], "exclude_roles": ["practice"]}
-    (tmp_path / "proto.yaml").write_text(yaml.safe_dump(doc))
-    synced = sync_all(f"{root}/ingested", f"{root}/synced", f"{root}/proto.yaml")
+    proto = str(write_a_b_protocol(tmp_path))
+    synced = sync_all(f"{root}/ingested", f"{root}/synced", proto)
     assert len(synced) == 2
-    folder = build_dataset(f"{root}/synced", f"{root}/dataset", f"{root}/proto.yaml", help_weight=2.0)
+    folder = build_dataset(f"{root}/synced", f"{root}/dataset", proto, help_weight=2.0)
     ds = load_dataset(str(folder))
     assert ds.X.shape[0] > 0 and set(ds.course.tolist()) == {"A", "B"}

@@ -11,47 +11,22 @@ from typing import Any
 import numpy as np
 import polars as pl
 import pytest
-import yaml
 
-from ladpipe import ingest, sim
-from ladpipe.dataset import build_dataset
-from ladpipe.protocol import PIPELINES_DIR, Alignment, Protocol, load_protocol
-from ladpipe.sim.config import DemonstratorConfig
-from ladpipe.sync import sync_all
+from ladpipe.protocol import Alignment, load_protocol
+from tests.helpers.pipeline import simulate_and_ingest, sync_and_build, truth_rmse, write_a_b_protocol
 
 SESSIONS = ["train-A", "train-B"]
 
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    root = tmp_path_factory.mktemp("align")
-    manifest = sim.simulate_experiment(root / "raw", minutes=1.0, seed=5, plots=False, sessions=SESSIONS)
-    ingest.ingest_inputs([manifest], root / "ingested", strict=True, msg_dirs=[], progress=False)
-    doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text())
-    doc["split"] = {"key": "course", "train": ["A"], "test": ["B"], "exclude_roles": ["practice"]}
-    (root / "proto.yaml").write_text(yaml.safe_dump(doc))
-    truth = {s["id"]: s["sim"] for s in yaml.safe_load(manifest.read_text())["sessions"]}
-    return {"root": root, "protocol": load_protocol(root / "proto.yaml"), "truth": truth}
-
-
-def _build(logs: dict[str, Any], protocol: Protocol, name: str) -> Path:
-    root = logs["root"]
-    sync_all(root / "ingested", root / f"synced-{name}", protocol)
-    return build_dataset(root / f"synced-{name}", root / f"dataset-{name}", protocol, help_weight=2.0)
-
-
-def _truth_rmse(dataset: Path, split: str) -> float:
-    info = json.loads((dataset / "info.json").read_text())
-    df = pl.read_parquet(dataset / info["data_file"]).filter(pl.col("split") == split)
-    f = sim.demonstrator_function(
-        np.stack(df["scan"].to_numpy()), df["gaze_yaw"].to_numpy(), df["user_ang"].to_numpy(), DemonstratorConfig()
-    )
-    return float(np.sqrt(np.mean((f - df["assist_ang"].to_numpy()) ** 2)))
+    run = simulate_and_ingest(tmp_path_factory.mktemp("align"), minutes=1.0, seed=5, sessions=SESSIONS)
+    return {"root": run.root, "protocol": load_protocol(write_a_b_protocol(run.root)), "truth": run.truth}
 
 
 @pytest.fixture(scope="module")
 def aligned(logs: dict[str, Any]) -> Path:
-    return _build(logs, logs["protocol"], "auto")
+    return sync_and_build(logs["root"], logs["protocol"], "auto")
 
 
 def test_estimated_delay_matches_the_simulated_demonstrator(aligned: Path, logs: dict[str, Any]) -> None:
@@ -78,7 +53,7 @@ def test_truth_scores_at_the_noise_floor(aligned: Path, logs: dict[str, Any]) ->
     info = json.loads((aligned / "info.json").read_text())
     noise = logs["truth"]["train-B"]["noise_std"]
     for split in ("train", "test"):
-        r = _truth_rmse(aligned, split)
+        r = truth_rmse(aligned, split)
         assert r <= 1.3 * noise, (split, r)
         assert info["floor"]["truth_rmse"][split] == pytest.approx(r, rel=1e-9)
     assert info["floor"]["noise_std"]["test"] == pytest.approx(noise)
@@ -86,8 +61,8 @@ def test_truth_scores_at_the_noise_floor(aligned: Path, logs: dict[str, Any]) ->
 
 def test_without_the_delay_the_truth_test_fails(logs: dict[str, Any]) -> None:
     same_tick = replace(logs["protocol"], alignment=Alignment(delay_ms=0.0))
-    dataset = _build(logs, same_tick, "zero")
-    assert _truth_rmse(dataset, "test") > 2.0 * logs["truth"]["train-B"]["noise_std"]
+    dataset = sync_and_build(logs["root"], same_tick, "zero")
+    assert truth_rmse(dataset, "test") > 2.0 * logs["truth"]["train-B"]["noise_std"]
 
 
 def test_no_feature_comes_from_after_its_tick(aligned: Path, logs: dict[str, Any]) -> None:

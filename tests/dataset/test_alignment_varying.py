@@ -6,24 +6,21 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import polars as pl
 import pytest
-import yaml
 
-from ladpipe import ingest, sim
-from ladpipe.dataset import build_dataset, load_dataset
+from ladpipe.dataset import load_dataset
 from ladpipe.learn.cell import evaluate_cell
 from ladpipe.learn.config import SweepParams
-from ladpipe.protocol import PIPELINES_DIR, Alignment, load_protocol
-from ladpipe.sim.config import DemonstratorConfig, SimConfig
+from ladpipe.protocol import Alignment
+from ladpipe.sim.config import SimConfig
 from ladpipe.sim.reaction import delay_at
-from ladpipe.sync import sync_all
 from ladpipe.sync.alignment import DelayCurve
 from ladpipe.sync.varying import Smoothing, _path_index, _viterbi
+from tests.helpers.pipeline import simulated_dataset, sync_and_build, truth_rmse
 
 SESSIONS = ["train-A", "train-B"]
 SWING_S = 0.1
@@ -31,29 +28,11 @@ SWING_S = 0.1
 
 @pytest.fixture(scope="module")
 def wandering(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    root = tmp_path_factory.mktemp("wander")
     base = SimConfig()
     wander = dataclasses.replace(base.demonstrator, delay=0.28, delay_swing=SWING_S)
     cfg = dataclasses.replace(base, demonstrator=wander)
-    manifest = sim.simulate_experiment(root / "raw", minutes=3.0, seed=5, plots=False, sessions=SESSIONS, config=cfg)
-    ingest.ingest_inputs([manifest], root / "ingested", strict=True, msg_dirs=[], progress=False)
-    doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text())
-    doc["split"] = {"key": "course", "train": ["A"], "test": ["B"], "exclude_roles": ["practice"]}
-    (root / "proto.yaml").write_text(yaml.safe_dump(doc))
-    protocol = load_protocol(root / "proto.yaml")
-    sync_all(root / "ingested", root / "synced", protocol)
-    dataset = build_dataset(root / "synced", root / "dataset", protocol, help_weight=2.0)
-    truth = {s["id"]: s["sim"] for s in yaml.safe_load(manifest.read_text())["sessions"]}
-    return {"root": root, "protocol": protocol, "dataset": dataset, "truth": truth}
-
-
-def _truth_rmse(dataset: Path, split: str) -> float:
-    info = json.loads((dataset / "info.json").read_text())
-    df = pl.read_parquet(dataset / info["data_file"]).filter(pl.col("split") == split)
-    f = sim.demonstrator_function(
-        np.stack(df["scan"].to_numpy()), df["gaze_yaw"].to_numpy(), df["user_ang"].to_numpy(), DemonstratorConfig()
-    )
-    return float(np.sqrt(np.mean((f - df["assist_ang"].to_numpy()) ** 2)))
+    exp = simulated_dataset(tmp_path_factory.mktemp("wander"), minutes=3.0, seed=5, sessions=SESSIONS, config=cfg)
+    return {"root": exp.root, "protocol": exp.protocol, "dataset": exp.dataset, "truth": exp.truth}
 
 
 def test_sessions_yaml_records_the_wandering_delay(wandering: dict[str, Any]) -> None:
@@ -88,7 +67,7 @@ def test_truth_scores_at_the_noise_floor_along_the_paths(wandering: dict[str, An
     info = json.loads((wandering["dataset"] / "info.json").read_text())
     noise = wandering["truth"]["train-B"]["noise_std"]
     for split in ("train", "test"):
-        r = _truth_rmse(wandering["dataset"], split)
+        r = truth_rmse(wandering["dataset"], split)
         assert r <= 1.3 * noise, (split, r)
         assert info["floor"]["truth_rmse"][split] == pytest.approx(r, rel=1e-9)
 
@@ -97,9 +76,8 @@ def test_one_steady_delay_fails_the_truth_test(wandering: dict[str, Any]) -> Non
     root = wandering["root"]
     steady_ms = json.loads((wandering["dataset"] / "info.json").read_text())["alignment"]["demonstrators"]["D1"]
     fixed = dataclasses.replace(wandering["protocol"], alignment=Alignment(delay_ms=steady_ms["delay_ms"]))
-    sync_all(root / "ingested", root / "synced-steady", fixed)
-    dataset = build_dataset(root / "synced-steady", root / "dataset-steady", fixed, help_weight=2.0)
-    assert _truth_rmse(dataset, "test") > 1.3 * wandering["truth"]["train-B"]["noise_std"]
+    dataset = sync_and_build(root, fixed, "steady")
+    assert truth_rmse(dataset, "test") > 1.3 * wandering["truth"]["train-B"]["noise_std"]
 
 
 def test_the_test_rows_with_the_training_delay_are_scored_beside(wandering: dict[str, Any]) -> None:

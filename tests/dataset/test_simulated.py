@@ -8,31 +8,20 @@ from typing import Any
 import numpy as np
 import polars as pl
 import pytest
-import yaml
 
-from ladpipe import ingest, sim
-from ladpipe.dataset import build_dataset, load_dataset
-from ladpipe.protocol import PIPELINES_DIR, load_protocol
+from ladpipe import sim
+from ladpipe.dataset import load_dataset
 from ladpipe.runtime.features import bin_angles
-from ladpipe.sync import sync_all
+from tests.helpers.pipeline import simulated_dataset
 
 SESSIONS = ["train-A", "train-B"]
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    root = tmp_path_factory.mktemp("sim")
-    manifest = sim.simulate_experiment(root / "raw", minutes=0.5, seed=3, plots=False, sessions=SESSIONS)
-    ingest.ingest_inputs([manifest], root / "ingested", strict=True, msg_dirs=[], progress=False)
-    # a protocol that tests on B, so two short sessions make a whole dataset
-    doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text())
-    doc["split"] = {"key": "course", "train": ["A"], "test": ["B"], "exclude_roles": ["practice"]}
-    (root / "proto.yaml").write_text(yaml.safe_dump(doc))
-    protocol = load_protocol(root / "proto.yaml")
-    sync_all(root / "ingested", root / "synced", protocol)
-    out = build_dataset(root / "synced", root / "dataset", protocol, help_weight=2.0)
-    truth = {s["id"]: s["sim"] for s in yaml.safe_load(manifest.read_text())["sessions"]}
-    return {"root": root, "dataset": out, "truth": truth}
+    # trained on A, tested on B, so two short sessions make a whole dataset
+    exp = simulated_dataset(tmp_path_factory.mktemp("sim"), minutes=0.5, seed=3, sessions=SESSIONS)
+    return {"root": exp.root, "dataset": exp.dataset, "truth": exp.truth}
 
 
 @pytest.mark.parametrize("session", SESSIONS)

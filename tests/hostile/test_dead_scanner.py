@@ -5,6 +5,7 @@ dataset drops the row) exactly where the chair, replaying the same log, falls ba
 from __future__ import annotations
 
 import dataclasses
+import shutil
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -79,8 +80,16 @@ def _flat(k: int, n: int, msg: Any) -> Any:
     return dataclasses.replace(msg, angle_increment=0.0)
 
 
-def _lab_and_chair(tmp: Path, change: Any) -> tuple[pl.DataFrame, dict[str, Any], Path]:
-    manifest = simulate_experiment(tmp / "raw", minutes=0.3, seed=1, plots=False, sessions=[SESSION])
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The session as the simulator writes it (its sessions.yaml), once for the module: each test changes
+    its own copy."""
+    raw = tmp_path_factory.mktemp("dead-scanner") / "raw"
+    return simulate_experiment(raw, minutes=0.3, seed=1, plots=False, sessions=[SESSION])
+
+
+def _lab_and_chair(simulated: Path, tmp: Path, change: Any) -> tuple[pl.DataFrame, dict[str, Any], Path]:
+    manifest = Path(shutil.copytree(simulated.parent, tmp / "raw")) / simulated.name
     log = next((tmp / "raw").glob(f"{SESSION}.*"))
     _rewrite(log, change)
     ingest_inputs([manifest], tmp / "ingested", strict=True, msg_dirs=[], progress=False)
@@ -92,9 +101,9 @@ def _lab_and_chair(tmp: Path, change: Any) -> tuple[pl.DataFrame, dict[str, Any]
 
 
 def test_a_blinded_scanner_is_missing_in_sync_exactly_where_the_chair_falls_back(
-    built_policy: Path, tmp_path: Path, tally: Counter[str]
+    built_policy: Path, simulated: Path, tmp_path: Path, tally: Counter[str]
 ) -> None:
-    synced, diag, log = _lab_and_chair(tmp_path, _blind)
+    synced, diag, log = _lab_and_chair(simulated, tmp_path, _blind)
     lab_missing = synced.get_column("scan").is_null().to_numpy()
     assert diag["unusable_scans"][SCANNER] > 10 and lab_missing.sum() >= diag["unusable_scans"][SCANNER]
     assert diag["coverage"]["scans"] == pytest.approx(1.0 - lab_missing.mean(), abs=1e-6)
@@ -112,9 +121,9 @@ def test_a_blinded_scanner_is_missing_in_sync_exactly_where_the_chair_falls_back
 
 
 def test_an_impossible_geometry_is_missing_on_both_sides(
-    built_policy: Path, tmp_path: Path, tally: Counter[str]
+    built_policy: Path, simulated: Path, tmp_path: Path, tally: Counter[str]
 ) -> None:
-    synced, diag, log = _lab_and_chair(tmp_path, _flat)
+    synced, diag, log = _lab_and_chair(simulated, tmp_path, _flat)
     assert synced.get_column("scan").is_null().all() and diag["coverage"]["scans"] == 0.0
     assert diag["unusable_scans"][SCANNER] == synced.height
     with pytest.raises(DataError, match="no tick has a usable scan"):

@@ -14,15 +14,12 @@ import numpy as np
 import pytest
 
 from ladpipe.artifacts.train import train_and_export
-from ladpipe.dataset import build_dataset, load_dataset
-from ladpipe.ingest import ingest_inputs
+from ladpipe.dataset import load_dataset
 from ladpipe.io import MARKER
 from ladpipe.learn.config import SweepParams
 from ladpipe.learn.evaluate import rmse
 from ladpipe.learn.sweep import sweep_dataset
-from ladpipe.protocol import load_protocol
-from ladpipe.sim import simulate_experiment
-from ladpipe.sync import sync_all
+from tests.helpers.pipeline import simulated_dataset
 
 SESSIONS = ["train-A", "train-B", "test-C-track1-help"]
 REDUCERS = ["NoScan", "SubSamp16"]
@@ -33,14 +30,11 @@ PARAMS = SweepParams(trials=3, startup_trials=2, bootstrap=50, gp_evals=6.0, bas
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("selection")
-    manifest = simulate_experiment(root / "raw", minutes=1.0, seed=5, plots=False, sessions=SESSIONS)
-    ingest_inputs([manifest], root / "ingested", strict=True, msg_dirs=[], progress=False)
-    protocol = load_protocol("generalisation-2019")
-    sync_all(root / "ingested", root / "synced", protocol)
-    dataset = build_dataset(root / "synced", root / "dataset", protocol, help_weight=2.0)
-    sweep_dataset(load_dataset(dataset), root / "sweep", PARAMS, REDUCERS, MODELS, jobs=1, progress=False)
-    return {"root": root, "dataset": dataset, "sweep": root / "sweep"}
+    exp = simulated_dataset(tmp_path_factory.mktemp("selection"), minutes=1.0, seed=5, sessions=SESSIONS,
+                            protocol="generalisation-2019")
+    root = exp.root
+    sweep_dataset(load_dataset(exp.dataset), root / "sweep", PARAMS, REDUCERS, MODELS, jobs=1, progress=False)
+    return {"root": root, "dataset": exp.dataset, "sweep": root / "sweep"}
 
 
 def _metrics(run: dict[str, Path]) -> dict[str, Any]:

@@ -13,20 +13,17 @@ import polars as pl
 import pytest
 
 from ladpipe.artifacts.train import train_and_export
-from ladpipe.dataset import build_dataset, load_dataset
+from ladpipe.dataset import load_dataset
 from ladpipe.dataset.build import feature_spec
 from ladpipe.dataset.filters import GAZE_REASONS, drop_reasons
-from ladpipe.ingest import ingest_inputs
 from ladpipe.learn.config import SweepParams
 from ladpipe.learn.sweep import sweep_dataset
-from ladpipe.protocol import load_protocol
 from ladpipe.runtime.features import feature_matrix
 from ladpipe.runtime.policy import AssistPolicy
 from ladpipe.runtime.replay import observe_at, replay_log
-from ladpipe.sim import simulate_experiment
-from ladpipe.sync import sync_all
 from ladpipe.sync.plan import compile_plan
 from tests.helpers.paths import REPO
+from tests.helpers.pipeline import simulated_dataset
 
 TEST = "test-C-track1-help"
 SESSIONS = ["train-A", "train-B", TEST]
@@ -37,12 +34,9 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    root = tmp_path_factory.mktemp("agree")
-    manifest = simulate_experiment(root / "raw", minutes=1.0, seed=11, plots=False, sessions=SESSIONS)
-    ingest_inputs([manifest], root / "ingested", strict=True, msg_dirs=[], progress=False)
-    protocol = load_protocol("generalisation-2019")
-    sync_all(root / "ingested", root / "synced", protocol)
-    dataset = build_dataset(root / "synced", root / "dataset", protocol, help_weight=2.0)
+    exp = simulated_dataset(tmp_path_factory.mktemp("agree"), minutes=1.0, seed=11, sessions=SESSIONS,
+                            protocol="generalisation-2019")
+    root, protocol, dataset = exp.root, exp.protocol, exp.dataset
     sweep_dataset(load_dataset(dataset), root / "sweep", PARAMS, ["SubSamp16"], ["Ridge"], jobs=1, progress=False)
     policy = train_and_export(dataset, root / "policy", params_path=REPO / "params.yaml", sweep_dir=root / "sweep")
     return {"root": root, "protocol": protocol, "dataset": dataset, "policy": policy,
