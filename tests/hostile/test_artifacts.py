@@ -8,6 +8,7 @@ import hashlib
 import io
 import json
 import math
+import os
 import stat
 from collections import Counter
 from collections.abc import Callable, Iterator
@@ -182,7 +183,11 @@ def test_generated_private_key_is_owner_only(policy_dir: Path, tmp_path: Path) -
     generate_keypair(key)
     sign_artifact(policy_dir, key)
     assert stat.S_IMODE(key.stat().st_mode) == 0o600
-    assert stat.S_IMODE(key.with_name("lab.key.pub").stat().st_mode) & 0o044  # the public key is readable
+    mask = os.umask(0)
+    os.umask(mask)
+    public = stat.S_IMODE(key.with_name("lab.key.pub").stat().st_mode)
+    assert public == 0o666 & ~mask  # an ordinary file's mode: a test with & alone would pass 0o777 too
+    assert public & 0o044  # the public key is readable
 
 
 _numbers = st.one_of(
