@@ -140,7 +140,7 @@ def test_policy_verifies_and_replays(clone: tuple[Path, str]) -> None:
     sse = n = 0.0
     for session in sorted(sweep):
         out = run_ok(["ladpipe", "replay", "models/assist-policy", f"data/raw/{session}.mcap", "--json",
-                    "--allow-unsigned"], work)
+                      "--allow-unsigned"], work)
         result = json.loads(out.stdout)
         assert result["ticks"] > 100 and result["reference"]["demonstrator"] == "D1"
         chair = result["rmse"]["assist_ang"]

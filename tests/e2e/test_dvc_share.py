@@ -153,13 +153,13 @@ def test_release_ships_the_signed_policy(baseline: Path, tmp_path: Path, remote:
     assert _git(lab, "status", "--porcelain") == ""
     assert json.loads(run_ok(["dvc", "status", "--json"], lab).stdout or "{}") == {}  # the lock has the signed bytes
     assert "manifest.json.sig" in run_ok(["dvc", "ls", ".", "models/assist-policy", "--rev", "assist-policy@v0.1.0"],
-                                       lab).stdout
+                                         lab).stdout
 
     # the wheelchair: the README's command against the lab's git server, a fresh cache, the DVC remote
     chair = tmp_path / "chair"
     chair.mkdir()
     run_ok(["dvc", "artifacts", "get", str(origin), "assist-policy", "--rev", "v0.1.0", "-o", "assist-policy"],
-         chair)
+           chair)
     got = chair / "assist-policy"
     assert (got / "manifest.json.sig").read_bytes() == (lab / "models/assist-policy/manifest.json.sig").read_bytes()
     out = run_ok(["ladpipe", "verify", str(got), "--key", str(public)], chair).stdout
