@@ -29,8 +29,8 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from ladpipe.runtime import AssistPolicy
+from ladpipe.runtime.held import HeldInputs
 from ladpipe.runtime.observation import Observation, Prediction
-from ladpipe.runtime.replay import _State as LatestPerTopic
 
 __all__ = ["AssistLoop", "Tick", "main"]
 
@@ -68,7 +68,7 @@ class AssistLoop:
 
     def __init__(self, policy: AssistPolicy, state: LatestState | None = None) -> None:
         self.policy = policy
-        self.state: LatestState = state if state is not None else LatestPerTopic(policy)
+        self.state: LatestState = state if state is not None else HeldInputs(policy)
         self.period_ns = round(1e9 / float(policy.manifest["protocol"]["rate_hz"]))
 
     @property

@@ -466,7 +466,7 @@ def replay(
 
     Example: ladpipe replay models/assist-policy data/raw/test-C-track1-help.mcap --out ticks.parquet --mcap a.mcap
     """
-    from ladpipe.runtime.replay import replay_log
+    from ladpipe.replay import replay_log
 
     if demonstrator is None:
         demonstrator = _demonstrator_of(log)

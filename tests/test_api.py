@@ -14,9 +14,9 @@ from ladpipe.artifacts import sign_artifact, train_and_export
 from ladpipe.dataset import build_dataset, load_dataset
 from ladpipe.ingest import ingest_inputs, inspect_log
 from ladpipe.learn import run_sweep
+from ladpipe.replay import replay_log
 from ladpipe.report import build_report
 from ladpipe.runtime import verify_artifact
-from ladpipe.runtime.replay import replay_log
 from ladpipe.sessions import read_sessions
 from ladpipe.sim import simulate_experiment
 from ladpipe.sync import sync_all

@@ -32,7 +32,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("runtime",),
     ("protocol", "sessions"),
     ("sim", "ingest"),
-    ("sync",),
+    ("sync", "replay"),
     ("dataset", "trials"),
     ("learn", "interop"),
     ("artifacts",),
@@ -53,13 +53,6 @@ ALLOWED: Mapping[tuple[str, str], str] = {
         "the protocol checks each topic by the rule that names ingest's files (topic_problem); the topic-name "
         "rule moves below the protocol (beside it, or into the foundation) with its dvc.yaml deps (today also a "
         "loop: protocol -> ladpipe.ingest -> its __getattr__ -> ingest.api -> protocol)"
-    ),
-    ("ladpipe.runtime.replay", "ladpipe.ingest.messages"): (
-        "replay reads a log through the one front door of log readers, which lives in ingest; the readers "
-        "become their own package below the runtime (DESIGN.md: one package of log readers), or replay moves up"
-    ),
-    ("ladpipe.runtime.record", "ladpipe.ingest.formats"): (
-        "replay's annotated MCAP copies the log through the same readers: removed with the import above"
     ),
 }
 
@@ -202,7 +195,7 @@ def test_the_detectors_find_a_loop_and_an_arrow_up() -> None:
     assert cycles({"ladpipe.a": {"ladpipe.a"}}) == [["ladpipe.a"]]
     assert cycles({"ladpipe.a": {"ladpipe.b"}, "ladpipe.b": set()}) == []
     assert arrows_up({"ladpipe.runtime.x": {"ladpipe.sync.y"}}) == [
-        "ladpipe.runtime.x (('runtime',)) imports ladpipe.sync.y (('sync',))"
+        "ladpipe.runtime.x (('runtime',)) imports ladpipe.sync.y (('sync', 'replay'))"
     ]
     assert arrows_up({"ladpipe.sim.x": {"ladpipe.ingest.y"}}), "two packages of one layer are independent"
     assert arrows_up({"ladpipe.sync.x": {"ladpipe.runtime.y", "ladpipe.sync.z"}}) == []
@@ -217,6 +210,6 @@ def test_the_graph_reads_every_kind_of_import() -> None:
     assert "ladpipe.dataset.layout" in graph["ladpipe.report.timing"]  # inside a function
     assert "ladpipe.ingest.session" in graph["ladpipe.ingest"]  # in the package's __getattr__
     assert "ladpipe.learn.tuning" in graph["ladpipe.learn"]  # importlib.import_module(f"ladpipe.learn.{...}")
-    assert "ladpipe.runtime.observation" in graph["ladpipe.runtime.record"]  # under if TYPE_CHECKING
+    assert "ladpipe.runtime.observation" in graph["ladpipe.replay.record"]  # under if TYPE_CHECKING
     assert "ladpipe.sync" in graph["ladpipe.dataset.build"]  # importing ladpipe.sync.plan runs ladpipe.sync
     assert "ladpipe.sync" not in graph["ladpipe.sync.stage"]  # its own package is already running

@@ -1,8 +1,8 @@
 """The wheelchair runtime: loads a verified policy artifact and predicts with numpy only.
 
 ``import ladpipe.runtime`` loads numpy and nothing heavier (no torch, scikit-learn, polars or pyarrow);
-``cryptography`` is imported only to check a signature; :mod:`ladpipe.runtime.replay` loads the log readers
-(:mod:`ladpipe.ingest.messages`, with pyarrow) only when it reads a log.
+``cryptography`` is imported only to check a signature. It reads no log: :mod:`ladpipe.replay` feeds it
+recorded logs through the log readers, a ROS node live topics.
 
 Importing it first (before anything loads numpy) pins numpy's BLAS to one thread
 (:func:`ladpipe.blas.pin_blas_threads`): a tick's linear algebra is one small matrix-vector product, and

@@ -11,8 +11,8 @@ from types import ModuleType
 
 import pytest
 
+from ladpipe.replay import replay_log
 from ladpipe.runtime import AssistPolicy
-from ladpipe.runtime.replay import replay_log
 from tests.helpers.paths import REPO
 
 NODE = REPO / "examples" / "ros2_assist_node.py"

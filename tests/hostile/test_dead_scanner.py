@@ -19,8 +19,8 @@ from ladpipe.dataset import build_dataset
 from ladpipe.errors import DataError
 from ladpipe.ingest import ingest_inputs
 from ladpipe.protocol import PIPELINES_DIR, load_protocol
+from ladpipe.replay import observe_at, replay_log
 from ladpipe.runtime.policy import AssistPolicy
-from ladpipe.runtime.replay import observe_at, replay_log
 from ladpipe.sim import simulate_experiment
 from ladpipe.sync import sync_all
 

@@ -8,7 +8,7 @@ import pytest
 
 from ladpipe.cli import main
 from ladpipe.errors import DataError
-from ladpipe.runtime.replay import replay_log
+from ladpipe.replay import replay_log
 from tests.helpers.logs import messages, store, write_mcap
 
 

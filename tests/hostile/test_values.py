@@ -23,8 +23,8 @@ import yaml
 
 from ladpipe.cli import main
 from ladpipe.protocol import PIPELINES_DIR
+from ladpipe.replay import replay_log
 from ladpipe.runtime import Command, Gaze, Observation, Scan
-from ladpipe.runtime.replay import replay_log
 from tests.helpers.ingested import SessionSpec, key, write_session
 from tests.helpers.logs import messages, store, write_mcap, write_rosbag2
 

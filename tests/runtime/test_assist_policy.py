@@ -19,7 +19,7 @@ T = 10_000_000_000
 
 def test_import_loads_no_heavy_library() -> None:
     code = (
-        "import sys, ladpipe.runtime, ladpipe.runtime.replay; "
+        "import sys, ladpipe.runtime, ladpipe.runtime.held, ladpipe.replay; "
         "heavy = [m for m in ('torch', 'sklearn', 'polars', 'pyarrow', 'scipy', 'mcap', 'rosbags') "
         "if m in sys.modules]; print(heavy); sys.exit(1 if heavy else 0)"
     )

@@ -10,7 +10,7 @@ import pytest
 
 from ladpipe.cli import main
 from ladpipe.errors import FormatError, UsageError
-from ladpipe.runtime.replay import replay_log
+from ladpipe.replay import replay_log
 
 
 def test_replay_reports_ticks_rmse_fallbacks_and_latency(built_policy: Path, sim_log: Path) -> None:
@@ -100,7 +100,7 @@ def test_replay_writes_every_tick_and_an_annotated_log(built_policy: Path, sim_l
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    from ladpipe.runtime.record import COMMAND_TOPIC, FALLBACK_TOPIC
+    from ladpipe.replay.record import COMMAND_TOPIC, FALLBACK_TOPIC
 
     result = replay_log(built_policy, sim_log, allow_unsigned=True, ticks_out=tmp_path / "ticks.parquet",
                         mcap_out=tmp_path / "annotated.mcap")

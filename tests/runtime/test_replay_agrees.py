@@ -18,9 +18,9 @@ from ladpipe.dataset.build import feature_spec
 from ladpipe.dataset.filters import GAZE_REASONS, drop_reasons
 from ladpipe.learn.config import SweepParams
 from ladpipe.learn.sweep import sweep_dataset
+from ladpipe.replay import observe_at, replay_log
 from ladpipe.runtime.features import feature_matrix
 from ladpipe.runtime.policy import AssistPolicy
-from ladpipe.runtime.replay import observe_at, replay_log
 from ladpipe.sync.plan import compile_plan
 from tests.helpers.paths import REPO
 from tests.helpers.pipeline import simulated_dataset
