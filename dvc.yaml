@@ -31,6 +31,7 @@ stages:
       - ladpipe/errors.py
       - ladpipe/io.py
       - ladpipe/protocol.py
+      - ladpipe/topics.py
       - ladpipe/sessions.py
       - ladpipe/yamlfile.py
       - ladpipe/runtime
@@ -53,6 +54,7 @@ stages:
       - ladpipe/sessions.py
       - ladpipe/ingest/__init__.py
       - ladpipe/ingest/keys.py
+      - ladpipe/topics.py
       - ladpipe/runtime
       - ladpipe/blas.py
       - ladpipe/dataset
@@ -79,6 +81,7 @@ stages:
       - ladpipe/sync
       - ladpipe/ingest/__init__.py
       - ladpipe/ingest/keys.py
+      - ladpipe/topics.py
       - ladpipe/sim
     params:
       - protocol
@@ -103,6 +106,7 @@ stages:
       - ladpipe/sync
       - ladpipe/ingest/__init__.py
       - ladpipe/ingest/keys.py
+      - ladpipe/topics.py
       - ladpipe/sim
     params:
       - sweep
@@ -135,6 +139,7 @@ stages:
       - ladpipe/sync
       - ladpipe/ingest/__init__.py
       - ladpipe/ingest/keys.py
+      - ladpipe/topics.py
     params:
       - policy
     outs:
@@ -175,6 +180,7 @@ stages:
       - ladpipe/yamlfile.py
       - ladpipe/io.py
       - ladpipe/protocol.py
+      - ladpipe/topics.py
       - ladpipe/sessions.py
       - ladpipe/dataset
       - ladpipe/runtime

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from ladpipe.errors import ProtocolError
-from ladpipe.ingest.keys import topic_problem
+from ladpipe.topics import topic_problem
 from ladpipe.yamlfile import read_yaml
 
 __all__ = ["PIPELINES_DIR", "ROLES", "Alignment", "Flag", "Marker", "Protocol", "Split", "Trials", "load_protocol"]

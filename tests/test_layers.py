@@ -28,7 +28,7 @@ PKG = REPO / "ladpipe"
 #: everything the pipeline does stands on it, so training and the chair share one feature transform.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors",),
-    ("ladpipe", "yamlfile", "io", "blas"),
+    ("ladpipe", "yamlfile", "io", "blas", "topics"),
     ("runtime",),
     ("protocol", "sessions"),
     ("sim", "ingest"),
@@ -48,11 +48,6 @@ ALLOWED: Mapping[tuple[str, str], str] = {
         "which sessions train and test is the protocol's fact; session_split moves to the protocol, and then sync "
         "no longer imports the dataset (today also a loop: sync.stage -> ladpipe.dataset -> dataset.build -> "
         "sync.stage)"
-    ),
-    ("ladpipe.protocol", "ladpipe.ingest.keys"): (
-        "the protocol checks each topic by the rule that names ingest's files (topic_problem); the topic-name "
-        "rule moves below the protocol (beside it, or into the foundation) with its dvc.yaml deps (today also a "
-        "loop: protocol -> ladpipe.ingest -> its __getattr__ -> ingest.api -> protocol)"
     ),
 }
 

@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from ladpipe.ingest.api import ingest_inputs, inspect_log
-    from ladpipe.ingest.keys import topic_key
     from ladpipe.ingest.session import SCHEMA_VERSION, IngestResult
+    from ladpipe.topics import topic_key
 
 __all__ = ["SCHEMA_VERSION", "IngestResult", "ingest_inputs", "inspect_log", "topic_key"]
 
@@ -25,7 +25,7 @@ def __getattr__(name: str) -> Any:
 
         return getattr(api, name)
     if name == "topic_key":
-        from ladpipe.ingest.keys import topic_key
+        from ladpipe.topics import topic_key
 
         return topic_key
     if name in ("SCHEMA_VERSION", "IngestResult"):

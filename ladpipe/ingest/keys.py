@@ -1,32 +1,11 @@
-"""Names of ingest's output files, and what their footers tell: light (standard library only until a footer is
-read), so sync and replay use them without loading readers."""
+"""What ingest's output files' footers tell, read before any row is: light (pyarrow loads only when a footer is
+read), so sync sizes its reads without loading readers. The files' names follow :func:`ladpipe.topics.topic_key`."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["MAX_TOPIC_CHARS", "items_per_row", "topic_key", "topic_problem"]
-
-#: The longest topic name: its key names a file (``<key>.parquet``, ``<key>.sync.json``) on every file system.
-MAX_TOPIC_CHARS = 200
-
-
-def topic_key(topic: str) -> str:
-    """The file-name key of a topic (DESIGN.md): no leading ``/``, other ``/`` as ``__``; ``/`` alone is
-    ``_root`` (a file named ``.parquet`` would be hidden). Ingest names files by it and sync finds them by it."""
-    key = topic.lstrip("/").replace("/", "__")
-    return key or "_root"
-
-
-def topic_problem(topic: object) -> str | None:
-    """Why ``topic`` cannot be a topic that names a file (not text, empty, too long, a control character such as
-    NUL), or None."""
-    if not isinstance(topic, str) or not topic:
-        return f"a topic must be a name, got {topic!r}"
-    if len(topic) > MAX_TOPIC_CHARS or not topic.isprintable():
-        shown = repr(topic[:40] + "..." if len(topic) > 40 else topic)
-        return f"topic {shown} ({len(topic)} characters) must be at most {MAX_TOPIC_CHARS} printable characters"
-    return None
+__all__ = ["items_per_row"]
 
 
 def items_per_row(path: Path, field: str) -> float:

@@ -20,12 +20,12 @@ import numpy as np
 from ladpipe import __version__
 from ladpipe.errors import FormatError
 from ladpipe.ingest.decode import TopicDecoder
-from ladpipe.ingest.keys import topic_key, topic_problem
 from ladpipe.ingest.model import Batch, Connection, LogSource, Selection
 from ladpipe.ingest.parquet import TopicWriter, WriteQueue
 from ladpipe.ingest.progress import progress_bar
 from ladpipe.ingest.types import TypeRegistry, normalize_type
 from ladpipe.io import atomic_dir, exclusive, write_json
+from ladpipe.topics import topic_key, topic_problem
 
 __all__ = ["SCHEMA_VERSION", "IngestResult", "ingest_source"]
 

@@ -17,11 +17,11 @@ import polars as pl
 import pyarrow.parquet as pq
 
 from ladpipe.errors import DataError, FormatError
-from ladpipe.ingest.keys import topic_key
 from ladpipe.io import safe_name
 from ladpipe.protocol import Protocol
 from ladpipe.runtime.fields import parse
 from ladpipe.sync.fields import NotANumberError, compile_expr, field_paths, is_number
+from ladpipe.topics import topic_key
 
 __all__ = ["IngestedSession", "find_sessions", "read_fields"]
 

@@ -1,4 +1,4 @@
-"""Sync finds ingest's files by the one topic-key rule (ladpipe.ingest.keys.topic_key)."""
+"""Sync finds ingest's files by the one topic-key rule (ladpipe.topics.topic_key)."""
 
 from __future__ import annotations
 
