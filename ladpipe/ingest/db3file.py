@@ -127,9 +127,8 @@ class Db3Source(LogReader):
     def _fetch(self, selection: Selection) -> Iterator[Batch]:
         """The messages as Arrow batches from the ADBC sqlite driver: no Python object per row.
 
-        The stdlib's ``sqlite3`` builds a tuple and a bytes object per row, holding the GIL: on the
-        benchmark's 60-minute log (648,000 messages, 294 MiB) fetching took 0.62 s with it, plus 0.5 s to
-        join the blobs, against 0.39 s for ADBC, whose blobs arrive as one buffer with offsets.
+        The stdlib's ``sqlite3`` builds a tuple and a bytes object per row, holding the GIL; ADBC's blobs arrive
+        as one buffer with offsets: a third of the fetch time (``benchmarks/results/ingest_encoding.md``).
         """
         import adbc_driver_manager
         import adbc_driver_sqlite

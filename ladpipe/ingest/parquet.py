@@ -53,11 +53,8 @@ def compression(schema: pa.Schema, arrays: str = ARRAY_COMPRESSION) -> str | dic
     """Per-column codecs: snappy, except ``arrays`` for float arrays (:func:`float_arrays`).
 
     Float arrays are also written BYTE_STREAM_SPLIT (see :func:`write_options`): their exponent bytes then
-    compress, and snappy has less to do. Encoding CPU and size, pyarrow 26, one thread, 144,000 benchmark
-    scans (360 noise-like float32 each): plain snappy 0.98 s / 202 MB, split + snappy 0.61-0.73 s / 182 MB,
-    split + lz4_raw 0.58-0.69 s / 187 MB, uncompressed 0.48-0.61 s / 211-219 MB; 6,000 simulated 682-beam
-    scans: plain snappy 0.095 s / 10.1 MB, split + snappy 0.053 s / 10.1 MB, split + lz4_raw 0.051 s /
-    10.0 MB, uncompressed 16.5 MB. Snappy is kept for the readers that lack LZ4_RAW.
+    compress, and snappy has less to do: split + snappy encodes scans in about 0.7x the CPU of plain snappy,
+    10 % smaller (``benchmarks/results/ingest_encoding.md``). Snappy is kept for the readers that lack LZ4_RAW.
     """
     arrays_at = float_arrays(schema)
     if arrays == COMPRESSION or not arrays_at:  # the default: one codec for every column
@@ -91,8 +88,7 @@ class WriteQueue:
     two heavy topics (the scanners) encode side by side. A lane holds at most ``depth`` jobs, the one
     being written included, so memory stays flat. Two, not one: decoding the next row group of a topic
     goes on while its last one is encoded, instead of the main thread (and behind it the reading) waiting
-    for the encoder (the benchmark's 60-minute MCAP, 14 interleaved runs: median 1.362 -> 1.328 s; peak RSS
-    +14-37 MiB on it, 236-259 MiB against 222, and +10-15 MiB on its .db3, 261-267 against 250-251).
+    for the encoder (the figures, and what the second slot costs in memory: ``benchmarks/results/ingest_encoding.md``).
     """
 
     def __init__(self, depth: int = 2, lanes: int | None = None) -> None:

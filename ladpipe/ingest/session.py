@@ -312,9 +312,8 @@ def _young_gc_only() -> Iterator[None]:
     """Automatic garbage collection off while batches stream (re-enabled after, if it was on).
 
     Reading a .db3 builds 3 Python objects per message; with collection on, the survivors of each fetch
-    trigger full collections over every imported object (0.1-0.3 s CPU for the 648,000 rows of the
-    benchmark's 60-minute log). The loop instead collects the young generations every ``GC_BYTES`` read,
-    so any cycles freed stay bounded.
+    trigger full collections over every imported object (``benchmarks/results/ingest_encoding.md``). The loop
+    instead collects the young generations every ``GC_BYTES`` read, so any cycles freed stay bounded.
     """
     was = gc.isenabled()
     gc.disable()
