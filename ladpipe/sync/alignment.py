@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from ladpipe.runtime.sampling import latest_at_or_before
 
-__all__ = ["DelayCurve", "DelayInputs", "DelayPath", "delay_curve", "pool_curves"]
+__all__ = ["DelayCurve", "DelayInputs", "DelayPath", "delay_curve", "path_curve", "pool_curves"]
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -166,22 +166,33 @@ def _eval_rows(target_t: I64) -> I64:
     return np.arange(0, target_t.size, every, dtype=np.int64)
 
 
-def delay_curve(inputs: DelayInputs, delays_ns: Sequence[int], base: DelayPath | None = None) -> DelayCurve | None:
-    """Block-CV error of explaining the demonstrator's command from inputs ``d`` earlier, per candidate ``d``
-    (with ``base``: ``d`` more than the path's delay at each command, ``d`` may be negative).
-
-    ``None`` when the session has too few demonstrator messages with every input (under ``4 * BLOCKS``).
-    """
+def _candidates(
+    inputs: DelayInputs, delays_ns: Sequence[int], path: DelayPath | None = None
+) -> tuple[I64, F64, list[F64], npt.NDArray[np.bool_], F64 | None]:
+    """The evaluated rows' times and targets, their basis rows with the inputs ``d`` before each command per
+    candidate ``d`` (and along ``path``), and which rows had every input at every one of them."""
     rows = _eval_rows(inputs.target_t)
     t = inputs.target_t[rows]
     y = inputs.target[rows]
-    finite = np.all(np.isfinite(y), axis=1)
-    designs, usable = [], finite.copy()
-    start = t if base is None else t - base.at(t)
+    usable = np.all(np.isfinite(y), axis=1)
+    along = None
+    if path is not None:
+        along, ok = _design(inputs, t - path.at(t))
+        usable &= ok
+    designs = []
     for d in delays_ns:
-        X, ok = _design(inputs, start - int(d))
+        X, ok = _design(inputs, t - int(d))
         designs.append(X)
         usable &= ok
+    return t, y, designs, usable, along
+
+
+def delay_curve(inputs: DelayInputs, delays_ns: Sequence[int]) -> DelayCurve | None:
+    """Block-CV error of explaining the demonstrator's command from inputs ``d`` earlier, per candidate ``d``.
+
+    ``None`` when the session has too few demonstrator messages with every input (under ``4 * BLOCKS``).
+    """
+    t, y, designs, usable, _ = _candidates(inputs, delays_ns)
     n = int(usable.sum())
     if n < 4 * BLOCKS:
         return None
@@ -197,6 +208,38 @@ def delay_curve(inputs: DelayInputs, delays_ns: Sequence[int], base: DelayPath |
     return DelayCurve(np.asarray(delays_ns, dtype=np.float64) / 1e6, sse, counts, t[usable], row_sq)
 
 
+def path_curve(inputs: DelayInputs, delays_ns: Sequence[int], path: DelayPath) -> DelayCurve | None:
+    """Each row's out-of-fold squared error at every candidate ``d`` under one fit: the hinged basis of the
+    inputs sampled along ``path``, fitted on the other blocks, scores the inputs ``d`` before the command.
+
+    :func:`delay_curve` fits anew at each ``d``, so under a delay that varies every fit sees mostly misaligned
+    inputs and its minimum can settle far off where the basis misfits; fitted along a path that is roughly
+    right, the model is close to the demonstrator's function and each row's error is least near its own
+    delay, wherever that is among the candidates (not only near the path). ``None`` as for
+    :func:`delay_curve`; ``sse``/``rows`` are those of the rows along the path.
+    """
+    t, y, designs, usable, along = _candidates(inputs, delays_ns, path)
+    assert along is not None
+    n = int(usable.sum())
+    if n < 4 * BLOCKS:
+        return None
+    y = y[usable]
+    edges = (np.arange(BLOCKS + 1) * n) // BLOCKS
+    sectors = inputs.sectors[0][1].shape[1] if inputs.sectors else 0
+    fit = _with_hinges(along[usable], sectors)
+    mu, sd = _scale(fit)
+    weights = _block_weights(_standardised(fit, mu, sd), y, edges)
+    row_sq = np.zeros((n, len(designs)))
+    for j, X in enumerate(designs):
+        Z = _standardised(_with_hinges(X[usable], sectors), mu, sd)
+        for k, w in enumerate(weights):
+            r = y[edges[k] : edges[k + 1]] - Z[edges[k] : edges[k + 1]] @ w
+            row_sq[edges[k] : edges[k + 1], j] = np.sum(r * r, axis=1)
+    sse = np.array([[float(row_sq[edges[k] : edges[k + 1]].sum())] for k in range(BLOCKS)])
+    counts = np.diff(edges).astype(np.float64) * y.shape[1]
+    return DelayCurve(np.asarray(delays_ns, dtype=np.float64) / 1e6, sse, counts, t[usable], row_sq)
+
+
 def _with_hinges(X: F64, sectors: int) -> F64:
     """The basis plus :data:`HINGES` of its ``sectors`` scan-sector columns (they precede their squares, last)."""
     if sectors == 0:
@@ -205,12 +248,22 @@ def _with_hinges(X: F64, sectors: int) -> F64:
     return np.concatenate([X, *(np.maximum(sec - c, 0.0) ** 2 for c in HINGES)], axis=1)
 
 
-def _block_cv_sse(X: F64, y: F64, edges: I64) -> tuple[F64, F64]:
-    """Squared error of each contiguous block ``edges[k]:edges[k+1]`` under a ridge fit on the other blocks
-    (normal equations per block), and of each row."""
+def _scale(X: F64) -> tuple[F64, F64]:
+    """Column means and standard deviations (1 where a column is constant)."""
     mu, sd = X.mean(axis=0), X.std(axis=0)
     sd[sd == 0] = 1.0
-    Z = np.concatenate([np.ones((X.shape[0], 1)), (X - mu) / sd], axis=1)
+    return mu, sd
+
+
+def _standardised(X: F64, mu: F64, sd: F64) -> F64:
+    """An intercept column, then ``X`` standardised by ``mu``/``sd``."""
+    out: F64 = np.concatenate([np.ones((X.shape[0], 1)), (X - mu) / sd], axis=1)
+    return out
+
+
+def _block_weights(Z: F64, y: F64, edges: I64) -> list[F64]:
+    """Ridge weights for each contiguous block ``edges[k]:edges[k+1]``, fitted on the other blocks (normal
+    equations per block; the intercept, column 0, unpenalised)."""
     p = Z.shape[1]
     G = np.zeros((BLOCKS, p, p))
     B = np.zeros((BLOCKS, p, y.shape[1]))
@@ -219,15 +272,22 @@ def _block_cv_sse(X: F64, y: F64, edges: I64) -> tuple[F64, F64]:
         zk, yk = Z[rows], y[rows]
         G[k], B[k] = zk.T @ zk, zk.T @ yk
     G_all, B_all = G.sum(axis=0), B.sum(axis=0)
-    penalty = RIDGE * X.shape[0] * np.eye(p)
+    penalty = RIDGE * Z.shape[0] * np.eye(p)
     penalty[0, 0] = 0.0
+    return [np.linalg.solve(G_all - G[k] + penalty, B_all - B[k]) for k in range(BLOCKS)]
+
+
+def _block_cv_sse(X: F64, y: F64, edges: I64) -> tuple[F64, F64]:
+    """Squared error of each contiguous block ``edges[k]:edges[k+1]`` under a ridge fit on the other blocks,
+    and of each row."""
+    Z = _standardised(X, *_scale(X))
     out = np.zeros(BLOCKS)
     per_row = np.zeros(X.shape[0])
-    for k in range(BLOCKS):
-        w = np.linalg.solve(G_all - G[k] + penalty, B_all - B[k])
-        r = y[blocks[k]] - Z[blocks[k]] @ w
+    for k, w in enumerate(_block_weights(Z, y, edges)):
+        rows = slice(int(edges[k]), int(edges[k + 1]))
+        r = y[rows] - Z[rows] @ w
         out[k] = float(np.sum(r * r))
-        per_row[blocks[k]] = np.sum(r * r, axis=1)
+        per_row[rows] = np.sum(r * r, axis=1)
     return out, per_row
 
 

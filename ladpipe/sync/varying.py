@@ -9,9 +9,16 @@ the data pin it down and stays smooth where they do not. A steady delay is the l
 Which (window, penalty), and whether a varying delay at all, is chosen on the training sessions by a second
 cross-validation: the rows are cut into ``CHUNK_S`` chunks, the path is estimated from every other chunk and
 scored on the chunks in between (its value there comes from the neighbours only), and the other way round.
-The varying delay is taken only where its held-out error is lower in all and it wins on more chunks than it
-loses by more than ``Z`` binomial standard errors (a sign test: robust to the few chunks where either pairing
-fails badly), so a steady demonstrator keeps its steady estimate.
+The varying delay is taken only where it wins on more chunks than it loses by more than ``Z`` binomial
+standard errors (a sign test: robust to the few chunks where either pairing fails badly) and its held-out error
+is lower in all, each chunk's difference clipped to ``CLIP_MAD`` median absolute differences (where the basis
+extrapolates, one or two chunks can err a hundred times more than the rest under any delay and must not
+decide alone), so a steady demonstrator keeps its steady estimate.
+
+The path itself is then refined: a path from the per-candidate fits (each fitted on inputs at one delay, so
+under a delay that varies every fit is misaligned on most rows and its minimum can settle far off where the
+basis misfits) is only a start; one fit of the basis along it (:func:`~ladpipe.sync.alignment.path_curve`)
+scores every candidate, its path is the next start, :data:`REFITS` times.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.ndimage import gaussian_filter1d
 
-from ladpipe.sync.alignment import DelayCurve, DelayInputs, DelayPath, delay_curve
+from ladpipe.sync.alignment import DelayCurve, DelayInputs, DelayPath, path_curve
 
 __all__ = ["Smoothing", "choose_smoothing", "delay_path"]
 
@@ -42,12 +49,12 @@ PENALTIES = (0.01, 0.1)
 MAX_RATE = 0.04
 #: Penalties are per squared step of this many ms, whatever the candidates' spacing.
 PENALTY_STEP_MS = 10.0
-#: Passes that refine the path: inputs re-sampled along it, offsets of up to ``OFFSET_MS`` either side in
-#: half the candidates' step, the basis refitted on inputs that are now nearly aligned (a sharper curve).
+#: Passes that refine the path: the basis fitted once on the inputs along it scores every candidate.
 REFITS = 2
-OFFSET_MS = 60.0
 #: Binomial standard errors by which the varying delay must win more held-out chunks than it loses.
 Z = 2.0
+#: Each held-out chunk's difference in error counts at most this many median absolute differences in the sum.
+CLIP_MAD = 5.0
 #: Chunk-bootstrap resamples for the path's band.
 BOOTSTRAP = 100
 
@@ -172,14 +179,18 @@ def choose_smoothing(curves: Sequence[DelayCurve]) -> tuple[Smoothing | None, di
     changed = diff[diff != 0]
     n = changed.size
     z = float((np.sum(changed > 0) - n / 2) / np.sqrt(n / 4)) if n else 0.0
-    chosen = best[1] if z > Z and diff.sum() > 0 else None
+    cap = CLIP_MAD * float(np.median(np.abs(changed))) if n else 0.0
+    gain = float(np.clip(diff, -cap, cap).sum())
+    chosen = best[1] if z > Z and gain > 0 else None
     record = {
         "chosen": "varying" if chosen is not None else "steady",
-        "rule": f"varying where its held-out error is lower in all and on more chunks than the steady delay's, "
-        f"by more than {Z} binomial standard errors (sign test over {CHUNK_S} s chunks, every other one held out)",
+        "rule": f"varying where its held-out error is lower on more chunks than the steady delay's, by more than "
+        f"{Z} binomial standard errors (sign test over {CHUNK_S} s chunks, every other one held out), and lower "
+        f"in all with each chunk's difference clipped to {CLIP_MAD} median absolute differences",
         "steady_rmse": round(float(np.sqrt(steady.sum() / rows)), 6),
         "best": {**best[1].to_dict(), "rmse": round(float(np.sqrt(best[0] / rows)), 6)},
         "z": round(z, 3),
+        "clipped_gain": round(gain, 6),
         "tried": tried,
     }
     return chosen, record
@@ -193,22 +204,19 @@ def delay_path(
     assert curve.row_t is not None
     knots, _ = _knots(curve.row_t)
     base = DelayPath(knots, _to_ns(curve, _path_index(curve, np.ones(curve.row_t.size), smoothing)))
-    step = float(curve.delays_ms[1] - curve.delays_ms[0]) / 2 if curve.delays_ms.size > 1 else 5.0
-    k = int(np.floor(OFFSET_MS / step + 1e-9))
-    offsets = [round(i * step * 1e6) for i in range(-k, k + 1)]
-    draws = np.repeat(base.delay_ns[None, :], 1, axis=0)
+    delays = [round(float(d) * 1e6) for d in curve.delays_ms]
+    draws = base.delay_ns[None, :]
     for _ in range(REFITS):
-        around = delay_curve(inputs, offsets, base)
-        if around is None or around.row_t is None:
+        along = path_curve(inputs, delays, base)
+        if along is None or along.row_t is None:
             break
-        at, _ = _knots(around.row_t)
-        start = base.at(at).astype(np.float64)
-        refined = DelayPath(at, start + _to_ns(around, _path_index(around, np.ones(around.row_t.size), smoothing)))
-        chunk = ((around.row_t - around.row_t[0]) // round(CHUNK_S * 1e9)).astype(np.int64)
+        at, _ = _knots(along.row_t)
+        refined = DelayPath(at, _to_ns(along, _path_index(along, np.ones(along.row_t.size), smoothing)))
+        chunk = ((along.row_t - along.row_t[0]) // round(CHUNK_S * 1e9)).astype(np.int64)
         rng = np.random.default_rng(seed)
         draws = np.stack(
             [
-                start + _to_ns(around, _path_index(around, rng.poisson(1.0, int(chunk[-1]) + 1)[chunk], smoothing))
+                _to_ns(along, _path_index(along, rng.poisson(1.0, int(chunk[-1]) + 1)[chunk], smoothing))
                 for _ in range(BOOTSTRAP)
             ]
         )

@@ -29,13 +29,15 @@ SESSIONS = ["train-A", "train-B"]
 SWING_S = 0.1
 
 
-@pytest.fixture(scope="module")
-def wandering(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    root = tmp_path_factory.mktemp("wander")
+def _wandering_pipeline(root: Path, seed: int, swing_s: float) -> dict[str, Any]:
+    """Simulate the two courses with a wandering delay, ingest, sync (the delay estimated) and build the
+    dataset (course A trains, B tests); what the tests read back."""
     base = SimConfig()
-    wander = dataclasses.replace(base.demonstrator, delay=0.28, delay_swing=SWING_S)
+    wander = dataclasses.replace(base.demonstrator, delay=0.28, delay_swing=swing_s)
     cfg = dataclasses.replace(base, demonstrator=wander)
-    manifest = sim.simulate_experiment(root / "raw", minutes=3.0, seed=5, plots=False, sessions=SESSIONS, config=cfg)
+    manifest = sim.simulate_experiment(
+        root / "raw", minutes=3.0, seed=seed, plots=False, sessions=SESSIONS, config=cfg
+    )
     ingest.ingest_inputs([manifest], root / "ingested", strict=True, msg_dirs=[], progress=False)
     doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text())
     doc["split"] = {"key": "course", "train": ["A"], "test": ["B"], "exclude_roles": ["practice"]}
@@ -45,6 +47,17 @@ def wandering(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     dataset = build_dataset(root / "synced", root / "dataset", protocol, help_weight=2.0)
     truth = {s["id"]: s["sim"] for s in yaml.safe_load(manifest.read_text())["sessions"]}
     return {"root": root, "protocol": protocol, "dataset": dataset, "truth": truth}
+
+
+@pytest.fixture(scope="module")
+def wandering(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    return _wandering_pipeline(tmp_path_factory.mktemp("wander"), seed=5, swing_s=SWING_S)
+
+
+def _path_error_ms(info: dict[str, Any], name: str) -> float:
+    """RMS (ms) of the session's estimated path against the simulator's truth at its knots."""
+    path = info["alignment"]["sessions"][name]["trajectory"]
+    return float(np.sqrt(np.mean((np.asarray(path["delay_ms"]) - np.asarray(path["truth_ms"])) ** 2)))
 
 
 def _truth_rmse(dataset: Path, split: str) -> float:
@@ -77,7 +90,7 @@ def test_each_session_follows_its_own_path(wandering: dict[str, Any]) -> None:
         truth_ms = 1e3 * (delay_at(sim_truth["demonstrator_delay_wander"], knots - round(link * 1e9)) + link)
         est = np.asarray(path["delay_ms"])
         assert path["truth_ms"] == pytest.approx(truth_ms, abs=0.06)
-        assert float(np.sqrt(np.mean((est - truth_ms) ** 2))) <= 20.0, name
+        assert _path_error_ms(info, name) <= 20.0, name
         lo, hi = (np.asarray(b) for b in path["band_ms"])
         assert np.all(lo <= est + 0.1) and np.all(est <= hi + 0.1)
         steady = info["alignment"]["demonstrators"]["D1"]["delay_ms"]
@@ -91,6 +104,21 @@ def test_truth_scores_at_the_noise_floor_along_the_paths(wandering: dict[str, An
         r = _truth_rmse(wandering["dataset"], split)
         assert r <= 1.3 * noise, (split, r)
         assert info["floor"]["truth_rmse"][split] == pytest.approx(r, rel=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("seed", "swing_s"), [(1, 0.08), (2, 0.1), (3, 0.08), (7, 0.1)])
+def test_other_seeds_follow_the_path_and_score_at_the_floor(tmp_path: Path, seed: int, swing_s: float) -> None:
+    """The targets on more than one draw of the courses and the delay's phases (seed 5 is the module's): the
+    seeds where per-candidate fits alone strayed 22-60 ms RMS (benchmarks/results/wandering_delay.md)."""
+    run = _wandering_pipeline(tmp_path, seed=seed, swing_s=swing_s)
+    info = json.loads((run["dataset"] / "info.json").read_text())
+    assert info["alignment"]["demonstrators"]["D1"]["varying"]["chosen"] == "varying"
+    for name in SESSIONS:
+        assert _path_error_ms(info, name) <= 20.0, name
+    noise = run["truth"]["train-B"]["noise_std"]
+    for split in ("train", "test"):
+        assert _truth_rmse(run["dataset"], split) <= 1.3 * noise, split
 
 
 def test_one_steady_delay_fails_the_truth_test(wandering: dict[str, Any]) -> None:
