@@ -200,7 +200,10 @@ def delay_path(
     curve: DelayCurve, smoothing: Smoothing, inputs: DelayInputs, seed: int = 0
 ) -> tuple[DelayPath, dict[str, Any]]:
     """The session's delay path from all its rows, refined :data:`REFITS` times, and its record with a 95 %
-    chunk-bootstrap band (of the last pass, given the one before)."""
+    chunk-bootstrap band of the last pass (given the one before): the path plus or minus the 95th percentile of
+    the resampled paths' distance from it at each knot. Symmetric on purpose: the resampled paths sit lopsided
+    about the path (a chunk left out frees the path there to one side), so their 2.5-97.5 percentiles leave the
+    truth out far more often than one time in twenty."""
     assert curve.row_t is not None
     knots, _ = _knots(curve.row_t)
     base = DelayPath(knots, _to_ns(curve, _path_index(curve, np.ones(curve.row_t.size), smoothing)))
@@ -221,7 +224,8 @@ def delay_path(
             ]
         )
         base = refined
-    lo, hi = np.percentile(draws, [2.5, 97.5], axis=0) / 1e6
+    half = np.percentile(np.abs(draws - base.delay_ns[None, :]), 95, axis=0)
+    lo, hi = (base.delay_ns - half) / 1e6, (base.delay_ns + half) / 1e6
     record = {
         "clock": "log time (ns) of the demonstrator's commands",
         "t_ns": [int(t) for t in base.knots_ns],
