@@ -22,7 +22,7 @@ from ladpipe.protocol import PIPELINES_DIR, Alignment, load_protocol
 from ladpipe.sim.config import DemonstratorConfig, SimConfig
 from ladpipe.sim.reaction import delay_at
 from ladpipe.sync import sync_all
-from ladpipe.sync.alignment import DelayCurve
+from ladpipe.sync.alignment import DelayCurve, DelayInputs, DelayPath, path_curve
 from ladpipe.sync.varying import Smoothing, _path_index, _viterbi
 
 SESSIONS = ["train-A", "train-B"]
@@ -172,3 +172,40 @@ def test_the_path_tracks_a_moving_minimum_and_stays_put_on_a_flat_one() -> None:
     flat = np.full((20, 7), 1.0)
     flat[:, 3] = 0.5
     assert _viterbi(flat, 0.1, 2).tolist() == [3] * 20
+
+
+def _reacting(seconds: float, mean_ms: float, swing_ms: float, period_s: float) -> tuple[DelayInputs, Any]:
+    """One scalar input (AR(1) at 50 Hz) and a command at 25 Hz that is its tanh as of a delay wandering
+    ``swing_ms`` about ``mean_ms``, plus noise; and that delay (ms) as a function of log time (ns)."""
+    rng = np.random.default_rng(0)
+    t = np.arange(0, round(seconds * 1e9), 20_000_000, dtype=np.int64)
+    u = np.zeros(t.size)
+    for i in range(1, t.size):
+        u[i] = 0.97 * u[i - 1] + rng.normal(0.0, 0.25)
+
+    def truth(at: Any) -> Any:
+        return mean_ms + swing_ms * np.sin(2 * np.pi * np.asarray(at, dtype=np.float64) / (period_s * 1e9))
+
+    cmd_t = t[::2]
+    seen = np.searchsorted(t, cmd_t - np.rint(truth(cmd_t) * 1e6).astype(np.int64), side="right") - 1
+    y = np.tanh(u[np.maximum(seen, 0)]) + rng.normal(0.0, 0.05, cmd_t.size)
+    return DelayInputs(cmd_t, y[:, None], {"u": (t, u, 100_000_000)}, {}, []), truth
+
+
+def test_one_fit_along_a_path_finds_the_delay_far_from_it() -> None:
+    """Fitted along a path 100 ms off the truth everywhere, the rows' errors are still least at their own
+    delay: the path from that curve is within 10 ms RMS of the truth (no refit within a window about the
+    path could move that far), and the curve's rows are those of the session."""
+    inputs, truth = _reacting(60.0, 300.0, 80.0, 20.0)
+    delays = [i * 10_000_000 for i in range(61)]
+    knots = np.arange(0, 60_000_000_000, 500_000_000, dtype=np.int64)
+    off = DelayPath(knots, (truth(knots) + 100.0) * 1e6)
+    curve = path_curve(inputs, delays, off)
+    assert curve is not None and curve.row_t is not None and curve.row_sq is not None
+    assert curve.row_sq.shape == (curve.row_t.size, len(delays))
+    index = _path_index(curve, np.ones(curve.row_t.size), Smoothing(0.5, 0.01))
+    est = np.interp(index, np.arange(len(delays)), curve.delays_ms)
+    at = curve.row_t[0] + (np.arange(index.size) + 0.5) * 500_000_000
+    assert float(np.sqrt(np.mean((est - truth(at)) ** 2))) < 10.0
+    assert path_curve(dataclasses.replace(inputs, target_t=inputs.target_t[:30], target=inputs.target[:30]),
+                      delays, off) is None  # too few rows to cross-validate
