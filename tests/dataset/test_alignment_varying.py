@@ -29,14 +29,20 @@ SESSIONS = ["train-A", "train-B"]
 SWING_S = 0.1
 
 
-def _wandering_pipeline(root: Path, seed: int, swing_s: float) -> dict[str, Any]:
-    """Simulate the two courses with a wandering delay, ingest, sync (the delay estimated) and build the
-    dataset (course A trains, B tests); what the tests read back."""
+def wandering_pipeline(
+    root: Path, seed: int, swing_s: float, periods_s: tuple[float, float] = (40.0, 11.0), minutes: float = 3.0
+) -> dict[str, Any]:
+    """Simulate the two courses with a delay wandering ``swing_s`` about 0.28 s (slow and faster periods),
+    ingest, sync (the delay estimated) and build the dataset (course A trains, B tests); what the tests read
+    back. ``benchmarks/bench_wandering_delay.py`` runs the same."""
     base = SimConfig()
-    wander = dataclasses.replace(base.demonstrator, delay=0.28, delay_swing=swing_s)
+    wander = dataclasses.replace(
+        base.demonstrator, delay=0.28, delay_swing=swing_s, delay_slow_period=periods_s[0],
+        delay_fast_period=periods_s[1],
+    )
     cfg = dataclasses.replace(base, demonstrator=wander)
     manifest = sim.simulate_experiment(
-        root / "raw", minutes=3.0, seed=seed, plots=False, sessions=SESSIONS, config=cfg
+        root / "raw", minutes=minutes, seed=seed, plots=False, sessions=SESSIONS, config=cfg
     )
     ingest.ingest_inputs([manifest], root / "ingested", strict=True, msg_dirs=[], progress=False)
     doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text())
@@ -51,7 +57,7 @@ def _wandering_pipeline(root: Path, seed: int, swing_s: float) -> dict[str, Any]
 
 @pytest.fixture(scope="module")
 def wandering(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    return _wandering_pipeline(tmp_path_factory.mktemp("wander"), seed=5, swing_s=SWING_S)
+    return wandering_pipeline(tmp_path_factory.mktemp("wander"), seed=5, swing_s=SWING_S)
 
 
 def _path_error_ms(info: dict[str, Any], name: str) -> float:
@@ -111,7 +117,7 @@ def test_truth_scores_at_the_noise_floor_along_the_paths(wandering: dict[str, An
 def test_other_seeds_follow_the_path_and_score_at_the_floor(tmp_path: Path, seed: int, swing_s: float) -> None:
     """The targets on more than one draw of the courses and the delay's phases (seed 5 is the module's): the
     seeds where per-candidate fits alone strayed 22-60 ms RMS (benchmarks/results/wandering_delay.md)."""
-    run = _wandering_pipeline(tmp_path, seed=seed, swing_s=swing_s)
+    run = wandering_pipeline(tmp_path, seed=seed, swing_s=swing_s)
     info = json.loads((run["dataset"] / "info.json").read_text())
     assert info["alignment"]["demonstrators"]["D1"]["varying"]["chosen"] == "varying"
     for name in SESSIONS:
