@@ -231,6 +231,8 @@ def delay_path(
         "t_ns": [int(t) for t in base.knots_ns],
         "delay_ms": [round(float(d) / 1e6, 1) for d in base.delay_ns],
         "band_ms": [[round(float(v), 1) for v in lo], [round(float(v), 1) for v in hi]],
+        "band": f"95 %: the path plus or minus the 95th percentile of {BOOTSTRAP} {CHUNK_S} s chunk-bootstrap "
+        "paths' distance from it (the rows' noise given the path before; not the smoothing's bias)",
         "mean_ms": round(float(base.delay_ns.mean()) / 1e6, 1),
         "smoothing": smoothing.to_dict(),
         "refits": REFITS,
