@@ -101,7 +101,7 @@ def estimate_delays(
         mine = [curves[n] for n in sorted(training) if who[n] == person]
         pooled = pool_curves(mine)
         assert pooled is not None
-        chosen, why = choose_smoothing(mine)
+        chosen, why = choose_smoothing(mine, [inputs[n] for n in sorted(training) if who[n] == person])
         pools[person] = {
             **pooled.summary(),
             "sessions": sorted(n for n in training if who[n] == person),

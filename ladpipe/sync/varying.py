@@ -7,8 +7,10 @@ error plus ``penalty`` times the squared step between neighbouring knots, so the
 the data pin it down and stays smooth where they do not. A steady delay is the limit of an infinite penalty.
 
 Which (window, penalty), and whether a varying delay at all, is chosen on the training sessions by a second
-cross-validation: the rows are cut into ``CHUNK_S`` chunks, the path is estimated from every other chunk and
-scored on the chunks in between (its value there comes from the neighbours only), and the other way round.
+cross-validation, first on the per-candidate curves and, where they say varying, again on curves fitted along
+the path they give (which decides: see :func:`choose_smoothing`). Each time the rows are cut into ``CHUNK_S``
+chunks, the path is estimated from every other chunk and scored on the chunks in between (its value there
+comes from the neighbours only), and the other way round.
 The varying delay is taken only where it wins on more chunks than it loses by more than ``Z`` binomial
 standard errors (a sign test: robust to the few chunks where either pairing fails badly) and its held-out error
 is lower in all, each chunk's difference clipped to ``CLIP_MAD`` median absolute differences (where the basis
@@ -157,9 +159,43 @@ def _held_out(curve: DelayCurve, smoothing: Smoothing | None) -> F64:
     return out
 
 
-def choose_smoothing(curves: Sequence[DelayCurve]) -> tuple[Smoothing | None, dict[str, Any]]:
-    """The smoothing whose held-out error over ``curves`` (one demonstrator's training sessions) is least,
-    or ``None`` (steady) unless it beats the steady delay by ``Z`` standard errors; and the record of why."""
+def choose_smoothing(
+    curves: Sequence[DelayCurve], inputs: Sequence[DelayInputs]
+) -> tuple[Smoothing | None, dict[str, Any]]:
+    """The smoothing for one demonstrator's training sessions (``curves`` and their ``inputs``), or ``None``
+    (steady); and the record of why.
+
+    Cross-validated twice: on the per-candidate curves, and where those say varying, again on each session's
+    curve fitted along the path they give (:func:`~ladpipe.sync.alignment.path_curve`), which decides and
+    picks the smoothing. Under per-candidate fits a steady demonstrator whose basis misfits differently in
+    different stretches of a course can make neighbouring chunks prefer the same wrong delay, so that a path
+    wins held-out chunks; fitted along that path, the basis no longer rewards it.
+    """
+    first, record = _cross_validate(curves)
+    if first is None:
+        return None, record
+    along = []
+    for curve, own in zip(curves, inputs, strict=True):
+        if curve.row_t is not None and curve.row_t.size > 1:
+            delays = [round(float(d) * 1e6) for d in curve.delays_ms]
+            refit = path_curve(own, delays, _start(curve, first))
+            if refit is not None:
+                along.append(refit)
+    chosen, again = _cross_validate(along)
+    summary = {k: record[k] for k in ("chosen", "steady_rmse", "best", "z", "clipped_gain")}
+    return chosen, {**again, "per_candidate_fits": summary}
+
+
+def _start(curve: DelayCurve, smoothing: Smoothing) -> DelayPath:
+    """The path from a session's per-candidate curve, all its rows: where the refits start."""
+    assert curve.row_t is not None
+    knots, _ = _knots(curve.row_t)
+    return DelayPath(knots, _to_ns(curve, _path_index(curve, np.ones(curve.row_t.size), smoothing)))
+
+
+def _cross_validate(curves: Sequence[DelayCurve]) -> tuple[Smoothing | None, dict[str, Any]]:
+    """The smoothing whose held-out error over ``curves`` is least, or ``None`` (steady) unless it beats the
+    steady delay by the sign test and in all; and the record of why."""
     usable = [c for c in curves if c.row_t is not None and c.row_t.size > 1]
     if not usable:
         return None, {"chosen": "steady", "why": "no session with rows to cross-validate"}
@@ -204,26 +240,25 @@ def delay_path(
     the resampled paths' distance from it at each knot. Symmetric on purpose: the resampled paths sit lopsided
     about the path (a chunk left out frees the path there to one side), so their 2.5-97.5 percentiles leave the
     truth out far more often than one time in twenty."""
-    assert curve.row_t is not None
-    knots, _ = _knots(curve.row_t)
-    base = DelayPath(knots, _to_ns(curve, _path_index(curve, np.ones(curve.row_t.size), smoothing)))
+    base = _start(curve, smoothing)
     delays = [round(float(d) * 1e6) for d in curve.delays_ms]
-    draws = base.delay_ns[None, :]
+    last: DelayCurve | None = None
     for _ in range(REFITS):
         along = path_curve(inputs, delays, base)
         if along is None or along.row_t is None:
             break
         at, _ = _knots(along.row_t)
-        refined = DelayPath(at, _to_ns(along, _path_index(along, np.ones(along.row_t.size), smoothing)))
-        chunk = ((along.row_t - along.row_t[0]) // round(CHUNK_S * 1e9)).astype(np.int64)
+        base, last = DelayPath(at, _to_ns(along, _path_index(along, np.ones(along.row_t.size), smoothing))), along
+    draws = base.delay_ns[None, :]
+    if last is not None and last.row_t is not None:
+        chunk = ((last.row_t - last.row_t[0]) // round(CHUNK_S * 1e9)).astype(np.int64)
         rng = np.random.default_rng(seed)
         draws = np.stack(
             [
-                _to_ns(along, _path_index(along, rng.poisson(1.0, int(chunk[-1]) + 1)[chunk], smoothing))
+                _to_ns(last, _path_index(last, rng.poisson(1.0, int(chunk[-1]) + 1)[chunk], smoothing))
                 for _ in range(BOOTSTRAP)
             ]
         )
-        base = refined
     half = np.percentile(np.abs(draws - base.delay_ns[None, :]), 95, axis=0)
     lo, hi = (base.delay_ns - half) / 1e6, (base.delay_ns + half) / 1e6
     record = {

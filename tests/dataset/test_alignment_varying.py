@@ -127,6 +127,20 @@ def test_other_seeds_follow_the_path_and_score_at_the_floor(tmp_path: Path, seed
         assert _truth_rmse(run["dataset"], split) <= 1.3 * noise, split
 
 
+@pytest.mark.slow
+def test_a_steady_demonstrator_keeps_one_delay_where_per_candidate_fits_wander(tmp_path: Path) -> None:
+    """Seed 1's steady demonstrator: under per-candidate fits a path wins the held-out chunks (the basis misfits
+    differently along the course); fitted along that path it no longer does, so one delay is kept."""
+    run = wandering_pipeline(tmp_path, seed=1, swing_s=0.0)
+    info = json.loads((run["dataset"] / "info.json").read_text())
+    choice = info["alignment"]["demonstrators"]["D1"]["varying"]
+    assert choice["per_candidate_fits"]["chosen"] == "varying" and choice["chosen"] == "steady"
+    steady = info["alignment"]["demonstrators"]["D1"]["delay_ms"]
+    for name in SESSIONS:
+        entry = info["alignment"]["sessions"][name]
+        assert "trajectory" not in entry and entry["delay_ms"] == steady
+
+
 def test_one_steady_delay_fails_the_truth_test(wandering: dict[str, Any]) -> None:
     root = wandering["root"]
     steady_ms = json.loads((wandering["dataset"] / "info.json").read_text())["alignment"]["demonstrators"]["D1"]
