@@ -228,14 +228,18 @@ def path_curve(inputs: DelayInputs, delays_ns: Sequence[int], path: DelayPath) -
     sectors = inputs.sectors[0][1].shape[1] if inputs.sectors else 0
     fit = _with_hinges(along[usable], sectors)
     mu, sd = _scale(fit)
-    weights = _block_weights(_standardised(fit, mu, sd), y, edges)
+    Z_along = _standardised(fit, mu, sd)
+    weights = _block_weights(Z_along, y, edges)
     row_sq = np.zeros((n, len(designs)))
     for j, X in enumerate(designs):
         Z = _standardised(_with_hinges(X[usable], sectors), mu, sd)
         for k, w in enumerate(weights):
             r = y[edges[k] : edges[k + 1]] - Z[edges[k] : edges[k + 1]] @ w
             row_sq[edges[k] : edges[k + 1], j] = np.sum(r * r, axis=1)
-    sse = np.array([[float(row_sq[edges[k] : edges[k + 1]].sum())] for k in range(BLOCKS)])
+    sse = np.array(
+        [[float(np.sum((y[edges[k] : edges[k + 1]] - Z_along[edges[k] : edges[k + 1]] @ w) ** 2))]
+         for k, w in enumerate(weights)]
+    )
     counts = np.diff(edges).astype(np.float64) * y.shape[1]
     return DelayCurve(np.asarray(delays_ns, dtype=np.float64) / 1e6, sse, counts, t[usable], row_sq)
 

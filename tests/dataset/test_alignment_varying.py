@@ -223,6 +223,7 @@ def test_one_fit_along_a_path_finds_the_delay_far_from_it() -> None:
     curve = path_curve(inputs, delays, off)
     assert curve is not None and curve.row_t is not None and curve.row_sq is not None
     assert curve.row_sq.shape == (curve.row_t.size, len(delays))
+    assert curve.sse.shape == (10, 1) and curve.sse.sum() > curve.row_sq.min(axis=1).sum()  # the path's own error
     index = _path_index(curve, np.ones(curve.row_t.size), Smoothing(0.5, 0.01))
     est = np.interp(index, np.arange(len(delays)), curve.delays_ms)
     at = curve.row_t[0] + (np.arange(index.size) + 0.5) * 500_000_000
