@@ -7,11 +7,20 @@ error plus ``penalty`` times the squared step between neighbouring knots, so the
 the data pin it down and stays smooth where they do not. A steady delay is the limit of an infinite penalty.
 
 Which (window, penalty), and whether a varying delay at all, is chosen on the training sessions by a second
-cross-validation: the rows are cut into ``CHUNK_S`` chunks, the path is estimated from every other chunk and
-scored on the chunks in between (its value there comes from the neighbours only), and the other way round.
-The varying delay is taken only where its held-out error is lower in all and it wins on more chunks than it
-loses by more than ``Z`` binomial standard errors (a sign test: robust to the few chunks where either pairing
-fails badly), so a steady demonstrator keeps its steady estimate.
+cross-validation, first on the per-candidate curves and, where they say varying, again on curves fitted along
+the path they give (which decides: see :func:`choose_smoothing`). Each time the rows are cut into ``CHUNK_S``
+chunks, the path is estimated from every other chunk and scored on the chunks in between (its value there
+comes from the neighbours only), and the other way round.
+The varying delay is taken only where it wins on more chunks than it loses by more than ``Z`` binomial
+standard errors (a sign test: robust to the few chunks where either pairing fails badly) and its held-out error
+is lower in all, each chunk's difference clipped to ``CLIP_MAD`` median absolute differences (where the basis
+extrapolates, one or two chunks can err a hundred times more than the rest under any delay and must not
+decide alone), so a steady demonstrator keeps its steady estimate.
+
+The path itself is then refined: a path from the per-candidate fits (each fitted on inputs at one delay, so
+under a delay that varies every fit is misaligned on most rows and its minimum can settle far off where the
+basis misfits) is only a start; one fit of the basis along it (:func:`~ladpipe.sync.alignment.path_curve`)
+scores every candidate, its path is the next start, :data:`REFITS` times.
 """
 
 from __future__ import annotations
@@ -24,7 +33,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.ndimage import gaussian_filter1d
 
-from ladpipe.sync.alignment import DelayCurve, DelayInputs, DelayPath, delay_curve
+from ladpipe.sync.alignment import DelayCurve, DelayInputs, DelayPath, path_curve
 
 __all__ = ["Smoothing", "choose_smoothing", "delay_path"]
 
@@ -42,12 +51,12 @@ PENALTIES = (0.01, 0.1)
 MAX_RATE = 0.04
 #: Penalties are per squared step of this many ms, whatever the candidates' spacing.
 PENALTY_STEP_MS = 10.0
-#: Passes that refine the path: inputs re-sampled along it, offsets of up to ``OFFSET_MS`` either side in
-#: half the candidates' step, the basis refitted on inputs that are now nearly aligned (a sharper curve).
+#: Passes that refine the path: the basis fitted once on the inputs along it scores every candidate.
 REFITS = 2
-OFFSET_MS = 60.0
 #: Binomial standard errors by which the varying delay must win more held-out chunks than it loses.
 Z = 2.0
+#: Each held-out chunk's difference in error counts at most this many median absolute differences in the sum.
+CLIP_MAD = 5.0
 #: Chunk-bootstrap resamples for the path's band.
 BOOTSTRAP = 100
 
@@ -150,9 +159,43 @@ def _held_out(curve: DelayCurve, smoothing: Smoothing | None) -> F64:
     return out
 
 
-def choose_smoothing(curves: Sequence[DelayCurve]) -> tuple[Smoothing | None, dict[str, Any]]:
-    """The smoothing whose held-out error over ``curves`` (one demonstrator's training sessions) is least,
-    or ``None`` (steady) unless it beats the steady delay by ``Z`` standard errors; and the record of why."""
+def choose_smoothing(
+    curves: Sequence[DelayCurve], inputs: Sequence[DelayInputs]
+) -> tuple[Smoothing | None, dict[str, Any]]:
+    """The smoothing for one demonstrator's training sessions (``curves`` and their ``inputs``), or ``None``
+    (steady); and the record of why.
+
+    Cross-validated twice: on the per-candidate curves, and where those say varying, again on each session's
+    curve fitted along the path they give (:func:`~ladpipe.sync.alignment.path_curve`), which decides and
+    picks the smoothing. Under per-candidate fits a steady demonstrator whose basis misfits differently in
+    different stretches of a course can make neighbouring chunks prefer the same wrong delay, so that a path
+    wins held-out chunks; fitted along that path, the basis no longer rewards it.
+    """
+    first, record = _cross_validate(curves)
+    if first is None:
+        return None, record
+    along = []
+    for curve, own in zip(curves, inputs, strict=True):
+        if curve.row_t is not None and curve.row_t.size > 1:
+            delays = [round(float(d) * 1e6) for d in curve.delays_ms]
+            refit = path_curve(own, delays, _start(curve, first))
+            if refit is not None:
+                along.append(refit)
+    chosen, again = _cross_validate(along)
+    summary = {k: record[k] for k in ("chosen", "steady_rmse", "best", "z", "clipped_gain")}
+    return chosen, {**again, "per_candidate_fits": summary}
+
+
+def _start(curve: DelayCurve, smoothing: Smoothing) -> DelayPath:
+    """The path from a session's per-candidate curve, all its rows: where the refits start."""
+    assert curve.row_t is not None
+    knots, _ = _knots(curve.row_t)
+    return DelayPath(knots, _to_ns(curve, _path_index(curve, np.ones(curve.row_t.size), smoothing)))
+
+
+def _cross_validate(curves: Sequence[DelayCurve]) -> tuple[Smoothing | None, dict[str, Any]]:
+    """The smoothing whose held-out error over ``curves`` is least, or ``None`` (steady) unless it beats the
+    steady delay by the sign test and in all; and the record of why."""
     usable = [c for c in curves if c.row_t is not None and c.row_t.size > 1]
     if not usable:
         return None, {"chosen": "steady", "why": "no session with rows to cross-validate"}
@@ -172,14 +215,18 @@ def choose_smoothing(curves: Sequence[DelayCurve]) -> tuple[Smoothing | None, di
     changed = diff[diff != 0]
     n = changed.size
     z = float((np.sum(changed > 0) - n / 2) / np.sqrt(n / 4)) if n else 0.0
-    chosen = best[1] if z > Z and diff.sum() > 0 else None
+    cap = CLIP_MAD * float(np.median(np.abs(changed))) if n else 0.0
+    gain = float(np.clip(diff, -cap, cap).sum())
+    chosen = best[1] if z > Z and gain > 0 else None
     record = {
         "chosen": "varying" if chosen is not None else "steady",
-        "rule": f"varying where its held-out error is lower in all and on more chunks than the steady delay's, "
-        f"by more than {Z} binomial standard errors (sign test over {CHUNK_S} s chunks, every other one held out)",
+        "rule": f"varying where its held-out error is lower on more chunks than the steady delay's, by more than "
+        f"{Z} binomial standard errors (sign test over {CHUNK_S} s chunks, every other one held out), and lower "
+        f"in all with each chunk's difference clipped to {CLIP_MAD} median absolute differences",
         "steady_rmse": round(float(np.sqrt(steady.sum() / rows)), 6),
         "best": {**best[1].to_dict(), "rmse": round(float(np.sqrt(best[0] / rows)), 6)},
         "z": round(z, 3),
+        "clipped_gain": round(gain, 6),
         "tried": tried,
     }
     return chosen, record
@@ -189,36 +236,38 @@ def delay_path(
     curve: DelayCurve, smoothing: Smoothing, inputs: DelayInputs, seed: int = 0
 ) -> tuple[DelayPath, dict[str, Any]]:
     """The session's delay path from all its rows, refined :data:`REFITS` times, and its record with a 95 %
-    chunk-bootstrap band (of the last pass, given the one before)."""
-    assert curve.row_t is not None
-    knots, _ = _knots(curve.row_t)
-    base = DelayPath(knots, _to_ns(curve, _path_index(curve, np.ones(curve.row_t.size), smoothing)))
-    step = float(curve.delays_ms[1] - curve.delays_ms[0]) / 2 if curve.delays_ms.size > 1 else 5.0
-    k = int(np.floor(OFFSET_MS / step + 1e-9))
-    offsets = [round(i * step * 1e6) for i in range(-k, k + 1)]
-    draws = np.repeat(base.delay_ns[None, :], 1, axis=0)
+    chunk-bootstrap band of the last pass (given the one before): the path plus or minus the 95th percentile of
+    the resampled paths' distance from it at each knot. Symmetric on purpose: the resampled paths sit lopsided
+    about the path (a chunk left out frees the path there to one side), so their 2.5-97.5 percentiles leave the
+    truth out far more often than one time in twenty."""
+    base = _start(curve, smoothing)
+    delays = [round(float(d) * 1e6) for d in curve.delays_ms]
+    last: DelayCurve | None = None
     for _ in range(REFITS):
-        around = delay_curve(inputs, offsets, base)
-        if around is None or around.row_t is None:
+        along = path_curve(inputs, delays, base)
+        if along is None or along.row_t is None:
             break
-        at, _ = _knots(around.row_t)
-        start = base.at(at).astype(np.float64)
-        refined = DelayPath(at, start + _to_ns(around, _path_index(around, np.ones(around.row_t.size), smoothing)))
-        chunk = ((around.row_t - around.row_t[0]) // round(CHUNK_S * 1e9)).astype(np.int64)
+        at, _ = _knots(along.row_t)
+        base, last = DelayPath(at, _to_ns(along, _path_index(along, np.ones(along.row_t.size), smoothing))), along
+    draws = base.delay_ns[None, :]
+    if last is not None and last.row_t is not None:
+        chunk = ((last.row_t - last.row_t[0]) // round(CHUNK_S * 1e9)).astype(np.int64)
         rng = np.random.default_rng(seed)
         draws = np.stack(
             [
-                start + _to_ns(around, _path_index(around, rng.poisson(1.0, int(chunk[-1]) + 1)[chunk], smoothing))
+                _to_ns(last, _path_index(last, rng.poisson(1.0, int(chunk[-1]) + 1)[chunk], smoothing))
                 for _ in range(BOOTSTRAP)
             ]
         )
-        base = refined
-    lo, hi = np.percentile(draws, [2.5, 97.5], axis=0) / 1e6
+    half = np.percentile(np.abs(draws - base.delay_ns[None, :]), 95, axis=0)
+    lo, hi = (base.delay_ns - half) / 1e6, (base.delay_ns + half) / 1e6
     record = {
         "clock": "log time (ns) of the demonstrator's commands",
         "t_ns": [int(t) for t in base.knots_ns],
         "delay_ms": [round(float(d) / 1e6, 1) for d in base.delay_ns],
         "band_ms": [[round(float(v), 1) for v in lo], [round(float(v), 1) for v in hi]],
+        "band": f"95 %: the path plus or minus the 95th percentile of {BOOTSTRAP} {CHUNK_S} s chunk-bootstrap "
+        "paths' distance from it (the rows' noise given the path before; not the smoothing's bias)",
         "mean_ms": round(float(base.delay_ns.mean()) / 1e6, 1),
         "smoothing": smoothing.to_dict(),
         "refits": REFITS,

@@ -4,6 +4,7 @@ truth to score the result against."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -103,3 +104,19 @@ def truth_rmse(dataset: Path, split: str) -> float:
         np.stack(df["scan"].to_numpy()), df["gaze_yaw"].to_numpy(), df["user_ang"].to_numpy(), DemonstratorConfig()
     )
     return float(np.sqrt(np.mean((f - df["assist_ang"].to_numpy()) ** 2)))
+
+
+def wandering_pipeline(
+    root: Path, seed: int, swing_s: float, periods_s: tuple[float, float] = (40.0, 11.0), minutes: float = 3.0
+) -> dict[str, Any]:
+    """Simulate courses A and B with a delay wandering ``swing_s`` about 0.28 s (slow and faster periods),
+    ingest, sync (the delay estimated) and build the dataset (course A trains, B tests); what the tests read
+    back. ``benchmarks/bench_wandering_delay.py`` runs the same."""
+    base = SimConfig()
+    wander = dataclasses.replace(
+        base.demonstrator, delay=0.28, delay_swing=swing_s, delay_slow_period=periods_s[0],
+        delay_fast_period=periods_s[1],
+    )
+    cfg = dataclasses.replace(base, demonstrator=wander)
+    exp = simulated_dataset(root, minutes=minutes, seed=seed, sessions=["train-A", "train-B"], config=cfg)
+    return {"root": exp.root, "protocol": exp.protocol, "dataset": exp.dataset, "truth": exp.truth}
