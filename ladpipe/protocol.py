@@ -7,6 +7,7 @@ project's ``pipelines/`` folder) and validates every field, collecting all probl
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -15,7 +16,9 @@ from ladpipe.errors import ProtocolError
 from ladpipe.ingest.keys import topic_problem
 from ladpipe.yamlfile import read_yaml
 
-__all__ = ["PIPELINES_DIR", "ROLES", "Alignment", "Flag", "Marker", "Protocol", "Split", "Trials", "load_protocol"]
+__all__ = [
+    "KEYS", "PIPELINES_DIR", "ROLES", "Alignment", "Flag", "Marker", "Protocol", "Split", "Trials", "load_protocol",
+]
 
 PIPELINES_DIR = Path(__file__).resolve().parent.parent / "pipelines"
 
@@ -51,6 +54,30 @@ class Split:
     practice_laps: tuple[int, ...] = ()
     train_laps: tuple[int, ...] = ()
     test_laps: tuple[int, ...] = ()
+
+    def assign(self, keys: Mapping[str, Any]) -> tuple[str | None, str]:
+        """``("train" | "test" | None, why)`` for the session with sessions-manifest ``keys``; ``None`` means
+        excluded (practice, unlisted). Laps decide where the split lists any (the one-shot protocol), else
+        the split key (``course``). Sync (which sessions estimate the delay) and the dataset ask here alike."""
+        role = str(keys.get("role"))
+        if role in self.exclude_roles:
+            return None, f"role {role!r} excluded by the protocol"
+        if self.train_laps or self.test_laps or self.practice_laps:
+            lap = keys.get("lap")
+            lap = None if lap is None else int(lap)
+            return _pick(lap, ((None, self.practice_laps), ("train", self.train_laps), ("test", self.test_laps)),
+                         "lap")
+        value = keys.get(self.key)
+        return _pick(None if value is None else str(value), (("train", self.train), ("test", self.test)), self.key)
+
+
+def _pick(
+    value: Any, choices: tuple[tuple[str | None, tuple[Any, ...]], ...], what: str
+) -> tuple[str | None, str]:
+    for label, values in choices:
+        if value is not None and value in values:
+            return label, f"{what} {value} -> {label or 'excluded'}"
+    return None, f"{what} {value!r} is in no split"
 
 
 @dataclass(frozen=True)
@@ -145,8 +172,13 @@ class Protocol:
     target_derived: tuple[str, ...] = ()
     #: How recorded trials are measured (Table II).
     trials: Trials = field(default_factory=Trials)
+    #: Roles the demonstrator publishes: the target's streams, taken at the tick (the first one present anchors
+    #: the delayed features' sample times).
+    demonstrator_roles: tuple[str, ...] = ("assist_cmd",)
+    #: Roles stamped on another machine's clock, their offset and drift estimated and corrected; None (not
+    #: given): a stamped stream counts as remote where its stamps lie far off the log clock (``ladpipe.sync``).
+    remote_clock: tuple[str, ...] | None = None
     source: str = ""
-    raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def period_ns(self) -> int:
@@ -260,11 +292,29 @@ def _labels(value: Any, key: str, problems: list[str]) -> tuple[str, ...]:
     return tuple(str(x) for x in items)
 
 
+def _roles(value: Any, key: str, problems: list[str]) -> tuple[str, ...]:
+    """A list of topic roles (a bare one counts as a list of one), each one of :data:`ROLES`."""
+    roles = _names(value, key, problems)
+    for role in roles:
+        if role not in ROLES:
+            problems.append(f"'{key}' names unknown role {role!r} (known: {list(ROLES)})")
+    return tuple(r for r in roles if r in ROLES)
+
+
+#: Every top-level key a protocol may give (``tolerance_ms`` is ``max_age_ms``'s old name).
+KEYS = ("name", "version", "rate_hz", "clock", "topics", "remote_clock", "demonstrator_roles", "states",
+        "max_age_ms", "tolerance_ms", "alignment", "scan", "features", "target", "target_derived", "bypass",
+        "filters", "split", "trials")
+
+
 def _validate(doc: dict[str, Any], path: Path) -> Protocol:
     problems: list[str] = []
     for key in ("name", "rate_hz", "topics", "features", "target"):
         if key not in doc:
             problems.append(f"missing '{key}'")
+    unknown = sorted(str(k)[:40] for k in doc if k not in KEYS)
+    if unknown:
+        problems.append(f"unknown keys {unknown} (known: {', '.join(KEYS)})")
     if problems:
         raise ProtocolError("; ".join(problems), path=path, fix="see pipelines/generalisation-2019.yaml")
     topics = doc["topics"]
@@ -338,9 +388,10 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         if k not in COLUMNS or v not in COLUMNS:
             problems.append(f"'bypass.{k}' must map a column to a column (known: {list(COLUMNS)}), got {v!r}")
     remote = doc.get("remote_clock")
-    for role in _names(remote, "remote_clock", problems) if remote is not None else ():
-        if role not in ROLES:
-            problems.append(f"'remote_clock' names unknown role {role!r} (known: {list(ROLES)})")
+    remote_roles = None if remote is None else _roles(remote, "remote_clock", problems)
+    demonstrator = _roles(doc.get("demonstrator_roles", ["assist_cmd"]), "demonstrator_roles", problems)
+    if not demonstrator and "demonstrator_roles" in doc:
+        problems.append("'demonstrator_roles' must name at least one role (default: [assist_cmd])")
     version = doc.get("version", 1)
     if isinstance(version, bool) or not isinstance(version, int):
         problems.append(f"'version' must be a whole number, got {version!r}")
@@ -382,8 +433,9 @@ def _validate(doc: dict[str, Any], path: Path) -> Protocol:
         scan_mounts=mounts,
         target_derived=tuple(str(r) for r in derived),
         trials=trials,
+        demonstrator_roles=demonstrator,
+        remote_clock=remote_roles,
         source=str(path),
-        raw=doc,
     )
 
 

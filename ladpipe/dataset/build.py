@@ -26,7 +26,6 @@ from ladpipe.dataset.layout import (
     TRAINING_DELAY_FILE,
     UNITS,
 )
-from ladpipe.dataset.split import session_split
 from ladpipe.dataset.stats import feature_stats
 from ladpipe.errors import DataError, FormatError, UsageError
 from ladpipe.io import atomic_dir, claim, write_json
@@ -169,7 +168,7 @@ def build_dataset(
     kept_ticks = 0
     for path in paths:
         sess = _read_synced(path)
-        which, why = session_split(sess.keys, protocol)
+        which, why = protocol.split.assign(sess.keys)
         if which is not None and no_demonstrator(sess.keys):
             which, why = None, "recorded without a demonstrator (demonstrator: none), so it has no target"
         q: dict[str, Any] = {

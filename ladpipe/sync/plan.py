@@ -21,16 +21,10 @@ from ladpipe.runtime.fields import join_candidates
 from ladpipe.runtime.sampling import AT_TICK, DELAYED, GazeRule, SamplingPlan, StreamPlan
 from ladpipe.sync.streams import ROLE_FIELDS, SCAN_FIELDS
 
-__all__ = ["DEFAULT_MAX_AGE_MS", "DEFAULT_STATE_MAX_AGE_MS", "compile_plan", "demonstrator_roles", "gaze_codes"]
+__all__ = ["DEFAULT_MAX_AGE_MS", "DEFAULT_STATE_MAX_AGE_MS", "compile_plan", "gaze_codes"]
 
 DEFAULT_MAX_AGE_MS = 100.0
 DEFAULT_STATE_MAX_AGE_MS = 1000.0
-
-
-def demonstrator_roles(protocol: Protocol) -> tuple[str, ...]:
-    """Roles the demonstrator publishes (protocol key ``demonstrator_roles``; default ``assist_cmd``)."""
-    value = protocol.raw.get("demonstrator_roles", ["assist_cmd"])
-    return tuple([value] if isinstance(value, str) else value)
 
 
 def _max_age_ms(protocol: Protocol, role: str) -> float:
@@ -40,7 +34,7 @@ def _max_age_ms(protocol: Protocol, role: str) -> float:
 
 def compile_plan(protocol: Protocol, delay_ns: int = 0) -> SamplingPlan:
     """The protocol's sampling plan, with ``delay_ns`` applied to the streams the demonstrator reacted to."""
-    at_tick = {*demonstrator_roles(protocol), "help"}
+    at_tick = {*protocol.demonstrator_roles, "help"}
     streams: list[StreamPlan] = []
     for role in protocol.stream_roles():
         spec = SCAN_FIELDS if role == "scans" else ROLE_FIELDS[role]

@@ -41,7 +41,7 @@ from ladpipe.sync.clock import REMOTE_THRESHOLD_NS, ClockFit, fit_clock, fit_pro
 from ladpipe.sync.diagnostics import topic_quality
 from ladpipe.sync.grid import make_grid
 from ladpipe.sync.ingested import IngestedSession, read_fields
-from ladpipe.sync.plan import compile_plan, demonstrator_roles, gaze_codes
+from ladpipe.sync.plan import compile_plan, gaze_codes
 from ladpipe.sync.schema import AGE_ROLES, KEY_COLUMNS, STREAM_COLUMNS, synced_schema
 from ladpipe.sync.streams import ROLE_FIELDS, SCAN_FIELDS
 from ladpipe.sync.tf import mount_poses, read_transforms
@@ -50,7 +50,6 @@ __all__ = [
     "LoadedSession",
     "SyncResult",
     "delay_inputs",
-    "demonstrator_roles",
     "load_session",
     "merged_scans",
     "sample_session",
@@ -98,15 +97,8 @@ class LoadedSession:
 
     def target_stream(self) -> _Stream | None:
         """The first demonstrator stream present (its sample times anchor the delayed features)."""
-        roles = demonstrator_roles(self.protocol)
+        roles = self.protocol.demonstrator_roles
         return next((s for r in roles for s in self.streams if s.role == r), None)
-
-
-def _remote_roles(protocol: Protocol) -> tuple[str, ...] | None:
-    value = protocol.raw.get("remote_clock")
-    if value is None:
-        return None
-    return tuple([value] if isinstance(value, str) else value)
 
 
 def _timed(
@@ -174,7 +166,7 @@ def _timed(
 def _absent_demonstrator(sess: IngestedSession, protocol: Protocol, role: str, topic: str) -> bool:
     """A demonstrator stream may be missing, only in a session recorded without one."""
     return (
-        role in demonstrator_roles(protocol)
+        role in protocol.demonstrator_roles
         and no_demonstrator(sess.keys)
         and topic not in sess.topics
         and not sess.has_file(topic)
@@ -189,7 +181,7 @@ def load_session(sess: IngestedSession, protocol: Protocol, *, allow_clock_fault
     ``allow_clock_faults`` the messages it spoils are dropped instead (counted in the diagnostics)."""
     plan = compile_plan(protocol)
     faults: list[str] = []
-    remote = _remote_roles(protocol)
+    remote = protocol.remote_clock
     streams: list[_Stream] = []
     geometry: dict[str, ScannerGeometry] = {}
     frames: dict[str, str] = {}

@@ -65,9 +65,7 @@ def write_synced(result: SyncResult, folder: Path, session: str) -> Path:
 
 
 def _is_training(loaded: LoadedSession) -> bool:
-    from ladpipe.dataset.split import session_split
-
-    return session_split(loaded.sess.keys, loaded.protocol)[0] == "train"
+    return loaded.protocol.split.assign(loaded.sess.keys)[0] == "train"
 
 
 def candidate_delays(protocol: Protocol) -> list[int]:
