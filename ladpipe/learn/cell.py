@@ -21,6 +21,7 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
 from ladpipe.dataset.model import Dataset
+from ladpipe.errors import LadpipeError
 from ladpipe.io import atomic_path, jsonable, write_npz
 from ladpipe.learn.autoencoder import Autoencoder
 from ladpipe.learn.boosting import BinnedGradientBoosting
@@ -32,10 +33,11 @@ from ladpipe.learn.models import MODELS, make_model
 from ladpipe.learn.reducers import ScanReducer
 from ladpipe.learn.registry import EXPENSIVE, make_reducer
 from ladpipe.learn.space import space_doc
+from ladpipe.learn.threads import single_thread
 from ladpipe.learn.tuning import FoldData, TuneResult, _fit, tune
 
-__all__ = ["cell_name", "evaluate_cell", "fit_cell", "fit_features", "fit_pipeline", "fit_reducer", "fitted_summary",
-           "fixed_params", "subsample", "target"]
+__all__ = ["cell_name", "cell_record", "evaluate_cell", "fit_cell", "fit_features", "fit_pipeline", "fit_reducer",
+           "fitted_summary", "fixed_params", "subsample", "target", "warm_reducer"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -274,3 +276,36 @@ def _loco(dataset: Dataset, reducer: str, model: str, hyper: Mapping[str, Any], 
     if out:
         out["mean"] = float(np.mean(list(out.values())))
     return out
+
+
+#: What a cell may raise and still leave the sweep going (recorded as the cell's error).
+_CELL_ERRORS = (LadpipeError, ValueError, ArithmeticError, RuntimeError, MemoryError, np.linalg.LinAlgError)
+
+
+def warm_reducer(dataset: Dataset, reducer: str, params: SweepParams, cache_dir: Path) -> str:
+    """Fit (and cache) every fit of an expensive reducer the cells will ask for, so that cells sharing it
+    need not each fit it; returns ``reducer``."""
+    train = dataset.subset(dataset.train_mask)
+    row_sets = [tr for tr, _ in _training_folds(train, params)] + [np.arange(train.X.shape[0])]
+    if params.loco:
+        row_sets += [tr for _, tr, _ in leave_one_group_out(train.course)]
+    with single_thread():
+        for rows in row_sets:
+            fit_reducer(reducer, train.X[rows], n_scan=train.n_scan, seed=params.seed, cache_dir=cache_dir)
+    return reducer
+
+
+def cell_record(dataset: Dataset, reducer: str, model: str, *, params: SweepParams, key: str, cache_dir: Path,
+                pred_path: Path) -> dict[str, Any]:
+    """Evaluate one cell (one thread) into its record for the sweep; failures become an error record, so one
+    bad cell cannot stop the others."""
+    t0 = time.perf_counter()
+    doc: dict[str, Any] = {"cell": cell_name(reducer, model), "reducer": reducer, "model": model, "key": key}
+    try:
+        with single_thread():
+            doc.update(evaluate_cell(dataset, reducer, model, params, cache_dir, pred_path=pred_path))
+        doc["status"] = "ok"
+    except _CELL_ERRORS as err:
+        line = err.line() if isinstance(err, LadpipeError) else f"{type(err).__name__}: {err}"
+        doc.update({"status": "error", "error": line, "seconds": {"total": time.perf_counter() - t0}})
+    return doc

@@ -1,5 +1,8 @@
 """Run the sweep's cells on a Dask cluster with ``distributed`` (the optional ``ladpipe[dask]`` extra).
 
+The transport (:func:`connect`, :func:`check_workers`, :func:`share`, :func:`run_tasks`) and the sweep's use of
+it (:func:`sweep_cells`): the cells' tasks, and their records written here as they come back.
+
 The dataset is sent to the cluster once (:func:`share`) and each task receives its future, so it is serialised
 once per sweep, not once per cell. A worker that dies mid-task is the scheduler's business: its tasks
 are rescheduled on the remaining workers (``distributed.scheduler.allowed-failures``, 3 by default, before the
@@ -9,17 +12,26 @@ them, so workers need no shared storage with the client.
 
 from __future__ import annotations
 
+import os
+import tempfile
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import CancelledError
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ladpipe.dataset.model import Dataset
 from ladpipe.errors import LadpipeError, UsageError
+from ladpipe.io import atomic_path, write_json
+from ladpipe.learn.cache import code_version
+from ladpipe.learn.cell import cell_name, cell_record, warm_reducer
+from ladpipe.learn.config import SweepParams
 
 if TYPE_CHECKING:
     from distributed import Client, Future
 
-__all__ = ["CONNECT_TIMEOUT", "DaskTask", "SchedulerLostError", "check_workers", "connect", "run_tasks", "share"]
+__all__ = ["CONNECT_TIMEOUT", "DaskTask", "SchedulerLostError", "check_workers", "connect", "run_tasks", "share",
+           "sweep_cells"]
 
 #: Seconds to wait for the scheduler before giving up with a clear error.
 CONNECT_TIMEOUT = 5.0
@@ -115,3 +127,74 @@ def run_tasks(client: Client, shared: Future[Any], tasks: Sequence[DaskTask], *,
     finally:
         for future in futures:
             future.release()  # type: ignore[no-untyped-call]
+
+
+def _worker_cache(cache_dir: Path) -> Path:
+    """``cache_dir`` where this worker can write it (shared storage), else a content-keyed cache in its tmp."""
+    try:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        if os.access(cache_dir, os.W_OK):
+            return cache_dir
+    except OSError:
+        pass
+    return Path(tempfile.gettempdir()) / "ladpipe-cache"
+
+
+def _remote_cell(dataset: Dataset, cell: tuple[str, str, str], params: SweepParams, cache_dir: Path
+                 ) -> tuple[dict[str, Any], bytes | None]:
+    """A Dask task: the ``(reducer, model, key)`` cell's record and its test-prediction ``.npz`` bytes."""
+    reducer, model, key = cell
+    with tempfile.TemporaryDirectory(prefix="ladpipe-cell-") as tmp:
+        pred_path = Path(tmp) / "pred.npz"
+        doc = cell_record(dataset, reducer, model, params=params, key=key, cache_dir=_worker_cache(cache_dir),
+                          pred_path=pred_path)
+        return doc, (pred_path.read_bytes() if pred_path.exists() else None)
+
+
+def _code_version() -> str:
+    return code_version()
+
+
+def _remote_warm(dataset: Dataset, reducer: str, params: SweepParams, cache_dir: Path) -> str:
+    """A Dask task: :func:`~ladpipe.learn.cell.warm_reducer` into the worker's cache."""
+    return warm_reducer(dataset, reducer, params, _worker_cache(cache_dir))
+
+
+def _save_remote(cells_dir: Path, doc: dict[str, Any], pred: bytes | None) -> None:
+    """Write a remote cell's predictions, then its record (the record's presence means the cell is done)."""
+    if pred is not None:
+        with atomic_path(cells_dir / f"{doc['cell']}.pred.npz") as tmp:
+            tmp.write_bytes(pred)
+    write_json(cells_dir / f"{doc['cell']}.json", doc)
+
+
+def _killed_doc(reducer: str, model: str, key: str, err: BaseException) -> dict[str, Any]:
+    return {"cell": cell_name(reducer, model), "reducer": reducer, "model": model, "key": key, "status": "error",
+            "error": f"the cell killed its Dask workers: {str(err).splitlines()[0] if str(err) else err!r}"}
+
+
+def sweep_cells(dataset: Dataset, todo: list[tuple[str, str, str]], warm: list[str], *, params: SweepParams,
+                cells_dir: Path, cache_dir: Path, scheduler: str, connect_timeout: float
+                ) -> Iterator[dict[str, Any] | str]:
+    """Warm the expensive reducers, then run the ``(reducer, model, key)`` cells ``todo`` on the cluster at
+    ``scheduler``, writing each record (and its predictions) under ``cells_dir`` as it comes back; yields each
+    warmed name / cell record."""
+    client = connect(scheduler, timeout=connect_timeout)
+    try:
+        check_workers(client, _code_version, timeout=connect_timeout)
+        cache = cache_dir.resolve()
+        handle = share(client, dataset)
+        warm_tasks = [(f"warm-{r}-{uuid.uuid4().hex[:8]}", _remote_warm, (r, params, cache)) for r in warm]
+        for _, name in run_tasks(client, handle, warm_tasks):
+            yield str(name)
+        cells = {f"cell-{cell_name(r, m)}-{uuid.uuid4().hex[:8]}": (r, m, key) for r, m, key in todo}
+        tasks = [(k, _remote_cell, ((r, m, key), params, cache)) for k, (r, m, key) in cells.items()]
+        for task_key, result in run_tasks(client, handle, tasks):
+            if isinstance(result, BaseException):
+                doc, pred = _killed_doc(*cells[task_key], result), None
+            else:
+                doc, pred = result
+            _save_remote(cells_dir, doc, pred)
+            yield doc
+    finally:
+        client.close()  # type: ignore[no-untyped-call]

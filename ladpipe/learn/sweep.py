@@ -3,7 +3,8 @@
 Layout of ``out/``: ``cells/<reducer>__<model>.json`` (one per cell, written as soon as the cell ends, so an
 interrupted sweep resumes where it stopped), ``table.csv`` and ``table.json`` (every requested cell),
 ``metrics.json`` (DVC metrics: the selected cell, chosen on the training courses only, the baseline, the
-test course's hindsight best, their RMSEs against the dataset's measured floor) and ``.cache/`` (fitted
+test course's hindsight best, their RMSEs against the dataset's measured floor; :mod:`ladpipe.learn.tables`
+writes these three) and ``.cache/`` (fitted
 autoencoders, keyed by their training rows). A cell is reused when its key (dataset hash, cell, sweep params,
 code version) matches; failed cells are retried, and fail the sweep unless it is asked to tolerate them.
 
@@ -14,57 +15,32 @@ returned and written here, so workers need only ladpipe installed, not this fold
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import sys
-import tempfile
 import threading
 import time
-import uuid
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ladpipe.dataset.model import Dataset
-from ladpipe.errors import LadpipeError, UsageError
-from ladpipe.io import atomic_path, claim, owned_dir, write_json
+from ladpipe.errors import UsageError
+from ladpipe.io import claim, owned_dir, write_json
 from ladpipe.learn.cache import code_version, dataset_digest, digest
-from ladpipe.learn.cell import _training_folds, cell_name, evaluate_cell, fit_reducer
+from ladpipe.learn.cell import cell_name, cell_record, warm_reducer
 from ladpipe.learn.config import SweepParams, load_sweep_params
-from ladpipe.learn.errors import CellsFailedError
-from ladpipe.learn.evaluate import relative_improvement
-from ladpipe.learn.folds import leave_one_group_out
 from ladpipe.learn.models import GRID_MODELS, MODELS
 from ladpipe.learn.reducers import NoScan, ScanPCA
 from ladpipe.learn.registry import EXPENSIVE, REDUCERS, make_reducer
+from ladpipe.learn.tables import check_failed, select_names, write_tables
 from ladpipe.learn.threads import single_thread
-from ladpipe.learn.tuning import time_cap_bound
 from ladpipe.yamlfile import read_yaml
 
-__all__ = ["EXECUTORS", "budget_given", "cell_key", "check_failed", "cluster_settings", "expected_seconds",
-           "measured_floor", "row_caps", "run_sweep", "select_names", "selection_rule", "sweep_dataset", "write_tables"]
+__all__ = ["EXECUTORS", "cell_key", "cluster_settings", "expected_seconds", "run_sweep", "sweep_dataset"]
+
 
 EXECUTORS = ("local", "dask")
-_CELL_ERRORS = (LadpipeError, ValueError, ArithmeticError, RuntimeError, MemoryError, np.linalg.LinAlgError)
-
-
-def select_names(spec: str | Sequence[str] | None, known: Iterable[str], kind: str,
-                 default: Sequence[str] | None = None) -> list[str]:
-    """Names from a comma-separated string or list (None = ``default``, else all), in registry order, unknown ones
-    refused."""
-    known = list(known)
-    if spec is None:
-        return list(default) if default is not None else known
-    wanted = [s.strip() for s in spec.split(",")] if isinstance(spec, str) else list(spec)
-    wanted = [w for w in wanted if w]
-    bad = [w for w in wanted if w not in known]
-    if bad or not wanted:
-        raise UsageError(f"unknown {kind} name(s): {', '.join(bad) or '(none given)'}",
-                         fix=f"choose from {', '.join(known)}")
-    return [k for k in known if k in wanted]
 
 
 def cell_key(data_hash: str, reducer: str, model: str, params: SweepParams) -> str:
@@ -119,111 +95,13 @@ def run_sweep(dataset_dir: str | Path, out: str | Path, *, params_path: str | Pa
                          inputs=[dataset_dir, params_path])
 
 
-def _warm_reducer(dataset: Dataset, reducer: str, params: SweepParams, cache_dir: Path) -> str:
-    """Fit (and cache) every fit of an expensive reducer the cells will ask for."""
-    train = dataset.subset(dataset.train_mask)
-    row_sets = [tr for tr, _ in _training_folds(train, params)] + [np.arange(train.X.shape[0])]
-    if params.loco:
-        row_sets += [tr for _, tr, _ in leave_one_group_out(train.course)]
-    with single_thread():
-        for rows in row_sets:
-            fit_reducer(reducer, train.X[rows], n_scan=train.n_scan, seed=params.seed, cache_dir=cache_dir)
-    return reducer
-
-
-def _cell_doc(dataset: Dataset, reducer: str, model: str, *, params: SweepParams, key: str, cache_dir: Path,
-              pred_path: Path) -> dict[str, Any]:
-    """Evaluate one cell (one thread); failures become an error record."""
-    t0 = time.perf_counter()
-    doc: dict[str, Any] = {"cell": cell_name(reducer, model), "reducer": reducer, "model": model, "key": key}
-    try:
-        with single_thread():
-            doc.update(evaluate_cell(dataset, reducer, model, params, cache_dir, pred_path=pred_path))
-        doc["status"] = "ok"
-    except _CELL_ERRORS as err:
-        line = err.line() if isinstance(err, LadpipeError) else f"{type(err).__name__}: {err}"
-        doc.update({"status": "error", "error": line, "seconds": {"total": time.perf_counter() - t0}})
-    return doc
-
-
 def _run_cell(dataset: Dataset, reducer: str, model: str, *, params: SweepParams, key: str, cells_dir: Path,
               cache_dir: Path) -> dict[str, Any]:
     """Evaluate one cell in a local worker and write its JSON (and test predictions) under ``cells_dir``."""
-    doc = _cell_doc(dataset, reducer, model, params=params, key=key, cache_dir=cache_dir,
-                    pred_path=cells_dir / f"{cell_name(reducer, model)}.pred.npz")
+    doc = cell_record(dataset, reducer, model, params=params, key=key, cache_dir=cache_dir,
+                      pred_path=cells_dir / f"{cell_name(reducer, model)}.pred.npz")
     write_json(cells_dir / f"{doc['cell']}.json", doc)
     return doc
-
-
-def _worker_cache(cache_dir: Path) -> Path:
-    """``cache_dir`` where this worker can write it (shared storage), else a content-keyed cache in its tmp."""
-    try:
-        cache_dir.mkdir(parents=True, exist_ok=True)
-        if os.access(cache_dir, os.W_OK):
-            return cache_dir
-    except OSError:
-        pass
-    return Path(tempfile.gettempdir()) / "ladpipe-cache"
-
-
-def _remote_cell(dataset: Dataset, cell: tuple[str, str, str], params: SweepParams, cache_dir: Path
-                 ) -> tuple[dict[str, Any], bytes | None]:
-    """A Dask task: the ``(reducer, model, key)`` cell's record and its test-prediction ``.npz`` bytes."""
-    reducer, model, key = cell
-    with tempfile.TemporaryDirectory(prefix="ladpipe-cell-") as tmp:
-        pred_path = Path(tmp) / "pred.npz"
-        doc = _cell_doc(dataset, reducer, model, params=params, key=key, cache_dir=_worker_cache(cache_dir),
-                        pred_path=pred_path)
-        return doc, (pred_path.read_bytes() if pred_path.exists() else None)
-
-
-def _code_version() -> str:
-    return code_version()
-
-
-def _remote_warm(dataset: Dataset, reducer: str, params: SweepParams, cache_dir: Path) -> str:
-    """A Dask task: :func:`_warm_reducer` into the worker's cache."""
-    return _warm_reducer(dataset, reducer, params, _worker_cache(cache_dir))
-
-
-def _save_remote(cells_dir: Path, doc: dict[str, Any], pred: bytes | None) -> None:
-    """Write a remote cell's predictions, then its record (the record's presence means the cell is done)."""
-    if pred is not None:
-        with atomic_path(cells_dir / f"{doc['cell']}.pred.npz") as tmp:
-            tmp.write_bytes(pred)
-    write_json(cells_dir / f"{doc['cell']}.json", doc)
-
-
-def _killed_doc(reducer: str, model: str, key: str, err: BaseException) -> dict[str, Any]:
-    return {"cell": cell_name(reducer, model), "reducer": reducer, "model": model, "key": key, "status": "error",
-            "error": f"the cell killed its Dask workers: {str(err).splitlines()[0] if str(err) else err!r}"}
-
-
-def _run_on_dask(dataset: Dataset, todo: list[tuple[str, str, str]], warm: list[str], *, params: SweepParams,
-                 cells_dir: Path, cache_dir: Path, scheduler: str, connect_timeout: float
-                 ) -> Iterator[dict[str, Any] | str]:
-    """Warm the expensive reducers, then run the cells on the cluster; yields each warmed name / cell record."""
-    from ladpipe.learn.distributed import check_workers, connect, run_tasks, share
-
-    client = connect(scheduler, timeout=connect_timeout)
-    try:
-        check_workers(client, _code_version, timeout=connect_timeout)
-        cache = cache_dir.resolve()
-        handle = share(client, dataset)
-        warm_tasks = [(f"warm-{r}-{uuid.uuid4().hex[:8]}", _remote_warm, (r, params, cache)) for r in warm]
-        for _, name in run_tasks(client, handle, warm_tasks):
-            yield str(name)
-        cells = {f"cell-{cell_name(r, m)}-{uuid.uuid4().hex[:8]}": (r, m, key) for r, m, key in todo}
-        tasks = [(k, _remote_cell, ((r, m, key), params, cache)) for k, (r, m, key) in cells.items()]
-        for task_key, result in run_tasks(client, handle, tasks):
-            if isinstance(result, BaseException):
-                doc, pred = _killed_doc(*cells[task_key], result), None
-            else:
-                doc, pred = result
-            _save_remote(cells_dir, doc, pred)
-            yield doc
-    finally:
-        client.close()  # type: ignore[no-untyped-call]
 
 
 def _read_cell(path: Path) -> dict[str, Any] | None:
@@ -249,6 +127,8 @@ def _parallel(tasks: list[Any], jobs: int) -> Iterator[Any]:
 
 
 _WATCHED: list[int] = []
+
+
 WATCH_S = 0.5
 """How often a worker checks that the sweep that started it is alive."""
 
@@ -326,8 +206,10 @@ def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Se
     if executor == "dask":
         if not scheduler:
             raise UsageError("--executor dask needs --scheduler ADDRESS", fix="e.g. --scheduler tcp://host:8786")
-        for item in _run_on_dask(dataset, todo, warm, params=params, cells_dir=cells_dir, cache_dir=cache_dir,
-                                 scheduler=scheduler, connect_timeout=connect_timeout):
+        from ladpipe.learn.distributed import sweep_cells
+
+        for item in sweep_cells(dataset, todo, warm, params=params, cells_dir=cells_dir, cache_dir=cache_dir,
+                                scheduler=scheduler, connect_timeout=connect_timeout):
             if isinstance(item, dict):
                 bar.set_postfix_str(f"{item['cell']} {item['status']}")
             bar.update(1)
@@ -336,7 +218,7 @@ def sweep_dataset(dataset: Dataset, out: Path, params: SweepParams, reducers: Se
         # autoencoder cells (their fits are cached by then), so no worker idles at a barrier after the warm-up.
         # A cell that found its autoencoder missing would fit and cache the same one: the order is a speed-up only.
         # (-7 % sweep wall on 6 reducers x 3 models, 3 same-run pairs: benchmarks/results/sweep_queue.md)
-        tasks = [delayed(_warm_reducer)(dataset, r, params, cache_dir) for r in warm]
+        tasks = [delayed(warm_reducer)(dataset, r, params, cache_dir) for r in warm]
         tasks += [delayed(_run_cell)(dataset, r, m, params=params, key=key, cells_dir=cells_dir, cache_dir=cache_dir)
                   for r, m, key in sorted(todo, key=lambda c: c[0] in warm)]  # stable: longest first within each
         for doc in _parallel(tasks, jobs):
@@ -419,202 +301,3 @@ def expected_seconds(reducer: str, model: str, n_scan: int, previous: dict[str, 
         return float(seconds)
     base, growth = _MODEL_COST.get(model, (8.0, 0.2))
     return base * (1.0 + growth * _width(reducer, n_scan) / 100.0)
-
-
-def _test_rmse(doc: dict[str, Any]) -> float:
-    value = (doc.get("metrics") or {}).get("test_rmse")
-    return float(value) if isinstance(value, int | float) else float("nan")
-
-
-def _cv_rmse(doc: dict[str, Any]) -> float:
-    value = (doc.get("metrics") or {}).get("cv_rmse")
-    return float(value) if isinstance(value, int | float) else float("nan")
-
-
-def _ratio(value: Any, floor: float | None) -> float | None:
-    """``value / floor``, or None where either is missing."""
-    if not isinstance(value, int | float) or not floor or not np.isfinite(value):
-        return None
-    return float(value) / floor
-
-
-def _mapping(value: Any) -> dict[str, Any]:
-    return value if isinstance(value, dict) else {}
-
-
-def measured_floor(info: dict[str, Any]) -> dict[str, Any]:
-    """The RMSE a perfect model would reach, per split, from the dataset's ``info.json``, and which it is.
-
-    ``floor.truth_rmse`` (the simulator's true function on the dataset's own rows) where the dataset measured it,
-    else ``floor.noise_std``, else the older ``noise_floor`` (the sessions' noise setting); a dataset with none
-    (real recordings) gives nulls. Returns ``{"test", "train", "kind", "source", "noise_std"}`` (the last: the
-    test noise std whichever kind is used, for the report's context).
-    """
-    floor = _mapping(info.get("floor"))
-    old = _mapping(info.get("noise_floor"))
-    found = {kind: (_number(_mapping(floor.get(kind)).get("test")), _number(_mapping(floor.get(kind)).get("train")))
-             for kind in ("truth_rmse", "noise_std")}
-    if found["noise_std"][0] is None:
-        found["noise_std"] = (_number(old.get("rmse_test")), _number(old.get("rmse_train")))
-    for kind in ("truth_rmse", "noise_std"):
-        test, train = found[kind]
-        if test is not None:
-            source = floor.get("source") if floor else old.get("source")
-            return {"test": test, "train": train, "kind": kind, "source": source, "noise_std": found["noise_std"][0]}
-    return {"test": None, "train": None, "kind": None, "source": None, "noise_std": None}
-
-
-def _number(value: Any) -> float | None:
-    """A positive finite number, else None."""
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and np.isfinite(value) and value > 0
-    return float(value) if ok else None
-
-
-def selection_rule(params: SweepParams) -> str:
-    """How the shipped cell is chosen, in words: the lowest CV RMSE (the tuning objective), on the training
-    courses only, never the test course; ties go to the earlier cell in registry order."""
-    return f"lowest cv_rmse ({params.folds} {params.n_folds}-fold CV on the training courses only)"
-
-
-def _row(doc: dict[str, Any], base: float, fullscan: dict[str, float], tracks: list[str],
-         floor: dict[str, Any]) -> dict[str, Any]:
-    metrics = doc.get("metrics") or {}
-    tuning = doc.get("tuning") or {}
-    ci = metrics.get("test_rmse_ci") or [None, None]
-    value = _test_rmse(doc)
-    row: dict[str, Any] = {
-        "cell": doc["cell"], "reducer": doc["reducer"], "model": doc["model"], "status": doc.get("status"),
-        "test_rmse": value if np.isfinite(value) else None, "test_rmse_ci_low": ci[0], "test_rmse_ci_high": ci[1],
-        "test_over_floor": _ratio(value, floor["test"]),
-        "test_rmse_help": metrics.get("test_rmse_help"),
-        **{f"test_rmse_{t}": (metrics.get("test_rmse_by_track") or {}).get(t) for t in tracks},
-        "cv_rmse": metrics.get("cv_rmse"), "loco_rmse": (metrics.get("loco_rmse") or {}).get("mean"),
-        "rel_baseline": relative_improvement(value, base),
-        "rel_fullscan": relative_improvement(value, fullscan.get(doc["model"], float("nan"))),
-        "trials_run": tuning.get("trials_run"), "trials_given": tuning.get("trials_given"),
-        "tune_seconds_used": tuning.get("seconds_used"), "tune_seconds_given": tuning.get("seconds_given"),
-        "time_capped": time_cap_bound(tuning) if tuning else None,
-        "seconds_total": (doc.get("seconds") or {}).get("total"),
-        "hyper": json.dumps(doc.get("hyper") or {}, sort_keys=True), "error": doc.get("error", ""),
-    }
-    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in row.items()}
-
-
-def _summary(doc: dict[str, Any] | None, floor: dict[str, Any], **label: Any) -> dict[str, Any] | None:
-    if doc is None:
-        return None
-    m = doc.get("metrics") or {}
-    out = {"cell": doc["cell"], "reducer": doc["reducer"], "model": doc["model"], **label,
-           "cv_rmse": m.get("cv_rmse"), "loco_rmse": (m.get("loco_rmse") or {}).get("mean"),
-           "test_rmse": m.get("test_rmse"), "test_rmse_ci": m.get("test_rmse_ci"),
-           "test_rmse_by_session": m.get("test_rmse_by_session"),
-           "test_over_floor": _ratio(m.get("test_rmse"), floor["test"])}
-    if m.get("test_rmse_training_delay") is not None:  # test sessions paired along their own delay paths
-        out["test_rmse_training_delay"] = m["test_rmse_training_delay"]
-    return out
-
-
-def row_caps(params: SweepParams) -> dict[str, dict[str, int | None]]:
-    """Each model's row caps: final fit (:meth:`SweepParams.fit_cap`), tuning folds and leave-one-course-out
-    fits (``tune_max_train``); None = every training row."""
-    return {name: {"fit": params.fit_cap(name), "tune": params.tune_max_train, "loco": params.loco_cap(name)}
-            for name in MODELS}
-
-
-def budget_given(params: SweepParams) -> dict[str, str]:
-    """What each model was given per cell, in words (the report prints it): tuning method, trials or likelihood
-    evaluations, folds, the work bound of each tuning fit, and the rows of the final fit."""
-    from ladpipe.learn.models import FOREST_TREES, SVR_MAX_ITER, TUNE_FOREST_TREES, TUNE_SVR_MAX_ITER
-
-    folds = f"{params.n_folds} {params.folds} folds of the training courses, each tuning fit on <= " \
-            f"{params.tune_max_train:,} rows"
-    trials = f"{params.trials} TPE trials ({params.startup_trials} random, median pruning after them) over {folds}"
-    out: dict[str, str] = {}
-    for name, spec in MODELS.items():
-        cap = params.fit_cap(name)
-        rows = "all rows" if cap is None else f"<= {cap:,} rows"
-        if spec.tuning == "marginal-likelihood":
-            evals = params.gp_evals_ard if "ARD" in name else params.gp_evals
-            text = (f"marginal likelihood, each fit capped at {evals:g} full-size evaluations; one fit per fold of "
-                    f"{folds} for the CV RMSE; final fit on {rows}")
-        elif not spec.space:
-            text = f"nothing to tune; CV over {folds}; final fit on {rows}"
-        else:
-            text = f"{trials}; final fit on {rows}"
-        if spec.kernel_svr:
-            text += (f"; libsvm <= {TUNE_SVR_MAX_ITER:,} iterations per tuning fit, <= {SVR_MAX_ITER:,} in the "
-                     "final fit")
-        if name == "RandomForest":
-            text += f"; {TUNE_FOREST_TREES} trees per tuning fit, {FOREST_TREES} in the final fit"
-        out[name] = text
-    return out
-
-
-def write_tables(out: Path, docs: list[dict[str, Any]], dataset: Dataset, params: SweepParams, *, ran: int,
-                 seconds: float, cap_costs: dict[str, dict[str, Any]] | None = None) -> Path:
-    """Write ``table.csv``, ``table.json`` and ``metrics.json`` from the cell records; returns the CSV path.
-
-    ``selected`` is the cell ``ladpipe train`` ships, chosen by :func:`selection_rule` on the training courses;
-    ``hindsight_best`` is the cell with the lowest test RMSE, for reference only: choosing it would let the test
-    course pick the model and bias every figure reported on it.
-    """
-    ok = [d for d in docs if d.get("status") == "ok"]
-    scored = [d for d in ok if np.isfinite(_test_rmse(d))]
-    by_cell = {d["cell"]: d for d in ok}
-    floor = measured_floor(dataset.info)
-    baseline = by_cell.get(cell_name(params.baseline_reducer, params.baseline_model))
-    base = _test_rmse(baseline) if baseline else float("nan")
-    fullscan = {d["model"]: _test_rmse(d) for d in scored if d["reducer"] == "FullScan"}
-    tracks = sorted({t for d in scored for t in ((d.get("metrics") or {}).get("test_rmse_by_track") or {})})
-    rows = [_row(d, base, fullscan, tracks, floor) for d in docs]
-    selected = min((d for d in ok if np.isfinite(_cv_rmse(d))), key=_cv_rmse, default=None)
-    hindsight = min(scored, key=_test_rmse, default=None)
-    failed = [d["cell"] for d in docs if d.get("status") != "ok"]
-    metrics = {
-        "selected": _summary(selected, floor), "chosen_by": selection_rule(params) if selected else None,
-        "baseline": _summary(baseline, floor),
-        "selected_vs_baseline": relative_improvement(_test_rmse(selected), base) if selected else None,
-        "hindsight_best": _summary(hindsight, floor, hindsight=True),
-        "floor_rmse": floor["test"], "floor_kind": floor["kind"], "floor_rmse_train": floor["train"],
-        "cells": len(docs), "cells_ok": len(ok), "cells_failed": len(failed), "failed_cells": failed,
-        # a cell whose time cap bound may give another result on another run (see ladpipe.learn.tuning)
-        "cells_time_capped": sum(1 for d in ok if time_cap_bound(d.get("tuning") or {})),
-        # per capped model, its best cell's test RMSE at the cap and on more rows (ladpipe.learn.caps)
-        "cap_cost": cap_costs or {},
-    }
-    meta = {"params": params.budget_key(), "dataset_hash": dataset_digest(dataset), "code_version": code_version(),
-            "models": {name: {"tuning": spec.tuning, "max_train": params.fit_cap(name), "note": spec.note}
-                       for name, spec in MODELS.items()},
-            "row_caps": row_caps(params), "given": budget_given(params), "n_train": int(dataset.train_mask.sum()),
-            "floor": floor,
-            "ran_this_time": ran, "seconds_this_time": seconds, "metrics": metrics}
-    write_json(out / "table.json", _clean({"meta": meta, "rows": rows}))
-    write_json(out / "metrics.json", _clean(metrics))
-    csv_path = out / "table.csv"
-    with atomic_path(csv_path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["cell"], lineterminator="\n")
-        writer.writeheader()
-        writer.writerows(rows)
-    return csv_path
-
-
-def check_failed(out: Path, docs: list[dict[str, Any]]) -> None:
-    """Raise :class:`CellsFailedError` naming every failed cell (and the first error) if any failed."""
-    failed = [d for d in docs if d.get("status") != "ok"]
-    if not failed:
-        return
-    first = str(failed[0].get("error") or "no error recorded").splitlines()[0][:160]
-    names = ", ".join(d["cell"] for d in failed)
-    raise CellsFailedError(f"{len(failed)} of {len(docs)} cells failed: {names} (first: {first})",
-                           path=out / "table.csv",
-                           fix="see the error column; --allow-failed or sweep.allow_failed: true keeps the others")
-
-
-def _clean(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj

@@ -11,7 +11,8 @@ import pytest
 from ladpipe.dataset.model import Dataset
 from ladpipe.learn import models as models_module
 from ladpipe.learn.config import SweepParams
-from ladpipe.learn.sweep import budget_given, cell_key, sweep_dataset
+from ladpipe.learn.sweep import cell_key, sweep_dataset
+from ladpipe.learn.tables import budget_given
 
 FAST = SweepParams(trials=2, startup_trials=1, bootstrap=20, baseline_reducer="SubSamp4", baseline_model="LR",
                    cap_check_rows=200)

@@ -22,7 +22,8 @@ from ladpipe.learn.errors import CellsFailedError, ModelUnavailableError
 from ladpipe.learn.models import MODELS, ModelSpec, make_model
 from ladpipe.learn.reducers import FullScan
 from ladpipe.learn.registry import REDUCERS
-from ladpipe.learn.sweep import expected_seconds, measured_floor, row_caps, select_names, sweep_dataset, write_tables
+from ladpipe.learn.sweep import expected_seconds, sweep_dataset
+from ladpipe.learn.tables import recorded_floor, row_caps, select_names, write_tables
 
 from .conftest import make_dataset
 
@@ -186,16 +187,16 @@ def test_the_selected_cell_is_chosen_on_the_training_courses(tmp_path: Path, dat
 def test_the_floor_is_the_measured_one_where_the_dataset_has_it() -> None:
     measured = {"floor": {"noise_std": {"train": 0.05, "test": 0.05}, "truth_rmse": {"train": 0.052, "test": 0.061},
                           "source": "sim"}, "noise_floor": {"rmse_test": 0.05}}
-    assert measured_floor(measured) == {"test": 0.061, "train": 0.052, "kind": "truth_rmse", "source": "sim",
+    assert recorded_floor(measured) == {"test": 0.061, "train": 0.052, "kind": "truth_rmse", "source": "sim",
                                         "noise_std": 0.05}
     real = {"floor": {"noise_std": {"train": None, "test": None}, "truth_rmse": {"train": None, "test": None},
                       "source": None}}
-    assert measured_floor(real)["test"] is None and measured_floor(real)["kind"] is None
+    assert recorded_floor(real)["test"] is None and recorded_floor(real)["kind"] is None
     noise = {"floor": {"noise_std": {"train": 0.04, "test": 0.05}, "truth_rmse": {"train": None, "test": None}}}
-    assert measured_floor(noise)["kind"] == "noise_std" and measured_floor(noise)["test"] == 0.05
+    assert recorded_floor(noise)["kind"] == "noise_std" and recorded_floor(noise)["test"] == 0.05
     old = {"noise_floor": {"rmse_test": 0.05, "rmse_train": 0.05, "source": "sessions.yaml sim.noise_std"}}
-    assert measured_floor(old)["kind"] == "noise_std" and measured_floor(old)["train"] == 0.05
-    assert measured_floor({})["test"] is None
+    assert recorded_floor(old)["kind"] == "noise_std" and recorded_floor(old)["train"] == 0.05
+    assert recorded_floor({})["test"] is None
 
 
 def test_row_caps_name_every_models_rows() -> None:

@@ -11,7 +11,7 @@ import numpy as np
 
 from ladpipe.dataset.model import Dataset
 from ladpipe.learn.config import SweepParams
-from ladpipe.learn.sweep import write_tables
+from ladpipe.learn.tables import write_tables
 from ladpipe.report import build_report
 from ladpipe.report.build import ReportInputs
 
