@@ -28,7 +28,7 @@ from ladpipe.dataset.layout import (
 )
 from ladpipe.dataset.stats import feature_stats
 from ladpipe.errors import DataError, FormatError, UsageError
-from ladpipe.io import atomic_dir, claim, write_json
+from ladpipe.io import atomic_dir, claim, read_json, write_json
 from ladpipe.protocol import Protocol, load_protocol
 from ladpipe.runtime.features import FeatureSpec, feature_matrix
 from ladpipe.runtime.format import sha256_file
@@ -66,7 +66,7 @@ def _read_synced(path: Path) -> _Session:
     raw_meta = (table.schema.metadata or {}).get(SYNCED_META_KEY)
     meta: dict[str, Any] = json.loads(raw_meta) if raw_meta else {}
     diag_path = path.with_name(path.stem + DIAGNOSTICS_SUFFIX)
-    diagnostics = json.loads(diag_path.read_text(encoding="utf-8")) if diag_path.exists() else None
+    diagnostics = read_json(diag_path, fix="rerun `ladpipe sync`", missing_ok=True, error=FormatError)
     frame = pl.from_arrow(table)
     assert isinstance(frame, pl.DataFrame)
     keys = dict(meta.get("keys") or {})

@@ -13,7 +13,6 @@ on exit.
 from __future__ import annotations
 
 import heapq
-import json
 import shutil
 import tempfile
 from collections.abc import Iterator, Sequence
@@ -25,6 +24,7 @@ from ladpipe.errors import FormatError
 from ladpipe.ingest.formats import open_log, session_name
 from ladpipe.ingest.keys import items_per_row
 from ladpipe.ingest.model import Selection
+from ladpipe.io import read_json
 
 __all__ = ["LogMessages", "Message"]
 
@@ -81,7 +81,7 @@ class LogMessages:
                 progress=False,
                 selection=Selection(frozenset(self.topics), origin="replay"),
             )
-            doc = json.loads((dest / "ingest.json").read_text(encoding="utf-8"))
+            doc = read_json(dest / "ingest.json", fix="check the temporary folder's disk", error=FormatError)
         except BaseException:
             self._cleanup()
             raise

@@ -25,7 +25,7 @@ from ladpipe.ingest.model import Batch, Connection, LogSource, Selection
 from ladpipe.ingest.parquet import TopicWriter, WriteQueue
 from ladpipe.ingest.progress import progress_bar
 from ladpipe.ingest.types import TypeRegistry, normalize_type
-from ladpipe.io import atomic_dir, exclusive, write_json
+from ladpipe.io import atomic_dir, exclusive, read_json, write_json
 
 __all__ = ["SCHEMA_VERSION", "IngestResult", "ingest_source"]
 
@@ -328,9 +328,10 @@ def _young_gc_only() -> Iterator[None]:
 def _check_same_log(dest: Path, path: str, sha: str) -> None:
     """Refuse to overwrite a session folder written from a different log (neither its path nor its bytes)."""
     try:
-        old = json.loads((dest / "ingest.json").read_text(encoding="utf-8"))["source"]
+        doc = read_json(dest / "ingest.json", fix="pass --replace to overwrite it", missing_ok=True, error=FormatError)
+        old = doc["source"]
         old_path, old_sha = str(old["path"]), str(old["sha256"])
-    except (OSError, ValueError, KeyError, TypeError):
+    except (FormatError, KeyError, TypeError):
         return  # nothing committed there (or not ours to judge): the swap replaces it as before
     if old_sha == sha or Path(old_path).resolve() == Path(path).resolve():
         return

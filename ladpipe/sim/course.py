@@ -13,7 +13,6 @@ which is also the simulator's ``odom`` frame.
 from __future__ import annotations
 
 import functools
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +22,7 @@ from matplotlib.path import Path as MplPath
 from scipy import ndimage
 
 from ladpipe.errors import UsageError
+from ladpipe.io import read_json
 
 __all__ = ["COURSES_DIR", "Course", "course_names", "load_course"]
 
@@ -232,8 +232,11 @@ def course_names() -> list[str]:
 def load_course(name: str) -> Course:
     """Load a shipped course by name (``A``, ``B``, ``C``) or a course JSON file by path."""
     path = Path(name) if name.endswith(".json") else COURSES_DIR / f"{name}.json"
+    fix = "see ladpipe/sim/courses/A.json for the format"
+    doc = read_json(path, fix=fix, missing_ok=True, error=UsageError)
+    if doc is None:
+        raise UsageError("no such course", path=path, fix=f"known courses: {', '.join(course_names())}")
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
         polys = tuple(_ccw(np.asarray(p, dtype=np.float64)) for p in (*doc.get("walls", []), *doc.get("obstacles", [])))
         return Course(
             name=str(doc["name"]),
@@ -244,9 +247,5 @@ def load_course(name: str) -> Course:
             start=tuple(float(v) for v in doc["start"]),  # type: ignore[arg-type]
             tracks={str(k): tuple(int(g) for g in v) for k, v in (doc.get("tracks") or {}).items()},
         )
-    except FileNotFoundError as err:
-        raise UsageError("no such course", path=path, fix=f"known courses: {', '.join(course_names())}") from err
-    except (OSError, ValueError, KeyError, TypeError, IndexError) as err:
-        raise UsageError(
-            f"bad course file: {err}", path=path, fix="see ladpipe/sim/courses/A.json for the format"
-        ) from err
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError) as err:
+        raise UsageError(f"bad course file: {err}", path=path, fix=fix) from err

@@ -8,7 +8,6 @@ a flattened column of a dotted path's name (``twist.angular.z`` or ``twist_angul
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,7 +17,7 @@ import pyarrow.parquet as pq
 
 from ladpipe.errors import DataError, FormatError
 from ladpipe.ingest.keys import topic_key
-from ladpipe.io import safe_name
+from ladpipe.io import read_json, safe_name
 from ladpipe.protocol import Protocol
 from ladpipe.runtime.fields import parse
 from ladpipe.sync.fields import NotANumberError, compile_expr, field_paths, is_number
@@ -41,12 +40,7 @@ class IngestedSession:
     @classmethod
     def read(cls, folder: Path) -> IngestedSession:
         path = folder / INGEST_JSON
-        try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as err:
-            raise FormatError(
-                f"cannot read ingest summary: {err}", path=path, fix="rerun `ladpipe ingest` for this session"
-            ) from err
+        doc = read_json(path, fix="rerun `ladpipe ingest` for this session", error=FormatError)
         if not isinstance(doc, dict) or not isinstance(doc.get("topics", {}), dict):
             raise FormatError(
                 "ingest summary is not an object with a 'topics' map",
