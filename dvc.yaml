@@ -90,6 +90,7 @@ stages:
       - ladpipe/errors.py
       - ladpipe/yamlfile.py
       - ladpipe/io.py
+      - ladpipe/params.py
       - ladpipe/protocol.py
       - ladpipe/sessions.py
       - ladpipe/dataset
@@ -111,6 +112,7 @@ stages:
           cache: false
   policy:
     cmd: ladpipe train --dataset data/dataset --out models/assist-policy --params params.yaml --sweep-dir reports/sweep
+      --protocol ${protocol}
     deps:
       - data/dataset
       - reports/sweep/metrics.json
@@ -121,6 +123,7 @@ stages:
       - ladpipe/errors.py
       - ladpipe/yamlfile.py
       - ladpipe/io.py
+      - ladpipe/params.py
       - ladpipe/protocol.py
       - ladpipe/sessions.py
       - ladpipe/dataset
@@ -130,6 +133,7 @@ stages:
       - ladpipe/ingest/__init__.py
       - ladpipe/ingest/keys.py
     params:
+      - protocol
       - policy
     outs:
       - models/assist-policy
@@ -167,6 +171,7 @@ stages:
       - ladpipe/errors.py
       - ladpipe/yamlfile.py
       - ladpipe/io.py
+      - ladpipe/params.py
       - ladpipe/protocol.py
       - ladpipe/sessions.py
       - ladpipe/dataset

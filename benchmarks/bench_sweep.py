@@ -25,10 +25,10 @@ sys.path.insert(0, str(ROOT))
 
 from ladpipe.dataset import load_dataset  # noqa: E402
 from ladpipe.learn.cell import cell_name  # noqa: E402
-from ladpipe.learn.config import load_sweep_params  # noqa: E402
 from ladpipe.learn.models import GRID_MODELS  # noqa: E402
 from ladpipe.learn.registry import REDUCERS  # noqa: E402
 from ladpipe.learn.sweep import sweep_dataset  # noqa: E402
+from ladpipe.params import load_params  # noqa: E402
 
 QUICK_REDUCERS = ["FullScan", "SubSamp16", "PCA90", "Autoenc16"]
 QUICK_MODELS = ["LR", "Ridge", "GP-SE", "GradBoost"]
@@ -105,7 +105,7 @@ def main() -> None:
 
     ds_dir = args.dataset or build_dataset(args.work, 3.0 if args.quick else 10.0)
     dataset = load_dataset(ds_dir)
-    params = load_sweep_params(ROOT / "params.yaml")
+    params = load_params(ROOT / "params.yaml").sweep
     reducers = args.reducers.split(",") if args.reducers else QUICK_REDUCERS if args.quick else list(REDUCERS)
     models = args.models.split(",") if args.models else QUICK_MODELS if args.quick else list(GRID_MODELS)
     out = args.work / ("sweep-quick" if args.quick else "sweep")

@@ -24,8 +24,8 @@ sys.path.insert(0, str(ROOT))
 from ladpipe.dataset import load_dataset  # noqa: E402
 from ladpipe.learn import models  # noqa: E402
 from ladpipe.learn.cell import tune_cell  # noqa: E402
-from ladpipe.learn.config import load_sweep_params  # noqa: E402
 from ladpipe.learn.threads import single_thread  # noqa: E402
+from ladpipe.params import load_params  # noqa: E402
 
 DEFAULT_CELLS = "FullScan__SVR-Gauss,FullScan__SVR-Poly,SubSamp16__SVR-Gauss,SubSamp16__SVR-Poly"
 
@@ -51,7 +51,7 @@ def main() -> None:
     args = ap.parse_args()
     dataset = load_dataset(args.dataset)
     train = dataset.subset(dataset.train_mask)
-    params = load_sweep_params(ROOT / "params.yaml")
+    params = load_params(ROOT / "params.yaml").sweep
     out: dict[str, object] = {"dataset": str(args.dataset), "n_folds": params.n_folds, "trials": params.trials}
     total = {"gram": 0.0, "native": 0.0}
     for cell in args.cells.split(","):

@@ -236,9 +236,9 @@ def dataset(
     path = build_dataset(synced, out, load_protocol(protocol), help_weight=help_weight)
     if as_json:
         from ladpipe.dataset.layout import INFO_FILE
-        from ladpipe.dataset.load import read_json_file
+        from ladpipe.dataset.load import read_dataset_json
 
-        info = read_json_file(path / INFO_FILE)
+        info = read_dataset_json(path / INFO_FILE)
         keys = ("rows", "rows_train", "rows_test", "dataset_hash", "feature_names", "target_names", "rate_hz")
         _emit(True, {"dataset": path, **{k: info.get(k) for k in keys}, "alignment": info.get("alignment")}, "")
         return
@@ -273,6 +273,7 @@ def sweep(
 
     Example: ladpipe sweep --reducers SubSamp16,PCA90 --models Ridge,GP-SE --jobs 2
     """
+    from ladpipe.io import read_json
     from ladpipe.learn import run_sweep
 
     table = run_sweep(
@@ -286,8 +287,14 @@ def sweep(
         jobs=jobs,
         allow_failed=allow_failed,
     )
-    metrics_doc = json.loads((out / "metrics.json").read_text(encoding="utf-8")) if as_json else {}
+    metrics_doc = read_json(out / "metrics.json", fix="rerun `ladpipe sweep`") if as_json else {}
     _emit(as_json, {"table": table, "metrics": metrics_doc}, f"sweep: {table}")
+
+
+#: ``--protocol`` of the commands after `ladpipe dataset`: the dataset knows its protocol, so the option only names
+#: the file where it is not one of pipelines/, and another protocol is refused.
+_BUILT_WITH_HELP = ("The protocol the dataset was built with (name in pipelines/ or a path; default: the one its "
+                    "info.json names); another is refused.")
 
 
 @app.command()
@@ -304,19 +311,22 @@ def train(
     model: Annotated[
         str | None, typer.Option(help="Model name (default: params or the sweep's best).")
     ] = None,
+    protocol: Annotated[str | None, typer.Option(help=_BUILT_WITH_HELP)] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ) -> None:
-    """Refit one reducer + model on all training data and export a versioned artifact.
+    """Refit one reducer + model on all training data and export a versioned artifact, for the protocol the
+    dataset was built with.
 
     Example: ladpipe train --reducer PCA90 --model Ridge --out models/assist-policy
     """
     from ladpipe.artifacts import train_and_export
+    from ladpipe.io import read_json
 
     path = train_and_export(
-        dataset_dir, out, params_path=params, sweep_dir=sweep_dir, reducer=reducer, model=model
+        dataset_dir, out, params_path=params, sweep_dir=sweep_dir, reducer=reducer, model=model, protocol=protocol
     )
     if as_json:
-        manifest = json.loads((path / "manifest.json").read_text(encoding="utf-8"))
+        manifest = read_json(path / "manifest.json", fix="rerun `ladpipe train`")
         keys = ("name", "version", "content_hash", "dataset_hash", "selection")
         _emit(True, {"artifact": path, **{k: manifest.get(k) for k in keys}}, "")
         return
@@ -340,11 +350,7 @@ def export_lerobot(
     dataset_dir: Annotated[Path, typer.Argument(help="Dataset folder written by `ladpipe dataset`.")],
     out: Annotated[Path, typer.Argument(help="Folder for the LeRobot v3.0 dataset (replaced whole).")],
     robot_type: Annotated[str, typer.Option(help="info.json's robot_type.")] = "smart-wheelchair",
-    protocol: Annotated[
-        str | None,
-        typer.Option(help="The protocol the dataset was built with (name or file; default: the one its "
-                          "info.json names), for the sampling plan the export records."),
-    ] = None,
+    protocol: Annotated[str | None, typer.Option(help=_BUILT_WITH_HELP)] = None,
 ) -> None:
     """Write a dataset as a LeRobot v3.0 dataset: an episode per run of consecutive grid ticks of a session
     (sessions split where ticks were dropped), the course split as splits.
@@ -519,11 +525,12 @@ def report(
 
     Example: ladpipe report --out reports/site --metrics reports/report.json
     """
+    from ladpipe.io import read_json
     from ladpipe.report import build_report
 
     path = build_report(out, params_path=params, metrics_path=metrics)
     metrics_file = metrics or out / "report.json"
-    doc = {"report": path, "metrics": json.loads(metrics_file.read_text(encoding="utf-8")) if as_json else {}}
+    doc = {"report": path, "metrics": read_json(metrics_file, fix="rerun `ladpipe report`") if as_json else {}}
     _emit(as_json, doc, f"report -> {path}")
 
 

@@ -111,3 +111,48 @@ def test_shell_completion_completes_commands() -> None:
     helped = subprocess.run([sys.executable, "-m", "ladpipe.cli", "--help"], capture_output=True, text=True,
                             check=False, env={**os.environ, "COLUMNS": "200"})
     assert "--install-completion" in helped.stdout  # typer writes the shell's script (it detects the shell)
+
+
+@pytest.fixture(scope="module")
+def built_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small 2019-protocol dataset (two training courses, a test course) built as `ladpipe dataset` does."""
+    import yaml
+    from ingested_fixture import SessionSpec, write_session
+
+    from ladpipe.dataset import build_dataset
+    from ladpipe.protocol import PIPELINES_DIR, load_protocol
+    from ladpipe.sync import sync_all
+
+    root = tmp_path_factory.mktemp("train-protocol")
+    doc = yaml.safe_load((PIPELINES_DIR / "generalisation-2019.yaml").read_text(encoding="utf-8"))
+    doc["alignment"] = {"delay_ms": 250.0}  # fixed: no estimate to wait for on these short sessions
+    (root / "protocol.yaml").write_text(yaml.safe_dump(doc), encoding="utf-8")
+    protocol = load_protocol(root / "protocol.yaml")
+    for spec in (SessionSpec(name="train-A", course="A", seconds=8.0), SessionSpec(name="train-B", course="B",
+                 seconds=8.0), SessionSpec(name="test-C", course="C", role="test", track="1", seconds=6.0)):
+        write_session(root / "ing", spec)
+    sync_all(root / "ing", root / "synced", protocol)
+    return build_dataset(root / "synced", root / "dataset", protocol)
+
+
+def test_train_takes_the_protocol_from_the_dataset(built_dataset: Path, tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """`train` needs no --protocol (params.yaml's protocol is not asked); --protocol names the dataset's file
+    as for `sync` and `dataset`, and another protocol is one line, exit 1."""
+    params = tmp_path / "params.yaml"
+    params.write_text("protocol: one-shot-2016\nsweep: {trials: 2, startup_trials: 1}\n")
+    base = ["train", "--dataset", str(built_dataset), "--params", str(params), "--sweep-dir", str(tmp_path / "none"),
+            "--reducer", "SubSamp16", "--model", "Ridge", "--json"]
+    for i, extra in enumerate(([], ["--protocol", "generalisation-2019"])):
+        with pytest.raises(SystemExit) as done:
+            main([*base, "--out", str(tmp_path / f"policy{i}"), *extra])
+        assert done.value.code == 0, capsys.readouterr().err
+        assert json.loads(capsys.readouterr().out)["name"] == "assist-policy"
+        manifest = json.loads((tmp_path / f"policy{i}" / "manifest.json").read_text(encoding="utf-8"))
+        assert manifest["protocol"]["name"] == "generalisation-2019"
+    with pytest.raises(SystemExit) as done:
+        main([*base, "--out", str(tmp_path / "refused"), "--protocol", "one-shot-2016"])
+    err = capsys.readouterr().err
+    assert done.value.code == 1 and err.startswith("error: ") and len(err.strip().splitlines()) == 1, err
+    assert "built with protocol 'generalisation-2019' version 1, not 'one-shot-2016'" in err and "--protocol" in err
+    assert not (tmp_path / "refused" / "manifest.json").exists()

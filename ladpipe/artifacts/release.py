@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from ladpipe.errors import UsageError
+from ladpipe.io import read_json
 from ladpipe.runtime.format import MANIFEST
 
 __all__ = ["KEY_ENV", "Release", "hand_changed", "release", "release_tag", "resolve_key", "stale_error", "tag_release"]
@@ -50,7 +51,8 @@ def release_tag(name: str, version: str) -> str:
 
 
 def _tag_for(artifact_dir: Path) -> tuple[str, str]:
-    manifest = json.loads((artifact_dir / MANIFEST).read_text(encoding="utf-8"))
+    manifest = read_json(artifact_dir / MANIFEST, fix="point at the policy artifact (`ladpipe train` writes it)",
+                         error=UsageError)
     return release_tag(str(manifest["name"]), str(manifest["version"])), str(manifest["content_hash"])
 
 
@@ -67,12 +69,10 @@ def resolve_key(repo: Path, key: Path | None, params_path: Path | None = None) -
     ``params_path``; refused when it is missing or lies inside the repository ``repo`` (a key there is one
     ``git add -A`` from being published)."""
     chosen = key or (Path(os.environ[KEY_ENV]) if os.environ.get(KEY_ENV) else None)
-    if chosen is None and params_path is not None and params_path.is_file():
-        from ladpipe.yamlfile import read_yaml
+    if chosen is None:
+        from ladpipe.params import load_params
 
-        doc = read_yaml(params_path, UsageError, fix="fix the YAML") or {}
-        section = (doc.get("release") or {}) if isinstance(doc, dict) else {}
-        chosen = Path(str(section["key"])).expanduser() if section.get("key") else None
+        chosen = load_params(params_path).release.key
     if chosen is None:
         raise UsageError(
             "no signing key given", path=repo,

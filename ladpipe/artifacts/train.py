@@ -1,16 +1,16 @@
 """The ``policy`` stage: pick a cell, refit it on all training rows, score it per course and export it.
 
-The cell comes from, in order: the ``reducer``/``model`` arguments, ``params.yaml``'s ``policy:`` section, the
-sweep's selected cell (``sweep_dir/metrics.json`` ``selected``, chosen on the training courses only; the test
-course's best is never shipped for being best there). The manifest's ``pipeline.model`` names the ``cell`` and
-how it was chosen (``chosen_by``). Hyper-parameters come from ``policy.hyper``, else the sweep's
-record of that cell (``sweep_dir/cells/<cell>.json``), else the cell is tuned again under the sweep's budget.
+The protocol is the one the dataset was built with (``protocol``, ``ladpipe train --protocol``, only names its
+file; another protocol is refused). The cell comes from, in order: the ``reducer``/``model`` arguments,
+``params.yaml``'s ``policy:`` section, the sweep's selected cell (``sweep_dir/metrics.json`` ``selected``, chosen
+on the training courses only; the test course's best is never shipped for being best there). The manifest's
+``pipeline.model`` names the ``cell`` and how it was chosen (``chosen_by``). Hyper-parameters come from
+``policy.hyper``, else the sweep's record of that cell (``sweep_dir/cells/<cell>.json``), else the cell is tuned
+again under the sweep's budget.
 """
 
 from __future__ import annotations
 
-import json
-import re
 from pathlib import Path
 from typing import Any
 
@@ -20,80 +20,12 @@ import numpy.typing as npt
 from ladpipe.artifacts.export import export_policy
 from ladpipe.artifacts.provenance import created_utc, git_info, library_versions
 from ladpipe.errors import DataError, UsageError
-from ladpipe.io import claim, jsonable
+from ladpipe.io import claim, jsonable, read_json
+from ladpipe.params import PolicyParams, load_params
 from ladpipe.runtime.features import FeatureSpec
-from ladpipe.runtime.format import SEMVER
 from ladpipe.sync.plan import compile_plan
-from ladpipe.yamlfile import read_yaml
 
-__all__ = ["PolicyParams", "load_policy_params", "policy_meta", "train_and_export"]
-
-#: ``policy.max_std_share`` where params.yaml leaves it out: the chair falls back where a GP's std is above
-#: half its prior std (the training data explain less than three quarters of the prior variance there).
-DEFAULT_MAX_STD_SHARE = 0.5
-
-
-class PolicyParams:
-    """The ``policy:`` section of params.yaml, validated."""
-
-    def __init__(self, doc: dict[str, Any], path: Path | None = None) -> None:
-        problems: list[str] = []
-        self.name = str(doc.get("name", "assist-policy"))
-        self.version = str(doc.get("version", "0.1.0"))
-        self.reducer = doc.get("reducer")
-        self.model = doc.get("model")
-        self.hyper: dict[str, Any] | None = doc.get("hyper")
-        self.limits: dict[str, list[float]] | None = doc.get("limits")
-        self.protocol = str(doc.get("protocol")) if doc.get("protocol") else None
-        share = doc.get("max_std_share", DEFAULT_MAX_STD_SHARE)
-        self.max_std_share: float | None = None
-        if share is not None:
-            if isinstance(share, bool) or not isinstance(share, int | float) or not 0 < share <= 1:
-                problems.append(f"policy.max_std_share {share!r} must be a share in (0, 1] or null")
-            else:
-                self.max_std_share = float(share)
-        if not re.fullmatch(r"[a-z0-9][a-z0-9-]*[a-z0-9]", self.name):
-            problems.append(f"policy.name {self.name!r} must be lower-case letters, digits and dashes")
-        if not SEMVER.fullmatch(self.version):
-            problems.append(f"policy.version {self.version!r} is not a semantic version (X.Y.Z)")
-        if self.limits is not None and not (
-            isinstance(self.limits, dict)
-            and all(
-                isinstance(v, list) and len(v) == 2 and float(v[0]) < float(v[1])
-                for v in self.limits.values()
-            )
-        ):
-            problems.append("policy.limits must map a target to [low, high] with low < high")
-        if problems:
-            raise UsageError("; ".join(problems), path=path, fix="fix the policy: section of params.yaml")
-
-
-def load_policy_params(path: Path) -> tuple[PolicyParams, str]:
-    """The policy section and the protocol name of ``params.yaml`` (defaults where the file is absent)."""
-    if not path.exists():
-        return PolicyParams({}), "generalisation-2019"
-    doc = read_yaml(path, UsageError, fix="fix the YAML") or {}
-    section = doc.get("policy") or {}
-    if not isinstance(section, dict):
-        raise UsageError(
-            "'policy' must be a mapping", path=path, fix="see the policy: section of params.yaml"
-        )
-    return PolicyParams(section, path), str(doc.get("protocol", "generalisation-2019"))
-
-
-def _dataset_protocol(info: dict[str, Any], spec: str, dataset_dir: Path) -> Any:
-    """The protocol ``params.yaml`` names (a name in pipelines/ or a path), checked against the dataset's."""
-    from ladpipe.protocol import load_protocol
-
-    protocol = load_protocol(spec)
-    built_with = (info.get("protocol") or {}).get("name")
-    if built_with is not None and built_with != protocol.name:
-        raise UsageError(
-            f"the dataset was built with protocol {built_with!r}, params.yaml names {protocol.name!r}",
-            path=Path(dataset_dir) / "info.json",
-            fix="set params.yaml's protocol to the dataset's protocol (its name or its file)",
-        )
-    return protocol
+__all__ = ["policy_meta", "train_and_export"]
 
 
 def _pick_cell(
@@ -112,14 +44,10 @@ def _pick_cell(
     if r and m:
         return str(r), str(m), given
     path = sweep_dir / "metrics.json"
-    try:
-        metrics = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as err:
-        raise UsageError(
-            "no cell chosen and no sweep result to take the selected cell from",
-            path=path,
-            fix="run `ladpipe sweep`, or pass --reducer and --model, or set policy.reducer/model",
-        ) from err
+    fix = "run `ladpipe sweep`, or pass --reducer and --model, or set policy.reducer/model"
+    metrics = read_json(path, fix=fix, missing_ok=True, error=UsageError)
+    if metrics is None:
+        raise UsageError("no cell chosen and no sweep result to take the selected cell from", path=path, fix=fix)
     selected = (metrics.get("selected") or {}) if isinstance(metrics, dict) else {}
     if not selected.get("reducer") or not selected.get("model"):
         raise UsageError(
@@ -136,8 +64,10 @@ def _pick_cell(
 def _sweep_hyper(sweep_dir: Path, reducer: str, model: str) -> dict[str, Any] | None:
     path = sweep_dir / "cells" / f"{reducer}__{model}.json"
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError):
+        doc = read_json(path, fix="rerun `ladpipe sweep`", missing_ok=True)
+    except DataError:  # a record that cannot be read counts as none: the cell is tuned again
+        return None
+    if not isinstance(doc, dict):
         return None
     hyper = doc.get("hyper") if doc.get("status", "ok") == "ok" else None
     return dict(hyper) if isinstance(hyper, dict) else None
@@ -264,10 +194,13 @@ def train_and_export(
     sweep_dir: str | Path = "reports/sweep",
     reducer: str | None = None,
     model: str | None = None,
+    protocol: str | Path | None = None,
 ) -> Path:
     """Refit the chosen cell on all training rows and write the artifact to ``out``; returns ``out``.
 
-    The cell is the sweep's choice on training data (or ``reducer`` and ``model`` when given)::
+    The cell is the sweep's choice on training data (or ``reducer`` and ``model`` when given); ``protocol``
+    names the dataset's protocol file where it is not one of ``pipelines/`` (default: the one ``info.json``
+    names)::
 
         from ladpipe.artifacts import train_and_export
         artifact = train_and_export("data/dataset", "models/assist-policy", sweep_dir="reports/sweep")
@@ -275,12 +208,14 @@ def train_and_export(
     """
     dataset_dir, out, params_path, sweep_dir = Path(dataset_dir), Path(out), Path(params_path), Path(sweep_dir)
     from ladpipe.dataset import load_dataset
-    from ladpipe.learn import MODELS, REDUCERS, fit_cell, load_sweep_params
+    from ladpipe.dataset.load import dataset_protocol
+    from ladpipe.learn import MODELS, REDUCERS, fit_cell
     from ladpipe.learn.cell import cell_name
 
     inputs = [dataset_dir, params_path, sweep_dir]
     claim(out, inputs=inputs)  # before the fit: a refused folder costs no time
-    pp, protocol_name = load_policy_params(params_path)
+    params = load_params(params_path)
+    pp = params.policy
     red_name, model_name, chosen_by = _pick_cell(reducer, model, pp, sweep_dir)
     unknown = [n for n, table in ((red_name, REDUCERS), (model_name, MODELS)) if n not in table]
     if unknown:
@@ -290,9 +225,9 @@ def train_and_export(
             fix=f"reducers: {', '.join(REDUCERS)}; models: {', '.join(MODELS)}",
         )
     ds = load_dataset(dataset_dir)
-    protocol = _dataset_protocol(ds.info, pp.protocol or protocol_name, dataset_dir)
+    built_with = dataset_protocol(dataset_dir, ds.info, protocol)
     hyper = pp.hyper if pp.hyper is not None else _sweep_hyper(sweep_dir, red_name, model_name)
-    pipe, info = fit_cell(ds, red_name, model_name, load_sweep_params(params_path), hyper=hyper)
+    pipe, info = fit_cell(ds, red_name, model_name, params.sweep, hyper=hyper)
     spec = FeatureSpec.from_dict(ds.info["feature_spec"])
     train_y = ds.y[ds.train_mask].reshape(int(ds.train_mask.sum()), -1)
     limits = pp.limits or {
@@ -310,7 +245,7 @@ def train_and_export(
     meta = policy_meta(
         name=pp.name,
         version=pp.version,
-        protocol=protocol,
+        protocol=built_with,
         spec=spec,
         scanners=jsonable(scanners),
         limits={k: [float(v[0]), float(v[1])] for k, v in limits.items()},

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -13,11 +13,13 @@ import pyarrow.parquet as pq
 
 from ladpipe.dataset.layout import DATA_FILE, FORMAT, FORMAT_VERSION, INFO_FILE, SESSIONS_FILE, STATS_FILE
 from ladpipe.dataset.model import Dataset
-from ladpipe.errors import FormatError, VerificationError
+from ladpipe.errors import DataError, FormatError, ProtocolError, VerificationError
+from ladpipe.io import read_json
+from ladpipe.protocol import Protocol, load_protocol
 from ladpipe.runtime.features import FeatureSpec, feature_matrix
 from ladpipe.runtime.format import sha256_file
 
-__all__ = ["load_dataset", "read_json_file"]
+__all__ = ["dataset_protocol", "load_dataset", "read_dataset_json"]
 
 _INFO_KEYS = (
     "format",
@@ -32,18 +34,35 @@ _INFO_KEYS = (
 )
 
 
-def read_json_file(path: Path) -> Any:
-    """Parse one JSON metadata file; a clear error when it is missing or broken."""
+def read_dataset_json(path: Path) -> Any:
+    """One of a dataset's JSON files (``info.json``, ``stats.json``, ``sessions.json``): a missing or broken
+    one is a :class:`FormatError` whose fix is to rebuild the dataset."""
+    return read_json(path, fix="rebuild with `ladpipe dataset`", error=FormatError)
+
+
+def dataset_protocol(dataset_dir: Path, info: Mapping[str, Any], spec: str | Path | None = None) -> Protocol:
+    """The protocol the dataset in ``dataset_dir`` was built with: ``spec`` (``--protocol``: a name in
+    ``pipelines/`` or a file), else the one its ``info.json`` names, looked up in ``pipelines/``. Either must be
+    the one it was built with (name and version), so a stage after the dataset needs no protocol of its own
+    and cannot be handed another."""
+    built = info.get("protocol") or {}
+    name = spec if spec is not None else built.get("name")
+    if name is None:
+        raise DataError("info.json names no protocol", path=dataset_dir,
+                        fix="pass --protocol with the protocol the dataset was built with")
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError as err:
-        raise FormatError(
-            "dataset metadata file is missing", path=path, fix="rebuild with `ladpipe dataset`"
-        ) from err
-    except (OSError, json.JSONDecodeError) as err:
-        raise FormatError(
-            f"dataset metadata does not parse: {err}", path=path, fix="rebuild with `ladpipe dataset`"
-        ) from err
+        protocol = load_protocol(name)
+    except ProtocolError as err:
+        if spec is not None:
+            raise
+        raise DataError(f"the dataset's protocol {name!r} is not among ladpipe's pipelines/", path=dataset_dir,
+                        fix="pass --protocol with the protocol file the dataset was built with") from err
+    if (protocol.name, protocol.version) != (built.get("name"), built.get("version")):
+        raise DataError(
+            f"the dataset was built with protocol {built.get('name')!r} version {built.get('version')!r}, not "
+            f"{protocol.name!r} version {protocol.version!r}", path=dataset_dir,
+            fix="pass --protocol with the protocol file the dataset was built with")
+    return protocol
 
 
 def _validate_info(info: Any, path: Path) -> dict[str, Any]:
@@ -79,7 +98,7 @@ def load_dataset(path: str | Path) -> Dataset:
         print(ds.X.shape, ds.feature_names[-3:], ds.target_names)
     """
     path = Path(path)
-    info = _validate_info(read_json_file(path / INFO_FILE), path / INFO_FILE)
+    info = _validate_info(read_dataset_json(path / INFO_FILE), path / INFO_FILE)
     data_path = path / str(info.get("data_file", DATA_FILE))
     if not data_path.is_file():
         raise FormatError("dataset table is missing", path=data_path, fix="rebuild with `ladpipe dataset`")
@@ -89,8 +108,8 @@ def load_dataset(path: str | Path) -> Dataset:
             path=data_path,
             fix="rebuild with `ladpipe dataset`",
         )
-    read_json_file(path / STATS_FILE)
-    sessions = read_json_file(path / SESSIONS_FILE)
+    read_dataset_json(path / STATS_FILE)
+    sessions = read_dataset_json(path / SESSIONS_FILE)
     spec = FeatureSpec.from_dict(info["feature_spec"])
     if list(spec.names) != list(info["feature_names"]) or spec.n_scan != info["n_scan"]:
         raise FormatError(

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ladpipe.errors import DataError, ProtocolError
+from ladpipe.errors import DataError
 from ladpipe.interop.lerobot_stats import aggregate_stats, episode_stats, stats_json
 from ladpipe.io import atomic_dir, claim, write_json
 
@@ -91,11 +91,11 @@ def export_lerobot(dataset_dir: Path, out: Path, *, robot_type: str = "smart-whe
     file), for its sampling plan; by default the one ``info.json`` names."""
     from ladpipe.dataset import load_dataset
     from ladpipe.dataset.layout import SESSIONS_FILE
-    from ladpipe.dataset.load import read_json_file
+    from ladpipe.dataset.load import read_dataset_json
 
     claim(out, inputs=[dataset_dir])  # refused before any work (atomic_dir checks again at the swap)
     data = load_dataset(dataset_dir)
-    sessions = read_json_file(dataset_dir / SESSIONS_FILE)["sessions"]
+    sessions = read_dataset_json(dataset_dir / SESSIONS_FILE)["sessions"]
     rate = float(data.info["rate_hz"])
     if rate != round(rate) or rate <= 0:
         raise DataError(f"grid rate {rate} Hz is not a whole number of frames per second",
@@ -268,26 +268,10 @@ def _sampling(dataset_dir: Path, info: Mapping[str, Any], spec: str | Path | Non
     """The protocol's sampling plan as the export records it: the grid period and, per stream, its topics,
     maximum age, whether it is taken at the tick or delayed, and whether it is a held state. The protocol is
     ``spec``, or the one the dataset names; either must be the one it was built with (name and version)."""
-    from ladpipe.protocol import load_protocol
+    from ladpipe.dataset.load import dataset_protocol
     from ladpipe.sync.plan import compile_plan
 
-    built = info.get("protocol") or {}
-    name = spec if spec is not None else built.get("name")
-    if name is None:
-        raise DataError("info.json names no protocol", path=dataset_dir,
-                        fix="pass --protocol with the protocol the dataset was built with")
-    try:
-        protocol = load_protocol(name)
-    except ProtocolError as err:
-        if spec is not None:
-            raise
-        raise DataError(f"the dataset's protocol {name!r} is not among ladpipe's pipelines/", path=dataset_dir,
-                        fix="pass --protocol with the protocol file the dataset was built with") from err
-    if (protocol.name, protocol.version) != (built.get("name"), built.get("version")):
-        raise DataError(
-            f"the dataset was built with protocol {built.get('name')!r} version {built.get('version')!r}, not "
-            f"{protocol.name!r} version {protocol.version!r}", path=dataset_dir,
-            fix="pass --protocol with the protocol file the dataset was built with")
+    protocol = dataset_protocol(dataset_dir, info, spec)
     plan = compile_plan(protocol)
     return {"period_ms": plan.period_ns / 1e6,
             "streams": {s.role: {"topics": list(s.topics), "max_age_ms": s.max_age_ns / 1e6, "when": s.when,

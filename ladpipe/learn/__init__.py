@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from ladpipe.learn.cell import evaluate_cell, fit_cell, fit_pipeline
-    from ladpipe.learn.config import SweepParams, load_sweep_params
+    from ladpipe.learn.config import SweepParams
     from ladpipe.learn.models import MODELS, ModelSpec, make_model
     from ladpipe.learn.registry import REDUCERS, make_reducer
     from ladpipe.learn.sweep import run_sweep, sweep_dataset
@@ -25,7 +25,6 @@ __all__ = [
     "evaluate_cell",
     "fit_cell",
     "fit_pipeline",
-    "load_sweep_params",
     "make_model",
     "make_reducer",
     "run_sweep",
@@ -34,7 +33,7 @@ __all__ = [
 
 _HOME = {
     "evaluate_cell": "cell", "fit_cell": "cell", "fit_pipeline": "cell",
-    "SweepParams": "config", "load_sweep_params": "config",
+    "SweepParams": "config",
     "MODELS": "models", "ModelSpec": "models", "make_model": "models",
     "REDUCERS": "registry", "make_reducer": "registry",
     "run_sweep": "sweep", "sweep_dataset": "sweep",

@@ -1,7 +1,7 @@
 """The sweep's parameters (the ``sweep:`` section of ``params.yaml``), validated in one place.
 
 Every knob has a default, so an empty section runs the full grid. Unknown keys and bad values are collected
-and reported together.
+and reported together. The file is read by :func:`ladpipe.params.load_params` (``Params.sweep``).
 """
 
 from __future__ import annotations
@@ -12,9 +12,8 @@ from typing import Any
 
 from ladpipe.errors import UsageError
 from ladpipe.learn.folds import FOLD_KINDS
-from ladpipe.yamlfile import read_yaml
 
-__all__ = ["SweepParams", "load_sweep_params"]
+__all__ = ["SweepParams", "params_from_mapping"]
 
 #: Settings that choose what runs or how the sweep ends, never what a cell computes (not in a cell's key).
 _NOT_IN_RESULTS = ("reducers", "models", "allow_failed", "cap_check_rows")
@@ -107,17 +106,6 @@ def _caps(value: Any, problems: list[str]) -> dict[str, int | None]:
         else:
             caps[str(name)] = rows
     return dict(sorted(caps.items()))
-
-
-def load_sweep_params(path: Path | None) -> SweepParams:
-    """Read ``path``'s ``sweep:`` section (defaults where absent; a missing file gives all defaults)."""
-    if path is None or not path.exists():
-        return SweepParams()
-    doc = read_yaml(path, UsageError, fix="fix the YAML") or {}
-    section = (doc.get("sweep") or {}) if isinstance(doc, dict) else {}
-    if not isinstance(section, dict):
-        raise UsageError("'sweep' must be a mapping", path=path, fix="see the sweep: section of params.yaml")
-    return params_from_mapping(section, path)
 
 
 def params_from_mapping(section: dict[str, Any], path: Path | None = None) -> SweepParams:

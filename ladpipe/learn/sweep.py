@@ -15,7 +15,6 @@ returned and written here, so workers need only ladpipe installed, not this fold
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import threading
@@ -25,22 +24,19 @@ from pathlib import Path
 from typing import Any
 
 from ladpipe.dataset.model import Dataset
-from ladpipe.errors import UsageError
-from ladpipe.io import claim, owned_dir, write_json
+from ladpipe.errors import DataError, UsageError
+from ladpipe.io import claim, owned_dir, read_json, write_json
 from ladpipe.learn.cache import code_version, dataset_digest, digest
 from ladpipe.learn.cell import cell_name, cell_record, warm_reducer
-from ladpipe.learn.config import SweepParams, load_sweep_params
+from ladpipe.learn.config import SweepParams
 from ladpipe.learn.models import GRID_MODELS, MODELS
 from ladpipe.learn.reducers import NoScan, ScanPCA
 from ladpipe.learn.registry import EXPENSIVE, REDUCERS, make_reducer
 from ladpipe.learn.tables import check_failed, select_names, write_tables
 from ladpipe.learn.threads import single_thread
-from ladpipe.yamlfile import read_yaml
+from ladpipe.params import EXECUTORS, ClusterParams, load_params
 
-__all__ = ["EXECUTORS", "cell_key", "cluster_settings", "expected_seconds", "run_sweep", "sweep_dataset"]
-
-
-EXECUTORS = ("local", "dask")
+__all__ = ["cell_key", "cluster_settings", "expected_seconds", "run_sweep", "sweep_dataset"]
 
 
 def cell_key(data_hash: str, reducer: str, model: str, params: SweepParams) -> str:
@@ -48,23 +44,15 @@ def cell_key(data_hash: str, reducer: str, model: str, params: SweepParams) -> s
     return digest([data_hash, reducer, model, params.budget_key(), params.fit_cap(model), code_version()])
 
 
-def cluster_settings(params_path: Path | None, executor: str | None, scheduler: str | None
-                     ) -> tuple[str, str | None]:
-    """The executor and scheduler: the CLI's if given, else ``params.yaml``'s ``cluster:`` section, else local."""
-    section: Any = {}
-    if params_path is not None and params_path.exists():
-        doc = read_yaml(params_path, UsageError, fix="fix the YAML") or {}
-        section = (doc.get("cluster") or {}) if isinstance(doc, dict) else {}
-    if not isinstance(section, dict) or set(section) - {"executor", "scheduler"}:
-        raise UsageError("'cluster' must be a mapping with executor and scheduler", path=params_path,
-                         fix="e.g. cluster: {executor: dask, scheduler: tcp://host:8786}")
-    executor = executor or section.get("executor") or "local"
-    scheduler = scheduler or section.get("scheduler")
+def cluster_settings(cluster: ClusterParams, executor: str | None, scheduler: str | None) -> tuple[str, str | None]:
+    """The executor and scheduler: the CLI's if given, else params.yaml's ``cluster:`` section (``cluster``)."""
+    executor = executor or cluster.executor
+    scheduler = scheduler or cluster.scheduler
     if executor not in EXECUTORS:
         raise UsageError(f"unknown executor {executor!r}", fix=f"use one of {', '.join(EXECUTORS)}")
     if executor == "dask" and not scheduler:
         raise UsageError("--executor dask needs --scheduler ADDRESS", fix="e.g. --scheduler tcp://host:8786")
-    return str(executor), None if scheduler is None else str(scheduler)
+    return executor, scheduler
 
 
 def run_sweep(dataset_dir: str | Path, out: str | Path, *, params_path: str | Path = "params.yaml",
@@ -82,8 +70,9 @@ def run_sweep(dataset_dir: str | Path, out: str | Path, *, params_path: str | Pa
     """
     dataset_dir, out, params_path = Path(dataset_dir), Path(out), Path(params_path)
     claim(out, inputs=[dataset_dir, params_path])  # refused before any work (marked when the cells start)
-    params = load_sweep_params(params_path)
-    executor, scheduler = cluster_settings(params_path, executor, scheduler)
+    settings = load_params(params_path)
+    params = settings.sweep
+    executor, scheduler = cluster_settings(settings.cluster, executor, scheduler)
     reducer_names = select_names(reducers if reducers is not None else params.reducers, REDUCERS, "reducer")
     # null = the 2019 grid's 11 models (GRID_MODELS); other registered models (GP-SE-ARD) only when named
     model_names = select_names(models if models is not None else params.models, MODELS, "model", GRID_MODELS)
@@ -105,9 +94,10 @@ def _run_cell(dataset: Dataset, reducer: str, model: str, *, params: SweepParams
 
 
 def _read_cell(path: Path) -> dict[str, Any] | None:
+    """A cell's record, or None where there is none that reads (the cell runs again)."""
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        doc = read_json(path, fix="rerun `ladpipe sweep`", missing_ok=True)
+    except DataError:
         return None
     return doc if isinstance(doc, dict) else None
 

@@ -54,7 +54,7 @@ def lab(recordings: Path) -> Path:
     _run(["ladpipe", "dataset", "--synced", "synced", "--out", "dataset", "--protocol", str(PROTOCOL)], work)
     _run(["ladpipe", "sweep", "--dataset", "dataset", "--out", "sweep", "--params", "params.yaml"], work)
     _run(["ladpipe", "train", "--dataset", "dataset", "--out", "policy", "--params", "params.yaml",
-          "--sweep-dir", "sweep"], work)
+          "--sweep-dir", "sweep", "--protocol", str(PROTOCOL)], work)
     return work
 
 

@@ -1,4 +1,4 @@
-"""The sweep: section of params.yaml."""
+"""The sweep: section of params.yaml (read by ladpipe.params, typed by ladpipe.learn.config)."""
 
 from __future__ import annotations
 
@@ -7,17 +7,18 @@ from pathlib import Path
 import pytest
 
 from ladpipe.errors import UsageError
-from ladpipe.learn.config import SweepParams, load_sweep_params
+from ladpipe.learn.config import SweepParams
+from ladpipe.params import load_params
 
 
 def test_defaults_without_a_file(tmp_path: Path) -> None:
-    assert load_sweep_params(tmp_path / "missing.yaml") == SweepParams()
+    assert load_params(tmp_path / "missing.yaml").sweep == SweepParams()
 
 
 def test_reads_the_section(tmp_path: Path) -> None:
     p = tmp_path / "params.yaml"
     p.write_text("sweep:\n  reducers: [FullScan, NoScan]\n  models: LR,Ridge\n  trials: 7\n  seconds: 3\n")
-    params = load_sweep_params(p)
+    params = load_params(p).sweep
     assert params.reducers == ("FullScan", "NoScan") and params.models == ("LR", "Ridge")
     assert params.trials == 7 and params.seconds == 3.0
 
@@ -26,7 +27,7 @@ def test_collects_every_problem(tmp_path: Path) -> None:
     p = tmp_path / "params.yaml"
     p.write_text("sweep:\n  trials: many\n  folds: shuffled\n  colour: red\n")
     with pytest.raises(UsageError) as err:
-        load_sweep_params(p)
+        _ = load_params(p).sweep
     text = str(err.value)
     assert "sweep.trials" in text and "sweep.folds" in text and "sweep.colour" in text and str(p) in text
 
@@ -39,29 +40,29 @@ def test_scaled_budget() -> None:
 def test_project_time_caps_are_the_defaults() -> None:
     """params.yaml and the dataclass agree on the safety-net caps (the report quotes the table's values)."""
     root = Path(__file__).resolve().parents[2]
-    params, default = load_sweep_params(root / "params.yaml"), SweepParams()
+    params, default = load_params(root / "params.yaml").sweep, SweepParams()
     assert (params.trials, params.seconds, params.trial_seconds) == (default.trials, default.seconds,
                                                                        default.trial_seconds)
 
 
 def test_project_params_yaml_parses() -> None:
     root = Path(__file__).resolve().parents[2]
-    assert isinstance(load_sweep_params(root / "params.yaml"), SweepParams)
+    assert isinstance(load_params(root / "params.yaml").sweep, SweepParams)
 
 
 def test_fit_max_train_overrides_one_model_and_names_every_problem(tmp_path: Path) -> None:
     p = tmp_path / "params.yaml"
     p.write_text("sweep:\n  fit_max_train: {GP-Matern32-ARD: 8000, RandomForest: null}\n")
-    params = load_sweep_params(p)
+    params = load_params(p).sweep
     assert params.fit_cap("GP-Matern32-ARD") == 8000 and params.fit_cap("RandomForest") is None
     assert params.fit_cap("GP-SE") == SweepParams().fit_cap("GP-SE") == 2000  # the others keep the code's caps
     assert params.fit_cap("Ridge") is None
     assert "fit_max_train" not in params.budget_key()  # in a cell's key only through its own model's cap
     p.write_text("sweep:\n  fit_max_train: {GP-Huge: 10, Ridge: -1, SVR-Gauss: 2.5}\n")
     with pytest.raises(UsageError) as err:
-        load_sweep_params(p)
+        _ = load_params(p).sweep
     text = str(err.value)
     assert "'GP-Huge'" in text and "fit_max_train.Ridge" in text and "fit_max_train.SVR-Gauss" in text
     p.write_text("sweep:\n  fit_max_train: [GP-SE]\n")
     with pytest.raises(UsageError, match="must be a mapping"):
-        load_sweep_params(p)
+        _ = load_params(p).sweep

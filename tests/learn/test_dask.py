@@ -18,6 +18,7 @@ from ladpipe.dataset.model import Dataset
 from ladpipe.errors import UsageError
 from ladpipe.learn.config import SweepParams
 from ladpipe.learn.sweep import cluster_settings, sweep_dataset
+from ladpipe.params import load_params
 
 from .conftest import make_dataset
 
@@ -137,15 +138,15 @@ def test_an_unreachable_scheduler_is_one_clear_error(tmp_path: Path, dataset: Da
 def test_cluster_settings_come_from_the_cli_then_params(tmp_path: Path) -> None:
     params = tmp_path / "params.yaml"
     params.write_text("cluster:\n  executor: dask\n  scheduler: tcp://127.0.0.1:8786\n")
-    assert cluster_settings(params, None, None) == ("dask", "tcp://127.0.0.1:8786")
-    assert cluster_settings(params, "local", None) == ("local", "tcp://127.0.0.1:8786")
-    assert cluster_settings(tmp_path / "absent.yaml", None, None) == ("local", None)
+    assert cluster_settings(load_params(params).cluster, None, None) == ("dask", "tcp://127.0.0.1:8786")
+    assert cluster_settings(load_params(params).cluster, "local", None) == ("local", "tcp://127.0.0.1:8786")
+    assert cluster_settings(load_params(tmp_path / "absent.yaml").cluster, None, None) == ("local", None)
     params.write_text("cluster:\n  executor: dask\n")
     with pytest.raises(UsageError, match="--scheduler"):
-        cluster_settings(params, None, None)
+        cluster_settings(load_params(params).cluster, None, None)
     params.write_text("cluster:\n  workers: 3\n")
     with pytest.raises(UsageError, match="'cluster' must be a mapping"):
-        cluster_settings(params, None, None)
+        cluster_settings(load_params(params).cluster, None, None)
 
 
 def test_the_cli_reports_an_unreachable_scheduler_in_one_line(tmp_path: Path, dataset: Dataset,

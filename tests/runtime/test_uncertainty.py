@@ -229,7 +229,7 @@ def test_an_artifact_from_before_the_eigen_arrays_loads_with_the_exact_std_and_n
 
 @pytest.mark.parametrize("share", [0, -0.1, 1.5, "half", True])
 def test_a_bad_max_std_share_is_refused(share: Any) -> None:
-    from ladpipe.artifacts.train import PolicyParams
+    from ladpipe.params import PolicyParams
 
     with pytest.raises(UsageError, match=r"policy\.max_std_share"):
         PolicyParams({"max_std_share": share})
@@ -239,7 +239,7 @@ def test_a_bad_max_std_share_is_refused(share: Any) -> None:
 
 
 def test_max_std_share_defaults_and_null() -> None:
-    from ladpipe.artifacts.train import DEFAULT_MAX_STD_SHARE, PolicyParams
+    from ladpipe.params import DEFAULT_MAX_STD_SHARE, PolicyParams
 
     assert PolicyParams({}).max_std_share == DEFAULT_MAX_STD_SHARE
     assert PolicyParams({"max_std_share": None}).max_std_share is None
