@@ -5,6 +5,9 @@ Ownership: every folder ladpipe writes carries :data:`MARKER`. An output folder 
 marked; anything else (a user's folder, an output of an earlier ladpipe without the marker) is refused, as is
 an output that is, holds or lies inside one of the command's inputs (:func:`claim`). Names that come from
 inputs and become paths (session ids, courses) pass :func:`safe_name` first.
+
+Reading back: :func:`read_json` for the JSON files stages write, :func:`sha256_file` for the hash of any file
+(a log's provenance, a dataset table, an artifact's arrays).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import ctypes
 import errno
 import fcntl
 import glob
+import hashlib
 import json
 import math
 import os
@@ -23,11 +27,11 @@ import sys
 import tempfile
 import time
 import zipfile
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ladpipe.errors import NO_ROOM, DataError, LadpipeError, UsageError, os_error
+from ladpipe.errors import NO_ROOM, DataError, FormatError, LadpipeError, UsageError, os_error
 
 if TYPE_CHECKING:
     import numpy.typing as npt
@@ -50,6 +54,7 @@ __all__ = [
     "owned_dir",
     "read_json",
     "safe_name",
+    "sha256_file",
     "write_json",
     "write_npz",
 ]
@@ -427,6 +432,29 @@ def read_json(path: Path, *, fix: str, missing_ok: bool = False, error: type[Lad
         return json.loads(text)
     except ValueError as err:
         raise error(f"not valid JSON: {err}", path=path, fix=fix) from err
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20, *, before_chunk: Callable[[], None] | None = None) -> str:
+    """Hex sha256 of a file as it was when opened, read ``chunk`` bytes at a time (memory stays flat whatever its
+    size; ``os.pread``, so any thread may hash). A file that grows meanwhile (a recorder still writing) hashes as
+    it was; one that shrinks is a :class:`~ladpipe.errors.FormatError`, never a hash of fewer bytes.
+    ``before_chunk`` runs before each chunk: a caller that must stop early raises from it."""
+    digest = hashlib.sha256()
+    with path.open("rb") as fh:
+        fd = fh.fileno()
+        size = os.fstat(fd).st_size
+        for pos in range(0, size, chunk):
+            if before_chunk is not None:
+                before_chunk()
+            want = min(chunk, size - pos)
+            block = os.pread(fd, want, pos)
+            if len(block) < want:
+                raise FormatError(f"shrank from {size} to {os.fstat(fd).st_size} bytes while it was hashed",
+                                  path=path, fix="something is truncating it: copy the file, or wait for the "
+                                                 "writer to stop")
+            digest.update(block)
+    return digest.hexdigest()
+
 
 
 def write_json(dest: Path, obj: Any) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -11,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ladpipe.io import MARKER, atomic_dir, atomic_path, jsonable
+from ladpipe.errors import FormatError
+from ladpipe.io import MARKER, atomic_dir, atomic_path, jsonable, sha256_file
 
 
 def test_atomic_path_keeps_old_on_failure(tmp_path: Path) -> None:
@@ -83,3 +85,21 @@ def test_read_json_reads_and_names_the_file_on_every_failure(tmp_path: Path) -> 
     folder.mkdir()
     with pytest.raises(DataError, match="folder: Is a directory"):
         read_json(folder, fix="f")
+
+
+def test_sha256_file_hashes_the_file_as_opened_and_refuses_one_that_shrinks(tmp_path: Path) -> None:
+    path = tmp_path / "log.bin"
+    path.write_bytes(bytes(range(256)) * 10)
+    assert sha256_file(path, 100) == sha256_file(path) == hashlib.sha256(path.read_bytes()).hexdigest()
+    (tmp_path / "empty").write_bytes(b"")
+    assert sha256_file(tmp_path / "empty") == hashlib.sha256(b"").hexdigest()
+    calls: list[int] = []
+
+    def truncate_after_the_first_chunk() -> None:
+        calls.append(1)
+        if len(calls) == 2:
+            with path.open("r+b") as fh:
+                fh.truncate(150)
+
+    with pytest.raises(FormatError, match=r"log\.bin: shrank from 2560 to 150 bytes while it was hashed"):
+        sha256_file(path, 100, before_chunk=truncate_after_the_first_chunk)

@@ -19,8 +19,8 @@ import numpy.typing as npt
 from ladpipe.artifacts.convert import convert_pipeline
 from ladpipe.artifacts.schema import validate_manifest
 from ladpipe.errors import DataError
-from ladpipe.io import atomic_dir, write_npz
-from ladpipe.runtime.format import FORMAT_NAME, FORMAT_VERSION, MANIFEST, content_hash, sha256_file
+from ladpipe.io import atomic_dir, sha256_file, write_npz
+from ladpipe.runtime.format import FORMAT_NAME, FORMAT_VERSION, MANIFEST, content_hash
 from ladpipe.runtime.policy import AssistPolicy
 from ladpipe.runtime.verify import read_artifact
 

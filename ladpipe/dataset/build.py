@@ -28,10 +28,9 @@ from ladpipe.dataset.layout import (
 )
 from ladpipe.dataset.stats import feature_stats
 from ladpipe.errors import DataError, FormatError, UsageError
-from ladpipe.io import atomic_dir, claim, read_json, write_json
+from ladpipe.io import atomic_dir, claim, read_json, sha256_file, write_json
 from ladpipe.protocol import Protocol, load_protocol
 from ladpipe.runtime.features import FeatureSpec, feature_matrix
-from ladpipe.runtime.format import sha256_file
 from ladpipe.sessions import no_demonstrator
 from ladpipe.sync.plan import compile_plan
 from ladpipe.sync.stage import TRAINING_DELAY_DIR

@@ -14,10 +14,9 @@ import pyarrow.parquet as pq
 from ladpipe.dataset.layout import DATA_FILE, FORMAT, FORMAT_VERSION, INFO_FILE, SESSIONS_FILE, STATS_FILE
 from ladpipe.dataset.model import Dataset
 from ladpipe.errors import DataError, FormatError, ProtocolError, VerificationError
-from ladpipe.io import read_json
+from ladpipe.io import read_json, sha256_file
 from ladpipe.protocol import Protocol, load_protocol
 from ladpipe.runtime.features import FeatureSpec, feature_matrix
-from ladpipe.runtime.format import sha256_file
 
 __all__ = ["dataset_protocol", "load_dataset", "read_dataset_json"]
 

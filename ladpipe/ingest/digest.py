@@ -1,9 +1,9 @@
 """The SHA-256 of each input log, computed on a background thread from the moment ingest starts.
 
-Hashing releases the GIL, so it runs on the second core while the heavy modules (pyarrow, numpy,
-rosbags) are still importing and, for later logs, while earlier ones are ingested.
-Only the standard library is imported here, so the hashing starts before anything heavy; the console
-script starts it even before the command line is parsed (:func:`hash_ahead`).
+Hashing releases the GIL, so it runs on the second core while the heavy modules (pyarrow, rosbags) are still
+importing and, for later logs, while earlier ones are ingested. The hash itself is the runtime's
+(:func:`ladpipe.io.sha256_file`, the one file hash of ladpipe). This module imports only the standard library,
+so the console script starts it even before the command line is parsed (:func:`hash_ahead`).
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
-from ladpipe.ingest.fileview import FileView
 from ladpipe.ingest.storage import folder_storage
 
 __all__ = ["HASH_BLOCK", "HashCancelledError", "Hasher", "hash_ahead", "sha256_files"]
@@ -27,19 +26,17 @@ class HashCancelledError(Exception):
 
 
 def _sha256_file(path: Path, stop: threading.Event | None) -> str:
-    """One file's SHA-256, read and hashed in blocks (so peak RSS does not grow with the log).
-
-    A file that shrinks while it is hashed raises :class:`~ladpipe.errors.FormatError` (see
-    :class:`~ladpipe.ingest.fileview.FileView`).
+    """One file's SHA-256 (:func:`ladpipe.io.sha256_file`, in ``HASH_BLOCK`` blocks), stopped with
+    :class:`HashCancelledError` at the next block once ``stop`` is set. (:mod:`ladpipe.io` is imported on the
+    hashing thread, so :func:`hash_ahead` returns at once.)
     """
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        view = FileView(f, path)
-        for pos in range(0, len(view), HASH_BLOCK):
-            if stop is not None and stop.is_set():
-                raise HashCancelledError(str(path))
-            h.update(view.view(pos, HASH_BLOCK))
-    return h.hexdigest()
+    from ladpipe.io import sha256_file
+
+    def check() -> None:
+        if stop is not None and stop.is_set():
+            raise HashCancelledError(str(path))
+
+    return sha256_file(path, HASH_BLOCK, before_chunk=check)
 
 
 _ahead: dict[str, Future[str]] = {}

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import json
 from functools import cache
 from importlib.metadata import version
 from pathlib import Path
@@ -15,6 +14,7 @@ import numpy.typing as npt
 from ladpipe import __version__
 from ladpipe.dataset.model import Dataset
 from ladpipe.io import atomic_path
+from ladpipe.runtime.format import canonical_json
 
 #: What a fitted autoencoder depends on: its cache survives edits elsewhere (the GP engine, the sweep).
 REDUCER_FILES = ("autoencoder.py", "encode.py", "reducers.py", "registry.py")
@@ -25,9 +25,9 @@ _LEARN_DIR = Path(__file__).resolve().parent
 
 
 def digest(obj: Any) -> str:
-    """sha256 of ``obj`` as canonical JSON."""
-    text = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+    """sha256 of ``obj`` as canonical JSON (:func:`ladpipe.runtime.format.canonical_json`; a value JSON cannot
+    hold, a fitted object's parameter, by its ``str``)."""
+    return hashlib.sha256(canonical_json(obj, default=str)).hexdigest()
 
 
 def array_digest(*arrays: npt.NDArray[Any]) -> str:

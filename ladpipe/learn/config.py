@@ -6,6 +6,7 @@ and reported together. The file is read by :func:`ladpipe.params.load_params` (`
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -132,6 +133,9 @@ def params_from_mapping(section: dict[str, Any], path: Path | None = None) -> Sw
             ok = isinstance(raw, kind) and not isinstance(raw, bool)
         if not ok:
             problems.append(f"sweep.{key} must be a {kind.__name__}, got {raw!r}")
+            continue
+        if kind is float and not math.isfinite(raw):  # a cell's key (canonical JSON) holds finite numbers only
+            problems.append(f"sweep.{key} must be a finite number, got {raw!r}")
             continue
         values[key] = float(raw) if kind is float else raw
     params = SweepParams(**values)

@@ -13,6 +13,7 @@ import json
 import os
 import re
 import stat
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +31,6 @@ __all__ = [
     "content_hash",
     "read_regular",
     "sha256_bytes",
-    "sha256_file",
 ]
 
 FORMAT_NAME = "ladpipe-policy"
@@ -47,10 +47,12 @@ HASH_KEY = "content_hash"
 SEMVER = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)(?:-([0-9A-Za-z.-]+))?(?:\+([0-9A-Za-z.-]+))?$")
 
 
-def canonical_json(obj: Any) -> bytes:
-    """Sorted keys, no whitespace, UTF-8: the bytes that hashes and signatures are taken over."""
+def canonical_json(obj: Any, *, default: Callable[[Any], Any] | None = None) -> bytes:
+    """Sorted keys, no whitespace, UTF-8: the bytes that hashes and signatures are taken over, here and in the
+    pipeline's caches. ``default`` turns what JSON cannot hold into something it can (as in :func:`json.dumps`);
+    without it such a value, like NaN or infinity, is refused."""
     return json.dumps(
-        obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False
+        obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False, default=default
     ).encode()
 
 
@@ -61,17 +63,9 @@ def content_hash(manifest: dict[str, Any]) -> str:
     return "sha256:" + hashlib.sha256(canonical_json(body)).hexdigest()
 
 
-def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
-    """Hex sha256 of a file, streamed."""
-    digest = hashlib.sha256()
-    with path.open("rb") as fh:
-        while block := fh.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def sha256_bytes(data: bytes) -> str:
-    """Hex sha256 of bytes already in memory (what :func:`read_regular` returned)."""
+    """Hex sha256 of bytes already in memory (what :func:`read_regular` returned; a file on disk:
+    :func:`ladpipe.io.sha256_file`)."""
     return hashlib.sha256(data).hexdigest()
 
 
