@@ -97,6 +97,7 @@ stages:
       - ladpipe/errors.py
       - ladpipe/yamlfile.py
       - ladpipe/io.py
+      - ladpipe/params.py
       - ladpipe/protocol.py
       - ladpipe/sessions.py
       - ladpipe/dataset
@@ -120,6 +121,7 @@ stages:
           cache: false
   policy:
     cmd: ladpipe train --dataset data/dataset --out models/assist-policy --params params.yaml --sweep-dir reports/sweep
+      --protocol ${protocol}
     deps:
       - data/dataset
       - reports/sweep/metrics.json
@@ -131,6 +133,7 @@ stages:
       - ladpipe/errors.py
       - ladpipe/yamlfile.py
       - ladpipe/io.py
+      - ladpipe/params.py
       - ladpipe/protocol.py
       - ladpipe/sessions.py
       - ladpipe/dataset
@@ -141,6 +144,7 @@ stages:
       - ladpipe/ingest/keys.py
       - ladpipe/topics.py
     params:
+      - protocol
       - policy
     outs:
       - models/assist-policy
@@ -179,6 +183,7 @@ stages:
       - ladpipe/errors.py
       - ladpipe/yamlfile.py
       - ladpipe/io.py
+      - ladpipe/params.py
       - ladpipe/protocol.py
       - ladpipe/topics.py
       - ladpipe/sessions.py

@@ -30,7 +30,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors",),
     ("ladpipe", "yamlfile", "io", "blas", "topics"),
     ("runtime",),
-    ("protocol", "sessions"),
+    ("protocol", "sessions", "params"),
     ("sim", "ingest"),
     ("sync", "replay"),
     ("dataset", "trials"),
@@ -44,11 +44,6 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 #: Import statements (importer, module it names) exempt from both rules for now, each with why and what
 #: removes it.
 ALLOWED: Mapping[tuple[str, str], str] = {
-    ("ladpipe.sync.stage", "ladpipe.dataset.split"): (
-        "which sessions train and test is the protocol's fact; session_split moves to the protocol, and then sync "
-        "no longer imports the dataset (today also a loop: sync.stage -> ladpipe.dataset -> dataset.build -> "
-        "sync.stage)"
-    ),
 }
 
 Graph = Mapping[str, Iterable[str]]

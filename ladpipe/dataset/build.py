@@ -26,13 +26,11 @@ from ladpipe.dataset.layout import (
     TRAINING_DELAY_FILE,
     UNITS,
 )
-from ladpipe.dataset.split import session_split
 from ladpipe.dataset.stats import feature_stats
 from ladpipe.errors import DataError, FormatError, UsageError
-from ladpipe.io import atomic_dir, claim, write_json
+from ladpipe.io import atomic_dir, claim, read_json, sha256_file, write_json
 from ladpipe.protocol import Protocol, load_protocol
 from ladpipe.runtime.features import FeatureSpec, feature_matrix
-from ladpipe.runtime.format import sha256_file
 from ladpipe.sessions import no_demonstrator
 from ladpipe.sync.plan import compile_plan
 from ladpipe.sync.stage import TRAINING_DELAY_DIR
@@ -67,7 +65,7 @@ def _read_synced(path: Path) -> _Session:
     raw_meta = (table.schema.metadata or {}).get(SYNCED_META_KEY)
     meta: dict[str, Any] = json.loads(raw_meta) if raw_meta else {}
     diag_path = path.with_name(path.stem + DIAGNOSTICS_SUFFIX)
-    diagnostics = json.loads(diag_path.read_text(encoding="utf-8")) if diag_path.exists() else None
+    diagnostics = read_json(diag_path, fix="rerun `ladpipe sync`", missing_ok=True, error=FormatError)
     frame = pl.from_arrow(table)
     assert isinstance(frame, pl.DataFrame)
     keys = dict(meta.get("keys") or {})
@@ -169,7 +167,7 @@ def build_dataset(
     kept_ticks = 0
     for path in paths:
         sess = _read_synced(path)
-        which, why = session_split(sess.keys, protocol)
+        which, why = protocol.split.assign(sess.keys)
         if which is not None and no_demonstrator(sess.keys):
             which, why = None, "recorded without a demonstrator (demonstrator: none), so it has no target"
         q: dict[str, Any] = {

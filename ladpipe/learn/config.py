@@ -1,20 +1,23 @@
 """The sweep's parameters (the ``sweep:`` section of ``params.yaml``), validated in one place.
 
 Every knob has a default, so an empty section runs the full grid. Unknown keys and bad values are collected
-and reported together.
+and reported together. The file is read by :func:`ladpipe.params.load_params` (:func:`sweep_params`).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ladpipe.errors import UsageError
 from ladpipe.learn.folds import FOLD_KINDS
-from ladpipe.yamlfile import read_yaml
 
-__all__ = ["SweepParams", "load_sweep_params"]
+if TYPE_CHECKING:
+    from ladpipe.params import Params
+
+__all__ = ["SweepParams", "params_from_mapping", "sweep_params"]
 
 #: Settings that choose what runs or how the sweep ends, never what a cell computes (not in a cell's key).
 _NOT_IN_RESULTS = ("reducers", "models", "allow_failed", "cap_check_rows")
@@ -109,15 +112,10 @@ def _caps(value: Any, problems: list[str]) -> dict[str, int | None]:
     return dict(sorted(caps.items()))
 
 
-def load_sweep_params(path: Path | None) -> SweepParams:
-    """Read ``path``'s ``sweep:`` section (defaults where absent; a missing file gives all defaults)."""
-    if path is None or not path.exists():
-        return SweepParams()
-    doc = read_yaml(path, UsageError, fix="fix the YAML") or {}
-    section = (doc.get("sweep") or {}) if isinstance(doc, dict) else {}
-    if not isinstance(section, dict):
-        raise UsageError("'sweep' must be a mapping", path=path, fix="see the sweep: section of params.yaml")
-    return params_from_mapping(section, path)
+def sweep_params(settings: Params) -> SweepParams:
+    """The ``sweep:`` section of ``params.yaml`` as read by :func:`ladpipe.params.load_params` (every knob has a
+    default: an empty section runs the full grid)."""
+    return params_from_mapping(settings.section("sweep"), settings.path)
 
 
 def params_from_mapping(section: dict[str, Any], path: Path | None = None) -> SweepParams:
@@ -144,6 +142,9 @@ def params_from_mapping(section: dict[str, Any], path: Path | None = None) -> Sw
             ok = isinstance(raw, kind) and not isinstance(raw, bool)
         if not ok:
             problems.append(f"sweep.{key} must be a {kind.__name__}, got {raw!r}")
+            continue
+        if kind is float and not math.isfinite(raw):  # a cell's key (canonical JSON) holds finite numbers only
+            problems.append(f"sweep.{key} must be a finite number, got {raw!r}")
             continue
         values[key] = float(raw) if kind is float else raw
     params = SweepParams(**values)

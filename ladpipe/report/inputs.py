@@ -3,50 +3,31 @@ its stage has not run (the section says so), a broken one is an error naming it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from ladpipe.errors import DataError
 from ladpipe.io import read_json
-from ladpipe.yamlfile import read_yaml
+from ladpipe.params import ReportParams, load_params
 
-__all__ = ["ReportInputs", "cell_predictions", "read_output", "read_params"]
+__all__ = ["ReportInputs", "cell_predictions", "read_output"]
 
 
 @dataclass(frozen=True)
-class ReportInputs:
-    """Where the stage outputs lie (all relative to the working directory unless absolute)."""
+class ReportInputs(ReportParams):
+    """Where the stage outputs lie (``params.yaml``'s ``report:`` section, :class:`ReportParams`) and the params
+    file itself, whose every value the report lists."""
 
-    sessions: Path = Path("data/raw/sessions.yaml")
-    ingested: Path = Path("data/ingested")
-    synced: Path = Path("data/synced")
-    dataset: Path = Path("data/dataset")
-    sweep: Path = Path("reports/sweep")
-    artifact: Path = Path("models/assist-policy")
-    closed_loop: Path = Path("data/closed_loop/sessions.yaml")
     params: Path = Path("params.yaml")
 
     @classmethod
     def from_params(cls, params_path: Path) -> ReportInputs:
-        """The paths ``params.yaml``'s ``report`` section names, the defaults above for the rest."""
-        doc = read_params(params_path)
-        section = doc.get("report") or {}
-        return cls(**{k: Path(v) for k, v in section.items() if k in cls.__dataclass_fields__}, params=params_path)
-
-
-def read_params(path: Path) -> dict[str, Any]:
-    """``params.yaml`` as a mapping; empty where the file is absent or holds no mapping."""
-    if not path.exists():
-        return {}
-    try:
-        doc = read_yaml(path, DataError, fix="check the file")
-    except FileNotFoundError as err:
-        raise DataError("not found", path=path, fix="check the file") from err
-    return doc if isinstance(doc, dict) else {}
+        """The paths ``params.yaml``'s ``report`` section names, the defaults for the rest."""
+        section = load_params(params_path).report
+        return cls(**{f.name: getattr(section, f.name) for f in fields(ReportParams)}, params=params_path)
 
 
 def read_output(path: Path) -> Any:

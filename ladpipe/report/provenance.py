@@ -10,8 +10,9 @@ from pathlib import Path
 from typing import Any
 
 from ladpipe import __version__
+from ladpipe.params import load_params
 from ladpipe.report.document import Document, Heading, Table
-from ladpipe.report.inputs import ReportInputs, read_output, read_params
+from ladpipe.report.inputs import ReportInputs, read_output
 
 __all__ = ["provenance_section"]
 
@@ -58,7 +59,7 @@ def provenance_section(doc: Document, inputs: ReportInputs, info: dict[str, Any]
         doc.add(Table(["session", "log", "format", "sha256 (first 16)", "complete"], rows, caption="Logs"))
     manifest = read_output(inputs.artifact / "manifest.json") or {}
     dataset_hash = info.get("dataset_hash")
-    params = read_params(inputs.params)
+    params = load_params(inputs.params).doc
     revision = _git_revision()
     facts = [
         ["protocol", str(params.get("protocol", "?"))],

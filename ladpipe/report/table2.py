@@ -8,10 +8,11 @@ from pathlib import Path
 from typing import Any
 
 from ladpipe.errors import LadpipeError
+from ladpipe.params import load_params
 from ladpipe.report.document import Document, Heading, Image, Paragraph, Table
 from ladpipe.report.figures import plot_completion
 from ladpipe.report.formatting import pct
-from ladpipe.report.inputs import ReportInputs, read_params
+from ladpipe.report.inputs import ReportInputs
 
 __all__ = ["table2_section", "table2_table"]
 
@@ -94,9 +95,8 @@ def table2_section(doc: Document, inputs: ReportInputs, out: Path, summary: dict
     if not source.exists():
         doc.add(Paragraph(f"No sessions manifest at {inputs.sessions}."))
         return
-    params = read_params(inputs.params)
     try:
-        protocol = load_protocol(str(params.get("protocol") or "generalisation-2019"))
+        protocol = load_protocol(load_params(inputs.params).protocol)
         table = trials_table([source], protocol)
     except LadpipeError as err:
         doc.add(Paragraph(f"No Table II: {err.line()}"))

@@ -47,7 +47,7 @@ def lab(recordings: Path) -> Path:
     run_ok(["ladpipe", "dataset", "--synced", "synced", "--out", "dataset", "--protocol", str(PROTOCOL)], work)
     run_ok(["ladpipe", "sweep", "--dataset", "dataset", "--out", "sweep", "--params", "params.yaml"], work)
     run_ok(["ladpipe", "train", "--dataset", "dataset", "--out", "policy", "--params", "params.yaml",
-            "--sweep-dir", "sweep"], work)
+            "--sweep-dir", "sweep", "--protocol", str(PROTOCOL)], work)
     return work
 
 
