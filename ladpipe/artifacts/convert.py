@@ -26,6 +26,9 @@ Converted = tuple[dict[str, Any], dict[str, npt.NDArray[Any]]]
 F64 = npt.NDArray[np.float64]
 #: Rows of ``L^-1`` per stored block for the GP's standard deviation (bounded temporaries at predict time).
 GP_BLOCK_ROWS = 512
+#: Relative allowance under a projected GP's eigenvalue floor (see ``_eigen``): far above rounding, and far too
+#: small to loosen the bounds that use it.
+_PROJECTED_FLOOR_SLACK = 1e-8
 #: Top eigenvectors of the GP's ``A = K + noise`` stored for the fallback's bounded std
 #: (``ladpipe.runtime.ops.GaussianProcess``): enough that the bounds decide almost every tick.
 GP_EIG_VECTORS = 256
@@ -157,19 +160,29 @@ def _linv_blocks(L: F64) -> dict[str, F64]:
     }
 
 
-def _eigen(L: F64, signal_var: float) -> tuple[dict[str, F64], dict[str, Any]]:
+def _eigen(L: F64, signal_var: float, projected: bool = False) -> tuple[dict[str, F64], dict[str, Any]]:
     """The arrays and spec keys of the GP's bounded std: ``A = L L^T``'s top eigenvectors (rows of
     ``eig_vectors``), its top eigenvalues descending (one more than the vectors, for the bound past them)
     and ``eig_floor``, a lower bound on all its eigenvalues: ``A = K + D`` with ``K`` positive semi-definite
     and ``D`` the diagonal noise, so every eigenvalue is at least ``min(D) = min(diag A) - signal_var``,
     less a rounding allowance for ``K``'s tiny negative eigenvalues. Nothing when that floor is not
-    positive (a noise-free GP: its std stays exact)."""
-    from scipy.linalg import eigh
+    positive (a noise-free GP: its std stays exact). A ``projected`` GP (conditioned through inducing points,
+    :mod:`ladpipe.learn._gp_sparse`) has an A that is not kernel plus noise: its floor is the inverse of the
+    largest eigenvalue of ``A^-1 = L^-T L^-1`` (bounded, so computed to a high relative precision), less a
+    relative allowance of ``_PROJECTED_FLOOR_SLACK`` (A's smallest eigenvalue computed from ``L L^T`` agreed to
+    3e-11 on the tests' fits)."""
+    from scipy.linalg import eigh, eigvalsh, solve_triangular
 
     n = L.shape[0]
     A = L @ L.T
     diag = np.diag(A)
-    floor = float(diag.min() - signal_var - 16 * n * np.finfo(np.float64).eps * diag.max())
+    allowance = 16 * n * np.finfo(np.float64).eps
+    if projected:
+        M = solve_triangular(L, np.eye(n), lower=True, check_finite=False)
+        top = float(eigvalsh(M.T @ M, subset_by_index=[n - 1, n - 1], check_finite=False)[0])
+        floor = 1.0 / (top * (1.0 + _PROJECTED_FLOOR_SLACK)) if top > 0 else 0.0
+    else:
+        floor = float(diag.min() - signal_var - allowance * diag.max())
     if not floor > 0:
         return {}, {}
     r = min(GP_EIG_VECTORS, n)
@@ -255,7 +268,7 @@ def _ladpipe_gp(est: Any, n_in: int) -> list[Converted]:
         "y_scale": np.broadcast_to(np.atleast_1d(_f64(est.y_scale_)), (k,)).copy(),
     }
     blocks = _linv_blocks(_f64(est.L_))
-    eig_arrays, eig_spec = _eigen(_f64(est.L_), float(est.signal_var_))
+    eig_arrays, eig_spec = _eigen(_f64(est.L_), float(est.signal_var_), projected=bool(getattr(est, "sparse_", False)))
     arrays.update(blocks)
     arrays.update(eig_arrays)
     # ladpipe's GP reports the latent function's std (noise excluded) and uses the expanded distance.

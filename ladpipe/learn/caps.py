@@ -1,12 +1,14 @@
-"""What the row caps cost: each capped model's best cell refit on more of the training rows.
+"""What the row caps cost: each capped model's best cell against a fit on more of the training rows.
 
-A model whose final fit sees a seeded subsample of the training rows (:meth:`SweepParams.fit_cap`: by default the
-GPs, SVRs and the forest, ``ModelSpec.max_train``; ``sweep.fit_max_train`` overrides it) is refit, for its cell with
-the lowest CV RMSE (the training courses decide, as for the shipped cell), on ``cap_check_rows`` rows (every
-training row when there are fewer) with the cell's hyper-parameters, and both fits are scored on the test course. A
-GP keeps the capped fit's kernel hyper-parameters and conditions on the larger set
+A model whose final fit is fitted on a seeded subsample of the training rows (:meth:`SweepParams.fit_cap`: by
+default the GPs, SVRs and the forest, ``ModelSpec.max_train``; ``sweep.fit_max_train`` overrides it) is refit, for
+its cell with the lowest CV RMSE (the training courses decide, as for the shipped cell), on ``cap_check_rows`` rows
+(every training row when there are fewer) with the cell's hyper-parameters, and both fits are scored on the test
+course. A GP keeps the capped fit's kernel hyper-parameters and conditions exactly on the larger set
 (:meth:`ladpipe.learn.gp.GaussianProcess.fit_fixed`): optimising its marginal likelihood at that size is the cost
-the cap avoids. The difference is what the cap costs in RMSE; the report states it beside the caps.
+the cap avoids. What the cell shipped is compared, so for a GP whose posterior already conditions on every row
+through its capped rows as inducing points (``sweep.gp_condition_all``), the difference is what the hyper-parameter
+cap and the projection cost together against exact conditioning. The report states it beside the caps.
 """
 
 from __future__ import annotations
@@ -57,14 +59,20 @@ def _gp_more_rows(doc: dict[str, Any], X: Any, y: Any, w: Any, rows: Any, *, n_s
 
 def cap_cost(dataset: Dataset, doc: dict[str, Any], params: SweepParams, cache_dir: Path | None = None
              ) -> dict[str, Any]:
-    """One capped cell's test RMSE at its cap and on ``params.cap_check_rows`` rows (all when fewer)."""
+    """One capped cell's test RMSE as shipped (``test_rmse_capped``: fitted on its cap, conditioned on
+    ``rows_conditioned`` rows) and fitted on ``params.cap_check_rows`` rows (all when fewer; a GP conditioned exactly
+    on them at the shipped hyper-parameters): ``test_rmse_more``; ``delta`` is shipped minus more."""
     model = doc["model"]
     train = dataset.subset(dataset.train_mask)
     test = dataset.subset(dataset.test_mask)
     n = int(train.X.shape[0])
     capped_rows = int(params.fit_cap(model) or n)
     more = min(n, params.cap_check_rows)
+    gp = (doc.get("fitted") or {}).get("gp") or {}
     out: dict[str, Any] = {"cell": doc["cell"], "rows_capped": capped_rows, "rows_more": more, "n_train": n,
+                           # the rows the shipped fit's posterior conditions on, and whether through inducing points
+                           "rows_conditioned": int(gp.get("n_conditioned", capped_rows)),
+                           "sparse": bool(gp.get("sparse", False)),
                            "test_rmse_capped": (doc.get("metrics") or {}).get("test_rmse")}
     if more <= capped_rows or test.X.shape[0] == 0:
         return {**out, "test_rmse_more": out["test_rmse_capped"], "delta": 0.0}

@@ -4,7 +4,8 @@ The fitted cell is always ``Pipeline([("reduce", reducer), ("scale", StandardSca
 the reducer (``ladpipe.learn.reducers`` / ``autoencoder``, plain numpy fitted state), a standard scaler on
 the reduced features, and the model (``ladpipe.learn.models``). The reducer and the scaler are fitted on
 training rows only (the fold's training rows while tuning); the test course is touched only by ``predict``.
-The model may see a seeded subsample of those rows (``SweepParams.fit_cap``; ``tune_max_train`` while tuning).
+The model may be fitted on a seeded subsample of those rows (``SweepParams.fit_cap``; ``tune_max_train`` while
+tuning); a GP's final fit then conditions on every row (``SweepParams.gp_condition_all``).
 For ``GradBoost`` the model step is the fitted ``HistGradientBoostingRegressor`` itself (splits on raw values).
 """
 
@@ -107,17 +108,22 @@ def fit_features(reducer: str, X: FloatArray, *, n_scan: int, seed: int, cache_d
 
 def fit_pipeline(reducer: str, model: str, hyper: Mapping[str, Any], X: FloatArray, y: FloatArray, *,
                  w: FloatArray, n_scan: int, seed: int, cache_dir: Path | None = None,
-                 max_train: int | None = None) -> Pipeline:
+                 max_train: int | None = None, condition_all: bool = False) -> Pipeline:
     """Fit reduce -> scale -> model on these (training) rows and return the fitted Pipeline.
 
-    The model sees at most ``max_train`` seeded random rows (None: all; callers pass the model's cap,
+    The model is fitted on at most ``max_train`` seeded random rows (None: all; callers pass the model's cap,
     :meth:`SweepParams.fit_cap`); the scaler sees them all, the reducer all or its own sample cap (autoencoders).
+    With ``condition_all`` a model that can condition on more rows than it was fitted on (the GPs:
+    :meth:`ladpipe.learn.gp.GaussianProcess.condition`) then conditions on every row at its fitted
+    hyper-parameters, through the capped rows as inducing points.
     """
     y = target(y)
     red, scaler, Z = fit_features(reducer, X, n_scan=n_scan, seed=seed, cache_dir=cache_dir)
     rows = subsample(np.arange(X.shape[0], dtype=np.int64), max_train, seed)
     n_targets = 1 if y.ndim == 1 else y.shape[1]
     est = _fit(make_model(model, hyper, seed, n_targets), Z[rows], y[rows], w[rows])
+    if condition_all and rows.size < X.shape[0] and hasattr(est, "condition"):
+        est.condition(Z, y, w)
     if isinstance(est, BinnedGradientBoosting):  # its booster splits on raw features: a stock, exportable model
         est = est.booster_
     return Pipeline([("reduce", red), ("scale", scaler), ("model", est)])
@@ -180,7 +186,8 @@ def fit_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams | N
     info["hyper"] = dict(hyper)
     phases.mark("tune")
     pipe = fit_pipeline(reducer, model, hyper, train.X, train.y, w=train.weight, n_scan=train.n_scan,
-                        seed=params.seed, cache_dir=cache_dir, max_train=params.fit_cap(model))
+                        seed=params.seed, cache_dir=cache_dir, max_train=params.fit_cap(model),
+                        condition_all=params.gp_condition_all)
     phases.mark("fit")
     phases.record(info)
     info["fitted"] = fitted_summary(pipe)
@@ -214,7 +221,10 @@ def fitted_summary(pipe: Pipeline) -> dict[str, Any]:
         doc["gp"] = jsonable({"lengthscale": np.atleast_1d(est.lengthscale_).tolist(), "signal_var": est.signal_var_,
                               "noise_var": est.noise_var_, "y_mean": np.atleast_1d(est.y_mean_).tolist(),
                               "y_scale": np.atleast_1d(est.y_scale_).tolist(),
-                              "n_train": int(est.X_train_.shape[0])})  # the rows it conditions on (its cap)
+                              # the rows of its hyper-parameter fit (its cap; a sparse fit's inducing points),
+                              # and the rows its posterior conditions on
+                              "n_train": int(est.X_train_.shape[0]), "n_conditioned": int(est.n_conditioned_),
+                              "sparse": bool(est.sparse_)})
     return doc
 
 

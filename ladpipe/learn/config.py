@@ -50,6 +50,9 @@ class SweepParams:
     loco: bool = False                        # also leave-one-course-out over the training courses
     allow_failed: bool = False                # a failed cell fails the sweep (exit 1) unless this is true
     cap_check_rows: int = 8000                # rows of the refit that measures what a model's row cap costs
+    # GPs' final fit: hyper-parameters on the cap's rows, then the posterior on every training row through those rows
+    # as inducing points (ladpipe.learn.gp.GaussianProcess.condition); false: on the cap's rows only
+    gp_condition_all: bool = True
     # Per model, the rows of its final fit, overriding ModelSpec.max_train (an int, or None for every training row);
     # a lab with more data raises a cap the report says costs RMSE (ladpipe.learn.caps).
     fit_max_train: dict[str, int | None] = field(default_factory=dict)

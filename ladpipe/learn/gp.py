@@ -1,4 +1,4 @@
-"""Exact Gaussian-process regression with marginal-likelihood hyper-parameters, fast enough for the sweep.
+"""Gaussian-process regression with marginal-likelihood hyper-parameters, fast enough for the sweep.
 
 The engine was chosen by measurement against scikit-learn's ``GaussianProcessRegressor`` and GPyTorch
 (``benchmarks/bench_gp.py``; the figures are in ``benchmarks/results/gp_engine.md``): one evaluation is an
@@ -7,6 +7,10 @@ an n x n x d gradient tensor, which ARD on a 363-feature scan cannot afford). Th
 out in closed form; restarts run on a small random subset and the best is refined on nested subsets that double
 up to all samples, carrying the curvature, so the full-size stage needs few evaluations. ARD fits on many
 features (67, 363) end near zero noise: the pilot cannot identify that many lengthscales.
+
+The hyper-parameters may come from a capped subset while the posterior conditions on every row
+(:meth:`GaussianProcess.condition`: exactly, or through that subset as inducing points, whose artifact costs the
+wheelchair what the subset's did).
 
 Only ``fit`` imports torch (lazily, through ``ladpipe.learn._gp_torch``); prediction is numpy.
 """
@@ -114,6 +118,14 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         X_train_ (n, d)  alpha_ (n,) or (n, k)  L_ (n, n) lower  lengthscale_ (d,)  signal_var_  noise_var_
         y_mean_, y_scale_ (float, or (k,) for a 2-D y)  train_noise_ (n,)  jitter_
         log_marginal_likelihood_value_  n_features_in_  fit_time_s_  n_iter_  fit_report_
+        n_conditioned_ (rows the posterior conditions on)  sparse_ (whether through inducing points)
+
+    :meth:`condition` then conditions on more rows at these hyper-parameters: exactly, or (more rows than
+    ``X_train_``) through ``X_train_`` as inducing points, the projected-process posterior of
+    :mod:`ladpipe.learn._gp_sparse`. Its state has the same form: ``X_train_`` (m, d) the inducing points,
+    ``alpha_`` (m,), and ``L_`` a lower-triangular factor of the A with ``var = prior - k^T A^-1 k``, so the
+    formulas below (and the runtime's GP head) serve both; ``train_noise_`` and
+    ``log_marginal_likelihood_value_`` stay those of the m rows.
 
     Prediction for rows x (m, d), with ``kernel_matrix`` above (``kernel`` is this estimator's parameter)::
 
@@ -122,7 +134,7 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         V    = solve_triangular(L_, Ks.T, lower=True)                             # (n, m)
         std  = sqrt(max(signal_var_ - sum(V**2, axis=0), 0)) * y_scale_          # latent f, noise excluded
 
-    ``L_`` is the Cholesky factor of ``K(X_train_, X_train_) + diag(train_noise_)``, where
+    For an exact posterior ``L_`` is the Cholesky factor of ``K(X_train_, X_train_) + diag(train_noise_)``, where
     ``train_noise_ = noise_var_ / w + jitter_``. ``signal_var_`` and ``noise_var_`` are in normalised target
     units (multiply by ``y_scale_**2``). ``log_marginal_likelihood_value_`` is :func:`log_marginal_likelihood`
     of the normalised targets ``(y - y_mean_) / y_scale_`` at the fitted hyper-parameters.
@@ -244,6 +256,9 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         self.X_train_ = Xa
         self.alpha_ = factor.alpha if y_2d else factor.alpha[:, 0]
         self.L_ = factor.L
+        self._sparse: Any = None
+        self.n_conditioned_ = int(Xa.shape[0])
+        self.sparse_ = False
         self.lengthscale_ = lengthscale
         self.signal_var_ = signal_var
         self.noise_var_ = noise_var
@@ -283,6 +298,76 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         self.n_iter_ = 0
         self.fit_report_ = []
         self.fit_time_s_ = time.perf_counter() - t_start
+        return self
+
+    @property
+    def L_(self) -> npt.NDArray[np.float64]:  # noqa: N802 (scikit-learn's fitted-attribute name)
+        """Lower-triangular factor of the matrix A whose inverse gives the std (see the class docstring).
+
+        After a projected :meth:`condition` it is built from the posterior's parts on first use: only the std
+        needs it, and the sweep scores means.
+        """
+        L = self.__dict__.get("_L")
+        if L is None:
+            parts = self.__dict__.get("_sparse")
+            if parts is None:
+                raise AttributeError("L_")  # not fitted (what hasattr and check_is_fitted expect)
+            from ladpipe.learn._gp_sparse import std_factor
+
+            with threadpool_limits(limits=self.n_threads):
+                L = std_factor(parts.Lz, parts.Q)
+            self._L = L
+        return np.asarray(L)
+
+    @L_.setter
+    def L_(self, value: npt.NDArray[np.float64]) -> None:  # noqa: N802
+        self._L = value
+
+    def condition(self, X: npt.ArrayLike, y: npt.ArrayLike, sample_weight: npt.ArrayLike | None = None, *,
+                  max_exact: int = 0) -> GaussianProcess:
+        """The posterior on every row of ``X`` (positive weight) at the fitted hyper-parameters; returns self.
+
+        Why: the marginal likelihood is optimised on a capped subset (its cost grows as n^3 per evaluation), but
+        the posterior can use every row. Exact (as :meth:`fit_fixed` at these hyper-parameters) when the rows
+        number at most ``max(max_exact, len(X_train_))``; else the projected-process posterior with the rows
+        conditioned on so far (``X_train_``, the hyper-parameters' subset) as inducing points
+        (:mod:`ladpipe.learn._gp_sparse`): the mean costs m kernel evaluations per prediction and the std
+        keeps the exact GP's form, so an artifact conditioned on all n rows costs the wheelchair what one on
+        the m rows did. ``X_train_`` stays the m inducing points; ``n_conditioned_`` is n, ``sparse_`` True.
+        """
+        check_is_fitted(self)
+        Xa, ya = validate_data(self, X, y, reset=False, multi_output=True, y_numeric=True, dtype=np.float64)
+        w = _check_sample_weight(sample_weight, Xa, dtype=np.float64, ensure_non_negative=True)
+        keep = np.flatnonzero(w > 0)
+        if keep.size == 0:
+            raise ValueError("sample_weight sums to zero: give at least one sample a positive weight")
+        y_2d = ya.ndim == 2
+        if y_2d != (np.ndim(self.alpha_) == 2):
+            raise ValueError("y must have the shape the GP was fitted on (1-D or 2-D)")
+        if keep.size <= max(max_exact, self.X_train_.shape[0]):
+            t_start, n_iter, report = self.fit_time_s_, self.n_iter_, self.fit_report_
+            self.fit_fixed(Xa, ya, w, lengthscale=self.lengthscale_, signal_var=self.signal_var_,
+                           noise_var=self.noise_var_, y_mean=self.y_mean_, y_scale=self.y_scale_)
+            self.fit_time_s_, self.n_iter_, self.fit_report_ = t_start + self.fit_time_s_, n_iter, report
+            return self
+        t0 = time.perf_counter()
+        from ladpipe.learn._gp_sparse import projected_posterior
+
+        Xk, wk = Xa[keep], w[keep]
+        mean = np.broadcast_to(np.asarray(self.y_mean_, dtype=np.float64), (1 if not y_2d else ya.shape[1],))
+        scale = np.broadcast_to(np.asarray(self.y_scale_, dtype=np.float64), mean.shape)
+        Ys = np.ascontiguousarray((ya.reshape(len(ya), -1)[keep] - mean) / scale)
+        with threadpool_limits(limits=self.n_threads):
+            post = projected_posterior(self.X_train_ / self.lengthscale_, Xk / self.lengthscale_, Ys, wk,
+                                       signal_var=self.signal_var_, noise_var=self.noise_var_,
+                                       kernel=self.kernel, jitter=self.jitter)
+        self.alpha_ = post.alpha if y_2d else post.alpha[:, 0]
+        self.__dict__.pop("_L", None)
+        self._sparse = post
+        self.jitter_ = post.jitter
+        self.n_conditioned_ = int(keep.size)
+        self.sparse_ = True
+        self.fit_time_s_ += time.perf_counter() - t0
         return self
 
     def _check_params(self) -> None:

@@ -171,11 +171,16 @@ def _caps_line(meta: Mapping[str, Any], models: Sequence[str], cap_cost: Mapping
         if not isinstance(c, Mapping) or not isinstance(c.get("test_rmse_more"), int | float):
             continue
         more = "all" if c.get("rows_more") == c.get("n_train") else f"{c.get('rows_more'):,}"
-        costs.append(f"{name} ({c.get('cell')}) {_fmt(c.get('test_rmse_capped'))} at {c.get('rows_capped'):,} rows, "
+        shipped = f"at {c.get('rows_capped'):,} rows"
+        if c.get("sparse"):
+            shipped = (f"conditioned on {c.get('rows_conditioned'):,} rows through its {c.get('rows_capped'):,} as "
+                       "inducing points")
+        costs.append(f"{name} ({c.get('cell')}) {_fmt(c.get('test_rmse_capped'))} {shipped}, "
                      f"{_fmt(c.get('test_rmse_more'))} on {more} rows")
     if costs:
-        text += (" What the caps cost (each capped model's best cell by CV, refit on more rows with the same "
-                 "hyper-parameters, test RMSE; a GP keeps its kernel and conditions on the larger set): "
+        text += (" What the caps cost (each capped model's best cell by CV as fitted, against a refit on more rows "
+                 "with the same hyper-parameters, test RMSE; a GP keeps its kernel and conditions exactly on the "
+                 "larger set): "
                  + "; ".join(costs) + ". A cap is lifted per model in params.yaml, sweep.fit_max_train "
                  "(only that model's cells rerun).")
     return text

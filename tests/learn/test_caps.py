@@ -30,8 +30,10 @@ def test_capped_models_report_what_the_cap_cost(tmp_path: Path, dataset: Dataset
     cells = {r["cell"]: r for r in json.loads((tmp_path / "table.json").read_text())["rows"]}
     best = min((r for r in cells.values() if r["model"] == model), key=lambda r: r["cv_rmse"])
     assert c["cell"] == best["cell"] and c["rows_capped"] == 60 and c["rows_more"] == 200 and c["n_train"] == 240
-    assert c["test_rmse_capped"] == best["test_rmse"]
+    assert c["test_rmse_capped"] == best["test_rmse"]  # what the sweep scored: the cell as shipped
     assert c["test_rmse_more"] > 0 and c["test_rmse_more"] != c["test_rmse_capped"]
+    # a GP's shipped posterior conditions on every row through its 60 rows; the forest sees its 60 rows only
+    assert (c["rows_conditioned"], c["sparse"]) == ((240, True) if model == "GP-SE" else (60, False))
     # a rerun reuses the check (same cell key and rows)
     path = tmp_path / "cells" / f"{c['cell']}.capcost.json"
     stamp = path.stat().st_mtime_ns
@@ -68,3 +70,21 @@ def test_fit_max_train_moves_one_models_cap_and_only_its_cells(tmp_path: Path, d
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert "GP-SE" not in metrics["cap_cost"]  # every training row: nothing capped
     assert json.loads((tmp_path / "cells" / "SubSamp4__GP-SE.json").read_text())["fitted"]["gp"]["n_train"] == 240
+
+
+def test_gp_condition_all_false_ships_the_capped_posterior(tmp_path: Path, dataset: Dataset,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """sweep.gp_condition_all false: the GP's final fit conditions on its capped rows only (the fit before
+    inducing points); the cap cost then compares that fit, against the same exact refit on more rows."""
+    spec = models_module.MODELS["GP-SE"]
+    monkeypatch.setitem(models_module.MODELS, "GP-SE", replace(spec, max_train=60))
+    capped = replace(FAST, gp_condition_all=False)
+    assert cell_key("d", "SubSamp4", "GP-SE", capped) != cell_key("d", "SubSamp4", "GP-SE", FAST)
+    costs = {}
+    for name, params in (("all", FAST), ("capped", capped)):
+        sweep_dataset(dataset, tmp_path / name, params, ["SubSamp4"], ["GP-SE"], jobs=1, progress=False)
+        costs[name] = json.loads((tmp_path / name / "metrics.json").read_text())["cap_cost"]["GP-SE"]
+    assert (costs["capped"]["rows_conditioned"], costs["capped"]["sparse"]) == (60, False)
+    assert (costs["all"]["rows_conditioned"], costs["all"]["sparse"]) == (240, True)
+    assert costs["all"]["test_rmse_more"] == costs["capped"]["test_rmse_more"]  # the same hyper-parameters
+    assert costs["all"]["test_rmse_capped"] != costs["capped"]["test_rmse_capped"]

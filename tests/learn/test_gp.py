@@ -481,3 +481,94 @@ def test_fit_fixed_reproduces_a_fit_and_conditions_on_more_rows() -> None:
     more = GaussianProcess(kernel="matern32").fit_fixed(X, y, w, **hyper)
     truth = np.sin(2 * Xt[:, 0]) * np.cos(Xt[:, 1])
     assert np.sqrt(np.mean((more.predict(Xt) - truth) ** 2)) < np.sqrt(np.mean((gp.predict(Xt) - truth) ** 2))
+
+
+def _dtc_dense(gp: GaussianProcess, Z: FloatArray, X: FloatArray, y: FloatArray, *, w: FloatArray,
+               Xt: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The projected-process (DTC) predictive by its textbook formula, dense inverses, normalised units."""
+    ls, s2, kern = gp.lengthscale_, gp.signal_var_, gp.kernel
+    Kzz = kernel_matrix(Z, Z, ls, s2, kern)
+    Kzx = kernel_matrix(Z, X, ls, s2, kern)
+    Kzt = kernel_matrix(Z, Xt, ls, s2, kern)
+    lam_inv = w / gp.noise_var_
+    S = Kzz + (Kzx * lam_inv) @ Kzx.T
+    ys = (y - gp.y_mean_) / gp.y_scale_
+    mean = Kzt.T @ np.linalg.solve(S, Kzx @ (lam_inv * ys)) * gp.y_scale_ + gp.y_mean_
+    B = np.linalg.inv(Kzz) - np.linalg.inv(S)
+    var = s2 - np.einsum("it,ij,jt->t", Kzt, B, Kzt)
+    return mean, np.sqrt(np.maximum(var, 0.0)) * gp.y_scale_
+
+
+def test_condition_through_inducing_points_is_the_projected_posterior() -> None:
+    """``condition`` on more rows than the fit's: the DTC posterior through the fit's rows (mean and std against the
+    textbook formula), ``X_train_`` the inducing points, and a better fit than the subset alone."""
+    rng = np.random.default_rng(4)
+    X = rng.uniform(-2, 2, size=(500, 2))
+    truth = np.sin(2 * X[:, 0]) * np.cos(X[:, 1])
+    y = truth + 0.1 * rng.standard_normal(500)
+    w = rng.choice([1.0, 3.0], 500)
+    sub = GaussianProcess(kernel="matern32", ard=True, max_iter=30, n_restarts=0).fit(X[:120], y[:120], w[:120])
+    gp = GaussianProcess(kernel="matern32", ard=True, max_iter=30, n_restarts=0).fit(X[:120], y[:120], w[:120])
+    gp.condition(X, y, w)
+    assert gp.sparse_ and gp.n_conditioned_ == 500 and gp.X_train_.shape == (120, 2)
+    np.testing.assert_array_equal(gp.lengthscale_, sub.lengthscale_)  # the hyper-parameters are the subset's
+    Xt = rng.uniform(-2, 2, size=(200, 2))
+    mean, std = gp.predict(Xt, return_std=True)
+    want_mean, want_std = _dtc_dense(gp, X[:120], X, y, w=w, Xt=Xt)
+    np.testing.assert_allclose(mean, want_mean, rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(std, want_std, rtol=1e-6, atol=1e-8)
+    test_truth = np.sin(2 * Xt[:, 0]) * np.cos(Xt[:, 1])
+    err = np.sqrt(np.mean((mean - test_truth) ** 2))
+    assert err < 0.9 * np.sqrt(np.mean((sub.predict(Xt) - test_truth) ** 2))
+
+
+@pytest.mark.parametrize("kernel", ["rbf", "matern32"])
+def test_every_row_as_inducing_point_is_the_exact_gp(kernel: str) -> None:
+    """With Z = X the projected posterior is the exact one: alpha, the std's factor, mean and std, to rounding.
+
+    At hyper-parameters where Kzz is well conditioned: the whitened basis (Lz^-1) loses about cond(Kzz) digits.
+    """
+    from ladpipe.learn._gp_sparse import projected_posterior, std_factor
+
+    X, y = _smooth(200)
+    w = np.where(np.arange(200) % 3 == 0, 2.0, 1.0)
+    gp = GaussianProcess(kernel=kernel).fit_fixed(X, y, w, lengthscale=[0.5, 0.75, 1.0], signal_var=1.3,
+                                                  noise_var=1e-3, y_mean=0.2, y_scale=0.7)
+    Zs = X / gp.lengthscale_
+    ys = ((y - 0.2) / 0.7)[:, None]
+    post = projected_posterior(Zs, Zs, ys, w, signal_var=1.3, noise_var=1e-3, kernel=kernel, jitter=gp.jitter)
+    assert post.jitter == 0.0 and gp.jitter_ == 0.0
+    np.testing.assert_allclose(post.alpha[:, 0], gp.alpha_, rtol=0, atol=1e-10 * np.abs(gp.alpha_).max())
+    L = std_factor(post.Lz, post.Q)
+    np.testing.assert_allclose(L, gp.L_, rtol=0, atol=1e-11)
+    sparse = GaussianProcess(kernel=kernel).fit_fixed(X, y, w, lengthscale=[0.5, 0.75, 1.0], signal_var=1.3,
+                                                      noise_var=1e-3, y_mean=0.2, y_scale=0.7)
+    sparse.alpha_, sparse.L_ = post.alpha[:, 0], L
+    Xt = np.random.default_rng(1).uniform(-2.5, 2.5, size=(100, 3))
+    for got, want in zip(sparse.predict(Xt, return_std=True), gp.predict(Xt, return_std=True), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-11)
+
+
+def test_condition_is_exact_up_to_max_exact_and_deterministic() -> None:
+    """Up to ``max_exact`` rows ``condition`` is ``fit_fixed`` on them; the projected fit repeats to the bit, for a
+    2-D target too."""
+    X, y = _smooth(300)
+    Y = np.column_stack([y, np.cos(X[:, 2])])
+
+    def fitted() -> GaussianProcess:
+        return GaussianProcess(kernel="rbf", max_iter=20, n_restarts=0).fit(X[:80], Y[:80])
+
+    exact = fitted().condition(X, Y, max_exact=300)
+    assert not exact.sparse_ and exact.n_conditioned_ == 300 and exact.X_train_.shape[0] == 300
+    hyper = fitted()
+    want = GaussianProcess(kernel="rbf").fit_fixed(
+        X, Y, lengthscale=hyper.lengthscale_, signal_var=hyper.signal_var_, noise_var=hyper.noise_var_,
+        y_mean=hyper.y_mean_, y_scale=hyper.y_scale_)
+    Xt = X[:50] + 0.1
+    np.testing.assert_array_equal(exact.predict(Xt), want.predict(Xt))
+    a, b = fitted().condition(X, Y), fitted().condition(X, Y)
+    assert a.sparse_ and a.alpha_.shape == (80, 2)
+    for got, again in zip(a.predict(Xt, return_std=True), b.predict(Xt, return_std=True), strict=True):
+        np.testing.assert_array_equal(got, again)
+    with pytest.raises(ValueError, match="shape"):
+        fitted().condition(X, y)

@@ -47,6 +47,36 @@ def test_reblocked_std_matches_the_learner_one_tick_and_in_batches() -> None:
     assert want.max() < 0.2 * np.sqrt(gp.signal_var_) * gp.y_scale_  # well-determined points: |v|^2 ~ prior
 
 
+def test_an_exported_projected_gp_predicts_as_the_learner() -> None:
+    """A GP conditioned on 1,500 rows through 400 inducing points: the runtime's mean and exact std are the
+    estimator's, and the bounded std takes the exact std's fallback decisions."""
+    from ladpipe.artifacts.convert import convert_model
+    from ladpipe.learn.gp import GaussianProcess
+
+    rng = np.random.default_rng(6)
+    X = rng.uniform(-2.0, 2.0, size=(1500, 4))
+    y = np.sin(X[:, 0]) + 0.3 * X[:, 1] * X[:, 2] + rng.normal(0.0, 0.05, 1500)
+    gp = GaussianProcess(kernel="matern32", ard=True, n_restarts=0, max_iter=10, random_state=0).fit(
+        X[:400], y[:400])
+    gp.condition(X, y)
+    ((spec, arrays),) = convert_model(gp, X.shape[1])
+    head = ops.GaussianProcess(spec, arrays)
+    assert head.X_train.shape == (400, 4) and spec["std_blocks"] == 1 and spec["eig_floor"] > 0
+    query = np.vstack([X[400:440] + 0.05, rng.uniform(-6.0, 6.0, size=(40, 4))])  # near the data and far
+    want_mean, want_std = gp.predict(query, return_std=True)
+    mean, std = head(query, True)
+    one = np.array([head(q[None, :], True)[1][0, 0] for q in query])
+    assert std is not None
+    np.testing.assert_allclose(mean[:, 0], want_mean, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(std[:, 0], want_std, rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(one, want_std, rtol=1e-7, atol=1e-12)
+    prior = float(head.prior_std()[0])
+    for share in np.quantile(want_std / prior, [0.1, 0.5, 0.9]):  # each limit: some rows on either side
+        _, bounded = head(query, True, float(share))
+        assert bounded is not None and np.all(bounded[:, 0] >= want_std * (1 - 1e-7))  # never understates
+        np.testing.assert_array_equal(bounded[:, 0] > share * prior, want_std > share * prior)
+
+
 def test_an_l_inverse_that_is_not_lower_triangular_is_refused() -> None:
     L = np.tril(np.random.default_rng(0).uniform(0.1, 1.0, (300, 300)))
     blocks = [np.ascontiguousarray(L[s : s + 100, : s + 100]) for s in range(0, 300, 100)]

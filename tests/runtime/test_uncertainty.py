@@ -26,19 +26,29 @@ from ladpipe.runtime.policy import load_arrays
 T = 10_000_000_000
 
 
-@pytest.fixture(scope="module")
-def head() -> ops.GaussianProcess:
-    """A GP head fitted on 300 weighted rows (two noise levels on the diagonal) in 3 dimensions."""
+@pytest.fixture(scope="module", params=["exact", "projected"])
+def head(request: pytest.FixtureRequest) -> ops.GaussianProcess:
+    """A GP head fitted on 300 weighted rows (two noise levels on the diagonal) in 3 dimensions; ``projected``:
+    its hyper-parameters and 300 inducing points from 300 of 900 rows, conditioned on all 900."""
     from ladpipe.artifacts.convert import convert_model
     from ladpipe.learn.gp import GaussianProcess
 
     rng = np.random.default_rng(11)
-    X = rng.uniform(-1.0, 1.0, size=(300, 3))
-    y = np.sin(2 * X[:, 0]) + X[:, 1] * X[:, 2] + rng.normal(0.0, 0.05, 300)
-    w = np.where(rng.uniform(size=300) < 0.3, 2.0, 1.0)
-    gp = GaussianProcess(kernel="matern32", n_restarts=0, max_iter=10, random_state=0).fit(X, y, sample_weight=w)
+    n = 300 if request.param == "exact" else 900
+    X = rng.uniform(-1.0, 1.0, size=(n, 3))
+    y = np.sin(2 * X[:, 0]) + X[:, 1] * X[:, 2] + rng.normal(0.0, 0.05, n)
+    w = np.where(rng.uniform(size=n) < 0.3, 2.0, 1.0)
+    gp = GaussianProcess(kernel="matern32", n_restarts=0, max_iter=10, random_state=0).fit(
+        X[:300], y[:300], sample_weight=w[:300])
+    if request.param == "projected":
+        gp.condition(X, y, w)
+        assert gp.sparse_
     ((spec, arrays),) = convert_model(gp, 3)
-    assert spec["eig_floor"] <= float(np.min(gp.train_noise_)) and arrays["eig_vectors"].shape == (256, 300)
+    assert arrays["eig_vectors"].shape == (256, 300)
+    A = gp.L_ @ gp.L_.T  # the floor holds every eigenvalue of A (kernel plus noise only for the exact GP)
+    assert 0 < spec["eig_floor"] <= float(np.linalg.eigvalsh(A)[0])
+    if request.param == "exact":
+        assert spec["eig_floor"] <= float(np.min(gp.train_noise_))
     return ops.GaussianProcess(spec, arrays)
 
 
