@@ -5,16 +5,19 @@ when already built under ``--work``), then runs the full 154-cell sweep (``ladpi
 ``sweep:`` budget, reducers and models null) in a child process and records its wall time, its CPU seconds, the
 peak resident memory of its whole process tree (sampled every 0.2 s: the sweep and its workers together), the
 selected cell (lowest CV RMSE on the training courses) and its test RMSE against the dataset's floor, and what
-the row caps cost (``metrics.json`` ``cap_cost``: each capped model's best cell refit on more rows). Writes
-``scaling.json``, ``scaling.md`` (the table) and ``scaling.png`` (the picture) under ``--work``.
+the row caps cost (``metrics.json`` ``cap_cost``: each capped model's best cell as shipped against an exact refit
+on more rows). ``--gp-fit capped`` runs the GPs' final fits as before inducing points (``sweep.gp_condition_all``
+false: the posterior on the capped rows only), so both fits stand in one table. Writes ``scaling.json``,
+``scaling.md`` (the table) and ``scaling.png`` (the picture) under ``--work``.
 
     .venv/bin/python benchmarks/bench_scaling.py                       # 10, 30, 100 minutes per course
+    .venv/bin/python benchmarks/bench_scaling.py --minutes 10,30 --gp-fit capped   # the same, GPs on the cap only
     .venv/bin/python benchmarks/bench_scaling.py --minutes 10,30 --build-only
     .venv/bin/python benchmarks/bench_scaling.py --minutes 100 --executor dask   # a local 2-worker cluster
 
-Target: 100 minutes per course, the full grid within 45 minutes on 2 cores (``--executor dask`` runs the same grid
-on a local Dask cluster of 2 single-threaded workers through the sweep's executor; its table must equal the local
-one's).
+Target (issue 26): 100 minutes per course, the full grid within 30 minutes on 2 cores, the selected cell within
+1.10x the floor (``--executor dask`` runs the same grid on a local Dask cluster of 2 single-threaded workers through
+the sweep's executor; its table must equal the local one's).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import argparse
 import json
 import shutil
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -31,8 +35,17 @@ from typing import Any
 import psutil
 
 ROOT = Path(__file__).resolve().parents[1]
-LADPIPE = str(ROOT / ".venv" / "bin" / "ladpipe")
-TARGET_100_S = 45 * 60
+LADPIPE = str(Path(sys.executable).parent / "ladpipe")  # the console script of the Python running this
+TARGET_100_S = 30 * 60
+TARGET_100_FLOOR = 1.10
+
+
+#: ``--gp-fit`` choices and how the table names them (runs from before the option are ``capped``).
+_GP_FITS = {"all": "every row via inducing points", "capped": "capped rows only"}
+
+
+def _run_key(r: dict[str, Any]) -> tuple[float, str, str]:
+    return r["minutes"], r["executor"], r.get("gp_fit", "capped")
 
 
 def _run(*args: str) -> None:
@@ -99,15 +112,16 @@ class TreeMemory:
         self._thread.join()
 
 
-def _params_file(work: Path, executor: str, scheduler: str | None) -> Path:
-    """params.yaml with the full grid (reducers and models null) and the chosen executor."""
+def _params_file(work: Path, executor: str, scheduler: str | None, gp_fit: str) -> Path:
+    """params.yaml with the full grid (reducers and models null), the chosen executor and GP final fit."""
     import yaml
 
     doc = yaml.safe_load((ROOT / "params.yaml").read_text())
     doc["sweep"]["reducers"] = None
     doc["sweep"]["models"] = None
+    doc["sweep"]["gp_condition_all"] = gp_fit == "all"
     doc["cluster"] = {"executor": executor, "scheduler": scheduler}
-    path = work / f"params-{executor}.yaml"
+    path = work / f"params-{executor}-{gp_fit}.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
 
@@ -153,24 +167,27 @@ def _same_tables(a: Path, b: Path) -> bool:
 
 def write_outputs(work: Path, new: list[dict[str, Any]]) -> None:
     """scaling.json, scaling.md (the table) and scaling.png (sweep time, peak memory and RMSE against minutes);
-    earlier runs' sizes stay in them unless measured again (same minutes and executor)."""
+    earlier runs' sizes stay in them unless measured again (same minutes, executor and GP fit)."""
     path = work / "scaling.json"
     old = json.loads(path.read_text()) if path.exists() else []
-    fresh = {(r["minutes"], r["executor"]) for r in new}
-    results = sorted([r for r in old if (r["minutes"], r["executor"]) not in fresh] + new,
-                     key=lambda r: (r["executor"], r["minutes"]))
+    fresh = {_run_key(r) for r in new}
+    results = sorted([r for r in old if _run_key(r) not in fresh] + new,
+                     key=lambda r: (r["executor"], r.get("gp_fit", "capped"), r["minutes"]))
     path.write_text(json.dumps(results, indent=2) + "\n")
-    lines = ["| minutes per course | executor | training rows | sweep wall (min) | sweep CPU (min) | peak RSS (MiB) | "
-             "selected cell | test RMSE | x floor | cap cost (selected) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| minutes per course | executor | GP final fit | training rows | sweep wall (min) | sweep CPU (min) | "
+             "peak RSS (MiB) | selected cell | test RMSE | x floor | cap cost (selected) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         m = r["metrics"]
         sel = m.get("selected") or {}
         cap = (m.get("cap_cost") or {}).get(sel.get("model") or "", {})
-        cap_txt = (f"{cap['test_rmse_capped']:.4f} at {cap['rows_capped']} rows vs {cap['test_rmse_more']:.4f} at "
+        shipped = (f"on {cap.get('rows_conditioned')} rows via {cap['rows_capped']}" if cap.get("sparse")
+                   else f"at {cap.get('rows_capped')} rows")
+        cap_txt = (f"{cap['test_rmse_capped']:.4f} {shipped} vs {cap['test_rmse_more']:.4f} exact on "
                    f"{cap['rows_more']}" if cap else "not capped")
         over = sel.get("test_over_floor")
-        lines.append(f"| {r['minutes']:g} | {r['executor']} | {r['n_train']} | {r['wall_s'] / 60:.1f} | "
+        lines.append(f"| {r['minutes']:g} | {r['executor']} | {_GP_FITS[r.get('gp_fit', 'capped')]} | "
+                     f"{r['n_train']} | {r['wall_s'] / 60:.1f} | "
                      f"{r['cpu_s'] / 60:.1f} | "
                      f"{r['peak_rss_mib']:.0f} | {sel.get('cell')} | {sel.get('test_rmse', float('nan')):.4f} | "
                      f"{over if over is None else f'{over:.2f}x'} | {cap_txt} |")
@@ -181,12 +198,13 @@ def write_outputs(work: Path, new: list[dict[str, Any]]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    results = [r for r in results if r["executor"] == "local"] or results
+    results = [r for r in results if r["executor"] == "local" and r.get("gp_fit", "capped") == "all"] or results
     minutes = [r["minutes"] for r in results]
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), constrained_layout=True)
     axes[0].plot(minutes, [r["wall_s"] / 60 for r in results], "o-", label="wall")
     axes[0].plot(minutes, [r["cpu_s"] / 60 for r in results], "s--", label="CPU (all processes)")
-    axes[0].axhline(TARGET_100_S / 60, color="grey", lw=0.8, ls=":", label="45-min target (100 min/course)")
+    axes[0].axhline(TARGET_100_S / 60, color="grey", lw=0.8, ls=":",
+                    label=f"{TARGET_100_S / 60:.0f}-min target (100 min/course)")
     axes[0].set(xlabel="driving per training course (min)", ylabel="full-grid sweep (min)", xscale="log")
     axes[0].legend(fontsize=7)
     axes[1].plot(minutes, [r["peak_rss_mib"] for r in results], "o-")
@@ -216,6 +234,8 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("/tmp/ladpipe-bench-scaling"))
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--executor", choices=("local", "dask"), default="local")
+    ap.add_argument("--gp-fit", choices=tuple(_GP_FITS), default="all",
+                    help="all: GPs condition on every row through their capped rows (default); capped: on those only")
     ap.add_argument("--build-only", action="store_true", help="only build the datasets")
     ap.add_argument("--plot-only", action="store_true", help="redraw the table and picture from scaling.json")
     args = ap.parse_args()
@@ -230,14 +250,16 @@ def main() -> None:
         return
     cluster, scheduler = _dask_cluster() if args.executor == "dask" else (None, None)
     try:
-        params = _params_file(args.work, args.executor, scheduler)
+        params = _params_file(args.work, args.executor, scheduler, args.gp_fit)
         results = []
         for m in sizes:
             ds, build = built[m]
-            out = args.work / f"{m:g}min" / f"sweep-{args.executor}"
-            res = {"minutes": m, "executor": args.executor, "build_seconds": build, **run_sweep(ds, out, params,
-                                                                                              args.jobs)}
-            local = args.work / f"{m:g}min" / "sweep-local"
+            suffix = "" if args.gp_fit == "all" else f"-{args.gp_fit}"
+            out = args.work / f"{m:g}min" / f"sweep-{args.executor}{suffix}"
+            res = {"minutes": m, "executor": args.executor, "gp_fit": args.gp_fit, "build_seconds": build,
+                   "load_before": list(psutil.getloadavg()), **run_sweep(ds, out, params, args.jobs)}
+            res["load_after"] = list(psutil.getloadavg())
+            local = args.work / f"{m:g}min" / f"sweep-local{suffix}"
             if args.executor == "dask" and (local / "table.json").exists():
                 res["same_table_as_local"] = _same_tables(out, local)
             results.append(res)
@@ -249,8 +271,10 @@ def main() -> None:
             cluster.close()
     big = [r for r in results if r["minutes"] >= 100]
     for r in big:
-        print(f"100 min/course target: {r['wall_s'] / 60:.1f} min of 45 -> "
-              f"{'ok' if r['wall_s'] <= TARGET_100_S else 'MISSED'}")
+        over = (r["metrics"].get("selected") or {}).get("test_over_floor") or float("inf")
+        print(f"100 min/course target: {r['wall_s'] / 60:.1f} min of {TARGET_100_S / 60:.0f} -> "
+              f"{'ok' if r['wall_s'] <= TARGET_100_S else 'MISSED'}; selected {over:.2f}x the floor of "
+              f"{TARGET_100_FLOOR:.2f}x -> {'ok' if over <= TARGET_100_FLOOR else 'MISSED'}")
 
 
 if __name__ == "__main__":
