@@ -537,6 +537,8 @@ def budget_given(params: SweepParams) -> dict[str, str]:
             evals = params.gp_evals_ard if "ARD" in name else params.gp_evals
             text = (f"marginal likelihood, each fit capped at {evals:g} full-size evaluations; one fit per fold of "
                     f"{folds} for the CV RMSE; final fit on {rows}")
+            if cap is not None and params.gp_condition_all:
+                text += ", then conditioned on every row through those rows as inducing points"
         elif not spec.space:
             text = f"nothing to tune; CV over {folds}; final fit on {rows}"
         else:

@@ -46,6 +46,8 @@ def test_budget_given_names_every_model_and_its_bounds() -> None:
     assert set(given) == set(models_module.MODELS)
     assert "8 TPE trials" in given["Ridge"] and "3 block folds" in given["Ridge"]
     assert "8 full-size evaluations" in given["GP-Matern32-ARD"] and "<= 2,000 rows" in given["GP-SE"]
+    assert given["GP-SE"].endswith("then conditioned on every row through those rows as inducing points")
+    assert "inducing" not in budget_given(SweepParams(gp_condition_all=False))["GP-SE"]
     assert "16 trees per tuning fit, 100 in the final fit" in given["RandomForest"]
     assert "50,000 iterations" in given["SVR-Gauss"]
 

@@ -71,3 +71,16 @@ def test_without_a_floor_rmses_stand_alone(tmp_path: Path) -> None:
     md, summary = _report(tmp_path, {"rate_hz": 4.0})
     assert "floor_rmse" not in summary and "No measured floor" in md
     assert "| SubSamp16 | **0.1500** | 0.2000 † |" in md
+
+
+def test_the_caps_line_says_how_a_gp_was_conditioned() -> None:
+    """The report's caps paragraph names a sparse GP's rows and inducing points, and a capped fit's rows."""
+    from ladpipe.report.build import _caps_line
+
+    meta = {"row_caps": {"GP-SE": {"fit": 2000, "tune": 1500, "loco": 1500}}, "n_train": 4306}
+    cost = {"cell": "SubSamp4__GP-SE", "rows_capped": 2000, "rows_more": 4306, "n_train": 4306,
+            "test_rmse_capped": 0.0621, "test_rmse_more": 0.0622}
+    sparse = _caps_line(meta, ["GP-SE"], {"GP-SE": {**cost, "rows_conditioned": 4306, "sparse": True}})
+    assert "0.0621 conditioned on 4,306 rows through its 2,000 as inducing points, 0.0622 on all rows" in sparse
+    capped = _caps_line(meta, ["GP-SE"], {"GP-SE": {**cost, "rows_conditioned": 2000, "sparse": False}})
+    assert "0.0621 at 2,000 rows, 0.0622 on all rows" in capped
