@@ -40,6 +40,8 @@ sweep:                   # owned by ladpipe.learn (ladpipe/learn/config.py docum
   cap_check_rows: 8000   # what a capped model's row cap costs: its best cell refit on this many rows (all if fewer)
   gp_condition_all: true # GPs: hyper-parameters on the cap's rows, posterior on every row through them as inducing
                          # points (false: on the cap's rows only)
+  gp_inducing: null      # at most this many of the cap's rows as inducing points (null: all): with a larger
+                         # fit_max_train, better hyper-parameters at the same artifact size and tick
                          # the shipped cell: the lowest cv_rmse (training courses only), metrics.json `selected`
   fit_max_train: {}      # per model, the rows of its final fit: overrides the code's caps (GPs 2,000, SVRs and forest
                          # 3,000; null = every row), e.g. `dvc exp run -S '+sweep.fit_max_train.GP-Matern32-ARD=8000'`

@@ -34,6 +34,10 @@ F64 = npt.NDArray[np.float64]
 
 _BLOCK_ELEMENTS = 1 << 22  # k(Z, x) block: m x (this / m) doubles (32 MiB)
 _JITTER_TRIES = 8
+#: Diagonal added to Kzz, relative to the signal variance: Kzz has no noise term, and with long lengthscales it
+#: factors (barely) while Lz^-1 amplifies rounding past every digit; this bounds cond(Kzz) to about m / 1e-6, as
+#: the noise floor bounds the exact GP's (``gp._NOISE_FLOOR``).
+KZZ_JITTER = 1e-6
 #: Smallest eigenvalue of Q kept in :func:`std_factor`: a direction the data do not inform at all (q = 0) would
 #: make A infinite there; at this floor its variance reduction is under 1e-12 of the prior, and A stays finite.
 _Q_FLOOR = 1e-12
@@ -50,32 +54,35 @@ class SparsePosterior:
     jitter: float
 
 
-def _cholesky(A: F64, step: float) -> tuple[F64, float]:
-    """Lower Cholesky factor of A (+ jitter escalated from ``step`` on failure) and the jitter added."""
-    added = 0.0
+def _cholesky(A: F64, first: float, step: float) -> tuple[F64, float]:
+    """Lower Cholesky factor of A + ``first`` I (the jitter then escalated from ``step`` by 10x on failure) and the
+    jitter added."""
+    added = first
     for _ in range(_JITTER_TRIES + 1):
         try:
             B = A.copy()
             B[np.diag_indices_from(B)] += added
             return linalg.cholesky(B, lower=True, check_finite=False), added
         except linalg.LinAlgError:
-            added = step if added == 0.0 else added * 10.0
+            added = max(step, added * 10.0)
     raise ValueError("the inducing points' kernel matrix is not positive definite even with jitter; "
                      "try a larger jitter")
 
 
 def projected_posterior(Zs: F64, Xs: F64, Y: F64, w: F64, *, signal_var: float, noise_var: float, kernel: str,
-                        jitter: float) -> SparsePosterior:
+                        jitter: float = KZZ_JITTER, step: float = 1e-8) -> SparsePosterior:
     """The posterior through inducing points ``Zs`` (m, d) on rows ``Xs`` (n, d), both divided by the
     lengthscales, normalised targets ``Y`` (n, k) and weights ``w`` (n,, positive; noise ``noise_var / w``).
 
-    ``jitter`` (relative to ``signal_var``) is added to Kzz only if its Cholesky fails, escalating by 10x.
+    ``jitter`` (relative to ``signal_var``) is added to Kzz's diagonal; if its Cholesky still fails, the jitter
+    escalates by 10x from ``step`` (also relative).
     """
     from ladpipe.learn.gp import _kernel_scaled  # gp imports this module lazily: no cycle at import time
 
     m, n = Zs.shape[0], Xs.shape[0]
     sq_z = (Zs * Zs).sum(1)
-    Lz, added = _cholesky(_kernel_scaled(Zs, Zs, sq_z, signal_var, kernel), jitter * signal_var)
+    Lz, added = _cholesky(_kernel_scaled(Zs, Zs, sq_z, signal_var, kernel), jitter * signal_var,
+                          max(step, jitter) * signal_var)
     sq_x = (Xs * Xs).sum(1)
     Q = np.zeros((m, m), order="F")
     b = np.zeros((m, Y.shape[1]))

@@ -108,14 +108,15 @@ def fit_features(reducer: str, X: FloatArray, *, n_scan: int, seed: int, cache_d
 
 def fit_pipeline(reducer: str, model: str, hyper: Mapping[str, Any], X: FloatArray, y: FloatArray, *,
                  w: FloatArray, n_scan: int, seed: int, cache_dir: Path | None = None,
-                 max_train: int | None = None, condition_all: bool = False) -> Pipeline:
+                 max_train: int | None = None, condition_all: bool = False,
+                 n_inducing: int | None = None) -> Pipeline:
     """Fit reduce -> scale -> model on these (training) rows and return the fitted Pipeline.
 
     The model is fitted on at most ``max_train`` seeded random rows (None: all; callers pass the model's cap,
     :meth:`SweepParams.fit_cap`); the scaler sees them all, the reducer all or its own sample cap (autoencoders).
     With ``condition_all`` a model that can condition on more rows than it was fitted on (the GPs:
     :meth:`ladpipe.learn.gp.GaussianProcess.condition`) then conditions on every row at its fitted
-    hyper-parameters, through the capped rows as inducing points.
+    hyper-parameters, through the capped rows (or a seeded ``n_inducing`` of them) as inducing points.
     """
     y = target(y)
     red, scaler, Z = fit_features(reducer, X, n_scan=n_scan, seed=seed, cache_dir=cache_dir)
@@ -123,7 +124,7 @@ def fit_pipeline(reducer: str, model: str, hyper: Mapping[str, Any], X: FloatArr
     n_targets = 1 if y.ndim == 1 else y.shape[1]
     est = _fit(make_model(model, hyper, seed, n_targets), Z[rows], y[rows], w[rows])
     if condition_all and rows.size < X.shape[0] and hasattr(est, "condition"):
-        est.condition(Z, y, w)
+        est.condition(Z, y, w, n_inducing=n_inducing)
     if isinstance(est, BinnedGradientBoosting):  # its booster splits on raw features: a stock, exportable model
         est = est.booster_
     return Pipeline([("reduce", red), ("scale", scaler), ("model", est)])
@@ -187,7 +188,7 @@ def fit_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams | N
     phases.mark("tune")
     pipe = fit_pipeline(reducer, model, hyper, train.X, train.y, w=train.weight, n_scan=train.n_scan,
                         seed=params.seed, cache_dir=cache_dir, max_train=params.fit_cap(model),
-                        condition_all=params.gp_condition_all)
+                        condition_all=params.gp_condition_all, n_inducing=params.gp_inducing)
     phases.mark("fit")
     phases.record(info)
     info["fitted"] = fitted_summary(pipe)

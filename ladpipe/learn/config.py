@@ -18,9 +18,9 @@ __all__ = ["SweepParams", "load_sweep_params"]
 
 #: Settings that choose what runs or how the sweep ends, never what a cell computes (not in a cell's key).
 _NOT_IN_RESULTS = ("reducers", "models", "allow_failed", "cap_check_rows")
-#: In a cell's key only through its own model's cap (:meth:`SweepParams.fit_cap`): raising the ARD GP's cap reruns
-#: only the ARD GP's cells.
-_PER_MODEL = ("fit_max_train",)
+#: In a cell's key only through its own model's final fit (:meth:`SweepParams.final_fit`): raising the ARD GP's cap
+#: reruns only the ARD GP's cells, and how GPs condition only the GPs' cells.
+_PER_MODEL = ("fit_max_train", "gp_condition_all", "gp_inducing")
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,9 @@ class SweepParams:
     # GPs' final fit: hyper-parameters on the cap's rows, then the posterior on every training row through those rows
     # as inducing points (ladpipe.learn.gp.GaussianProcess.condition); false: on the cap's rows only
     gp_condition_all: bool = True
+    # With gp_condition_all: at most this many of the cap's rows as inducing points (None: all of them), so that a
+    # larger fit_max_train (better hyper-parameters) keeps the artifact's size and the chair's tick
+    gp_inducing: int | None = None
     # Per model, the rows of its final fit, overriding ModelSpec.max_train (an int, or None for every training row);
     # a lab with more data raises a cap the report says costs RMSE (ladpipe.learn.caps).
     fit_max_train: dict[str, int | None] = field(default_factory=dict)
@@ -62,6 +65,16 @@ class SweepParams:
         from ladpipe.learn.models import MODELS
 
         return self.fit_max_train[model] if model in self.fit_max_train else MODELS[model].max_train
+
+    def final_fit(self, model: str) -> dict[str, Any]:
+        """What decides ``model``'s final fit besides the shared budget (in its cells' keys only): its row cap, and
+        for a GP how its posterior conditions on the other rows."""
+        from ladpipe.learn.models import MODELS
+
+        out: dict[str, Any] = {"cap": self.fit_cap(model)}
+        if MODELS[model].tuning == "marginal-likelihood":
+            out.update(condition_all=self.gp_condition_all, inducing=self.gp_inducing)
+        return out
 
     def loco_cap(self, model: str) -> int:
         """The rows each leave-one-course-out fit of ``model`` sees at most: as in tuning, within its own cap."""
@@ -136,6 +149,12 @@ def params_from_mapping(section: dict[str, Any], path: Path | None = None) -> Sw
             continue
         if key == "fit_max_train":
             values[key] = _caps(raw, problems)
+            continue
+        if key == "gp_inducing":
+            if raw is not None and (isinstance(raw, bool) or not isinstance(raw, int) or raw < 1):
+                problems.append(f"sweep.gp_inducing must be a positive row count or null, got {raw!r}")
+            else:
+                values[key] = raw
             continue
         default = getattr(SweepParams(), key)
         kind = type(default)

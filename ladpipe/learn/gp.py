@@ -124,8 +124,8 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     ``X_train_``) through ``X_train_`` as inducing points, the projected-process posterior of
     :mod:`ladpipe.learn._gp_sparse`. Its state has the same form: ``X_train_`` (m, d) the inducing points,
     ``alpha_`` (m,), and ``L_`` a lower-triangular factor of the A with ``var = prior - k^T A^-1 k``, so the
-    formulas below (and the runtime's GP head) serve both; ``train_noise_`` and
-    ``log_marginal_likelihood_value_`` stay those of the m rows.
+    formulas below (and the runtime's GP head) serve both; ``train_noise_`` is the inducing rows' noise and
+    ``log_marginal_likelihood_value_`` that of the hyper-parameter fit's rows.
 
     Prediction for rows x (m, d), with ``kernel_matrix`` above (``kernel`` is this estimator's parameter)::
 
@@ -324,7 +324,7 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         self._L = value
 
     def condition(self, X: npt.ArrayLike, y: npt.ArrayLike, sample_weight: npt.ArrayLike | None = None, *,
-                  max_exact: int = 0) -> GaussianProcess:
+                  max_exact: int = 0, n_inducing: int | None = None) -> GaussianProcess:
         """The posterior on every row of ``X`` (positive weight) at the fitted hyper-parameters; returns self.
 
         Why: the marginal likelihood is optimised on a capped subset (its cost grows as n^3 per evaluation), but
@@ -334,7 +334,12 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         (:mod:`ladpipe.learn._gp_sparse`): the mean costs m kernel evaluations per prediction and the std
         keeps the exact GP's form, so an artifact conditioned on all n rows costs the wheelchair what one on
         the m rows did. ``X_train_`` stays the m inducing points; ``n_conditioned_`` is n, ``sparse_`` True.
+        ``n_inducing`` keeps a seeded subset (``random_state``) of that many of them: hyper-parameters from more
+        rows at the chair's cost of fewer points (what limits the fit is the hyper-parameters' rows more than the
+        inducing points: ``benchmarks/results/scaling.md``).
         """
+        if n_inducing is not None and n_inducing < 1:
+            raise ValueError(f"n_inducing={n_inducing!r} must be at least 1 or None")
         check_is_fitted(self)
         Xa, ya = validate_data(self, X, y, reset=False, multi_output=True, y_numeric=True, dtype=np.float64)
         w = _check_sample_weight(sample_weight, Xa, dtype=np.float64, ensure_non_negative=True)
@@ -354,13 +359,21 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
         from ladpipe.learn._gp_sparse import projected_posterior
 
         Xk, wk = Xa[keep], w[keep]
+        Z = self.X_train_
+        if n_inducing is not None and n_inducing < Z.shape[0]:
+            pick = check_random_state(self.random_state).choice(Z.shape[0], n_inducing, replace=False)
+            pick = np.sort(pick)
+            Z = np.ascontiguousarray(Z[pick])
+            self.X_train_, self.train_noise_ = Z, self.train_noise_[pick]
+            self._Z_train = Z / self.lengthscale_
+            self._sq_train = (self._Z_train**2).sum(1)
         mean = np.broadcast_to(np.asarray(self.y_mean_, dtype=np.float64), (1 if not y_2d else ya.shape[1],))
         scale = np.broadcast_to(np.asarray(self.y_scale_, dtype=np.float64), mean.shape)
         Ys = np.ascontiguousarray((ya.reshape(len(ya), -1)[keep] - mean) / scale)
         with threadpool_limits(limits=self.n_threads):
-            post = projected_posterior(self.X_train_ / self.lengthscale_, Xk / self.lengthscale_, Ys, wk,
+            post = projected_posterior(Z / self.lengthscale_, Xk / self.lengthscale_, Ys, wk,
                                        signal_var=self.signal_var_, noise_var=self.noise_var_,
-                                       kernel=self.kernel, jitter=self.jitter)
+                                       kernel=self.kernel, step=self.jitter)
         self.alpha_ = post.alpha if y_2d else post.alpha[:, 0]
         self.__dict__.pop("_L", None)
         self._sparse = post

@@ -68,8 +68,8 @@ def select_names(spec: str | Sequence[str] | None, known: Iterable[str], kind: s
 
 
 def cell_key(data_hash: str, reducer: str, model: str, params: SweepParams) -> str:
-    """The content key of one cell's result (of the per-model row caps, only this model's)."""
-    return digest([data_hash, reducer, model, params.budget_key(), params.fit_cap(model), code_version()])
+    """The content key of one cell's result (of the per-model final-fit settings, only this model's)."""
+    return digest([data_hash, reducer, model, params.budget_key(), params.final_fit(model), code_version()])
 
 
 def cluster_settings(params_path: Path | None, executor: str | None, scheduler: str | None
@@ -538,7 +538,9 @@ def budget_given(params: SweepParams) -> dict[str, str]:
             text = (f"marginal likelihood, each fit capped at {evals:g} full-size evaluations; one fit per fold of "
                     f"{folds} for the CV RMSE; final fit on {rows}")
             if cap is not None and params.gp_condition_all:
-                text += ", then conditioned on every row through those rows as inducing points"
+                points = "those rows" if params.gp_inducing is None or params.gp_inducing >= cap else (
+                    f"{params.gp_inducing:,} of those rows")
+                text += f", then conditioned on every row through {points} as inducing points"
         elif not spec.space:
             text = f"nothing to tune; CV over {folds}; final fit on {rows}"
         else:
@@ -588,6 +590,7 @@ def write_tables(out: Path, docs: list[dict[str, Any]], dataset: Dataset, params
             "models": {name: {"tuning": spec.tuning, "max_train": params.fit_cap(name), "note": spec.note}
                        for name, spec in MODELS.items()},
             "row_caps": row_caps(params), "given": budget_given(params), "n_train": int(dataset.train_mask.sum()),
+            "gp_final_fit": {"condition_all": params.gp_condition_all, "inducing": params.gp_inducing},
             "floor": floor,
             "ran_this_time": ran, "seconds_this_time": seconds, "metrics": metrics}
     write_json(out / "table.json", _clean({"meta": meta, "rows": rows}))

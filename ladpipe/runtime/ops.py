@@ -293,10 +293,13 @@ STD_MIN_VECTORS = EIG_CHUNK
 class GaussianProcess(Head):
     """``signal_var * k(|x - x_i| / lengthscale) @ alpha`` rescaled; the latent std from ``A = K + noise``.
 
+    The ``x_i`` are the training rows, or a GP's inducing points where it conditions on more rows through them
+    (``ladpipe.learn._gp_sparse``: then ``A^-1 = Kzz^-1 - S^-1``; the head computes the same formulas).
     The exact variance is ``prior - |L^-1 k|^2`` from row blocks of ``L^-1`` (reading all of it, ``n^2 / 2``
     doubles a tick). Artifacts that store ``A``'s top eigenvectors ``U_r`` (rows of ``eig_vectors``), its top
     eigenvalues ``mu`` (descending, ``eig_values``) and ``eig_floor`` (a guaranteed lower bound on every
-    eigenvalue: the smallest diagonal noise term, as ``K`` is positive semi-definite) also give, for the
+    eigenvalue: the smallest diagonal noise term, as ``K`` is positive semi-definite; for inducing points the
+    inverse of ``A^-1``'s largest eigenvalue, with an allowance for rounding) also give, for the
     fallback's decision, bounds that need only a few rows of ``U^T``: with ``c = U_r^T k`` and
     ``res = |k|^2 - |c|^2 >= 0`` the part of ``k`` outside those vectors,
     ``q = k^T A^-1 k`` lies in ``[q_r + res / mu_{r+1}, q_r + res / eig_floor]`` where ``q_r = sum c_i^2 / mu_i``,

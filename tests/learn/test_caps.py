@@ -48,6 +48,7 @@ def test_budget_given_names_every_model_and_its_bounds() -> None:
     assert "8 full-size evaluations" in given["GP-Matern32-ARD"] and "<= 2,000 rows" in given["GP-SE"]
     assert given["GP-SE"].endswith("then conditioned on every row through those rows as inducing points")
     assert "inducing" not in budget_given(SweepParams(gp_condition_all=False))["GP-SE"]
+    assert "through 500 of those rows as inducing points" in budget_given(SweepParams(gp_inducing=500))["GP-SE"]
     assert "16 trees per tuning fit, 100 in the final fit" in given["RandomForest"]
     assert "50,000 iterations" in given["SVR-Gauss"]
 
@@ -82,6 +83,7 @@ def test_gp_condition_all_false_ships_the_capped_posterior(tmp_path: Path, datas
     monkeypatch.setitem(models_module.MODELS, "GP-SE", replace(spec, max_train=60))
     capped = replace(FAST, gp_condition_all=False)
     assert cell_key("d", "SubSamp4", "GP-SE", capped) != cell_key("d", "SubSamp4", "GP-SE", FAST)
+    assert cell_key("d", "SubSamp4", "LR", capped) == cell_key("d", "SubSamp4", "LR", FAST)  # only GP cells rerun
     costs = {}
     for name, params in (("all", FAST), ("capped", capped)):
         sweep_dataset(dataset, tmp_path / name, params, ["SubSamp4"], ["GP-SE"], jobs=1, progress=False)

@@ -65,3 +65,16 @@ def test_fit_max_train_overrides_one_model_and_names_every_problem(tmp_path: Pat
     p.write_text("sweep:\n  fit_max_train: [GP-SE]\n")
     with pytest.raises(UsageError, match="must be a mapping"):
         load_sweep_params(p)
+
+
+def test_gp_inducing_is_a_positive_count_or_null_and_keys_only_gp_cells(tmp_path: Path) -> None:
+    p = tmp_path / "params.yaml"
+    p.write_text("sweep:\n  gp_inducing: 500\n  gp_condition_all: true\n")
+    params = load_sweep_params(p)
+    assert params.gp_inducing == 500 and "gp_inducing" not in params.budget_key()
+    assert params.final_fit("GP-SE") == {"cap": 2000, "condition_all": True, "inducing": 500}
+    assert params.final_fit("Ridge") == {"cap": None}
+    for bad in ("0", "2.5", "true", "[1]"):
+        p.write_text(f"sweep:\n  gp_inducing: {bad}\n")
+        with pytest.raises(UsageError, match=r"sweep\.gp_inducing must be a positive row count or null"):
+            load_sweep_params(p)

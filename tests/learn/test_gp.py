@@ -487,7 +487,7 @@ def _dtc_dense(gp: GaussianProcess, Z: FloatArray, X: FloatArray, y: FloatArray,
                Xt: FloatArray) -> tuple[FloatArray, FloatArray]:
     """The projected-process (DTC) predictive by its textbook formula, dense inverses, normalised units."""
     ls, s2, kern = gp.lengthscale_, gp.signal_var_, gp.kernel
-    Kzz = kernel_matrix(Z, Z, ls, s2, kern)
+    Kzz = kernel_matrix(Z, Z, ls, s2, kern) + gp.jitter_ * np.eye(len(Z))  # the jitter the fit added
     Kzx = kernel_matrix(Z, X, ls, s2, kern)
     Kzt = kernel_matrix(Z, Xt, ls, s2, kern)
     lam_inv = w / gp.noise_var_
@@ -536,7 +536,7 @@ def test_every_row_as_inducing_point_is_the_exact_gp(kernel: str) -> None:
                                                   noise_var=1e-3, y_mean=0.2, y_scale=0.7)
     Zs = X / gp.lengthscale_
     ys = ((y - 0.2) / 0.7)[:, None]
-    post = projected_posterior(Zs, Zs, ys, w, signal_var=1.3, noise_var=1e-3, kernel=kernel, jitter=gp.jitter)
+    post = projected_posterior(Zs, Zs, ys, w, signal_var=1.3, noise_var=1e-3, kernel=kernel, jitter=0.0)
     assert post.jitter == 0.0 and gp.jitter_ == 0.0
     np.testing.assert_allclose(post.alpha[:, 0], gp.alpha_, rtol=0, atol=1e-10 * np.abs(gp.alpha_).max())
     L = std_factor(post.Lz, post.Q)
@@ -572,3 +572,29 @@ def test_condition_is_exact_up_to_max_exact_and_deterministic() -> None:
         np.testing.assert_array_equal(got, again)
     with pytest.raises(ValueError, match="shape"):
         fitted().condition(X, y)
+
+
+def test_condition_keeps_a_seeded_subset_as_inducing_points() -> None:
+    """``n_inducing``: a seeded subset of the fit's rows becomes the inducing points (their noise with them), the
+    posterior is the projected one through exactly those, and the choice repeats for a seed."""
+    rng = np.random.default_rng(4)
+    X = rng.uniform(-2, 2, size=(400, 2))
+    y = np.sin(2 * X[:, 0]) * np.cos(X[:, 1]) + 0.1 * rng.standard_normal(400)
+    w = np.where(np.arange(400) % 4 == 0, 2.0, 1.0)
+
+    def fitted() -> GaussianProcess:
+        return GaussianProcess(kernel="matern32", ard=True, max_iter=30, n_restarts=0, random_state=3).fit(
+            X[:150], y[:150], w[:150])
+
+    gp = fitted().condition(X, y, w, n_inducing=60)
+    assert gp.sparse_ and gp.X_train_.shape == (60, 2) and gp.train_noise_.shape == (60,)
+    rows = [int(np.flatnonzero((X[:150] == z).all(1))[0]) for z in gp.X_train_]
+    np.testing.assert_allclose(gp.train_noise_, gp.noise_var_ / w[rows] + fitted().jitter_)
+    Xt = X[:40] + 0.05
+    mean, std = gp.predict(Xt, return_std=True)
+    want_mean, want_std = _dtc_dense(gp, X[rows], X, y, w=w, Xt=Xt)
+    np.testing.assert_allclose(mean, want_mean, rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(std, want_std, rtol=1e-6, atol=1e-8)
+    np.testing.assert_array_equal(fitted().condition(X, y, w, n_inducing=60).X_train_, gp.X_train_)
+    with pytest.raises(ValueError, match="n_inducing"):
+        fitted().condition(X, y, w, n_inducing=0)
