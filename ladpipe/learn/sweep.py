@@ -40,8 +40,8 @@ __all__ = ["cell_key", "cluster_settings", "expected_seconds", "run_sweep", "swe
 
 
 def cell_key(data_hash: str, reducer: str, model: str, params: SweepParams) -> str:
-    """The content key of one cell's result (of the per-model row caps, only this model's)."""
-    return digest([data_hash, reducer, model, params.budget_key(), params.fit_cap(model), code_version()])
+    """The content key of one cell's result (of the per-model final-fit settings, only this model's)."""
+    return digest([data_hash, reducer, model, params.budget_key(), params.final_fit(model), code_version()])
 
 
 def cluster_settings(cluster: ClusterParams, executor: str | None, scheduler: str | None) -> tuple[str, str | None]:

@@ -163,6 +163,10 @@ def budget_given(params: SweepParams) -> dict[str, str]:
             evals = params.gp_evals_ard if "ARD" in name else params.gp_evals
             text = (f"marginal likelihood, each fit capped at {evals:g} full-size evaluations; one fit per fold of "
                     f"{folds} for the CV RMSE; final fit on {rows}")
+            if cap is not None and params.gp_condition_all:
+                points = "those rows" if params.gp_inducing is None or params.gp_inducing >= cap else (
+                    f"{params.gp_inducing:,} of those rows")
+                text += f", then conditioned on every row through {points} as inducing points"
         elif not spec.space:
             text = f"nothing to tune; CV over {folds}; final fit on {rows}"
         else:
@@ -212,6 +216,7 @@ def write_tables(out: Path, docs: list[dict[str, Any]], dataset: Dataset, params
             "models": {name: {"tuning": spec.tuning, "max_train": params.fit_cap(name), "note": spec.note}
                        for name, spec in MODELS.items()},
             "row_caps": row_caps(params), "given": budget_given(params), "n_train": int(dataset.train_mask.sum()),
+            "gp_final_fit": {"condition_all": params.gp_condition_all, "inducing": params.gp_inducing},
             "floor": floor,
             "ran_this_time": ran, "seconds_this_time": seconds, "metrics": metrics}
     write_json(out / "table.json", _clean({"meta": meta, "rows": rows}))
