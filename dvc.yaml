@@ -13,6 +13,7 @@ stages:
       - ladpipe/sessions.py
       - ladpipe/runtime
       - ladpipe/blas.py
+      - ladpipe/arrays.py
     params:
       - protocol
       - simulate.minutes
@@ -36,6 +37,7 @@ stages:
       - ladpipe/yamlfile.py
       - ladpipe/runtime
       - ladpipe/blas.py
+      - ladpipe/arrays.py
     params:
       - protocol
     outs:
@@ -57,6 +59,7 @@ stages:
       - ladpipe/topics.py
       - ladpipe/runtime
       - ladpipe/blas.py
+      - ladpipe/arrays.py
       - ladpipe/dataset
       - ladpipe/sim
     params:
@@ -78,6 +81,7 @@ stages:
       - ladpipe/sessions.py
       - ladpipe/runtime
       - ladpipe/blas.py
+      - ladpipe/arrays.py
       - ladpipe/sync
       - ladpipe/ingest/__init__.py
       - ladpipe/ingest/keys.py
@@ -103,6 +107,7 @@ stages:
       - ladpipe/dataset
       - ladpipe/runtime
       - ladpipe/blas.py
+      - ladpipe/arrays.py
       - pipelines
       - ladpipe/sync
       - ladpipe/ingest/__init__.py
@@ -129,6 +134,7 @@ stages:
       - ladpipe/artifacts
       - ladpipe/runtime
       - ladpipe/blas.py
+      - ladpipe/arrays.py
       - ladpipe/__init__.py
       - ladpipe/errors.py
       - ladpipe/yamlfile.py
@@ -157,6 +163,7 @@ stages:
       - ladpipe/sim
       - ladpipe/runtime
       - ladpipe/blas.py
+      - ladpipe/arrays.py
       - ladpipe/__init__.py
       - ladpipe/errors.py
       - ladpipe/yamlfile.py
@@ -190,6 +197,7 @@ stages:
       - ladpipe/dataset
       - ladpipe/runtime
       - ladpipe/blas.py
+      - ladpipe/arrays.py
       - ladpipe/sim
       - pipelines
       - ladpipe/sync

@@ -28,7 +28,7 @@ PKG = REPO / "ladpipe"
 #: everything the pipeline does stands on it, so training and the chair share one feature transform.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors",),
-    ("ladpipe", "yamlfile", "io", "blas", "topics"),
+    ("ladpipe", "yamlfile", "io", "blas", "topics", "arrays"),
     ("runtime",),
     ("protocol", "sessions", "params"),
     ("sim", "ingest"),

@@ -18,12 +18,12 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ladpipe.arrays import F64
 from ladpipe.errors import UsageError
 
 __all__ = ["Converted", "convert_model", "convert_pipeline", "convert_transform"]
 
 Converted = tuple[dict[str, Any], dict[str, npt.NDArray[Any]]]
-F64 = npt.NDArray[np.float64]
 #: Rows of ``L^-1`` per stored block for the GP's standard deviation (bounded temporaries at predict time).
 GP_BLOCK_ROWS = 512
 #: Relative allowance under a projected GP's eigenvalue floor (see ``_eigen``): far above rounding, and far too

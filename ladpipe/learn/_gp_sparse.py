@@ -25,13 +25,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 from scipy import linalg
 from scipy.linalg import blas
 
+from ladpipe.arrays import F64
+
 __all__ = ["SparsePosterior", "projected_posterior", "std_factor"]
 
-F64 = npt.NDArray[np.float64]
 
 _BLOCK_ELEMENTS = 1 << 22  # k(Z, x) block: m x (this / m) doubles (32 MiB)
 _JITTER_TRIES = 8

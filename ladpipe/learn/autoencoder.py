@@ -19,8 +19,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ladpipe.arrays import F64
 from ladpipe.learn.encode import encode, sigmoid
-from ladpipe.learn.reducers import FloatArray, ScanReducer
+from ladpipe.learn.reducers import ScanReducer
 
 __all__ = ["Autoencoder"]
 
@@ -55,7 +56,7 @@ class Autoencoder(ScanReducer):
         self.max_samples = max_samples
         self.random_state = random_state
 
-    def _fit_scan(self, scan: FloatArray) -> None:
+    def _fit_scan(self, scan: F64) -> None:
         if self.n_components < 1:
             raise ValueError(f"n_components must be >= 1, got {self.n_components}")
         if not 0.0 < self.sparsity_target < 1.0:
@@ -76,7 +77,7 @@ class Autoencoder(ScanReducer):
             data = data[np.sort(rng.choice(data.shape[0], self.max_samples, replace=False))]
         self._train(data, sizes)
 
-    def _train(self, data: FloatArray, sizes: list[int]) -> None:
+    def _train(self, data: F64, sizes: list[int]) -> None:
         import torch  # lazy: only fitting an autoencoder needs torch
 
         threads = torch.get_num_threads()
@@ -126,10 +127,10 @@ class Autoencoder(ScanReducer):
         finally:
             torch.set_num_threads(threads)
 
-    def _reduce_scan(self, scan: FloatArray) -> FloatArray:
+    def _reduce_scan(self, scan: F64) -> F64:
         return encode(scan, self.weights_, self.biases_, self.scale_)
 
-    def reconstruct(self, scan: npt.ArrayLike) -> FloatArray:
+    def reconstruct(self, scan: npt.ArrayLike) -> F64:
         """Decode the code of ``scan`` back to scan space (in the input's units)."""
         h = encode(np.asarray(scan, dtype=np.float64), self.weights_, self.biases_, self.scale_)
         for W, b in zip(self.decoder_weights_, self.decoder_biases_, strict=True):

@@ -17,10 +17,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
+from ladpipe.arrays import F64, I64
 from ladpipe.dataset.model import Dataset
 from ladpipe.errors import LadpipeError
 from ladpipe.io import atomic_path, jsonable, write_npz
@@ -39,9 +39,6 @@ from ladpipe.learn.tuning import FoldData, TuneResult, _fit, tune
 
 __all__ = ["cell_name", "cell_record", "evaluate_cell", "fit_cell", "fit_features", "fit_pipeline", "fit_reducer",
            "fitted_summary", "fixed_params", "subsample", "target", "warm_reducer"]
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.int64]
 
 
 class _Phases:
@@ -73,17 +70,17 @@ def cell_name(reducer: str, model: str) -> str:
     return f"{reducer}__{model}"
 
 
-def target(y: FloatArray) -> FloatArray:
+def target(y: F64) -> F64:
     return y[:, 0] if y.ndim == 2 and y.shape[1] == 1 else y
 
 
-def subsample(rows: IntArray, cap: int | None, seed: int) -> IntArray:
+def subsample(rows: I64, cap: int | None, seed: int) -> I64:
     if cap is None or rows.size <= cap:
         return rows
     return np.sort(np.random.default_rng(seed).choice(rows, cap, replace=False))
 
 
-def fit_reducer(name: str, X: FloatArray, *, n_scan: int, seed: int, cache_dir: Path | None = None
+def fit_reducer(name: str, X: F64, *, n_scan: int, seed: int, cache_dir: Path | None = None
                 ) -> ScanReducer:
     """Fit reducer ``name`` on ``X``; autoencoders are cached by content under ``cache_dir``."""
     reducer = make_reducer(name, n_scan, seed)
@@ -99,8 +96,8 @@ def fit_reducer(name: str, X: FloatArray, *, n_scan: int, seed: int, cache_dir: 
     return reducer
 
 
-def fit_features(reducer: str, X: FloatArray, *, n_scan: int, seed: int, cache_dir: Path | None = None
-                 ) -> tuple[ScanReducer, StandardScaler, FloatArray]:
+def fit_features(reducer: str, X: F64, *, n_scan: int, seed: int, cache_dir: Path | None = None
+                 ) -> tuple[ScanReducer, StandardScaler, F64]:
     """The reducer and the standard scaler fitted on these rows, and the rows' scaled reduced features."""
     red = fit_reducer(reducer, X, n_scan=n_scan, seed=seed, cache_dir=cache_dir)
     Z = red.transform(X)
@@ -108,8 +105,8 @@ def fit_features(reducer: str, X: FloatArray, *, n_scan: int, seed: int, cache_d
     return red, scaler, scaler.transform(Z)
 
 
-def fit_pipeline(reducer: str, model: str, hyper: Mapping[str, Any], X: FloatArray, y: FloatArray, *,
-                 w: FloatArray, n_scan: int, seed: int, cache_dir: Path | None = None,
+def fit_pipeline(reducer: str, model: str, hyper: Mapping[str, Any], X: F64, y: F64, *,
+                 w: F64, n_scan: int, seed: int, cache_dir: Path | None = None,
                  max_train: int | None = None, condition_all: bool = False,
                  n_inducing: int | None = None) -> Pipeline:
     """Fit reduce -> scale -> model on these (training) rows and return the fitted Pipeline.
@@ -140,7 +137,7 @@ def fixed_params(model: str, params: SweepParams) -> dict[str, Any]:
     return {"max_evals_full": params.gp_evals_ard if "ARD" in model else params.gp_evals}
 
 
-def _fold_data(reducer: str, train: Dataset, y: FloatArray, folds: list[tuple[IntArray, IntArray]], *,
+def _fold_data(reducer: str, train: Dataset, y: F64, folds: list[tuple[I64, I64]], *,
                params: SweepParams, cache_dir: Path | None) -> list[FoldData]:
     out: list[FoldData] = []
     for i, (tr, val) in enumerate(folds):
@@ -152,7 +149,7 @@ def _fold_data(reducer: str, train: Dataset, y: FloatArray, folds: list[tuple[In
     return out
 
 
-def _training_folds(train: Dataset, params: SweepParams) -> list[tuple[IntArray, IntArray]]:
+def _training_folds(train: Dataset, params: SweepParams) -> list[tuple[I64, I64]]:
     return make_folds(params.folds, train.session, train.t_ns, k=params.n_folds, gap=params.gap,
                       seed=params.seed)
 

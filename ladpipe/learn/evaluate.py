@@ -5,18 +5,18 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from ladpipe.arrays import F64
+
 __all__ = ["block_bootstrap_ci", "grid_rate_hz", "relative_improvement", "rmse", "rmse_by"]
 
-FloatArray = npt.NDArray[np.float64]
 
-
-def rmse(y_true: FloatArray, y_pred: FloatArray) -> float:
+def rmse(y_true: F64, y_pred: F64) -> float:
     """Root mean squared error over every element (all targets pooled)."""
     err = np.asarray(y_pred, dtype=np.float64).reshape(np.shape(y_true)) - y_true
     return float(np.sqrt(np.mean(err**2))) if err.size else float("nan")
 
 
-def rmse_by(y_true: FloatArray, y_pred: FloatArray, groups: npt.NDArray[np.str_]) -> dict[str, float]:
+def rmse_by(y_true: F64, y_pred: F64, groups: npt.NDArray[np.str_]) -> dict[str, float]:
     """RMSE for each non-empty group value."""
     return {str(g): rmse(y_true[groups == g], y_pred[groups == g]) for g in np.unique(groups) if str(g)}
 
@@ -30,7 +30,7 @@ def grid_rate_hz(t_ns: npt.NDArray[np.int64], session: npt.NDArray[np.str_], def
 
 
 def block_bootstrap_ci(
-    y_true: FloatArray, y_pred: FloatArray, session: npt.NDArray[np.str_], t_ns: npt.NDArray[np.int64],
+    y_true: F64, y_pred: F64, session: npt.NDArray[np.str_], t_ns: npt.NDArray[np.int64],
     *, block: int, resamples: int, seed: int, level: float = 0.95,
 ) -> tuple[float, float]:
     """Percentile interval of the RMSE, resampling contiguous time blocks of ``block`` samples per session."""

@@ -14,10 +14,11 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from ladpipe.arrays import I64
+
 __all__ = ["FOLD_KINDS", "Fold", "block_folds", "leave_one_group_out", "make_folds", "random_folds"]
 
-IntArray = npt.NDArray[np.int64]
-Fold = tuple[IntArray, IntArray]  # (train indices, validation indices) into the rows given
+Fold = tuple[I64, I64]  # (train indices, validation indices) into the rows given
 FoldKind = Literal["block", "random"]
 FOLD_KINDS: tuple[str, ...] = ("block", "random")
 
@@ -68,7 +69,7 @@ def make_folds(kind: str, session: npt.NDArray[np.str_], t_ns: npt.NDArray[np.in
     raise ValueError(f"unknown fold kind {kind!r} (known: {', '.join(FOLD_KINDS)})")
 
 
-def leave_one_group_out(groups: npt.NDArray[np.str_]) -> list[tuple[str, IntArray, IntArray]]:
+def leave_one_group_out(groups: npt.NDArray[np.str_]) -> list[tuple[str, I64, I64]]:
     """One ``(group, train, test)`` per group value, when there are at least two groups."""
     values = [str(v) for v in np.unique(groups)]
     if len(values) < 2:

@@ -15,12 +15,12 @@ import numpy.typing as npt
 from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 
+from ladpipe.arrays import F64
+
 __all__ = ["FullScan", "NoScan", "ScanPCA", "ScanReducer", "SubSample", "split_scan"]
 
-FloatArray = npt.NDArray[np.float64]
 
-
-def split_scan(X: FloatArray, n_scan: int) -> tuple[FloatArray, FloatArray]:
+def split_scan(X: F64, n_scan: int) -> tuple[F64, F64]:
     """The scan block and the scalar block of ``X``."""
     return X[:, :n_scan], X[:, n_scan:]
 
@@ -45,38 +45,38 @@ class ScanReducer(TransformerMixin, BaseEstimator):  # type: ignore[misc]
         self._fit_scan(Xv[:, : self.n_scan_])
         return self
 
-    def transform(self, X: npt.ArrayLike) -> FloatArray:
+    def transform(self, X: npt.ArrayLike) -> F64:
         """Reduced scan columns followed by the untouched scalar columns."""
         check_is_fitted(self, "n_scan_")
         Xv = validate_data(self, X, dtype=np.float64, reset=False)
         scan, rest = split_scan(Xv, self.n_scan_)
         return np.hstack([self._reduce_scan(scan), rest])
 
-    def _fit_scan(self, scan: FloatArray) -> None:
+    def _fit_scan(self, scan: F64) -> None:
         raise NotImplementedError
 
-    def _reduce_scan(self, scan: FloatArray) -> FloatArray:
+    def _reduce_scan(self, scan: F64) -> F64:
         raise NotImplementedError
 
 
 class _IndexReducer(ScanReducer):
     """Keeps the scan bins listed in ``indices_``."""
 
-    def _reduce_scan(self, scan: FloatArray) -> FloatArray:
+    def _reduce_scan(self, scan: F64) -> F64:
         return np.asarray(scan[:, self.indices_], dtype=np.float64)
 
 
 class FullScan(_IndexReducer):
     """Keeps every scan bin (the identity)."""
 
-    def _fit_scan(self, scan: FloatArray) -> None:
+    def _fit_scan(self, scan: F64) -> None:
         self.indices_ = np.arange(scan.shape[1], dtype=np.int64)
 
 
 class NoScan(_IndexReducer):
     """Drops the scan: only the scalar features remain."""
 
-    def _fit_scan(self, scan: FloatArray) -> None:
+    def _fit_scan(self, scan: F64) -> None:
         self.indices_ = np.zeros(0, dtype=np.int64)
 
 
@@ -87,7 +87,7 @@ class SubSample(_IndexReducer):
         super().__init__(n_scan=n_scan)
         self.n_bins = n_bins
 
-    def _fit_scan(self, scan: FloatArray) -> None:
+    def _fit_scan(self, scan: F64) -> None:
         if self.n_bins < 1:
             raise ValueError(f"n_bins must be >= 1, got {self.n_bins}")
         n = scan.shape[1]
@@ -102,7 +102,7 @@ class ScanPCA(ScanReducer):
         super().__init__(n_scan=n_scan)
         self.variance = variance
 
-    def _fit_scan(self, scan: FloatArray) -> None:
+    def _fit_scan(self, scan: F64) -> None:
         if not 0.0 < self.variance <= 1.0:
             raise ValueError(f"variance must lie in (0, 1], got {self.variance}")
         self.mean_ = scan.mean(axis=0) if scan.shape[1] else np.zeros(0)
@@ -124,5 +124,5 @@ class ScanPCA(ScanReducer):
         self.components_ = np.ascontiguousarray(vt[:k])
         self.explained_variance_ratio_ = ratio[:k]
 
-    def _reduce_scan(self, scan: FloatArray) -> FloatArray:
+    def _reduce_scan(self, scan: F64) -> F64:
         return np.asarray((scan - self.mean_) @ self.components_.T, dtype=np.float64)

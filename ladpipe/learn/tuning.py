@@ -22,28 +22,26 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
+from ladpipe.arrays import F64
 from ladpipe.learn.models import MODELS, make_model
 from ladpipe.learn.space import sample
 
 __all__ = ["TRIAL_TIME_CAP", "FoldData", "TuneResult", "cross_validate", "time_cap_bound", "tune"]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
 class FoldData:
     """One fold's model inputs, already reduced and scaled with parts fitted on the fold's training rows."""
 
-    Z_train: FloatArray
-    y_train: FloatArray
-    w_train: FloatArray
-    Z_val: FloatArray
-    y_val: FloatArray
+    Z_train: F64
+    y_train: F64
+    w_train: F64
+    Z_val: F64
+    y_val: F64
 
     @cached_property
-    def gram(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    def gram(self) -> tuple[F64, F64, F64, F64]:
         """Inner products ``Z_train Z_train^T``, ``Z_val Z_train^T`` and both row sets' squared norms, computed once
         per fold: every trial of a kernel SVR builds its kernel from them (:func:`_kernel_svr`)."""
         return (self.Z_train @ self.Z_train.T, self.Z_val @ self.Z_train.T,
@@ -102,18 +100,18 @@ class _TrialStopError(Exception):
     """Raised inside a CV run to stop a trial early (pruned or out of time)."""
 
 
-def _fit(est: Any, Z: FloatArray, y: FloatArray, w: FloatArray) -> Any:
+def _fit(est: Any, Z: F64, y: F64, w: F64) -> Any:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # convergence warnings: the iteration caps are deliberate
         return est.fit(Z, y if y.ndim == 1 or y.shape[1] > 1 else y[:, 0], sample_weight=w)
 
 
-def _predict(est: Any, Z: FloatArray, like: FloatArray) -> FloatArray:
+def _predict(est: Any, Z: F64, like: F64) -> F64:
     pred = np.asarray(est.predict(Z), dtype=np.float64)
     return pred.reshape(like.shape)
 
 
-def _kernel_svr(est: Any, fold: FoldData) -> FloatArray:
+def _kernel_svr(est: Any, fold: FoldData) -> F64:
     """Fit a kernel SVR on the fold from its kernel matrix (``kernel="precomputed"``) and predict its validation
     rows: the same kernel values libsvm computes row by row (``x.x + y.y - 2 x.y`` for the RBF distance,
     ``gamma x.y + coef0`` for the polynomial), here from the fold's cached inner products, so a trial pays only

@@ -8,7 +8,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
+
+from ladpipe.arrays import F64
 
 __all__ = [
     "DelayTrack",
@@ -22,8 +23,6 @@ __all__ = [
     "plot_paths",
     "plot_tracks",
 ]
-
-FloatArray = npt.NDArray[np.float64]
 
 
 def _pyplot() -> Any:
@@ -49,12 +48,12 @@ class TrackTrace:
     """Demonstrated and predicted assistance over one test track."""
 
     track: str
-    t_s: FloatArray
-    demonstrated: FloatArray
-    predicted: dict[str, FloatArray]  # label (e.g. "selected: Autoenc16 x GP-Matern32") -> prediction
+    t_s: F64
+    demonstrated: F64
+    predicted: dict[str, F64]  # label (e.g. "selected: Autoenc16 x GP-Matern32") -> prediction
 
 
-def broken_at_gaps(t: FloatArray, *series: FloatArray) -> tuple[FloatArray, ...]:
+def broken_at_gaps(t: F64, *series: F64) -> tuple[F64, ...]:
     """``t`` and ``series`` with a NaN row inserted wherever ticks are missing (a step over 1.5 x the usual one),
     so a line plot shows the gap instead of a straight line across it."""
     t = np.asarray(t, dtype=np.float64)
@@ -90,11 +89,11 @@ def plot_tracks(traces: Sequence[TrackTrace], path: Path, ylabel: str = "angular
 
 def plot_paths(
     *,
-    polygons: Sequence[FloatArray],
-    paths: Sequence[tuple[FloatArray, FloatArray]],
-    points: tuple[FloatArray, FloatArray],
-    demonstrated: FloatArray,
-    predicted: FloatArray | None,
+    polygons: Sequence[F64],
+    paths: Sequence[tuple[F64, F64]],
+    points: tuple[F64, F64],
+    demonstrated: F64,
+    predicted: F64 | None,
     path: Path,
     title: str,
 ) -> Path:
@@ -172,7 +171,7 @@ def plot_grid(rows: Sequence[dict[str, Any]], path: Path, *, best: str | None, b
     return _save(fig, path)
 
 
-def plot_distributions(samples: dict[str, FloatArray], path: Path, *, xlabel: str, title: str,
+def plot_distributions(samples: dict[str, F64], path: Path, *, xlabel: str, title: str,
                        ylabel: str = "ticks") -> Path:
     """One histogram per named sample set (e.g. each stream's sample age), with its median and 99th percentile
     marked."""
@@ -201,14 +200,14 @@ def plot_distributions(samples: dict[str, FloatArray], path: Path, *, xlabel: st
 class DelayTrack:
     """One session's delay path for the figure: knot times (s into the session), delay, band, truth (ms)."""
 
-    t_s: FloatArray
-    delay_ms: FloatArray
-    lo_ms: FloatArray
-    hi_ms: FloatArray
-    truth_ms: FloatArray | None
+    t_s: F64
+    delay_ms: F64
+    lo_ms: F64
+    hi_ms: F64
+    truth_ms: F64 | None
 
 
-def plot_alignment(curves: dict[str, tuple[FloatArray, FloatArray, float]], path: Path) -> Path:
+def plot_alignment(curves: dict[str, tuple[F64, F64, float]], path: Path) -> Path:
     """The reaction-delay estimate per session: alignment score against the delay tried, the chosen delay marked."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.2))

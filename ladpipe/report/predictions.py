@@ -9,10 +9,11 @@ from typing import Any
 
 import numpy as np
 
+from ladpipe.arrays import F64
 from ladpipe.errors import LadpipeError
 from ladpipe.io import safe_name
 from ladpipe.report.document import Document, Heading, Image, Paragraph, Table
-from ladpipe.report.figures import FloatArray, TrackTrace, plot_paths, plot_tracks
+from ladpipe.report.figures import TrackTrace, plot_paths, plot_tracks
 from ladpipe.report.formatting import fmt
 from ladpipe.report.inputs import ReportInputs, cell_predictions
 
@@ -37,7 +38,7 @@ def prediction_sections(
     data = load_dataset(inputs.dataset)
     test = data.subset(data.test_mask)
     y = test.y.reshape(test.y.shape[0], -1)
-    preds: dict[str, FloatArray] = {}  # "selected: cell" -> (n_test, n_targets)
+    preds: dict[str, F64] = {}  # "selected: cell" -> (n_test, n_targets)
     if sweep:
         for label, cell in (("selected", sweep["selected"]), ("baseline", sweep["baseline"])):
             p = cell_predictions(inputs, cell) if cell else None
@@ -58,8 +59,8 @@ def _tracks_section(
     *,
     out: Path,
     test: Any,
-    y: FloatArray,
-    preds: dict[str, FloatArray],
+    y: F64,
+    preds: dict[str, F64],
     plots: dict[str, list[dict[str, Any]]],
 ) -> None:
     """Figure 3's view: one panel per test track (the session with the demonstrator present on it)."""
@@ -90,7 +91,7 @@ def _plot_rows(trace: TrackTrace) -> list[dict[str, Any]]:
     ]
 
 
-def normalised_rmse(y: FloatArray, pred: FloatArray) -> float:
+def normalised_rmse(y: F64, pred: F64) -> float:
     """RMSE divided by the range of the demonstrated signal (0 where the demonstration is constant)."""
     span = float(np.max(y) - np.min(y)) if y.size else 0.0
     return float(np.sqrt(np.mean((pred - y) ** 2)) / span) if span > 0 else float("nan")
@@ -101,9 +102,9 @@ def _laps_section(
     *,
     out: Path,
     test: Any,
-    y: FloatArray,
+    y: F64,
     names: Sequence[str],
-    preds: dict[str, FloatArray],
+    preds: dict[str, F64],
     plots: dict[str, list[dict[str, Any]]],
 ) -> None:
     """The one-shot protocol's views: normalised RMSE per test lap for every output (the 2016 paper's Fig. 5)
@@ -141,7 +142,7 @@ def _laps_section(
         doc.add(Image(img, f"{name}: demonstrated (black) and estimated on laps {', '.join(map(str, pick))}."))
 
 
-def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, preds: dict[str, FloatArray]) -> None:
+def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, preds: dict[str, F64]) -> None:
     import polars as pl
 
     try:
@@ -175,7 +176,7 @@ def _paths_section(doc: Document, inputs: ReportInputs, out: Path, data: Any, pr
         try:
             geometry = load_course(course)
         except LadpipeError:  # a real course has no simulator map: draw the paths alone
-            polygons: list[FloatArray] = []
+            polygons: list[F64] = []
         else:
             polygons = [np.asarray(p) for p in geometry.polygons]
         xs = joined["x"].to_numpy()

@@ -10,18 +10,19 @@ from typing import Any
 
 import numpy as np
 
+from ladpipe.arrays import F64
 from ladpipe.report.document import Document, Heading, Image, Paragraph
-from ladpipe.report.figures import DelayTrack, FloatArray, plot_alignment, plot_delay_paths, plot_distributions
+from ladpipe.report.figures import DelayTrack, plot_alignment, plot_delay_paths, plot_distributions
 from ladpipe.report.inputs import ReportInputs, read_output
 
 __all__ = ["alignment_curves", "delay_paths", "delivery_latencies_ms", "sample_ages_ms", "timing_section"]
 
 
-def sample_ages_ms(synced: Path, sessions: list[str]) -> dict[str, FloatArray]:
+def sample_ages_ms(synced: Path, sessions: list[str]) -> dict[str, F64]:
     """Per stream, the age (ms) of the sample each tick of ``sessions`` used; NaN where it had none."""
     import pyarrow.parquet as pq
 
-    ages: dict[str, list[FloatArray]] = {}
+    ages: dict[str, list[F64]] = {}
     for name in sessions:
         path = synced / f"{name}.parquet"
         if not path.is_file():
@@ -34,12 +35,12 @@ def sample_ages_ms(synced: Path, sessions: list[str]) -> dict[str, FloatArray]:
     return {k: np.concatenate(v) for k, v in ages.items()}
 
 
-def delivery_latencies_ms(ingested: Path, synced: Path, sessions: list[str]) -> dict[str, FloatArray]:
+def delivery_latencies_ms(ingested: Path, synced: Path, sessions: list[str]) -> dict[str, F64]:
     """Per topic stamped on the chair's clock (``<session>.sync.json``: stamped, not remote), receive time minus
     header stamp (ms) of every message the ingest kept."""
     import pyarrow.parquet as pq
 
-    out: dict[str, list[FloatArray]] = {}
+    out: dict[str, list[F64]] = {}
     for name in sessions:
         diag_path, ingest_path = synced / f"{name}.sync.json", ingested / name / "ingest.json"
         if not (diag_path.is_file() and ingest_path.is_file()):
@@ -57,7 +58,7 @@ def delivery_latencies_ms(ingested: Path, synced: Path, sessions: list[str]) -> 
     return {k: np.concatenate(v) for k, v in sorted(out.items())}
 
 
-def alignment_curves(info: dict[str, Any]) -> dict[str, tuple[FloatArray, FloatArray, float]]:
+def alignment_curves(info: dict[str, Any]) -> dict[str, tuple[F64, F64, float]]:
     """``info.json``'s ``alignment.sessions`` as (delay_ms, block-CV RMSE, delay used in ms) per session with a
     curve (its own estimate's)."""
     sessions = ((info.get("alignment") or {}).get("sessions") or {}) if isinstance(info, dict) else {}

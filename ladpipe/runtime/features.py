@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ladpipe.arrays import AnyFloat
+
 __all__ = [
     "MAX_SCANNER_BEAMS",
     "FeatureSpec",
@@ -39,7 +41,6 @@ __all__ = [
     "reduce_directions",
 ]
 
-FloatArray = npt.NDArray[np.floating]
 
 #: The most beams one LaserScan may have (real scanners give a few thousand): checked before a scanner's
 #: readings are gathered, so a bogus scan cannot ask for unbounded memory.
@@ -79,7 +80,7 @@ def geometry_problem(g: ScannerGeometry) -> str | None:
     return None
 
 
-def has_reading(ranges: FloatArray, g: ScannerGeometry) -> npt.NDArray[np.bool_]:
+def has_reading(ranges: AnyFloat, g: ScannerGeometry) -> npt.NDArray[np.bool_]:
     """Per scan (rows of ``ranges``, or one scan), whether it holds any real reading: a return within
     ``[range_min, range_max]``, or +/-Inf (REP 117: nothing in range, or too close to measure). A scan of NaNs
     or out-of-range values only (a dead or blinded scanner) holds none and is missing, in sync as on the chair;
@@ -99,7 +100,7 @@ def bin_angles(beams: int = 360) -> npt.NDArray[np.float64]:
 
 
 def merge_scans(
-    ranges: Sequence[FloatArray], geometry: Sequence[ScannerGeometry], beams: int = 360
+    ranges: Sequence[AnyFloat], geometry: Sequence[ScannerGeometry], beams: int = 360
 ) -> npt.NDArray[np.float32]:
     """Merge scans into ``(n, beams)`` ranges from the base origin (Inf where no bin has a return).
 
@@ -135,7 +136,7 @@ def merge_scans(
     return merged[0] if single else merged
 
 
-def invert(ranges: FloatArray) -> npt.NDArray[np.float32]:
+def invert(ranges: AnyFloat) -> npt.NDArray[np.float32]:
     """The paper's cleaning: NaN -> Inf, then 1/r (Inf -> 0). Non-positive ranges count as no return."""
     r = np.asarray(ranges, dtype=np.float32)
     r = np.where(np.isnan(r) | (r <= 0), np.float32(np.inf), r)
@@ -143,7 +144,7 @@ def invert(ranges: FloatArray) -> npt.NDArray[np.float32]:
         return (np.float32(1.0) / r).astype(np.float32)
 
 
-def reduce_directions(inverted: FloatArray, directions: int) -> npt.NDArray[np.float32]:
+def reduce_directions(inverted: AnyFloat, directions: int) -> npt.NDArray[np.float32]:
     """Pool an inverted scan ``(..., beams)`` into ``directions`` equal sectors, keeping each sector's nearest
     return (the largest inverted reading); ``beams`` must be a multiple of ``directions``."""
     a = np.asarray(inverted, dtype=np.float32)
@@ -202,7 +203,7 @@ class FeatureSpec:
 
 
 def feature_matrix(
-    inverted_scan: FloatArray | None, scalars: Mapping[str, FloatArray | float], spec: FeatureSpec
+    inverted_scan: AnyFloat | None, scalars: Mapping[str, AnyFloat | float], spec: FeatureSpec
 ) -> npt.NDArray[np.float64]:
     """Assemble ``(n, d)`` features from inverted merged scans ``(n, beams)`` and scalar columns ``(n,)``."""
     parts: list[npt.NDArray[np.float64]] = []
@@ -232,7 +233,7 @@ def feature_matrix(
 
 
 def feature_vector(
-    inverted_scan: FloatArray | None, scalars: Mapping[str, float], spec: FeatureSpec
+    inverted_scan: AnyFloat | None, scalars: Mapping[str, float], spec: FeatureSpec
 ) -> npt.NDArray[np.float64]:
     """One tick's ``(d,)`` features: the inverted merged scan ``(beams,)``, then the scalars, per ``spec``."""
     scan = None if inverted_scan is None else np.asarray(inverted_scan, dtype=np.float32).reshape(1, -1)

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from typing import Any, overload
 
 import numpy as np
-import numpy.typing as npt
+
+from ladpipe.arrays import F64
 
 __all__ = ["TF_TOPICS", "BrokenChainError", "Pose2D", "TfTree", "frame_id", "quaternion_yaw"]
 
@@ -30,13 +31,10 @@ def frame_id(name: str) -> str:
     return str(name).lstrip("/")
 
 
-FloatArray = npt.NDArray[np.float64]
-
-
 @overload
 def quaternion_yaw(x: float, y: float, z: float, w: float) -> float: ...
 @overload
-def quaternion_yaw(x: FloatArray, y: FloatArray, z: FloatArray, w: FloatArray) -> FloatArray: ...
+def quaternion_yaw(x: F64, y: F64, z: F64, w: F64) -> F64: ...
 def quaternion_yaw(x: Any, y: Any, z: Any, w: Any) -> Any:
     """Yaw (rotation about z, rad in [-pi, pi]) of unit quaternions: floats, or numpy arrays elementwise."""
     yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ladpipe.arrays import F64
 from ladpipe.errors import VerificationError
 
 __all__ = [
@@ -34,7 +35,6 @@ __all__ = [
     "std_blocks",
 ]
 
-F64 = npt.NDArray[np.float64]
 Arrays = Mapping[str, npt.NDArray[Any]]
 
 

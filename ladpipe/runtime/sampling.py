@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ladpipe.arrays import I64
+
 __all__ = [
     "AT_TICK",
     "DELAYED",
@@ -32,7 +34,6 @@ __all__ = [
     "latest_at_or_before",
 ]
 
-I64 = npt.NDArray[np.int64]
 
 #: A stream taken at the tick (the target and the states that weight it).
 AT_TICK = "tick"

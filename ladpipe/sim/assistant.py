@@ -31,6 +31,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from ladpipe.arrays import F64
 from ladpipe.runtime.features import ScannerGeometry, bin_angles, invert, merge_scans
 from ladpipe.sim.config import DemonstratorConfig
 
@@ -44,8 +45,6 @@ __all__ = [
     "avoid_term",
     "demonstrator_function",
 ]
-
-F64 = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -21,13 +21,13 @@ import numpy.typing as npt
 from matplotlib.path import Path as MplPath
 from scipy import ndimage
 
+from ladpipe.arrays import F64
 from ladpipe.errors import UsageError
 from ladpipe.io import read_json
 
 __all__ = ["COURSES_DIR", "Course", "course_names", "load_course"]
 
 COURSES_DIR = Path(__file__).resolve().parent / "courses"
-F64 = npt.NDArray[np.float64]
 #: Resolution (m) of the clearance grid used for fast "far from everything" checks.
 CLEARANCE_CELL = 0.025
 

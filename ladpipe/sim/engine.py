@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ladpipe.arrays import F32, F64, I64
 from ladpipe.sim.assistant import (
     Assistant,
     ChairView,
@@ -50,10 +51,6 @@ from ladpipe.sim.scanner import ScannerArray
 from ladpipe.sim.shared import HapticNegotiation
 
 __all__ = ["SessionSpec", "Trace", "run_session"]
-
-I64 = npt.NDArray[np.int64]
-F64 = npt.NDArray[np.float64]
-F32 = npt.NDArray[np.float32]
 
 
 @dataclass(frozen=True)

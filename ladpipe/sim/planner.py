@@ -13,18 +13,16 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from ladpipe.arrays import F64, I64
 from ladpipe.sim.config import ChairConfig, DriverConfig
 from ladpipe.sim.course import Course
 
 __all__ = ["GoalField", "Planner"]
 
-I64 = npt.NDArray[np.int64]
-F64 = npt.NDArray[np.float64]
 _NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
 
 

@@ -13,16 +13,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
+from ladpipe.arrays import F32, F64
 from ladpipe.runtime.features import ScannerGeometry
 from ladpipe.sim.config import ChairConfig, ScannerConfig
 from ladpipe.sim.course import Course
 
 __all__ = ["SELF_HIT", "ScannerArray"]
 
-F64 = npt.NDArray[np.float64]
-F32 = npt.NDArray[np.float32]
 #: A ray that travels further than this (m) inside the footprint hits the chair itself -> NaN.
 SELF_HIT = 0.10
 

@@ -31,13 +31,13 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import expm
 
+from ladpipe.arrays import F64
 from ladpipe.runtime.features import ScannerGeometry, invert, merge_scans
 from ladpipe.sim.assistant import Observation, avoid_term
 from ladpipe.sim.config import DemonstratorConfig, OneShotConfig, SharedControlConfig
 
 __all__ = ["JOINT_GAIN", "HapticNegotiation", "SharedAssistant"]
 
-F64 = npt.NDArray[np.float64]
 #: Joint command per unit of NIP position: (K_p,hn + K_p,no) / K_p,hn with the paper's equal gains.
 JOINT_GAIN = 2.0
 

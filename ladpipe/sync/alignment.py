@@ -23,12 +23,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ladpipe.arrays import F64, I64
 from ladpipe.runtime.sampling import latest_at_or_before
 
 __all__ = ["DelayCurve", "DelayInputs", "DelayPath", "delay_curve", "path_curve", "pool_curves"]
 
-F64 = npt.NDArray[np.float64]
-I64 = npt.NDArray[np.int64]
 
 #: Demonstrator commands used per second of recording (every message at 50 Hz adds little but time).
 EVAL_RATE_HZ = 20.0

@@ -30,15 +30,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 from scipy.ndimage import gaussian_filter1d
 
+from ladpipe.arrays import F64, I64
 from ladpipe.sync.alignment import DelayCurve, DelayInputs, DelayPath, path_curve
 
 __all__ = ["Smoothing", "choose_smoothing", "delay_path"]
 
-F64 = npt.NDArray[np.float64]
-I64 = npt.NDArray[np.int64]
 
 #: Spacing of the path's knots (s).
 KNOT_S = 0.5

@@ -35,9 +35,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 import polars as pl
 
+from ladpipe.arrays import F64, I64, Bools
 from ladpipe.errors import DataError, LadpipeError
 from ladpipe.protocol import Flag, Marker, Protocol
 from ladpipe.runtime.frames import TF_TOPICS, quaternion_yaw
@@ -47,9 +47,6 @@ from ladpipe.sync.ingested import IngestedSession, read_fields
 
 __all__ = ["TrialFigures", "command_role", "measure_trial"]
 
-I64 = npt.NDArray[np.int64]
-F64 = npt.NDArray[np.float64]
-B = npt.NDArray[np.bool_]
 
 #: Roles a trial's figures read (what load_session loads for them); the demonstrator's and gaze are not needed.
 _ROLES = ("scans", "tf_static", "odom", "help", "joint_cmd", "user_cmd")
@@ -164,7 +161,7 @@ def _recorded_s(odom: _Odom, finish_ns: int) -> float:
     return (finish_ns - int(odom.t[0]) + period) * 1e-9
 
 
-def _rising_edges(t: I64, value: B, start_ns: int, finish_ns: int) -> int:
+def _rising_edges(t: I64, value: Bools, start_ns: int, finish_ns: int) -> int:
     """Rising edges of a state sampled at ``t``, within ``[start, finish]`` (the state before the start counts
     as the first previous value)."""
     inside = (t >= start_ns) & (t <= finish_ns)
@@ -184,7 +181,7 @@ def _flag(sess: IngestedSession, flag: Flag | None, start_ns: int, finish_ns: in
 
 
 def _fallbacks(
-    sess: IngestedSession, topic: str | None, help_state: tuple[I64, B] | None, start_ns: int, finish_ns: int
+    sess: IngestedSession, topic: str | None, help_state: tuple[I64, Bools] | None, start_ns: int, finish_ns: int
 ) -> tuple[int | None, int | None]:
     path = None if topic is None else _topic_file(sess, topic)
     if path is None:

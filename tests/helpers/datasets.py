@@ -8,13 +8,12 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
+from ladpipe.arrays import F64
 from ladpipe.dataset.model import Dataset
-
-FloatArray = npt.NDArray[np.float64]
 
 
 def make_dataset(n_per_session: int = 120, n_scan: int = 12, seed: int = 0,
-                 fn: Callable[[FloatArray], FloatArray] | None = None, noise: float = 0.05) -> Dataset:
+                 fn: Callable[[F64], F64] | None = None, noise: float = 0.05) -> Dataset:
     """Two training courses (A, B) and a test course C with two tracks; y = fn(X) + noise."""
     rng = np.random.default_rng(seed)
     sessions = [("train-A", "A", "train", ""), ("train-B", "B", "train", ""),

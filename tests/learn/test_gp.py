@@ -8,11 +8,11 @@ import sys
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 import pytest
 from scipy import linalg
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
+from ladpipe.arrays import F64
 from ladpipe.learn.gp import (
     SKLEARN_EXPECTED_FAILURES,
     GaussianProcess,
@@ -21,10 +21,8 @@ from ladpipe.learn.gp import (
     log_marginal_likelihood,
 )
 
-FloatArray = npt.NDArray[np.float64]
 
-
-def _smooth(n: int, d: int = 3, noise: float = 0.05, seed: int = 0) -> tuple[FloatArray, FloatArray]:
+def _smooth(n: int, d: int = 3, noise: float = 0.05, seed: int = 0) -> tuple[F64, F64]:
     rng = np.random.default_rng(seed)
     X = rng.uniform(-2.0, 2.0, size=(n, d))
     y = np.sin(1.5 * X[:, 0]) + (0.5 * X[:, 1] if d > 1 else 0.0) + noise * rng.normal(size=n)
@@ -194,7 +192,7 @@ def test_sklearn_contract(estimator: GaussianProcess, check: object) -> None:
     check(estimator)  # type: ignore[operator]
 
 
-def _scan_like(n: int, seed: int = 0) -> tuple[FloatArray, FloatArray]:
+def _scan_like(n: int, seed: int = 0) -> tuple[F64, F64]:
     """Sweep-like inputs after the scaler: 60 sparse inverted-scan columns (constant ones included), 3 smooth ones."""
     rng = np.random.default_rng(seed)
     raw = np.where(rng.uniform(size=(n, 60)) < 0.6, 0.0, 1.0 / rng.uniform(0.02, 5.6, size=(n, 60)))
@@ -214,7 +212,7 @@ def test_ard_objective_stays_finite_at_runaway_log_parameters() -> None:
 
     from ladpipe.learn import _gp_torch
 
-    def tensor(x: FloatArray) -> torch.Tensor:
+    def tensor(x: F64) -> torch.Tensor:
         return torch.tensor(x, dtype=torch.float64, requires_grad=True)
 
     X, y = _scan_like(120)
@@ -402,7 +400,7 @@ def test_factor_of_a_best_point_with_a_gradient_is_recomputed_exactly(ard: bool)
     best = np.array([0.3, -0.2, 0.1, -3.0]) if ard else np.array([0.2, -3.0])
     worse = best + 1.5
 
-    def factor(*points: tuple[FloatArray, bool]) -> _gp_torch.Factor:
+    def factor(*points: tuple[F64, bool]) -> _gp_torch.Factor:
         objective = _gp_torch._Objective(X, Y, w, kernel="matern32", ard=ard, jitter=1e-8, deadline=None)
         objective.keep_factor = True
         for theta, grad in points:
@@ -416,7 +414,6 @@ def test_factor_of_a_best_point_with_a_gradient_is_recomputed_exactly(ard: bool)
         again = factor(*points)
         assert np.array_equal(again.L, kept.L) and np.array_equal(again.alpha, kept.alpha)
         assert again.jitter == kept.jitter and again.lml == kept.lml
-
 
 
 def _sklearn_gp(gp: GaussianProcess, kernel: str, ard: bool, *, normalize_y: bool) -> Any:
@@ -490,8 +487,8 @@ def test_fit_fixed_reproduces_a_fit_and_conditions_on_more_rows() -> None:
     assert np.sqrt(np.mean((more.predict(Xt) - truth) ** 2)) < np.sqrt(np.mean((gp.predict(Xt) - truth) ** 2))
 
 
-def _dtc_dense(gp: GaussianProcess, Z: FloatArray, X: FloatArray, y: FloatArray, *, w: FloatArray,
-               Xt: FloatArray) -> tuple[FloatArray, FloatArray]:
+def _dtc_dense(gp: GaussianProcess, Z: F64, X: F64, y: F64, *, w: F64,
+               Xt: F64) -> tuple[F64, F64]:
     """The projected-process (DTC) predictive by its textbook formula, dense inverses, normalised units."""
     ls, s2, kern = gp.lengthscale_, gp.signal_var_, gp.kernel
     Kzz = kernel_matrix(Z, Z, ls, s2, kern) + gp.jitter_ * np.eye(len(Z))  # the jitter the fit added
