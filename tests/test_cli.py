@@ -157,3 +157,13 @@ def test_train_takes_the_protocol_from_the_dataset(built_dataset: Path, tmp_path
     assert done.value.code == 1 and err.startswith("error: ") and len(err.strip().splitlines()) == 1, err
     assert "built with protocol 'generalisation-2019' version 1, not 'one-shot-2016'" in err and "--protocol" in err
     assert not (tmp_path / "refused" / "manifest.json").exists()
+
+
+def test_python_dash_m_is_the_console_script(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "ladpipe", "verify", str(tmp_path / "none"), "--allow-unsigned"],
+                          capture_output=True, text=True, check=False)
+    assert done.returncode == 1 and done.stderr.startswith("error: ") and "Traceback" not in done.stderr, done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1

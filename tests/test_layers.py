@@ -39,6 +39,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("report",),
     ("cli",),
     ("console",),
+    ("__main__",),
 )
 
 #: Import statements (importer, module it names) exempt from both rules for now, each with why and what

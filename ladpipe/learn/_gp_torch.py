@@ -73,10 +73,10 @@ _F32_COND = 1e9  # the gradient's inverse is float32 where this bounds cond(A) (
 def small_pages() -> Iterator[None]:
     """numpy's transparent-huge-page advice (``madvise(MADV_HUGEPAGE)`` on large arrays) off, then restored.
 
-    Measured here (this machine grants no huge pages: AnonHugePages 0 kB): first touch of a fresh 3,000 x 3,000
-    float64 buffer cost 0.17 to 0.22 s CPU with the advice (the kernel tries to compact memory on every fault)
-    and 0.05 s without; a fit at n = 3,000 touches about six such buffers. Where huge pages are granted the
-    advice may pay off, so it is restored after the fit. A no-op if numpy lacks the (private) switch.
+    Where the machine grants no huge pages, the advice makes the kernel try to compact memory on every first
+    touch of a large buffer, several times the cost without it (``benchmarks/results/gp_engine.md``); where huge
+    pages are granted the advice may pay off, so it is restored after the fit. A no-op if numpy lacks the
+    (private) switch.
     """
     setter = getattr(getattr(getattr(np, "_core", None), "multiarray", None), "_set_madvise_hugepage", None)
     if setter is None:
@@ -381,13 +381,11 @@ class _Objective:
                  ) -> npt.NDArray[np.float64]:
         """``scale * A^-1`` into self.C (symmetric, both triangles) from the factor ``c`` (a Fortran view of C).
 
-        Float32 (``spotri``: half the time of ``dpotri``, 0.17 against 0.34 to 0.49 s CPU at n = 3,000) where
-        cond(A) <= (n + noise_max) / noise_min (the kernel's entries are at most 1, so its largest eigenvalue is
-        at most n; A >= noise_min I) is under ``_F32_COND``; float64 otherwise. Only the gradient uses it: the
-        loss, beta and the fitted factor stay float64. Measured at n = 3,000 (19 features, RBF and Matern 3/2,
-        lengthscales e^0.5 to e^3.5): the float32 gradient's error was at most 2.3e-3 nats per log unit up to
-        that bound (-771 and -200 there), 1.4e-4 at the RBF optimum (bound 1.2e6), and still 0.17 of 164 at the
-        noise floor (bound 3e9), which is left to float64.
+        Float32 (``spotri``: half the time of ``dpotri``) where cond(A) <= (n + noise_max) / noise_min (the
+        kernel's entries are at most 1, so its largest eigenvalue is at most n; A >= noise_min I) is under
+        ``_F32_COND``; float64 otherwise. Only the gradient uses it: the loss, beta and the fitted factor stay
+        float64. The bound keeps the float32 gradient's error far below the optimiser's tolerance
+        (``benchmarks/results/gp_engine.md``).
         """
         C, n = self.C, self.n
         if not self.inverse32 or (n + noise_max) / noise_min > _F32_COND:
@@ -606,14 +604,14 @@ def fit_hyperparameters(
     """Maximise the marginal likelihood over theta = [log lengthscale(s), log noise ratio].
 
     Every start runs on the first (smallest) stage; the ``keep`` best distinct optima are refined on each
-    following stage (nested index sets, the last all samples in order: its factor is returned). ``keep=2`` was
-    measured on Matern ARD at n = 1,000: +0.006 nats for 1.8x the full-size evaluations, so the default is 1.
+    following stage (nested index sets, the last all samples in order: its factor is returned). The default
+    ``keep=1``: a second optimum refined gained next to nothing for nearly twice the work
+    (``benchmarks/results/gp_engine.md``).
     A spent time budget ends the current run and skips later stages, keeping the best point seen; a spent
     evaluation ``budget`` ends the current stage (the final stage keeps ``budget.reserve``). ``bounds``
     (lower, upper), each like theta: the box the likelihood is evaluated in (see the module docstring).
-    ``stage_tol_nats``: L-BFGS's stopping change (total nats) on the stages before the last. 3e-3 cut Matern
-    iso at 3,000 (seed 0) from 7 to 5 full-size evaluations, but lost 0.007 and 0.025 nats on seeds 1 and 2:
-    kept at 1e-3.
+    ``stage_tol_nats``: L-BFGS's stopping change (total nats) on the stages before the last (1e-3: a looser
+    one saved work but lost likelihood, ``benchmarks/results/gp_engine.md``).
     """
     n_all = len(stages[-1])
     if ard and iso_first and bounds is not None and X.shape[1] * _ISO_FIRST_RATIO > len(stages[0]):
@@ -638,7 +636,7 @@ def fit_hyperparameters(
                                jitter=jitter, deadline=deadline, bounds=bounds, s2_bounds=s2_bounds,
                                budget=budget, cost=cost, final=final)
         objective.keep_factor = final
-        if not final and not ard:  # ARD (measured, Matern, 1,000 x 19): the pilot ended early, -0.98 nats
+        if not final and not ard:  # ARD: a stalled pilot ends early at a worse optimum
             objective.stall, objective.stall_tol = _STALL_EVALS, stage_tol_nats / len(idx)
         results: list[tuple[float, npt.NDArray[np.float64], _Memory | None]] = []
         for theta0, memory in candidates:

@@ -147,9 +147,8 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     lengthscale_init : starting lengthscale; None: sqrt(2 * total feature variance), the typical distance
         between two samples (about the median pairwise distance).
     noise_init : starting noise variance as a fraction of the target variance.
-    n_restarts : random starts in addition to the data-based one. 3 for isotropic kernels too (measured on the
-        benchmark's data, 3,000 x 19, 5 seeds, 1 against 3: Matern iso lost 27 nats on one seed (18 full-size
-        evaluations) and 0.006 on another; RBF's work went from 20.0 to 20.9 full-size evaluations).
+    n_restarts : random starts in addition to the data-based one; 3 for isotropic kernels too (one start lost a
+        Matern fit's optimum by tens of nats: ``benchmarks/results/gp_engine.md``).
     max_iter : L-BFGS iterations per run.
     time_budget_s : wall-time budget for the optimisation (None: unbounded); not deterministic, see Work.
     jitter : first diagonal jitter (relative to the signal variance) tried when a Cholesky fails.
@@ -157,12 +156,12 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     normalize_y : centre and scale the targets (weighted) before fitting; else a zero-mean prior.
     max_train_samples : keep a random subset of at most this many samples (None: all).
     pilot_size : smallest subset for the restart stage (0: everything at full size).
-    max_evals_full : work cap in full-size evaluations (see Work above; None: until converged). One costs
-        about 1 s CPU at n = 3,000 (0.15 s at 1,500). The default, 20, leaves the benchmark's fits at or
-        above scikit-learn's likelihood (``benchmarks/bench_gp.py``); the sweep passes less (see models.py).
+    max_evals_full : work cap in full-size evaluations (see Work above; None: until converged). The default,
+        20, leaves the benchmark's fits at or above scikit-learn's likelihood (``benchmarks/bench_gp.py``); the
+        sweep passes less (see models.py).
     n_threads : BLAS/LAPACK threads while fitting (threadpoolctl); None leaves the process setting. Default 1:
-        the sweep runs cells in parallel, and on this shared 2-core machine OpenBLAS with 2 threads made a
-        fit on 80 samples 7x slower (0.67 s against 0.097 s) and an evaluation at 3,000 up to 10x slower.
+        the sweep runs cells in parallel, and OpenBLAS threads fighting over busy cores make fits several times
+        slower (``benchmarks/results/gp_engine.md``).
     """
 
     def __init__(self, *, kernel: str = "rbf", ard: bool = False, lengthscale_init: float | None = None,
@@ -449,9 +448,8 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     def _stages(self, n: int, rng: np.random.RandomState) -> list[npt.NDArray[np.intp]]:
         """Nested training subsets, halving from n/2 while at least ``pilot_size``, then all samples in order.
 
-        Measured at n = 3,000 (RBF, 19 features, one thread): restarts on 512 then 1,536 then all took 5
-        full-size evaluations and 10.4 s CPU; halving (375, 750, 1,500, all) brings the start closer to the
-        full-size optimum for the same cost per stage.
+        Halving brings the start closer to the full-size optimum for the same cost per stage than fewer, larger
+        steps (``benchmarks/results/gp_engine.md``).
         """
         sizes: list[int] = []
         m = n // _STAGE_GROWTH
