@@ -30,7 +30,7 @@ from scipy.linalg import blas
 
 from ladpipe.arrays import F64
 
-__all__ = ["SparsePosterior", "projected_posterior", "std_factor"]
+__all__ = ["SparsePosterior", "jittered_cholesky", "projected_posterior", "std_factor"]
 
 
 _BLOCK_ELEMENTS = 1 << 22  # k(Z, x) block: m x (this / m) doubles (32 MiB)
@@ -55,19 +55,20 @@ class SparsePosterior:
     jitter: float
 
 
-def _cholesky(A: F64, first: float, step: float) -> tuple[F64, float]:
-    """Lower Cholesky factor of A + ``first`` I (the jitter then escalated from ``step`` by 10x on failure) and the
-    jitter added."""
-    added = first
+def jittered_cholesky(A: F64, *, first: float, step: float, what: str, fix: str) -> tuple[F64, float]:
+    """Lower Cholesky factor of A + j I and the jitter j: ``first``, then on each failure escalated 10x from
+    ``step`` (``max(step, 10 j)``), at most ``_JITTER_TRIES`` times; then a ValueError naming ``what``, with
+    ``fix``. A's diagonal is raised in place (no second n x n matrix): on return A holds A + j I. The exact GP's
+    fitted factor and the inducing points' Kzz both come from here."""
+    added, j = 0.0, first
     for _ in range(_JITTER_TRIES + 1):
+        A[np.diag_indices_from(A)] += j - added
+        added = j
         try:
-            B = A.copy()
-            B[np.diag_indices_from(B)] += added
-            return linalg.cholesky(B, lower=True, check_finite=False), added
+            return linalg.cholesky(A, lower=True, check_finite=False), added
         except linalg.LinAlgError:
-            added = max(step, added * 10.0)
-    raise ValueError("the inducing points' kernel matrix is not positive definite even with jitter; "
-                     "try a larger jitter")
+            j = max(step, j * 10.0)
+    raise ValueError(f"{what} is not positive definite even with jitter; {fix}")
 
 
 def projected_posterior(Zs: F64, Xs: F64, Y: F64, w: F64, *, signal_var: float, noise_var: float,
@@ -83,8 +84,9 @@ def projected_posterior(Zs: F64, Xs: F64, Y: F64, w: F64, *, signal_var: float, 
     """
     m, n = Zs.shape[0], Xs.shape[0]
     sq_z = (Zs * Zs).sum(1)
-    Lz, added = _cholesky(kernel(Zs, Zs, sq_z), jitter * signal_var,
-                          max(step, jitter) * signal_var)
+    Lz, added = jittered_cholesky(kernel(Zs, Zs, sq_z), first=jitter * signal_var,
+                                  step=max(step, jitter) * signal_var, what="the inducing points' kernel matrix",
+                                  fix="try a larger jitter")
     sq_x = (Xs * Xs).sum(1)
     Q = np.zeros((m, m), order="F")
     b = np.zeros((m, Y.shape[1]))

@@ -462,22 +462,14 @@ class GaussianProcess(RegressorMixin, BaseEstimator):  # type: ignore[misc]
     def _factor(self, X: npt.NDArray[np.float64], Y: npt.NDArray[np.float64], w: npt.NDArray[np.float64], *,
                 lengthscale: npt.NDArray[np.float64], signal_var: float, noise_var: float) -> Any:
         """The fitted factor in numpy (used when the budget ended before the full-size stage)."""
+        from ladpipe.learn._gp_sparse import jittered_cholesky
         from ladpipe.learn._gp_torch import Factor
 
         n = len(X)
         Ky = kernel_matrix(X, X, lengthscale, signal_var, self.kernel)
         Ky[np.diag_indices(n)] += noise_var / w
-        added, step = 0.0, self.jitter * signal_var
-        for _ in range(9):
-            try:
-                L = linalg.cholesky(Ky, lower=True, check_finite=False)
-                break
-            except linalg.LinAlgError:
-                Ky[np.diag_indices(n)] += step - added
-                added, step = step, step * 10.0
-        else:
-            raise ValueError("the kernel matrix is not positive definite even with jitter; "
-                             "try a larger jitter or noise_init")
+        L, added = jittered_cholesky(Ky, first=0.0, step=self.jitter * signal_var, what="the kernel matrix",
+                                     fix="try a larger jitter or noise_init")
         alpha = linalg.cho_solve((L, True), Y, check_finite=False)
         # log_marginal_likelihood's formula on this factor (it would build and factor Ky a second time)
         k = Y.shape[1]

@@ -603,3 +603,16 @@ def test_condition_keeps_a_seeded_subset_as_inducing_points() -> None:
     np.testing.assert_array_equal(fitted().condition(X, y, w, n_inducing=60).X_train_, gp.X_train_)
     with pytest.raises(ValueError, match="n_inducing"):
         fitted().condition(X, y, w, n_inducing=0)
+
+
+def test_jittered_cholesky_escalates_in_place_and_names_the_matrix_when_it_gives_up() -> None:
+    from ladpipe.learn._gp_sparse import jittered_cholesky
+
+    v = np.arange(1.0, 5.0)
+    singular = np.outer(v, v)  # rank 1: needs jitter
+    A = singular.copy()
+    L, added = jittered_cholesky(A, first=0.0, step=1e-8, what="the test matrix", fix="f")
+    assert added > 0.0 and np.allclose(L @ L.T, singular + added * np.eye(4))
+    assert np.array_equal(A, singular + added * np.eye(4))  # raised in place, by exactly the jitter returned
+    with pytest.raises(ValueError, match="the test matrix is not positive definite even with jitter; fix it"):
+        jittered_cholesky(-np.eye(3), first=0.0, step=1e-12, what="the test matrix", fix="fix it")
