@@ -12,6 +12,7 @@ import copy
 import random
 import time
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -220,6 +221,21 @@ def _mutated(base: Any, paths: list[tuple[Any, ...]], rng: random.Random) -> Any
     return doc
 
 
+def _load_each_mutation(base: Any, paths: list[tuple[Any, ...]], path: Path, *, load: Callable[[Path], Any],
+                        error: type[Exception], tally: Counter[str]) -> None:
+    """Write 300 seeded mutations of ``base`` to ``path`` in turn: each loads, or is refused with one ``error``
+    line (anything else raised fails the test)."""
+    rng = random.Random(28)
+    for _ in range(300):
+        path.write_text(yaml.safe_dump(_mutated(base, paths, rng)))
+        tally["cases tried"] += 1
+        try:
+            load(path)
+        except error as err:
+            assert "\n" not in str(err), str(err)
+            tally["clean errors"] += 1
+
+
 def test_every_mutation_of_a_protocol_loads_or_is_one_line(tmp_path: Path, tally: Counter[str]) -> None:
     """Up to three fields of the shipped protocol (and fields it leaves to defaults) set to hostile values:
     the protocol loads, or is refused with one :class:`ProtocolError` line; nothing else is raised."""
@@ -229,15 +245,7 @@ def test_every_mutation_of_a_protocol_loads_or_is_one_line(tmp_path: Path, tally
     base = _protocol_doc()
     paths = [*_paths(base), ("scan", "directions"), ("alignment", "max_ms"), ("split", "practice_laps"),
              ("remote_clock",), ("target_derived",), ("topics", "user_cmd"), ("filters", "gaze", "min_confidence")]
-    rng, path = random.Random(28), tmp_path / "lab.yaml"
-    for _ in range(300):
-        path.write_text(yaml.safe_dump(_mutated(base, paths, rng)))
-        tally["cases tried"] += 1
-        try:
-            load_protocol(path)
-        except ProtocolError as err:
-            assert "\n" not in str(err), str(err)
-            tally["clean errors"] += 1
+    _load_each_mutation(base, paths, tmp_path / "lab.yaml", load=load_protocol, error=ProtocolError, tally=tally)
 
 
 def test_every_mutation_of_a_session_entry_loads_or_is_one_line(tmp_path: Path, tally: Counter[str]) -> None:
@@ -247,12 +255,4 @@ def test_every_mutation_of_a_session_entry_loads_or_is_one_line(tmp_path: Path, 
     base = {"sessions": [{"id": "a", "log": "a.mcap", "course": "A", "day": 1, "driver": "d", "demonstrator": "m",
                           "role": "train", "track": "1", "lap": 2, "sim": {"x": [1, 2]}, "note": "n"}]}
     paths = _paths(base)
-    rng, path = random.Random(28), tmp_path / "sessions.yaml"
-    for _ in range(300):
-        path.write_text(yaml.safe_dump(_mutated(base, paths, rng)))
-        tally["cases tried"] += 1
-        try:
-            read_sessions(path)
-        except DataError as err:
-            assert "\n" not in str(err), str(err)
-            tally["clean errors"] += 1
+    _load_each_mutation(base, paths, tmp_path / "sessions.yaml", load=read_sessions, error=DataError, tally=tally)
