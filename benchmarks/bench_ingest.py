@@ -24,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -170,21 +171,28 @@ def write_logs(root: Path, minutes: float, formats: list[str]) -> dict[str, Path
     return logs
 
 
+def _write_mcap(path: Path, ts: Typestore, streams: list[tuple[str, str, int]],
+                messages: Iterable[tuple[str, str, int, bytes]]) -> Path:
+    """An MCAP of CDR ``messages`` ((topic, type, log time, bytes)) on ``streams``' channels, the mcap writer's
+    defaults (zstd chunks)."""
+    with path.open("wb") as f:
+        w = McapWriter(f)
+        w.start("ros2", "bench")
+        ids: dict[str, int] = {}
+        for topic, typ, _ in streams:
+            sid = w.register_schema(typ, "ros2msg", ts.generate_msgdef(typ, ros_version=2)[0].encode())
+            ids[topic] = w.register_channel(topic, "cdr", sid)
+        for topic, _typ, t, raw in messages:
+            w.add_message(ids[topic], log_time=t, data=raw, publish_time=t)
+        w.finish()
+    return path
+
+
 def _write_logs(root: Path, minutes: float, formats: list[str]) -> dict[str, Path]:
     out: dict[str, Path] = {}
     if "mcap" in formats:
-        ts, path = _store(False), root / "log.mcap"
-        with path.open("wb") as f:
-            w = McapWriter(f)
-            w.start("ros2", "bench")
-            ids: dict[str, int] = {}
-            for topic, typ, _ in STREAMS:
-                sid = w.register_schema(typ, "ros2msg", ts.generate_msgdef(typ, ros_version=2)[0].encode())
-                ids[topic] = w.register_channel(topic, "cdr", sid)
-            for topic, _typ, t, raw in _messages(minutes, _templates(ts, False)):
-                w.add_message(ids[topic], log_time=t, data=raw, publish_time=t)
-            w.finish()
-        out["mcap"] = path
+        ts = _store(False)
+        out["mcap"] = _write_mcap(root / "log.mcap", ts, STREAMS, _messages(minutes, _templates(ts, False)))
     if "bag" in formats:
         ts, path = _store(True), root / "log.bag"
         with Bag1Writer(path) as w:
@@ -208,16 +216,7 @@ def write_camera_log(root: Path, minutes: float) -> Path:
     if stamp.exists() and path.exists():
         return path
     ts = _store(False)
-    with path.open("wb") as f:
-        w = McapWriter(f)
-        w.start("ros2", "bench")
-        ids: dict[str, int] = {}
-        for topic, typ, _ in CAMERA_STREAMS:
-            sid = w.register_schema(typ, "ros2msg", ts.generate_msgdef(typ, ros_version=2)[0].encode())
-            ids[topic] = w.register_channel(topic, "cdr", sid)
-        for topic, _typ, t, raw in _messages(minutes, _templates(ts, False), CAMERA_STREAMS):
-            w.add_message(ids[topic], log_time=t, data=raw, publish_time=t)
-        w.finish()
+    _write_mcap(path, ts, CAMERA_STREAMS, _messages(minutes, _templates(ts, False), CAMERA_STREAMS))
     stamp.touch()
     return path
 
@@ -279,6 +278,7 @@ def camera_case(root: Path, minutes: float, repeat: int, verbose: bool) -> None:
 
 ROSBAGS = """
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 from rosbags.highlevel import AnyReader
 n = 0
