@@ -30,6 +30,8 @@ sweep:                   # owned by ladpipe.learn (ladpipe/learn/config.py docum
   startup_trials: 3      # random TPE start-up trials; median pruning starts after them
   gp_evals: 20.0         # GP fits: compute cap in full-size evaluations (deterministic); isotropic fits use 4-10
   gp_evals_ard: 8.0      # ARD GP fits: the same cap, binding (about 4 s CPU at 2,000 rows whatever the width)
+  gp_final_evals: 20.0   # GPs' final fit: its cap (at least the tuning one), so the shipped hyper-parameters converge;
+                         # the CV RMSE that selects comes from tuning fits, so this never changes the selection
   baseline_reducer: SubSamp16   # the earlier work's combination, for the relative improvement
   baseline_model: GP-SE
   bootstrap: 500         # block-bootstrap resamples for the test RMSE interval
@@ -40,10 +42,10 @@ sweep:                   # owned by ladpipe.learn (ladpipe/learn/config.py docum
   cap_check_rows: 8000   # what a capped model's row cap costs: its best cell refit on this many rows (all if fewer)
   gp_condition_all: true # GPs: hyper-parameters on the cap's rows, posterior on every row through them as inducing
                          # points (false: on the cap's rows only)
-  gp_inducing: null      # at most this many of the cap's rows as inducing points (null: all): with a larger
-                         # fit_max_train, better hyper-parameters at the same artifact size and tick
+  gp_inducing: 2000      # at most this many of the cap's rows (GPs 3,000) as inducing points (null: all): better
+                         # hyper-parameters from more rows at the artifact size and tick of 2,000 points
                          # the shipped cell: the lowest cv_rmse (training courses only), metrics.json `selected`
-  fit_max_train: {}      # per model, the rows of its final fit: overrides the code's caps (GPs 2,000, SVRs and forest
+  fit_max_train: {}      # per model, the rows of its final fit: overrides the code's caps (GPs 3,000, SVRs and forest
                          # 3,000; null = every row), e.g. `dvc exp run -S '+sweep.fit_max_train.GP-Matern32-ARD=8000'`
                          # where the report says a cap costs RMSE; only that model's cells rerun
 

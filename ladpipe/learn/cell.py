@@ -129,12 +129,13 @@ def fit_pipeline(reducer: str, model: str, hyper: Mapping[str, Any], X: F64, y: 
     return Pipeline([("reduce", red), ("scale", scaler), ("model", est)])
 
 
-def fixed_params(model: str, params: SweepParams) -> dict[str, Any]:
-    """Model settings the sweep fixes rather than tunes: the GP fits' deterministic compute cap."""
+def fixed_params(model: str, params: SweepParams, *, final: bool = False) -> dict[str, Any]:
+    """Model settings the sweep fixes rather than tunes: the GP fits' deterministic compute cap, per tuning fit or
+    (``final``) in the final fit (:meth:`SweepParams.final_evals`)."""
     spec = MODELS[model]
     if spec.tuning != "marginal-likelihood":
         return {}
-    return {"max_evals_full": params.gp_evals_ard if "ARD" in model else params.gp_evals}
+    return {"max_evals_full": params.final_evals(model) if final else params.tune_evals(model)}
 
 
 def _fold_data(reducer: str, train: Dataset, y: F64, folds: list[tuple[I64, I64]], *,
@@ -182,7 +183,7 @@ def fit_cell(dataset: Dataset, reducer: str, model: str, params: SweepParams | N
         result = tune_cell(train, reducer, model, params, cache_dir)
         hyper = result.params
         info["tuning"] = _tuning_doc(result, model)
-    hyper = {**fixed_params(model, params), **hyper}  # a given (e.g. the sweep's recorded) value wins
+    hyper = {**fixed_params(model, params, final=True), **hyper}  # a given (e.g. the sweep's recorded) value wins
     info["hyper"] = dict(hyper)
     phases.mark("tune")
     pipe = fit_pipeline(reducer, model, hyper, train.X, train.y, w=train.weight, n_scan=train.n_scan,

@@ -23,7 +23,7 @@ __all__ = ["SweepParams", "params_from_mapping", "sweep_params"]
 _NOT_IN_RESULTS = ("reducers", "models", "allow_failed", "cap_check_rows")
 #: In a cell's key only through its own model's final fit (:meth:`SweepParams.final_fit`): raising the ARD GP's cap
 #: reruns only the ARD GP's cells, and how GPs condition only the GPs' cells.
-_PER_MODEL = ("fit_max_train", "gp_condition_all", "gp_inducing")
+_PER_MODEL = ("fit_max_train", "gp_condition_all", "gp_inducing", "gp_final_evals")
 
 
 @dataclass(frozen=True)
@@ -46,6 +46,10 @@ class SweepParams:
     startup_trials: int = 3                   # TPE random start-up trials; pruning starts after them
     gp_evals: float = 20.0                    # GP fit cap, full-size evaluations (deterministic); iso needs 4-10
     gp_evals_ard: float = 8.0                 # the same for ARD GPs (binds: ~5 s CPU at 2,000 rows, any width)
+    # GPs' final fit: its compute cap (full-size evaluations of its own rows), at least the tuning cap above. It makes
+    # the shipped hyper-parameters converge (8 evaluations stop an ARD fit short; benchmarks/results/scaling.md); the
+    # CV RMSE that selects cells comes from the tuning fits, so it never changes the selection.
+    gp_final_evals: float = 20.0
     baseline_reducer: str = "SubSamp16"
     baseline_model: str = "GP-SE"
     bootstrap: int = 500                      # block-bootstrap resamples for the test RMSE interval
@@ -56,9 +60,9 @@ class SweepParams:
     # GPs' final fit: hyper-parameters on the cap's rows, then the posterior on every training row through those rows
     # as inducing points (ladpipe.learn.gp.GaussianProcess.condition); false: on the cap's rows only
     gp_condition_all: bool = True
-    # With gp_condition_all: at most this many of the cap's rows as inducing points (None: all of them), so that a
-    # larger fit_max_train (better hyper-parameters) keeps the artifact's size and the chair's tick
-    gp_inducing: int | None = None
+    # With gp_condition_all: at most this many of the cap's rows as inducing points (None: all of them), so that the
+    # hyper-parameters' 3,000 rows (or a larger fit_max_train) keep the artifact's size and the chair's tick
+    gp_inducing: int | None = 2000
     # Per model, the rows of its final fit, overriding ModelSpec.max_train (an int, or None for every training row);
     # a lab with more data raises a cap the report says costs RMSE (ladpipe.learn.caps).
     fit_max_train: dict[str, int | None] = field(default_factory=dict)
@@ -76,8 +80,17 @@ class SweepParams:
 
         out: dict[str, Any] = {"cap": self.fit_cap(model)}
         if MODELS[model].tuning == "marginal-likelihood":
-            out.update(condition_all=self.gp_condition_all, inducing=self.gp_inducing)
+            out.update(condition_all=self.gp_condition_all, inducing=self.gp_inducing,
+                       evals=self.final_evals(model))
         return out
+
+    def tune_evals(self, model: str) -> float:
+        """A GP ``model``'s compute cap per tuning fit, in full-size evaluations."""
+        return self.gp_evals_ard if "ARD" in model else self.gp_evals
+
+    def final_evals(self, model: str) -> float:
+        """A GP ``model``'s compute cap in its final fit: ``gp_final_evals``, or its tuning cap where that is more."""
+        return max(self.tune_evals(model), self.gp_final_evals)
 
     def loco_cap(self, model: str) -> int:
         """The rows each leave-one-course-out fit of ``model`` sees at most: as in tuning, within its own cap."""
@@ -177,8 +190,8 @@ def params_from_mapping(section: dict[str, Any], path: Path | None = None) -> Sw
             problems.append(f"sweep.{key} is too small: {getattr(params, key)}")
     if params.seconds <= 0 or params.trial_seconds <= 0:
         problems.append("sweep.seconds and sweep.trial_seconds must be positive")
-    if params.gp_evals < 1 or params.gp_evals_ard < 1:
-        problems.append("sweep.gp_evals and sweep.gp_evals_ard must be at least 1")
+    if params.gp_evals < 1 or params.gp_evals_ard < 1 or params.gp_final_evals < 1:
+        problems.append("sweep.gp_evals, sweep.gp_evals_ard and sweep.gp_final_evals must each be at least 1")
     if problems:
         raise UsageError("; ".join(problems), path=path, fix="see the sweep: section of params.yaml")
     return params

@@ -8,7 +8,8 @@ Names and choices (the 2019 paper's Table I columns):
 - ``LR``, ``Lasso``, ``Ridge``: linear regression; Lasso/Ridge ``alpha`` chosen by the sweep's cross-validation.
 - ``GP-SE``, ``GP-Matern32``, ``GP-Matern32-ARD``: hyper-parameters from the marginal likelihood, no Optuna loop;
   the fit's compute cap ``max_evals_full`` (deterministic, see :mod:`ladpipe.learn.gp`) is the sweep's
-  ``gp_evals`` / ``gp_evals_ard``, recorded with the cell's hyper-parameters; the final fit's posterior conditions
+  ``gp_evals`` / ``gp_evals_ard`` per tuning fit and ``gp_final_evals`` in the final fit, recorded with the cell's
+  hyper-parameters; the final fit's posterior conditions
   on every training row (:meth:`ladpipe.learn.gp.GaussianProcess.condition`).
 - ``SVR-Linear`` (scikit-learn's ``LinearSVR``), ``SVR-Gauss``, ``SVR-Poly`` (``SVR``, C bounded, iterations capped).
 - ``RandomForest``; ``GradBoost``: scikit-learn's histogram gradient boosting (shallow trees, squared error) on
@@ -112,12 +113,12 @@ def _gp(kernel: str, ard: bool, lengthscale_init: float | None = None) -> Factor
     return factory
 
 
-#: Rows of the grid GPs' marginal-likelihood fit, whose cost grows as n^3 (an ARD cell's final fit took 13.3 of its
-#: 21.7 CPU s at 3,000 rows, 4.9 at 2,000), and their inducing points: the posterior then conditions on every
-#: training row through them (``SweepParams.gp_condition_all``), so the artifact's size and the chair's tick stay
-#: those of 2,000 points. What the cap costs in test RMSE is measured on every run (``metrics.json`` ``cap_cost``,
-#: :mod:`ladpipe.learn.caps`).
-GP_MAX_TRAIN = 2000
+#: Rows of the grid GPs' marginal-likelihood fit, whose cost grows as n^3: 3,000, not 2,000, because hyper-parameters
+#: fitted on more rows predict better (benchmarks/results/scaling.md); the posterior then conditions on every
+#: training row through 2,000 of them as inducing points (``SweepParams.gp_condition_all``, ``gp_inducing``), so the
+#: artifact's size and the chair's tick stay those of 2,000 points. What the cap costs in test RMSE is measured on
+#: every run (``metrics.json`` ``cap_cost``, :mod:`ladpipe.learn.caps`).
+GP_MAX_TRAIN = 3000
 SVR_MAX_ITER = 200_000  # caps libsvm's worst final fits (large C, tiny epsilon) at a few seconds
 #: libsvm iterations per tuning fit (1,500 rows): well-conditioned points converge in 2,000-25,000.
 TUNE_SVR_MAX_ITER = 50_000

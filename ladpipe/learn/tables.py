@@ -160,9 +160,9 @@ def budget_given(params: SweepParams) -> dict[str, str]:
         cap = params.fit_cap(name)
         rows = "all rows" if cap is None else f"<= {cap:,} rows"
         if spec.tuning == "marginal-likelihood":
-            evals = params.gp_evals_ard if "ARD" in name else params.gp_evals
-            text = (f"marginal likelihood, each fit capped at {evals:g} full-size evaluations; one fit per fold of "
-                    f"{folds} for the CV RMSE; final fit on {rows}")
+            text = (f"marginal likelihood, each tuning fit capped at {params.tune_evals(name):g} full-size "
+                    f"evaluations; one fit per fold of {folds} for the CV RMSE; final fit on {rows} (capped at "
+                    f"{params.final_evals(name):g})")
             if cap is not None and params.gp_condition_all:
                 points = "those rows" if params.gp_inducing is None or params.gp_inducing >= cap else (
                     f"{params.gp_inducing:,} of those rows")
@@ -216,7 +216,8 @@ def write_tables(out: Path, docs: list[dict[str, Any]], dataset: Dataset, params
             "models": {name: {"tuning": spec.tuning, "max_train": params.fit_cap(name), "note": spec.note}
                        for name, spec in MODELS.items()},
             "row_caps": row_caps(params), "given": budget_given(params), "n_train": int(dataset.train_mask.sum()),
-            "gp_final_fit": {"condition_all": params.gp_condition_all, "inducing": params.gp_inducing},
+            "gp_final_fit": {"condition_all": params.gp_condition_all, "inducing": params.gp_inducing,
+                             "evals": params.gp_final_evals},
             "floor": floor,
             "ran_this_time": ran, "seconds_this_time": seconds, "metrics": metrics}
     write_json(out / "table.json", _clean({"meta": meta, "rows": rows}))

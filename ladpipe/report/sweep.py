@@ -107,8 +107,10 @@ def _caps_line(meta: Mapping[str, Any], models: Sequence[str], cap_cost: Mapping
         more = "all" if c.get("rows_more") == c.get("n_train") else f"{c.get('rows_more'):,}"
         shipped = f"at {c.get('rows_capped'):,} rows"
         if c.get("sparse"):
-            shipped = (f"conditioned on {c.get('rows_conditioned'):,} rows through its {c.get('rows_capped'):,} as "
-                       "inducing points")
+            points = c.get("inducing", c.get("rows_capped"))
+            through = f"its {points:,}" if points == c.get("rows_capped") else (
+                f"{points:,} of its {c.get('rows_capped'):,}")
+            shipped = f"conditioned on {c.get('rows_conditioned'):,} rows through {through} as inducing points"
         costs.append(f"{name} ({c.get('cell')}) {fmt(c.get('test_rmse_capped'))} {shipped}, "
                      f"{fmt(c.get('test_rmse_more'))} on {more} rows")
     if costs:

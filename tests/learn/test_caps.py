@@ -46,8 +46,12 @@ def test_budget_given_names_every_model_and_its_bounds() -> None:
     given = budget_given(SweepParams())
     assert set(given) == set(models_module.MODELS)
     assert "8 TPE trials" in given["Ridge"] and "3 block folds" in given["Ridge"]
-    assert "8 full-size evaluations" in given["GP-Matern32-ARD"] and "<= 2,000 rows" in given["GP-SE"]
-    assert given["GP-SE"].endswith("then conditioned on every row through those rows as inducing points")
+    assert "each tuning fit capped at 8 full-size evaluations" in given["GP-Matern32-ARD"]
+    assert "final fit on <= 3,000 rows (capped at 20)" in given["GP-Matern32-ARD"]
+    assert "final fit on <= 3,000 rows (capped at 30)" in budget_given(SweepParams(gp_evals=30.0))["GP-SE"]
+    assert given["GP-SE"].endswith("then conditioned on every row through 2,000 of those rows as inducing points")
+    assert budget_given(SweepParams(gp_inducing=None))["GP-SE"].endswith(
+        "then conditioned on every row through those rows as inducing points")
     assert "inducing" not in budget_given(SweepParams(gp_condition_all=False))["GP-SE"]
     assert "through 500 of those rows as inducing points" in budget_given(SweepParams(gp_inducing=500))["GP-SE"]
     assert "16 trees per tuning fit, 100 in the final fit" in given["RandomForest"]

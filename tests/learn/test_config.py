@@ -55,7 +55,7 @@ def test_fit_max_train_overrides_one_model_and_names_every_problem(tmp_path: Pat
     p.write_text("sweep:\n  fit_max_train: {GP-Matern32-ARD: 8000, RandomForest: null}\n")
     params = sweep_params(load_params(p))
     assert params.fit_cap("GP-Matern32-ARD") == 8000 and params.fit_cap("RandomForest") is None
-    assert params.fit_cap("GP-SE") == SweepParams().fit_cap("GP-SE") == 2000  # the others keep the code's caps
+    assert params.fit_cap("GP-SE") == SweepParams().fit_cap("GP-SE") == 3000  # the others keep the code's caps
     assert params.fit_cap("Ridge") is None
     assert "fit_max_train" not in params.budget_key()  # in a cell's key only through its own model's cap
     p.write_text("sweep:\n  fit_max_train: {GP-Huge: 10, Ridge: -1, SVR-Gauss: 2.5}\n")
@@ -73,8 +73,13 @@ def test_gp_inducing_is_a_positive_count_or_null_and_keys_only_gp_cells(tmp_path
     p.write_text("sweep:\n  gp_inducing: 500\n  gp_condition_all: true\n")
     params = sweep_params(load_params(p))
     assert params.gp_inducing == 500 and "gp_inducing" not in params.budget_key()
-    assert params.final_fit("GP-SE") == {"cap": 2000, "condition_all": True, "inducing": 500}
+    assert params.final_fit("GP-SE") == {"cap": 3000, "condition_all": True, "inducing": 500, "evals": 20.0}
     assert params.final_fit("Ridge") == {"cap": None}
+    assert "gp_final_evals" not in params.budget_key()  # only the GP cells' keys hold it
+    assert SweepParams(gp_final_evals=40.0).final_fit("GP-Matern32-ARD")["evals"] == 40.0
+    p.write_text("sweep:\n  gp_final_evals: 0.5\n")
+    with pytest.raises(UsageError, match=r"sweep\.gp_final_evals must each be at least 1"):
+        sweep_params(load_params(p))
     for bad in ("0", "2.5", "true", "[1]"):
         p.write_text(f"sweep:\n  gp_inducing: {bad}\n")
         with pytest.raises(UsageError, match=r"sweep\.gp_inducing must be a positive row count or null"):

@@ -200,7 +200,7 @@ def test_the_floor_is_the_measured_one_where_the_dataset_has_it() -> None:
 
 def test_row_caps_name_every_models_rows() -> None:
     caps = row_caps(FAST)
-    assert caps["GP-SE"] == {"fit": 2000, "tune": FAST.tune_max_train, "loco": FAST.tune_max_train}
+    assert caps["GP-SE"] == {"fit": 3000, "tune": FAST.tune_max_train, "loco": FAST.tune_max_train}
     assert caps["Ridge"]["fit"] is None and set(caps) == set(MODELS)
 
 
@@ -302,6 +302,10 @@ def test_gp_cells_carry_the_sweeps_deterministic_fit_cap() -> None:
     assert fixed_params("GP-SE", params) == {"max_evals_full": 12.0}
     assert fixed_params("GP-Matern32-ARD", params) == {"max_evals_full": 5.0}
     assert fixed_params("Ridge", params) == {}
+    # the final fit runs to gp_final_evals (20 by default), or the tuning cap where that is more
+    assert fixed_params("GP-Matern32-ARD", params, final=True) == {"max_evals_full": 20.0}
+    assert fixed_params("GP-SE", replace(params, gp_evals=30.0), final=True) == {"max_evals_full": 30.0}
+    assert fixed_params("Ridge", params, final=True) == {}
     assert make_model("GP-Matern32-ARD", fixed_params("GP-Matern32-ARD", params), 0).get_params()["max_evals_full"] == 5
     big = params.scaled(10)  # the budget check's 10x also gives the GPs ten times the evaluations
     assert (big.gp_evals, big.gp_evals_ard, big.trials) == (120.0, 50.0, 10 * params.trials)

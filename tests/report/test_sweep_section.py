@@ -62,7 +62,7 @@ def test_the_headline_is_the_selected_cell_against_the_truth_floor(tmp_path: Pat
     assert "the simulator's true help function" in md and "the noise std alone is 0.0500" in md
     assert "1 failed: FullScan__Ridge" in md and "ValueError: boom" in md
     assert "subsets of the 3,500 training rows" in md
-    assert "GP-SE 2,000 / 1,500 / 1,500" in md and "Ridge all / 1,500 / 1,500" in md
+    assert "GP-SE 3,000 / 1,500 / 1,500" in md and "Ridge all / 1,500 / 1,500" in md
     assert "| SubSamp16 | **0.1500 (2.0x)** | 0.2000 (2.7x) † |" in md
     assert "best NoScan cell by CV): NoScan__Ridge 0.1000 (1.3x)" in md
 
@@ -82,5 +82,7 @@ def test_the_caps_line_says_how_a_gp_was_conditioned() -> None:
             "test_rmse_capped": 0.0621, "test_rmse_more": 0.0622}
     sparse = _caps_line(meta, ["GP-SE"], {"GP-SE": {**cost, "rows_conditioned": 4306, "sparse": True}})
     assert "0.0621 conditioned on 4,306 rows through its 2,000 as inducing points, 0.0622 on all rows" in sparse
+    fewer = _caps_line(meta, ["GP-SE"], {"GP-SE": {**cost, "rows_conditioned": 4306, "sparse": True, "inducing": 500}})
+    assert "0.0621 conditioned on 4,306 rows through 500 of its 2,000 as inducing points" in fewer
     capped = _caps_line(meta, ["GP-SE"], {"GP-SE": {**cost, "rows_conditioned": 2000, "sparse": False}})
     assert "0.0621 at 2,000 rows, 0.0622 on all rows" in capped
