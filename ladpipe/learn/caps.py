@@ -73,9 +73,9 @@ def cap_cost(dataset: Dataset, doc: dict[str, Any], params: SweepParams, cache_d
                            # the rows the shipped fit's posterior conditions on, and whether through inducing points
                            "rows_conditioned": int(gp.get("n_conditioned", capped_rows)),
                            "sparse": bool(gp.get("sparse", False)),
-                           # a GP's inducing points: its X_train_ (gp_inducing of the capped rows, or all of them)
-                           "inducing": int(gp.get("n_train", capped_rows)),
                            "test_rmse_capped": (doc.get("metrics") or {}).get("test_rmse")}
+    if gp:  # its inducing points: its X_train_ (gp_inducing of the capped rows, or all of them)
+        out["inducing"] = int(gp.get("n_train", capped_rows))
     if more <= capped_rows or test.X.shape[0] == 0:
         return {**out, "test_rmse_more": out["test_rmse_capped"], "delta": 0.0}
     if "gp" in (doc.get("fitted") or {}):
