@@ -181,7 +181,8 @@ def write_outputs(work: Path, new: list[dict[str, Any]]) -> None:
         m = r["metrics"]
         sel = m.get("selected") or {}
         cap = (m.get("cap_cost") or {}).get(sel.get("model") or "", {})
-        shipped = (f"on {cap.get('rows_conditioned')} rows via {cap.get('inducing', cap['rows_capped'])}" if cap.get("sparse")
+        via = cap.get("inducing", cap.get("rows_capped"))
+        shipped = (f"on {cap.get('rows_conditioned')} rows via {via}" if cap.get("sparse")
                    else f"at {cap.get('rows_capped')} rows")
         cap_txt = (f"{cap['test_rmse_capped']:.4f} {shipped} vs {cap['test_rmse_more']:.4f} exact on "
                    f"{cap['rows_more']}" if cap else "not capped")

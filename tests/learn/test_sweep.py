@@ -316,3 +316,6 @@ def test_fit_cell_records_the_gp_cap(dataset: Dataset) -> None:
     assert info["hyper"] == {"max_evals_full": FAST.gp_evals}
     _, info = fit_cell(dataset, "SubSamp4", "GP-SE", FAST, hyper={"max_evals_full": 3.0})  # a recorded value wins
     assert info["hyper"] == {"max_evals_full": 3.0}
+    # tuned at gp_evals_ard per fit, the final fit runs to gp_final_evals, and records it
+    pipe, info = fit_cell(dataset, "SubSamp4", "GP-Matern32-ARD", replace(FAST, gp_evals_ard=2.0, gp_final_evals=6.0))
+    assert info["hyper"] == {"max_evals_full": 6.0} and pipe.named_steps["model"].max_evals_full == 6.0
