@@ -6,9 +6,9 @@ when already built under ``--work``), then runs the full 154-cell sweep (``ladpi
 peak resident memory of its whole process tree (sampled every 0.2 s: the sweep and its workers together), the
 selected cell (lowest CV RMSE on the training courses) and its test RMSE against the dataset's floor, and what
 the row caps cost (``metrics.json`` ``cap_cost``: each capped model's best cell as shipped against an exact refit
-on more rows). ``--gp-fit capped`` runs the GPs' final fits as before inducing points (``sweep.gp_condition_all``
-false: the posterior on the capped rows only), so both fits stand in one table. Writes ``scaling.json``,
-``scaling.md`` (the table) and ``scaling.png`` (the picture) under ``--work``.
+on more rows). ``--gp-fit capped`` runs the GPs' final fits as before #26 (``sweep.gp_condition_all`` false, 2,000
+rows, the marginal likelihood stopped at the tuning fits' cap), so both fits stand in one table. Writes
+``scaling.json``, ``scaling.md`` (the table) and ``scaling.png`` (the picture) under ``--work``.
 
     .venv/bin/python benchmarks/bench_scaling.py                       # 10, 30, 100 minutes per course
     .venv/bin/python benchmarks/bench_scaling.py --minutes 10,30 --gp-fit capped   # the same, GPs on the cap only
@@ -41,7 +41,7 @@ TARGET_100_FLOOR = 1.10
 
 
 #: ``--gp-fit`` choices and how the table names them (runs from before the option are ``capped``).
-_GP_FITS = {"all": "every row via inducing points", "capped": "capped rows only"}
+_GP_FITS = {"all": "every row via inducing points", "capped": "2,000 rows (before #26)"}
 
 
 def _run_key(r: dict[str, Any]) -> tuple[float, str, str]:
@@ -119,7 +119,12 @@ def _params_file(work: Path, executor: str, scheduler: str | None, gp_fit: str) 
     doc = yaml.safe_load((ROOT / "params.yaml").read_text())
     doc["sweep"]["reducers"] = None
     doc["sweep"]["models"] = None
-    doc["sweep"]["gp_condition_all"] = gp_fit == "all"
+    if gp_fit == "capped":  # the GPs' final fit before #26: hyper-parameters and posterior on 2,000 rows, the
+        # marginal likelihood stopped at the tuning fits' cap
+        doc["sweep"]["gp_condition_all"] = False
+        doc["sweep"]["gp_final_evals"] = 1.0
+        doc["sweep"]["fit_max_train"] = {**(doc["sweep"].get("fit_max_train") or {}),
+                                         **dict.fromkeys(("GP-SE", "GP-Matern32", "GP-Matern32-ARD"), 2000)}
     doc["cluster"] = {"executor": executor, "scheduler": scheduler}
     path = work / f"params-{executor}-{gp_fit}.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
@@ -236,7 +241,7 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--executor", choices=("local", "dask"), default="local")
     ap.add_argument("--gp-fit", choices=tuple(_GP_FITS), default="all",
-                    help="all: GPs condition on every row through their capped rows (default); capped: on those only")
+                    help="all: GPs condition on every row through their capped rows (default); capped: as before #26")
     ap.add_argument("--build-only", action="store_true", help="only build the datasets")
     ap.add_argument("--plot-only", action="store_true", help="redraw the table and picture from scaling.json")
     args = ap.parse_args()
