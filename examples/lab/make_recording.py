@@ -15,7 +15,7 @@ simulator. Both tracks are driven with the expert's help (``human``) and without
 trial of track 1 is a stand-in: the driver alone again (fresh noise), since this example has no policy on the
 chair to record.
 
-    python examples/lab/make_recording.py OUT_DIR [--minutes 2] [--seed 0]
+    python examples/lab/make_recording.py OUT_DIR [--minutes 2] [--seed 0] [--delay 0.30] [--delay-swing 0.11]
     ladpipe ingest OUT_DIR/sessions.yaml --out lab/ingested
     ladpipe sync --ingested lab/ingested --out lab/synced --protocol examples/lab/my-lab.yaml
 """
@@ -23,6 +23,7 @@ chair to record.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -107,10 +108,16 @@ def _stamp(t: Any, ns: int) -> Any:
     return t["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def make_recordings(out: Path, minutes: float = 2.0, seed: int = 0) -> Path:
-    """Write the lab's bags and their ``sessions.yaml`` into ``out``; returns the sessions.yaml path."""
+def make_recordings(out: Path, minutes: float = 2.0, seed: int = 0, *, delay: float | None = None,
+                    delay_swing: float = 0.0) -> Path:
+    """Write the lab's bags and their ``sessions.yaml`` into ``out``; returns the sessions.yaml path.
+
+    ``delay``: the expert's mean reaction delay (s; None: the simulator's); ``delay_swing``: how far it wanders
+    either side within each session (slow and faster swings), as a human's does."""
     out.mkdir(parents=True, exist_ok=True)
     cfg = SimConfig()
+    expert = cfg.demonstrator if delay is None else dataclasses.replace(cfg.demonstrator, delay=delay)
+    cfg = dataclasses.replace(cfg, demonstrator=dataclasses.replace(expert, delay_swing=delay_swing))
     manifest = []
     planned = {p.spec.id: p for p in plan_sessions(minutes, seed, cfg, repeats=2)}
     for sid, source in SESSIONS.items():
@@ -144,8 +151,14 @@ def main() -> None:
     ap.add_argument("out", type=Path)
     ap.add_argument("--minutes", type=float, default=2.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--delay", type=float, default=None, help="the expert's mean reaction delay (s)")
+    ap.add_argument("--delay-swing", type=float, default=0.0, help="it wanders this far either side (s)")
     args = ap.parse_args()
-    print(make_recordings(args.out, args.minutes, args.seed))
+    if not (args.delay_swing >= 0 and math.isfinite(args.delay_swing)):
+        ap.error(f"--delay-swing must be a non-negative number of seconds, got {args.delay_swing}")
+    if args.delay is not None and not (args.delay > args.delay_swing and math.isfinite(args.delay)):
+        ap.error(f"--delay must be a number of seconds above --delay-swing, got {args.delay}")
+    print(make_recordings(args.out, args.minutes, args.seed, delay=args.delay, delay_swing=args.delay_swing))
 
 
 if __name__ == "__main__":
