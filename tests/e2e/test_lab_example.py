@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -102,3 +103,14 @@ def test_table2_from_the_lab_trials_without_any_simulator_key(recordings: Path) 
     low, high = rows[("all", "human")]["improvement_low"], rows[("all", "human")]["improvement_high"]
     assert low <= rows[("all", "human")]["improvement"] <= high
     assert rows[("track1", "policy")]["improvement"] is not None  # the stand-in: the driver alone again
+
+
+@pytest.mark.parametrize("args", [["--delay-swing", "-1"], ["--delay", "0.1", "--delay-swing", "0.2"],
+                                  ["--delay-swing", "nan"]])
+def test_the_recording_script_refuses_a_delay_it_cannot_simulate(tmp_path: Path, args: list[str]) -> None:
+    """The expert's wandering delay (``--delay``, ``--delay-swing``) is checked before anything is written."""
+    proc = subprocess.run([sys.executable, str(LAB / "make_recording.py"), str(tmp_path / "out"), *args],
+                          check=False, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines()[-1].startswith("make_recording.py: error: --delay")
+    assert not (tmp_path / "out").exists()
