@@ -152,6 +152,7 @@ stages:
     params:
       - protocol
       - policy
+      - sweep             # the final fit's settings (row caps, the GPs' evaluations and inducing points)
     outs:
       - models/assist-policy
   closed_loop:
