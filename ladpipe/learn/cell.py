@@ -260,7 +260,9 @@ def evaluate_cell(dataset: Dataset, reducer: str, model: str, params: SweepParam
         metrics["test_rmse_training_delay"] = rmse(y_steady, pred_steady)
     phases.mark("evaluate")
     if params.loco:
-        metrics["loco_rmse"] = _loco(dataset, reducer, model, info["hyper"], params=params, cache_dir=cache_dir)
+        # at the tuning fits' compute cap, as they train on the tuning fits' rows
+        hyper = {**info["hyper"], **fixed_params(model, params)}
+        metrics["loco_rmse"] = _loco(dataset, reducer, model, hyper, params=params, cache_dir=cache_dir)
     phases.mark("loco")
     info["metrics"] = metrics
     phases.record(info)
