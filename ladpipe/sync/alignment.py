@@ -29,8 +29,12 @@ from ladpipe.runtime.sampling import latest_at_or_before
 __all__ = ["DelayCurve", "DelayInputs", "DelayPath", "delay_curve", "path_curve", "pool_curves"]
 
 
-#: Demonstrator commands used per second of recording (every message at 50 Hz adds little but time).
+#: Demonstrator commands used per second of recording by the per-candidate fits (every message at 50 Hz adds
+#: little there but time).
 EVAL_RATE_HZ = 20.0
+#: ... and by the fits along a path (:func:`path_curve`), which must place the delay within a few ms where the
+#: command turns fast: every message up to this rate (benchmarks/results/wandering_delay.md).
+PATH_RATE_HZ = 50.0
 #: Contiguous cross-validation blocks per session.
 BLOCKS = 10
 #: Ridge penalty relative to the number of rows (standardised basis).
@@ -156,12 +160,12 @@ def _design(inputs: DelayInputs, query: I64) -> tuple[F64, npt.NDArray[np.bool_]
     return np.stack(cols, axis=1) if cols else np.zeros((query.size, 0)), ok
 
 
-def _eval_rows(target_t: I64) -> I64:
-    """Every demonstrator message, thinned to about :data:`EVAL_RATE_HZ`."""
+def _eval_rows(target_t: I64, rate_hz: float) -> I64:
+    """Every demonstrator message, thinned to about ``rate_hz``."""
     if target_t.size < 2:
         return np.arange(target_t.size, dtype=np.int64)
     period = float(np.median(np.diff(target_t)))
-    every = max(1, round(1e9 / EVAL_RATE_HZ / period)) if period > 0 else 1
+    every = max(1, round(1e9 / rate_hz / period)) if period > 0 else 1
     return np.arange(0, target_t.size, every, dtype=np.int64)
 
 
@@ -170,7 +174,7 @@ def _candidates(
 ) -> tuple[I64, F64, list[F64], npt.NDArray[np.bool_], F64 | None]:
     """The evaluated rows' times and targets, their basis rows with the inputs ``d`` before each command per
     candidate ``d`` (and along ``path``), and which rows had every input at every one of them."""
-    rows = _eval_rows(inputs.target_t)
+    rows = _eval_rows(inputs.target_t, EVAL_RATE_HZ if path is None else PATH_RATE_HZ)
     t = inputs.target_t[rows]
     y = inputs.target[rows]
     usable = np.all(np.isfinite(y), axis=1)

@@ -40,8 +40,11 @@ __all__ = ["Smoothing", "choose_smoothing", "delay_path"]
 
 #: Spacing of the path's knots (s).
 KNOT_S = 0.5
-#: Length of the chunks the selection holds out in turn (s).
+#: Length of the chunks the selection holds out in turn (s), and of the band's bootstrap chunks.
 CHUNK_S = 2.0
+#: ... in the second selection, on the fits along the path: shorter, so that a held-out chunk's path, inferred from
+#: its neighbours, is not made to bridge gaps that reward a smoother path than all the rows need.
+PATH_CHUNK_S = 1.0
 #: Windows (Gaussian std, s) and penalties (relative squared error per squared candidate step) tried.
 WINDOWS_S = (0.5, 1.0, 2.0)
 PENALTIES = (0.01, 0.1)
@@ -144,10 +147,11 @@ def _at_rows(curve: DelayCurve, index: F64) -> F64:
     return out
 
 
-def _held_out(curve: DelayCurve, smoothing: Smoothing | None) -> F64:
-    """Squared error per chunk, each chunk scored by a path estimated from the chunks of the other parity."""
+def _held_out(curve: DelayCurve, smoothing: Smoothing | None, chunk_s: float) -> F64:
+    """Squared error per ``chunk_s`` chunk, each chunk scored by a path estimated from the chunks of the other
+    parity."""
     assert curve.row_t is not None
-    chunk = ((curve.row_t - curve.row_t[0]) // round(CHUNK_S * 1e9)).astype(np.int64)
+    chunk = ((curve.row_t - curve.row_t[0]) // round(chunk_s * 1e9)).astype(np.int64)
     out = np.zeros(int(chunk[-1]) + 1)
     for parity in (0, 1):
         fit = (chunk % 2 != parity).astype(np.float64)
@@ -169,7 +173,7 @@ def choose_smoothing(
     different stretches of a course can make neighbouring chunks prefer the same wrong delay, so that a path
     wins held-out chunks; fitted along that path, the basis no longer rewards it.
     """
-    first, record = _cross_validate(curves)
+    first, record = _cross_validate(curves, CHUNK_S)
     if first is None:
         return None, record
     along = []
@@ -179,7 +183,7 @@ def choose_smoothing(
             refit = path_curve(own, delays, _start(curve, first))
             if refit is not None:
                 along.append(refit)
-    chosen, again = _cross_validate(along)
+    chosen, again = _cross_validate(along, PATH_CHUNK_S)
     summary = {k: record[k] for k in ("chosen", "steady_rmse", "best", "z", "clipped_gain")}
     return chosen, {**again, "per_candidate_fits": summary}
 
@@ -191,20 +195,20 @@ def _start(curve: DelayCurve, smoothing: Smoothing) -> DelayPath:
     return DelayPath(knots, _to_ns(curve, _path_index(curve, np.ones(curve.row_t.size), smoothing)))
 
 
-def _cross_validate(curves: Sequence[DelayCurve]) -> tuple[Smoothing | None, dict[str, Any]]:
-    """The smoothing whose held-out error over ``curves`` is least, or ``None`` (steady) unless it beats the
-    steady delay by the sign test and in all; and the record of why."""
+def _cross_validate(curves: Sequence[DelayCurve], chunk_s: float) -> tuple[Smoothing | None, dict[str, Any]]:
+    """The smoothing whose held-out error over ``curves`` (``chunk_s`` chunks) is least, or ``None`` (steady) unless
+    it beats the steady delay by the sign test and in all; and the record of why."""
     usable = [c for c in curves if c.row_t is not None and c.row_t.size > 1]
     if not usable:
         return None, {"chosen": "steady", "why": "no session with rows to cross-validate"}
-    steady = np.concatenate([_held_out(c, None) for c in usable])
+    steady = np.concatenate([_held_out(c, None, chunk_s) for c in usable])
     rows = float(sum(c.row_t.size for c in usable if c.row_t is not None))
     tried = []
     best: tuple[float, Smoothing, F64] | None = None
     for w in WINDOWS_S:
         for p in PENALTIES:
             sm = Smoothing(w, p)
-            err = np.concatenate([_held_out(c, sm) for c in usable])
+            err = np.concatenate([_held_out(c, sm, chunk_s) for c in usable])
             tried.append({**sm.to_dict(), "rmse": round(float(np.sqrt(err.sum() / rows)), 6)})
             if best is None or err.sum() < best[0]:
                 best = (float(err.sum()), sm, err)
@@ -219,7 +223,7 @@ def _cross_validate(curves: Sequence[DelayCurve]) -> tuple[Smoothing | None, dic
     record = {
         "chosen": "varying" if chosen is not None else "steady",
         "rule": f"varying where its held-out error is lower on more chunks than the steady delay's, by more than "
-        f"{Z} binomial standard errors (sign test over {CHUNK_S} s chunks, every other one held out), and lower "
+        f"{Z} binomial standard errors (sign test over {chunk_s} s chunks, every other one held out), and lower "
         f"in all with each chunk's difference clipped to {CLIP_MAD} median absolute differences",
         "steady_rmse": round(float(np.sqrt(steady.sum() / rows)), 6),
         "best": {**best[1].to_dict(), "rmse": round(float(np.sqrt(best[0] / rows)), 6)},
