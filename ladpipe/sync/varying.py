@@ -8,9 +8,9 @@ the data pin it down and stays smooth where they do not. A steady delay is the l
 
 Which (window, penalty), and whether a varying delay at all, is chosen on the training sessions by a second
 cross-validation, first on the per-candidate curves and, where they say varying, again on curves fitted along
-the path they give (which decides: see :func:`choose_smoothing`). Each time the rows are cut into ``CHUNK_S``
-chunks, the path is estimated from every other chunk and scored on the chunks in between (its value there
-comes from the neighbours only), and the other way round.
+the path they give (which decides: see :func:`choose_smoothing`). Each time the rows are cut into chunks
+(``CHUNK_S``, then ``PATH_CHUNK_S``), the path is estimated from every other chunk and scored on the chunks in
+between (its value there comes from the neighbours only), and the other way round.
 The varying delay is taken only where it wins on more chunks than it loses by more than ``Z`` binomial
 standard errors (a sign test: robust to the few chunks where either pairing fails badly) and its held-out error
 is lower in all, each chunk's difference clipped to ``CLIP_MAD`` median absolute differences (where the basis

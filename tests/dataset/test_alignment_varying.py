@@ -75,10 +75,11 @@ def test_truth_scores_at_the_noise_floor_along_the_paths(wandering: dict[str, An
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("seed", "swing_s"), [(1, 0.08), (2, 0.1), (3, 0.08), (7, 0.1)])
+@pytest.mark.parametrize(("seed", "swing_s"), [(1, 0.08), (2, 0.1), (3, 0.08), (3, 0.1), (7, 0.1)])
 def test_other_seeds_follow_the_path_and_score_at_the_floor(tmp_path: Path, seed: int, swing_s: float) -> None:
     """The targets on more than one draw of the courses and the delay's phases (seed 5 is the module's): the
-    seeds where per-candidate fits alone strayed 22-60 ms RMS (benchmarks/results/wandering_delay.md)."""
+    seeds where per-candidate fits alone strayed 22-60 ms RMS (benchmarks/results/wandering_delay.md), and seed 3 at
+    0.1 s, whose test course scored 1.348x before the fits along the path used every message."""
     run = wandering_pipeline(tmp_path, seed=seed, swing_s=swing_s)
     info = json.loads((run["dataset"] / "info.json").read_text())
     assert info["alignment"]["demonstrators"]["D1"]["varying"]["chosen"] == "varying"
