@@ -33,6 +33,7 @@ import numpy as np
 
 from ladpipe.sessions import Session, write_sessions
 from ladpipe.sim import SimConfig, load_course, plan_sessions, ros2_typestore, run_session
+from ladpipe.sim.reaction import wander_problem
 from ladpipe.sim.ros import Topic, iter_messages
 from ladpipe.sim.writers import write_log
 
@@ -154,10 +155,9 @@ def main() -> None:
     ap.add_argument("--delay", type=float, default=None, help="the expert's mean reaction delay (s)")
     ap.add_argument("--delay-swing", type=float, default=0.0, help="it wanders this far either side (s)")
     args = ap.parse_args()
-    if not (args.delay_swing >= 0 and math.isfinite(args.delay_swing)):
-        ap.error(f"--delay-swing must be a non-negative number of seconds, got {args.delay_swing}")
-    if args.delay is not None and not (args.delay > args.delay_swing and math.isfinite(args.delay)):
-        ap.error(f"--delay must be a number of seconds above --delay-swing, got {args.delay}")
+    problem = wander_problem(SimConfig().demonstrator.delay if args.delay is None else args.delay, args.delay_swing)
+    if problem:
+        ap.error(problem)
     print(make_recordings(args.out, args.minutes, args.seed, delay=args.delay, delay_swing=args.delay_swing))
 
 

@@ -28,6 +28,7 @@ from ladpipe.sim.engine import SessionSpec, Trace, run_session
 from ladpipe.sim.one_shot import lap_role, one_shot_config, plan_laps, run_lap
 from ladpipe.sim.plot import plot_session
 from ladpipe.sim.policy import PolicyAssistant, artifact_info
+from ladpipe.sim.reaction import wander_problem
 from ladpipe.sim.ros import iter_messages, topics_for
 from ladpipe.sim.scanner import ScannerArray
 from ladpipe.sim.writers import FORMATS, log_name, write_log
@@ -145,6 +146,7 @@ def _check_args(  # noqa: PLR0917 (mirrors simulate_experiment)
     repeats: int | None,
     jobs: int,
     delay_swing: float | None = None,
+    mean_delay: float = 0.0,
 ) -> None:
     if fmt not in FORMATS:
         raise UsageError(f"unknown log format {fmt!r}", fix=f"use --format {' | '.join(FORMATS)}")
@@ -152,10 +154,10 @@ def _check_args(  # noqa: PLR0917 (mirrors simulate_experiment)
         raise UsageError(f"--minutes must be a positive number, got {minutes!r}", fix="e.g. --minutes 10")
     if noise is not None and not (math.isfinite(noise) and noise >= 0):
         raise UsageError(f"--noise must be a non-negative number, got {noise!r}", fix="e.g. --noise 0.05")
-    if delay_swing is not None and not (math.isfinite(delay_swing) and delay_swing >= 0):
-        raise UsageError(
-            f"--delay-swing must be a non-negative number of seconds, got {delay_swing!r}", fix="e.g. --delay-swing 0.1"
-        )
+    if delay_swing is not None and delay_swing != 0:  # 0: steady, whatever the delay
+        problem = wander_problem(mean_delay, delay_swing)
+        if problem:
+            raise UsageError(problem, fix="e.g. --delay-swing 0.1")
     if protocol not in PROTOCOLS:
         raise UsageError(f"unknown protocol {protocol!r}", fix=f"use one of {', '.join(PROTOCOLS)}")
     if repeats is not None and not (isinstance(repeats, int) and repeats >= 1):
@@ -227,8 +229,8 @@ def simulate_experiment(
     """
     out_dir = Path(out_dir)
     policy = None if policy is None else Path(policy)
-    _check_args(out_dir, minutes, fmt, protocol, policy, noise, repeats, jobs, delay_swing)
     cfg = config or SimConfig()
+    _check_args(out_dir, minutes, fmt, protocol, policy, noise, repeats, jobs, delay_swing, cfg.demonstrator.delay)
     if noise is not None:
         cfg = dataclasses.replace(cfg, demonstrator=dataclasses.replace(cfg.demonstrator, noise_std=float(noise)))
     if delay_swing is not None:

@@ -17,10 +17,21 @@ import numpy.typing as npt
 
 from ladpipe.sim.config import DemonstratorConfig
 
-__all__ = ["delay_at", "wander"]
+__all__ = ["delay_at", "wander", "wander_problem"]
 
 #: Shares of the swing taken by the slow and the faster sinusoid (they sum to 1).
 SHARES = (0.6, 0.4)
+
+
+def wander_problem(delay: float, swing: float) -> str | None:
+    """What is wrong with a mean reaction delay and its swing, in one line (``None``: nothing): the swing is a
+    non-negative number of seconds, and the delay stays positive over it (else she would react to inputs logged
+    after her own command)."""
+    if not (math.isfinite(swing) and swing >= 0):
+        return f"--delay-swing must be a non-negative number of seconds, got {swing!r}"
+    if not (math.isfinite(delay) and delay > swing):
+        return f"--delay-swing {swing!r} s must be below the mean reaction delay ({delay!r} s): it would go negative"
+    return None
 
 
 def wander(cfg: DemonstratorConfig, start_ns: int, rng: np.random.Generator) -> dict[str, Any] | None:

@@ -25,6 +25,7 @@ CFG = SimConfig()
         (["--repeats", "0"], "--repeats must be"),
         (["--noise", "-0.1"], "--noise must be"),
         (["--delay-swing", "-0.1"], "--delay-swing must be"),
+        (["--delay-swing", "0.3"], "must be below the mean reaction delay (0.25 s)"),
         (["--jobs", "0"], "--jobs must be a positive whole number"),
     ],
 )
