@@ -207,17 +207,23 @@ def write_mcap(
     return path
 
 
+def _write_each(w: Any, ts: Typestore, msgs: list[Message], serialize: Any) -> None:
+    """Every message through a rosbags writer (ROS 1 or ROS 2: the same connection and write calls), one
+    connection per topic."""
+    conns: dict[str, Any] = {}
+    for topic, typ, t, msg in msgs:
+        if topic not in conns:
+            conns[topic] = w.add_connection(topic, typ, typestore=ts)
+        w.write(conns[topic], t, bytes(serialize(msg, typ)))
+
+
 def write_bag(path: Path, ts: Typestore, msgs: list[Message], *, compression: str = "none") -> Path:
     w = Bag1Writer(path)
     if compression != "none":
         w.set_compression(Bag1Writer.CompressionFormat[compression.upper()])
     w.chunk_threshold = 64 << 10
     with w:
-        conns: dict[str, Any] = {}
-        for topic, typ, t, msg in msgs:
-            if topic not in conns:
-                conns[topic] = w.add_connection(topic, typ, typestore=ts)
-            w.write(conns[topic], t, bytes(ts.serialize_ros1(msg, typ)))
+        _write_each(w, ts, msgs, ts.serialize_ros1)
     return path
 
 
@@ -283,11 +289,7 @@ def write_bag12(path: Path, ts: Typestore, msgs: list[Message], *, index: bool =
 def write_rosbag2(path: Path, ts: Typestore, msgs: list[Message], *, storage: str = "sqlite3") -> Path:
     plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
     with Bag2Writer(path, version=9, storage_plugin=plugin) as w:
-        conns: dict[str, Any] = {}
-        for topic, typ, t, msg in msgs:
-            if topic not in conns:
-                conns[topic] = w.add_connection(topic, typ, typestore=ts)
-            w.write(conns[topic], t, bytes(ts.serialize_cdr(msg, typ)))
+        _write_each(w, ts, msgs, ts.serialize_cdr)
     return path
 
 
