@@ -64,13 +64,13 @@ def main() -> None:
         for seed in _ints(args.seeds):
             for h in _ints(args.hyper):
                 rows = subsample(np.arange(n, dtype=np.int64), h, seed)
+                rest = np.setdiff1d(np.arange(n), rows)
                 for evals in (float(v) for v in args.evals.split(",")):
                     t0 = time.process_time()
                     hyper = GaussianProcess(kernel="matern32", ard=True, random_state=0, max_evals_full=evals).fit(
                         Z[rows], y[rows], w[rows])
                     fit_s = time.process_time() - t0
                     for m in _ints(args.inducing):
-                        rest = np.setdiff1d(np.arange(n), rows)
                         if m >= h:
                             more = np.random.default_rng(1).choice(rest, min(m - h, rest.size), replace=False)
                             points = np.sort(np.concatenate([rows, more]))
